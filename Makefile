@@ -1,0 +1,39 @@
+# Quick start on a fresh machine with Python 3.11:
+#   make demo   - set up .venv, build the plant FMU, run the paper's comparison (all controllers), tables + plots
+#   make test   - set up .venv, build the plant FMU, run the test suite
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+FMU    := build/LayeredInjectionWell.fmu
+
+.PHONY: demo test bench lint clean setup fmu
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+fmu: $(FMU)
+
+$(FMU): $(STAMP) build_fmu.py $(wildcard fmu_plant/*.py) wells/paper_3layer.toml
+	$(BIN)/python build_fmu.py --out build
+
+demo: $(FMU)
+	$(BIN)/waterflood run scenarios/paper_flow_control.toml --controller all --fmu $(FMU) --out results/paper_flow_control
+
+test: $(FMU)
+	$(BIN)/python -m pytest
+
+bench: $(FMU)
+	$(BIN)/python benchmarks/bench_plant_fmu.py --fmu $(FMU)
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+clean:
+	rm -rf build results .pytest_cache

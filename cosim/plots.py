@@ -1,0 +1,139 @@
+"""PNG figures in the style of the paper's Fig. 4, 5, 11-13, 15-18 (matplotlib, Agg backend).
+
+Every function takes the data it plots and a target path and writes the figure atomically.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from fmu_plant import hydraulics as hy
+from fmu_plant.params import WellParams
+
+from .fileio import atomic_path
+
+__all__ = ["plot_pressure_flow", "plot_wave_amplitude"]
+
+_LAYER_COLORS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+
+
+def _save(fig, path: str | os.PathLike) -> Path:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=130, bbox_inches="tight")
+    plt.close(fig)
+    return Path(path)
+
+
+def _color(j: int) -> str:
+    return _LAYER_COLORS[j % len(_LAYER_COLORS)]
+
+
+def plot_pressure_flow(params: WellParams, path: str | os.PathLike, beta=None, beta0=None) -> Path:
+    """Fig. 4 style: post-valve pressure versus layer and whole-well flow.
+
+    Left: Eq. 7 for every layer at its opening (colours), their sum (black), the pump-and-ground-valve supply
+    curve (dashed) and the operating point. Right: the whole-well operating point as each nozzle alone
+    sweeps 0..1 - opening one nozzle drives the whole-well pressure-flow point downward.
+    """
+    beta = np.asarray(params.beta_init if beta is None else beta, dtype=float)
+    op = hy.operating_point(params, beta, beta0)
+    P_grid = np.linspace(0.0, params.shutoff_pressure_MPa, 400)
+    cur = hy.pressure_flow_curves(params, P_grid, beta, beta0)
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    for j in range(params.n_layers):
+        ax.plot(cur["q"][:, j], P_grid, color=_color(j), label=f"layer {j + 1} (opening {beta[j]:.0%})")
+    ax.plot(cur["Q"], P_grid, color="k", lw=2, label="whole well (sum)")
+    ax.plot(cur["Q_supply"], P_grid, "k--", lw=1, label="pump + ground valve")
+    ax.plot(float(op.Q), float(op.P), "ko", ms=7)
+    ax.annotate(
+        f"P = {float(op.P):.3f} MPa\nQ = {float(op.Q):.3f} m$^3$/h",
+        (float(op.Q), float(op.P)),
+        textcoords="offset points",
+        xytext=(-120, -40),
+    )
+    for j in range(params.n_layers):
+        ax.plot(float(op.q[j]), float(op.P), "o", color=_color(j))
+    ax.axhline(params.Pm_MPa, color="r", lw=0.8, ls=":", label=f"safety pressure Pm = {params.Pm_MPa:g} MPa")
+    ax.set_xlim(0, max(1.2 * float(op.Q), 1.0))
+    ax.set_xlabel("flow (m$^3$/h)")
+    ax.set_ylabel("post-valve pressure P (MPa)")
+    ax.set_title("Steady-state pressure-flow curves (Eq. 6-7)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+
+    # right: the whole-well demand curve for a ladder of openings of the most permeable layer's nozzle
+    jm = int(np.argmin(params.k_MPa_per_m3h))
+    for opening in (0.0, 0.25, 0.5, 0.75, 1.0):
+        b = beta.copy()
+        b[jm] = opening
+        c2 = hy.pressure_flow_curves(params, P_grid, b, beta0)
+        o2 = hy.operating_point(params, b, beta0)
+        (line,) = ax2.plot(c2["Q"], P_grid, label=f"nozzle {jm + 1} at {opening:.0%}")
+        ax2.plot(float(o2.Q), float(o2.P), "o", color=line.get_color())
+    ax2.plot(cur["Q_supply"], P_grid, "k--", lw=1, label="pump + ground valve")
+    ax2.set_xlim(0, max(1.6 * float(op.Q), 1.0))
+    ax2.set_xlabel("whole-well flow Q (m$^3$/h)")
+    ax2.set_ylabel("post-valve pressure P (MPa)")
+    ax2.set_title(f"Opening nozzle {jm + 1} drives the whole-well curve down")
+    ax2.grid(alpha=0.3)
+    ax2.legend(fontsize=8, loc="lower right")
+    fig.suptitle(f"{params.name}: steady state")
+    return _save(fig, path)
+
+
+def plot_wave_amplitude(
+    params: WellParams,
+    path: str | os.PathLike,
+    layer: int = 2,
+    beta_low: float = 0.5,
+    beta_high: float = 0.75,
+    beta=None,
+    beta0=None,
+) -> Path:
+    """Fig. 5 style: pressure-flow curves with one nozzle at two openings and the resulting limit amplitude."""
+    amp = hy.wave_code_amplitude(params, layer, beta_low, beta_high, beta, beta0)
+    P_grid = np.linspace(0.0, params.shutoff_pressure_MPa, 400)
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for opening, op, ls in ((beta_low, amp.low, "-"), (beta_high, amp.high, "--")):
+        cur = hy.pressure_flow_curves(params, P_grid, op.beta, beta0)
+        ax.plot(
+            cur["q"][:, layer - 1],
+            P_grid,
+            ls,
+            color=_color(layer - 1),
+            label=f"layer {layer} at {opening:.0%}",
+        )
+        ax.plot(cur["Q"], P_grid, ls, color="k", label=f"whole well, layer {layer} at {opening:.0%}")
+        ax.plot(float(op.Q), float(op.P), "ko")
+        ax.plot(float(op.q[layer - 1]), float(op.P), "o", color=_color(layer - 1))
+    cur = hy.pressure_flow_curves(params, P_grid, amp.low.beta, beta0)
+    ax.plot(cur["Q_supply"], P_grid, ":", color="grey", label="pump + ground valve")
+    txt = (
+        f"limit amplitude, layer {layer} {beta_low:.0%} -> {beta_high:.0%}:\n"
+        f"dP = {amp.dP:+.4f} MPa, dP0 = {amp.dP0:+.4f} MPa\n"
+        f"dQ = {amp.dQ:+.4f} m$^3$/h, dq{layer} = {amp.dq[layer - 1]:+.4f} m$^3$/h"
+    )
+    ax.text(
+        0.02,
+        0.97,
+        txt,
+        transform=ax.transAxes,
+        fontsize=9,
+        va="top",
+        bbox={"boxstyle": "round", "fc": "white", "alpha": 0.8},
+    )
+    ax.set_xlim(0, 1.25 * max(float(amp.high.Q), float(amp.low.Q)))
+    ax.set_ylim(0.5 * min(params.b_MPa), params.shutoff_pressure_MPa)
+    ax.set_xlabel("flow (m$^3$/h)")
+    ax.set_ylabel("post-valve pressure P (MPa)")
+    ax.set_title(f"Wave-code limit amplitude (Fig. 5 style): nozzle {layer} {beta_low:.0%}-{beta_high:.0%}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    return _save(fig, path)

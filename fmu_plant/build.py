@@ -1,0 +1,167 @@
+"""Build ``LayeredInjectionWell.fmu`` (FMI 2.0 co-simulation) from the pythonfmu slave.
+
+pythonfmu writes the archive; this module then completes its ``modelDescription.xml``:
+
+* ``UnitDefinitions`` and a ``unit`` attribute on every variable (pythonfmu writes none);
+* ``min``/``max`` on the openings, start values with 17 significant digits (exact round trip);
+* ``ModelStructure``: outputs without direct feed-through (``dependencies=""``: an output changes only in
+  ``fmi2DoStep``) and the ``InitialUnknowns`` that pythonfmu leaves empty;
+* a ``DefaultExperiment`` (0 to 1200 s at the paper's te = 1 s).
+
+The physics ships in the FMU as the private package ``_waterflood_plant`` (numpy and scipy only) together
+with the default well as JSON, so the FMU runs wherever Python with numpy and scipy is available.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.dom.minidom import parseString
+from xml.etree import ElementTree as ET
+
+from .params import DEFAULT_WELL_FILE, WellParams, load_well, resize_well
+
+__all__ = ["FMU_NAME", "MODEL_IDENTIFIER", "UNITS", "build_fmu"]
+
+MODEL_IDENTIFIER = "LayeredInjectionWell"
+FMU_NAME = f"{MODEL_IDENTIFIER}.fmu"
+
+_HERE = Path(__file__).resolve().parent
+#: modules of the plain-Python physics that go into the FMU (numpy/scipy only)
+_PHYSICS_MODULES = ("exceptions.py", "params.py", "hydraulics.py", "dynamics.py")
+_PRIVATE_PACKAGE = "_waterflood_plant"
+
+#: unit name -> SI base-unit exponents and factor (None: no SI expression with integer exponents)
+UNITS: dict[str, dict[str, float] | None] = {
+    "1": {},
+    "MPa": {"kg": 1, "m": -1, "s": -2, "factor": 1e6},
+    "m3/h": {"m": 3, "s": -1, "factor": 1.0 / 3600.0},
+    "m": {"m": 1},
+    "s": {"s": 1},
+    "s2": {"s": 2},
+    "kg/m3": {"kg": 1, "m": -3},
+    "m/s2": {"m": 1, "s": -2},
+    "m/s": {"m": 1, "s": -1},
+    "MPa.h/m3": {"kg": 1, "m": -4, "s": -1, "factor": 3.6e9},
+    "m.h2/m6": {"m": -5, "s": 2, "factor": 3600.0**2},
+    "m3/h/MPa0.5": None,  # (m^3/h)/sqrt(MPa): half-integer exponents cannot be written in FMI 2.0
+}
+
+
+def _complete_model_description(xml_bytes: bytes, n_layers: int) -> bytes:
+    from .slave import variable_table
+
+    specs = {s.name: s for s in variable_table(n_layers)}
+    root = ET.fromstring(xml_bytes)
+    # --- units ---------------------------------------------------------------------------------------
+    units = ET.Element("UnitDefinitions")
+    for name, base in UNITS.items():
+        u = ET.SubElement(units, "Unit", {"name": name})
+        if base is not None:
+            ET.SubElement(u, "BaseUnit", {k: repr(float(v)) if k == "factor" else str(int(v)) for k, v in base.items()})
+    cs_index = list(root).index(root.find("CoSimulation"))
+    root.insert(cs_index + 1, units)
+    # --- default experiment -------------------------------------------------------------------------
+    if root.find("DefaultExperiment") is None:
+        de = ET.Element("DefaultExperiment", {"startTime": "0.0", "stopTime": "1200.0", "stepSize": "1.0"})
+        root.insert(list(root).index(root.find("ModelVariables")), de)
+    # --- variables -----------------------------------------------------------------------------------
+    outputs: list[int] = []
+    for idx, sv in enumerate(root.find("ModelVariables").findall("ScalarVariable"), start=1):
+        spec = specs.get(sv.get("name"))
+        if spec is None:
+            raise RuntimeError(f"modelDescription variable {sv.get('name')!r} has no unit specification")
+        real = sv.find("Real")
+        real.set("unit", spec.unit)
+        if spec.unit == "1" and (spec.kind == "input" or spec.key in ("beta_act", "beta_act0", "eta")):
+            real.set("min", "0.0")
+            real.set("max", "1.0")
+        if real.get("start") is not None:
+            real.set("start", repr(float(real.get("start"))))
+        if spec.kind == "output":
+            outputs.append(idx)
+    # --- model structure --------------------------------------------------------------------------------
+    ms = root.find("ModelStructure")
+    for child in list(ms):
+        ms.remove(child)
+    out_el = ET.SubElement(ms, "Outputs")
+    for idx in outputs:
+        ET.SubElement(out_el, "Unknown", {"index": str(idx), "dependencies": ""})
+    init_el = ET.SubElement(ms, "InitialUnknowns")
+    for idx in outputs:
+        ET.SubElement(init_el, "Unknown", {"index": str(idx)})
+    return parseString(ET.tostring(root, encoding="UTF-8")).toprettyxml(indent="  ", encoding="UTF-8")
+
+
+def build_fmu(
+    out_dir: str | os.PathLike = "build",
+    well: str | os.PathLike | WellParams = DEFAULT_WELL_FILE,
+    n_layers: int | None = None,
+    micro_step_s: float = 0.1,
+) -> Path:
+    """Build the plant FMU and return its path (``out_dir/LayeredInjectionWell.fmu``).
+
+    Parameters
+    ----------
+    out_dir : path
+        Destination folder (created if needed).
+    well : path or WellParams
+        Default parameter values of the FMU (every one stays an FMU parameter).
+    n_layers : int, optional
+        Number of layers; if it differs from the well's, the well's layers are repeated in turn
+        (see :func:`fmu_plant.params.resize_well`).
+    micro_step_s : float
+        Default internal integration step, s.
+
+    The FMU is written to a temporary name and renamed, so the destination is either complete or untouched.
+    """
+    from pythonfmu.builder import FmuBuilder
+
+    params = well if isinstance(well, WellParams) else load_well(well)
+    if n_layers is not None:
+        params = resize_well(params, n_layers)
+    if not (micro_step_s > 0):
+        raise ValueError(f"micro_step_s must be > 0 s, got {micro_step_s!r}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="wf_fmu_") as tmp:
+        stage = Path(tmp) / "stage"
+        pkg = stage / _PRIVATE_PACKAGE
+        pkg.mkdir(parents=True)
+        for mod in _PHYSICS_MODULES:
+            shutil.copy2(_HERE / mod, pkg / mod)
+        (pkg / "__init__.py").write_text('"""Private copy of the waterflood-cosim plant physics."""\n')
+        shutil.copy2(_HERE / "slave.py", stage / "slave.py")
+        defaults = stage / "well_defaults.json"
+        defaults.write_text(json.dumps({"params": params.to_dict(), "micro_step": float(micro_step_s)}, indent=1))
+        raw_dir = Path(tmp) / "raw"
+        saved_path = list(sys.path)
+        saved_modules = set(sys.modules)
+        try:
+            raw = FmuBuilder.build_FMU(
+                stage / "slave.py",
+                dest=raw_dir,
+                project_files=[pkg, defaults],
+                canGetAndSetFMUstate=True,
+                canSerializeFMUstate=True,
+            )
+        finally:  # pythonfmu leaves its import path and the staged modules behind: remove them
+            sys.path[:] = saved_path
+            for name in set(sys.modules) - saved_modules:
+                if name == "slave" or name.startswith(_PRIVATE_PACKAGE):
+                    del sys.modules[name]
+        tmp_fmu = out_dir / f".{FMU_NAME}.tmp"
+        with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zout:
+            for item in zin.infolist():
+                data = zin.read(item.filename)
+                if item.filename == "modelDescription.xml":
+                    data = _complete_model_description(data, params.n_layers)
+                zout.writestr(item, data)
+        target = out_dir / FMU_NAME
+        os.replace(tmp_fmu, target)
+    return target

@@ -1,0 +1,480 @@
+"""Delayed dynamic model of the layered injection well (paper Sec. 2.2, Eq. 10-15).
+
+Structure (how the paper's Eq. 10-15 are read)
+----------------------------------------------
+* **Actuator, Eq. 10.** Each nozzle stem is a second-order system driven by the command with the valve dead
+  time ``tau_c``: ``m x'' + mu x' + eps x = eps * beta_cmd(t - tau_c)``. The paper puts the valve gain
+  ``K_v F_m`` on the right-hand side of Eq. 10/12 and multiplies by the operating-point flow; here the
+  actuator is normalised to unit static gain and the flow gain comes from the nonlinear hydraulics of
+  :mod:`fmu_plant.hydraulics`, whose linearisation is exactly the ``K_q = K_v * q_bar`` of Eq. 15d. That is
+  what makes the dynamic model agree with the steady state by construction.
+* **Self effect, Eq. 12.** Layer i's flow follows its own stem position through the quasi-static hydraulics
+  (the paper: 'each dynamic process cycle is extremely short, so the pressure and flow value changes can be
+  regarded as steady-state processes').
+* **Cross effect, Eq. 13-14.** A move of nozzle i reaches layer j only through the pressure wave, after the
+  path delay ``tau_l = |i - j| h_d / v`` (Eq. 14) and with the first-order wave lag of Eq. 13's factor
+  ``(l_e d/dt + v)``, time constant ``l_e / v``. Eq. 13 multiplies this lag onto the actuator's second-order
+  operator; here it acts on the stem position that layer j 'sees' (lagging the position instead of the flow
+  is the same to first order and keeps every state linear). So each layer j has its own view of all nozzle
+  positions: its own nozzle directly, nozzle i delayed by ``tau_c + |i - j| tau_e`` and lagged.
+* **Eq. 15** (the state-space form with combinatorial coefficients ``g_j``) is printed garbled (the matrix
+  sizes do not match ``n = N (N - 1) / 2``); it is not transcribed. Its content - per-channel actuator
+  dynamics, path delays, and the output matrix ``K_q`` - is what this module and :mod:`fmu_plant.linear`
+  implement.
+
+Outputs are the layer flows ``q_j`` from layer j's view; the whole-well flow is their sum (mass balance), and
+the wellhead quantities follow from it by Eq. 6 and the pump curve.
+
+Integration
+-----------
+Every state is linear time-invariant and every input is piecewise constant (the host holds commands between
+communication points; delayed commands switch at known instants). The model therefore advances on a fixed
+internal grid of micro-steps ``h`` with the exact transition matrices (zero-order hold), and adds any input
+switch that falls inside a micro-step by superposition of the exact step response. Results do not depend on
+how a host slices time: communication points on the grid give bit-identical states; off the grid the only
+difference is floating-point rounding (below 1e-12 relative). Instants closer than 1e-9 micro-steps to a
+grid point are snapped to it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from .exceptions import PlantInputError
+from .hydraulics import (
+    _wellhead_resistance,
+    ground_valve_coefficient,
+    layer_pressure,
+    nozzle_coefficients,
+    pump_efficiency,
+    pump_head,
+    solve_flows_scalar,
+)
+from .params import WellParams
+
+__all__ = ["TUNABLE_FIELDS", "WellDynamics"]
+
+#: Parameters that may change during a simulation (disturbances); they act on the hydraulics only.
+TUNABLE_FIELDS = (
+    "k_MPa_per_m3h",
+    "b_MPa",
+    "pump_H0_m",
+    "pump_a_m_per_m3h2",
+    "pump_Q_bep_m3h",
+    "pump_eta_max",
+    "p_supply_MPa",
+    "C0_max",
+)
+
+_SNAP = 1e-9  # in micro-steps
+_CACHE_MAX = 4096
+
+
+def _grid_position(rel: float) -> tuple[int, float]:
+    """Split a time in micro-step units into (grid index, fraction in [0, 1)), snapping near-grid values."""
+    r = round(rel)
+    if abs(rel - r) <= _SNAP * max(1.0, abs(rel) * 1e-6):
+        return int(r), 0.0
+    n = math.floor(rel)
+    return int(n), rel - n
+
+
+class WellDynamics:
+    """Delayed dynamic model of an N-layer well, advanced in communication steps.
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    micro_step_s : float
+        Internal integration grid, s (default 0.1 s, a tenth of the paper's sampling period te = 1 s).
+    t_start : float
+        Start time, s (the grid is anchored here).
+    beta_act0 : array_like, optional
+        Initial stem positions (at rest), fraction; default ``params.beta_init``.
+    """
+
+    def __init__(
+        self,
+        params: WellParams,
+        micro_step_s: float = 0.1,
+        t_start: float = 0.0,
+        beta_act0=None,
+        beta0: float | None = None,
+    ) -> None:
+        h = float(micro_step_s)
+        if not (math.isfinite(h) and h > 0):
+            raise PlantInputError(f"micro_step_s must be a finite number > 0 s, got {micro_step_s!r}")
+        self._h = h
+        self._params = params
+        self._build_matrices()
+        self.reset(t_start, beta_act0, beta0)
+
+    # ------------------------------------------------------------------------------------------------
+    # set-up
+    # ------------------------------------------------------------------------------------------------
+    def _build_matrices(self) -> None:
+        p = self._params
+        n = p.n_layers
+        A = np.zeros((n, 4, 4))
+        tau_w = p.tau_w_s
+        for i in range(n):
+            m, mu, eps = p.act_m_s2[i], p.act_mu_s[i], p.act_eps[i]
+            A[i, 0, 1] = 1.0
+            A[i, 1, 0] = -eps / m
+            A[i, 1, 1] = -mu / m
+            A[i, 1, 3] = eps / m  # input column of the augmented matrix [[A, B], [0, 0]]
+            if tau_w > 0:
+                A[i, 2, 0] = 1.0 / tau_w
+                A[i, 2, 2] = -1.0 / tau_w
+            else:
+                A[i, 2, 2] = -1.0
+        self._Aaug = A
+        idx = np.arange(n)
+        dist = np.abs(idx[:, None] - idx[None, :])  # [i, j] = |i - j|
+        self._delay = np.asarray(p.tau_c_s)[:, None] + dist * p.tau_e_s  # D[i, j], s
+        # channel (i, j) feeds layer j with nozzle i's position: the stem itself for j == i, else the lag state
+        self._out_idx = np.where((dist == 0) | (tau_w <= 0), 0, 2)
+        self._gamma_cache: dict[float, np.ndarray] = {}
+        self._phi_cache: dict[float, np.ndarray] = {}
+        Phi, Gam = self._transition(1.0)
+        self._Phi_h_T = np.ascontiguousarray(np.transpose(Phi, (0, 2, 1)))
+        self._Gam_h = Gam
+        self._gamma_cache[1.0] = Gam
+
+    def _transition(self, frac: float) -> tuple[np.ndarray, np.ndarray]:
+        """Exact ZOH transition over ``frac`` micro-steps: Phi (N, 3, 3) and Gamma (N, 3)."""
+        E = expm(self._Aaug * (frac * self._h))
+        return E[:, :3, :3], E[:, :3, 3]
+
+    def _gamma(self, frac: float) -> np.ndarray:
+        """Step-response state after ``frac`` micro-steps, (N, 3); cached."""
+        g = self._gamma_cache.get(frac)
+        if g is None:
+            if len(self._gamma_cache) > _CACHE_MAX:
+                self._gamma_cache.clear()
+            g = self._gamma_cache[frac] = self._transition(frac)[1]
+        return g
+
+    def _phi_T(self, frac: float) -> np.ndarray:
+        g = self._phi_cache.get(frac)
+        if g is None:
+            if len(self._phi_cache) > _CACHE_MAX:
+                self._phi_cache.clear()
+            g = self._phi_cache[frac] = np.ascontiguousarray(np.transpose(self._transition(frac)[0], (0, 2, 1)))
+        return g
+
+    def reset(self, t_start: float = 0.0, beta_act0=None, beta0: float | None = None) -> None:
+        """Put every stem at rest at ``beta_act0`` at time ``t_start`` and forget the command history."""
+        p = self._params
+        n = p.n_layers
+        t_start = float(t_start)
+        if not math.isfinite(t_start):
+            raise PlantInputError(f"t_start must be finite, got {t_start!r}")
+        b0 = self._check_beta("beta_act0", p.beta_init if beta_act0 is None else beta_act0)
+        self._t_start = t_start
+        self._t_now = t_start
+        self._n = 0
+        self._x = np.zeros((n, n, 3))
+        self._x[:, :, 0] = b0[:, None]
+        self._x[:, :, 2] = b0[:, None]
+        self._U = np.repeat(b0[:, None], n, axis=1)  # input value of channel (i, j) now
+        self._events: list[list[list[list[float]]]] = [[[] for _ in range(n)] for _ in range(n)]
+        self._next_K = np.full((n, n), np.inf)
+        self._cmd = b0.copy()
+        self._beta0 = self._check_scalar_beta("beta0", p.beta0_init if beta0 is None else beta0)
+        self._outputs = self._evaluate(self._x)
+
+    # ------------------------------------------------------------------------------------------------
+    # properties
+    # ------------------------------------------------------------------------------------------------
+    @property
+    def params(self) -> WellParams:
+        """Current parameters (tunable fields may have been changed since construction)."""
+        return self._params
+
+    @property
+    def time(self) -> float:
+        """Current time (end of the last step), s."""
+        return self._t_now
+
+    @property
+    def micro_step(self) -> float:
+        """Internal grid step, s."""
+        return self._h
+
+    @property
+    def outputs(self) -> dict[str, Any]:
+        """Outputs at the current time: ``q, Q, P, P0, H, eta, C, C0, p_layer, beta_act`` (copies)."""
+        return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self._outputs.items()}
+
+    def output_value(self, key: str, index: int | None = None) -> float:
+        """One output at the current time (``index``: 0-based layer for per-layer outputs)."""
+        v = self._outputs[key]
+        return float(v if index is None else v[index])
+
+    @property
+    def commands(self) -> np.ndarray:
+        """The nozzle opening commands currently applied, fraction."""
+        return self._cmd.copy()
+
+    @property
+    def beta0(self) -> float:
+        """Ground valve opening currently applied, fraction."""
+        return self._beta0
+
+    # ------------------------------------------------------------------------------------------------
+    # inputs
+    # ------------------------------------------------------------------------------------------------
+    def _check_beta(self, name: str, beta) -> np.ndarray:
+        n = self._params.n_layers
+        try:
+            b = np.array(beta, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise PlantInputError(f"{name} must be {n} numbers in [0, 1], got {beta!r}") from None
+        if b.size != n:
+            raise PlantInputError(f"{name} must have {n} values (one per layer), got {b.size}")
+        for i, v in enumerate(b):
+            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                raise PlantInputError(f"{name}[{i + 1}] must be a finite opening in [0, 1], got {float(v)!r}")
+        return b
+
+    @staticmethod
+    def _check_scalar_beta(name: str, v) -> float:
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise PlantInputError(f"{name} must be a finite opening in [0, 1], got {v!r}") from None
+        if not (math.isfinite(x) and 0.0 <= x <= 1.0):
+            raise PlantInputError(f"{name} must be a finite opening in [0, 1], got {v!r}")
+        return x
+
+    def set_parameters(self, **changes: Any) -> None:
+        """Change tunable parameters (see :data:`TUNABLE_FIELDS`); they act from the next output on.
+
+        Raises
+        ------
+        PlantInputError
+            A name is not tunable, or the new value is invalid (the well is left unchanged).
+        """
+        bad = sorted(set(changes) - set(TUNABLE_FIELDS))
+        if bad:
+            raise PlantInputError(f"parameter(s) {bad} are not tunable during a run; tunable: {list(TUNABLE_FIELDS)}")
+        try:
+            self._params = self._params.replace(**changes)
+        except ValueError as exc:
+            raise PlantInputError(str(exc)) from None
+
+    # ------------------------------------------------------------------------------------------------
+    # stepping
+    # ------------------------------------------------------------------------------------------------
+    def _record_commands(self, beta: np.ndarray, t: float) -> None:
+        """Record the command switches at time ``t`` as delayed channel events."""
+        changed = np.nonzero(beta != self._cmd)[0]
+        if changed.size == 0:
+            return
+        m, theta_c = _grid_position((t - self._t_start) / self._h)
+        n = self._params.n_layers
+        for i in changed:
+            v = float(beta[i])
+            for j in range(n):
+                K, theta = _grid_position(m + theta_c + self._delay[i, j] / self._h)
+                evs = self._events[i][j]
+                evs.append([float(K), theta, v])
+                if len(evs) == 1:
+                    self._next_K[i, j] = K
+        self._cmd = beta.copy()
+
+    def _advance_one(self, frac: float, commit: bool) -> np.ndarray:
+        """Propagate from grid point n over ``frac`` micro-steps (``frac == 1``: a full micro-step).
+
+        With ``commit`` the state moves to grid point n + 1 and the consumed events are dropped; otherwise
+        the state at ``t_n + frac h`` is returned and nothing changes.
+        """
+        n = self._n
+        if frac == 1.0:
+            x = np.matmul(self._x, self._Phi_h_T) + self._U[:, :, None] * self._Gam_h[:, None, :]
+        else:
+            x = np.matmul(self._x, self._phi_T(frac)) + self._U[:, :, None] * self._gamma(frac)[:, None, :]
+        if self._next_K.min() <= n:
+            U = self._U if commit else self._U.copy()
+            for i, j in zip(*np.nonzero(self._next_K <= n), strict=True):
+                evs = self._events[i][j]
+                used = 0
+                for K, theta, v in evs:
+                    if K > n or theta >= frac:
+                        break
+                    if K < n:  # cannot happen for a consistent state
+                        raise PlantInputError(f"internal: stale event at grid {K} < {n}")
+                    x[i, j] += self._gamma(frac - theta)[i] * (v - U[i, j])
+                    U[i, j] = v
+                    used += 1
+                if commit and used:
+                    del evs[:used]
+                    self._next_K[i, j] = evs[0][0] if evs else np.inf
+        if commit:
+            self._x = x
+            self._n = n + 1
+        return x
+
+    def step(self, t: float, dt: float, beta=None, beta0: float | None = None) -> dict[str, Any]:
+        """Advance from ``t`` to ``t + dt`` with commands held constant over the step.
+
+        Parameters
+        ----------
+        t : float
+            Current communication point, s; must equal the end of the previous step.
+        dt : float
+            Step size, s; finite and > 0.
+        beta : array_like, optional
+            Nozzle opening commands from ``t`` on (fraction 0..1); default: unchanged.
+        beta0 : float, optional
+            Ground valve opening from ``t`` on; default: unchanged.
+
+        Returns
+        -------
+        dict
+            The outputs at ``t + dt`` (see :attr:`outputs`).
+
+        Raises
+        ------
+        PlantInputError
+            Bad step or input; the state is unchanged.
+        """
+        t = float(t)
+        dt = float(dt)
+        if not (math.isfinite(dt) and dt > 0):
+            raise PlantInputError(f"step size must be a finite number > 0 s, got {dt!r}")
+        if not math.isfinite(t) or not math.isclose(t, self._t_now, rel_tol=1e-12, abs_tol=_SNAP * self._h):
+            raise PlantInputError(
+                f"communication point t = {t!r} s does not continue the previous step, which ended at "
+                f"{self._t_now!r} s (restore a saved state to go back in time)"
+            )
+        b = self._cmd if beta is None else self._check_beta("beta", beta)
+        b0 = self._beta0 if beta0 is None else self._check_scalar_beta("beta0", beta0)
+        t_end = t + dt
+        n_end, frac_end = _grid_position((t_end - self._t_start) / self._h)
+        if not math.isfinite(t_end) or n_end < self._n:
+            raise PlantInputError(f"step from t = {t!r} s by {dt!r} s does not move forward on the time grid")
+        self._record_commands(b, t)
+        self._beta0 = b0
+        while self._n < n_end:
+            self._advance_one(1.0, commit=True)
+        x = self._x if frac_end == 0.0 else self._advance_one(frac_end, commit=False)
+        self._t_now = t_start_plus(self._t_start, n_end, frac_end, self._h, t_end)
+        self._outputs = self._evaluate(x)
+        return self.outputs
+
+    # ------------------------------------------------------------------------------------------------
+    # outputs
+    # ------------------------------------------------------------------------------------------------
+    def _evaluate(self, x: np.ndarray) -> dict[str, Any]:
+        """Outputs for channel states ``x`` (N, N, 3)."""
+        p = self._params
+        n = p.n_layers
+        idx = np.arange(n)
+        # view[j, i]: position of nozzle i as seen by layer j (end stops clip it to [0, 1])
+        view = np.clip(x[idx[:, None], idx[None, :], self._out_idx].T, 0.0, 1.0)
+        beta_act = np.clip(x[idx, idx, 0], 0.0, 1.0)
+        C_view = nozzle_coefficients(p, view).tolist()
+        C0 = float(ground_valve_coefficient(self._beta0, p.C0_max))
+        c = float(_wellhead_resistance(p, C0))
+        k, b, Ps = p.k_MPa_per_m3h, p.b_MPa, p.shutoff_pressure_MPa
+        q = np.empty(n)
+        solved: dict[tuple[float, ...], list[float]] = {}
+        for j in range(n):
+            row = tuple(C_view[j])
+            qj = solved.get(row)
+            if qj is None:  # at rest every layer sees the same positions: solve once
+                qj = solved[row] = solve_flows_scalar(row, k, b, Ps, c)[1]
+            q[j] = qj[j]
+        Q = float(q.sum())
+        H = float(pump_head(Q, p.pump_H0_m, p.pump_a_m_per_m3h2))
+        P0 = p.p_supply_MPa + p.rho_kg_m3 * p.g_m_s2 * H * 1e-6
+        # wellhead from the mass balance, Eq. 6: P = P0(Q) - Q^2 / C0^2 (at rest: the solver's P)
+        P = P0 - Q * Q / (C0 * C0) if C0 > 0 else float(min(p.b_MPa))
+        return {
+            "q": q,
+            "Q": Q,
+            "P": P,
+            "P0": P0,
+            "H": H,
+            "eta": float(pump_efficiency(Q, p.pump_Q_bep_m3h, p.pump_eta_max)),
+            "C": nozzle_coefficients(p, beta_act),
+            "C0": C0,
+            "p_layer": layer_pressure(q, np.asarray(p.k_MPa_per_m3h), np.asarray(p.b_MPa)),
+            "beta_act": beta_act,
+        }
+
+    # ------------------------------------------------------------------------------------------------
+    # state save / restore
+    # ------------------------------------------------------------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        """The whole internal state as plain, JSON-serialisable data (deep copy)."""
+        return {
+            "version": 1,
+            "params": self._params.to_dict(),
+            "h": self._h,
+            "t_start": self._t_start,
+            "t_now": self._t_now,
+            "n": self._n,
+            "x": self._x.tolist(),
+            "U": self._U.tolist(),
+            "events": [[[list(e) for e in ch] for ch in row] for row in self._events],
+            "cmd": self._cmd.tolist(),
+            "beta0": self._beta0,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state from :meth:`get_state` (validated; the model is unchanged on error)."""
+        try:
+            if state.get("version") != 1:
+                raise PlantInputError(f"unsupported state version {state.get('version')!r}, expected 1")
+            params = WellParams(**state["params"])
+            if params.n_layers != self._params.n_layers:
+                raise PlantInputError(f"state has {params.n_layers} layers, this model has {self._params.n_layers}")
+            n = params.n_layers
+            x = np.array(state["x"], dtype=float)
+            U = np.array(state["U"], dtype=float)
+            cmd = np.array(state["cmd"], dtype=float)
+            if x.shape != (n, n, 3) or U.shape != (n, n) or cmd.shape != (n,):
+                raise PlantInputError("state arrays have the wrong shape")
+            events = [[[[float(e[0]), float(e[1]), float(e[2])] for e in ch] for ch in row] for row in state["events"]]
+            if len(events) != n or any(len(row) != n for row in events):
+                raise PlantInputError("state event table has the wrong shape")
+            h = float(state["h"])
+            t_start, t_now, k = float(state["t_start"]), float(state["t_now"]), int(state["n"])
+            beta0 = float(state["beta0"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PlantInputError(f"invalid saved state: {exc}") from None
+        rebuild = h != self._h or any(
+            getattr(params, f) != getattr(self._params, f)
+            for f in (
+                "act_m_s2",
+                "act_mu_s",
+                "act_eps",
+                "tau_c_s",
+                "wave_speed_m_s",
+                "layer_spacing_m",
+                "unit_tube_length_m",
+            )
+        )
+        self._params, self._h = params, h
+        if rebuild:
+            self._build_matrices()
+        self._t_start, self._t_now, self._n = t_start, t_now, k
+        self._x, self._U, self._cmd, self._beta0 = x, U, cmd, beta0
+        self._events = events
+        self._next_K = np.array([[row[j][0][0] if row[j] else np.inf for j in range(n)] for row in events])
+        _, frac = _grid_position((t_now - t_start) / h)
+        xo = self._x if frac == 0.0 else self._advance_one(frac, commit=False)
+        self._outputs = self._evaluate(xo)
+
+
+def t_start_plus(t_start: float, n: int, frac: float, h: float, t_end: float) -> float:
+    """The new current time: exactly the grid instant when the end of the step was snapped to it."""
+    return t_start + n * h if frac == 0.0 else t_end

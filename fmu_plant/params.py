@@ -1,0 +1,386 @@
+"""Well description: a frozen, validated set of plant parameters for an N-layer injection well.
+
+A well is read from a TOML file (see ``wells/paper_3layer.toml``, which documents every value with its unit
+and the reason it was chosen). Units are part of every field name:
+
+- pressures in MPa, flows in m^3/h, heads and lengths in m, times in s;
+- throttling coefficients ``C`` in (m^3/h)/sqrt(MPa), so that ``q = C * sqrt(dp)``;
+- openings (nozzle and ground valve) as fractions in [0, 1].
+
+Layer 1 is the top layer (nearest the wellhead); layer ``j`` is ``(j - 1) * layer_spacing_m`` deeper.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .exceptions import WellParameterError
+
+__all__ = [
+    "DEFAULT_WELL_FILE",
+    "PER_LAYER_FIELDS",
+    "WellParams",
+    "load_well",
+    "resize_well",
+    "well_from_dict",
+]
+
+#: The paper's 3-layer well (Table 1 plus documented assumptions), shipped with the project.
+DEFAULT_WELL_FILE = Path(__file__).resolve().parent.parent / "wells" / "paper_3layer.toml"
+
+#: Names of the fields that hold one value per layer.
+PER_LAYER_FIELDS = (
+    "k_MPa_per_m3h",
+    "b_MPa",
+    "beta_init",
+    "nozzle_bore_m",
+    "act_m_s2",
+    "act_mu_s",
+    "act_eps",
+    "tau_c_s",
+)
+
+
+def _finite(name: str, value: Any) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise WellParameterError(f"{name} must be a number, got {value!r}") from None
+    if isinstance(value, bool) or not math.isfinite(x):
+        raise WellParameterError(f"{name} must be a finite number, got {value!r}")
+    return x
+
+
+def _check(name: str, value: float, ok: bool, expected: str, unit: str = "") -> None:
+    if not ok:
+        u = f" {unit}" if unit else ""
+        raise WellParameterError(f"{name} must be {expected}{u}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class WellParams:
+    """Parameters of an N-layer injection well (all validated on construction).
+
+    Per-layer fields are tuples of length ``n_layers``; index 0 is layer 1 (top).
+    """
+
+    # --- layers (Eq. 1: p = k q + b) ------------------------------------------------------------------
+    k_MPa_per_m3h: tuple[float, ...]
+    """Layer flow resistance k, MPa per m^3/h (the inverse of the water absorption index of Table 1)."""
+    b_MPa: tuple[float, ...]
+    """Layer opening pressure b, MPa: no water enters the layer while the pressure is at or below it."""
+    beta_init: tuple[float, ...]
+    """Initial nozzle opening of each layer, fraction 0..1 (Table 1's 'Opening' column)."""
+    nozzle_bore_m: tuple[float, ...]
+    """Nozzle channel bore d of Eq. 9, m (the nozzle is sized per layer, as in field practice)."""
+    # --- nozzle actuator (Eq. 10) -------------------------------------------------------------------
+    act_m_s2: tuple[float, ...]
+    """Inertia coefficient m of the second-order nozzle actuator, s^2 (with eps = 1: 1/omega_n^2)."""
+    act_mu_s: tuple[float, ...]
+    """Viscous friction coefficient mu of the actuator, s (with eps = 1: 2 zeta / omega_n)."""
+    act_eps: tuple[float, ...]
+    """Stiffness coefficient eps of the actuator, dimensionless (the actuator has unit static gain)."""
+    tau_c_s: tuple[float, ...]
+    """Valve dead time tau_c between a command and the start of the stem motion, s."""
+    # --- nozzle characteristic (Eq. 9, Eq. 11) ------------------------------------------------------
+    discharge_coeff: float
+    """Nozzle flow (discharge) parameter C_m of Eq. 9, dimensionless."""
+    area_ratio_max: float
+    """Nozzle-to-channel flow-area ratio at full opening (beta-bar of Eq. 9 at beta = 1), dimensionless."""
+    rangeability: float
+    """Rangeability R of the equal-percentage nozzle characteristic (Eq. 11), C_max/C_min, dimensionless."""
+    # --- fluid -----------------------------------------------------------------------------------------
+    rho_kg_m3: float
+    """Injection water density, kg/m^3."""
+    g_m_s2: float
+    """Gravitational acceleration, m/s^2 (converts pump head to pressure)."""
+    # --- wellhead: ground valve and pump (Eq. 6) ----------------------------------------------------
+    C0_max: float
+    """Ground (wellhead) valve throttling coefficient at full opening, (m^3/h)/sqrt(MPa)."""
+    beta0_init: float
+    """Initial ground valve opening, fraction 0..1 (linear characteristic C0 = beta0 * C0_max)."""
+    pump_H0_m: float
+    """Pump shut-off head, m (head at zero flow)."""
+    pump_a_m_per_m3h2: float
+    """Pump curve coefficient a in H(Q) = H0 - a Q^2, m per (m^3/h)^2."""
+    pump_Q_bep_m3h: float
+    """Pump best-efficiency flow, m^3/h."""
+    pump_eta_max: float
+    """Pump efficiency at the best-efficiency flow, fraction 0..1."""
+    p_supply_MPa: float
+    """Pressure at the pump suction (water supply line), MPa; the pump adds rho g H to it."""
+    # --- limits (Eq. 2, 3, 8) ----------------------------------------------------------------------
+    Pm_MPa: float
+    """Safety pressure P_m, MPa: the downhole pressure must stay below it (Eq. 3, Eq. 8)."""
+    # --- wave propagation (Eq. 13, 14) ------------------------------------------------------------
+    wave_speed_m_s: float
+    """Propagation speed v of pressure waves in the water column, m/s."""
+    layer_spacing_m: float
+    """Depth difference h_d between neighbouring layers, m."""
+    unit_tube_length_m: float
+    """Unit tube length l_e of Eq. 13, m; the wave lag time constant is l_e / v."""
+    name: str = "well"
+    """Free-text name of the well (used in reports)."""
+    description: str = ""
+    """Free-text description (used in reports)."""
+    _n: int = field(init=False, repr=False, compare=False, default=0)
+
+    def __post_init__(self) -> None:
+        # normalise sequences to tuples of floats first (dataclass is frozen: use object.__setattr__)
+        lengths = {}
+        for fname in PER_LAYER_FIELDS:
+            raw = getattr(self, fname)
+            if isinstance(raw, str | bytes) or not hasattr(raw, "__len__"):
+                raise WellParameterError(f"{fname} must be a sequence with one value per layer, got {raw!r}")
+            vals = tuple(_finite(f"{fname}[{i + 1}]", v) for i, v in enumerate(raw))
+            object.__setattr__(self, fname, vals)
+            lengths[fname] = len(vals)
+        n = lengths["k_MPa_per_m3h"]
+        if n < 1:
+            raise WellParameterError(f"a well needs at least 1 layer, got {n}")
+        for fname, ln in lengths.items():
+            if ln != n:
+                raise WellParameterError(f"{fname} must have one value per layer ({n} layers), got {ln} values")
+        object.__setattr__(self, "_n", n)
+        for fname in (f.name for f in dataclasses.fields(self)):
+            if fname in PER_LAYER_FIELDS or fname in ("name", "description", "_n"):
+                continue
+            object.__setattr__(self, fname, _finite(fname, getattr(self, fname)))
+
+        for i in range(n):
+            lay = f"layer {i + 1}"
+            k, b = self.k_MPa_per_m3h[i], self.b_MPa[i]
+            _check(f"{lay}: flow resistance k", k, k > 0, "> 0", "MPa/(m^3/h)")
+            _check(f"{lay}: opening pressure b", b, b >= 0, ">= 0", "MPa")
+            bi = self.beta_init[i]
+            _check(f"{lay}: initial opening beta_init", bi, 0 <= bi <= 1, "in [0, 1]")
+            d = self.nozzle_bore_m[i]
+            _check(f"{lay}: nozzle bore d", d, 0 < d < 0.2, "in (0, 0.2)", "m")
+            _check(f"{lay}: actuator inertia m", self.act_m_s2[i], self.act_m_s2[i] > 0, "> 0", "s^2")
+            _check(f"{lay}: actuator friction mu", self.act_mu_s[i], self.act_mu_s[i] >= 0, ">= 0", "s")
+            _check(f"{lay}: actuator stiffness eps", self.act_eps[i], self.act_eps[i] > 0, "> 0")
+            _check(f"{lay}: valve dead time tau_c", self.tau_c_s[i], self.tau_c_s[i] >= 0, ">= 0", "s")
+
+        _check("discharge_coeff", self.discharge_coeff, 0 < self.discharge_coeff <= 1, "in (0, 1]")
+        _check("area_ratio_max", self.area_ratio_max, 0 < self.area_ratio_max < 1, "in (0, 1)")
+        _check("rangeability", self.rangeability, self.rangeability > 1, "> 1")
+        _check("rho_kg_m3", self.rho_kg_m3, self.rho_kg_m3 > 0, "> 0", "kg/m^3")
+        _check("g_m_s2", self.g_m_s2, self.g_m_s2 > 0, "> 0", "m/s^2")
+        _check("C0_max", self.C0_max, self.C0_max > 0, "> 0", "(m^3/h)/sqrt(MPa)")
+        _check("beta0_init", self.beta0_init, 0 <= self.beta0_init <= 1, "in [0, 1]")
+        _check("pump_H0_m", self.pump_H0_m, self.pump_H0_m > 0, "> 0", "m")
+        _check("pump_a_m_per_m3h2", self.pump_a_m_per_m3h2, self.pump_a_m_per_m3h2 >= 0, ">= 0")
+        _check("pump_Q_bep_m3h", self.pump_Q_bep_m3h, self.pump_Q_bep_m3h > 0, "> 0", "m^3/h")
+        _check("pump_eta_max", self.pump_eta_max, 0 < self.pump_eta_max <= 1, "in (0, 1]")
+        _check("p_supply_MPa", self.p_supply_MPa, self.p_supply_MPa >= 0, ">= 0", "MPa")
+        b_max = max(self.b_MPa)
+        _check(
+            "Pm_MPa (safety pressure)",
+            self.Pm_MPa,
+            self.Pm_MPa > b_max,
+            f"above every layer opening pressure (max b = {b_max:g} MPa)",
+            "MPa",
+        )
+        _check("wave_speed_m_s", self.wave_speed_m_s, self.wave_speed_m_s > 0, "> 0", "m/s")
+        _check("layer_spacing_m", self.layer_spacing_m, self.layer_spacing_m >= 0, ">= 0", "m")
+        _check("unit_tube_length_m", self.unit_tube_length_m, self.unit_tube_length_m >= 0, ">= 0", "m")
+
+    # ------------------------------------------------------------------------------------------------
+    @property
+    def n_layers(self) -> int:
+        """Number of layers N."""
+        return self._n
+
+    @property
+    def tau_e_s(self) -> float:
+        """Wave travel time between neighbouring layers, tau_e = h_d / v (Eq. 14), s."""
+        return self.layer_spacing_m / self.wave_speed_m_s
+
+    @property
+    def tau_w_s(self) -> float:
+        """Wave lag time constant l_e / v of Eq. 13, s."""
+        return self.unit_tube_length_m / self.wave_speed_m_s
+
+    @property
+    def shutoff_pressure_MPa(self) -> float:
+        """Pump outlet pressure at zero flow, MPa."""
+        return self.p_supply_MPa + self.rho_kg_m3 * self.g_m_s2 * self.pump_H0_m * 1e-6
+
+    def replace(self, **changes: Any) -> WellParams:
+        """A copy with some fields changed (validated again).
+
+        Unknown field names are rejected with the list of valid ones.
+        """
+        valid = {f.name for f in dataclasses.fields(self) if f.init}
+        unknown = sorted(set(changes) - valid)
+        if unknown:
+            raise WellParameterError(f"unknown well parameter(s) {unknown}; valid names: {sorted(valid)}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-dict form (JSON-serialisable), the inverse of ``WellParams(**d)``."""
+        return {
+            f.name: (list(getattr(self, f.name)) if f.name in PER_LAYER_FIELDS else getattr(self, f.name))
+            for f in dataclasses.fields(self)
+            if f.init
+        }
+
+
+# ---------------------------------------------------------------------------------------------------
+# TOML loader
+# ---------------------------------------------------------------------------------------------------
+# (section, key) -> field name; every key of a well file must appear here.
+_SCALAR_KEYS: dict[tuple[str, str], str] = {
+    ("fluid", "density_kg_m3"): "rho_kg_m3",
+    ("fluid", "gravity_m_s2"): "g_m_s2",
+    ("limits", "safety_pressure_MPa"): "Pm_MPa",
+    ("nozzle", "discharge_coefficient"): "discharge_coeff",
+    ("nozzle", "full_open_area_ratio"): "area_ratio_max",
+    ("nozzle", "rangeability"): "rangeability",
+    ("wave", "speed_m_s"): "wave_speed_m_s",
+    ("wave", "layer_spacing_m"): "layer_spacing_m",
+    ("wave", "unit_tube_length_m"): "unit_tube_length_m",
+    ("ground_valve", "max_coefficient_m3h_per_sqrtMPa"): "C0_max",
+    ("ground_valve", "opening"): "beta0_init",
+    ("pump", "shutoff_head_m"): "pump_H0_m",
+    ("pump", "curve_coefficient_m_per_m3h2"): "pump_a_m_per_m3h2",
+    ("pump", "best_efficiency_flow_m3h"): "pump_Q_bep_m3h",
+    ("pump", "max_efficiency"): "pump_eta_max",
+    ("pump", "supply_pressure_MPa"): "p_supply_MPa",
+}
+# actuator keys: may be given in [actuator] (all layers) and overridden per [[layer]]
+_ACTUATOR_KEYS = {
+    "mass_s2": "act_m_s2",
+    "friction_s": "act_mu_s",
+    "stiffness": "act_eps",
+    "dead_time_s": "tau_c_s",
+}
+_LAYER_KEYS = {"absorption_index_m3h_per_MPa", "opening_pressure_MPa", "opening", "nozzle_bore_mm"}
+_TOP_KEYS = {"name", "description", "layer", "actuator"} | {s for s, _ in _SCALAR_KEYS}
+
+
+def well_from_dict(data: Mapping[str, Any], source: str = "well") -> WellParams:
+    """Build :class:`WellParams` from the nested mapping of a well TOML file.
+
+    Parameters
+    ----------
+    data : mapping
+        Parsed TOML (sections ``fluid``, ``limits``, ``nozzle``, ``actuator``, ``wave``, ``ground_valve``,
+        ``pump`` and an array of ``layer`` tables).
+    source : str
+        Name used in error messages (usually the file path).
+
+    Raises
+    ------
+    WellParameterError
+        Unknown or missing keys (all listed), or values out of range (field, expected and received).
+    """
+    unknown_top = sorted(set(data) - _TOP_KEYS)
+    if unknown_top:
+        raise WellParameterError(f"{source}: unknown top-level key(s) {unknown_top}; expected {sorted(_TOP_KEYS)}")
+    kwargs: dict[str, Any] = {}
+    sections = {s for s, _ in _SCALAR_KEYS}
+    for sec in sorted(sections):
+        table = data.get(sec)
+        if table is None:
+            raise WellParameterError(f"{source}: missing section [{sec}]")
+        if not isinstance(table, Mapping):
+            raise WellParameterError(f"{source}: [{sec}] must be a table, got {table!r}")
+        keys = {k for s, k in _SCALAR_KEYS if s == sec}
+        unknown = sorted(set(table) - keys)
+        if unknown:
+            raise WellParameterError(f"{source}: unknown key(s) {unknown} in [{sec}]; expected {sorted(keys)}")
+        missing = sorted(keys - set(table))
+        if missing:
+            raise WellParameterError(f"{source}: missing key(s) {missing} in [{sec}]")
+        for key in keys:
+            kwargs[_SCALAR_KEYS[(sec, key)]] = table[key]
+
+    act_default = data.get("actuator", {})
+    if not isinstance(act_default, Mapping):
+        raise WellParameterError(f"{source}: [actuator] must be a table, got {act_default!r}")
+    unknown = sorted(set(act_default) - set(_ACTUATOR_KEYS))
+    if unknown:
+        raise WellParameterError(f"{source}: unknown key(s) {unknown} in [actuator]; expected {sorted(_ACTUATOR_KEYS)}")
+
+    layers = data.get("layer")
+    if not isinstance(layers, list) or not layers:
+        raise WellParameterError(f"{source}: at least one [[layer]] table is required, got {layers!r}")
+    per: dict[str, list[Any]] = {f: [] for f in PER_LAYER_FIELDS}
+    for i, lay in enumerate(layers):
+        where = f"{source}: layer {i + 1}"
+        if not isinstance(lay, Mapping):
+            raise WellParameterError(f"{where} must be a table, got {lay!r}")
+        allowed = _LAYER_KEYS | set(_ACTUATOR_KEYS)
+        unknown = sorted(set(lay) - allowed)
+        if unknown:
+            raise WellParameterError(f"{where}: unknown key(s) {unknown}; expected {sorted(allowed)}")
+        missing = sorted(_LAYER_KEYS - set(lay))
+        if missing:
+            raise WellParameterError(f"{where}: missing key(s) {missing}")
+        raw_index = lay["absorption_index_m3h_per_MPa"]
+        index = _finite(f"{where}: absorption_index_m3h_per_MPa", raw_index)
+        if index <= 0:
+            raise WellParameterError(f"{where}: absorption_index_m3h_per_MPa must be > 0 m^3/h/MPa, got {raw_index!r}")
+        per["k_MPa_per_m3h"].append(1.0 / index)  # Table 1 gives k^-1
+        per["b_MPa"].append(lay["opening_pressure_MPa"])
+        per["beta_init"].append(lay["opening"])
+        per["nozzle_bore_m"].append(_finite(f"{where}: nozzle_bore_mm", lay["nozzle_bore_mm"]) * 1e-3)
+        for key, fname in _ACTUATOR_KEYS.items():
+            if key in lay:
+                per[fname].append(lay[key])
+            elif key in act_default:
+                per[fname].append(act_default[key])
+            else:
+                raise WellParameterError(f"{where}: actuator '{key}' is set neither in [actuator] nor in the layer")
+    kwargs.update(per)
+    kwargs["name"] = str(data.get("name", Path(source).stem))
+    kwargs["description"] = str(data.get("description", ""))
+    try:
+        return WellParams(**kwargs)
+    except WellParameterError as exc:
+        raise WellParameterError(f"{source}: {exc}") from None
+
+
+def load_well(path: str | Path = DEFAULT_WELL_FILE) -> WellParams:
+    """Read and validate a well TOML file.
+
+    Raises
+    ------
+    WellParameterError
+        The file is missing, is not valid TOML, or holds invalid values (the message names the field).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise WellParameterError(f"cannot read well file {path}: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise WellParameterError(f"{path}: not valid TOML: {exc}") from None
+    return well_from_dict(data, source=str(path))
+
+
+def resize_well(params: WellParams, n_layers: int) -> WellParams:
+    """A well with ``n_layers`` layers built from ``params``: layer j repeats layer ``(j - 1) mod N``.
+
+    This is a template for building an FMU with another number of layers; every layer value stays an FMU
+    parameter to be set to the real well's data.
+    """
+    if isinstance(n_layers, bool) or not isinstance(n_layers, int) or n_layers < 1:
+        raise WellParameterError(f"n_layers must be an integer >= 1, got {n_layers!r}")
+    if n_layers == params.n_layers:
+        return params
+    d = params.to_dict()
+    for f in PER_LAYER_FIELDS:
+        vals = d[f]
+        d[f] = [vals[j % len(vals)] for j in range(n_layers)]
+    d["name"] = f"{params.name}_{n_layers}layer"
+    return WellParams(**d)

@@ -1,0 +1,398 @@
+"""FMI 2.0 co-simulation slave of the layered injection well: a thin mapping onto :class:`WellDynamics`.
+
+Inside the built FMU this file is the pythonfmu slave module and the plain-Python physics ships next to it
+as the private package ``_waterflood_plant`` (numpy and scipy are the only requirements at run time).
+
+Error handling: pythonfmu turns any exception that escapes a callback into fmi2Fatal, after which a host
+may not call the FMU again. So no callback raises. An invalid value (NaN, opening outside [0, 1], a fixed
+parameter set after initialisation, an invalid parameter combination) is logged with the variable's name at
+fmi2Error level, is *not* applied, and every following ``fmi2DoStep`` returns fmi2Discard (with the message
+logged again) until a valid value is set for that variable. A bad step request (non-positive or non-finite
+step, a communication point that does not continue the previous step) returns fmi2Discard and leaves the
+state untouched.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+from dataclasses import dataclass
+from typing import Any
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+try:  # inside the FMU: the private copy of the physics shipped in resources/
+    from _waterflood_plant.dynamics import TUNABLE_FIELDS, WellDynamics
+    from _waterflood_plant.exceptions import PlantError
+    from _waterflood_plant.params import PER_LAYER_FIELDS, WellParams
+except ImportError:  # in the project
+    from fmu_plant.dynamics import TUNABLE_FIELDS, WellDynamics
+    from fmu_plant.exceptions import PlantError
+    from fmu_plant.params import PER_LAYER_FIELDS, WellParams
+
+__all__ = ["DEFAULTS_FILE", "LayeredInjectionWell", "VarSpec", "variable_table"]
+
+#: Name of the JSON file in the FMU resources holding the default well and settings.
+DEFAULTS_FILE = "well_defaults.json"
+
+
+@dataclass(frozen=True)
+class VarSpec:
+    """One FMI variable: name, where its value lives, unit and description."""
+
+    name: str
+    kind: str  # "input", "output", "parameter"
+    key: str  # params field, output key, input key or setting
+    index: int | None  # 0-based layer index for per-layer variables
+    unit: str
+    description: str
+    tunable: bool = False
+
+
+_PARAM_DOC = {
+    # field: (FMI base name, unit, description)
+    "k_MPa_per_m3h": ("k", "MPa.h/m3", "layer flow resistance k of Eq. 1 (inverse water absorption index)"),
+    "b_MPa": ("b", "MPa", "layer opening pressure b of Eq. 1"),
+    "nozzle_bore_m": ("d", "m", "nozzle channel bore d of Eq. 9"),
+    "act_m_s2": ("m", "s2", "actuator inertia coefficient m of Eq. 10"),
+    "act_mu_s": ("mu", "s", "actuator friction coefficient mu of Eq. 10"),
+    "act_eps": ("eps", "1", "actuator stiffness coefficient eps of Eq. 10"),
+    "tau_c_s": ("tau_c", "s", "valve dead time tau_c of Eq. 10"),
+    "discharge_coeff": ("Cm", "1", "nozzle flow parameter C_m of Eq. 9"),
+    "area_ratio_max": ("area_ratio_max", "1", "nozzle flow-area ratio at full opening (beta-bar of Eq. 9)"),
+    "rangeability": ("R", "1", "rangeability R of the equal-percentage characteristic, Eq. 11"),
+    "rho_kg_m3": ("rho", "kg/m3", "water density"),
+    "g_m_s2": ("g", "m/s2", "gravitational acceleration"),
+    "C0_max": ("C0_max", "m3/h/MPa0.5", "ground valve coefficient at full opening"),
+    "pump_H0_m": ("pump_H0", "m", "pump shut-off head H0 in H = H0 - a Q^2"),
+    "pump_a_m_per_m3h2": ("pump_a", "m.h2/m6", "pump curve coefficient a in H = H0 - a Q^2"),
+    "pump_Q_bep_m3h": ("pump_Q_bep", "m3/h", "pump best-efficiency flow"),
+    "pump_eta_max": ("pump_eta_max", "1", "pump efficiency at the best-efficiency flow"),
+    "p_supply_MPa": ("p_supply", "MPa", "pressure at the pump suction"),
+    "Pm_MPa": ("Pm", "MPa", "safety pressure P_m (Eq. 3, Eq. 8)"),
+    "wave_speed_m_s": ("v", "m/s", "pressure wave speed v of Eq. 13-14"),
+    "layer_spacing_m": ("h_d", "m", "depth difference h_d between neighbouring layers, Eq. 14"),
+    "unit_tube_length_m": ("l_e", "m", "unit tube length l_e of Eq. 13 (wave lag l_e / v)"),
+}
+
+_OUTPUT_DOC = {
+    # key: (FMI name, per layer, unit, description)
+    "q": ("q", True, "m3/h", "layer flow"),
+    "Q": ("Q", False, "m3/h", "whole-well flow (sum of the layer flows)"),
+    "P": ("P", False, "MPa", "post-valve downhole pressure in front of the nozzles"),
+    "P0": ("P0", False, "MPa", "wellhead pressure after the pump"),
+    "H": ("H", False, "m", "pump head"),
+    "eta": ("eta", False, "1", "pump efficiency"),
+    "C": ("C", True, "m3/h/MPa0.5", "effective nozzle throttling coefficient (Eq. 9) at the stem position"),
+    "C0": ("C0", False, "m3/h/MPa0.5", "effective ground valve throttling coefficient"),
+    "p_layer": ("p_layer", True, "MPa", "layer pressure (Eq. 1)"),
+    "beta_act": ("beta_act", True, "1", "nozzle stem position (actuator output), fraction of full opening"),
+}
+
+
+def variable_table(n_layers: int) -> list[VarSpec]:
+    """All FMI variables of an ``n_layers`` well, in value-reference order."""
+    specs: list[VarSpec] = []
+    for i in range(n_layers):
+        specs.append(
+            VarSpec(
+                f"beta[{i + 1}]",
+                "input",
+                "beta",
+                i,
+                "1",
+                f"nozzle opening command of layer {i + 1}, fraction 0..1",
+            )
+        )
+    specs.append(VarSpec("beta0", "input", "beta0", None, "1", "ground valve opening, fraction 0..1"))
+    for key, (name, per_layer, unit, desc) in _OUTPUT_DOC.items():
+        if per_layer:
+            specs.extend(
+                VarSpec(f"{name}[{i + 1}]", "output", key, i, unit, f"{desc}, layer {i + 1}") for i in range(n_layers)
+            )
+        else:
+            specs.append(VarSpec(name, "output", key, None, unit, desc))
+    for fld, (name, unit, desc) in _PARAM_DOC.items():
+        tunable = fld in TUNABLE_FIELDS
+        if fld in PER_LAYER_FIELDS:
+            specs.extend(
+                VarSpec(f"{name}[{i + 1}]", "parameter", fld, i, unit, f"{desc}, layer {i + 1}", tunable)
+                for i in range(n_layers)
+            )
+        else:
+            specs.append(VarSpec(name, "parameter", fld, None, unit, desc, tunable))
+    specs.extend(
+        VarSpec(
+            f"beta_act0[{i + 1}]",
+            "parameter",
+            "beta_act0",
+            i,
+            "1",
+            f"initial stem position of layer {i + 1} (at rest), fraction 0..1",
+        )
+        for i in range(n_layers)
+    )
+    specs.append(
+        VarSpec(
+            "micro_step",
+            "parameter",
+            "micro_step",
+            None,
+            "s",
+            "internal integration step (exact ZOH propagation on this grid)",
+        )
+    )
+    return specs
+
+
+def _read_defaults(resources: str | None) -> dict[str, Any]:
+    if resources:
+        path = os.path.join(resources, DEFAULTS_FILE)
+        if os.path.isfile(path):
+            with open(path, encoding="utf-8") as f:
+                return json.load(f)
+    # in the project (slave used directly, e.g. by tests): the shipped default well
+    from fmu_plant.params import load_well
+
+    params = load_well()
+    return {"params": params.to_dict(), "micro_step": 0.1}
+
+
+class LayeredInjectionWell(Fmi2Slave):
+    """Layered water-injection well: nozzle and ground-valve openings in, flows, pressures and pump state out."""
+
+    author = "waterflood-cosim"
+    description = (
+        "Layered (zonal) water injection well: steady hydraulics (Eq. 1-9) with delayed nozzle dynamics (Eq. 10-14)"
+    )
+    version = "0.1.0"
+    license = "MIT"
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        defaults = _read_defaults(self.resources)
+        params = WellParams(**defaults["params"])
+        self._n = params.n_layers
+        self._specs = variable_table(self._n)
+        # current values of inputs and parameters, by FMI name
+        self._values: dict[str, float] = {}
+        pd = params.to_dict()
+        for s in self._specs:
+            if s.kind == "parameter":
+                if s.key == "beta_act0":
+                    self._values[s.name] = float(pd["beta_init"][s.index])
+                elif s.key == "micro_step":
+                    self._values[s.name] = float(defaults.get("micro_step", 0.1))
+                else:
+                    v = pd[s.key]
+                    self._values[s.name] = float(v[s.index] if s.index is not None else v)
+            elif s.kind == "input":
+                self._values[s.name] = float(pd["beta_init"][s.index] if s.key == "beta" else pd["beta0_init"])
+        self._base = pd  # name / description / beta_init for rebuilding WellParams
+        self._pending: dict[str, str] = {}  # variable name -> why its last value was rejected
+        self._model: WellDynamics | None = None
+        self._initialized = False
+        self._t_start = 0.0
+        self._applied_tunables: dict[str, float] = {}
+        for s in self._specs:
+            self._register(s)
+
+    # ------------------------------------------------------------------------------------------------
+    # variables
+    # ------------------------------------------------------------------------------------------------
+    def _register(self, s: VarSpec) -> None:
+        if s.kind == "output":
+            var = Real(
+                s.name,
+                causality=Fmi2Causality.output,
+                variability=Fmi2Variability.continuous,
+                initial=Fmi2Initial.calculated,
+                description=s.description,
+                getter=lambda s=s: self._get_output(s),
+            )
+        elif s.kind == "input":
+            var = Real(
+                s.name,
+                causality=Fmi2Causality.input,
+                variability=Fmi2Variability.continuous,
+                description=s.description,
+                getter=lambda s=s: self._values[s.name],
+                setter=lambda v, s=s: self._set_value(s, v),
+            )
+        else:
+            var = Real(
+                s.name,
+                causality=Fmi2Causality.parameter,
+                variability=Fmi2Variability.tunable if s.tunable else Fmi2Variability.fixed,
+                initial=Fmi2Initial.exact,
+                description=s.description,
+                getter=lambda s=s: self._values[s.name],
+                setter=lambda v, s=s: self._set_value(s, v),
+            )
+        self.register_variable(var, nested=False)
+
+    def _get_output(self, s: VarSpec) -> float:
+        try:
+            model = self._ensure_model()
+        except PlantError:
+            return math.nan
+        return model.output_value(s.key, s.index)
+
+    def _reject(self, name: str, msg: str) -> None:
+        self._pending[name] = msg
+        self.log(msg, Fmi2Status.error)
+
+    def _set_value(self, s: VarSpec, value: Any) -> None:
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            self._reject(s.name, f"{s.name}: expected a real number, got {value!r}; value not applied")
+            return
+        if not math.isfinite(v):
+            self._reject(s.name, f"{s.name}: expected a finite value, got {v!r}; value not applied")
+            return
+        if s.kind == "input" or s.key == "beta_act0":
+            if not 0.0 <= v <= 1.0:
+                self._reject(s.name, f"{s.name}: opening must be in [0, 1], got {v!r}; value not applied")
+                return
+        if s.kind == "parameter" and self._initialized and not s.tunable and v != self._values[s.name]:
+            self._reject(
+                s.name,
+                f"{s.name}: fixed parameter cannot change after initialisation "
+                f"(is {self._values[s.name]!r}, got {v!r}); value not applied",
+            )
+            return
+        if s.kind == "parameter" and s.key not in ("beta_act0", "micro_step"):
+            msg = self._check_parameter(s, v)
+            if msg:
+                self._reject(s.name, msg)
+                return
+        if s.key == "micro_step" and not v > 0.0:
+            self._reject(s.name, f"{s.name}: must be > 0 s, got {v!r}; value not applied")
+            return
+        self._values[s.name] = v
+        self._pending.pop(s.name, None)
+        if s.kind == "parameter" and not self._initialized:
+            self._model = None  # rebuilt from the new values when next needed
+
+    def _check_parameter(self, s: VarSpec, v: float) -> str:
+        """Validate one parameter value in the context of all current values ('' if fine)."""
+        values = dict(self._values)
+        values[s.name] = v
+        try:
+            self._params_from(values)
+        except ValueError as exc:
+            return f"{s.name}: {exc}; value not applied"
+        return ""
+
+    def _params_from(self, values: dict[str, float]) -> WellParams:
+        d = dict(self._base)
+        for s in self._specs:
+            if s.kind != "parameter" or s.key in ("beta_act0", "micro_step"):
+                continue
+            if s.index is None:
+                d[s.key] = values[s.name]
+            else:
+                d[s.key] = list(d[s.key])
+                d[s.key][s.index] = values[s.name]
+        d["beta_init"] = [values[f"beta[{i + 1}]"] for i in range(self._n)]
+        d["beta0_init"] = values["beta0"]
+        return WellParams(**d)
+
+    def _vector(self, base: str) -> list[float]:
+        return [self._values[f"{base}[{i + 1}]"] for i in range(self._n)]
+
+    def _ensure_model(self) -> WellDynamics:
+        if self._model is None:
+            params = self._params_from(self._values)
+            self._model = WellDynamics(
+                params,
+                micro_step_s=self._values["micro_step"],
+                t_start=self._t_start,
+                beta_act0=self._vector("beta_act0"),
+                beta0=self._values["beta0"],
+            )
+            self._applied_tunables = {s.name: self._values[s.name] for s in self._specs if s.tunable}
+        return self._model
+
+    # ------------------------------------------------------------------------------------------------
+    # FMI life cycle
+    # ------------------------------------------------------------------------------------------------
+    def setup_experiment(self, start_time: float, stop_time: float | None = None, tolerance: float | None = None):
+        if math.isfinite(start_time):
+            self._t_start = float(start_time)
+            self._model = None
+        else:
+            self._reject("startTime", f"setupExperiment: start time must be finite, got {start_time!r}")
+
+    def exit_initialization_mode(self):
+        self._model = None
+        try:
+            self._ensure_model()
+        except PlantError as exc:
+            self._reject("parameters", f"exitInitializationMode: invalid parameters: {exc}")
+        except Exception as exc:  # never let an exception reach pythonfmu (it would be fmi2Fatal)
+            self._reject("parameters", f"exitInitializationMode: internal error: {exc!r}")
+        self._initialized = True
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        try:
+            if self._pending:
+                for msg in self._pending.values():
+                    self.log(f"doStep rejected: {msg}", Fmi2Status.discard)
+                return False
+            model = self._ensure_model()
+            changed = {
+                s.key for s in self._specs if s.tunable and self._values[s.name] != self._applied_tunables.get(s.name)
+            }
+            if changed:
+                new = self._params_from(self._values)
+                model.set_parameters(**{k: getattr(new, k) for k in changed})
+                self._applied_tunables = {s.name: self._values[s.name] for s in self._specs if s.tunable}
+            model.step(current_time, step_size, self._vector("beta"), self._values["beta0"])
+            return True
+        except PlantError as exc:
+            self.log(f"doStep(t={current_time!r}, h={step_size!r}) rejected: {exc}", Fmi2Status.discard)
+            return False
+        except Exception as exc:  # never let an exception reach pythonfmu (it would be fmi2Fatal)
+            self.log(f"doStep(t={current_time!r}, h={step_size!r}): internal error {exc!r}", Fmi2Status.error)
+            return False
+
+    # ------------------------------------------------------------------------------------------------
+    # FMU state
+    # ------------------------------------------------------------------------------------------------
+    def _get_fmu_state(self) -> dict[str, Any]:
+        try:
+            model = self._ensure_model()
+            model_state = model.get_state()
+        except PlantError:
+            model_state = None
+        return {
+            "values": dict(self._values),
+            "pending": dict(self._pending),
+            "initialized": self._initialized,
+            "t_start": self._t_start,
+            "applied": dict(self._applied_tunables),
+            "model": copy.deepcopy(model_state),
+        }
+
+    def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        try:
+            values = {str(k): float(v) for k, v in state["values"].items()}
+            if set(values) != set(self._values):
+                raise ValueError("state variables do not match this FMU")
+            model = None
+            if state["model"] is not None:
+                model = WellDynamics(self._params_from(values), micro_step_s=values["micro_step"])
+                model.set_state(copy.deepcopy(state["model"]))
+            self._values = values
+            self._pending = {str(k): str(v) for k, v in state["pending"].items()}
+            self._initialized = bool(state["initialized"])
+            self._t_start = float(state["t_start"])
+            self._applied_tunables = {str(k): float(v) for k, v in state["applied"].items()}
+            self._model = model
+        except Exception as exc:  # a bad state must not become fmi2Fatal; refuse it and discard steps
+            self._reject("FMUstate", f"setFMUstate: invalid state, not restored: {exc!r}")

@@ -1,0 +1,110 @@
+"""Shared fixtures: the paper's well and the built FMU (built once per test session into a temp folder)."""
+
+from __future__ import annotations
+
+import pytest
+
+from fmu_plant.params import DEFAULT_WELL_FILE, load_well
+
+
+@pytest.fixture(scope="session")
+def well():
+    """The paper's 3-layer well (wells/paper_3layer.toml)."""
+    return load_well(DEFAULT_WELL_FILE)
+
+
+@pytest.fixture(scope="session")
+def built_fmu(tmp_path_factory):
+    """Path of a freshly built LayeredInjectionWell.fmu (3 layers)."""
+    from fmu_plant.build import build_fmu
+
+    return build_fmu(tmp_path_factory.mktemp("fmu"))
+
+
+class FmuRun:
+    """A built FMU instantiated through fmpy's FMU2Slave, with the log messages collected.
+
+    ``step`` returns the fmi2Status of fmi2DoStep (0 ok, 2 discard, 3 error) instead of raising.
+    """
+
+    def __init__(self, path, unzip_dir=None, name="inst", start=0.0, parameters=None):
+        from ctypes import byref
+
+        from fmpy import calloc, extract, free, read_model_description
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+        from fmpy.logging import addLoggerProxy
+
+        self.md = read_model_description(str(path))
+        self.dir = unzip_dir or extract(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.logs: list[tuple[int, str]] = []
+
+        def _log(component, instance, status, category, message):
+            self.logs.append((int(status), message.decode("utf-8")))
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(_log)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(cb))
+        self._cb, self._log_fn = cb, _log
+        self.fmu = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=self.dir,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=name,
+        )
+        self.fmu.instantiate(callbacks=cb, loggingOn=True)
+        self.fmu.setupExperiment(startTime=start)
+        self.fmu.enterInitializationMode()
+        for k, v in (parameters or {}).items():
+            self.set(**{k: v})
+        self.fmu.exitInitializationMode()
+
+    def set(self, **values):
+        names = list(values)
+        self.fmu.setReal([self.vr[n] for n in names], [float(values[n]) for n in names])
+
+    def set_inputs(self, beta):
+        self.fmu.setReal([self.vr[f"beta[{i + 1}]"] for i in range(len(beta))], [float(b) for b in beta])
+
+    def get(self, *names):
+        return self.fmu.getReal([self.vr[n] for n in names])
+
+    def step(self, t, h):
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        except FMICallException as exc:
+            return exc.status
+        return 0
+
+    def close(self):
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+
+
+@pytest.fixture
+def fmu_run(built_fmu):
+    """Factory of FmuRun instances of the built FMU, all closed at the end of the test."""
+    from fmpy import extract
+
+    unzip = extract(str(built_fmu))
+    runs = []
+
+    def make(path=None, **kwargs):
+        """An instance of the session's FMU, or of the FMU at ``path``."""
+        run = FmuRun(built_fmu, unzip_dir=unzip, **kwargs) if path is None else FmuRun(path, **kwargs)
+        runs.append(run)
+        return run
+
+    yield make
+    for r in runs:
+        r.close()

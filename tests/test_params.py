@@ -1,0 +1,126 @@
+"""Well description: loading, derived values and the bad-input table."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+
+import pytest
+
+from fmu_plant.params import (
+    DEFAULT_WELL_FILE,
+    WellParameterError,
+    WellParams,
+    load_well,
+    resize_well,
+    well_from_dict,
+)
+
+
+def _raw():
+    return tomllib.loads(DEFAULT_WELL_FILE.read_text())
+
+
+def test_table1_values_loaded(well):
+    # Table 1: k^-1 = 2.23 and 1.12 m^3/h/MPa, b = 1.35 and 2.07 MPa, openings 35 % and 50 %
+    assert well.n_layers == 3
+    assert well.k_MPa_per_m3h[0] == pytest.approx(1 / 2.23)
+    assert well.k_MPa_per_m3h[1] == pytest.approx(1 / 1.12)
+    assert well.b_MPa[:2] == (1.35, 2.07)
+    assert well.beta_init[:2] == (0.35, 0.50)
+
+
+def test_derived_times(well):
+    assert well.tau_e_s == pytest.approx(30.0 / 1200.0)  # Eq. 14: h_d / v
+    assert well.tau_w_s == pytest.approx(12.0 / 1200.0)  # Eq. 13: l_e / v
+    assert well.shutoff_pressure_MPa == pytest.approx(1000 * 9.81 * 700 * 1e-6)
+
+
+def test_roundtrip_dict(well):
+    assert WellParams(**well.to_dict()) == well
+
+
+def test_resize_repeats_layers(well):
+    w5 = resize_well(well, 5)
+    assert w5.n_layers == 5
+    assert w5.b_MPa == (1.35, 2.07, 1.70, 1.35, 2.07)
+    assert resize_well(well, 3) is well
+    with pytest.raises(WellParameterError, match="n_layers must be an integer >= 1, got 0"):
+        resize_well(well, 0)
+
+
+def _mutate(path, value):
+    data = _raw()
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    if value is KeyError:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return data
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "match"),
+    [
+        (
+            ("layer", 0, "absorption_index_m3h_per_MPa"),
+            -2.23,
+            r"layer 1: absorption_index_m3h_per_MPa must be > 0",
+        ),
+        (
+            ("layer", 1, "opening_pressure_MPa"),
+            -1.2,
+            r"layer 2: opening pressure b must be >= 0 MPa, got -1.2",
+        ),
+        (("layer", 2, "opening"), 1.5, r"layer 3: initial opening beta_init must be in \[0, 1\], got 1.5"),
+        (("layer", 0, "opening"), math.nan, r"beta_init\[1\] must be a finite number, got nan"),
+        (("layer", 0, "nozzle_bore_mm"), "wide", r"layer 1: nozzle_bore_mm must be a number, got 'wide'"),
+        (
+            ("limits", "safety_pressure_MPa"),
+            2.0,
+            r"Pm_MPa \(safety pressure\) must be above every layer opening pressure \(max b = 2.07 MPa\)",
+        ),
+        (("nozzle", "rangeability"), 1.0, r"rangeability must be > 1, got 1.0"),
+        (("nozzle", "full_open_area_ratio"), 1.0, r"area_ratio_max must be in \(0, 1\)"),
+        (("actuator", "mass_s2"), 0.0, r"layer 1: actuator inertia m must be > 0 s\^2, got 0.0"),
+        (("actuator", "dead_time_s"), -1.0, r"valve dead time tau_c must be >= 0 s, got -1.0"),
+        (("pump", "max_efficiency"), 1.2, r"pump_eta_max must be in \(0, 1\], got 1.2"),
+        (("ground_valve", "opening"), -0.1, r"beta0_init must be in \[0, 1\], got -0.1"),
+        (("pump", "shutoff_head_m"), math.inf, r"pump_H0_m must be a finite number, got inf"),
+        (("pump", "colour"), "red", r"unknown key\(s\) \['colour'\] in \[pump\]"),
+        (("pump", "shutoff_head_m"), KeyError, r"missing key\(s\) \['shutoff_head_m'\] in \[pump\]"),
+        (("wave",), KeyError, r"missing section \[wave\]"),
+        (("layer", 0, "porosity"), 0.2, r"layer 1: unknown key\(s\) \['porosity'\]"),
+        (("extra",), 1, r"unknown top-level key\(s\) \['extra'\]"),
+        (("layer",), [], r"at least one \[\[layer\]\] table is required"),
+    ],
+)
+def test_bad_well_values(path, value, match):
+    with pytest.raises(WellParameterError, match=match):
+        well_from_dict(_mutate(path, value), source="w.toml")
+
+
+def test_wrong_lengths_rejected(well):
+    d = well.to_dict()
+    d["b_MPa"] = [1.0, 2.0]
+    with pytest.raises(WellParameterError, match=r"b_MPa must have one value per layer \(3 layers\), got 2 values"):
+        WellParams(**d)
+
+
+def test_replace_validates_and_rejects_unknown(well):
+    with pytest.raises(WellParameterError, match=r"unknown well parameter\(s\) \['kk'\]"):
+        well.replace(kk=1)
+    with pytest.raises(WellParameterError, match="Pm_MPa"):
+        well.replace(Pm_MPa=1.0)
+    assert well.replace(pump_H0_m=650.0).pump_H0_m == 650.0
+
+
+def test_load_errors(tmp_path):
+    with pytest.raises(WellParameterError, match="cannot read well file"):
+        load_well(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[fluid\n")
+    with pytest.raises(WellParameterError, match="not valid TOML"):
+        load_well(bad)
