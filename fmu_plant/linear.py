@@ -57,6 +57,9 @@ class LinearModel:
         """
         if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
             raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+        cached = self.__dict__.get("_step_cache")
+        if cached is not None and cached.shape[2] >= horizon:
+            return cached[:, :, :horizon].copy()
         A, B, C = (np.asarray(M) for M in (self.ss.A, self.ss.B, self.ss.C))
         n_u = B.shape[1]
         out = np.empty((C.shape[0], n_u, horizon))
@@ -64,7 +67,8 @@ class LinearModel:
         for k in range(horizon):
             x = A @ x + B  # unit step on every input, one column each
             out[:, :, k] = C @ x
-        return out
+        object.__setattr__(self, "_step_cache", out)  # the model is immutable: keep the longest response
+        return out.copy()
 
     def impulse_coefficients(self, horizon: int) -> np.ndarray:
         """Markov parameters: ``h[i, j, n - 1]`` = output i, n samples after a unit pulse of input j."""

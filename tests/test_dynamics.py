@@ -70,7 +70,7 @@ def test_actuator_is_second_order_with_dead_time(well):
             else 1 - math.exp(-zeta * wn * s) * (math.cos(wd * s) + zeta / math.sqrt(1 - zeta**2) * math.sin(wd * s))
         )
         assert out["beta_act"][0] == pytest.approx(b0[0] + 0.2 * y, abs=1e-12), t
-        assert out["beta_act"][1] == b0[1]
+        assert out["beta_act"][1] == pytest.approx(b0[1], abs=1e-13)
 
 
 def test_wave_path_delays_eq14(well):

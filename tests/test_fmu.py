@@ -153,12 +153,13 @@ def test_bad_input_gives_discard_with_logged_name(fmu_run, name, value, message)
     run = fmu_run()
     assert run.step(0.0, 1.0) == 0
     before = run.get(*OUT_NAMES)
+    original = run.get(name)[0]
     run.set(**{name: value})
     assert any(status == 3 and message in msg for status, msg in run.logs), run.logs
     assert run.step(1.0, 1.0) == 2  # fmi2Discard, never fatal
     assert run.get(*OUT_NAMES) == before
     # the instance is still usable: restore the value and go on
-    run.set(**{name: 0.5 if name.startswith("beta") else {"k[3]": 0.625, "m[1]": 70.0}[name]})
+    run.set(**{name: original})
     assert run.step(1.0, 1.0) == 0
 
 

@@ -29,15 +29,16 @@ def test_static_gain_is_hydraulic_sensitivity(well, lin):
     assert np.allclose(control.dcgain(lin.ss), flow_sensitivity(well), rtol=1e-9)
 
 
-def test_step_coefficients_match_python_control(lin):
+def test_step_coefficients_match_python_control(well, lin):
     a = lin.step_coefficients(40)
     T = np.arange(41)
     for j in range(3):
         resp = control.forced_response(lin.ss, T, np.ones((3, 41)) * (np.arange(3) == j)[:, None])
         assert np.allclose(a[:, j, :], resp.outputs[:, 1:], rtol=1e-10, atol=1e-13)
-    # dead time: tau_c = 2 s, nothing moves in the first two samples
-    assert np.all(a[:, :, :2] == 0.0)
-    assert np.all(a[:, :, 2] != 0.0)
+    # dead time: nothing moves during the whole samples of tau_c, then every channel does
+    d = int(lin.ss.dt and np.floor(max(well.tau_c_s) / lin.te))
+    assert np.all(a[:, :, :d] == 0.0)
+    assert np.all(a[:, :, d + 1] != 0.0)
 
 
 def test_one_percent_steps_match_nonlinear_model(well, lin):

@@ -1,0 +1,151 @@
+"""The one interface every controller has, and the validation helpers of the settings dataclasses.
+
+Every controller controls N loops (nozzle opening ``u_i`` -> layer flow ``y_i``) at a fixed sampling period
+``te`` and is used the same way::
+
+    ctrl.reset(u0, y0)               # before the first sample: current openings and measured flows
+    u = ctrl.step(t, y, r)           # each sample: measured flows y, set-points r -> openings u
+    ctrl.observe_applied(u_applied)  # optional: the input really applied (if it differs from u)
+    ctrl.info                        # what the last step did, as a flat {name: float} dict for logging
+
+``u`` is always inside ``[u_min, u_max]``. ``observe_applied`` lets a controller with an internal model
+(the MPC) correct its prediction with the input that actually reached the plant; controllers without a
+model ignore it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from typing import Any, TypeVar
+
+import numpy as np
+
+from .exceptions import ControllerInputError, ControllerSettingsError
+
+__all__ = ["Controller", "as_loop_vector", "check_positive", "check_range", "per_loop", "settings_from_dict"]
+
+_S = TypeVar("_S")
+
+
+class Controller(ABC):
+    """Base class: N loops, sampling period ``te`` (s), output limits ``[u_min, u_max]``."""
+
+    #: short name used in result tables and plots ("pid", "mpc", "cascade", "fusion")
+    kind: str = "controller"
+
+    def __init__(self, n_loops: int, te: float, u_min: np.ndarray, u_max: np.ndarray) -> None:
+        if isinstance(n_loops, bool) or not isinstance(n_loops, int | np.integer) or n_loops < 1:
+            raise ControllerSettingsError(f"n_loops must be an integer >= 1, got {n_loops!r}")
+        if not (isinstance(te, int | float) and math.isfinite(te) and te > 0):
+            raise ControllerSettingsError(f"te must be a finite number > 0 s, got {te!r}")
+        self.n_loops = int(n_loops)
+        self.te = float(te)
+        self.u_min = np.asarray(u_min, dtype=float)
+        self.u_max = np.asarray(u_max, dtype=float)
+        self._info: dict[str, float] = {}
+
+    @abstractmethod
+    def reset(self, u0: Sequence[float], y0: Sequence[float]) -> None:
+        """Start from the openings ``u0`` currently applied and the flows ``y0`` currently measured."""
+
+    @abstractmethod
+    def step(self, t: float, y: Sequence[float], r: Sequence[float]) -> np.ndarray:
+        """One sample: measured flows ``y`` (m^3/h) and set-points ``r`` (m^3/h) -> openings ``u`` (0..1)."""
+
+    def observe_applied(self, u: Sequence[float]) -> None:  # noqa: B027 - optional hook, no-op by default
+        """Tell the controller which input was really applied after the last ``step`` (default: ignored)."""
+
+    @property
+    def info(self) -> dict[str, float]:
+        """Internals of the last step as a flat ``{name: value}`` dict (copied)."""
+        return dict(self._info)
+
+    # helpers --------------------------------------------------------------------------------------
+    def _vector(self, name: str, x: Sequence[float]) -> np.ndarray:
+        """A measured/reference vector of length N, finite."""
+        try:
+            v = np.array(x, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ControllerInputError(f"{name} must be {self.n_loops} numbers, got {x!r}") from None
+        if v.size != self.n_loops:
+            raise ControllerInputError(f"{name} must have {self.n_loops} values (one per loop), got {v.size}")
+        if not np.all(np.isfinite(v)):
+            raise ControllerInputError(f"{name} must be finite, got {v.tolist()}")
+        return v
+
+    def _clip(self, u: np.ndarray) -> np.ndarray:
+        return np.minimum(np.maximum(u, self.u_min), self.u_max)
+
+
+def as_loop_vector(name: str, value: Any, n: int) -> np.ndarray:
+    """A per-loop setting as a length-n float vector: a scalar is broadcast, a sequence must have length n."""
+    try:
+        v = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ControllerSettingsError(f"{name} must be a number or {n} numbers, got {value!r}") from None
+    if v.ndim == 0:
+        v = np.full(n, float(v))
+    v = v.reshape(-1)
+    if v.size != n:
+        raise ControllerSettingsError(f"{name} must have {n} values (one per loop), got {v.size}")
+    if not np.all(np.isfinite(v)):
+        raise ControllerSettingsError(f"{name} must be finite, got {v.tolist()}")
+    return v
+
+
+def per_loop(value: Any, name: str) -> tuple[float, ...] | float:
+    """Normalise a per-loop setting in a dataclass ``__post_init__``: a finite scalar or tuple of floats."""
+    if isinstance(value, str | bytes):
+        raise ControllerSettingsError(f"{name} must be a number or a sequence of numbers, got {value!r}")
+    if isinstance(value, Sequence | np.ndarray):
+        try:
+            out = tuple(float(v) for v in value)
+        except (TypeError, ValueError):
+            raise ControllerSettingsError(f"{name} must be numbers, got {value!r}") from None
+        if not out:
+            raise ControllerSettingsError(f"{name} must not be empty")
+        if not all(math.isfinite(v) for v in out):
+            raise ControllerSettingsError(f"{name} must be finite, got {list(out)}")
+        return out
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ControllerSettingsError(f"{name} must be a number or a sequence of numbers, got {value!r}") from None
+    if isinstance(value, bool) or not math.isfinite(x):
+        raise ControllerSettingsError(f"{name} must be a finite number, got {value!r}")
+    return x
+
+
+def _values(v: tuple[float, ...] | float) -> tuple[float, ...]:
+    return v if isinstance(v, tuple) else (v,)
+
+
+def check_positive(name: str, value: tuple[float, ...] | float, strict: bool = True) -> None:
+    """Every value > 0 (``strict``) or >= 0."""
+    for x in _values(value):
+        if (x <= 0) if strict else (x < 0):
+            raise ControllerSettingsError(f"{name} must be {'> 0' if strict else '>= 0'}, got {value!r}")
+
+
+def check_range(name: str, value: tuple[float, ...] | float, lo: float, hi: float) -> None:
+    """Every value in [lo, hi]."""
+    for x in _values(value):
+        if not lo <= x <= hi:
+            raise ControllerSettingsError(f"{name} must be in [{lo:g}, {hi:g}], got {value!r}")
+
+
+def settings_from_dict(cls: type[_S], data: Mapping[str, Any], where: str = "settings") -> _S:
+    """Build a settings dataclass from a mapping, rejecting unknown keys (all listed) with the valid ones."""
+    if not isinstance(data, Mapping):
+        raise ControllerSettingsError(f"{where} must be a table of settings, got {data!r}")
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ControllerSettingsError(f"{where}: unknown setting(s) {unknown}; valid settings: {sorted(names)}")
+    try:
+        return cls(**data)
+    except ControllerSettingsError as exc:
+        raise ControllerSettingsError(f"{where}: {exc}") from None

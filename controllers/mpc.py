@@ -1,0 +1,485 @@
+"""Multivariable model predictive control: dynamic matrix control with a QP solved by OSQP (paper Sec. 3.1).
+
+The model is the step response ``a_ij(n)`` of Eq. 16a (output i, input j, n samples after a unit step).
+Each sample k (Eq. 16-19):
+
+1. **error feedback** (Eq. 18): ``e(k) = y(k) - y~(k|k-1)``; the stored prediction is corrected by
+   ``H e(k)``, with ``h_t = [1, h_t, ..., h_t]`` per output;
+2. **shift** (Eq. 19): ``y~_N0(k) = S [y~_N1(k-1) + H e(k)]`` (drop the past element, repeat the last one), the
+   free response over the model horizon;
+3. **optimisation**: minimise ``||R_w - y~_P0 - A du||_Q^2 + ||du||_R^2`` over the next M moves, with the
+   dynamic matrix A of Eq. 16a, subject to opening bounds, opening-rate bounds and optional soft limits on
+   the layer flows and on the whole-well flow (the safety pressure Pm becomes a lower bound on the whole-well
+   flow through the wellhead curve). Without active constraints the solution is Eq. 16b,
+   ``du* = L^T (A^T Q A + R)^-1 A^T Q (R_w - y~_P0)``;
+4. **prediction update**: ``y~_N1(k) = y~_N0(k) + a_N du(k)`` with the move *actually applied*
+   (:meth:`MPC.observe_applied`), which is what the fusion controller needs (Sec. 3.2).
+
+The QP is set up once (fixed sparsity), warm-started, and only its linear term and bounds are updated each
+sample. A solve that does not end ``solved`` is reported in :attr:`MPC.info` (``qp_status``,
+``qp_fallback``) and replaced by a safe move: the closed-form move clipped into the hard bounds. Nothing
+raises during a run.
+
+Units: outputs in m^3/h, inputs as opening fractions (0..1); Q per (m^3/h)^2, R per (unit opening)^2.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from .base import (
+    Controller,
+    as_loop_vector,
+    check_positive,
+    check_range,
+    per_loop,
+    settings_from_dict,
+)
+from .exceptions import ControllerInputError, ControllerSettingsError
+
+__all__ = ["MPC", "MPCSettings", "dynamic_matrix"]
+
+_INF = 1e30  # OSQP's infinity
+_SOLVED = {int(osqp.SolverStatus.OSQP_SOLVED)}
+_SOLVED_INACCURATE = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Settings of the MIMO MPC (defaults: the paper's Table 2)."""
+
+    prediction_horizon: int = 25
+    """P, samples (Table 2: 25)."""
+    control_horizon: int = 1
+    """M, samples, 1 <= M <= P (Table 2: 1)."""
+    q_weight: tuple[float, ...] | float = (0.2, 0.15, 0.5)
+    """Error weights Q_i per output, per (m^3/h)^2 (Table 2), >= 0 and not all zero."""
+    r_weight: tuple[float, ...] | float = (5.7, 2.5, 7.0)
+    """Move weights R_j per input, per (unit opening)^2 (Table 2), >= 0."""
+    correction: tuple[float, ...] | float = (0.35, 0.25, 0.15)
+    """Correction coefficients h_i of Eq. 18, in [0, 1] (Table 2)."""
+    model_horizon: int | None = None
+    """Length of the step-response model, samples (>= P); None: until every step response has settled
+    within 1e-5 of its final value (at most 2000)."""
+    u_min: tuple[float, ...] | float = 0.0
+    """Lower opening bound (hard), fraction."""
+    u_max: tuple[float, ...] | float = 1.0
+    """Upper opening bound (hard), fraction."""
+    du_max: tuple[float, ...] | float = math.inf
+    """Opening-rate bound (hard), fraction per sample; inf: none."""
+    y_min: tuple[float, ...] | float | None = None
+    """Soft lower limits of the layer flows over the prediction horizon, m^3/h; None: off."""
+    y_max: tuple[float, ...] | float | None = None
+    """Soft upper limits of the layer flows over the prediction horizon, m^3/h; None: off."""
+    total_flow_min: float | None = None
+    """Soft lower limit of the whole-well flow, m^3/h (keeps the downhole pressure below Pm); None: off."""
+    total_flow_max: float | None = None
+    """Soft upper limit of the whole-well flow, m^3/h; None: off."""
+    soft_weight: float = 1.0e4
+    """Quadratic penalty of a soft-limit violation, per (m^3/h)^2 and horizon sample. A binding limit is then
+    exceeded by about (its Lagrange multiplier) / (2 soft_weight), ~1e-4 m^3/h with the defaults. (A linear,
+    exact penalty makes the QP degenerate and ADMM converge very slowly.)"""
+    solver: str = "osqp"
+    """"osqp": the constrained QP; "closed-form": Eq. 16b without any constraint (for linear analysis only, e.g.
+    the optimal fusion weights on the nominal model; the output is still clipped to the opening bounds)."""
+    eps_abs: float = 1e-8
+    """OSQP absolute tolerance."""
+    eps_rel: float = 1e-8
+    """OSQP relative tolerance."""
+    eps_active: float = 1e-5
+    """OSQP tolerance when a limit is active; the polishing step then makes the solution exact."""
+    max_iter: int = 10000
+    """OSQP iteration limit per solve."""
+
+    def __post_init__(self) -> None:
+        for name in ("prediction_horizon", "control_horizon", "max_iter"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
+                raise ControllerSettingsError(f"{name} must be an integer >= 1, got {v!r}")
+        if self.control_horizon > self.prediction_horizon:
+            raise ControllerSettingsError(
+                f"control_horizon must be <= prediction_horizon ({self.prediction_horizon}), got {self.control_horizon}"
+            )
+        mh = self.model_horizon
+        if mh is not None and (
+            isinstance(mh, bool) or not isinstance(mh, int | np.integer) or mh < self.prediction_horizon
+        ):
+            raise ControllerSettingsError(
+                f"model_horizon must be None or an integer >= prediction_horizon "
+                f"({self.prediction_horizon}), got {mh!r}"
+            )
+        for name in ("q_weight", "r_weight", "correction", "u_min", "u_max"):
+            object.__setattr__(self, name, per_loop(getattr(self, name), name))
+        object.__setattr__(self, "du_max", _rate_bound(self.du_max))
+        check_positive("q_weight", self.q_weight, strict=False)
+        if all(x == 0 for x in (self.q_weight if isinstance(self.q_weight, tuple) else (self.q_weight,))):
+            raise ControllerSettingsError(f"q_weight must not be all zero, got {self.q_weight!r}")
+        check_positive("r_weight", self.r_weight, strict=False)
+        check_range("correction", self.correction, 0.0, 1.0)
+        check_range("u_min", self.u_min, 0.0, 1.0)
+        check_range("u_max", self.u_max, 0.0, 1.0)
+        for name in ("y_min", "y_max"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, per_loop(v, name))
+        for name in ("total_flow_min", "total_flow_max"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, float(per_loop(v, name)))
+        check_positive("soft_weight", self.soft_weight)
+        if self.solver not in ("osqp", "closed-form"):
+            raise ControllerSettingsError(f"solver must be 'osqp' or 'closed-form', got {self.solver!r}")
+        check_positive("eps_abs", self.eps_abs)
+        check_positive("eps_rel", self.eps_rel)
+        check_positive("eps_active", self.eps_active)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "mpc") -> MPCSettings:
+        """Settings from a scenario table (unknown keys rejected)."""
+        return settings_from_dict(cls, {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}, where)
+
+
+def _rate_bound(v: Any) -> tuple[float, ...] | float:
+    """du_max: a positive number or inf, or a sequence of them."""
+    vals = list(v) if isinstance(v, tuple | list | np.ndarray) else [v]
+    try:
+        out = [float(x) for x in vals]
+    except (TypeError, ValueError):
+        raise ControllerSettingsError(f"du_max must be > 0 (or inf), got {v!r}") from None
+    if any(isinstance(x, bool | str) for x in vals) or not all(x > 0 for x in out):  # NaN fails x > 0
+        raise ControllerSettingsError(f"du_max must be > 0 (or inf), got {v!r}")
+    return tuple(out) if isinstance(v, tuple | list | np.ndarray) else out[0]
+
+
+def dynamic_matrix(a: np.ndarray, P: int, M: int) -> np.ndarray:
+    """Dynamic matrix of Eq. 16a, shape (N_out P, N_in M).
+
+    Block (i, j) is the P x M lower-triangular Toeplitz matrix with ``A_ij[p, m] = a_ij(p - m + 1)``
+    (``a[i, j, p - m]`` 0-based) for p >= m. Rows are ordered output by output, columns input by input.
+    """
+    n_out, n_in, n_model = a.shape
+    if n_model < P:
+        raise ControllerSettingsError(f"step response has {n_model} coefficients, fewer than P = {P}")
+    A = np.zeros((n_out * P, n_in * M))
+    for i in range(n_out):
+        for j in range(n_in):
+            for m in range(M):
+                A[i * P + m : (i + 1) * P, j * M + m] = a[i, j, : P - m]
+    return A
+
+
+def _auto_model_horizon(a: np.ndarray, P: int, cap: int = 2000) -> int:
+    """Smallest horizon >= P after which every step response stays within 1e-5 of its final value."""
+    final = a[:, :, -1]
+    scale = np.maximum(np.abs(final), 1e-12)
+    off = np.abs(a - final[:, :, None]) > 1e-5 * scale[:, :, None]
+    last = np.nonzero(off.any(axis=(0, 1)))[0]
+    n = int(last[-1]) + 2 if last.size else 1
+    return int(min(max(n, P), cap, a.shape[2]))
+
+
+class MPC(Controller):
+    """MIMO DMC on OSQP. Build with :meth:`from_linear_model` or from step-response coefficients.
+
+    Parameters
+    ----------
+    step_coefficients : ndarray, shape (N, N, n_model)
+        ``a[i, j, n-1] = a_ij(n)``, change of output i (m^3/h) n samples after a unit step of input j. Must be
+        long enough for the model horizon (the last coefficient is taken as the final value).
+    te : float
+        Sampling period, s.
+    settings : MPCSettings
+    """
+
+    kind = "mpc"
+
+    def __init__(self, step_coefficients: np.ndarray, te: float, settings: MPCSettings | None = None) -> None:
+        s = settings or MPCSettings()
+        a = np.asarray(step_coefficients, dtype=float)
+        if a.ndim != 3 or a.shape[0] != a.shape[1]:
+            raise ControllerSettingsError(f"step_coefficients must have shape (N, N, n), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ControllerSettingsError("step_coefficients must be finite")
+        n = a.shape[0]
+        super().__init__(n, te, as_loop_vector("u_min", s.u_min, n), as_loop_vector("u_max", s.u_max, n))
+        if np.any(self.u_min >= self.u_max):
+            raise ControllerSettingsError(f"u_min must be < u_max, got {self.u_min.tolist()} and {self.u_max.tolist()}")
+        self.settings = s
+        P, M = s.prediction_horizon, s.control_horizon
+        Nm = s.model_horizon or _auto_model_horizon(a, P)
+        if a.shape[2] < Nm:
+            raise ControllerSettingsError(
+                f"model_horizon {Nm} needs {Nm} step coefficients, the model has {a.shape[2]}"
+            )
+        self.P, self.M, self.Nm = P, M, Nm
+        self.a = a[:, :, :Nm].copy()
+        self.q = as_loop_vector("q_weight", s.q_weight, n)
+        self.r = as_loop_vector("r_weight", s.r_weight, n)
+        self.h = as_loop_vector("correction", s.correction, n)
+        self.du_max = as_loop_vector("du_max", np.minimum(s.du_max, _INF), n)
+        self.y_min = None if s.y_min is None else as_loop_vector("y_min", s.y_min, n)
+        self.y_max = None if s.y_max is None else as_loop_vector("y_max", s.y_max, n)
+        # --- fixed matrices (Eq. 16a, 16c) ----------------------------------------------------------
+        self.A = dynamic_matrix(self.a, P, M)
+        self._Qdiag = np.repeat(self.q, P)
+        self._Rdiag = np.repeat(self.r, M)
+        AtQ = self.A.T * self._Qdiag
+        self._Hess = AtQ @ self.A + np.diag(self._Rdiag)
+        self._AtQ = AtQ
+        try:
+            self._K = np.linalg.solve(self._Hess, AtQ)  # (A^T Q A + R)^-1 A^T Q, Eq. 16b
+        except np.linalg.LinAlgError:
+            raise ControllerSettingsError(
+                "A^T Q A + R is singular: give every input a move weight r_weight > 0 or a loop with q_weight > 0"
+            ) from None
+        # a_N of Eq. 19: prediction update over the model horizon, (n*Nm, n)
+        self._aN = self.a.transpose(0, 2, 1).reshape(n * Nm, n)
+        # cumulative-sum matrix: u(k + l) = u(k - 1) + sum_{m <= l} du(k + m)
+        self._T = np.kron(np.eye(n), np.tril(np.ones((M, M))))
+        if s.solver == "osqp":
+            self._build_qp()
+        self._ready = False
+
+    @classmethod
+    def from_linear_model(cls, model: Any, settings: MPCSettings | None = None) -> MPC:
+        """Design on a :class:`fmu_plant.linear.LinearModel` (its step response and sampling period)."""
+        s = settings or MPCSettings()
+        return cls(model.step_coefficients(s.model_horizon or 2000), model.te, s)
+
+    # ------------------------------------------------------------------------------------------------
+    def _build_qp(self) -> None:
+        """Set the QP up once. Variables: the moves du (N M) and one slack per soft-limit row.
+
+        Rows: rate bounds on du, opening bounds on the cumulative moves, then the enabled soft limits
+        ``G du + s >= b`` (lower) or ``G du - s <= b`` (upper), and ``s >= 0``. One slack per row (rather than
+        one per output) keeps the rows independent, which ADMM needs to converge quickly.
+        """
+        n, P = self.n_loops, self.P
+        nu = n * self.M
+        s = self.settings
+        Asum = sum(self.A[i * P : (i + 1) * P] for i in range(n))  # whole-well flow over the horizon
+        # (name, G, sign): sign +1 for a lower limit, -1 for an upper limit
+        blocks = []
+        if self.y_min is not None:
+            blocks.append(("y_min", self.A, 1.0))
+        if self.y_max is not None:
+            blocks.append(("y_max", self.A, -1.0))
+        if s.total_flow_min is not None:
+            blocks.append(("Q_min", Asum, 1.0))
+        if s.total_flow_max is not None:
+            blocks.append(("Q_max", Asum, -1.0))
+        # rows no move can influence (inside the dead time) carry no decision and are left out
+        keep_y = np.any(self.A != 0, axis=1)
+        keep_Q = np.any(Asum != 0, axis=1)
+        blocks = [(name, G[keep_y if G is self.A else keep_Q], sign) for name, G, sign in blocks]
+        self._keep = {"y_min": keep_y, "y_max": keep_y, "Q_min": keep_Q, "Q_max": keep_Q}
+        self._soft_blocks = [(name, G.shape[0], sign) for name, G, sign in blocks]
+        n_slack = sum(G.shape[0] for _, G, _ in blocks)
+        self._n_slack = n_slack
+        nx = nu + n_slack
+        # hard rows: every move (rate bound; the first move also carries the opening bound, so the two never
+        # appear as duplicate rows, which stalls ADMM), and the cumulative openings of the later moves
+        later = np.nonzero(np.tile(np.arange(self.M) >= 1, n))[0]
+        self._later_rows = later
+        rows = [
+            sp.eye(nu, nx, format="csc"),
+            sp.hstack([sp.csc_matrix(self._T[later]), sp.csc_matrix((later.size, n_slack))]),
+        ]
+        col = 0
+        for _, G, sign in blocks:
+            k = G.shape[0]
+            E = sp.csc_matrix((np.full(k, sign), (np.arange(k), col + np.arange(k))), shape=(k, n_slack))
+            rows.append(sp.hstack([sp.csc_matrix(G), E]))
+            col += k
+        if n_slack:
+            rows.append(sp.hstack([sp.csc_matrix((n_slack, nu)), sp.eye(n_slack)]))
+        Acon = sp.vstack(rows, format="csc")
+        self._Acon = Acon
+        self._polishing = False
+        Hq = np.zeros((nx, nx))
+        Hq[:nu, :nu] = 2.0 * self._Hess
+        Hq[nu:, nu:] = 2.0 * s.soft_weight * np.eye(n_slack)
+        self._q_slack = np.zeros(n_slack)
+        self._nx, self._nu = nx, nu
+        self._n_con = Acon.shape[0]
+        self._qp = osqp.OSQP()
+        self._qp.setup(
+            P=sp.triu(sp.csc_matrix(Hq), format="csc"),
+            q=np.zeros(nx),
+            A=Acon,
+            l=np.full(self._n_con, -_INF),
+            u=np.full(self._n_con, _INF),
+            verbose=False,
+            warm_starting=True,
+            polishing=False,
+            eps_abs=s.eps_abs,
+            eps_rel=s.eps_rel,
+            max_iter=s.max_iter,
+            check_termination=5,
+        )
+
+    def _soft_bounds(self, free: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Bounds of the soft-limit rows for the free response ``free`` (N, P)."""
+        P = self.P
+        s = self.settings
+        b_of = {
+            "y_min": lambda: np.repeat(self.y_min, P) - free.reshape(-1),
+            "y_max": lambda: np.repeat(self.y_max, P) - free.reshape(-1),
+            "Q_min": lambda: s.total_flow_min - free.sum(axis=0),
+            "Q_max": lambda: s.total_flow_max - free.sum(axis=0),
+        }
+        lo, hi = [], []
+        for name, k, sign in self._soft_blocks:
+            b = b_of[name]()[self._keep[name]]
+            lo.append(b if sign > 0 else np.full(k, -_INF))
+            hi.append(np.full(k, _INF) if sign > 0 else b)
+        if self._n_slack:
+            lo.append(np.zeros(self._n_slack))
+            hi.append(np.full(self._n_slack, _INF))
+        return lo, hi
+
+    # ------------------------------------------------------------------------------------------------
+    def reset(self, u0, y0) -> None:
+        u0 = self._clip(self._vector("u0", u0))
+        y0 = self._vector("y0", y0)
+        self._u_applied = u0.copy()
+        self._pred = np.repeat(y0, self.Nm)  # y~_N1: prediction of y(k .. k + Nm - 1), no move yet
+        self._free = self._pred.copy()
+        self._planned = np.repeat(y0[:, None], self.P, axis=1)
+        self._u_m = u0.copy()
+        self._ready = True
+        self._info = {}
+
+    def _hard_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Bounds of the hard rows: (move_lo, move_hi) of every move, (cum_lo, cum_hi) of the later moves."""
+        M = self.M
+        du = np.repeat(self.du_max, M)
+        lo_u = np.repeat(self.u_min - self._u_applied, M)
+        hi_u = np.repeat(self.u_max - self._u_applied, M)
+        first = np.arange(du.size) % M == 0
+        move_lo = np.where(first, np.maximum(-du, lo_u), -du)
+        move_hi = np.where(first, np.minimum(du, hi_u), du)
+        move_lo = np.minimum(move_lo, move_hi)  # an input applied outside its limits: move back as far as allowed
+        return move_lo, move_hi, lo_u[self._later_rows], hi_u[self._later_rows]
+
+    def step(self, t: float, y, r) -> np.ndarray:
+        if not self._ready:
+            raise ControllerInputError("MPC.step called before reset(u0, y0)")
+        y = self._vector("y", y)
+        r = self._vector("r", r)
+        n, P, Nm, M = self.n_loops, self.P, self.Nm, self.M
+        # 1-2. error feedback (Eq. 18) and shift (Eq. 19)
+        pred = self._pred.reshape(n, Nm)
+        e = y - pred[:, 0]
+        cor = pred + self.h[:, None] * e[:, None]
+        cor[:, 0] = pred[:, 0] + e  # first element of h_t is 1
+        free = np.concatenate([cor[:, 1:], cor[:, -1:]], axis=1)  # S: drop the past, repeat the last
+        self._free = free.reshape(-1)
+        free_P = free[:, :P].reshape(-1)
+        Rw = np.repeat(r, P)
+        # 3. optimisation: closed form (Eq. 16b) and the constrained QP
+        dev = Rw - free_P
+        du_cf = self._K @ dev
+        if self.settings.solver == "closed-form":
+            du, status, iters, solve_us, ok, active = du_cf, 0, 0, 0.0, True, False
+            self._status_text = "closed form"
+        else:
+            du, status, iters, solve_us, ok, active = self._solve_qp(dev, du_cf, free[:, :P])
+        first = du.reshape(n, M)[:, 0]
+        u_m = self._clip(self._u_applied + first)
+        self._u_m = u_m
+        self._planned = (free_P + self.A @ du).reshape(n, P)
+        # 4. prediction update, assuming u_m is applied (observe_applied corrects it)
+        self._commit(u_m)
+        info = {
+            "qp_status": float(status),
+            "qp_iter": float(iters),
+            "qp_solve_us": solve_us,
+            "qp_fallback": 0.0 if ok else 1.0,
+            "qp_active": 1.0 if active else 0.0,
+        }
+        for i in range(n):
+            info[f"u_m[{i + 1}]"] = float(u_m[i])
+            info[f"du_cf[{i + 1}]"] = float(du_cf.reshape(n, M)[i, 0])
+            info[f"err[{i + 1}]"] = float(e[i])
+            info[f"y_next[{i + 1}]"] = float(self._planned[i, 0])
+            info[f"y_end[{i + 1}]"] = float(self._planned[i, -1])
+        self._info = info
+        return u_m.copy()
+
+    def _solve_qp(self, dev: np.ndarray, du_cf: np.ndarray, free: np.ndarray):
+        """Update and solve the QP; returns (du, status, iterations, solve time us, solved?, limit active?)."""
+        qvec = np.concatenate([-2.0 * (self._AtQ @ dev), self._q_slack])
+        du_lo, du_hi, lo_u, hi_u = self._hard_bounds()
+        soft_lo, soft_hi = self._soft_bounds(free)
+        l_vec = np.maximum(np.concatenate([du_lo, lo_u, *soft_lo]), -_INF)
+        u_vec = np.minimum(np.concatenate([du_hi, hi_u, *soft_hi]), _INF)
+        # Does the unconstrained optimum (Eq. 16b) violate a limit? Then the optimum has an active set and
+        # OSQP's polishing step (exact solution of the active set's KKT system) is switched on; otherwise
+        # plain ADMM converges in a few warm-started iterations.
+        Ax = self._Acon @ np.concatenate([du_cf, np.zeros(self._n_slack)])
+        active = bool(np.any(Ax < l_vec - 1e-12) or np.any(Ax > u_vec + 1e-12))
+        if active != self._polishing:
+            eps = self.settings.eps_active if active else self.settings.eps_abs
+            eps_r = self.settings.eps_active if active else self.settings.eps_rel
+            self._qp.update_settings(polishing=active, eps_abs=eps, eps_rel=eps_r)
+            self._polishing = active
+        self._qp.update(q=qvec, l=l_vec, u=u_vec)
+        t0 = time.perf_counter()
+        res = self._qp.solve(raise_error=False)  # status checked here, never an exception mid-run
+        solve_us = (time.perf_counter() - t0) * 1e6
+        status = int(res.info.status_val)
+        x = None if res.x is None else np.asarray(res.x[: self._nu])
+        finite = x is not None and bool(np.all(np.isfinite(x)))
+        ok = finite and (status in _SOLVED or status == _SOLVED_INACCURATE)
+        self._status_text = str(res.info.status)
+        if ok:
+            du = x
+        else:  # safe move: the last iterate (or the closed form) clipped into the bounds of every move
+            du = np.clip(x if finite else du_cf, du_lo, du_hi)
+        return du, status, int(res.info.iter), solve_us, ok, active
+
+    def _commit(self, u_applied: np.ndarray) -> None:
+        du_applied = u_applied - self._u_applied
+        self._pred = self._free + self._aN @ du_applied
+        self._u_applied_before = self._u_applied
+        self._u_applied = u_applied.copy()
+
+    def observe_applied(self, u) -> None:
+        """Correct the prediction with the input really applied at this sample (instead of the MPC's own)."""
+        u = self._vector("u", u)
+        self._u_applied = self._u_applied_before
+        self._commit(u)
+
+    # ------------------------------------------------------------------------------------------------
+    @property
+    def planned_outputs(self) -> np.ndarray:
+        """Outputs planned at the last step, y~(k+1 .. k+P), shape (N, P), m^3/h."""
+        return self._planned.copy()
+
+    @property
+    def free_response(self) -> np.ndarray:
+        """Free response y~_N0(k) at the last step (no further moves), shape (N, Nm), m^3/h."""
+        return self._free.reshape(self.n_loops, self.Nm).copy()
+
+    @property
+    def proposed_input(self) -> np.ndarray:
+        """The MPC's own opening u_m of the last step (before any fusion)."""
+        return self._u_m.copy()
+
+    @property
+    def qp_status(self) -> str:
+        """OSQP status text of the last solve."""
+        return getattr(self, "_status_text", "not solved yet")
+
+    def closed_form_move(self, free_P: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Eq. 16b for a given free response (N*P) and set-points (N): the first move of every input."""
+        du = self._K @ (np.repeat(np.asarray(r, float), self.P) - np.asarray(free_P, float))
+        return du.reshape(self.n_loops, self.M)[:, 0]

@@ -1,0 +1,214 @@
+"""MIMO MPC (DMC on OSQP) against the closed form of Eq. 16b, an independent bounded least-squares solver
+and a perfect-model prediction check."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import lsq_linear
+
+from controllers.exceptions import ControllerInputError, ControllerSettingsError
+from controllers.mpc import MPC, MPCSettings, dynamic_matrix
+from fmu_plant.linear import linearize
+
+
+@pytest.fixture(scope="module")
+def lin(well):
+    return linearize(well, te=1.0)
+
+
+def _free_and_r(mpc, rng, scale=0.05):
+    """A plausible free response (N*P) around the operating flows and nearby set-points."""
+    base = np.array([2.0, 1.5, 3.0])
+    free = np.repeat(base, mpc.P) + scale * rng.standard_normal(3 * mpc.P).cumsum() / mpc.P
+    r = base + scale * rng.standard_normal(3)
+    return free, r
+
+
+def _solve_with(mpc, free_P, r, u_prev):
+    """Run one MPC step whose shifted free response is exactly free_P (test hook through the state)."""
+    n, Nm, P = mpc.n_loops, mpc.Nm, mpc.P
+    pred = np.empty((n, Nm))
+    f = free_P.reshape(n, P)
+    # prediction made "at k-1" for y(k .. k+Nm-1): y(k) = f[:, 0] (no error), then the free response
+    pred[:, 0] = f[:, 0]
+    pred[:, 1 : P + 1] = f
+    pred[:, P + 1 :] = f[:, -1:]
+    mpc.reset(u_prev, f[:, 0])
+    mpc._pred = pred.reshape(-1)
+    return mpc.step(0.0, f[:, 0], r)
+
+
+def test_dynamic_matrix_structure(lin):
+    a = lin.step_coefficients(30)
+    A = dynamic_matrix(a, 25, 3)
+    assert A.shape == (75, 9)
+    # block (1, 2), column m = 1 is a_12 shifted down by one sample, upper part zero
+    assert np.array_equal(A[0:25, 3 + 1][1:], a[0, 1, :24])
+    assert A[0, 3 + 1] == 0.0
+
+
+@pytest.mark.parametrize("M", [1, 5])
+def test_unconstrained_move_equals_closed_form_eq16b(lin, M):
+    """With no active constraint the OSQP move equals Eq. 16b to 1e-6."""
+    mpc = MPC.from_linear_model(lin, MPCSettings(control_horizon=M, model_horizon=100))
+    rng = np.random.default_rng(M)
+    worst = 0.0
+    for _ in range(40):
+        free, r = _free_and_r(mpc, rng)
+        u = _solve_with(mpc, free, r, np.array([0.35, 0.5, 0.5]))
+        du_qp = u - np.array([0.35, 0.5, 0.5])
+        du_cf = mpc.closed_form_move(free, r)
+        # independent closed form, written out: L^T (A^T Q A + R)^-1 A^T Q (R_w - y_P0)
+        Q = np.diag(np.repeat(mpc.q, mpc.P))
+        R = np.diag(np.repeat(mpc.r, M))
+        full = np.linalg.solve(mpc.A.T @ Q @ mpc.A + R, mpc.A.T @ Q @ (np.repeat(r, mpc.P) - free))
+        assert np.allclose(du_cf, full.reshape(3, M)[:, 0], rtol=1e-12, atol=1e-14)
+        assert mpc.info["qp_fallback"] == 0.0
+        worst = max(worst, float(np.max(np.abs(du_qp - du_cf))))
+    assert worst <= 1e-6, worst
+
+
+@pytest.mark.parametrize("M", [1, 3])
+def test_bounded_move_matches_independent_solver(lin, M):
+    """Opening and rate bounds active: the QP equals scipy's bounded least squares (M = 1) / is feasible."""
+    s = MPCSettings(control_horizon=M, du_max=0.02, model_horizon=100)
+    mpc = MPC.from_linear_model(lin, s)
+    rng = np.random.default_rng(10 + M)
+    for _ in range(20):
+        free, r = _free_and_r(mpc, rng, scale=0.8)  # big errors: the rate bound binds
+        u_prev = np.array([0.35, 0.99, 0.5])  # close to the upper opening bound
+        u = _solve_with(mpc, free, r, u_prev)
+        du = u - u_prev
+        assert np.all(np.abs(du) <= 0.02 + 1e-7) and np.all(u <= 1.0 + 1e-9) and np.all(u >= 0.0)
+        if M == 1:
+            Wq = np.sqrt(np.repeat(mpc.q, mpc.P))
+            Wr = np.sqrt(mpc.r)
+            Astack = np.vstack([Wq[:, None] * mpc.A, np.diag(Wr)])
+            b = np.concatenate([Wq * (np.repeat(r, mpc.P) - free), np.zeros(3)])
+            lo = np.maximum(-0.02, 0.0 - u_prev)
+            hi = np.minimum(0.02, 1.0 - u_prev)
+            ref = lsq_linear(Astack, b, bounds=(lo, hi), tol=1e-14).x
+            assert np.allclose(du, ref, atol=1e-6), np.abs(du - ref).max()
+
+
+def _simulate_linear(lin, mpc, r_of_k, n_steps, gain=1.0, applied=None):
+    """Closed loop of the MPC with the linear plant model itself (perfect model when gain == 1)."""
+    A, B, C = (np.asarray(M) for M in (lin.ss.A, lin.ss.B, lin.ss.C))
+    x = np.zeros(A.shape[0])
+    u_bar, y_bar = lin.beta_bar, lin.q_bar
+    y = y_bar.copy()
+    mpc.reset(u_bar, y)
+    errs, ys = [], []
+    for k in range(n_steps):
+        u = mpc.step(float(k), y, r_of_k(k))
+        errs.append([mpc.info[f"err[{i}]"] for i in (1, 2, 3)])
+        if applied is not None:
+            u = applied(k, u)
+            mpc.observe_applied(u)
+        x = A @ x + B @ (u - u_bar)
+        y = y_bar + gain * (C @ x)
+        ys.append(y)
+    return np.array(errs), np.array(ys)
+
+
+def test_perfect_model_has_no_prediction_error(lin):
+    """Eq. 18/19 bookkeeping: on its own model the DMC predicts every sample exactly."""
+    mpc = MPC.from_linear_model(lin, MPCSettings(control_horizon=3, model_horizon=400))  # no truncation
+    errs, ys = _simulate_linear(lin, mpc, lambda k: lin.q_bar + (0.1 if k >= 5 else 0.0), 200)
+    assert np.max(np.abs(errs)) <= 1e-9, np.max(np.abs(errs))
+    assert np.allclose(ys[-1], lin.q_bar + 0.1, atol=1e-4)
+
+
+def test_prediction_uses_the_applied_input(lin):
+    """When another input is applied (fusion), observe_applied keeps the prediction exact."""
+    mpc = MPC.from_linear_model(lin, MPCSettings(model_horizon=400))
+    rng = np.random.default_rng(3)
+    perturb = rng.uniform(-0.01, 0.01, (150, 3))
+    errs, _ = _simulate_linear(lin, mpc, lambda k: lin.q_bar + 0.1, 150, applied=lambda k, u: u + perturb[k])
+    assert np.max(np.abs(errs)) <= 1e-9
+    # without observe_applied the MPC would predict with its own move and be wrong
+    mpc2 = MPC.from_linear_model(lin)
+    A, B, C = (np.asarray(M) for M in (lin.ss.A, lin.ss.B, lin.ss.C))
+    x = np.zeros(A.shape[0])
+    y = lin.q_bar.copy()
+    mpc2.reset(lin.beta_bar, y)
+    worst = 0.0
+    for k in range(150):
+        u = mpc2.step(float(k), y, lin.q_bar + 0.1) + perturb[k]
+        worst = max(worst, max(abs(mpc2.info[f"err[{i}]"]) for i in (1, 2, 3)))
+        x = A @ x + B @ (u - lin.beta_bar)
+        y = lin.q_bar + C @ x
+    assert worst > 1e-4
+
+
+def test_offset_free_under_gain_mismatch(lin):
+    """The error feedback (h > 0) removes the offset when the plant gain is 40 % off."""
+    mpc = MPC.from_linear_model(lin)
+    _, ys = _simulate_linear(lin, mpc, lambda k: lin.q_bar + 0.2, 600, gain=1.4)
+    assert np.allclose(ys[-1], lin.q_bar + 0.2, atol=1e-4), ys[-1] - lin.q_bar - 0.2
+
+
+def test_soft_limits_hold(lin):
+    # flow ceiling below the set-point of loop 1: the plan stays at the ceiling instead of the set-point
+    s = MPCSettings(y_max=(2.05, 10.0, 10.0), control_horizon=2)
+    mpc = MPC.from_linear_model(lin, s)
+    _, ys = _simulate_linear(lin, mpc, lambda k: np.array([2.5, 1.5, 3.0]), 300)
+    assert ys[-50:, 0].mean() == pytest.approx(2.05, abs=0.005) and ys[100:, 0].max() <= 2.06
+    # whole-well flow floor (the safety pressure, through the wellhead curve)
+    s = MPCSettings(total_flow_min=6.4)
+    mpc = MPC.from_linear_model(lin, s)
+    _, ys = _simulate_linear(lin, mpc, lambda k: np.array([1.5, 1.5, 3.0]), 300)
+    assert ys[-1].sum() == pytest.approx(6.4, abs=0.01)
+    assert ys[-1, 0] > 1.6  # gave up part of loop 1's set-point to keep the floor
+
+
+def test_failed_solve_falls_back_safely(lin):
+    mpc = MPC.from_linear_model(lin, MPCSettings(max_iter=1, eps_abs=1e-12, eps_rel=1e-12, du_max=0.01))
+    mpc.reset(lin.beta_bar, lin.q_bar)
+    u = mpc.step(0.0, lin.q_bar, lin.q_bar + 1.0)
+    assert mpc.info["qp_fallback"] == 1.0 and mpc.qp_status != "solved"
+    assert np.all(np.abs(u - lin.beta_bar) <= 0.01 + 1e-12)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"prediction_horizon": 0}, r"prediction_horizon must be an integer >= 1, got 0"),
+        ({"control_horizon": 0}, r"control_horizon must be an integer >= 1, got 0"),
+        ({"control_horizon": 30}, r"control_horizon must be <= prediction_horizon \(25\), got 30"),
+        ({"q_weight": (0.2, -0.15, 0.5)}, r"q_weight must be >= 0, got \(0.2, -0.15, 0.5\)"),
+        ({"q_weight": 0.0}, r"q_weight must not be all zero"),
+        ({"r_weight": -1.0}, r"r_weight must be >= 0, got -1.0"),
+        ({"correction": (0.35, 1.5, 0.15)}, r"correction must be in \[0, 1\]"),
+        ({"du_max": 0.0}, r"du_max must be > 0 \(or inf\), got 0.0"),
+        ({"du_max": math.nan}, r"du_max must be > 0 \(or inf\), got nan"),
+        ({"model_horizon": 10}, r"model_horizon must be None or an integer >= prediction_horizon \(25\), got 10"),
+        ({"q_weight": "high"}, r"q_weight must be a number or a sequence of numbers, got 'high'"),
+    ],
+)
+def test_bad_settings(kwargs, match):
+    with pytest.raises(ControllerSettingsError, match=match):
+        MPCSettings(**kwargs)
+
+
+def test_bad_settings_against_the_model(lin):
+    with pytest.raises(ControllerSettingsError, match=r"q_weight must have 3 values \(one per loop\), got 2"):
+        MPC.from_linear_model(lin, MPCSettings(q_weight=(0.2, 0.1)))
+    with pytest.raises(ControllerSettingsError, match=r"u_min must be < u_max"):
+        MPC.from_linear_model(lin, MPCSettings(u_min=0.5, u_max=0.5))
+    with pytest.raises(ControllerSettingsError, match=r"unknown setting\(s\) \['horizon'\]"):
+        MPCSettings.from_dict({"horizon": 3})
+
+
+def test_bad_inputs(lin):
+    mpc = MPC.from_linear_model(lin)
+    with pytest.raises(ControllerInputError, match="before reset"):
+        mpc.step(0.0, lin.q_bar, lin.q_bar)
+    mpc.reset(lin.beta_bar, lin.q_bar)
+    with pytest.raises(ControllerInputError, match=r"y must be finite"):
+        mpc.step(0.0, [2.0, math.nan, 3.0], lin.q_bar)
+    with pytest.raises(ControllerInputError, match=r"r must have 3 values \(one per loop\), got 2"):
+        mpc.step(0.0, lin.q_bar, [1.0, 2.0])
