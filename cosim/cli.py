@@ -2,8 +2,11 @@
 
 Sub-commands::
 
-    waterflood build-fmu [--layers N] [--well FILE] [--out DIR]
+    waterflood run SCENARIO [--controller pid|mpc|cascade|fusion|all] [--out DIR] [--fmu FILE | --in-process]
+    waterflood weights SCENARIO [--out DIR] [--step Q]
     waterflood steady WELL [--beta B,B,...] [--beta0 X] [--wave-layer J --wave-range LO HI] [--out DIR]
+    waterflood build-fmu [--layers N] [--well FILE] [--out DIR]
+    waterflood calibrate SCENARIO
 
 A user mistake (bad file, bad value) prints one line ``waterflood: error: ...`` and exits with status 2;
 no traceback.
@@ -15,6 +18,7 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 __all__ = ["main"]
 
@@ -119,6 +123,191 @@ def _cmd_steady(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------------------------
+# run
+# ---------------------------------------------------------------------------------------------------
+_T3_HEADER = (
+    f"{'controller':<10} {'sigma_p q':>10} {'sigma_p H':>10} {'sigma_d q':>10} {'sigma_d H':>10} "
+    f"{'t_s':>7} {'sum L_u':>8} {'IAE':>8}"
+)
+_T3_UNITS = f"{'':<10} {'%':>10} {'%':>10} {'%':>10} {'%':>10} {'s':>7} {'':>8} {'m3/h.s':>8}"
+
+
+def _t3_line(name: str, row) -> str:
+    def f(x, w, d):
+        return f"{x:>{w}.{d}f}" if x == x else f"{'-':>{w}}"
+
+    return (
+        f"{name:<10} {f(row['sigma_p_q'], 10, 2)} {f(row['sigma_p_H'], 10, 2)} {f(row['sigma_d_q'], 10, 2)} "
+        f"{f(row['sigma_d_H'], 10, 2)} {f(row['t_s'], 7, 1)} {f(row['sum_Lu'], 8, 3)} "
+        f"{f(row.get('IAE', float('nan')), 8, 1)}"
+    )
+
+
+def format_table3(t3, paper: dict | None = None) -> str:
+    """Table 3 as text; with ``paper`` the paper's rows are printed below for comparison."""
+    lines = [_T3_HEADER, _T3_UNITS]
+    lines += [_t3_line(name, t3.loc[name]) for name in t3.index]
+    if paper:
+        lines += ["", "paper, Table 3:"]
+        lines += [_t3_line(name, {**row, "IAE": float("nan")}) for name, row in paper.items() if name in t3.index]
+    return "\n".join(lines)
+
+
+def _default_fmu(n_layers: int) -> Path:
+    """build/LayeredInjectionWell.fmu in the current folder, built first if it is missing."""
+    from fmu_plant.build import FMU_NAME, build_fmu
+
+    path = Path("build") / FMU_NAME
+    if not path.is_file():
+        print(f"building the plant FMU into {path} (first run)", file=sys.stderr)
+        build_fmu("build", n_layers=n_layers)
+    return path
+
+
+def _progress_bars(kinds: list[str], n_steps: int, enabled: bool):
+    from tqdm import tqdm
+
+    bars: dict[str, Any] = {}
+
+    def update(kind: str, k: int) -> None:
+        if not enabled:
+            return
+        bar = bars.get(kind)
+        if bar is None:
+            bar = bars[kind] = tqdm(total=n_steps, desc=f"{kind:>8}", unit="step", leave=True, file=sys.stderr)
+        bar.update(k - bar.n)
+        if k >= n_steps:
+            bar.close()
+
+    return update
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from controllers.weights import optimal_weights
+
+    from .calibration import PAPER_TABLE3
+    from .master import design_model, metrics_spec, run_scenario
+    from .metrics import table3
+    from .plots import plot_equipment, plot_layer_flows
+    from .results import write_results
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    if args.duration is not None:
+        if not args.duration >= sc.te_s:
+            raise CliError(f"--duration must be at least te_s = {sc.te_s:g} s, got {args.duration:g}")
+        sc = sc.replace(duration_s=float(args.duration))
+    kinds = list(sc.controllers) if args.controller == "all" else [args.controller]
+    fmu = None if args.in_process else Path(args.fmu) if args.fmu else _default_fmu(sc.n_layers)
+    out = Path(args.out) if args.out else Path(sc.outputs.dir)
+    weights = None
+    lines = [
+        f"scenario {sc.name}: {sc.n_layers} layers, te = {sc.te_s:g} s, {sc.duration_s:g} s, "
+        f"plant {'in-process' if fmu is None else fmu}"
+    ]
+    if "fusion" in kinds and sc.fusion_weights == "optimal":
+        wa = optimal_weights(design_model(sc), sc.controller_config)
+        weights = wa.weights
+        lines.append("fusion weights (optimal, Sec. 3.3): " + ", ".join(f"{w:.3f}" for w in weights))
+    elif "fusion" in kinds:
+        lines.append("fusion weights (fixed): " + ", ".join(f"{w:g}" for w in sc.controller_config.fusion.weights))
+    print("\n".join(lines), flush=True)
+    progress = _progress_bars(kinds, sc.n_steps, enabled=not args.no_progress and sys.stderr.isatty())
+    results = run_scenario(sc, kinds, fmu=fmu, weights=weights, progress=progress)
+    t3 = table3({r.controller: r.table for r in results}, metrics_spec(sc))
+    paper = PAPER_TABLE3 if sc.name.startswith("paper_flow_control") else None
+    print()
+    print(format_table3(t3, paper))
+    spec = metrics_spec(sc)
+    window = (
+        f"from {spec.disturbance_time_s:g} s to {spec.disturbance_end_s or sc.duration_s:g} s"
+        if spec.disturbance_time_s is not None
+        else "(no disturbance)"
+    )
+    print(
+        f"\nsigma_p: start-up overshoot (max over layers); sigma_d: largest deviation {window}, % of the level;"
+        "\nt_s: mean settling time of the set-point steps into +-2 % of the step; "
+        "sum L_u: total opening change (fraction)."
+    )
+    written = write_results(
+        out,
+        sc,
+        results,
+        t3,
+        csv=sc.outputs.csv,
+        parquet=sc.outputs.parquet,
+        extra_meta={"fmu": None if fmu is None else str(fmu)},
+    )
+    if sc.outputs.plots and not args.no_plots:
+        runs = {r.controller: r.table for r in results}
+        written.append(plot_layer_flows(runs, out / "fig11_12_layer_flows.png", f"{sc.name}: layer flows"))
+        written.append(plot_equipment(runs, out / "fig13_equipment.png", f"{sc.name}: equipment"))
+    print("\n" + "\n".join(f"wrote {p}" for p in written))
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
+# weights
+# ---------------------------------------------------------------------------------------------------
+def _cmd_weights(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from controllers.fusion import PAPER_WEIGHTS
+    from controllers.weights import fusion_step_response, optimal_weights
+
+    from .master import design_model
+    from .plots import plot_weight_ladder
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    if not args.step > 0:
+        raise CliError(f"--step must be > 0 m3/h, got {args.step:g}")
+    model = design_model(sc)
+    wa = optimal_weights(model, sc.controller_config, step=args.step)
+    print(
+        f"optimal fusion weights of {sc.name} (Sec. 3.3, Eq. 34-39, on the nominal linear model; "
+        f"set-point steps of {args.step:g} m3/h):"
+    )
+    print(f"{'loop':>4} {'w*':>7} {'cascade overshoot':>18}  rule")
+    for i, w in enumerate(wa.weights):
+        print(f"{i + 1:>4} {w:>7.3f} {100 * wa.cascade_overshoot[i]:>17.2f}%  {wa.rule[i]}")
+    if sc.n_layers == len(PAPER_WEIGHTS):
+        print("paper's weights for its own well: " + ", ".join(f"{w:g}" for w in PAPER_WEIGHTS))
+    ladder = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+    responses: dict[int, dict[float, tuple]] = {}
+    for i in range(sc.n_layers):
+        responses[i] = {}
+        for w in sorted({*ladder, float(wa.weights[i])}):
+            ws = wa.weights.copy()
+            ws[i] = w
+            y = fusion_step_response(model, sc.controller_config, i, ws, args.step, 200)
+            responses[i][w] = (np.arange(y.shape[0]) * model.te, (y[:, i] - y[0, i]) / args.step)
+    out = Path(args.out) if args.out else Path(sc.outputs.dir)
+    path = plot_weight_ladder(responses, wa.weights, out / "fig18_weights.png", args.step, f"{sc.name}: fusion weights")
+    print(f"wrote {path}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
+# calibrate
+# ---------------------------------------------------------------------------------------------------
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from .calibration import PAPER_TABLE3, calibrate
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    res = calibrate(sc, log=(lambda s: None) if args.quiet else print, maxfev=args.maxfev)
+    print(f"fitted in {res.evaluations} evaluations, cost {res.cost:.4g}:")
+    for k, v in res.theta.items():
+        print(f"  {k:<12} {v:.4g}")
+    wn, zeta = res.theta["wn"], res.theta["zeta"]
+    print(f"  => well file [actuator]: mass_s2 = {1 / wn**2:.4g}, friction_s = {2 * zeta / wn:.4g}")
+    for kind, m in res.metrics.items():
+        print(f"  {kind}: " + ", ".join(f"{k} {m[k]:.3g} (paper {PAPER_TABLE3[kind][k]:g})" for k in m))
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
 def _parser() -> argparse.ArgumentParser:
     from fmu_plant.params import DEFAULT_WELL_FILE
 
@@ -131,6 +320,29 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="build", help="output folder (default: build)")
     b.add_argument("--micro-step", type=float, default=0.1, help="default internal step, s (default 0.1)")
     b.set_defaults(func=_cmd_build_fmu)
+
+    r = sub.add_parser("run", help="run a scenario with one or all controllers: Table 3, CSV/Parquet, plots")
+    r.add_argument("scenario", help="scenario TOML file, e.g. scenarios/paper_flow_control.toml")
+    r.add_argument("--controller", default="all", choices=["pid", "mpc", "cascade", "fusion", "all"])
+    r.add_argument("--out", default=None, help="output folder (default: the scenario's outputs.dir)")
+    r.add_argument("--fmu", default=None, help="plant FMU (default build/LayeredInjectionWell.fmu, built if missing)")
+    r.add_argument("--in-process", action="store_true", help="call the plant model in-process instead of the FMU")
+    r.add_argument("--duration", type=float, default=None, help="override the scenario duration, s")
+    r.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.set_defaults(func=_cmd_run)
+
+    w = sub.add_parser("weights", help="optimal fusion weights of a scenario's controllers (Sec. 3.3, Fig. 18)")
+    w.add_argument("scenario", help="scenario TOML file")
+    w.add_argument("--out", default=None, help="folder for the Fig. 18 plot (default: the scenario's outputs.dir)")
+    w.add_argument("--step", type=float, default=0.1, help="set-point step of the analysis, m3/h (default 0.1)")
+    w.set_defaults(func=_cmd_weights)
+
+    c = sub.add_parser("calibrate", help="fit the hidden plant parameters to the paper's PID and MPC rows")
+    c.add_argument("scenario", help="scenario TOML file (the paper's flow-control scenario)")
+    c.add_argument("--maxfev", type=int, default=200, help="Nelder-Mead evaluations at most")
+    c.add_argument("--quiet", action="store_true")
+    c.set_defaults(func=_cmd_calibrate)
 
     s = sub.add_parser("steady", help="operating point, limits (Eq. 2-8) and Fig. 4/5 plots of a well")
     s.add_argument("well", help="well TOML file, e.g. wells/paper_3layer.toml")
@@ -150,7 +362,13 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-_USER_ERRORS: tuple[type[BaseException], ...] = (CliError, ValueError, FileNotFoundError)
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from controllers.exceptions import ControllerError
+    from fmu_plant.exceptions import PlantError
+
+    from .exceptions import CosimError
+
+    return (CliError, CosimError, ControllerError, PlantError, ValueError, FileNotFoundError)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -160,9 +378,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return func(args)
-    except _USER_ERRORS as exc:
+    except _user_errors() as exc:
         print(f"waterflood: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("waterflood: interrupted; no result file was written", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

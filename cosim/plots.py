@@ -19,7 +19,7 @@ from fmu_plant.params import WellParams
 
 from .fileio import atomic_path
 
-__all__ = ["plot_pressure_flow", "plot_wave_amplitude"]
+__all__ = ["plot_equipment", "plot_layer_flows", "plot_pressure_flow", "plot_wave_amplitude", "plot_weight_ladder"]
 
 _LAYER_COLORS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
@@ -136,4 +136,107 @@ def plot_wave_amplitude(
     ax.set_title(f"Wave-code limit amplitude (Fig. 5 style): nozzle {layer} {beta_low:.0%}-{beta_high:.0%}")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
+    return _save(fig, path)
+
+
+# ---------------------------------------------------------------------------------------------------
+# runs
+# ---------------------------------------------------------------------------------------------------
+_CTRL_STYLE = {
+    "pid": {"color": "tab:orange", "ls": "-"},
+    "mpc": {"color": "tab:blue", "ls": "-"},
+    "cascade": {"color": "tab:green", "ls": "-"},
+    "fusion": {"color": "tab:red", "ls": "-"},
+}
+
+
+def _style(name: str) -> dict:
+    return _CTRL_STYLE.get(name, {"color": None, "ls": "-"})
+
+
+def _n_layers(df) -> int:
+    return sum(1 for c in df.columns if c.startswith("r["))
+
+
+def plot_layer_flows(runs: dict, path: str | os.PathLike, title: str = "") -> Path:
+    """Fig. 11/12 style: each layer's flow against its set-point for every controller run.
+
+    ``runs`` maps a controller name to its results table (columns ``time``, ``r[i]``, ``q[i]``).
+    """
+    first = next(iter(runs.values()))
+    n = _n_layers(first)
+    fig, axes = plt.subplots(n, 1, figsize=(10, 2.6 * n), sharex=True, squeeze=False)
+    for i in range(n):
+        ax = axes[i, 0]
+        ax.plot(first["time"], first[f"r[{i + 1}]"], "k--", lw=1.2, label="set-point")
+        for name, df in runs.items():
+            st = _style(name)
+            ax.plot(df["time"], df[f"q[{i + 1}]"], color=st["color"], ls=st["ls"], lw=1.2, label=name)
+        ax.set_ylabel(f"q{i + 1} (m$^3$/h)")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(ncol=len(runs) + 1, fontsize=8, loc="upper right")
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle(title or "Layer flow control")
+    return _save(fig, path)
+
+
+def plot_equipment(runs: dict, path: str | os.PathLike, title: str = "") -> Path:
+    """Fig. 13 style: pump head, whole-well flow, pump efficiency and the distributor signal (openings)."""
+    first = next(iter(runs.values()))
+    n = _n_layers(first)
+    fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    for name, df in runs.items():
+        st = _style(name)
+        axes[0].plot(df["time"], df["H"], color=st["color"], lw=1.1, label=name)
+        axes[1].plot(df["time"], df["Q"], color=st["color"], lw=1.1, label=name)
+        axes[2].plot(df["time"], 100 * df["eta"], color=st["color"], lw=1.1, label=name)
+        for i in range(n):
+            axes[3].plot(
+                df["time"],
+                df[f"u[{i + 1}]"],
+                color=st["color"],
+                lw=0.9,
+                ls=("-", "--", ":", "-.")[i % 4],
+                label=f"{name} nozzle {i + 1}" if i == 0 else None,
+            )
+    axes[0].set_ylabel("pump head H (m)")
+    axes[1].set_ylabel("whole-well flow Q (m$^3$/h)")
+    axes[2].set_ylabel("pump efficiency (%)")
+    axes[3].set_ylabel("distributor signal\n(opening command)")
+    axes[3].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(ncol=len(runs), fontsize=8)
+    axes[3].text(0.01, 0.02, "line style: nozzle 1 solid, 2 dashed, 3 dotted", transform=axes[3].transAxes, fontsize=7)
+    fig.suptitle(title or "Equipment operating parameters")
+    return _save(fig, path)
+
+
+def plot_weight_ladder(responses: dict, w_star, path: str | os.PathLike, step: float, title: str = "") -> Path:
+    """Fig. 18 style: each loop's set-point step response for a ladder of fusion weights.
+
+    ``responses[loop][w] = (t, y)`` (normalised by the step), ``w_star[loop]`` the optimal weight.
+    """
+    n = len(responses)
+    fig, axes = plt.subplots(1, n, figsize=(5 * n, 4), squeeze=False)
+    cmap = plt.get_cmap("viridis")
+    for i, ax in enumerate(axes[0]):
+        ws = sorted(responses[i])
+        for w in ws:
+            t, z = responses[i][w]
+            is_star = abs(w - w_star[i]) < 1e-9
+            ax.plot(
+                t,
+                z,
+                color="red" if is_star else cmap(w),
+                lw=2.2 if is_star else 1.0,
+                label=f"w* = {w:.3f}" if is_star else f"w = {w:.1f}",
+            )
+        ax.axhline(1.0, color="k", ls="--", lw=1)
+        ax.set_title(f"loop {i + 1}")
+        ax.set_xlabel("time after the set-point step (s)")
+        ax.set_ylabel(f"normalised flow (step {step:g} m$^3$/h)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(title or "Fusion output for different cascade weights (Fig. 18 style)")
     return _save(fig, path)

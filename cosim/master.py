@@ -1,0 +1,197 @@
+"""The co-simulation master: steps the plant at the sampling period with a controller in the loop.
+
+One run (:func:`run_controller`)::
+
+    plant at rest at the scenario's initial openings, t0 = 0
+    for k = 0 .. n-1:                                  t_k = t0 + k te (+ jitter), never accumulated
+        read every plant output at t_k
+        apply the disturbances due by t_k              (tunable FMU parameters)
+        measurement = anomalies(true flows)            (noise, quantisation, delay, lost samples)
+        u = controller.step(t_k, measurement, r(t_k))
+        set the openings, tell the controller what was applied
+        record the row; fmi2DoStep(t_k, t_{k+1} - t_k)
+
+The rows are gathered and turned into one :class:`pandas.DataFrame` at the end (``time`` first; set-points
+``r[i]``; every FMU output; applied openings ``u[i]``; measurements ``y_meas[i]``; disturbed parameters
+``par.<name>``; injected anomalies ``anom.*``; the controller's internals ``ctrl.*``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from controllers.factory import build_controller
+from controllers.fusion import FusionSettings
+from fmu_plant.linear import LinearModel, linearize
+
+from .anomalies import AnomalyInjector
+from .exceptions import MasterError
+from .metrics import Table3Spec
+from .plant import FmuPlant, InProcessPlant, PlantBackend, output_names, plant_parameters
+from .scenario import Scenario
+
+__all__ = ["RunResult", "design_model", "make_plant", "metrics_spec", "run_controller", "run_scenario"]
+
+
+@dataclass
+class RunResult:
+    """One controller's run of a scenario."""
+
+    controller: str
+    table: pd.DataFrame
+    wall_s: float
+    """Wall time of the stepping loop, s."""
+    weights: np.ndarray | None = None
+    """Fusion weights used (fusion only)."""
+    meta: dict = field(default_factory=dict)
+
+
+def design_model(scenario: Scenario) -> LinearModel:
+    """The linear model the controllers are designed on: the *design* well at its initial openings."""
+    return linearize(scenario.well, scenario.well.beta_init, scenario.ground_valve, scenario.te_s)
+
+
+def metrics_spec(scenario: Scenario) -> Table3Spec:
+    """Table 3 windows of a scenario: sigma_d from its first disturbance to the next one (or the end)."""
+    times = sorted({d.t_s for d in scenario.disturbances})
+    return Table3Spec(
+        disturbance_time_s=times[0] if times else None,
+        disturbance_end_s=times[1] if len(times) > 1 else None,
+    )
+
+
+def make_plant(scenario: Scenario, fmu: str | Path | None) -> PlantBackend:
+    """The plant FMU at ``fmu`` (fmpy), or the in-process slave when ``fmu`` is None."""
+    if fmu is None:
+        return InProcessPlant(scenario.plant)
+    plant = FmuPlant(fmu)
+    if plant.n_layers != scenario.n_layers:
+        plant.close()
+        raise MasterError(
+            f"the FMU {Path(fmu).name} has {plant.n_layers} layers but the well {Path(scenario.well_file).name} "
+            f"has {scenario.n_layers}: build a matching one with python build_fmu.py --layers {scenario.n_layers}"
+        )
+    return plant
+
+
+def run_controller(
+    scenario: Scenario,
+    kind: str,
+    plant: PlantBackend,
+    model: LinearModel | None = None,
+    weights=None,
+    progress: Callable[[int], None] | None = None,
+) -> RunResult:
+    """Run one controller against ``plant`` (started here, closed by the caller).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    kind : str
+        "pid", "mpc", "cascade" or "fusion".
+    plant : PlantBackend
+        A plant not yet started (an :class:`FmuPlant` or :class:`InProcessPlant`).
+    model : LinearModel, optional
+        Design model (default: :func:`design_model`).
+    weights : array_like, optional
+        Fusion weights (default: the scenario's configured weights).
+    progress : callable, optional
+        Called with the number of samples done, every sample.
+    """
+    model = model or design_model(scenario)
+    cfg = scenario.controller_config
+    if kind == "fusion" and weights is not None:
+        cfg = dataclasses.replace(cfg, fusion=FusionSettings(tuple(float(w) for w in weights)))
+    ctrl = build_controller(kind, model, cfg)
+    n = scenario.n_layers
+    te = scenario.te_s
+    n_steps = scenario.n_steps
+    # micro-step: at most te/10 (the FMU's results do not depend on it; it bounds the integration grid)
+    params = plant_parameters(scenario.plant, scenario.initial_openings, te / 10.0)
+    inputs = {f"beta[{i + 1}]": scenario.initial_openings[i] for i in range(n)}
+    inputs["beta0"] = scenario.ground_valve
+    plant.start(0.0, params, inputs)
+    outs = output_names(n)
+    out_refs = plant.value_references(outs)
+    q_idx = [outs.index(f"q[{i + 1}]") for i in range(n)]
+    act_idx = [outs.index(f"beta_act[{i + 1}]") for i in range(n)]
+    inj = AnomalyInjector(scenario.anomalies, n, te, n_steps, scenario.seed)
+    disturbed = sorted({d.parameter for d in scenario.disturbances})
+    par_values = dict(zip(disturbed, plant.get(disturbed), strict=True)) if disturbed else {}
+    active: list[tuple[object, float]] = []  # (disturbance, parameter value at its start)
+    pending = list(scenario.disturbances)
+    y0 = plant.get_refs(out_refs)
+    ctrl.reset(y0[act_idx], y0[q_idx])  # start from the current stem positions and flows
+    rows: list[list[float]] = []
+    infos: list[dict[str, float]] = []
+    t_wall = time.perf_counter()
+    for k in range(n_steps):
+        t = inj.time(k)
+        y = plant.get_refs(out_refs)
+        while pending and pending[0].t_s <= t + 1e-9:
+            d = pending.pop(0)
+            active = [(a, s0) for a, s0 in active if a.parameter != d.parameter]  # a later one takes over
+            active.append((d, par_values[d.parameter]))
+        for d, start in active:
+            new = d.value_at(t, start)
+            if new != par_values[d.parameter]:
+                plant.set_parameter(d.parameter, new)
+                par_values[d.parameter] = new
+        active = [(d, s0) for d, s0 in active if t < d.t_s + d.ramp_s]
+        y_meas, anom = inj.measure(k, y[q_idx])
+        r = scenario.setpoints_at(t)
+        try:
+            u = ctrl.step(t, y_meas, r)
+        except Exception as exc:
+            raise MasterError(f"{kind} controller failed at t = {t:g} s: {exc}") from exc
+        plant.set_inputs(u, scenario.ground_valve)
+        ctrl.observe_applied(u)
+        rows.append([t, *r, *y, *u, *y_meas, *par_values.values()])
+        info = {f"ctrl.{key}": v for key, v in ctrl.info.items()}
+        info.update(anom)
+        infos.append(info)
+        plant.do_step(t, inj.time(k + 1) - t)
+        if progress is not None:
+            progress(k + 1)
+    wall = time.perf_counter() - t_wall
+    cols = [
+        "time",
+        *(f"r[{i + 1}]" for i in range(n)),
+        *outs,
+        *(f"u[{i + 1}]" for i in range(n)),
+        *(f"y_meas[{i + 1}]" for i in range(n)),
+        *(f"par.{p}" for p in par_values),
+    ]
+    table = pd.concat([pd.DataFrame(rows, columns=cols), pd.DataFrame.from_records(infos)], axis=1)
+    w = getattr(ctrl, "w", None)
+    return RunResult(controller=kind, table=table, wall_s=wall, weights=None if w is None else np.array(w))
+
+
+def run_scenario(
+    scenario: Scenario,
+    kinds: list[str] | None = None,
+    fmu: str | Path | None = None,
+    weights=None,
+    progress: Callable[[str, int], None] | None = None,
+) -> list[RunResult]:
+    """Run several controllers on the same scenario, each against a fresh plant instance.
+
+    ``fmu`` None uses the in-process plant. ``weights`` overrides the fusion weights (e.g. the optimal ones).
+    """
+    model = design_model(scenario)
+    results = []
+    for kind in kinds or list(scenario.controllers):
+        plant = make_plant(scenario, fmu)
+        try:
+            cb = (lambda k, kind=kind: progress(kind, k)) if progress else None
+            results.append(run_controller(scenario, kind, plant, model, weights if kind == "fusion" else None, cb))
+        finally:
+            plant.close()
+    return results

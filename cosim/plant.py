@@ -1,0 +1,252 @@
+"""The plant as the master sees it: the built FMU through fmpy (a real FMI 2.0 step loop), or the same slave
+class called in-process (for comparison and calibration). Both are driven through FMI variable names.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from ctypes import byref
+from pathlib import Path
+
+import numpy as np
+
+from fmu_plant.params import PER_LAYER_FIELDS, WellParams
+from fmu_plant.slave import variable_table
+
+from .exceptions import MasterError
+
+__all__ = ["FmuPlant", "InProcessPlant", "PlantBackend", "output_names", "plant_parameters"]
+
+
+def output_names(n_layers: int) -> list[str]:
+    """FMI names of every plant output, in model order."""
+    return [s.name for s in variable_table(n_layers) if s.kind == "output"]
+
+
+def plant_parameters(params: WellParams, initial_openings, micro_step_s: float) -> dict[str, float]:
+    """FMI parameter values that make the FMU the plant ``params`` at rest at ``initial_openings``."""
+    d = params.to_dict()
+    out: dict[str, float] = {}
+    for s in variable_table(params.n_layers):
+        if s.kind != "parameter":
+            continue
+        if s.key == "beta_act0":
+            out[s.name] = float(initial_openings[s.index])
+        elif s.key == "micro_step":
+            out[s.name] = float(micro_step_s)
+        else:
+            v = d[s.key]
+            out[s.name] = float(v[s.index] if s.key in PER_LAYER_FIELDS else v)
+    return out
+
+
+class PlantBackend(ABC):
+    """Uniform access to the plant: names are FMI variable names."""
+
+    n_layers: int
+
+    @abstractmethod
+    def start(self, t0: float, parameters: Mapping[str, float], inputs: Mapping[str, float]) -> None:
+        """Instantiate, set parameters and start inputs, initialise at ``t0``."""
+
+    @abstractmethod
+    def set_inputs(self, beta: np.ndarray, beta0: float) -> None:
+        """Nozzle opening commands and ground valve opening from now on."""
+
+    @abstractmethod
+    def set_parameter(self, name: str, value: float) -> None:
+        """Change a tunable parameter (takes effect in the next step)."""
+
+    @abstractmethod
+    def get(self, names: list[str]) -> np.ndarray:
+        """Current values of variables."""
+
+    @abstractmethod
+    def do_step(self, t: float, h: float) -> None:
+        """Advance from ``t`` by ``h``; :class:`MasterError` (with the FMU's log) if the FMU refuses."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Terminate and free the instance."""
+
+    def __enter__(self) -> PlantBackend:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class FmuPlant(PlantBackend):
+    """The plant FMU through fmpy's ``FMU2Slave`` (fmi2DoStep at every sample)."""
+
+    def __init__(self, fmu_path: str | Path, instance_name: str = "well") -> None:
+        from fmpy import extract, read_model_description
+
+        path = Path(fmu_path)
+        if not path.is_file():
+            raise MasterError(f"plant FMU {path} not found (build it with: python build_fmu.py)")
+        try:
+            self.md = read_model_description(str(path))
+        except Exception as exc:  # fmpy raises plain exceptions for broken archives
+            raise MasterError(f"{path} is not a readable FMU: {exc}") from None
+        if self.md.coSimulation is None:
+            raise MasterError(f"{path} has no co-simulation interface")
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.n_layers = sum(1 for name in self.vr if name.startswith("q["))
+        if self.n_layers < 1 or "beta0" not in self.vr:
+            raise MasterError(f"{path} is not a LayeredInjectionWell FMU (no q[i] outputs / beta0 input)")
+        self.path = path
+        self.instance_name = instance_name
+        self._unzip = extract(str(path))
+        self._fmu = None
+        self.log: list[tuple[int, str]] = []
+
+    def _callbacks(self):
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+        from fmpy.logging import addLoggerProxy
+
+        def logger(component, instance, status, category, message):
+            self.log.append((int(status), message.decode("utf-8", "replace")))
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(cb))
+        self._keep = (cb, logger)  # keep the ctypes callbacks alive
+        return cb
+
+    def _last_messages(self, n: int = 3) -> str:
+        msgs = [m for s, m in self.log[-n:] if s >= 2]
+        return ("; FMU log: " + " | ".join(msgs)) if msgs else ""
+
+    def start(self, t0, parameters, inputs) -> None:
+        from fmpy.fmi2 import FMU2Slave
+
+        unknown = sorted((set(parameters) | set(inputs)) - set(self.vr))
+        if unknown:
+            raise MasterError(f"the FMU {self.path.name} has no variable(s) {unknown}")
+        self._fmu = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=self._unzip,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=self.instance_name,
+        )
+        self._fmu.instantiate(callbacks=self._callbacks(), loggingOn=True)
+        self._fmu.setupExperiment(startTime=t0)
+        self._fmu.enterInitializationMode()
+        values = {**parameters, **inputs}
+        names = list(values)
+        self._fmu.setReal([self.vr[n] for n in names], [float(values[n]) for n in names])
+        errors = [m for s, m in self.log if s >= 3]
+        if errors:
+            raise MasterError(f"the FMU rejected start values: {' | '.join(errors)}")
+        self._fmu.exitInitializationMode()
+        self._beta_vr = [self.vr[f"beta[{i + 1}]"] for i in range(self.n_layers)] + [self.vr["beta0"]]
+
+    def set_inputs(self, beta, beta0) -> None:
+        self._fmu.setReal(self._beta_vr, [*map(float, beta), float(beta0)])
+
+    def set_parameter(self, name, value) -> None:
+        if name not in self.vr:
+            raise MasterError(f"the FMU has no parameter {name!r}")
+        n_err = sum(1 for s, _ in self.log if s >= 3)
+        self._fmu.setReal([self.vr[name]], [float(value)])
+        if sum(1 for s, _ in self.log if s >= 3) > n_err:
+            raise MasterError(f"the FMU rejected {name} = {value!r}{self._last_messages()}")
+
+    def value_references(self, names: list[str]) -> list[int]:
+        return [self.vr[n] for n in names]
+
+    def get(self, names) -> np.ndarray:
+        return np.array(self._fmu.getReal([self.vr[n] for n in names]))
+
+    def get_refs(self, refs: list[int]) -> np.ndarray:
+        return np.array(self._fmu.getReal(refs))
+
+    def do_step(self, t, h) -> None:
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            self._fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        except FMICallException as exc:
+            msg = f"fmi2DoStep(t={t!r}, h={h!r}) returned status {exc.status}{self._last_messages()}"
+            raise MasterError(msg) from None
+
+    def close(self) -> None:
+        if self._fmu is not None:
+            try:
+                self._fmu.terminate()
+            finally:
+                self._fmu.freeInstance()
+                self._fmu = None
+        if self._unzip:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            self._unzip = None
+
+
+class InProcessPlant(PlantBackend):
+    """The same slave class as inside the FMU, called directly (no FMI boundary)."""
+
+    def __init__(self, params: WellParams, instance_name: str = "well") -> None:
+        from fmu_plant.slave import DEFAULTS_FILE, LayeredInjectionWell
+
+        # the slave reads its default well from its resources folder, as inside the FMU
+        self._resources = tempfile.mkdtemp(prefix="wf_inproc_")
+        Path(self._resources, DEFAULTS_FILE).write_text(json.dumps({"params": params.to_dict(), "micro_step": 0.1}))
+        self._slave = LayeredInjectionWell(instance_name=instance_name, resources=self._resources)
+        self.n_layers = params.n_layers
+        self.vr = {v.name: vr for vr, v in self._slave.vars.items()}
+        self._beta_vr = [self.vr[f"beta[{i + 1}]"] for i in range(self.n_layers)] + [self.vr["beta0"]]
+
+    def _errors(self) -> list[str]:
+        msgs = [m.msg for m in self._slave.log_queue if int(m.status) >= 2]
+        self._slave.log_queue.clear()
+        return msgs
+
+    def start(self, t0, parameters, inputs) -> None:
+        s = self._slave
+        s.setup_experiment(t0)
+        s.enter_initialization_mode()
+        values = {**parameters, **inputs}
+        s.set_real([self.vr[n] for n in values], [float(v) for v in values.values()])
+        errors = self._errors()
+        if errors:
+            raise MasterError(f"the plant rejected start values: {' | '.join(errors)}")
+        s.exit_initialization_mode()
+
+    def set_inputs(self, beta, beta0) -> None:
+        self._slave.set_real(self._beta_vr, [*map(float, beta), float(beta0)])
+
+    def set_parameter(self, name, value) -> None:
+        self._slave.set_real([self.vr[name]], [float(value)])
+        errors = self._errors()
+        if errors:
+            raise MasterError(f"the plant rejected {name} = {value!r}: {' | '.join(errors)}")
+
+    def value_references(self, names: list[str]) -> list[int]:
+        return [self.vr[n] for n in names]
+
+    def get(self, names) -> np.ndarray:
+        return np.array(self._slave.get_real([self.vr[n] for n in names]))
+
+    def get_refs(self, refs: list[int]) -> np.ndarray:
+        return np.array(self._slave.get_real(refs))
+
+    def do_step(self, t, h) -> None:
+        if not self._slave.do_step(t, h):
+            raise MasterError(f"do_step(t={t!r}, h={h!r}) refused: {' | '.join(self._errors())}")
+
+    def close(self) -> None:
+        self._slave = None
+        shutil.rmtree(self._resources, ignore_errors=True)
