@@ -79,7 +79,9 @@ class MPCSettings:
     y_max: tuple[float, ...] | float | None = None
     """Soft upper limits of the layer flows over the prediction horizon, m^3/h; None: off."""
     total_flow_min: float | None = None
-    """Soft lower limit of the whole-well flow, m^3/h (keeps the downhole pressure below Pm); None: off."""
+    """Soft lower limit of the whole-well flow, m^3/h; None: off. The downhole pressure stays below a limit P
+    exactly while the whole-well flow is above :func:`fmu_plant.hydraulics.flow_at_pressure` (in a scenario,
+    ``total_flow_min = "Pm"`` sets it from the well's safety pressure)."""
     total_flow_max: float | None = None
     """Soft upper limit of the whole-well flow, m^3/h; None: off."""
     soft_weight: float = 1.0e4

@@ -69,6 +69,7 @@ import numpy as np
 from controllers.exceptions import ControllerSettingsError
 from controllers.factory import CONTROLLER_KINDS, ControllerConfig
 from fmu_plant.exceptions import WellParameterError
+from fmu_plant.hydraulics import flow_at_pressure
 from fmu_plant.params import WellParams, load_well
 
 from .exceptions import ScenarioError
@@ -191,13 +192,14 @@ class SetpointSchedule:
     initial: float
     changes: tuple[Step | Ramp | Square, ...] = ()
 
-    def value(self, t: float) -> float:
-        """The set-point at time ``t``."""
+    def value(self, t: float, _upto: int | None = None) -> float:
+        """The set-point at time ``t`` (of the first ``_upto`` changes only, for internal use)."""
         v = self.initial
-        for ch in self.changes:
+        for j, ch in enumerate(self.changes[:_upto]):
             if t < ch.t_s:
                 break
-            v = ch.value_at(t, v)
+            # a ramp starts from the value at its own start; a square wave returns to what is under it
+            v = ch.value_at(t, self.value(ch.t_s, j) if isinstance(ch, Ramp) else v)
         return v
 
 
@@ -213,7 +215,7 @@ def _schedule(data: Any, where: str) -> SetpointSchedule:
         w = f"{where}.changes[{j + 1}]"
         if not isinstance(ch, Mapping) or "type" not in ch:
             raise ScenarioError(f"{w} must be a table with a 'type', got {ch!r}")
-        if ch["type"] not in _CHANGE_KEYS:
+        if not isinstance(ch["type"], str) or ch["type"] not in _CHANGE_KEYS:
             raise ScenarioError(f"{w}: unknown type {ch['type']!r}; expected one of {sorted(_CHANGE_KEYS)}")
         keys, cls = _CHANGE_KEYS[ch["type"]]
         _table(ch, w, keys, keys - {"duty", "first"})
@@ -231,6 +233,8 @@ def _schedule(data: Any, where: str) -> SetpointSchedule:
                 raise ScenarioError(f"{w}.end_s must be after t_s ({args['t_s']:g}), got {ch['end_s']!r}")
             if not 0 < args.get("duty", 0.5) < 1:
                 raise ScenarioError(f"{w}.duty must be in (0, 1), got {ch['duty']!r}")
+            if not args["low"] < args["high"]:
+                raise ScenarioError(f"{w}: low must be below high, got low = {ch['low']!r}, high = {ch['high']!r}")
         if args["t_s"] < t_last:
             raise ScenarioError(f"{w}.t_s must not be before the previous change ({t_last:g} s), got {ch['t_s']!r}")
         t_last = args["t_s"]
@@ -341,6 +345,27 @@ class Mismatch:
         )
 
 
+def _check_disturbed_plant(plant: WellParams, disturbances: list[Disturbance], source: str) -> None:
+    """Apply the disturbances in time order to the plant's parameters: every intermediate plant must be valid."""
+    from fmu_plant.slave import variable_table
+
+    fields = {s.name: (s.key, s.index) for s in variable_table(plant.n_layers) if s.kind == "parameter"}
+    current = plant
+    for j, d in enumerate(disturbances):
+        key, index = fields[d.parameter]
+        old = getattr(current, key)
+        start = float(old if index is None else old[index])
+        new = d.target(start)
+        value = new if index is None else tuple(new if i == index else x for i, x in enumerate(old))
+        try:
+            current = current.replace(**{key: value})
+        except WellParameterError as exc:
+            raise ScenarioError(
+                f"{source}: disturbances[{j + 1}] ({d.parameter} -> {new:g} at {d.t_s:g} s) gives an invalid "
+                f"plant: {exc}"
+            ) from None
+
+
 # ---------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Outputs:
@@ -378,6 +403,26 @@ class Scenario:
     description: str = ""
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
     """The parsed TOML, kept for the results' metadata."""
+
+    def __post_init__(self) -> None:
+        # invariants that a ``replace`` could break (the parser checks them with file positions)
+        if not (self.te_s > 0 and math.isfinite(self.te_s)):
+            raise ScenarioError(f"{self.source}: te_s must be > 0, got {self.te_s!r}")
+        if (
+            not self.duration_s >= self.te_s
+            or abs(self.duration_s / self.te_s - round(self.duration_s / self.te_s)) > 1e-9
+        ):
+            raise ScenarioError(
+                f"{self.source}: duration_s must be a whole number (>= 1) of samples of te_s = {self.te_s:g} s, "
+                f"got {self.duration_s!r}"
+            )
+        if self.anomalies.jitter_s >= self.te_s / 2:
+            raise ScenarioError(
+                f"{self.source}: anomalies.jitter_s must be below te_s / 2 = {self.te_s / 2:g} s, "
+                f"got {self.anomalies.jitter_s:g}"
+            )
+        if self.plant.n_layers != self.well.n_layers or len(self.setpoints) != self.well.n_layers:
+            raise ScenarioError(f"{self.source}: plant, well and set-points must have the same number of layers")
 
     @property
     def n_layers(self) -> int:
@@ -420,18 +465,42 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario", base_d
     duration = _num(f"{source}: duration_s", top["duration_s"], 0.0, lo_open=True)
     if duration < te:
         raise ScenarioError(f"{source}: duration_s must be at least te_s ({te:g} s), got {duration:g}")
+    if abs(duration / te - round(duration / te)) > 1e-9:
+        raise ScenarioError(
+            f"{source}: duration_s must be a whole number of samples of te_s = {te:g} s, got {duration:g}"
+        )
     seed = _int(f"{source}: seed", top.get("seed", 0))
     # controllers: which to run, and their settings
     ctrl = dict(
         _table(top.get("controllers", {}), f"{source}: controllers", {"run", "pid", "mpc", "cascade", "fusion"})
     )
     kinds = ctrl.pop("run", list(CONTROLLER_KINDS))
-    if not isinstance(kinds, list) or not kinds or any(k not in CONTROLLER_KINDS for k in kinds):
+    if (
+        not isinstance(kinds, list)
+        or not kinds
+        or len(set(map(str, kinds))) != len(kinds)
+        or any(k not in CONTROLLER_KINDS for k in kinds)
+    ):
         raise ScenarioError(
-            f"{source}: controllers.run must be a non-empty list of {list(CONTROLLER_KINDS)}, got {kinds!r}"
+            f"{source}: controllers.run must be a non-empty list of distinct kinds from {list(CONTROLLER_KINDS)}, "
+            f"got {kinds!r}"
         )
+    for key, table in ctrl.items():
+        if not isinstance(table, Mapping):
+            raise ScenarioError(f"{source}: controllers.{key} must be a table of settings, got {table!r}")
     fusion_mode = "fixed"
     st = {k: dict(v) if isinstance(v, Mapping) else v for k, v in ctrl.items()}
+    if isinstance(st.get("mpc"), dict) and st["mpc"].get("total_flow_min") == "Pm":
+        # the safety pressure as a lower limit of the whole-well flow (through the wellhead curve)
+        gv = (
+            top.get("initial", {}).get("ground_valve", well.beta0_init)
+            if isinstance(top.get("initial"), Mapping)
+            else None
+        )
+        try:
+            st["mpc"]["total_flow_min"] = flow_at_pressure(well, well.Pm_MPa, gv)
+        except (TypeError, ValueError) as exc:
+            raise ScenarioError(f'{source}: controllers.mpc.total_flow_min = "Pm": {exc}') from None
     if isinstance(st.get("fusion"), dict) and st["fusion"].get("weights") == "optimal":
         fusion_mode = "optimal"
         st["fusion"] = {k: v for k, v in st["fusion"].items() if k != "weights"}
@@ -442,6 +511,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario", base_d
     # initial state
     init = _table(top.get("initial", {}), f"{source}: initial", {"openings", "ground_valve"})
     op = init.get("openings", "well")
+    if isinstance(op, str) and op != "well":
+        raise ScenarioError(f'{source}: initial.openings must be "well" or {n} openings, got {op!r}')
     openings = well.beta_init if op == "well" else _per_layer(f"{source}: initial.openings", op, n, 0.0)
     if any(x > 1 for x in openings):
         raise ScenarioError(f"{source}: initial.openings must be in [0, 1], got {list(openings)}")
@@ -475,6 +546,12 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario", base_d
             )
         )
     dist.sort(key=lambda d: d.t_s)
+    for d in dist:
+        if d.t_s >= duration:
+            raise ScenarioError(
+                f"{source}: disturbance at t_s = {d.t_s:g} s on {d.parameter} is not inside the run "
+                f"(duration {duration:g} s)"
+            )
     # anomalies
     an = _table(
         top.get("anomalies", {}),
@@ -497,7 +574,10 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario", base_d
             f"{w}.jitter_s must be below te_s / 2 = {te / 2:g} s (samples must stay in order), got {jitter:g}"
         )
     outages = []
-    for j, o in enumerate(an.get("outages", [])):
+    raw_out = an.get("outages", [])
+    if not isinstance(raw_out, list):
+        raise ScenarioError(f"{w}.outages must be a list of {{t_s, duration_s}} tables, got {raw_out!r}")
+    for j, o in enumerate(raw_out):
         oo = _table(o, f"{w}.outages[{j + 1}]", {"t_s", "duration_s"}, {"t_s", "duration_s"})
         outages.append(
             Outage(
@@ -528,11 +608,16 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario", base_d
         plant = mismatch.apply(well)
     except WellParameterError as exc:
         raise ScenarioError(f"{source}: mismatch gives an invalid plant: {exc}") from None
+    _check_disturbed_plant(plant, dist, source)
     # outputs
     name = top.get("name", Path(source).stem)
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"{source}: name must be a non-empty string, got {name!r}")
     out = _table(top.get("outputs", {}), f"{source}: outputs", {"dir", "csv", "parquet", "plots"})
+    if "dir" in out and (not isinstance(out["dir"], str) or not out["dir"]):
+        raise ScenarioError(f"{source}: outputs.dir must be a folder path (a string), got {out['dir']!r}")
+    if not isinstance(top.get("description", ""), str):
+        raise ScenarioError(f"{source}: description must be a string, got {top['description']!r}")
     for k in ("csv", "parquet", "plots"):
         if k in out and not isinstance(out[k], bool):
             raise ScenarioError(f"{source}: outputs.{k} must be true or false, got {out[k]!r}")
@@ -579,6 +664,8 @@ def load_scenario(path: str | Path) -> Scenario:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"cannot read scenario file {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -31,6 +31,7 @@ __all__ = [
     "FracturingRange",
     "OperatingPoint",
     "check_constraints",
+    "flow_at_pressure",
     "flow_sensitivity",
     "fracturing_condition",
     "fracturing_flow_range",
@@ -424,6 +425,20 @@ def _assemble(params: WellParams, P, q, C, C0, beta, beta0) -> OperatingPoint:
         beta=np.asarray(beta),
         beta0=np.asarray(beta0),
     )
+
+
+def flow_at_pressure(params: WellParams, P_MPa: float, beta0=None) -> float:
+    """Whole-well flow at which the post-valve pressure equals ``P_MPa`` on the wellhead curve, m^3/h.
+
+    From the pump curve and Eq. 6, ``P = Ps - c Q^2``: the downhole pressure stays below ``P_MPa`` exactly while
+    the whole-well flow is above ``sqrt((Ps - P_MPa) / c)``, whatever the nozzle openings. This turns the
+    safety pressure Pm into a (linear) lower limit on the sum of the layer flows, for the MPC.
+    """
+    beta0 = params.beta0_init if beta0 is None else beta0
+    c = float(_wellhead_resistance(params, ground_valve_coefficient(beta0, params.C0_max)))
+    if not math.isfinite(c):
+        raise ValueError("flow_at_pressure: the ground valve is closed (no flow reaches the well)")
+    return math.sqrt(max(params.shutoff_pressure_MPa - P_MPa, 0.0) / c)
 
 
 def flow_sensitivity(params: WellParams, beta=None, beta0=None) -> np.ndarray:

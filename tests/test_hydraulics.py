@@ -231,3 +231,15 @@ def test_wave_code_amplitude_fig5(well):
     assert amp.dQ == pytest.approx(float(amp.dq.sum()), rel=1e-12)
     with pytest.raises(ValueError, match=r"layer must be an integer in 1\.\.3"):
         hy.wave_code_amplitude(well, 4, 0.5, 0.75)
+
+
+def test_flow_at_pressure_is_the_pressure_limit(well):
+    """Below this whole-well flow the post-valve pressure exceeds the limit, whatever the openings."""
+    Q_lim = hy.flow_at_pressure(well, well.Pm_MPa)
+    rng = np.random.default_rng(8)
+    ops = hy.operating_point(well, rng.uniform(0, 1, (300, 3)))
+    above = ops.P >= well.Pm_MPa
+    assert above.any() and (~above).any()
+    assert np.array_equal(above, ops.Q <= Q_lim)
+    op = hy.operating_point(well)
+    assert hy.flow_at_pressure(well, float(op.P)) == pytest.approx(float(op.Q), rel=1e-12)

@@ -212,3 +212,20 @@ def test_bad_inputs(lin):
         mpc.step(0.0, [2.0, math.nan, 3.0], lin.q_bar)
     with pytest.raises(ControllerInputError, match=r"r must have 3 values \(one per loop\), got 2"):
         mpc.step(0.0, lin.q_bar, [1.0, 2.0])
+
+
+def test_pressure_limit_from_a_scenario(tmp_path):
+    """`total_flow_min = "Pm"` in a scenario becomes the whole-well flow at the safety pressure."""
+    import tomllib
+
+    from cosim.scenario import scenario_from_dict
+    from fmu_plant.hydraulics import flow_at_pressure
+    from fmu_plant.params import DEFAULT_WELL_FILE
+
+    root = DEFAULT_WELL_FILE.parent.parent
+    data = tomllib.loads((root / "scenarios" / "paper_flow_control.toml").read_text())
+    data["controllers"]["mpc"]["total_flow_min"] = "Pm"
+    sc = scenario_from_dict(data, "s.toml", base_dir=root / "scenarios")
+    expected = flow_at_pressure(sc.well, sc.well.Pm_MPa, 1.0)
+    assert sc.controller_config.mpc.total_flow_min == pytest.approx(expected)
+    assert 4.0 < expected < 5.0  # m^3/h: the downhole pressure reaches Pm = 6.2 MPa below 4.55 m^3/h
