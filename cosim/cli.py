@@ -201,11 +201,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     fmu = None if args.in_process else Path(args.fmu) if args.fmu else _default_fmu(sc.n_layers)
     out = Path(args.out) if args.out else Path(sc.outputs.dir)
     weights = None
+    if args.weights is not None:
+        if len(args.weights) != sc.n_layers or not all(0.0 <= w <= 1.0 for w in args.weights):
+            raise CliError(f"--weights needs {sc.n_layers} weights in [0, 1], got {args.weights}")
     lines = [
         f"scenario {sc.name}: {sc.n_layers} layers, te = {sc.te_s:g} s, {sc.duration_s:g} s, "
         f"plant {'in-process' if fmu is None else fmu}"
     ]
-    if "fusion" in kinds and sc.fusion_weights == "optimal":
+    if "fusion" in kinds and args.weights is not None:
+        weights = args.weights
+        lines.append("fusion weights (from --weights): " + ", ".join(f"{w:g}" for w in weights))
+    elif "fusion" in kinds and sc.fusion_weights == "optimal":
         wa = optimal_weights(design_model(sc), sc.controller_config)
         weights = wa.weights
         lines.append("fusion weights (optimal, Sec. 3.3): " + ", ".join(f"{w:.3f}" for w in weights))
@@ -328,6 +334,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--fmu", default=None, help="plant FMU (default build/LayeredInjectionWell.fmu, built if missing)")
     r.add_argument("--in-process", action="store_true", help="call the plant model in-process instead of the FMU")
     r.add_argument("--duration", type=float, default=None, help="override the scenario duration, s")
+    r.add_argument("--weights", type=_float_list, default=None, help="fusion weights, comma-separated (0..1)")
     r.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_run)

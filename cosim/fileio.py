@@ -11,6 +11,13 @@ from pathlib import Path
 __all__ = ["atomic_path", "atomic_write"]
 
 
+def _default_mode() -> int:
+    """Permissions of a new file under the current umask (mkstemp would leave 0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path next to ``target``; on success rename it to ``target``, on error delete it.
@@ -25,6 +32,7 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     tmp = Path(name)
     try:
         yield tmp
+        os.chmod(tmp, _default_mode())
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(OSError):

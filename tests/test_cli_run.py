@@ -119,3 +119,31 @@ def test_a_crash_mid_run_writes_no_result_file(tmp_path, monkeypatch, capsys):
     assert "interrupted; no result file was written" in capsys.readouterr().err
     assert (tmp_path / "results.csv").read_text() == "previous results\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.csv"]
+
+
+def test_weights_override(tmp_path, capsys):
+    assert (
+        main(
+            [
+                "run",
+                FLOW,
+                "--controller",
+                "fusion",
+                "--weights",
+                "0.625,0.57,0.25",
+                "--in-process",
+                "--duration",
+                "20",
+                "--out",
+                str(tmp_path),
+                "--no-plots",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    assert "fusion weights (from --weights): 0.625, 0.57, 0.25" in capsys.readouterr().out
+    _, meta = read_results(tmp_path / "results.parquet")
+    assert meta["fusion_weights"] == [0.625, 0.57, 0.25]
+    assert main(["run", FLOW, "--weights", "0.5,2", "--in-process", "--out", str(tmp_path)]) == 2
+    assert "--weights needs 3 weights in [0, 1], got [0.5, 2.0]" in capsys.readouterr().err

@@ -221,3 +221,14 @@ def test_writing_is_all_or_nothing(base, tmp_path, monkeypatch):
 
 def test_scenario_replace_is_a_dataclass_copy(base):
     assert dataclasses.replace(base, duration_s=10.0).n_steps == 10
+
+
+def test_result_files_get_normal_permissions(base, tmp_path):
+    import os
+    import stat
+
+    written = write_results(tmp_path, base, run_scenario(base.replace(duration_s=5.0), ["pid"]))
+    mask = os.umask(0)
+    os.umask(mask)
+    for p in written:
+        assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~mask
