@@ -365,7 +365,7 @@ class WellDynamics:
         while self._n < n_end:
             self._advance_one(1.0, commit=True)
         x = self._x if frac_end == 0.0 else self._advance_one(frac_end, commit=False)
-        self._t_now = t_start_plus(self._t_start, n_end, frac_end, self._h, t_end)
+        self._t_now = _end_time(self._t_start, n_end, frac_end, self._h, t_end)
         self._outputs = self._evaluate(x)
         return self.outputs
 
@@ -475,6 +475,6 @@ class WellDynamics:
         self._outputs = self._evaluate(xo)
 
 
-def t_start_plus(t_start: float, n: int, frac: float, h: float, t_end: float) -> float:
+def _end_time(t_start: float, n: int, frac: float, h: float, t_end: float) -> float:
     """The new current time: exactly the grid instant when the end of the step was snapped to it."""
     return t_start + n * h if frac == 0.0 else t_end
