@@ -196,7 +196,7 @@ class LayeredInjectionWell(Fmi2Slave):
         self._model: WellDynamics | None = None
         self._initialized = False
         self._t_start = 0.0
-        self._applied_tunables: dict[str, float] = {}
+        self._changed: set[str] = set()  # tunable fields set since the model last saw them
         for s in self._specs:
             self._register(s)
 
@@ -273,10 +273,13 @@ class LayeredInjectionWell(Fmi2Slave):
         if s.key == "micro_step" and not v > 0.0:
             self._reject(s.name, f"{s.name}: must be > 0 s, got {v!r}; value not applied")
             return
+        changed = v != self._values[s.name]
         self._values[s.name] = v
         self._pending.pop(s.name, None)
         if s.kind == "parameter" and not self._initialized:
             self._model = None  # rebuilt from the new values when next needed
+        elif s.tunable and changed:
+            self._changed.add(s.key)  # handed to the model at the next doStep
 
     def _check_parameter(self, s: VarSpec, v: float) -> str:
         """Validate one parameter value in the context of all current values ('' if fine)."""
@@ -315,7 +318,7 @@ class LayeredInjectionWell(Fmi2Slave):
                 beta_act0=self._vector("beta_act0"),
                 beta0=self._values["beta0"],
             )
-            self._applied_tunables = {s.name: self._values[s.name] for s in self._specs if s.tunable}
+            self._changed.clear()
         return self._model
 
     # ------------------------------------------------------------------------------------------------
@@ -345,13 +348,10 @@ class LayeredInjectionWell(Fmi2Slave):
                     self.log(f"doStep rejected: {msg}", Fmi2Status.discard)
                 return False
             model = self._ensure_model()
-            changed = {
-                s.key for s in self._specs if s.tunable and self._values[s.name] != self._applied_tunables.get(s.name)
-            }
-            if changed:
+            if self._changed:
                 new = self._params_from(self._values)
-                model.set_parameters(**{k: getattr(new, k) for k in changed})
-                self._applied_tunables = {s.name: self._values[s.name] for s in self._specs if s.tunable}
+                model.set_parameters(**{k: getattr(new, k) for k in self._changed})
+                self._changed.clear()
             model.step(current_time, step_size, self._vector("beta"), self._values["beta0"])
             return True
         except PlantError as exc:
@@ -375,7 +375,7 @@ class LayeredInjectionWell(Fmi2Slave):
             "pending": dict(self._pending),
             "initialized": self._initialized,
             "t_start": self._t_start,
-            "applied": dict(self._applied_tunables),
+            "changed": sorted(self._changed),
             "model": copy.deepcopy(model_state),
         }
 
@@ -392,7 +392,7 @@ class LayeredInjectionWell(Fmi2Slave):
             self._pending = {str(k): str(v) for k, v in state["pending"].items()}
             self._initialized = bool(state["initialized"])
             self._t_start = float(state["t_start"])
-            self._applied_tunables = {str(k): float(v) for k, v in state["applied"].items()}
+            self._changed = {str(k) for k in state["changed"]}
             self._model = model
         except Exception as exc:  # a bad state must not become fmi2Fatal; refuse it and discard steps
             self._reject("FMUstate", f"setFMUstate: invalid state, not restored: {exc!r}")
