@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fmu_plant.params import PER_LAYER_FIELDS, WellParams
-from fmu_plant.slave import variable_table
+from fmu_plant.params import WellParams
+from fmu_plant.slave import parameter_values, variable_table
 
 from .exceptions import MasterError
 
@@ -29,25 +29,15 @@ def output_names(n_layers: int) -> list[str]:
 
 def plant_parameters(params: WellParams, initial_openings, micro_step_s: float) -> dict[str, float]:
     """FMI parameter values that make the FMU the plant ``params`` at rest at ``initial_openings``."""
-    d = params.to_dict()
-    out: dict[str, float] = {}
-    for s in variable_table(params.n_layers):
-        if s.kind != "parameter":
-            continue
-        if s.key == "beta_act0":
-            out[s.name] = float(initial_openings[s.index])
-        elif s.key == "micro_step":
-            out[s.name] = float(micro_step_s)
-        else:
-            v = d[s.key]
-            out[s.name] = float(v[s.index] if s.key in PER_LAYER_FIELDS else v)
-    return out
+    return parameter_values(params, initial_openings, micro_step_s)
 
 
 class PlantBackend(ABC):
     """Uniform access to the plant: names are FMI variable names."""
 
     n_layers: int
+    vr: dict[str, int]
+    """Value reference of every FMI variable, by name."""
 
     @abstractmethod
     def start(self, t0: float, parameters: Mapping[str, float], inputs: Mapping[str, float]) -> None:
@@ -62,8 +52,16 @@ class PlantBackend(ABC):
         """Change a tunable parameter (takes effect in the next step)."""
 
     @abstractmethod
+    def get_refs(self, refs: list[int]) -> np.ndarray:
+        """Current values of the variables with value references ``refs``."""
+
+    def value_references(self, names: list[str]) -> list[int]:
+        """Value references of variables, by name (look them up once, outside a step loop)."""
+        return [self.vr[n] for n in names]
+
     def get(self, names: list[str]) -> np.ndarray:
-        """Current values of variables."""
+        """Current values of variables, by name."""
+        return self.get_refs(self.value_references(names))
 
     @abstractmethod
     def do_step(self, t: float, h: float) -> None:
@@ -165,12 +163,6 @@ class FmuPlant(PlantBackend):
         if sum(1 for s, _ in self.log if s >= 3) > n_err:
             raise MasterError(f"the FMU rejected {name} = {value!r}{self._last_messages()}")
 
-    def value_references(self, names: list[str]) -> list[int]:
-        return [self.vr[n] for n in names]
-
-    def get(self, names) -> np.ndarray:
-        return np.array(self._fmu.getReal([self.vr[n] for n in names]))
-
     def get_refs(self, refs: list[int]) -> np.ndarray:
         return np.array(self._fmu.getReal(refs))
 
@@ -233,12 +225,6 @@ class InProcessPlant(PlantBackend):
         errors = self._errors()
         if errors:
             raise MasterError(f"the plant rejected {name} = {value!r}: {' | '.join(errors)}")
-
-    def value_references(self, names: list[str]) -> list[int]:
-        return [self.vr[n] for n in names]
-
-    def get(self, names) -> np.ndarray:
-        return np.array(self._slave.get_real([self.vr[n] for n in names]))
 
     def get_refs(self, refs: list[int]) -> np.ndarray:
         return np.array(self._slave.get_real(refs))

@@ -33,7 +33,7 @@ except ImportError:  # in the project
     from fmu_plant.exceptions import PlantError
     from fmu_plant.params import PER_LAYER_FIELDS, WellParams
 
-__all__ = ["DEFAULTS_FILE", "LayeredInjectionWell", "VarSpec", "variable_table"]
+__all__ = ["DEFAULTS_FILE", "LayeredInjectionWell", "VarSpec", "parameter_values", "variable_table"]
 
 #: Name of the JSON file in the FMU resources holding the default well and settings.
 DEFAULTS_FILE = "well_defaults.json"
@@ -148,6 +148,23 @@ def variable_table(n_layers: int) -> list[VarSpec]:
     return specs
 
 
+def parameter_values(params: WellParams, beta_act0, micro_step_s: float) -> dict[str, float]:
+    """FMI parameter values, by name, that make the FMU the well ``params`` at rest at ``beta_act0``."""
+    d = params.to_dict()
+    out: dict[str, float] = {}
+    for s in variable_table(params.n_layers):
+        if s.kind != "parameter":
+            continue
+        if s.key == "beta_act0":
+            out[s.name] = float(beta_act0[s.index])
+        elif s.key == "micro_step":
+            out[s.name] = float(micro_step_s)
+        else:
+            v = d[s.key]
+            out[s.name] = float(v if s.index is None else v[s.index])
+    return out
+
+
 def _read_defaults(resources: str | None) -> dict[str, Any]:
     if resources:
         path = os.path.join(resources, DEFAULTS_FILE)
@@ -178,20 +195,11 @@ class LayeredInjectionWell(Fmi2Slave):
         self._n = params.n_layers
         self._specs = variable_table(self._n)
         # current values of inputs and parameters, by FMI name
-        self._values: dict[str, float] = {}
-        pd = params.to_dict()
+        self._values = parameter_values(params, params.beta_init, defaults.get("micro_step", 0.1))
         for s in self._specs:
-            if s.kind == "parameter":
-                if s.key == "beta_act0":
-                    self._values[s.name] = float(pd["beta_init"][s.index])
-                elif s.key == "micro_step":
-                    self._values[s.name] = float(defaults.get("micro_step", 0.1))
-                else:
-                    v = pd[s.key]
-                    self._values[s.name] = float(v[s.index] if s.index is not None else v)
-            elif s.kind == "input":
-                self._values[s.name] = float(pd["beta_init"][s.index] if s.key == "beta" else pd["beta0_init"])
-        self._base = pd  # name / description / beta_init for rebuilding WellParams
+            if s.kind == "input":
+                self._values[s.name] = float(params.beta_init[s.index] if s.key == "beta" else params.beta0_init)
+        self._base = params.to_dict()  # name / description / beta_init for rebuilding WellParams
         self._pending: dict[str, str] = {}  # variable name -> why its last value was rejected
         self._model: WellDynamics | None = None
         self._initialized = False
