@@ -19,11 +19,11 @@ $(STAMP): pyproject.toml
 
 fmu: $(FMU)
 
-$(FMU): $(STAMP) build_fmu.py $(wildcard fmu_plant/*.py) wells/paper_3layer.toml
+$(FMU): $(STAMP) build_fmu.py $(wildcard fmu_plant/*.py) $(wildcard fmu_plant/wells/*.toml)
 	$(BIN)/python build_fmu.py --out build
 
 demo: $(FMU)
-	$(BIN)/waterflood run scenarios/paper_flow_control.toml --controller all --fmu $(FMU) --out results/paper_flow_control
+	$(BIN)/waterflood run paper_flow_control --controller all --fmu $(FMU) --out results/paper_flow_control
 
 test: $(FMU)
 	$(BIN)/python -m pytest

@@ -18,11 +18,9 @@ import numpy as np
 
 from .base import as_loop_vector, check_range, per_loop, settings_from_dict
 from .cascade import Cascade
+from .paper import PAPER_WEIGHTS
 
 __all__ = ["Fusion", "FusionSettings"]
-
-#: The paper's optimal weights for its 3-layer well (Sec. 4.1).
-PAPER_WEIGHTS = (0.625, 0.57, 0.25)
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,7 @@ from .base import (
     settings_from_dict,
 )
 from .exceptions import ControllerInputError, ControllerSettingsError
+from .paper import PAPER_MPC
 
 __all__ = ["MPC", "MPCSettings", "dynamic_matrix"]
 
@@ -55,15 +56,15 @@ _SOLVED_INACCURATE = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 class MPCSettings:
     """Settings of the MIMO MPC (defaults: the paper's Table 2)."""
 
-    prediction_horizon: int = 25
+    prediction_horizon: int = PAPER_MPC["prediction_horizon"]
     """P, samples (Table 2: 25)."""
-    control_horizon: int = 1
+    control_horizon: int = PAPER_MPC["control_horizon"]
     """M, samples, 1 <= M <= P (Table 2: 1)."""
-    q_weight: tuple[float, ...] | float = (0.2, 0.15, 0.5)
+    q_weight: tuple[float, ...] | float = PAPER_MPC["q_weight"]
     """Error weights Q_i per output, per (m^3/h)^2 (Table 2), >= 0 and not all zero."""
-    r_weight: tuple[float, ...] | float = (5.7, 2.5, 7.0)
+    r_weight: tuple[float, ...] | float = PAPER_MPC["r_weight"]
     """Move weights R_j per input, per (unit opening)^2 (Table 2), >= 0."""
-    correction: tuple[float, ...] | float = (0.35, 0.25, 0.15)
+    correction: tuple[float, ...] | float = PAPER_MPC["correction"]
     """Correction coefficients h_i of Eq. 18, in [0, 1] (Table 2)."""
     model_horizon: int | None = None
     """Length of the step-response model, samples (>= P); None: until every step response has settled

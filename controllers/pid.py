@@ -26,6 +26,7 @@ import numpy as np
 
 from .base import Controller, as_loop_vector, check_positive, check_range, per_loop, settings_from_dict
 from .exceptions import ControllerInputError, ControllerSettingsError
+from .paper import PAPER_PID
 
 __all__ = ["ANTI_WINDUP_MODES", "PID", "PIDSettings"]
 
@@ -56,12 +57,12 @@ def _loop_vector_inf(name: str, value: Any, n: int) -> np.ndarray:
 class PIDSettings:
     """Tuning of the N PID loops. Per-loop fields take a scalar (same for every loop) or one value per loop."""
 
-    kp_pct: tuple[float, ...] | float = (2.75, 3.00, 7.67)
+    kp_pct: tuple[float, ...] | float = PAPER_PID["kp_pct"]
     """Proportional gain Kp, % of full opening per m^3/h of flow error (> 0). The paper's Table 3 read in
     percent: the paper gives no unit, and read per unit opening these gains make every loop unstable."""
-    ti_s: tuple[float, ...] | float = (1.00, 0.77, 2.00)
+    ti_s: tuple[float, ...] | float = PAPER_PID["ti_s"]
     """Integral time Ti, s (> 0; ``math.inf`` = no integral action)."""
-    td_s: tuple[float, ...] | float = (0.67, 0.37, 1.33)
+    td_s: tuple[float, ...] | float = PAPER_PID["td_s"]
     """Derivative time Td, s (>= 0; 0 = no derivative action)."""
     derivative_filter: tuple[float, ...] | float = 10.0
     """N, dimensionless (> 0): the derivative is filtered with the time constant Td/N, s."""

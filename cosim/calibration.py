@@ -29,23 +29,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
+from controllers.paper import PAPER_TABLE3
+
 from .master import metrics_spec, run_scenario
 from .metrics import table3
 from .scenario import Scenario
 
-__all__ = ["PAPER_TABLE3", "CalibrationResult", "apply_parameters", "calibrate", "objective"]
+__all__ = ["CalibrationResult", "apply_parameters", "calibrate", "objective"]
 
-#: The paper's Table 3 ("Dynamic performance index evaluation").
-_T3_COLUMNS = ("sigma_p_q", "sigma_p_H", "sigma_d_q", "sigma_d_H", "t_s", "sum_Lu")
-PAPER_TABLE3 = {
-    kind: dict(zip(_T3_COLUMNS, row, strict=True))
-    for kind, row in {
-        "pid": (13.65, 21.49, 6.45, 9.23, 62.0, 5.826),
-        "mpc": (0.0, 0.0, 2.46, 6.36, 99.0, 3.826),
-        "cascade": (8.15, 14.29, 2.54, 6.80, 63.0, 4.128),
-        "fusion": (0.0, 0.0, 2.42, 5.81, 55.0, 2.907),
-    }.items()
-}
 
 TARGET_KEYS = ("sigma_p_q", "sigma_p_H", "sigma_d_q", "sigma_d_H", "t_s")
 _FLOOR = {"sigma_p_q": 2.0, "sigma_p_H": 2.0, "sigma_d_q": 2.0, "sigma_d_H": 2.0, "t_s": 10.0}

@@ -183,9 +183,9 @@ def _progress_bars(kinds: list[str], n_steps: int, enabled: bool):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from controllers.paper import REFERENCE_TABLES
     from controllers.weights import optimal_weights
 
-    from .calibration import PAPER_TABLE3
     from .master import design_model, metrics_spec, run_scenario
     from .metrics import table3
     from .plots import plot_equipment, plot_layer_flows
@@ -221,7 +221,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     progress = _progress_bars(kinds, sc.n_steps, enabled=not args.no_progress and sys.stderr.isatty())
     results = run_scenario(sc, kinds, fmu=fmu, weights=weights, progress=progress)
     t3 = table3({r.controller: r.table for r in results}, metrics_spec(sc))
-    paper = PAPER_TABLE3 if sc.name.startswith("paper_flow_control") else None
+    paper = REFERENCE_TABLES[sc.reference] if sc.reference else None
     print()
     print(format_table3(t3, paper))
     spec = metrics_spec(sc)
@@ -258,7 +258,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_weights(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from controllers.fusion import PAPER_WEIGHTS
+    from controllers.paper import PAPER_WEIGHTS
     from controllers.weights import fusion_step_response, optimal_weights
 
     from .master import design_model
@@ -298,7 +298,9 @@ def _cmd_weights(args: argparse.Namespace) -> int:
 # calibrate
 # ---------------------------------------------------------------------------------------------------
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from .calibration import PAPER_TABLE3, calibrate
+    from controllers.paper import PAPER_TABLE3
+
+    from .calibration import calibrate
     from .scenario import load_scenario
 
     sc = load_scenario(args.scenario)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from fmu_plant.params import WellParams
-from fmu_plant.slave import parameter_values, variable_table
+from fmu_plant.variables import parameter_values, variable_table
 
 from .exceptions import MasterError
 

@@ -1,9 +1,11 @@
 """Scenario files: what to simulate, validated and frozen.
 
-A scenario is a TOML file (see ``scenarios/paper_flow_control.toml``)::
+A scenario is a TOML file (see the shipped ``cosim/scenarios/paper_flow_control.toml``; shipped scenarios can be
+named instead of a path, :func:`find_scenario`)::
 
     name = "paper_flow_control"
-    well = "../wells/paper_3layer.toml"      # relative to the scenario file
+    well = "paper_3layer"                    # a shipped well by name, or a path relative to the scenario file
+    reference = "table3"                     # optional: the paper's table to print next to ours
     te_s = 1.0                               # sampling period of the controllers, s
     duration_s = 1200.0
     seed = 1                                 # of every random anomaly
@@ -57,7 +59,9 @@ Every table rejects unknown keys (listing them); every value is checked and erro
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
+import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -68,9 +72,11 @@ import numpy as np
 
 from controllers.exceptions import ControllerSettingsError
 from controllers.factory import CONTROLLER_KINDS, ControllerConfig
+from controllers.paper import REFERENCE_TABLES
 from fmu_plant.exceptions import WellParameterError
 from fmu_plant.hydraulics import flow_at_pressure
-from fmu_plant.params import WellParams, load_well
+from fmu_plant.params import WellParams, find_well, load_well
+from fmu_plant.variables import variable_table
 
 from .exceptions import ScenarioError
 
@@ -84,8 +90,10 @@ __all__ = [
     "SetpointSchedule",
     "Square",
     "Step",
+    "find_scenario",
     "load_scenario",
     "scenario_from_dict",
+    "shipped_scenarios",
 ]
 
 
@@ -247,8 +255,6 @@ def _schedule(data: Any, where: str) -> SetpointSchedule:
 # ---------------------------------------------------------------------------------------------------
 def tunable_parameter_names(n_layers: int) -> list[str]:
     """FMU names of the tunable parameters (what a disturbance may change)."""
-    from fmu_plant.slave import variable_table
-
     return [s.name for s in variable_table(n_layers) if s.tunable]
 
 
@@ -347,8 +353,6 @@ class Mismatch:
 
 def _check_disturbed_plant(plant: WellParams, disturbances: list[Disturbance], source: str) -> None:
     """Apply the disturbances in time order to the plant's parameters: every intermediate plant must be valid."""
-    from fmu_plant.slave import variable_table
-
     fields = {s.name: (s.key, s.index) for s in variable_table(plant.n_layers) if s.kind == "parameter"}
     current = plant
     for j, d in enumerate(disturbances):
@@ -401,6 +405,9 @@ class Scenario:
     """"fixed" (the configured weights) or "optimal" (computed on the design model before the run)."""
     outputs: Outputs
     description: str = ""
+    reference: str | None = None
+    """Name of the paper's table the results are compared with (a key of
+    :data:`controllers.paper.REFERENCE_TABLES`), or None."""
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
     """The parsed TOML, kept for the results' metadata."""
 
@@ -443,8 +450,8 @@ class Scenario:
 
 
 _TOP = {
-    "name", "description", "well", "te_s", "duration_s", "seed", "controllers", "initial", "setpoints",
-    "disturbances", "anomalies", "mismatch", "outputs",
+    "name", "description", "well", "reference", "te_s", "duration_s", "seed", "controllers", "initial",
+    "setpoints", "disturbances", "anomalies", "mismatch", "outputs",
 }  # fmt: skip
 
 
@@ -455,11 +462,16 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario", base_d
     well_file = top["well"]
     if not isinstance(well_file, str):
         raise ScenarioError(f"{source}: well must be a path string, got {well_file!r}")
-    well_path = (base_dir / well_file).resolve() if not Path(well_file).is_absolute() else Path(well_file)
     try:
+        well_path = find_well(well_file, base_dir)
         well = load_well(well_path)
     except WellParameterError as exc:
         raise ScenarioError(f"{source}: well: {exc}") from None
+    reference = top.get("reference")
+    if reference is not None and (not isinstance(reference, str) or reference not in REFERENCE_TABLES):
+        raise ScenarioError(
+            f"{source}: reference must be one of {sorted(REFERENCE_TABLES)} (a table of the paper), got {reference!r}"
+        )
     n = well.n_layers
     te = _num(f"{source}: te_s", top["te_s"], 0.0, lo_open=True)
     duration = _num(f"{source}: duration_s", top["duration_s"], 0.0, lo_open=True)
@@ -647,19 +659,50 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario", base_d
         fusion_weights=fusion_mode,
         outputs=outputs,
         description=str(top.get("description", "")),
+        reference=reference,
         raw=data,
     )
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file.
+def _scenarios_dir() -> Path:
+    return Path(str(importlib.resources.files("cosim") / "scenarios"))
+
+
+def shipped_scenarios() -> dict[str, Path]:
+    """The scenarios shipped with the package: ``{name: path}``, sorted by name."""
+    d = _scenarios_dir()
+    return {p.stem: p for p in sorted(d.glob("*.toml"))} if d.is_dir() else {}
+
+
+def find_scenario(name_or_path: str | os.PathLike) -> Path:
+    """The file of a scenario given by path or by the name of a shipped scenario (a path that exists wins).
+
+    Raises
+    ------
+    ScenarioError
+        Neither an existing file nor a shipped scenario's name (the message lists the shipped names).
+    """
+    path = Path(name_or_path)
+    if path.exists():  # a folder or unreadable file is reported when it is read
+        return path
+    shipped = shipped_scenarios()
+    if path.suffix == "" and path.name == str(name_or_path) and path.name in shipped:
+        return shipped[path.name]
+    raise ScenarioError(
+        f"cannot read scenario file {path}: No such file or directory, and {str(name_or_path)!r} is not a "
+        f"shipped scenario (shipped: {', '.join(shipped) or 'none'}; `waterflood scenarios` lists them)"
+    )
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    """Read and validate a scenario TOML file, given by path or by the name of a shipped scenario.
 
     Raises
     ------
     ScenarioError
         Missing file, invalid TOML, unknown keys (listed) or invalid values (field, expected, got).
     """
-    path = Path(path)
+    path = find_scenario(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:

@@ -25,6 +25,7 @@ from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
 from .params import DEFAULT_WELL_FILE, WellParams, load_well, resize_well
+from .variables import variable_table
 
 __all__ = ["FMU_NAME", "MODEL_IDENTIFIER", "UNITS", "build_fmu"]
 
@@ -33,7 +34,7 @@ FMU_NAME = f"{MODEL_IDENTIFIER}.fmu"
 
 _HERE = Path(__file__).resolve().parent
 #: modules of the plain-Python physics that go into the FMU (numpy/scipy only)
-_PHYSICS_MODULES = ("exceptions.py", "params.py", "hydraulics.py", "dynamics.py")
+_PHYSICS_MODULES = ("_version.py", "exceptions.py", "params.py", "hydraulics.py", "dynamics.py", "variables.py")
 _PRIVATE_PACKAGE = "_waterflood_plant"
 
 #: unit name -> SI base-unit exponents and factor (None: no SI expression with integer exponents)
@@ -54,8 +55,6 @@ UNITS: dict[str, dict[str, float] | None] = {
 
 
 def _complete_model_description(xml_bytes: bytes, n_layers: int) -> bytes:
-    from .slave import variable_table
-
     specs = {s.name: s for s in variable_table(n_layers)}
     root = ET.fromstring(xml_bytes)
     # --- units ---------------------------------------------------------------------------------------

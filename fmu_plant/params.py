@@ -1,7 +1,8 @@
 """Well description: a frozen, validated set of plant parameters for an N-layer injection well.
 
-A well is read from a TOML file (see ``wells/paper_3layer.toml``, which documents every value with its unit
-and the reason it was chosen). Units are part of every field name:
+A well is read from a TOML file (see the shipped ``fmu_plant/wells/paper_3layer.toml``, which documents every
+value with its unit and the reason it was chosen). Shipped wells are package data and can be named instead of
+a path (:func:`find_well`, :func:`shipped_wells`). Units are part of every field name:
 
 - pressures in MPa, flows in m^3/h, heads and lengths in m, times in s;
 - throttling coefficients ``C`` in (m^3/h)/sqrt(MPa), so that ``q = C * sqrt(dp)``;
@@ -13,7 +14,9 @@ Layer 1 is the top layer (nearest the wellhead); layer ``j`` is ``(j - 1) * laye
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
+import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -23,16 +26,58 @@ from typing import Any
 from .exceptions import WellParameterError
 
 __all__ = [
+    "DEFAULT_WELL",
     "DEFAULT_WELL_FILE",
     "PER_LAYER_FIELDS",
     "WellParams",
+    "find_well",
     "load_well",
     "resize_well",
+    "shipped_wells",
     "well_from_dict",
 ]
 
-#: The paper's 3-layer well (Table 1 plus documented assumptions), shipped with the project.
-DEFAULT_WELL_FILE = Path(__file__).resolve().parent.parent / "wells" / "paper_3layer.toml"
+
+def _wells_dir() -> Path:
+    """The folder of the shipped wells (package data of :mod:`fmu_plant`)."""
+    return Path(str(importlib.resources.files(__package__ or "fmu_plant") / "wells"))
+
+
+#: Name of the default well: the paper's 3-layer well (Table 1 plus documented assumptions).
+DEFAULT_WELL = "paper_3layer"
+#: Path of the default well file, shipped as package data.
+DEFAULT_WELL_FILE = _wells_dir() / f"{DEFAULT_WELL}.toml"
+
+
+def shipped_wells() -> dict[str, Path]:
+    """The wells shipped with the package: ``{name: path}``, sorted by name."""
+    d = _wells_dir()
+    return {p.stem: p for p in sorted(d.glob("*.toml"))} if d.is_dir() else {}
+
+
+def find_well(name_or_path: str | os.PathLike, base_dir: str | os.PathLike | None = None) -> Path:
+    """The file of a well given by path or by the name of a shipped well.
+
+    A path (absolute, or relative to ``base_dir``, default the current folder) that names an existing file
+    wins; otherwise a name without a folder or suffix is looked up among :func:`shipped_wells`.
+
+    Raises
+    ------
+    WellParameterError
+        Neither a file nor a shipped well (the message lists the shipped names).
+    """
+    raw = Path(name_or_path)
+    path = raw if raw.is_absolute() or base_dir is None else Path(base_dir) / raw
+    if path.exists():  # a folder or unreadable file is reported when it is read
+        return path.resolve()
+    shipped = shipped_wells()
+    if raw.suffix == "" and raw.name == str(name_or_path) and raw.name in shipped:
+        return shipped[raw.name]
+    raise WellParameterError(
+        f"cannot read well file {path}: No such file or directory, and {str(name_or_path)!r} is not a shipped well "
+        f"(shipped: {', '.join(shipped) or 'none'})"
+    )
+
 
 #: Names of the fields that hold one value per layer.
 PER_LAYER_FIELDS = (
@@ -348,15 +393,15 @@ def well_from_dict(data: Mapping[str, Any], source: str = "well") -> WellParams:
         raise WellParameterError(f"{source}: {exc}") from None
 
 
-def load_well(path: str | Path = DEFAULT_WELL_FILE) -> WellParams:
-    """Read and validate a well TOML file.
+def load_well(path: str | os.PathLike = DEFAULT_WELL_FILE) -> WellParams:
+    """Read and validate a well TOML file, given by path or by the name of a shipped well (:func:`find_well`).
 
     Raises
     ------
     WellParameterError
         The file is missing, is not valid TOML, or holds invalid values (the message names the field).
     """
-    path = Path(path)
+    path = find_well(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:

@@ -9,7 +9,7 @@ from fmu_plant.params import DEFAULT_WELL_FILE, load_well
 
 @pytest.fixture(scope="session")
 def well():
-    """The paper's 3-layer well (wells/paper_3layer.toml)."""
+    """The paper's 3-layer well (fmu_plant/wells/paper_3layer.toml)."""
     return load_well(DEFAULT_WELL_FILE)
 
 

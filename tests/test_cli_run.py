@@ -6,10 +6,9 @@ import pytest
 
 from cosim.cli import main
 from cosim.results import read_results
-from fmu_plant.params import DEFAULT_WELL_FILE
+from cosim.scenario import shipped_scenarios
 
-ROOT = DEFAULT_WELL_FILE.parent.parent
-FLOW = str(ROOT / "scenarios" / "paper_flow_control.toml")
+FLOW = str(shipped_scenarios()["paper_flow_control"])
 PNG = b"\x89PNG\r\n\x1a\n"
 
 

@@ -12,15 +12,12 @@ from cosim.master import make_plant, run_controller, run_scenario
 from cosim.plant import FmuPlant, InProcessPlant
 from cosim.results import read_results, write_results
 from cosim.scenario import Anomalies, Disturbance, Outage, load_scenario
-from fmu_plant.params import DEFAULT_WELL_FILE
-
-ROOT = DEFAULT_WELL_FILE.parent.parent
 
 
 @pytest.fixture(scope="module")
 def base():
     """The paper's flow-control scenario, 60 s."""
-    return load_scenario(ROOT / "scenarios" / "paper_flow_control.toml").replace(duration_s=60.0)
+    return load_scenario("paper_flow_control").replace(duration_s=60.0)
 
 
 class SpyPlant(FmuPlant):
@@ -125,7 +122,7 @@ def test_disturbances_reach_the_fmu(base, built_fmu):
 
 
 def test_mismatch_reaches_the_plant_not_the_design(built_fmu):
-    sc = load_scenario(ROOT / "scenarios" / "paper_model_mismatch.toml").replace(duration_s=5.0)
+    sc = load_scenario("paper_model_mismatch").replace(duration_s=5.0)
     plant = FmuPlant(built_fmu)
     try:
         run_controller(sc, "pid", plant)

@@ -27,13 +27,14 @@ from cosim.scenario import (
     SetpointSchedule,
     Square,
     Step,
+    find_scenario,
     load_scenario,
     scenario_from_dict,
 )
 from fmu_plant.params import DEFAULT_WELL_FILE, load_well
 
 REPO = Path(__file__).resolve().parent.parent
-SCENARIO_DIR = REPO / "scenarios"
+SCENARIO_DIR = find_scenario("paper_flow_control").parent
 SHIPPED = ("paper_flow_control", "paper_poor_sampling", "paper_model_mismatch")
 
 
@@ -90,7 +91,7 @@ def _square(**over):
 def _write_scenario(path: Path, well: str | Path, name: str = "paper_flow_control") -> Path:
     """Write a shipped scenario to ``path`` with its ``well = ...`` line pointing at ``well``."""
     text = (SCENARIO_DIR / f"{name}.toml").read_text(encoding="utf-8")
-    old = 'well = "../wells/paper_3layer.toml"'
+    old = 'well = "paper_3layer"'
     assert old in text
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text.replace(old, f"well = {str(well)!r}"), encoding="utf-8")
@@ -242,13 +243,13 @@ def test_absolute_well_path(tmp_path):
 
 
 def test_relative_well_path_without_base_dir_is_relative_to_cwd(monkeypatch):
-    monkeypatch.chdir(REPO)
+    monkeypatch.chdir(DEFAULT_WELL_FILE.parent.parent)
     data = _raw() | {"well": "wells/paper_3layer.toml"}
     assert scenario_from_dict(data, "s.toml").well_file == str(DEFAULT_WELL_FILE)
 
 
 def test_minimal_scenario_defaults():
-    data = {"well": "../wells/paper_3layer.toml", "te_s": 0.5, "duration_s": 10.0, "setpoints": [{"initial": 1.0}] * 3}
+    data = {"well": "paper_3layer", "te_s": 0.5, "duration_s": 10.0, "setpoints": [{"initial": 1.0}] * 3}
     s = _build(data)
     assert s.name == "s"  # the stem of the source
     assert s.seed == 0
@@ -793,7 +794,10 @@ def test_wrongly_typed_entry_raises_scenario_error(mutate, match):
 # ---------------------------------------------------------------------------------------------------
 def test_nonexistent_scenario_file(tmp_path):
     path = tmp_path / "nope.toml"
-    with pytest.raises(ScenarioError, match=r"^cannot read scenario file .*nope\.toml: No such file or directory$"):
+    with pytest.raises(
+        ScenarioError,
+        match=r"^cannot read scenario file .*nope\.toml: No such file or directory, and .* is not a shipped scenario \(shipped: paper_flow_control, paper_model_mismatch, paper_poor_sampling;",
+    ):
         load_scenario(path)
 
 

@@ -9,14 +9,12 @@ from controllers.weights import optimal_weights
 from cosim.master import design_model, metrics_spec, run_scenario
 from cosim.metrics import table3
 from cosim.scenario import load_scenario
-from fmu_plant.params import DEFAULT_WELL_FILE
 
-ROOT = DEFAULT_WELL_FILE.parent.parent
 KINDS = ["pid", "mpc", "cascade", "fusion"]
 
 
 def _load(name):
-    return load_scenario(ROOT / "scenarios" / f"{name}.toml").replace(duration_s=600.0)
+    return load_scenario(name).replace(duration_s=600.0)
 
 
 @pytest.fixture(scope="module")

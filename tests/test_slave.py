@@ -10,7 +10,8 @@ import pytest
 from pythonfmu.enums import Fmi2Status
 
 from fmu_plant import hydraulics as hy
-from fmu_plant.slave import LayeredInjectionWell, variable_table
+from fmu_plant.slave import LayeredInjectionWell
+from fmu_plant.variables import variable_table
 
 
 def _slave():

@@ -1,0 +1,142 @@
+"""The FMI variables of the plant FMU: names, causality, units, descriptions (no pythonfmu import).
+
+This table is the one description of the FMU's interface. The slave (:mod:`fmu_plant.slave`) registers it
+with pythonfmu, the builder (:mod:`fmu_plant.build`) writes units and ModelStructure from it, and the scenario
+parser and the master look names up in it, without importing pythonfmu. It ships inside the FMU with the
+physics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .dynamics import TUNABLE_FIELDS
+from .params import PER_LAYER_FIELDS, WellParams
+
+__all__ = ["VarSpec", "parameter_values", "variable_table"]
+
+
+@dataclass(frozen=True)
+class VarSpec:
+    """One FMI variable: name, where its value lives, unit and description."""
+
+    name: str
+    kind: str  # "input", "output", "parameter"
+    key: str  # params field, output key, input key or setting
+    index: int | None  # 0-based layer index for per-layer variables
+    unit: str
+    description: str
+    tunable: bool = False
+
+
+_PARAM_DOC = {
+    # field: (FMI base name, unit, description)
+    "k_MPa_per_m3h": ("k", "MPa.h/m3", "layer flow resistance k of Eq. 1 (inverse water absorption index)"),
+    "b_MPa": ("b", "MPa", "layer opening pressure b of Eq. 1"),
+    "nozzle_bore_m": ("d", "m", "nozzle channel bore d of Eq. 9"),
+    "act_m_s2": ("m", "s2", "actuator inertia coefficient m of Eq. 10"),
+    "act_mu_s": ("mu", "s", "actuator friction coefficient mu of Eq. 10"),
+    "act_eps": ("eps", "1", "actuator stiffness coefficient eps of Eq. 10"),
+    "tau_c_s": ("tau_c", "s", "valve dead time tau_c of Eq. 10"),
+    "discharge_coeff": ("Cm", "1", "nozzle flow parameter C_m of Eq. 9"),
+    "area_ratio_max": ("area_ratio_max", "1", "nozzle flow-area ratio at full opening (beta-bar of Eq. 9)"),
+    "rangeability": ("R", "1", "rangeability R of the equal-percentage characteristic, Eq. 11"),
+    "rho_kg_m3": ("rho", "kg/m3", "water density"),
+    "g_m_s2": ("g", "m/s2", "gravitational acceleration"),
+    "C0_max": ("C0_max", "m3/h/MPa0.5", "ground valve coefficient at full opening"),
+    "pump_H0_m": ("pump_H0", "m", "pump shut-off head H0 in H = H0 - a Q^2"),
+    "pump_a_m_per_m3h2": ("pump_a", "m.h2/m6", "pump curve coefficient a in H = H0 - a Q^2"),
+    "pump_Q_bep_m3h": ("pump_Q_bep", "m3/h", "pump best-efficiency flow"),
+    "pump_eta_max": ("pump_eta_max", "1", "pump efficiency at the best-efficiency flow"),
+    "p_supply_MPa": ("p_supply", "MPa", "pressure at the pump suction"),
+    "Pm_MPa": ("Pm", "MPa", "safety pressure P_m (Eq. 3, Eq. 8)"),
+    "wave_speed_m_s": ("v", "m/s", "pressure wave speed v of Eq. 13-14"),
+    "layer_spacing_m": ("h_d", "m", "depth difference h_d between neighbouring layers, Eq. 14"),
+    "unit_tube_length_m": ("l_e", "m", "unit tube length l_e of Eq. 13 (wave lag l_e / v)"),
+}
+
+_OUTPUT_DOC = {
+    # key: (FMI name, per layer, unit, description)
+    "q": ("q", True, "m3/h", "layer flow"),
+    "Q": ("Q", False, "m3/h", "whole-well flow (sum of the layer flows)"),
+    "P": ("P", False, "MPa", "post-valve downhole pressure in front of the nozzles"),
+    "P0": ("P0", False, "MPa", "wellhead pressure after the pump"),
+    "H": ("H", False, "m", "pump head"),
+    "eta": ("eta", False, "1", "pump efficiency"),
+    "C": ("C", True, "m3/h/MPa0.5", "effective nozzle throttling coefficient (Eq. 9) at the stem position"),
+    "C0": ("C0", False, "m3/h/MPa0.5", "effective ground valve throttling coefficient"),
+    "p_layer": ("p_layer", True, "MPa", "layer pressure (Eq. 1)"),
+    "beta_act": ("beta_act", True, "1", "nozzle stem position (actuator output), fraction of full opening"),
+}
+
+
+def variable_table(n_layers: int) -> list[VarSpec]:
+    """All FMI variables of an ``n_layers`` well, in value-reference order."""
+    specs: list[VarSpec] = []
+    for i in range(n_layers):
+        specs.append(
+            VarSpec(
+                f"beta[{i + 1}]",
+                "input",
+                "beta",
+                i,
+                "1",
+                f"nozzle opening command of layer {i + 1}, fraction 0..1",
+            )
+        )
+    specs.append(VarSpec("beta0", "input", "beta0", None, "1", "ground valve opening, fraction 0..1"))
+    for key, (name, per_layer, unit, desc) in _OUTPUT_DOC.items():
+        if per_layer:
+            specs.extend(
+                VarSpec(f"{name}[{i + 1}]", "output", key, i, unit, f"{desc}, layer {i + 1}") for i in range(n_layers)
+            )
+        else:
+            specs.append(VarSpec(name, "output", key, None, unit, desc))
+    for fld, (name, unit, desc) in _PARAM_DOC.items():
+        tunable = fld in TUNABLE_FIELDS
+        if fld in PER_LAYER_FIELDS:
+            specs.extend(
+                VarSpec(f"{name}[{i + 1}]", "parameter", fld, i, unit, f"{desc}, layer {i + 1}", tunable)
+                for i in range(n_layers)
+            )
+        else:
+            specs.append(VarSpec(name, "parameter", fld, None, unit, desc, tunable))
+    specs.extend(
+        VarSpec(
+            f"beta_act0[{i + 1}]",
+            "parameter",
+            "beta_act0",
+            i,
+            "1",
+            f"initial stem position of layer {i + 1} (at rest), fraction 0..1",
+        )
+        for i in range(n_layers)
+    )
+    specs.append(
+        VarSpec(
+            "micro_step",
+            "parameter",
+            "micro_step",
+            None,
+            "s",
+            "internal integration step (exact ZOH propagation on this grid)",
+        )
+    )
+    return specs
+
+
+def parameter_values(params: WellParams, beta_act0, micro_step_s: float) -> dict[str, float]:
+    """FMI parameter values, by name, that make the FMU the well ``params`` at rest at ``beta_act0``."""
+    d = params.to_dict()
+    out: dict[str, float] = {}
+    for s in variable_table(params.n_layers):
+        if s.kind != "parameter":
+            continue
+        if s.key == "beta_act0":
+            out[s.name] = float(beta_act0[s.index])
+        elif s.key == "micro_step":
+            out[s.name] = float(micro_step_s)
+        else:
+            v = d[s.key]
+            out[s.name] = float(v if s.index is None else v[s.index])
+    return out
