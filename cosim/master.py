@@ -18,7 +18,6 @@ The rows are gathered and turned into one :class:`pandas.DataFrame` at the end (
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,10 +27,10 @@ import numpy as np
 import pandas as pd
 
 from controllers.factory import build_controller
-from controllers.fusion import FusionSettings
-from fmu_plant.linear import LinearModel, linearize
+from fmu_plant.linear import LinearModel
 
 from .anomalies import AnomalyInjector
+from .design import controller_config, design_model
 from .exceptions import MasterError
 from .metrics import Table3Spec
 from .plant import FmuPlant, InProcessPlant, PlantBackend, output_names, plant_parameters
@@ -51,11 +50,6 @@ class RunResult:
     weights: np.ndarray | None = None
     """Fusion weights used (fusion only)."""
     meta: dict = field(default_factory=dict)
-
-
-def design_model(scenario: Scenario) -> LinearModel:
-    """The linear model the controllers are designed on: the *design* well at its initial openings."""
-    return linearize(scenario.well, scenario.well.beta_init, scenario.ground_valve, scenario.te_s)
 
 
 def metrics_spec(scenario: Scenario) -> Table3Spec:
@@ -106,9 +100,7 @@ def run_controller(
         Called with the number of samples done, every sample.
     """
     model = model or design_model(scenario)
-    cfg = scenario.controller_config
-    if kind == "fusion" and weights is not None:
-        cfg = dataclasses.replace(cfg, fusion=FusionSettings(tuple(float(w) for w in weights)))
+    cfg = controller_config(scenario, weights if kind == "fusion" else None)
     ctrl = build_controller(kind, model, cfg)
     n = scenario.n_layers
     te = scenario.te_s

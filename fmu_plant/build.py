@@ -24,7 +24,7 @@ from pathlib import Path
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
-from .params import DEFAULT_WELL_FILE, WellParams, load_well, resize_well
+from .params import DEFAULT_WELL_FILE, WellParams, load_well, well_for_layers
 from .variables import variable_table
 
 __all__ = ["FMU_NAME", "MODEL_IDENTIFIER", "UNITS", "build_fmu"]
@@ -112,8 +112,8 @@ def build_fmu(
     well : path or WellParams
         Default parameter values of the FMU (every one stays an FMU parameter).
     n_layers : int, optional
-        Number of layers; if it differs from the well's, the well's layers are repeated in turn
-        (see :func:`fmu_plant.params.resize_well`).
+        Number of layers; if it differs from the well's, the well's layers are repeated in turn and its
+        wellhead scaled with the flow (see :func:`fmu_plant.params.well_for_layers`).
     micro_step_s : float
         Default internal integration step, s.
 
@@ -123,7 +123,7 @@ def build_fmu(
 
     params = well if isinstance(well, WellParams) else load_well(well)
     if n_layers is not None:
-        params = resize_well(params, n_layers)
+        params = well_for_layers(n_layers, params)
     if not (micro_step_s > 0):
         raise ValueError(f"micro_step_s must be > 0 s, got {micro_step_s!r}")
     out_dir = Path(out_dir)

@@ -34,7 +34,9 @@ __all__ = [
     "load_well",
     "resize_well",
     "shipped_wells",
+    "well_for_layers",
     "well_from_dict",
+    "well_to_toml",
 ]
 
 
@@ -429,3 +431,76 @@ def resize_well(params: WellParams, n_layers: int) -> WellParams:
         d[f] = [vals[j % len(vals)] for j in range(n_layers)]
     d["name"] = f"{params.name}_{n_layers}layer"
     return WellParams(**d)
+
+
+def well_for_layers(n_layers: int, base: WellParams | None = None) -> WellParams:
+    """A consistent ``n_layers`` well built from ``base`` (default: the paper's 3-layer well).
+
+    Documented assumptions:
+
+    * layer j repeats layer ``(j - 1) mod N_base`` of ``base`` (absorption index, opening pressure, opening,
+      nozzle bore, actuator), :func:`resize_well`; layers stay ``layer_spacing_m`` apart, so the wave delays
+      of Eq. 14 grow with the depth of the well;
+    * the wellhead grows with the well: with ``s = Q_N / Q_base`` the ratio of the whole-well flows at the
+      initial openings (each layer taking the flow its template layer takes in ``base``), the pump curve
+      coefficient becomes ``a / s^2``, the best-efficiency flow ``s Q_bep`` and the ground valve coefficient
+      ``s C0_max``. The pump head, the wellhead pressure P0, the valve drop and hence the downhole pressure P
+      are then exactly those of ``base``, so every layer takes exactly its template layer's flow (the initial
+      set-points stay reachable) and the pump runs at the same efficiency. Everything else is unchanged.
+    """
+    from .hydraulics import operating_point  # hydraulics imports this module
+
+    base = load_well() if base is None else base
+    if isinstance(n_layers, bool) or not isinstance(n_layers, int) or not 1 <= n_layers <= 64:
+        raise WellParameterError(f"n_layers must be an integer in 1..64, got {n_layers!r}")
+    if n_layers == base.n_layers:
+        return base
+    q = operating_point(base).q
+    nb = base.n_layers
+    s = sum(float(q[j % nb]) for j in range(n_layers)) / float(sum(q))
+    w = resize_well(base, n_layers)
+    return w.replace(
+        pump_a_m_per_m3h2=base.pump_a_m_per_m3h2 / (s * s),
+        pump_Q_bep_m3h=base.pump_Q_bep_m3h * s,
+        C0_max=base.C0_max * s,
+        name=f"{base.name}_{n_layers}layer",
+        description=(
+            f"{n_layers} layers repeating the {nb} layers of {base.name}; pump curve, best-efficiency flow and "
+            f"ground valve scaled by the whole-well flow ratio {s:.6g} (fmu_plant.params.well_for_layers)"
+        ),
+    )
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return repr(float(v))
+
+
+def well_to_toml(params: WellParams) -> str:
+    """The well as a TOML file that :func:`load_well` reads back to an equal :class:`WellParams`."""
+    d = params.to_dict()
+    lines = [
+        f"# {params.name}: written by waterflood-cosim (fmu_plant.params.well_to_toml). Units are in the key names;",
+        "# the shipped paper_3layer.toml documents the reason for every value.",
+        "",
+        f"name = {_toml_value(params.name)}",
+        f"description = {_toml_value(params.description)}",
+    ]
+    sections: dict[str, list[tuple[str, str]]] = {}
+    for (sec, key), fname in _SCALAR_KEYS.items():
+        sections.setdefault(sec, []).append((key, fname))
+    for sec in ("fluid", "limits", "nozzle", "wave", "ground_valve", "pump"):
+        lines += ["", f"[{sec}]"]
+        lines += [f"{key} = {_toml_value(d[fname])}" for key, fname in sections[sec]]
+    for j in range(params.n_layers):
+        lines += [
+            "",
+            f"[[layer]]                       # layer {j + 1}",
+            f"absorption_index_m3h_per_MPa = {_toml_value(1.0 / params.k_MPa_per_m3h[j])}",
+            f"opening_pressure_MPa = {_toml_value(params.b_MPa[j])}",
+            f"opening = {_toml_value(params.beta_init[j])}",
+            f"nozzle_bore_mm = {_toml_value(params.nozzle_bore_m[j] * 1e3)}",
+        ]
+        lines += [f"{key} = {_toml_value(d[fname][j])}" for key, fname in _ACTUATOR_KEYS.items()]
+    return "\n".join(lines) + "\n"

@@ -52,7 +52,7 @@ def test_steady_reports_violations(tmp_path, capsys):
         ),
         (["steady", str(DEFAULT_WELL_FILE), "--beta", "0.1,2,0.2"], "beta must be in [0, 1]"),
         (["steady", str(DEFAULT_WELL_FILE), "--wave-layer", "7"], "--wave-layer must be in 1..3, got 7"),
-        (["build-fmu", "--layers", "0"], "n_layers must be an integer >= 1, got 0"),
+        (["build-fmu", "--layers", "0"], "n_layers must be an integer in 1..64, got 0"),
     ],
 )
 def test_user_errors_are_one_line(args, message, capsys, tmp_path):

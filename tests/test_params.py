@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import tomllib
 
+import numpy as np
 import pytest
 
 from fmu_plant.params import (
@@ -124,3 +125,28 @@ def test_load_errors(tmp_path):
     bad.write_text("[fluid\n")
     with pytest.raises(WellParameterError, match="not valid TOML"):
         load_well(bad)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 12])
+def test_well_for_layers_keeps_every_layer_at_its_template_flow(well, n):
+    """The scaled wellhead leaves P unchanged, so layer j takes exactly the flow of template layer (j-1) mod 3."""
+    from fmu_plant.hydraulics import operating_point
+    from fmu_plant.params import well_for_layers
+
+    base = operating_point(well)
+    w = well_for_layers(n, well)
+    op = operating_point(w)
+    assert w.n_layers == n
+    assert op.P == pytest.approx(base.P, rel=1e-12)
+    assert op.eta == pytest.approx(base.eta, rel=1e-12)
+    np.testing.assert_allclose(op.q, [base.q[j % 3] for j in range(n)], rtol=1e-10)
+    s = float(np.sum(op.q) / np.sum(base.q))
+    assert w.C0_max == pytest.approx(well.C0_max * s) and w.pump_Q_bep_m3h == pytest.approx(well.pump_Q_bep_m3h * s)
+
+
+@pytest.mark.parametrize("n", [1, 3, 12])
+def test_well_to_toml_round_trip(well, n):
+    from fmu_plant.params import well_for_layers, well_to_toml
+
+    w = well_for_layers(n, well)
+    assert well_from_dict(tomllib.loads(well_to_toml(w))) == w
