@@ -218,6 +218,7 @@ def test_pressure_limit_from_a_scenario(tmp_path):
     """`total_flow_min = "Pm"` in a scenario becomes the whole-well flow at the safety pressure."""
     import tomllib
 
+    from cosim.design import controller_config
     from cosim.scenario import find_scenario, scenario_from_dict
     from fmu_plant.hydraulics import flow_at_pressure
 
@@ -226,5 +227,5 @@ def test_pressure_limit_from_a_scenario(tmp_path):
     data["controllers"]["mpc"]["total_flow_min"] = "Pm"
     sc = scenario_from_dict(data, "s.toml", base_dir=path.parent)
     expected = flow_at_pressure(sc.well, sc.well.Pm_MPa, 1.0)
-    assert sc.controller_config.mpc.total_flow_min == pytest.approx(expected)
+    assert controller_config(sc).mpc.total_flow_min == pytest.approx(expected)
     assert 4.0 < expected < 5.0  # m^3/h: the downhole pressure reaches Pm = 6.2 MPa below 4.55 m^3/h

@@ -22,6 +22,7 @@ from cosim.scenario import (
     Disturbance,
     Mismatch,
     Outage,
+    Outputs,
     Ramp,
     Scenario,
     SetpointSchedule,
@@ -694,7 +695,7 @@ BAD = [
     (
         "openings-above-one",
         _set("initial", "openings", value=[0.0, 1.5, 0.0]),
-        r"s\.toml: initial\.openings must be in \[0, 1\], got \[0\.0, 1\.5, 0\.0\]",
+        r"^s\.toml: initial\.openings\[2\] must be <= 1, got 1\.5$",
     ),
     (
         "openings-negative",
@@ -925,7 +926,7 @@ MORE_BAD = [
     (
         "disturbance-after-run",
         _set("disturbances", 0, "t_s", value=5000.0),
-        r"disturbance at t_s = 5000 s on pump_H0 is not inside the run \(duration 1200 s\)",
+        r"^s\.toml: disturbances\[1\]\.t_s must be inside the run \(before duration_s = 1200 s\), got 5000$",
     ),
     (
         "disturbance-invalid-plant",
@@ -956,8 +957,212 @@ def test_more_bad_scenarios(mutate, match):
 
 def test_replace_revalidates():
     sc = _build(_raw("paper_poor_sampling"))
-    with pytest.raises(ScenarioError, match=r"duration_s must be a whole number \(>= 1\) of samples"):
+    with pytest.raises(ScenarioError, match=r"duration_s must be at least te_s \(1 s\), got -5$"):
         sc.replace(duration_s=-5.0)
-    with pytest.raises(ScenarioError, match=r"jitter_s must be below te_s / 2 = 0\.2 s, got 0\.3"):
+    with pytest.raises(
+        ScenarioError, match=r"jitter_s must be below te_s / 2 = 0\.2 s \(samples must stay in order\), got 0\.3$"
+    ):
         sc.replace(te_s=0.4)
     assert sc.replace(duration_s=60.0).n_steps == 60
+
+
+# ---------------------------------------------------------------------------------------------------
+# 5. the parser only parses: "Pm" stays a word until the model is built
+# ---------------------------------------------------------------------------------------------------
+def _with_pm(ground_valve=None) -> Scenario:
+    data = _raw()
+    data["controllers"]["mpc"]["total_flow_min"] = "Pm"
+    if ground_valve is not None:
+        data["initial"]["ground_valve"] = ground_valve
+    return _build(data)
+
+
+def test_pm_is_kept_as_a_word_in_the_scenario():
+    sc = _with_pm()
+    assert sc.total_flow_min_at == "Pm"
+    assert sc.controller_config.mpc.total_flow_min is None
+    assert _build(_raw()).total_flow_min_at is None
+
+
+def test_pm_becomes_the_flow_at_the_safety_pressure_in_the_mpc_the_master_builds(monkeypatch):
+    from controllers.factory import build_controller
+    from cosim import master
+    from cosim.design import controller_config
+    from cosim.plant import InProcessPlant
+    from fmu_plant.hydraulics import flow_at_pressure, pressure_flow_curves
+
+    sc = _with_pm().replace(duration_s=2.0)
+    # the number the parser used to put in: the wellhead curve of the design well at the file's ground valve
+    expected = flow_at_pressure(sc.well, sc.well.Pm_MPa, 1.0)
+    # cross-check on the supply curve of Fig. 4: pump and ground valve deliver exactly that flow at Pm
+    supply = pressure_flow_curves(sc.well, [sc.well.Pm_MPa], sc.well.beta_init, 1.0)["Q_supply"][0]
+    assert supply == pytest.approx(expected, rel=1e-12)
+    assert 4.0 < expected < 5.0  # m^3/h
+    assert controller_config(sc).mpc.total_flow_min == expected
+    built = []
+
+    def spy(kind, model, config=None):
+        ctrl = build_controller(kind, model, config)
+        built.append(ctrl)
+        return ctrl
+
+    monkeypatch.setattr(master, "build_controller", spy)
+    plant = InProcessPlant(sc.plant)
+    try:
+        master.run_controller(sc, "mpc", plant)
+    finally:
+        plant.close()
+    assert built[0].settings.total_flow_min == expected
+
+
+def test_a_number_for_total_flow_min_is_passed_on():
+    data = _raw()
+    data["controllers"]["mpc"]["total_flow_min"] = 6.4
+    sc = _build(data)
+    from cosim.design import controller_config
+
+    assert sc.total_flow_min_at is None
+    assert controller_config(sc).mpc.total_flow_min == 6.4
+
+
+def test_pm_with_a_closed_ground_valve_is_reported_where_the_model_is_built():
+    from cosim.design import controller_config
+
+    sc = _with_pm(ground_valve=0.0)  # parses: the scenario itself is valid
+    with pytest.raises(
+        ScenarioError, match=r'^s\.toml: controllers\.mpc\.total_flow_min = "Pm": .*ground valve is closed'
+    ):
+        controller_config(sc)
+
+
+def test_another_word_for_total_flow_min_is_refused():
+    data = _raw()
+    data["controllers"]["mpc"]["total_flow_min"] = "Pmax"
+    with pytest.raises(
+        ScenarioError, match=r"^s\.toml: controllers\.mpc: total_flow_min must be a number .*got 'Pmax'"
+    ):
+        _build(data)
+
+
+def test_parsing_imports_neither_pythonfmu_nor_fmpy():
+    import subprocess
+    import sys
+
+    code = "import sys, cosim.scenario, cosim.design; print(sorted({'pythonfmu', 'fmpy'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+# ---------------------------------------------------------------------------------------------------
+# 6. every check is in one place: a replace or a part built by hand is checked like a file
+# ---------------------------------------------------------------------------------------------------
+BAD_REPLACES = [
+    ("te-zero", {"te_s": 0.0}, r"te_s must be > 0, got 0\.0$"),
+    ("te-inf", {"te_s": math.inf}, r"te_s must be finite, got inf$"),
+    ("te-string", {"te_s": "1"}, r"te_s must be a number, got '1'$"),
+    ("duration-not-whole", {"duration_s": 10.5}, r"duration_s must be a whole number of samples of te_s = 1 s"),
+    ("seed", {"seed": -1}, r"seed must be an integer >= 0, got -1$"),
+    ("name", {"name": ""}, r"name must be a non-empty string, got ''$"),
+    ("reference", {"reference": "table9"}, r"reference must be one of \['table3'\]"),
+    ("run", {"controllers": ("pid", "lqr")}, r"controllers\.run must be a non-empty list .*got \['pid', 'lqr'\]$"),
+    ("fusion-mode", {"fusion_weights": "best"}, r"fusion_weights must be 'fixed' or 'optimal', got 'best'$"),
+    ("pm-word", {"total_flow_min_at": "P0"}, r'controllers\.mpc\.total_flow_min must be a number or "Pm", got \'P0\'$'),
+    ("ground-valve", {"ground_valve": 1.5}, r"initial\.ground_valve must be <= 1, got 1\.5$"),
+    (
+        "openings-count",
+        {"initial_openings": (0.1, 0.2)},
+        r"initial\.openings must have 3 values \(one per layer\), got 2$",
+    ),
+    ("openings-range", {"initial_openings": (0.1, 0.2, 1.2)}, r"initial\.openings\[3\] must be <= 1, got 1\.2$"),
+    ("setpoints-count", {"setpoints": (SetpointSchedule(1.0),) * 2}, r"setpoints must be 3 \[\[setpoints\]\] tables"),
+    ("jitter", {"anomalies": Anomalies(jitter_s=0.5)}, r"anomalies\.jitter_s must be below te_s / 2 = 0\.5 s"),
+    ("noise-count", {"anomalies": Anomalies(noise_std=(0.1, 0.1))}, r"anomalies\.noise_std must have 3 values"),
+    ("mismatch-count", {"mismatch": Mismatch(gain=(1.0, 1.0))}, r"mismatch\.gain must have 3 values"),
+    ("mismatch-plant", {"mismatch": Mismatch(gain=1000.0)}, r"mismatch gives an invalid plant: .*nozzle bore"),
+    ("plant-stale", {"plant": "well"}, r"plant must be the design well with the mismatch applied"),
+    (
+        "disturbance-layer",
+        {"disturbances": (Disturbance(1.0, "b[4]", value=2.0),)},
+        r"disturbances\[1\]\.parameter must be a tunable FMU parameter .*, got 'b\[4\]'$",
+    ),
+    (
+        "disturbance-plant",
+        {"disturbances": (Disturbance(1.0, "pump_H0", value=2.0), Disturbance(0.5, "b[1]", value=-1.0))},
+        r"disturbances\[2\] \(b\[1\] -> -1 at 0\.5 s\) gives an invalid plant",
+    ),
+]
+
+
+@pytest.mark.parametrize(("changes", "match"), [pytest.param(c, m, id=i) for i, c, m in BAD_REPLACES])
+def test_replace_that_breaks_an_invariant_is_refused(shipped, changes, match):
+    sc = shipped["paper_flow_control"]
+    if changes.get("plant") == "well":  # a plant that is not the well with the mismatch applied
+        changes = {"plant": sc.well.replace(tau_c_s=(9.0, 9.0, 9.0))}
+    with pytest.raises(ScenarioError, match=r"paper_flow_control\.toml: " + match):
+        sc.replace(**changes)
+
+
+def test_replace_of_the_controller_settings_is_checked_for_the_number_of_loops(shipped):
+    from controllers.factory import ControllerConfig
+    from controllers.fusion import FusionSettings
+
+    sc = shipped["paper_flow_control"]
+    with pytest.raises(
+        ScenarioError, match=r"controllers\.fusion: weights must have 3 values \(one per loop\), got 2$"
+    ):
+        sc.replace(controller_config=ControllerConfig(fusion=FusionSettings((0.5, 0.5))))
+
+
+def test_replace_normalises_like_the_parser(shipped):
+    sc = shipped["paper_model_mismatch"]
+    # scalars are one value per layer, a new mismatch derives the plant again, disturbances come out sorted
+    new = sc.replace(
+        initial_openings=0.2,
+        anomalies=Anomalies(noise_std=0.01),
+        mismatch=Mismatch(delay=2.0),
+        disturbances=(Disturbance(300.0, "pump_H0", scale=0.9), Disturbance(100.0, "b[1]", value=2.0)),
+    )
+    assert new.initial_openings == (0.2, 0.2, 0.2)
+    assert new.anomalies.noise_std == (0.01, 0.01, 0.01)
+    assert new.mismatch == Mismatch(gain=(1.0,) * 3, injectivity=(1.0,) * 3, delay=(2.0,) * 3, dynamics=(1.0,) * 3)
+    assert new.plant.tau_c_s == tuple(2 * t for t in sc.well.tau_c_s)
+    assert new.plant.nozzle_bore_m == sc.well.nozzle_bore_m  # the old mismatch is gone with it
+    assert [d.t_s for d in new.disturbances] == [100.0, 300.0]
+
+
+def test_a_shortened_copy_may_end_before_its_disturbances(shipped):
+    short = shipped["paper_flow_control"].replace(duration_s=60.0)
+    assert [d.t_s for d in short.disturbances] == [450.0, 550.0]
+
+
+BAD_PARTS = [
+    ("step-negative", lambda: Step(1.0, -2.0), r"^value must be >= 0, got -2\.0$"),
+    ("ramp-zero", lambda: Ramp(1.0, 0.0, 2.0), r"^duration_s must be > 0, got 0\.0$"),
+    ("square-low-high", lambda: Square(0.0, 10.0, 5.0, low=2.0, high=1.0), r"^low must be below high"),
+    ("square-first", lambda: Square(0.0, 10.0, 5.0, low=1.0, high=2.0, first="up"), r"^first must be 'high' or"),
+    (
+        "schedule-order",
+        lambda: SetpointSchedule(1.0, (Step(5.0, 1.0), Step(2.0, 1.0))),
+        r"^changes\[2\]\.t_s must not be before the previous change \(5 s\), got 2\.0$",
+    ),
+    ("schedule-type", lambda: SetpointSchedule(1.0, (1.0,)), r"^changes\[1\] must be a Step, Ramp or Square"),
+    ("disturbance-both", lambda: Disturbance(0.0, "b[1]", 1.0, 1.0), r"^give exactly one of 'value' and 'scale'$"),
+    ("outage", lambda: Outage(0.0, -1.0), r"^duration_s must be > 0, got -1\.0$"),
+    ("drop", lambda: Anomalies(drop_probability=2.0), r"^drop_probability must be <= 1, got 2\.0$"),
+    ("outages", lambda: Anomalies(outages=((1.0, 2.0),)), r"^outages must be a sequence of Outage"),
+    ("mismatch", lambda: Mismatch(gain=(1.0, 0.0)), r"^gain\[2\] must be > 0, got 0\.0$"),
+    ("outputs", lambda: Outputs("r", csv="yes"), r"^csv must be true or false, got 'yes'$"),
+]
+
+
+@pytest.mark.parametrize(("make", "match"), [pytest.param(m, r, id=i) for i, m, r in BAD_PARTS])
+def test_parts_check_their_own_values(make, match):
+    with pytest.raises(ScenarioError, match=match):
+        make()
+
+
+def test_parts_normalise_numbers():
+    assert Step(1, 2) == Step(1.0, 2.0) and isinstance(Step(1, 2).t_s, float)
+    assert Mismatch(gain=[1, 2]).gain == (1.0, 2.0)
+    with pytest.raises(ScenarioError, match=r"^gain must have 3 values \(one per layer\), got 2$"):
+        Mismatch(gain=(1.0, 2.0)).apply(load_well(DEFAULT_WELL_FILE))
