@@ -32,6 +32,7 @@ import numpy as np
 
 from .exceptions import ControllerSettingsError
 from .factory import ControllerConfig, build_controller
+from .fusion import FusionSettings
 
 __all__ = [
     "WeightAnalysis",
@@ -68,7 +69,8 @@ def first_peak_overshoot(z: np.ndarray) -> float:
 
 def _analysis_config(config: ControllerConfig | None) -> ControllerConfig:
     cfg = config or ControllerConfig()
-    return dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver="closed-form"))
+    # the weights under analysis are set on the controller (set_weights): the configured ones are not used
+    return dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver="closed-form"), fusion=FusionSettings(1.0))
 
 
 def fusion_step_response(
