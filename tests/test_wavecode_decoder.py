@@ -180,6 +180,27 @@ def test_manchester_rejects_a_baseline_step_that_breaks_nrz(method):
     assert not results["nrz"].ok and results["nrz"].symbol_errors > 0
 
 
+@pytest.mark.parametrize("method", DECODE_METHODS)
+def test_thresholds_follow_a_shrinking_pulse(method):
+    """The high level sags until the swing is 30 % of the preamble's (the pulse amplitude follows the injection
+    flow): the adaptive thresholds follow it; thresholds frozen at the preamble's levels (no tracking) fail on
+    NRZ, while Manchester, deciding each bit from its own two halves, needs no tracking."""
+    frozen = DecoderSettings(track_gain=0.0, slope_gain=0.0, amplitude_gain=0.0)
+    for code in CODES:
+        wc = _code(code=code)
+        t = _times(wc)
+        x = synthesize(wc, t, 3.0, tau_s=2.0)
+        env = 1 - 0.7 * np.clip((t - wc.t_s) / wc.duration_s, 0, 1)
+        y = 3.0 + (x - 3.0) * env + np.random.default_rng(1).normal(0.0, 0.01, t.size)
+        adaptive = decode(t, y, wc.protocol, method=method, reference=wc.frame)
+        fixed = decode(t, y, wc.protocol, method=method, reference=wc.frame, settings=frozen)
+        assert adaptive.ok and adaptive.symbol_errors == 0, (code, adaptive.detail)
+        if code == "nrz":
+            assert fixed.verdict is Verdict.CRC_MISMATCH and fixed.symbol_errors > 10
+        else:
+            assert fixed.ok
+
+
 @pytest.mark.parametrize(("code", "method"), BOTH)
 def test_controlled_flow_responses(code, method):
     """What a controlled layer flow looks like: a first-order lag of a third of a chip, a lag of half a chip
@@ -272,8 +293,8 @@ def test_weak_signal(code):
     r = decode(t, synthesize(wc, t, 3.0, tau_s=2.0, noise_std=0.9, rng=9), wc.protocol, reference=wc.frame)
     assert r.verdict is Verdict.WEAK_SIGNAL, r.detail
     assert r.snr_symbol_db < DecoderSettings().min_snr_db
-    assert f"symbol SNR {r.snr_symbol_db:.1f} dB" in r.detail
-    assert "below min_snr_db = 6 dB" in r.detail
+    assert f"symbol SNR {r.snr_symbol_db:.1f} dB below min_snr_db = 6 dB" in r.detail
+    assert f"per-sample SNR {r.snr_db:.1f} dB" in r.detail
     with pytest.raises(WeakSignalError):
         r.raise_for_verdict()
 

@@ -170,8 +170,8 @@ def test_hold_samples():
 
 
 def test_compare_methods_runs_and_is_deterministic():
-    kw = {"snr_db": (12.0,), "chip_over_tau": (4.0,), "trials": 1, "n_bytes": 2}
+    kw = {"snr_db": (12.0,), "ts_over_tau": (8.0,), "trials": 1, "n_bytes": 2}
     a = compare_methods(**kw)
     assert a == compare_methods(**kw)
     assert len(a) == 2 * 4
-    assert all(r["ser"] == 0.0 and r["frames_ok"] == 1.0 for r in a)
+    assert all(r["ser"] == 0.0 and r["frames_ok"] == 1.0 and r["sync"] == 1.0 for r in a)

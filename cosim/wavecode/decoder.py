@@ -43,7 +43,9 @@ period, line code, frame format) and optionally the polarity of the channel, nev
 6. **Frame.** The length field (if the format has one) gives the number of bits to decide; the CRC is checked.
 
 The verdict names the outcome, in this order: ``no_preamble``, ``weak_signal`` (symbol SNR below
-``min_snr_db``: the decisions are made but not trusted, since a CRC-8 also passes 1 random frame in 256),
+``min_snr_db``: the decisions are made but not trusted, since a CRC-8 also passes 1 random frame in 256; the
+symbol SNR counts everything that scatters the preamble's chip statistics around the fitted levels, sensor noise
+and also the intersymbol interference of a response too slow for the symbol period),
 ``bad_length`` (a length above the format's maximum), ``truncated`` (the record or the time slot ends before the
 frame), ``crc_mismatch``, ``ok``.
 
@@ -828,8 +830,9 @@ def decode(
     if a <= 0 or snr_sym < st.min_snr_db:
         verdict = Verdict.WEAK_SIGNAL
         detail = (
-            f"signal too weak against the noise: symbol SNR {snr_sym:.1f} dB (per-sample {snr:.1f} dB, "
-            f"half-swing {abs(a):.4g}) below min_snr_db = {st.min_snr_db:g} dB"
+            f"signal too weak against the noise: symbol SNR {snr_sym:.1f} dB below min_snr_db = {st.min_snr_db:g} dB "
+            f"(half-swing {abs(a):.4g} against the scatter of the preamble's chip statistics, noise and intersymbol "
+            f"interference; per-sample SNR {snr:.1f} dB)"
         )
     symbol_errors = None
     if ref_bits is not None:

@@ -184,61 +184,74 @@ def hold_samples(y, held) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------------
 # comparison of the decision methods
 # ---------------------------------------------------------------------------------------------------
-def _trial(code_name, method, snr_db, chip_over_tau, seed, n_bytes, settings) -> tuple[int, int, bool]:
+_TS = 20.0
+"""Bit period of the comparison, s (sampled every 1 s: 20 samples per bit)."""
+_GAIN = -0.8
+"""Channel of the comparison: a pressure-like signal falling with the flow."""
+
+
+def _trial(code_name, method, snr_db, ts_over_tau, seed, n_bytes, settings) -> tuple[int, int, bool, bool]:
+    """One frame: (symbol errors, reference bits, preamble found, frame ok)."""
     rng = np.random.default_rng(seed)
     message = bytes(rng.integers(0, 256, n_bytes, dtype=np.uint8))
-    Ts = 20.0
-    code = WaveCode.from_message(message, 200.0, Ts, code=code_name, low=3.0, high=3.7)
-    chip = code.chip_s
-    a = 0.35
-    noise = a / 10 ** (snr_db / 20) if math.isfinite(snr_db) else 0.0
-    tau = chip / chip_over_tau if chip_over_tau else 0.0
+    code = WaveCode.from_message(message, 200.0, _TS, code=code_name, low=3.0, high=3.7)
+    a = 0.35 * abs(_GAIN)  # received half-swing
+    noise = a / 10 ** (snr_db / 20)
     t = np.arange(0.0, code.end_s + 200.0, 1.0)
-    y = synthesize(code, t, 3.0, gain=-0.8, offset=13.0, tau_s=tau, noise_std=noise, drift_per_s=-2e-4, rng=rng)
+    y = synthesize(
+        code, t, 3.0, gain=_GAIN, offset=13.0, tau_s=_TS / ts_over_tau, noise_std=noise, drift_per_s=-2e-4, rng=rng
+    )
     r = decode(t, y, code.protocol, method=method, reference=code.frame, settings=settings)
-    return int(r.symbol_errors), int(r.n_reference_bits), r.ok
+    return int(r.symbol_errors), int(r.n_reference_bits), r.polarity != 0, r.ok
 
 
 def compare_methods(
-    snr_db=(0.0, 3.0, 6.0, 9.0, 12.0),
-    chip_over_tau=(1.0, 2.0, 4.0, 8.0),
+    snr_db=(-9.0, -6.0, -3.0, 0.0, 3.0, 6.0),
+    ts_over_tau=(1.0, 1.5, 2.0, 3.0, 4.0, 8.0),
     trials: int = 10,
     n_bytes: int = 8,
     seed: int = 0,
-    lag_snr_db: float = 12.0,
+    snr_ref_db: float = 6.0,
+    tau_ref: float = 8.0,
     settings: DecoderSettings | None = None,
 ) -> list[dict]:
-    """Symbol error rate and frame success of both methods, for both line codes.
+    """Symbol error rate and frame success of both decision methods, for both line codes.
 
-    Two sweeps on frames of ``n_bytes`` random bytes (Ts = 20 s, swing 0.7 into a pressure-like channel of gain
-    -0.8 with a slow drift, sampled every 1 s): against the per-sample SNR ``20 log10(a / sigma)`` with a lag of a
-    quarter chip, and against the chip length over the lag time constant at ``lag_snr_db``. Every
-    (code, method) pair sees the same signals (same seeds). The decoder gets no SNR floor (``min_snr_db`` very
-    low) so that the rates measure the decisions themselves.
+    Frames of ``n_bytes`` random bytes (Ts = 20 s, a swing of 0.7 through a pressure-like channel of gain -0.8
+    with a slow drift, a first-order lag, sampled every 1 s) in two sweeps: against the per-sample SNR
+    ``20 log10(a / sigma)`` (``a`` the received half-swing) at ``Ts / tau = tau_ref``, and against ``Ts / tau``
+    (bit period over the lag time constant, the same for both codes: Manchester's chips are half as long) at
+    ``snr_ref_db``. Every (code, method) pair sees the same messages and noise (same seeds). The decoder gets no
+    SNR floor (``min_snr_db`` very low) so that the rates measure the decisions themselves.
 
     Returns
     -------
     list of dict
-        One row per (sweep, value, code, method): ``sweep``, ``value``, ``code``, ``method``, ``ser``,
-        ``frames_ok`` (fraction), ``bits``.
+        One row per (sweep, value, code, method): ``sweep`` ("snr_db" or "ts_over_tau"), ``value``, ``code``,
+        ``method``, ``ser`` (symbol error rate over the frames whose preamble was found, NaN if none),
+        ``sync`` (share of frames whose preamble was found), ``frames_ok`` (share decoded with a valid CRC),
+        ``bits`` (reference bits counted in ``ser``).
     """
     st = settings or DecoderSettings(min_snr_db=-100.0)
     rows = []
-    sweeps = [("snr_db", v, v, 4.0) for v in snr_db] + [("chip_over_tau", v, lag_snr_db, v) for v in chip_over_tau]
+    sweeps = [("snr_db", v, v, tau_ref) for v in snr_db] + [("ts_over_tau", v, snr_ref_db, v) for v in ts_over_tau]
     for sweep, value, snr, ratio in sweeps:
         for code_name in ("nrz", "manchester"):
             for method in DECODE_METHODS:
-                err = bits = ok = 0
+                err = bits = synced = ok = 0
                 for k in range(trials):
-                    e, b, good = _trial(code_name, method, snr, ratio, seed + k, n_bytes, st)
-                    err, bits, ok = err + e, bits + b, ok + good
+                    e, b, found, good = _trial(code_name, method, snr, ratio, seed + k, n_bytes, st)
+                    if found:
+                        err, bits, synced = err + e, bits + b, synced + 1
+                    ok += good
                 rows.append(
                     {
                         "sweep": sweep,
                         "value": value,
                         "code": code_name,
                         "method": method,
-                        "ser": err / bits,
+                        "ser": err / bits if bits else math.nan,
+                        "sync": synced / trials,
                         "frames_ok": ok / trials,
                         "bits": bits,
                     }
@@ -251,19 +264,18 @@ def _print_table(rows: list[dict], sweep: str, title: str, out) -> None:
     values = sorted({r["value"] for r in sel})
     pairs = [(c, m) for c in ("nrz", "manchester") for m in DECODE_METHODS]
     print(title, file=out)
-    head = f"{sweep:>14} " + " ".join(f"{c + '/' + m:>24}" for c, m in pairs)
-    print(head, file=out)
+    print(f"{sweep:>12} " + " ".join(f"{c + '/' + m:>22}" for c, m in pairs), file=out)
     for v in values:
         cells = []
         for c, m in pairs:
             r = next(x for x in sel if x["value"] == v and x["code"] == c and x["method"] == m)
-            cells.append(f"{r['ser']:>10.4f} ({100 * r['frames_ok']:5.1f} % ok)")
-        print(f"{v:>14g} " + " ".join(f"{x:>24}" for x in cells), file=out)
+            cells.append(f"{r['ser']:.4f} {100 * r['frames_ok']:3.0f}% {100 * r['sync']:3.0f}%")
+        print(f"{v:>12g} " + " ".join(f"{x:>22}" for x in cells), file=out)
     print(file=out)
 
 
 def main(argv=None) -> int:
-    """Print the comparison of the decision methods (symbol error rate, and the share of frames decoded)."""
+    """Print the comparison of the decision methods: symbol error rate, share of frames ok, share synchronised."""
     p = argparse.ArgumentParser(prog="python -m cosim.wavecode.synthetic", description=main.__doc__)
     p.add_argument("--trials", type=int, default=10, help="frames per point (default 10)")
     p.add_argument("--bytes", type=int, default=8, dest="n_bytes", help="payload bytes per frame (default 8)")
@@ -273,12 +285,14 @@ def main(argv=None) -> int:
         print("error: --trials must be >= 1 and --bytes in 1..64", file=sys.stderr)
         return 2
     rows = compare_methods(trials=args.trials, n_bytes=args.n_bytes, seed=args.seed)
-    n = rows[0]["bits"]
+    n = 8 + 8 * args.n_bytes + 16
     print(
-        f"symbol error rate (share of frames ok), {args.trials} frames of {args.n_bytes} bytes = {n} bits per point\n"
+        f"{args.trials} frames of {args.n_bytes} random bytes ({n} bits after the preamble) per point, Ts = {_TS:g} s "
+        f"sampled every 1 s, channel gain {_GAIN:g}, first-order lag tau, slow drift.\n"
+        "Each cell: symbol error rate (over synchronised frames), frames decoded ok, frames synchronised.\n"
     )
-    _print_table(rows, "snr_db", "vs per-sample SNR 20 log10(a/sigma), dB (chip / tau = 4):", sys.stdout)
-    _print_table(rows, "chip_over_tau", "vs chip length / lag time constant (SNR 12 dB):", sys.stdout)
+    _print_table(rows, "snr_db", "vs per-sample SNR 20 log10(a / sigma), dB, at Ts / tau = 8:", sys.stdout)
+    _print_table(rows, "ts_over_tau", "vs Ts / tau (bit period over lag time constant), at 6 dB:", sys.stdout)
     return 0
 
 
