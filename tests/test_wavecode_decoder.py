@@ -341,20 +341,25 @@ def _two_layers():
     c1 = WaveCode.from_message("L1 slow", 100.0, 60.0, low=1.0, high=2.0)
     c3 = WaveCode.from_message("layer3 fast", 150.0, 10.0, low=3.0, high=3.7)
     t = np.arange(0.0, max(c1.end_s, c3.end_s) + 100.0, 1.0)
-    Q = 1.5 + synthesize(c1, t, 1.0, tau_s=3.0, noise_std=0.01, rng=3) + synthesize(c3, t, 3.0, tau_s=1.5, rng=4)
-    return c1, c3, t, Q
+    q3 = synthesize(c3, t, 3.0, tau_s=1.5, rng=4)
+    Q = 1.5 + synthesize(c1, t, 1.0, tau_s=3.0, noise_std=0.01, rng=3) + q3
+    return c1, c3, t, Q, q3
 
 
 @pytest.mark.parametrize("method", DECODE_METHODS)
 def test_two_codes_with_different_periods(method):
-    c1, c3, t, Q = _two_layers()
+    c1, c3, t, Q, q3 = _two_layers()
     # the slow code reads through the fast one; the fast one's bits are right but its preamble fit sees the slow
     # code as noise, so it is not trusted until the slow code is removed
     r1 = decode(t, Q, c1.protocol, method=method, reference=c1.frame)
     assert r1.ok and r1.text == "L1 slow"
     r3 = decode(t, Q, c3.protocol, method=method, reference=c3.frame)
     assert r3.verdict is Verdict.WEAK_SIGNAL
-    r3 = decode(t, subtract_code(t, Q, r1), c3.protocol, method=method, reference=c3.frame)
+    rest = subtract_code(t, Q, r1)
+    # what is left is layer 3's code plus a constant: the slow code's 0.5 m^3/h is cancelled to a sixth or better
+    on = t < c1.end_s
+    assert np.std((rest - q3)[on]) < np.std((Q - q3)[on]) / 6
+    r3 = decode(t, rest, c3.protocol, method=method, reference=c3.frame)
     assert r3.ok and r3.text == "layer3 fast" and r3.symbol_errors == 0
     both = decode_many(t, Q, [c3.protocol, c1.protocol], method=method, references=[c3.frame, c1.frame])
     assert [r.text for r in both] == ["layer3 fast", "L1 slow"]

@@ -25,7 +25,9 @@ period, line code, frame format) and optionally the polarity of the channel, nev
    best separated (the centre of the stretch within 5 % of the best separation), so that for a lagged or
    overshooting response the windows end just before the next transition. *Matched filter* (method
    ``"matched"``): each chip is integrated over its whole length at the correlation timing, which is the
-   correlation with the ideal rectangular chip.
+   correlation with the ideal rectangular chip. Both then decide the frame once, refine the timing with every
+   chip so decided (decision-aided: the same separation over the whole frame, within half a chip, with a cubic
+   baseline) and decide it again; the refined timing no longer rests on 13 noisy preamble bits.
 4. **Levels and baseline.** On the preamble, whose chips are known, the window means are fitted by
    ``baseline + slope (t - t_mid) + a s_k`` (``s_k = +-1``): ``a`` is the half-swing, the residual scatter the
    noise of a chip statistic (``snr_symbol_db = 20 log10(a / sigma)``), the scatter of the raw samples around their
@@ -454,36 +456,40 @@ def _fit_windows(means: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return coef, (res * res).sum(axis=1) / dof
 
 
-def _settled_timing(
-    sig: _Signal, pol: int, t0: float, t_lo: float, t_hi: float, pre: np.ndarray, c: float, st: DecoderSettings
-) -> float:
-    """Chip onset that best separates the known preamble chips with windows on the settled part of each chip."""
-    f = st.settled_fraction
-    h = c / st.cells_per_chip
-    k = np.arange(pre.size)
-    deltas = np.arange(-c, 0.5 * c + 0.5 * h, h)
-    onset = t0 + deltas
-    first = onset + (1 - f) * c
-    last = onset + pre.size * c
-    onset = onset[(first >= t_lo) & (last <= t_hi)]
-    if onset.size == 0:
-        return t0
-    a = onset[:, None] + (k + 1 - f) * c
-    b = onset[:, None] + (k + 1) * c
+def _best_onset(sig, pol, candidates, chips, c, f, degree, t_lo, t_hi) -> float | None:
+    """Of the ``candidates`` chip onsets, the one whose windows (the last ``f`` of each chip) best separate the
+    known or decided ``chips`` (+-1): the window means are fitted by a polynomial baseline of ``degree`` plus
+    ``a chips``, the separation is ``a^2 / residual variance``, and the result is the centre of the stretch of
+    candidates within 5 % of the best (the middle of the open eye). None if no candidate fits the record."""
+    k = np.arange(chips.size)
+    cand = candidates[(candidates + (1 - f) * c >= t_lo) & (candidates + chips.size * c <= t_hi)]
+    if cand.size == 0:
+        return None
+    a = cand[:, None] + (k + 1 - f) * c
+    b = cand[:, None] + (k + 1) * c
     means = pol * sig.mean(a.ravel(), b.ravel()).reshape(a.shape)
-    X, _ = _preamble_design(pre, (k + 1 - 0.5 * f) * c)
+    u = (k - (chips.size - 1) / 2) / max(chips.size / 2, 1)
+    X = np.column_stack([u**p for p in range(degree + 1)] + [chips])
     coef, var = _fit_windows(means, X)
-    amp = np.maximum(coef[:, 2], 0.0)
+    amp = np.maximum(coef[:, -1], 0.0)
     J = amp * amp / (var + 1e-12 * amp * amp + 1e-300)
     i = int(np.argmax(J))
     good = J >= 0.95 * J[i]
-    lo = i
+    lo = hi = i
     while lo > 0 and good[lo - 1]:
         lo -= 1
-    hi = i
     while hi < good.size - 1 and good[hi + 1]:
         hi += 1
-    return float(onset[lo : hi + 1].mean())
+    return float(cand[lo : hi + 1].mean())
+
+
+def _settled_timing(sig, pol, t0, t_lo, t_hi, pre, c, st) -> float:
+    """Chip onset from the preamble: candidates from one chip before to half a chip after the correlation's
+    ``t0``, in cells, with a linear baseline."""
+    h = c / st.cells_per_chip
+    cand = t0 + np.arange(-c, 0.5 * c + 0.5 * h, h)
+    best = _best_onset(sig, pol, cand, pre, c, st.settled_fraction, 1, t_lo, t_hi)
+    return t0 if best is None else best
 
 
 def _windows(onset: float, chips: np.ndarray, c: float, f: float) -> tuple[np.ndarray, np.ndarray]:
@@ -584,7 +590,7 @@ class _Run:
     onset: float
     fit: _Fit
     verdict: Verdict = Verdict.OK
-    """OK (read to its end), TRUNCATED or BAD_LENGTH."""
+    """OK (read to its end), TRUNCATED, BAD_LENGTH or WEAK_SIGNAL (no level separation: nothing decided)."""
     n_payload: int = 0
     n_frame: int = 0
     bits: list[int] = field(default_factory=list)
@@ -602,7 +608,8 @@ def _run(sig, pol, onset, f, pre, protocol, method, st, t_hi, n_ref) -> _Run:
     fmt = protocol.format
     fit, _ = _preamble_fit(sig, onset, pre, c, f, pol)
     run = _Run(onset, fit)
-    if fit.a <= 0:
+    if fit.a <= 0:  # the known preamble chips do not separate at this timing: nothing to decide with
+        run.verdict = Verdict.WEAK_SIGNAL
         return run
     tracker = _Tracker(fit, onset + (pre.size - 0.5 * f) * c, c, st)
     # every window that fits the record, up to the longest frame the format allows (or the reference)
@@ -645,31 +652,12 @@ def _run(sig, pol, onset, f, pre, protocol, method, st, t_hi, n_ref) -> _Run:
 
 
 def _refine_timing(sig, pol, onset, chips, c, f, st, t_lo, t_hi) -> float:
-    """The chip onset within half a chip of ``onset`` whose windows best separate the decided ``chips`` (+-1),
-    after a cubic baseline over the frame (decision-aided timing); ``onset`` if no better one fits the record."""
+    """Decision-aided timing: the chip onset within half a chip of ``onset`` (in half cells) whose windows best
+    separate every chip of the frame as decided, with a cubic baseline over the frame; ``onset`` if none fits."""
     h = c / st.cells_per_chip / 2
-    deltas = np.arange(-0.5 * c, 0.5 * c + 0.5 * h, h)
-    cand = onset + deltas
-    k = np.arange(chips.size)
-    cand = cand[(cand + (1 - f) * c >= t_lo) & (cand + chips.size * c <= t_hi)]
-    if cand.size == 0:
-        return onset
-    a = cand[:, None] + (k + 1 - f) * c
-    b = cand[:, None] + (k + 1) * c
-    means = pol * sig.mean(a.ravel(), b.ravel()).reshape(a.shape)
-    u = (k - (chips.size - 1) / 2) / max(chips.size / 2, 1)
-    X = np.column_stack([np.ones(k.size), u, u * u, u**3, chips])
-    coef, var = _fit_windows(means, X)
-    amp = np.maximum(coef[:, -1], 0.0)
-    J = amp * amp / (var + 1e-12 * amp * amp + 1e-300)
-    i = int(np.argmax(J))
-    good = J >= 0.95 * J[i]
-    lo = hi = i
-    while lo > 0 and good[lo - 1]:
-        lo -= 1
-    while hi < good.size - 1 and good[hi + 1]:
-        hi += 1
-    return float(cand[lo : hi + 1].mean())
+    cand = onset + np.arange(-0.5 * c, 0.5 * c + 0.5 * h, h)
+    best = _best_onset(sig, pol, cand, chips, c, f, 3, t_lo, t_hi)
+    return onset if best is None else best
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -808,7 +796,9 @@ def decode(
     t_last = math.nan
     verdict, detail = run.verdict, ""
     n_pay = run.n_payload
-    if verdict is Verdict.BAD_LENGTH:
+    if verdict is Verdict.WEAK_SIGNAL:
+        pass  # the message is written below
+    elif verdict is Verdict.BAD_LENGTH:
         detail = f"bad length: the length field says {n_pay} bytes, the format allows at most {fmt.max_payload_bytes}"
     elif verdict is Verdict.TRUNCATED:
         where = "time slot" if t_end is not None and t_end < tt[-1] else "record"
@@ -882,9 +872,11 @@ def decode(
 def subtract_code(t, y, result: DecodeResult, tau_s: float | None = None) -> np.ndarray:
     """The signal with a decoded code removed (successive interference cancellation).
 
-    The decoded frame (preamble and decided bits) is rebuilt as a square wave of the estimated half-swing around
-    zero, starting at ``result.t_first_pulse_s``, passed through a first-order lag of time constant ``tau_s``
-    (fitted by least squares on a grid of 0 .. 1 chip when None), and subtracted from ``y``.
+    The decoded frame (preamble and decided bits) is rebuilt as a +-1 square wave through a first-order lag of
+    time constant ``tau``, starting at ``result.t_first_pulse_s - tau ln 2`` (the correlation peak of a lagged
+    code sits ``tau ln 2`` after its transitions), scaled by the least-squares gain over the frame's span (with
+    an offset, so what else is in the signal does not bias it) and subtracted from ``y``. ``tau`` is ``tau_s``,
+    or when None the best of 0 .. 1 chip in steps of 1/20 chip (least squares over the frame's span).
 
     Raises
     ------
@@ -897,41 +889,39 @@ def subtract_code(t, y, result: DecodeResult, tau_s: float | None = None) -> np.
     y = np.asarray(y, dtype=float)
     if t.shape != y.shape or t.ndim != 1:
         raise WavecodeError(f"t and y must be 1-D arrays of the same length, got {t.shape} and {y.shape}")
+    if tau_s is not None and (
+        isinstance(tau_s, bool) or not isinstance(tau_s, int | float) or not (math.isfinite(tau_s) and tau_s >= 0)
+    ):
+        raise WavecodeError(f"tau_s must be a finite number >= 0 s or None, got {tau_s!r}")
     p = result.protocol
     bits = list(p.format.preamble_bits) + [int(b) for b in result.bits]
     chips = line_encode(bits, p.code).astype(float) * 2 - 1
     c = p.chip_s
-    a = 0.5 * (result.high - result.low)
-    # the square wave, then its first-order lag, evaluated exactly at the sample times
-    k = np.floor((t - result.t_first_pulse_s) / c).astype(np.int64)
-    inside = (k >= 0) & (k < chips.size)
-    ideal = np.zeros_like(t)
-    ideal[inside] = chips[k[inside]]
+    steps = np.diff(np.concatenate(([0.0], chips, [0.0])))
+    span = (t >= result.t_first_pulse_s - c) & (t <= result.t_first_pulse_s + (chips.size + 2) * c)
+    ok = np.isfinite(y)
 
-    def lagged(tau: float) -> np.ndarray:
-        if tau <= 0:
-            return ideal
-        edges = result.t_first_pulse_s + c * np.arange(chips.size + 1)
-        steps = np.diff(np.concatenate(([0.0], chips, [0.0])))
+    def wave(tau: float) -> np.ndarray:
+        """The +-1 chips through the lag, exactly at the sample times (a sum of step responses)."""
+        edges = result.t_first_pulse_s - tau * math.log(2) + c * np.arange(chips.size + 1)
         out = np.zeros_like(t)
         for te, dv in zip(edges, steps, strict=True):
             dt = t - te
-            on = dt > 0
-            out[on] += dv * (1 - np.exp(-dt[on] / tau))
+            on = dt >= 0
+            out[on] += dv * (1 - np.exp(-dt[on] / tau)) if tau > 0 else dv
         return out
 
-    r = y - np.median(y)
-    if tau_s is None:
-        grid = np.linspace(0.0, c, 21)
-        errs = []
-        for tau in grid:
-            w = lagged(tau)
-            gain = (w @ r) / max(w @ w, 1e-300)
-            errs.append(float(((r - gain * w) ** 2).sum()))
-        tau_s = float(grid[int(np.argmin(errs))])
-    elif isinstance(tau_s, bool) or not isinstance(tau_s, int | float) or not (math.isfinite(tau_s) and tau_s >= 0):
-        raise WavecodeError(f"tau_s must be a finite number >= 0 s or None, got {tau_s!r}")
-    return y - a * lagged(tau_s)
+    def fit(tau: float) -> tuple[float, float]:
+        w = wave(tau)
+        m = span & ok
+        X = np.column_stack([np.ones(int(m.sum())), w[m]])
+        coef, *_ = np.linalg.lstsq(X, y[m], rcond=None)
+        return float(coef[1]), float(((y[m] - X @ coef) ** 2).sum())
+
+    taus = [float(tau_s)] if tau_s is not None else list(np.linspace(0.0, c, 21))
+    fits = [fit(tau) for tau in taus]
+    best = int(np.argmin([f[1] for f in fits]))
+    return y - fits[best][0] * wave(taus[best])
 
 
 def decode_many(
