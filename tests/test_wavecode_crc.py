@@ -16,6 +16,7 @@ from cosim.wavecode.protocol import bytes_to_bits
 
 CHECK = b"123456789"
 
+
 # reveng catalogue entries with reflection and a final XOR, to exercise every path of the register
 EXTRA = (
     CrcSpec("CRC-16/KERMIT", 16, 0x1021, 0x0000, True, True, 0x0000, check=0x2189),
@@ -59,7 +60,7 @@ def _gf2_crc(data: bytes, spec: CrcSpec) -> int:
     return dividend ^ spec.xorout
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, database=None, derandomize=True)
 @given(st.binary(max_size=40))
 def test_frame_crcs_match_long_division(data):
     for name in ("CRC-8/AUTOSAR", "CRC-8/SMBUS", "CRC-16/IBM-3740"):
@@ -67,7 +68,7 @@ def test_frame_crcs_match_long_division(data):
         assert spec(data) == _gf2_crc(data, spec), name
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, database=None, derandomize=True)
 @given(st.binary(max_size=64))
 def test_against_standard_library(data):
     # binascii.crc_hqx is the MSB-first 0x1021 CRC with a given start value: CCITT-FALSE starts at 0xFFFF
@@ -76,7 +77,7 @@ def test_against_standard_library(data):
     assert EXTRA[4](data) == zlib.crc32(data)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, database=None, derandomize=True)
 @given(st.binary(max_size=32))
 def test_residue_after_appended_crc(data):
     for spec in CRC_CATALOGUE.values():

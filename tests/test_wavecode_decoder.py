@@ -46,7 +46,7 @@ def _times(wc, te=1.0, tail=150.0):
 # ---------------------------------------------------------------------------------------------------
 # round trip on ideal signals
 # ---------------------------------------------------------------------------------------------------
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None, database=None, derandomize=True)
 @given(
     payload=st.binary(max_size=12),
     code=st.sampled_from(CODES),

@@ -71,7 +71,7 @@ def test_manchester_convention_and_dc_balance():
     assert (pairs[:, 0] != pairs[:, 1]).all()  # a transition in the middle of every bit
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=50, deadline=None, database=None, derandomize=True)
 @given(st.binary(max_size=64), st.sampled_from(["crc8", "crc16"]), st.sampled_from(sorted(PREAMBLES)))
 def test_body_round_trip(payload, crc, preamble):
     fmt = FrameFormat(preamble=preamble, crc=crc)
