@@ -137,6 +137,22 @@ def test_command_entry():
     assert wc.amplitude == 0.5
 
 
+def test_the_documented_scenario_forms_parse():
+    """The TOML of the schedule module's docstring is valid and gives the codes it describes."""
+    import textwrap
+    import tomllib
+
+    from cosim.wavecode import schedule
+
+    doc = schedule.__doc__
+    block = doc[doc.index("::\n") + 3 : doc.index("\nKeys:")]
+    data = tomllib.loads(textwrap.dedent(block))
+    change = wavecode_from_dict(data["setpoints"][0]["changes"][0])
+    assert (change.t_s, change.Ts_s, change.frame.payload, change.levels(3.0)) == (400.0, 20.0, b"P=12.3", (3.0, 3.7))
+    [(layer, cmd)] = wavecode_tables_from_data(data["wavecode"], 3)
+    assert layer == 3 and cmd.frame == command_frame(3, 1500) and cmd.protocol.code == "nrz"
+
+
 def test_tables():
     one = {"layer": 3, "t_s": 400.0, "Ts_s": 20.0, "message": "hi", "amplitude": 0.7}
     [(layer, wc)] = wavecode_tables_from_data(one, 3)

@@ -11,10 +11,11 @@ and errors name the field)::
 
     [[setpoints]]                                   # a change of one layer's schedule
     initial = 3.0
-    changes = [{ type = "wavecode", t_s = 400.0, message = "P=12.3", code = "manchester", Ts_s = 20.0,
-                 low = 3.0, high = 3.7, crc = "crc16" }]
+    changes = [
+        { type = "wavecode", t_s = 400.0, Ts_s = 20.0, message = "P=12.3", low = 3.0, high = 3.7, crc = "crc16" },
+    ]
 
-    [[wavecode]]                                    # the same as a table of its own, naming the layer
+    [[wavecode]]                                    # or a table of its own, naming the layer
     layer = 3
     t_s = 400.0
     command = { address = 3, value = 1500 }         # the 32-bit command (CRC-8), instead of a message
