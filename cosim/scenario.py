@@ -90,6 +90,7 @@ from fmu_plant.params import WellParams, find_well, load_well
 from fmu_plant.variables import variable_table
 
 from .exceptions import ScenarioError
+from .wavecode.schedule import WaveCode
 
 __all__ = [
     "Anomalies",
@@ -266,16 +267,16 @@ class SetpointSchedule:
     """Set-point of one layer: an initial value (m^3/h, >= 0) and changes in time order."""
 
     initial: float
-    changes: tuple[Step | Ramp | Square, ...] = ()
+    changes: tuple[Step | Ramp | Square | WaveCode, ...] = ()
 
     def __post_init__(self) -> None:
         _put(self, "initial", _num("initial", self.initial, 0.0))
         if not isinstance(self.changes, tuple | list):
-            raise _Invalid("changes", f"must be a sequence of Step, Ramp or Square, got {self.changes!r}")
+            raise _Invalid("changes", f"must be a sequence of Step, Ramp, Square or WaveCode, got {self.changes!r}")
         t_last = -math.inf
         for j, ch in enumerate(self.changes):
-            if not isinstance(ch, Step | Ramp | Square):
-                raise _Invalid(f"changes[{j + 1}]", f"must be a Step, Ramp or Square, got {ch!r}")
+            if not isinstance(ch, Step | Ramp | Square | WaveCode):
+                raise _Invalid(f"changes[{j + 1}]", f"must be a Step, Ramp, Square or WaveCode, got {ch!r}")
             if ch.t_s < t_last:
                 raise _Invalid(
                     f"changes[{j + 1}].t_s", f"must not be before the previous change ({t_last:g} s), got {ch.t_s!r}"

@@ -7,6 +7,14 @@ import pytest
 from fmu_plant.params import DEFAULT_WELL_FILE, load_well
 
 
+@pytest.hookimpl(trylast=True)
+def pytest_configure(config):
+    """Keep hypothesis' cache in pytest's temporary folder, not in the working directory."""
+    from hypothesis.configuration import set_hypothesis_home_dir
+
+    set_hypothesis_home_dir(config._tmp_path_factory.getbasetemp() / "hypothesis")
+
+
 @pytest.fixture(scope="session")
 def well():
     """The paper's 3-layer well (fmu_plant/wells/paper_3layer.toml)."""

@@ -1145,7 +1145,7 @@ BAD_PARTS = [
         lambda: SetpointSchedule(1.0, (Step(5.0, 1.0), Step(2.0, 1.0))),
         r"^changes\[2\]\.t_s must not be before the previous change \(5 s\), got 2\.0$",
     ),
-    ("schedule-type", lambda: SetpointSchedule(1.0, (1.0,)), r"^changes\[1\] must be a Step, Ramp or Square"),
+    ("schedule-type", lambda: SetpointSchedule(1.0, (1.0,)), r"^changes\[1\] must be a Step, Ramp, Square or WaveCode"),
     ("disturbance-both", lambda: Disturbance(0.0, "b[1]", 1.0, 1.0), r"^give exactly one of 'value' and 'scale'$"),
     ("outage", lambda: Outage(0.0, -1.0), r"^duration_s must be > 0, got -1\.0$"),
     ("drop", lambda: Anomalies(drop_probability=2.0), r"^drop_probability must be <= 1, got 2\.0$"),
