@@ -49,6 +49,8 @@ def test_converges_to_steady_state(well, seed):
 
 def test_actuator_is_second_order_with_dead_time(well):
     """Stem position after a command step against the closed-form underdamped step response."""
+    # an underdamped stem (the shipped one is overdamped since its calibration to the paper's PID row)
+    well = well.replace(act_m_s2=(0.8525,) * 3, act_mu_s=(1.502,) * 3)
     m, mu, eps = well.act_m_s2[0], well.act_mu_s[0], well.act_eps[0]
     wn = math.sqrt(eps / m)
     zeta = mu / (2 * math.sqrt(m * eps))

@@ -155,7 +155,7 @@ def test_flow_control_initial_state_and_disturbances(shipped, name):
     assert s.initial_openings == (0.0, 0.0, 0.0)
     assert s.setpoints[0] == SetpointSchedule(2.0, (Step(150.0, 1.0),))
     assert s.disturbances == (
-        Disturbance(t_s=450.0, parameter="pump_H0", scale=0.941, ramp_s=16.2),
+        Disturbance(t_s=450.0, parameter="pump_H0", scale=0.9285, ramp_s=11.95),
         Disturbance(t_s=550.0, parameter="b[2]", value=2.25),
     )
     assert s.plant == s.well

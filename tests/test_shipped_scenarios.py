@@ -45,7 +45,7 @@ def test_paper_flow_control(built_fmu, weights):
         for t, loops in ((149, (1, 2, 3)), (299, (1, 2, 3)), (449, (1, 2, 3)), (549, (1, 2, 3)), (599, (1, 2, 3))):
             for i in loops:
                 assert _error_pct(df, t, i) < 1.0, (kind, t, i, _error_pct(df, t, i))
-        assert df["par.pump_H0"].iloc[-1] == pytest.approx(700 * 0.941)
+        assert df["par.pump_H0"].iloc[-1] == pytest.approx(700 * 0.9285)
     t3 = table3(runs, metrics_spec(sc))
     assert np.isfinite(t3[["sigma_p_q", "sigma_d_q", "sigma_d_H", "t_s", "sum_Lu"]].to_numpy()).all()
     assert t3.loc["mpc", "sigma_p_q"] < 1.0  # Table 2's MPC does not overshoot at start-up
