@@ -168,14 +168,14 @@ def test_flow_control_initial_state_and_disturbances(shipped, name):
         (0.0, [1.0, 1.5, 3.0]),
         (399.0, [1.0, 1.5, 3.0]),
         (400.0, [2.0, 1.5, 3.7]),  # both waves start high
-        (449.0, [2.0, 1.5, 3.7]),
-        (450.0, [1.0, 1.5, 3.0]),
-        (500.0, [2.0, 1.5, 3.7]),
+        (499.0, [2.0, 1.5, 3.7]),
+        (500.0, [1.0, 1.5, 3.0]),
+        (600.0, [2.0, 1.5, 3.7]),
         (799.0, [1.0, 1.5, 3.0]),
         (800.0, [2.0, 1.5, 3.7]),  # layer 1: second wave, first = "low" (2.0), opposite to layer 3
-        (849.0, [2.0, 1.5, 3.7]),
-        (850.0, [2.5, 1.5, 3.0]),
-        (900.0, [2.0, 1.5, 3.7]),
+        (899.0, [2.0, 1.5, 3.7]),
+        (900.0, [2.5, 1.5, 3.0]),
+        (1000.0, [2.0, 1.5, 3.7]),
         (1199.0, [2.5, 1.5, 3.0]),
         (1200.0, [1.0, 1.5, 3.0]),  # both waves over: back to the value before them
     ],
@@ -189,16 +189,16 @@ def test_model_mismatch_parsed(shipped):
     assert s.initial_openings == s.well.beta_init == (0.35, 0.50, 0.50)  # openings = "well"
     assert s.disturbances == ()
     assert s.setpoints[1] == SetpointSchedule(1.5)
-    assert s.setpoints[0].changes[1] == Square(800.0, 1200.0, 100.0, low=2.0, high=2.5, first="low")
+    assert s.setpoints[0].changes[1] == Square(800.0, 1200.0, 200.0, low=2.0, high=2.5, first="low")
     assert s.mismatch == Mismatch(
-        gain=(0.7, 1.3, 1.6), injectivity=(1.3, 0.9, 1.3), delay=(3.0, 3.0, 3.0), dynamics=(2.0, 2.0, 2.0)
+        gain=(0.7, 1.3, 1.6), injectivity=(1.3, 0.9, 1.3), delay=(3.0, 3.0, 3.0), dynamics=(1.5, 1.5, 1.5)
     )
 
 
 def test_model_mismatch_reaches_the_plant(shipped):
     s = shipped["paper_model_mismatch"]
     w, p = s.well, s.plant
-    gain, inj, dyn = (0.7, 1.3, 1.6), (1.3, 0.9, 1.3), 2.0
+    gain, inj, dyn = (0.7, 1.3, 1.6), (1.3, 0.9, 1.3), 1.5
     assert p.tau_c_s == pytest.approx([3 * x for x in w.tau_c_s])
     assert p.nozzle_bore_m == pytest.approx([d * math.sqrt(g) for d, g in zip(w.nozzle_bore_m, gain, strict=True)])
     assert p.k_MPa_per_m3h == pytest.approx([k / f for k, f in zip(w.k_MPa_per_m3h, inj, strict=True)])

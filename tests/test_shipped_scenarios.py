@@ -71,6 +71,6 @@ def test_paper_model_mismatch(built_fmu, weights):
     for kind, df in runs.items():
         assert np.all(np.isfinite(df[["q[1]", "q[2]", "q[3]"]].to_numpy()))
         # every level of the wave codes is reached before the next transition
-        for t in (399, 449, 499, 549, 599):
+        for t in (399, 499, 599):
             for i in (1, 2, 3):
                 assert _error_pct(df, t, i) < 3.0, (kind, t, i, _error_pct(df, t, i))
