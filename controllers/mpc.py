@@ -468,6 +468,37 @@ class MPC(Controller):
         return self._planned.copy()
 
     @property
+    def applied_input(self) -> np.ndarray:
+        """The openings the prediction was last updated with (the MPC's own, or those given to
+        :meth:`observe_applied`), fraction."""
+        if not self._ready:
+            raise ControllerInputError("MPC.applied_input read before reset(u0, y0)")
+        return self._u_applied.copy()
+
+    @property
+    def prediction(self) -> np.ndarray:
+        """The stored prediction y~_N1 made at the last step for y(k+1 .. k+Nm) (after :meth:`reset`: y0 repeated),
+        shape (N, Nm), m^3/h. The next :meth:`step` corrects it with the measured flows (Eq. 18)."""
+        if not self._ready:
+            raise ControllerInputError("MPC.prediction read before reset(u0, y0)")
+        return self._pred.reshape(self.n_loops, self.Nm).copy()
+
+    def seed_prediction(self, prediction) -> None:
+        """Replace the stored prediction (shape (N, Nm), m^3/h) after :meth:`reset`, e.g. to start from a known free
+        response, or to continue a prediction computed elsewhere. The opening last applied is unchanged."""
+        if not self._ready:
+            raise ControllerInputError("MPC.seed_prediction called before reset(u0, y0)")
+        try:
+            p = np.array(prediction, dtype=float)
+        except (TypeError, ValueError):
+            raise ControllerInputError(f"prediction must be numbers of shape ({self.n_loops}, {self.Nm})") from None
+        if p.shape != (self.n_loops, self.Nm):
+            raise ControllerInputError(f"prediction must have shape ({self.n_loops}, {self.Nm}), got {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise ControllerInputError("prediction must be finite")
+        self._pred = p.reshape(-1)
+
+    @property
     def free_response(self) -> np.ndarray:
         """Free response y~_N0(k) at the last step (no further moves), shape (N, Nm), m^3/h."""
         return self._free.reshape(self.n_loops, self.Nm).copy()

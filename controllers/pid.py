@@ -233,6 +233,49 @@ class PID(Controller):
         self._info = {k: float(x) for k, x in info.items()}
         return u
 
+    def state_space(self) -> control.StateSpace:
+        """Linear (unsaturated) law of all N loops as one discrete state space, ``dt = te``.
+
+        Inputs ``[r_1 .. r_N, y_1 .. y_N]`` (m^3/h), outputs the unsaturated openings ``v_1 .. v_N`` (fraction).
+        From the law in the module docstring without saturation (so without the anti-windup term)::
+
+            v_k     = I_k + Kp b r_k - Kp y_k + D_k,   D_k = ad D_{k-1} - bd (y_k - y_{k-1})
+            I_{k+1} = I_k + ki (r_k - y_k)
+
+        States per loop, in this order: ``I_k`` if the loop integrates (``ki != 0``), then ``D_{k-1}`` and
+        ``y_{k-1}`` if it has derivative action (``bd != 0``); a loop without either has no state. The law has
+        direct feed-through (``D`` matrix: ``Kp b`` from r, ``-(Kp + bd)`` from y). Used to build the closed
+        inner loop of the cascade and the fusion's generalized system (:mod:`controllers.structures`).
+        """
+        n = self.n_loops
+        rows: list[tuple[int, str]] = []  # (loop, "I" | "D" | "y")
+        for i in range(n):
+            if self.ki[i] != 0.0:
+                rows.append((i, "I"))
+            if self.bd[i] != 0.0:
+                rows += [(i, "D"), (i, "y")]
+        ns = len(rows)
+        idx = {key: k for k, key in enumerate(rows)}
+        A = np.zeros((ns, ns))
+        B = np.zeros((ns, 2 * n))
+        C = np.zeros((n, ns))
+        D = np.zeros((n, 2 * n))
+        for i in range(n):
+            kp, b, ki, ad, bd = (float(x[i]) for x in (self.kp, self.b, self.ki, self.ad, self.bd))
+            D[i, i], D[i, n + i] = kp * b, -(kp + bd)
+            if (i, "I") in idx:
+                s = idx[(i, "I")]
+                A[s, s] = 1.0
+                B[s, i], B[s, n + i] = ki, -ki
+                C[i, s] = 1.0
+            if (i, "D") in idx:
+                sd, sy = idx[(i, "D")], idx[(i, "y")]
+                A[sd, sd], A[sd, sy] = ad, bd  # D_k = ad D_{k-1} + bd y_{k-1} - bd y_k
+                B[sd, n + i] = -bd
+                B[sy, n + i] = 1.0
+                C[i, sd], C[i, sy] = ad, bd
+        return control.ss(A, B, C, D, self.te)
+
     def transfer_functions(self, loop: int) -> tuple[control.TransferFunction, control.TransferFunction]:
         """Linear (unsaturated) law of one loop as ``u = C_r(z) r - C_y(z) y``, discrete with ``dt = te``.
 

@@ -28,7 +28,7 @@ def _free_and_r(mpc, rng, scale=0.05):
 
 
 def _solve_with(mpc, free_P, r, u_prev):
-    """Run one MPC step whose shifted free response is exactly free_P (test hook through the state)."""
+    """Run one MPC step whose shifted free response is exactly free_P (seeded prediction)."""
     n, Nm, P = mpc.n_loops, mpc.Nm, mpc.P
     pred = np.empty((n, Nm))
     f = free_P.reshape(n, P)
@@ -37,7 +37,7 @@ def _solve_with(mpc, free_P, r, u_prev):
     pred[:, 1 : P + 1] = f
     pred[:, P + 1 :] = f[:, -1:]
     mpc.reset(u_prev, f[:, 0])
-    mpc._pred = pred.reshape(-1)
+    mpc.seed_prediction(pred)
     return mpc.step(0.0, f[:, 0], r)
 
 
@@ -212,6 +212,25 @@ def test_bad_inputs(lin):
         mpc.step(0.0, [2.0, math.nan, 3.0], lin.q_bar)
     with pytest.raises(ControllerInputError, match=r"r must have 3 values \(one per loop\), got 2"):
         mpc.step(0.0, lin.q_bar, [1.0, 2.0])
+    with pytest.raises(ControllerInputError, match=r"prediction must have shape \(3, 25\), got \(3, 24\)"):
+        mpc.seed_prediction(np.zeros((3, 24)))
+    with pytest.raises(ControllerInputError, match="prediction must be finite"):
+        mpc.seed_prediction(np.full((3, 25), math.nan))
+    with pytest.raises(ControllerInputError, match="before reset"):
+        MPC.from_linear_model(lin).seed_prediction(np.zeros((3, 25)))
+
+
+def test_seeded_prediction_is_what_the_next_step_corrects(lin):
+    """seed_prediction replaces y~_N1; the next step's error feedback (Eq. 18) starts from it."""
+    mpc = MPC.from_linear_model(lin)
+    mpc.reset(lin.beta_bar, lin.q_bar)
+    assert np.array_equal(mpc.prediction, np.repeat(lin.q_bar[:, None], mpc.Nm, axis=1))
+    pred = np.repeat(lin.q_bar[:, None], mpc.Nm, axis=1) + 0.01 * np.arange(mpc.Nm)
+    mpc.seed_prediction(pred)
+    assert np.array_equal(mpc.prediction, pred)
+    mpc.step(0.0, lin.q_bar + 0.02, lin.q_bar)
+    assert [mpc.info[f"err[{i}]"] for i in (1, 2, 3)] == pytest.approx([0.02] * 3, abs=1e-15)
+    assert np.array_equal(mpc.applied_input, mpc.proposed_input)
 
 
 def test_pressure_limit_from_a_scenario(tmp_path):
