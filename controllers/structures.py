@@ -1,0 +1,360 @@
+"""Design models of the paper's cascade and fusion (Sec. 3.2, Eq. 22-24a, Figs. 6-7): what the MPC is designed on.
+
+In both structures the MPC's output ``u_M`` drives decoupled PID inner loops, so the MPC is designed on the
+plant *together with* those loops, not on the plant alone.
+
+**How u_M is read.** ``u_M`` is in opening units (fraction), the unit of the generalized system's input
+(Eq. 23c: ``u = beta``, the nozzle's "flow ratio" of Sec. 2.2, Eq. 11 and 15f, i.e. its relative opening):
+
+* the *direct branch* applies ``u_M`` as the openings (Eq. 22: the MPC part "is applied directly to the
+  object", no decoupler);
+* the *cascade branch* gives its PID loops the set-points ``r_c = q_bar + S (u_M - beta_bar)``, the flows
+  the openings ``u_M`` give in the linear design model. With ``setpoint_map = "full"`` (default) ``S = G``, the
+  plant's static gain: at steady state the decoupled inner loop then applies exactly the openings ``u_M``
+  (``G D (v - beta_bar) = diag(G) (v - beta_bar) = G (u_M - beta_bar)`` gives ``u_c = u_M``), so on the
+  design model both branches mean the same openings by ``u_M``, for every weight. With ``"diagonal"``
+  ``S = diag(G)``: the inner loop's steady-state *virtual* opening equals ``u_M`` (each loop its own gain),
+  but its real openings ``beta_bar + D (u_M - beta_bar)`` differ from the direct branch's ``u_M`` by the
+  coupling; in the fusion the PID must then make up ``(1 - w)/w`` times that difference at steady state.
+
+Either way the MPC keeps the units of Table 2 (Q per (m^3/h)^2, R per (unit opening)^2), ``w = 0`` is the
+MPC alone exactly (the generalized system is then the plant) and ``w = 1`` the paper cascade. Reading ``u_M``
+as a flow instead (the cascade branch's set-point itself, the direct branch through a static inverse gain)
+breaks the ``w = 0`` limit: R would weigh flow moves, and an opening-unit R maps to a non-diagonal weight.
+
+**The generalized system.** Eq. 23b as printed superposes two *copies* of the plant, one driven by the PID
+whose feedback is the weighted copy output ``C_m w x_mo``, one driven by ``u`` directly, with a feedback
+``-B_m C_m w`` that a direct branch cannot have; the output weights ``C = [0, C_m w, C_m (1 - w)]``. Read
+literally it is not the loop that runs: there is one plant, driven by the blended input of Eq. 22, and the PID
+sees the measured total flow. :func:`generalized_model` therefore builds (``form = "closed-loop"``, default)
+the exact nominal closed loop of both branches on one linear plant, per loop ``i``::
+
+    du_i = (1 - w_i) du_M,i + w_i [D dv]_i                  (Eq. 22, 27b with the PID's feedback)
+    dv   = PID(r_c = S du_M, y),   y = plant(du)            (decoupler D, PID state space, plant model)
+
+``form = "superposition"`` is the clean two-copy reading of Eq. 23b for comparison:
+``y = W T_c(z) du_M + (I - W) G(z) du_M`` with ``T_c`` the closed inner loop (each copy a complete
+system, the PID fed back with its own copy's unweighted output). Both forms agree at ``w = 0`` and ``w = 1``.
+
+Sampling convention (that of :mod:`fmu_plant.linear`): ``y[k]`` is measured before ``u[k]`` is applied; the
+PID has direct feed-through (``v[k]`` depends on ``r[k]`` and ``y[k]``), the plant has none, so the closed loop
+is strictly proper: a move of ``u_M`` at sample k shows in ``y[k+1]``, as DMC's step coefficients assume.
+All models are deviations from the operating point and use the PID without saturation (linear design).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import control
+import numpy as np
+import scipy.sparse as sp
+
+from .base import as_loop_vector, check_range
+from .exceptions import ControllerSettingsError
+
+__all__ = [
+    "MODEL_FORMS",
+    "SETPOINT_MAPS",
+    "StructureModel",
+    "generalized_model",
+    "inner_loop_model",
+    "setpoint_matrix",
+]
+
+#: valid values of the ``setpoint_map`` setting: how u_M becomes the inner loops' flow set-points
+SETPOINT_MAPS = ("full", "diagonal")
+#: valid values of the fusion's ``generalized_model`` setting
+MODEL_FORMS = ("closed-loop", "superposition")
+
+_SPARSE_FROM = 120  # state dimension from which the step response is simulated with sparse matrices
+_BLOCK = 50  # samples per block of the dense step-response simulation
+
+
+def setpoint_matrix(gain: np.ndarray, setpoint_map: str = "full") -> np.ndarray:
+    """``S`` of ``r_c = q_bar + S (u_M - beta_bar)``, (m^3/h) per unit opening: ``G`` ("full") or ``diag(G)``."""
+    if setpoint_map not in SETPOINT_MAPS:
+        raise ControllerSettingsError(f"setpoint_map must be one of {list(SETPOINT_MAPS)}, got {setpoint_map!r}")
+    G = np.asarray(gain, dtype=float)
+    return G.copy() if setpoint_map == "full" else np.diag(np.diag(G))
+
+
+@dataclass(frozen=True)
+class _Parts:
+    """The pieces of a generalized system: plant ``(A, B, C)``, PID law split by input, decoupler, map, weights."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    Ap: np.ndarray
+    Bpr: np.ndarray
+    Bpy: np.ndarray
+    Cp: np.ndarray
+    Dpr: np.ndarray
+    Dpy: np.ndarray
+    Dd: np.ndarray
+    S: np.ndarray
+    w: np.ndarray
+
+    def closed(self, wv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One plant with both branches, states ``[x, s]``::
+
+        du = (1 - w) du_M + w Dd dv,   dv = Cp s + Dpr S du_M + Dpy C x,   s+ = Ap s + Bpr S du_M + Bpy C x
+        """
+        n, ns = self.C.shape[0], self.Ap.shape[0]
+        W = np.diag(wv)
+        BWD = self.B @ W @ self.Dd
+        Acl = np.block([[self.A + BWD @ self.Dpy @ self.C, BWD @ self.Cp], [self.Bpy @ self.C, self.Ap]])
+        Bcl = np.vstack([self.B @ (np.diag(1.0 - wv) + W @ self.Dd @ self.Dpr @ self.S), self.Bpr @ self.S])
+        Ccl = np.hstack([self.C, np.zeros((n, ns))])
+        return Acl, Bcl, Ccl
+
+    def step_closed(self, wv: np.ndarray, horizon: int, state=None):
+        """Step response of :meth:`closed` computed branch by branch (sparse plant), for ``horizon`` more samples
+        from ``state`` (None: at rest). Returns (response, state)."""
+        n = self.C.shape[0]
+        A, C = sp.csr_matrix(self.A), sp.csr_matrix(self.C)
+        B = self.B
+        U = np.eye(n)  # unit step of every input, one column each
+        rc = self.S @ U
+        direct = np.diag(1.0 - wv) @ U
+        WDd = np.diag(wv) @ self.Dd
+        prs = self.Dpr @ rc
+        brs = self.Bpr @ rc
+        if state is None:
+            x, sv = np.zeros((self.A.shape[0], n)), np.zeros((self.Ap.shape[0], n))
+        else:
+            x, sv = state
+        y = C @ x
+        out = np.empty((n, n, horizon))
+        for k in range(horizon):
+            v = self.Cp @ sv + prs + self.Dpy @ y
+            sv = self.Ap @ sv + brs + self.Bpy @ y
+            x = A @ x + B @ (direct + WDd @ v)
+            y = C @ x
+            out[:, :, k] = y
+        return out, (x, sv)
+
+
+@dataclass(frozen=True)
+class StructureModel:
+    """Linear model ``du_M -> dy`` the MPC of a paper structure is designed on (duck type of
+    :class:`fmu_plant.linear.LinearModel`: ``te``, ``beta_bar``, ``q_bar``, ``gain``, ``ss``,
+    ``step_coefficients``)."""
+
+    te: float
+    """Sampling period, s."""
+    beta_bar: np.ndarray
+    """Operating point of the input u_M, fraction (the plant's openings at the operating point)."""
+    q_bar: np.ndarray
+    """Layer flows at the operating point, m^3/h."""
+    weights: np.ndarray
+    """Cascade weight w of each loop the model was built for (1: the paper cascade's inner loop)."""
+    setpoint_gain: np.ndarray
+    """``S`` of the cascade branch's set-point ``r_c = q_bar + S (u_M - beta_bar)``."""
+    form: str
+    """"closed-loop" or "superposition" (see the module docstring)."""
+    _parts: _Parts = field(repr=False, compare=False)
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def n_layers(self) -> int:
+        return int(self.beta_bar.size)
+
+    @property
+    def ss(self) -> control.StateSpace:
+        """The model as a discrete-time state space (``dt = te``): states ``[x, s]`` (plant, PID) for
+        "closed-loop", ``[x_c, s_c, x_d]`` (cascade copy, its PID, direct copy) for "superposition"."""
+        sys = self._cache.get("ss")
+        if sys is None:
+            p, n = self._parts, self.n_layers
+            if self.form == "closed-loop":
+                Ag, Bg, Cg = p.closed(self.weights)
+            else:  # Eq. 23b's superposition: y = W T_c du_M + (I - W) G du_M
+                Ac, Bc, Cc = p.closed(np.ones(n))
+                nx, nc = p.A.shape[0], Ac.shape[0]
+                Ag = np.block([[Ac, np.zeros((nc, nx))], [np.zeros((nx, nc)), p.A]])
+                Bg = np.vstack([Bc, p.B])
+                Cg = np.hstack([np.diag(self.weights) @ Cc, np.diag(1.0 - self.weights) @ p.C])
+            sys = control.ss(Ag, Bg, Cg, np.zeros((n, n)), self.te)
+            self._cache["ss"] = sys
+        return sys
+
+    @property
+    def gain(self) -> np.ndarray:
+        """Static gain ``dy/du_M = C (I - A)^-1 B``, (m^3/h) per unit opening; with ``setpoint_map = "full"`` it
+        is the plant's ``G`` for every w (the inner loops integrate to ``r_c = q_bar + G du_M``). Solved in the
+        least-squares sense: the integrator of a loop with w = 0 is a mode at z = 1 that the output does not see."""
+        g = self._cache.get("gain")
+        if g is None:
+            A, B, C = (np.asarray(M, dtype=float) for M in (self.ss.A, self.ss.B, self.ss.C))
+            g = C @ np.linalg.lstsq(np.eye(A.shape[0]) - A, B, rcond=None)[0]
+            self._cache["gain"] = g
+        return g.copy()
+
+    def step_coefficients(self, horizon: int) -> np.ndarray:
+        """``a[i, j, n - 1]``: change of y_i (m^3/h) n samples after a unit step of u_M,j (Eq. 16a), n = 1..horizon."""
+        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
+            raise ControllerSettingsError(f"horizon must be an integer >= 1, got {horizon!r}")
+        a, state = self._cache.get("step", (None, None))
+        if a is None or a.shape[2] < horizon:
+            more, state = self._simulate(int(horizon) - (0 if a is None else a.shape[2]), state)
+            a = more if a is None else np.concatenate([a, more], axis=2)
+            if not np.all(np.isfinite(a)):
+                raise ControllerSettingsError(f"the step response of the design model diverges (w = {self.weights})")
+            self._cache["step"] = (a, state)
+        return a[:, :, :horizon].copy()
+
+    def _simulate(self, horizon: int, state):
+        p = self._parts
+        if p.A.shape[0] < _SPARSE_FROM:
+            return _simulate_step(self.ss, horizon, state)
+        if self.form == "closed-loop":
+            return p.step_closed(self.weights, horizon, state)
+        # superposition: the two copies' step responses, weighted per output
+        st_c, st_d = (None, None) if state is None else state
+        a_c, st_c = p.step_closed(np.ones(self.n_layers), horizon, st_c)
+        a_d, st_d = p.step_closed(np.zeros(self.n_layers), horizon, st_d)  # w = 0: the plant alone
+        w = self.weights[:, None, None]
+        return w * a_c + (1.0 - w) * a_d, (st_c, st_d)
+
+    def check_settling(self, what: str, horizon: int = 2000) -> None:
+        """Raise :class:`ControllerSettingsError` if the step response grows: DMC needs a stable one.
+
+        Over the last ``horizon / 2`` samples the largest per-sample change of the second quarter must not exceed
+        that of the first (a decaying tail, however slow, passes; so do modes the output does not see).
+        """
+        a = self.step_coefficients(horizon)
+        d = np.abs(np.diff(a, axis=2))
+        q = max(horizon // 4, 1)
+        early, late = float(d[:, :, -2 * q : -q].max(initial=0.0)), float(d[:, :, -q:].max(initial=0.0))
+        scale = float(np.max(np.abs(a)))
+        if late > early + 1e-12 * max(scale, 1e-300):
+            raise ControllerSettingsError(
+                f"{what}: the design model (plant with the inner PID loops, w = {self.weights.tolist()}) is "
+                f"unstable: its step response still grows after {horizon} samples (largest change per sample "
+                f"{late:.3g} against {early:.3g} a quarter earlier); the PID tuning does not stabilise the "
+                "nominal plant, and DMC needs a stable step response"
+            )
+
+
+def _simulate_step(sys: control.StateSpace, horizon: int, x0: np.ndarray | None = None):
+    """Unit-step response of every input of a strictly proper discrete system for ``horizon`` more samples,
+    continuing from the state ``x0`` (one column per input; None: at rest). Returns (response, last state).
+
+    Small systems go by blocks of ``m`` samples, ``x(n + m) = A^m x(n) + sum_{j<m} A^j B`` (one matrix product
+    per block instead of m); large ones (the N^2 channel blocks of the plant model are mostly zeros) sample by
+    sample with sparse matrices.
+    """
+    A, B, C = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C))
+    nx, nu = B.shape
+    x = np.zeros((nx, nu)) if x0 is None else np.asarray(x0, dtype=float)
+    out = np.empty((C.shape[0], nu, horizon))
+    if nx >= _SPARSE_FROM:
+        As, Cs = sp.csr_matrix(A), sp.csr_matrix(C)
+        for k in range(horizon):
+            x = As @ x + B
+            out[:, :, k] = Cs @ x
+        return out, x
+    m = min(_BLOCK, horizon)
+    X = np.empty((nx, m, nu))  # states after 1..m samples
+    xk = x
+    for k in range(m):
+        xk = A @ xk + B
+        X[:, k, :] = xk
+    Am = np.linalg.matrix_power(A, m)
+    SmB = X[:, m - 1, :] - Am @ x  # sum_{j<m} A^j B
+    done = 0
+    while True:
+        n_here = min(m, horizon - done)
+        Y = (C @ X.reshape(nx, m * nu)).reshape(-1, m, nu)
+        out[:, :, done : done + n_here] = Y[:, :n_here, :].transpose(0, 2, 1)
+        done += n_here
+        if done >= horizon:
+            return out, X[:, n_here - 1, :].copy()
+        X = (Am @ X.reshape(nx, m * nu)).reshape(nx, m, nu) + SmB[:, None, :]
+
+
+def _pid_matrices(pid: Any, n: int) -> tuple[np.ndarray, ...]:
+    """The PID's linear law split by input: ``(Ap, Bpr, Bpy, Cp, Dpr, Dpy)``."""
+    s = pid.state_space()
+    Ap, Bp, Cp, Dp = (np.asarray(M, dtype=float) for M in (s.A, s.B, s.C, s.D))
+    return Ap, Bp[:, :n], Bp[:, n:], Cp, Dp[:, :n], Dp[:, n:]
+
+
+def _check_parts(model: Any, pid: Any, decoupler: Any) -> np.ndarray:
+    n = model.n_layers
+    if pid.n_loops != n or not np.isclose(pid.te, model.te):
+        raise ControllerSettingsError(
+            f"PID ({pid.n_loops} loops, te {pid.te} s) and design model ({n} layers, te {model.te} s) differ"
+        )
+    if np.asarray(model.ss.D).any():
+        raise ControllerSettingsError("the plant model must be strictly proper (y[k] measured before u[k])")
+    if decoupler is None:
+        return np.eye(n)
+    D = np.asarray(decoupler.D, dtype=float)
+    if D.shape != (n, n):
+        raise ControllerSettingsError(f"decoupler must be {n} x {n}, got {D.shape}")
+    return D
+
+
+def _weights(weights: Any, n: int) -> np.ndarray:
+    w = as_loop_vector("weights", weights, n)
+    check_range("weights", tuple(w), 0.0, 1.0)
+    return w
+
+
+def generalized_model(
+    model: Any,
+    pid: Any,
+    decoupler: Any,
+    weights: Any,
+    setpoint_map: str = "full",
+    form: str = "closed-loop",
+) -> StructureModel:
+    """The fusion's generalized system ``du_M -> dy`` for the weights ``w`` (Eq. 23b-24a, read as explained in
+    the module docstring).
+
+    Parameters
+    ----------
+    model : fmu_plant.linear.LinearModel
+        Plant design model (discrete, strictly proper, deviations from ``beta_bar``/``q_bar``).
+    pid : controllers.pid.PID
+        Inner loops (their linear law, :meth:`controllers.pid.PID.state_space`).
+    decoupler : controllers.decoupler.StaticDecoupler or None
+        Decoupler of the inner loops (None: none).
+    weights : float or array_like
+        Cascade weight w_i of each loop, in [0, 1]; 1 - w_i goes to the direct branch (Eq. 21-22).
+    setpoint_map : str
+        "full" or "diagonal": ``S`` of the cascade branch's set-point (:func:`setpoint_matrix`).
+    form : str
+        "closed-loop" (one plant, the real loop) or "superposition" (Eq. 23b's two copies).
+
+    Returns
+    -------
+    StructureModel
+    """
+    if form not in MODEL_FORMS:
+        raise ControllerSettingsError(f"generalized_model must be one of {list(MODEL_FORMS)}, got {form!r}")
+    n = model.n_layers
+    Dd = _check_parts(model, pid, decoupler)
+    w = _weights(weights, n)
+    S = setpoint_matrix(model.gain, setpoint_map)
+    A, B, C = (np.asarray(M, dtype=float) for M in (model.ss.A, model.ss.B, model.ss.C))
+    parts = _Parts(A, B, C, *_pid_matrices(pid, n), Dd, S, w)
+    return StructureModel(
+        te=float(model.te),
+        beta_bar=np.asarray(model.beta_bar, dtype=float).copy(),
+        q_bar=np.asarray(model.q_bar, dtype=float).copy(),
+        weights=w,
+        setpoint_gain=S,
+        form=form,
+        _parts=parts,
+    )
+
+
+def inner_loop_model(model: Any, pid: Any, decoupler: Any, setpoint_map: str = "full") -> StructureModel:
+    """The paper cascade's design model: ``du_M -> dy`` through the set-point map, the decoupled PID loops and
+    the plant (the generalized system with every w = 1)."""
+    return generalized_model(model, pid, decoupler, 1.0, setpoint_map, "closed-loop")
