@@ -1,11 +1,23 @@
 """MPC-PID cascade (paper Sec. 3.2, Fig. 6): the MPC in the outer loop gives the set-points of the decoupled
-PID inner loops.
+PID inner loops. Two structures (``CascadeSettings.structure``):
 
-Both loops act on the layer flows. Each sample the MPC plans its moves from the input applied last; the
-flows it plans to reach, ``y~(k + n | k)``, become the inner set-points ``r_c`` (``inner_reference``: n = P,
-the end of the prediction horizon, by default; "next" is n = 1). The PID loops track ``r_c`` through the
-static decoupler, and the MPC's prediction is corrected with the input the cascade applies (the PID's), not
-with its own proposal, so its model stays in step with the plant.
+``"paper"`` (default, :class:`PaperCascade`)
+    The paper's: the MPC's output *is* the inner loops' set-point, and the MPC is designed on the closed inner
+    loop (set-point -> layer flow through the decoupled PID loops and the plant model,
+    :func:`controllers.structures.inner_loop_model`). The MPC's output ``u_M`` is in opening units (see
+    :mod:`controllers.structures`): the inner set-points are ``r_c = q_bar + S (u_M - beta_bar)``, the flows
+    the openings ``u_M`` give in the linear design model, so Table 2's R keeps its unit. The MPC's prediction
+    is updated with its own moves (its model input is u_M) and corrected with the measured flows (Eq. 18-19).
+    It is the default because it is the structure the paper describes and evaluates (Fig. 6, Eq. 27b with
+    w = 1), and the one whose limit the paper fusion reaches at w = 1.
+
+``"planned_output"`` (:class:`PlannedOutputCascade`)
+    This project's earlier structure: the MPC is designed on the plant, and the flows it *plans* to reach,
+    ``y~(k + n | k)``, become the inner set-points (``inner_reference``: n = P by default). Its prediction is
+    corrected with the input the cascade applies (the PID's), not with its own proposal.
+
+In both, the PID loops' saturation and back-calculation act on their own limits, and the nozzle openings
+stay in ``[u_min, u_max]`` (the decoupled openings are clipped).
 """
 
 from __future__ import annotations
@@ -15,39 +27,65 @@ from typing import Any
 
 import numpy as np
 
-from .base import Controller, settings_from_dict
+from .base import Controller, as_loop_vector, settings_from_dict
 from .decoupler import StaticDecoupler
 from .exceptions import ControllerSettingsError
-from .mpc import MPC
+from .mpc import MPC, MPCSettings
 from .pid import PID
+from .structures import SETPOINT_MAPS, StructureModel, generalized_model, setpoint_matrix
 
-__all__ = ["Cascade", "CascadeSettings"]
+__all__ = ["CASCADE_STRUCTURES", "CascadeSettings", "PaperCascade", "PlannedOutputCascade"]
+
+#: valid values of :attr:`CascadeSettings.structure`
+CASCADE_STRUCTURES = ("paper", "planned_output")
 
 
 @dataclass(frozen=True)
 class CascadeSettings:
-    """How the MPC and the PID loops are connected."""
+    """How the MPC and the PID loops are connected (the cascade, and the fusion's cascade branch)."""
 
+    structure: str = "paper"
+    """"paper" (the MPC designed on the closed inner loop, its output the inner set-point) or
+    "planned_output" (the MPC designed on the plant, its planned flow the inner set-point)."""
     inner_reference: str | int = "end"
-    """Which planned output is the inner set-point: "end" (y~(k+P), the planned flow at the end of the
-    prediction horizon), "next" (y~(k+1)) or an integer n in 1..P (y~(k+n))."""
+    """"planned_output" only: which planned output is the inner set-point: "end" (y~(k+P), the planned flow at
+    the end of the prediction horizon), "next" (y~(k+1)) or an integer n in 1..P (y~(k+n))."""
     decoupler: str = "static"
     """Decoupler of the inner loops: "static" (Eq. 20 at steady state) or "none"."""
+    setpoint_map: str = "full"
+    """"paper" structures only: how the MPC's output u_M (openings) becomes the inner set-points,
+    ``r_c = q_bar + S (u_M - beta_bar)``: "full" (S = G, the flows u_M gives in the design model; the inner
+    loop then applies u_M at steady state) or "diagonal" (S = diag(G), each loop its own gain)."""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.structure, str) or self.structure not in CASCADE_STRUCTURES:
+            raise ControllerSettingsError(
+                f"structure must be one of {list(CASCADE_STRUCTURES)}, got {self.structure!r}"
+            )
         ref = self.inner_reference
         if isinstance(ref, bool) or not (ref in ("end", "next") or (isinstance(ref, int) and ref >= 1)):
             raise ControllerSettingsError(f"inner_reference must be 'end', 'next' or an integer >= 1, got {ref!r}")
         if self.decoupler not in ("static", "none"):
             raise ControllerSettingsError(f"decoupler must be 'static' or 'none', got {self.decoupler!r}")
+        if not isinstance(self.setpoint_map, str) or self.setpoint_map not in SETPOINT_MAPS:
+            raise ControllerSettingsError(
+                f"setpoint_map must be one of {list(SETPOINT_MAPS)}, got {self.setpoint_map!r}"
+            )
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "cascade") -> CascadeSettings:
         return settings_from_dict(cls, data, where)
 
 
-class Cascade(Controller):
-    """MPC outer loop -> decoupled PID inner loops.
+def _check_pair(mpc_loops: int, mpc_te: float, pid: PID) -> None:
+    if pid.n_loops != mpc_loops or pid.te != mpc_te:
+        raise ControllerSettingsError(
+            f"MPC ({mpc_loops} loops, te {mpc_te} s) and PID ({pid.n_loops} loops, te {pid.te} s) differ"
+        )
+
+
+class PlannedOutputCascade(Controller):
+    """MPC (designed on the plant) -> its planned flows as set-points -> decoupled PID inner loops.
 
     Parameters
     ----------
@@ -63,11 +101,8 @@ class Cascade(Controller):
     def __init__(
         self, mpc: MPC, pid: PID, decoupler: StaticDecoupler | None, settings: CascadeSettings | None = None
     ) -> None:
-        s = settings or CascadeSettings()
-        if pid.n_loops != mpc.n_loops or pid.te != mpc.te:
-            raise ControllerSettingsError(
-                f"MPC ({mpc.n_loops} loops, te {mpc.te} s) and PID ({pid.n_loops} loops, te {pid.te} s) differ"
-            )
+        s = settings or CascadeSettings(structure="planned_output")
+        _check_pair(mpc.n_loops, mpc.te, pid)
         super().__init__(mpc.n_loops, mpc.te, mpc.u_min, mpc.u_max)
         ref = s.inner_reference
         self._ref_index = mpc.P - 1 if ref == "end" else 0 if ref == "next" else int(ref) - 1
@@ -111,3 +146,114 @@ class Cascade(Controller):
 
     def observe_applied(self, u) -> None:
         self.mpc.observe_applied(u)
+
+
+class PaperCascade(Controller):
+    """The paper's cascade: an MPC designed on the closed inner loop, whose output is the inner set-point.
+
+    Each sample: ``u_M = MPC(y, r)`` (Eq. 16-19 on the inner-loop model); ``r_c = q_bar + S (u_M - beta_bar)``;
+    ``v = PID(r_c, y)``; openings ``u = clip(beta_bar + D (v - beta_bar))`` (static decoupler D, Eq. 20).
+
+    Parameters
+    ----------
+    model : fmu_plant.linear.LinearModel
+        Plant design model (operating point, static gain, state space).
+    pid : PID
+        Inner loops (same loops and sampling period as the model).
+    decoupler : StaticDecoupler or None
+    mpc_settings : MPCSettings
+        Outer MPC (Table 2). Its opening bounds bound u_M, so the inner set-points stay in
+        ``q_bar + S ([u_min, u_max] - beta_bar)``.
+    settings : CascadeSettings
+        ``setpoint_map`` is used.
+
+    Notes
+    -----
+    :meth:`observe_applied` is a no-op: the MPC's model input is its own u_M, which it applied; an input
+    that reached the plant differently shows in the measured flows and is corrected through Eq. 18.
+    """
+
+    kind = "cascade"
+
+    def __init__(
+        self,
+        model: Any,
+        pid: PID,
+        decoupler: StaticDecoupler | None,
+        mpc_settings: MPCSettings | None = None,
+        settings: CascadeSettings | None = None,
+    ) -> None:
+        s = settings or CascadeSettings()
+        ms = mpc_settings or MPCSettings()
+        n = model.n_layers
+        _check_pair(n, float(model.te), pid)
+        super().__init__(n, float(model.te), as_loop_vector("u_min", ms.u_min, n), as_loop_vector("u_max", ms.u_max, n))
+        self.model, self.pid, self.decoupler, self.settings, self.mpc_settings = model, pid, decoupler, s, ms
+        self.S = setpoint_matrix(model.gain, s.setpoint_map)
+        try:
+            self._S_inv = np.linalg.inv(self.S)
+        except np.linalg.LinAlgError:
+            raise ControllerSettingsError("setpoint_map: the design model's static gain is singular") from None
+        self._design_weights(self._initial_weights())
+
+    def _design_weights(self, w: np.ndarray) -> None:
+        """(Re)design the MPC on the generalized system for the cascade weights w (1: the inner loop)."""
+        self.w = np.asarray(w, dtype=float).copy()
+        self.design: StructureModel = generalized_model(
+            self.model, self.pid, self.decoupler, self.w, self.settings.setpoint_map, self._model_form()
+        )
+        self.design.check_settling(self.kind)
+        self.mpc = MPC.from_linear_model(self.design, self.mpc_settings)
+
+    def _initial_weights(self) -> np.ndarray:
+        return np.ones(self.n_loops)  # the cascade: the inner loop only
+
+    def _model_form(self) -> str:
+        return "closed-loop"
+
+    def setpoint(self, u_m: np.ndarray) -> np.ndarray:
+        """Inner set-points of the MPC output u_M (openings): ``r_c = q_bar + S (u_M - beta_bar)``, m^3/h."""
+        return self.model.q_bar + self.S @ (np.asarray(u_m, dtype=float) - self.model.beta_bar)
+
+    def virtual_opening(self, q: np.ndarray) -> np.ndarray:
+        """The u_M whose inner set-points are the flows ``q``: ``beta_bar + S^-1 (q - q_bar)`` (not clipped)."""
+        return self.model.beta_bar + self._S_inv @ (np.asarray(q, dtype=float) - self.model.q_bar)
+
+    def _start(self, u0: np.ndarray, y0: np.ndarray, w: np.ndarray) -> None:
+        """Reset the MPC at ``u_M0 = (1 - w) u0 + w m0`` (m0: the virtual opening of y0) and the PID bumplessly at
+        the applied openings: each limit (w = 0 direct, w = 1 cascade) then starts without a bump."""
+        m0 = self._clip(self.virtual_opening(y0))
+        self.mpc.reset(self._clip((1.0 - w) * u0 + w * m0), y0)
+        v0 = u0 if self.decoupler is None else np.clip(self.decoupler.inverse(u0), self.pid.u_min, self.pid.u_max)
+        self.pid.reset(v0, y0)
+        self._info = {}
+
+    def reset(self, u0, y0) -> None:
+        u0 = self._clip(self._vector("u0", u0))
+        y0 = self._vector("y0", y0)
+        self._start(u0, y0, np.ones(self.n_loops))
+
+    def _branches(self, t: float, y: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """MPC -> u_M -> set-points -> PID -> decoupler. Returns (u_M, r_c, u_c)."""
+        u_m = self.mpc.step(t, y, r)  # prediction updated with its own move (Eq. 19)
+        r_c = self.setpoint(u_m)
+        v = self.pid.step(t, y, r_c)
+        u_c = self._clip(v if self.decoupler is None else self.decoupler.apply(v))
+        return u_m, r_c, u_c
+
+    def _record(self, u_m: np.ndarray, r_c: np.ndarray, u_c: np.ndarray, extra: dict[str, float]) -> None:
+        info = {f"mpc.{k}": v for k, v in self.mpc.info.items()}
+        info.update({f"pid.{k}": v for k, v in self.pid.info.items()})
+        for i in range(self.n_loops):
+            info[f"u_m[{i + 1}]"] = float(u_m[i])
+            info[f"r_c[{i + 1}]"] = float(r_c[i])
+            info[f"u_c[{i + 1}]"] = float(u_c[i])
+        info.update(extra)
+        self._info = info
+
+    def step(self, t: float, y, r) -> np.ndarray:
+        y = self._vector("y", y)
+        r = self._vector("r", r)
+        u_m, r_c, u_c = self._branches(t, y, r)
+        self._record(u_m, r_c, u_c, {})
+        return u_c.copy()

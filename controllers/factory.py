@@ -7,10 +7,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .base import Controller
-from .cascade import Cascade, CascadeSettings
+from .cascade import CascadeSettings, PaperCascade, PlannedOutputCascade
 from .decoupler import StaticDecoupler
 from .exceptions import ControllerSettingsError
-from .fusion import Fusion, FusionSettings
+from .fusion import BlendFusion, FusionSettings, PaperFusion
 from .mpc import MPC, MPCSettings
 from .pid import PID, PIDSettings
 
@@ -29,9 +29,9 @@ class ControllerConfig:
     mpc: MPCSettings = field(default_factory=MPCSettings)
     """MPC (the MPC controller, and the outer loop of the cascade and the fusion)."""
     cascade: CascadeSettings = field(default_factory=CascadeSettings)
-    """How the cascade (and the fusion) connect MPC and PID."""
+    """How the cascade (and the fusion's cascade branch) connect MPC and PID."""
     fusion: FusionSettings = field(default_factory=FusionSettings)
-    """Fusion weights."""
+    """Fusion weights and structure."""
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "controllers") -> ControllerConfig:
@@ -48,6 +48,10 @@ class ControllerConfig:
 def build_controller(kind: str, model: Any, config: ControllerConfig | None = None) -> Controller:
     """A controller of ``kind`` ("pid", "mpc", "cascade" or "fusion") designed on ``model``.
 
+    The cascade's structure is ``config.cascade.structure`` ("paper": :class:`PaperCascade`, "planned_output":
+    :class:`PlannedOutputCascade`), the fusion's ``config.fusion.structure`` ("paper": :class:`PaperFusion`,
+    "blend": :class:`BlendFusion`, whose cascade branch is always the planned-output cascade).
+
     Parameters
     ----------
     kind : str
@@ -61,11 +65,15 @@ def build_controller(kind: str, model: Any, config: ControllerConfig | None = No
         return PID(cfg.pid, n, te)
     if kind not in CONTROLLER_KINDS:
         raise ControllerSettingsError(f"controller must be one of {list(CONTROLLER_KINDS)}, got {kind!r}")
-    mpc = MPC.from_linear_model(model, cfg.mpc)
     if kind == "mpc":
-        return mpc
+        return MPC.from_linear_model(model, cfg.mpc)
     dec = StaticDecoupler.from_linear_model(model) if cfg.cascade.decoupler == "static" else None
-    cascade = Cascade(mpc, PID(cfg.pid, n, te), dec, cfg.cascade)
+    pid = PID(cfg.pid, n, te)
+    if kind == "cascade" and cfg.cascade.structure == "paper":
+        return PaperCascade(model, pid, dec, cfg.mpc, cfg.cascade)
+    if kind == "fusion" and cfg.fusion.structure == "paper":
+        return PaperFusion(model, pid, dec, cfg.mpc, cfg.cascade, cfg.fusion)
+    cascade = PlannedOutputCascade(MPC.from_linear_model(model, cfg.mpc), pid, dec, cfg.cascade)
     if kind == "cascade":
         return cascade
-    return Fusion(cascade, cfg.fusion)
+    return BlendFusion(cascade, cfg.fusion)

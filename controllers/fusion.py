@@ -1,12 +1,36 @@
-"""Output-weighted MPC-PID fusion (paper Sec. 3.2, Eq. 21-22).
+"""Output-weighted MPC-PID fusion (paper Sec. 3.2, Eq. 21-28, Figs. 6-7). Two structures
+(``FusionSettings.structure``):
 
-Per loop, ``u = w u_c + (1 - w) u_m`` (Eq. 22 with ``w' = 1 - w``, Eq. 21): ``u_c`` is the output of the
-MPC-PID cascade and ``u_m`` the MPC's own opening, both computed from one MPC. The MPC's prediction is then
-corrected with the fused input that is actually applied (:meth:`MPC.observe_applied`), not with ``u_m``.
-With ``w = 0`` the fusion is the MPC alone, with ``w = 1`` the cascade alone.
+``"paper"`` (default, :class:`PaperFusion`)
+    One MPC, designed on the generalized system of Eq. 23b-24a for the given weights
+    (:func:`controllers.structures.generalized_model`). Its accumulated output ``u_M`` (openings; its prediction
+    is updated with its own moves, Eq. 19/28) drives both branches: the *direct branch* applies ``u_M`` as the
+    openings ("applied directly to the object", Eq. 22's ``w' = 1 - w`` part, no decoupler); the *cascade
+    branch* is the decoupled PID tracking the set-points ``r_c = q_bar + S (u_M - beta_bar)``. Per loop::
 
-The PID loops are not told about the fused input: they run as in the cascade (their anti-windup acts on their
-own limits), so the two branches stay the controllers they are and only their outputs are blended.
+        u = clip((1 - w) u_M + w clip(beta_bar + D (v - beta_bar)))      (Eq. 22, 27b)
+        v = PID(r_c, y)
+
+    and the MPC's prediction is corrected with the measured flows at the next sample (Eq. 28, i.e. Eq. 18).
+    ``w = 0`` is exactly the MPC alone (the generalized system is then the plant), ``w = 1`` exactly the paper
+    cascade (:class:`controllers.cascade.PaperCascade`).
+
+    Where the paper is garbled: Eq. 27b applies the PID's transfer function to ``u_M`` itself
+    (``u* = u_M {I + w [PID(z) - I]}``), i.e. a PID without feedback; here the PID closes its loop on the
+    measured flows, as in Fig. 6. Eq. 23b superposes two plant copies; the default design model is the one
+    closed loop that actually runs (see :mod:`controllers.structures`; ``generalized_model = "superposition"``
+    gives the two-copy form for comparison).
+
+    Constraints: the MPC's hard bounds (``u_min``/``u_max``, ``du_max`` of the MPC settings) bound ``u_M`` and
+    its moves, so the direct branch is always a valid opening; the PID's own saturation ``[u_min, u_max]`` and
+    back-calculation act on its own output ``v``, as in the cascade (it is not told the blended input, so the
+    cascade branch stays the controller it is at w = 1); the decoupled and the blended openings are clipped to
+    the MPC's opening limits, so the applied openings stay in [0, 1].
+
+``"blend"`` (:class:`BlendFusion`)
+    This project's earlier structure: ``u = w u_c + (1 - w) u_m`` with ``u_c`` the output of the
+    planned-output cascade and ``u_m`` the output of the MPC designed on the plant, the MPC's prediction
+    corrected with the blended input.
 """
 
 from __future__ import annotations
@@ -17,45 +41,125 @@ from typing import Any
 import numpy as np
 
 from .base import as_loop_vector, check_range, per_loop, settings_from_dict
-from .cascade import Cascade
+from .cascade import PaperCascade, PlannedOutputCascade
+from .exceptions import ControllerSettingsError
 from .paper import PAPER_WEIGHTS
+from .structures import MODEL_FORMS
 
-__all__ = ["Fusion", "FusionSettings"]
+__all__ = ["FUSION_STRUCTURES", "BlendFusion", "FusionSettings", "PaperFusion"]
+
+#: valid values of :attr:`FusionSettings.structure`
+FUSION_STRUCTURES = ("paper", "blend")
 
 
 @dataclass(frozen=True)
 class FusionSettings:
-    """Fusion weights."""
+    """Fusion weights and structure."""
 
     weights: tuple[float, ...] | float = PAPER_WEIGHTS
-    """Cascade weight w_i of each loop, in [0, 1] (Eq. 22); the MPC gets 1 - w_i. Default: the paper's
-    [0.625, 0.57, 0.25]; :func:`controllers.weights.optimal_weights` computes them for a given well."""
+    """Cascade weight w_i of each loop, in [0, 1] (Eq. 22); the direct MPC branch gets 1 - w_i. Default: the
+    paper's [0.625, 0.57, 0.25]; :func:`controllers.weights.optimal_weights` computes them for a given well."""
+    structure: str = "paper"
+    """"paper" (one MPC on the generalized system, its output u_M driving both branches) or "blend" (the
+    planned-output cascade's and the plant MPC's outputs blended)."""
+    generalized_model: str = "closed-loop"
+    """"paper" structure only: the MPC's design model, "closed-loop" (the one plant with both branches, the
+    loop that runs) or "superposition" (Eq. 23b's two plant copies, for comparison)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "weights", per_loop(self.weights, "weights"))
         check_range("weights", self.weights, 0.0, 1.0)
+        if not isinstance(self.structure, str) or self.structure not in FUSION_STRUCTURES:
+            raise ControllerSettingsError(f"structure must be one of {list(FUSION_STRUCTURES)}, got {self.structure!r}")
+        if not isinstance(self.generalized_model, str) or self.generalized_model not in MODEL_FORMS:
+            raise ControllerSettingsError(
+                f"generalized_model must be one of {list(MODEL_FORMS)}, got {self.generalized_model!r}"
+            )
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "fusion") -> FusionSettings:
         return settings_from_dict(cls, {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}, where)
 
 
-class Fusion(Cascade):
-    """Cascade and MPC outputs blended per loop with weights ``w`` (Eq. 22)."""
+def _weight_vector(w: Any, n: int) -> np.ndarray:
+    v = as_loop_vector("weights", w, n)
+    check_range("weights", tuple(v), 0.0, 1.0)
+    return v
+
+
+class PaperFusion(PaperCascade):
+    """The paper's fusion: one MPC on the generalized system, its output u_M driving the direct and the
+    cascade branch, blended per loop with the weights w (Eq. 22-28).
+
+    Parameters
+    ----------
+    model, pid, decoupler, mpc_settings, settings
+        As :class:`controllers.cascade.PaperCascade` (``settings`` is the cascade branch's).
+    fusion_settings : FusionSettings
+        Weights and design-model form.
+    """
 
     kind = "fusion"
 
-    def __init__(self, cascade: Cascade, settings: FusionSettings | None = None) -> None:
-        s = settings or FusionSettings()
+    def __init__(
+        self,
+        model: Any,
+        pid: Any,
+        decoupler: Any,
+        mpc_settings: Any = None,
+        settings: Any = None,
+        fusion_settings: FusionSettings | None = None,
+    ) -> None:
+        self.fusion_settings = fusion_settings or FusionSettings()
+        self._w0 = _weight_vector(self.fusion_settings.weights, model.n_layers)  # a clear error before any design
+        super().__init__(model, pid, decoupler, mpc_settings, settings)
+
+    def _initial_weights(self) -> np.ndarray:
+        return self._w0
+
+    def _model_form(self) -> str:
+        return self.fusion_settings.generalized_model
+
+    def set_weights(self, w) -> None:
+        """Change the weights (each in [0, 1]) and redesign the MPC on the generalized system for them."""
+        w = _weight_vector(w, self.n_loops)
+        if not np.array_equal(w, self.w):
+            self._design_weights(w)
+
+    def reset(self, u0, y0) -> None:
+        u0 = self._clip(self._vector("u0", u0))
+        y0 = self._vector("y0", y0)
+        self._start(u0, y0, self.w)
+
+    def step(self, t: float, y, r) -> np.ndarray:
+        y = self._vector("y", y)
+        r = self._vector("r", r)
+        u_m, r_c, u_c = self._branches(t, y, r)
+        u = self._clip((1.0 - self.w) * u_m + self.w * u_c)  # Eq. 22: direct branch u_M, cascade branch u_c
+        self._record(u_m, r_c, u_c, {f"w[{i + 1}]": float(self.w[i]) for i in range(self.n_loops)})
+        return u
+
+
+class BlendFusion(PlannedOutputCascade):
+    """The planned-output cascade's and the plant MPC's outputs blended per loop with weights ``w`` (Eq. 22).
+
+    ``u = w u_c + (1 - w) u_m``: ``u_c`` is the output of the planned-output cascade and ``u_m`` the MPC's own
+    opening, both from one MPC designed on the plant; its prediction is corrected with the blended input
+    actually applied (:meth:`MPC.observe_applied`). The PID loops run as in the cascade. ``w = 0`` is the MPC
+    alone, ``w = 1`` the planned-output cascade alone.
+    """
+
+    kind = "fusion"
+
+    def __init__(self, cascade: PlannedOutputCascade, settings: FusionSettings | None = None) -> None:
+        s = settings or FusionSettings(structure="blend")
         super().__init__(cascade.mpc, cascade.pid, cascade.decoupler, cascade.settings)
         self.fusion_settings = s
-        self.w = as_loop_vector("weights", s.weights, self.n_loops)
+        self.w = _weight_vector(s.weights, self.n_loops)
 
     def set_weights(self, w) -> None:
         """Change the weights (e.g. for a weight sweep); each in [0, 1]."""
-        w = as_loop_vector("weights", w, self.n_loops)
-        check_range("weights", tuple(w), 0.0, 1.0)
-        self.w = w
+        self.w = _weight_vector(w, self.n_loops)
 
     def step(self, t: float, y, r) -> np.ndarray:
         u_c, u_m, r_c = self._inner(t, y, r)
