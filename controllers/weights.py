@@ -1,18 +1,21 @@
-"""Optimal fusion weights (paper Sec. 3.3, Eq. 34-39), computed numerically on the nominal linear model.
+"""Optimal fusion weights (paper Sec. 3.3, Eq. 34-39), computed numerically on the nominal linear model, for
+the fusion structure the settings choose (``FusionSettings.structure``: "paper" or "blend").
 
 The paper's criterion: per loop, the optimal weight puts the closed-loop set-point response at the critical
-point where its *first peak just disappears* (Eq. 34: the first peak equals the steady-state value). Of the
-overshoot-free weights (Eq. 39) it takes
+point where its *first peak just disappears* (Eq. 34: the first peak equals the steady-state value). The
+overshoot-free weights form the set W* (Eq. 39, ``(0, w_sigma*] U [w_sigma-bar*, 1)``), and Eq. 38a-39 take
 
-* the **largest** one when the cascade alone (w = 1) overshoots - as much PID as the overshoot allows;
-* the **smallest** one when the cascade does not overshoot - the set of overshoot-free weights then extends
-  up to 1 and its lower end is where the first peak just reaches the set-point.
+* its **largest** weight ``w_sigma*`` when the cascade alone (w = 1) overshoots - as much PID as the overshoot
+  allows;
+* the **lower end** ``w_sigma-bar*`` of its part that reaches w = 1 when the cascade does not overshoot.
 
-Eq. 36-38 obtain this through a reduced-order model (Tustin transform, an order-r approximation and a
-closed-form condition). Here the same criterion is evaluated on the exact closed loop instead: the fusion
-controller (MPC in closed form, i.e. without active constraints, which is exact for the small steps of the
-analysis) runs against the nominal linear plant model, and the first-peak overshoot ``sigma(w)`` of loop i's
-response to a set-point step in loop i is located on a coarse grid and refined by bisection to 1e-4.
+Eq. 29-33 obtain the closed loop as an internal-model transfer matrix K(z) and Eq. 36-38 reduce its order
+(Tustin, an order-r approximation, a closed-form condition). Here the same criterion is evaluated on the exact
+closed loop instead: the fusion controller, its MPC in closed form (no active constraint, which holds for the
+small steps of the analysis), runs against the nominal linear plant model, and the first-peak overshoot
+``sigma(w)`` of loop i's response to a set-point step in loop i is located on a coarse grid and every boundary
+of W* is refined by bisection to ``xtol``. For the paper structure every weight vector has its own MPC,
+designed on the generalized system for those weights (:func:`controllers.structures.generalized_model`).
 
 Two cases the paper's rule leaves open are resolved as follows and reported in :attr:`WeightAnalysis.rule`:
 no weight overshoots -> the weight with the highest first peak (closest to the critical point);
@@ -20,6 +23,7 @@ every weight overshoots -> the weight with the smallest overshoot.
 
 The loops interact, so loop i is analysed with the other loops at their current weights, starting from the
 cascade (all 1) and sweeping the loops in turn until no weight moves by more than 0.001 (Gauss-Seidel).
+The configured weights are not used (only their structure), so the analysis works for any number of loops.
 """
 
 from __future__ import annotations
@@ -29,16 +33,22 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from .exceptions import ControllerSettingsError
 from .factory import ControllerConfig, build_controller
 
 __all__ = [
+    "RULE_ALWAYS",
+    "RULE_LARGEST",
+    "RULE_NEVER",
+    "RULE_SMALLEST",
     "WeightAnalysis",
     "first_peak_overshoot",
     "fusion_step_response",
     "optimal_weights",
     "overshoot_curve",
+    "weight_ladder",
 ]
 
 RULE_LARGEST = "cascade overshoots: largest overshoot-free weight"
@@ -66,9 +76,116 @@ def first_peak_overshoot(z: np.ndarray) -> float:
     return float(seg.max() - 1.0)
 
 
-def _analysis_config(config: ControllerConfig | None) -> ControllerConfig:
+def _analysis_config(config: ControllerConfig | None, n: int) -> ControllerConfig:
+    """The settings with the MPC in closed form and neutral weights of the right length (the configured ones
+    are replaced at every evaluation)."""
     cfg = config or ControllerConfig()
-    return dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver="closed-form"))
+    return dataclasses.replace(
+        cfg,
+        mpc=dataclasses.replace(cfg.mpc, solver="closed-form"),
+        fusion=dataclasses.replace(cfg.fusion, weights=(1.0,) * n),
+    )
+
+
+class _Responses:
+    """Set-point step responses of one fusion controller on the nominal linear plant, for many weights."""
+
+    def __init__(self, model: Any, config: ControllerConfig | None, step: float, n_steps: int) -> None:
+        if not (step > 0 and isinstance(n_steps, int | np.integer) and n_steps >= 10):
+            raise ControllerSettingsError(
+                f"step responses need step > 0 m^3/h and n_steps >= 10, got step={step!r}, n_steps={n_steps!r}"
+            )
+        self.model, self.step, self.n_steps = model, float(step), int(n_steps)
+        self.n = model.n_layers
+        cfg = _analysis_config(config, self.n)
+        self.structure = cfg.fusion.structure
+        self.ctrl = build_controller("fusion", model, cfg)
+        A, B, C = (np.asarray(M, dtype=float) for M in (model.ss.A, model.ss.B, model.ss.C))
+        self._A = sp.csr_matrix(A) if A.shape[0] >= 120 else A
+        self._B, self._C = B, C
+        self._memo: dict[tuple, np.ndarray] = {}
+        if self.structure == "paper":
+            pid = self.ctrl.pid.state_space()
+            n = self.n
+            self._pid = tuple(np.asarray(M, dtype=float) for M in (pid.A, pid.B[:, :n], pid.B[:, n:], pid.C))
+            self._pid += (np.asarray(pid.D, dtype=float)[:, :n], np.asarray(pid.D, dtype=float)[:, n:])
+            dec = self.ctrl.decoupler
+            self._Dd = np.eye(n) if dec is None else np.asarray(dec.D, dtype=float)
+
+    def response(self, loop: int, weights: Any) -> np.ndarray:
+        """Layer flows (m^3/h) from the sample of a set-point step of ``step`` in ``loop`` on, shape (n_steps+1, N)."""
+        if isinstance(loop, bool) or not isinstance(loop, int | np.integer) or not 0 <= loop < self.n:
+            raise ControllerSettingsError(f"loop must be an integer in [0, {self.n - 1}], got {loop!r}")
+        w = np.array(weights, dtype=float).reshape(-1)
+        key = (int(loop), w.tobytes())
+        y_all = self._memo.get(key)
+        if y_all is None:
+            self.ctrl.set_weights(w)
+            y_all = self._simulate(int(loop))
+            self._memo[key] = y_all
+        return y_all.copy()
+
+    def sigma(self, loop: int, weights: Any) -> float:
+        y = self.response(loop, weights)
+        return first_peak_overshoot((y[:, loop] - y[0, loop]) / self.step)
+
+    def _simulate(self, loop: int) -> np.ndarray:
+        return self._simulate_paper(loop) if self.structure == "paper" else self._simulate_controller(loop)
+
+    def _simulate_paper(self, loop: int) -> np.ndarray:
+        """The paper fusion's linear closed loop (Eq. 18-19, 22, 27b with feedback; the closed loop of Eq. 29-32),
+        sample by sample in deviations from the operating point, from the designed MPC's closed-form move, the
+        PID's state space, the decoupler and the plant model: the same law as :meth:`PaperFusion.step` without
+        its (here inactive) limits and bookkeeping, several times faster (tests compare the two)."""
+        ctrl, n = self.ctrl, self.n
+        mpc = ctrl.mpc
+        P, Nm, h = mpc.P, mpc.Nm, mpc.h
+        aN = mpc.a.transpose(0, 2, 1).reshape(n * Nm, n)  # Eq. 19's a_N
+        Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
+        S, Dd, w = ctrl.S, self._Dd, ctrl.w
+        A, B, C = self._A, self._B, self._C
+        dr = np.zeros(n)
+        dr[loop] = self.step
+        pred = np.zeros((n, Nm))  # prediction of the flow deviations
+        u_m = np.zeros(n)
+        s = np.zeros(Ap.shape[0])
+        x = np.zeros(B.shape[0])
+        dy = np.zeros(n)
+        out = np.empty((self.n_steps + 1, n))
+        out[0] = 0.0
+        for k in range(self.n_steps):
+            e = dy - pred[:, 0]  # Eq. 18
+            cor = pred + h[:, None] * e[:, None]
+            cor[:, 0] = pred[:, 0] + e
+            free = np.concatenate([cor[:, 1:], cor[:, -1:]], axis=1)  # Eq. 19's shift
+            du = mpc.closed_form_move(free[:, :P].reshape(-1), dr)  # Eq. 16b
+            u_m = u_m + du
+            pred = free + (aN @ du).reshape(n, Nm)
+            r_c = S @ u_m
+            v = Cp @ s + Dpr @ r_c + Dpy @ dy
+            s = Ap @ s + Bpr @ r_c + Bpy @ dy
+            u = (1.0 - w) * u_m + w * (Dd @ v)  # Eq. 22
+            x = A @ x + B @ u
+            dy = C @ x
+            out[k + 1] = dy
+        return out + np.asarray(self.model.q_bar, dtype=float)
+
+    def _simulate_controller(self, loop: int) -> np.ndarray:
+        m, ctrl = self.model, self.ctrl
+        x = np.zeros(self._B.shape[0])
+        u_bar, y_bar = np.asarray(m.beta_bar, dtype=float), np.asarray(m.q_bar, dtype=float)
+        r = y_bar.copy()
+        r[loop] += self.step
+        y = y_bar.copy()
+        ctrl.reset(u_bar, y)
+        out = np.empty((self.n_steps + 1, self.n))
+        out[0] = y
+        for k in range(self.n_steps):
+            u = ctrl.step(k * m.te, y, r)
+            x = self._A @ x + self._B @ (u - u_bar)
+            y = y_bar + self._C @ x
+            out[k + 1] = y
+        return out
 
 
 def fusion_step_response(
@@ -81,7 +198,7 @@ def fusion_step_response(
     model : fmu_plant.linear.LinearModel
         Nominal plant (the design model).
     config : ControllerConfig
-        Controller settings (the MPC is used in closed form).
+        Controller settings (the fusion's structure is used, the MPC in closed form, the weights replaced).
     loop : int
         0-based loop index of the set-point step.
     weights : array_like
@@ -96,39 +213,23 @@ def fusion_step_response(
     ndarray, shape (n_steps + 1, N)
         Layer flows from the sample of the step on, m^3/h.
     """
-    ctrl = build_controller("fusion", model, _analysis_config(config))
-    ctrl.set_weights(weights)
-    A, B, C = (np.asarray(M) for M in (model.ss.A, model.ss.B, model.ss.C))
-    x = np.zeros(A.shape[0])
-    u_bar, y_bar = model.beta_bar, model.q_bar
-    r = y_bar.copy()
-    r[loop] += step
-    y = y_bar.copy()
-    ctrl.reset(u_bar, y)
-    out = np.empty((n_steps + 1, y.size))
-    out[0] = y
-    for k in range(n_steps):
-        u = ctrl.step(k * model.te, y, r)
-        x = A @ x + B @ (u - u_bar)
-        y = y_bar + C @ x
-        out[k + 1] = y
-    return out
-
-
-def _sigma(model, config, loop, weights, step, n_steps) -> float:
-    y = fusion_step_response(model, config, loop, weights, step, n_steps)
-    return first_peak_overshoot((y[:, loop] - y[0, loop]) / step)
+    return _Responses(model, config, step, n_steps).response(loop, weights)
 
 
 def overshoot_curve(
     model: Any, config: ControllerConfig | None, loop: int, grid, weights, step: float = 0.1, n_steps: int = 300
 ) -> np.ndarray:
-    """``sigma(w)`` of ``loop`` for each w in ``grid`` (the other loops at ``weights``)."""
+    """``sigma(w)`` of ``loop`` for each w in ``grid`` (the other loops at ``weights``), fraction of the step."""
+    ev = _Responses(model, config, step, n_steps)
+    return _curve(ev, loop, np.asarray(grid, dtype=float), weights)
+
+
+def _curve(ev: _Responses, loop: int, grid: np.ndarray, weights) -> np.ndarray:
     w = np.array(weights, dtype=float)
     out = []
-    for g in np.asarray(grid, dtype=float):
+    for g in grid:
         w[loop] = g
-        out.append(_sigma(model, config, loop, w, step, n_steps))
+        out.append(ev.sigma(loop, w))
     return np.array(out)
 
 
@@ -140,47 +241,66 @@ class WeightAnalysis:
     """Optimal cascade weight w* of each loop."""
     rule: tuple[str, ...]
     """Which case of Eq. 39 decided each loop's weight."""
+    free_sets: tuple[tuple[tuple[float, float], ...], ...]
+    """W* of each loop (Eq. 39): the overshoot-free weights as closed intervals ``(lo, hi)``, boundaries refined
+    to ``xtol`` (on the overshoot-free side), the other loops at their w*; empty if every weight overshoots."""
     cascade_overshoot: np.ndarray
     """First-peak overshoot of each loop with w = 1 (the cascade), fraction of the step."""
     grid: np.ndarray
     """The coarse weight grid."""
     sigma: np.ndarray
-    """First-peak overshoot on the grid, shape (N, len(grid)), from the last sweep."""
+    """First-peak overshoot on the grid, shape (N, len(grid)), from the last sweep, fraction of the step."""
     sweeps: int
     """Gauss-Seidel sweeps done."""
+    structure: str
+    """Fusion structure analysed ("paper" or "blend")."""
+    step: float
+    """Set-point step of the analysis, m^3/h."""
+    tol: float
+    """Overshoot counted as none, fraction of the step."""
 
 
-def _one_loop(model, config, loop, weights, grid, tol, xtol, step, n_steps) -> tuple[float, str, np.ndarray]:
-    sig = overshoot_curve(model, config, loop, grid, weights, step, n_steps)
+def _one_loop(ev: _Responses, loop: int, weights, grid: np.ndarray, tol: float, xtol: float):
+    """(w*, rule, sigma on the grid, W* intervals) of one loop, the others at ``weights``."""
+    sig = _curve(ev, loop, grid, weights)
     free = sig <= tol
     w = np.array(weights, dtype=float)
 
-    def f(x: float) -> float:
+    def is_free(x: float) -> bool:
         w[loop] = x
-        return _sigma(model, config, loop, w, step, n_steps) - tol
+        return ev.sigma(loop, w) <= tol
 
-    def bisect(a: float, b: float) -> float:
-        """Boundary between a (free) and b (overshooting)."""
-        fa = f(a)
+    def boundary(a: float, b: float) -> float:
+        """The overshoot-free end (within xtol) of the boundary between a (free) and b (overshooting)."""
         while abs(b - a) > xtol:
             m = 0.5 * (a + b)
-            fm = f(m)
-            if (fm <= 0) == (fa <= 0):
-                a, fa = m, fm
+            if is_free(m):
+                a = m
             else:
                 b = m
         return a
 
+    intervals = []
+    j = 0
+    while j < grid.size:
+        if not free[j]:
+            j += 1
+            continue
+        k = j
+        while k + 1 < grid.size and free[k + 1]:
+            k += 1
+        lo = float(grid[j]) if j == 0 else boundary(float(grid[j]), float(grid[j - 1]))
+        hi = float(grid[k]) if k == grid.size - 1 else boundary(float(grid[k]), float(grid[k + 1]))
+        intervals.append((lo, hi))
+        j = k + 1
     if free.all():
-        return float(grid[int(np.argmax(sig))]), RULE_NEVER, sig
+        return float(grid[int(np.argmax(sig))]), RULE_NEVER, sig, tuple(intervals)
     if not free.any():
-        return float(grid[int(np.argmin(sig))]), RULE_ALWAYS, sig
-    if not free[-1]:  # the cascade overshoots: the largest overshoot-free weight (upper end of the free set)
-        j = int(np.nonzero(free)[0][-1])
-        return bisect(float(grid[j]), float(grid[j + 1])), RULE_LARGEST, sig
-    # the cascade does not overshoot: the lower end of the free region that contains w = 1
-    k = int(np.nonzero(~free)[0][-1])
-    return bisect(float(grid[k + 1]), float(grid[k])), RULE_SMALLEST, sig
+        return float(grid[int(np.argmin(sig))]), RULE_ALWAYS, sig, ()
+    if not free[-1]:  # the cascade overshoots: the largest overshoot-free weight (Eq. 39, w_sigma*)
+        return intervals[-1][1], RULE_LARGEST, sig, tuple(intervals)
+    # the cascade does not overshoot: the lower end of the part of W* that reaches w = 1 (w_sigma-bar*)
+    return intervals[-1][0], RULE_SMALLEST, sig, tuple(intervals)
 
 
 def optimal_weights(
@@ -198,9 +318,9 @@ def optimal_weights(
     Parameters
     ----------
     model : fmu_plant.linear.LinearModel
-        Nominal plant (design model).
+        Nominal plant (design model), N layers.
     config : ControllerConfig
-        Controller settings (MPC, PID, cascade).
+        Controller settings (MPC, PID, cascade, and the fusion's structure; its weights are not used).
     step : float
         Set-point step of the analysis, m^3/h.
     n_steps : int
@@ -214,22 +334,94 @@ def optimal_weights(
     max_sweeps : int
         Gauss-Seidel sweeps over the loops at most.
     """
-    if not (step > 0 and n_steps >= 10 and coarse >= 3 and 0 < xtol < 0.01 and tol >= 0):
+    if not (
+        step > 0
+        and isinstance(n_steps, int | np.integer)
+        and n_steps >= 10
+        and isinstance(coarse, int | np.integer)
+        and coarse >= 3
+        and 0 < xtol < 0.01
+        and tol >= 0
+        and isinstance(max_sweeps, int | np.integer)
+        and max_sweeps >= 1
+    ):
         raise ControllerSettingsError(
-            f"weight analysis needs step > 0, n_steps >= 10, coarse >= 3, 0 < xtol < 0.01, tol >= 0; got "
-            f"step={step!r}, n_steps={n_steps!r}, coarse={coarse!r}, xtol={xtol!r}, tol={tol!r}"
+            f"weight analysis needs step > 0, n_steps >= 10, coarse >= 3, 0 < xtol < 0.01, tol >= 0, "
+            f"max_sweeps >= 1; got step={step!r}, n_steps={n_steps!r}, coarse={coarse!r}, xtol={xtol!r}, "
+            f"tol={tol!r}, max_sweeps={max_sweeps!r}"
         )
     n = model.n_layers
-    grid = np.linspace(0.0, 1.0, coarse)
+    ev = _Responses(model, config, step, int(n_steps))
+    grid = np.linspace(0.0, 1.0, int(coarse))
     w = np.ones(n)
     rules = [""] * n
-    sigmas = np.zeros((n, coarse))
+    sets: list[tuple] = [()] * n
+    sigmas = np.zeros((n, grid.size))
     sweeps = 0
     for sweeps in range(1, max_sweeps + 1):  # noqa: B007 - reported
         old = w.copy()
         for i in range(n):
-            w[i], rules[i], sigmas[i] = _one_loop(model, config, i, w, grid, tol, xtol, step, n_steps)
+            w[i], rules[i], sigmas[i], sets[i] = _one_loop(ev, i, w, grid, tol, xtol)
         if np.max(np.abs(w - old)) <= 1e-3:
             break
-    casc = np.array([_sigma(model, config, i, np.where(np.arange(n) == i, 1.0, w), step, n_steps) for i in range(n)])
-    return WeightAnalysis(weights=w, rule=tuple(rules), cascade_overshoot=casc, grid=grid, sigma=sigmas, sweeps=sweeps)
+    casc = np.array([ev.sigma(i, np.where(np.arange(n) == i, 1.0, w)) for i in range(n)])
+    return WeightAnalysis(
+        weights=w,
+        rule=tuple(rules),
+        free_sets=tuple(sets),
+        cascade_overshoot=casc,
+        grid=grid,
+        sigma=sigmas,
+        sweeps=sweeps,
+        structure=ev.structure,
+        step=float(step),
+        tol=float(tol),
+    )
+
+
+def weight_ladder(
+    model: Any,
+    config: ControllerConfig | None,
+    weights,
+    levels: int = 11,
+    step: float = 0.1,
+    n_steps: int = 200,
+) -> dict[int, dict[float, tuple[np.ndarray, np.ndarray]]]:
+    """Data of a Fig. 18 plot: each loop's normalised set-point response for weights in uniform steps.
+
+    Parameters
+    ----------
+    model : fmu_plant.linear.LinearModel
+    config : ControllerConfig
+        As for :func:`optimal_weights` (its fusion structure is used).
+    weights : array_like
+        Weights of every loop (e.g. w*); loop i's ladder varies w_i with the others here, and includes w_i.
+    levels : int
+        Uniform weights ``0, 1/(levels-1), ..., 1`` per loop (>= 2).
+    step : float
+        Set-point step, m^3/h.
+    n_steps : int
+        Samples per response.
+
+    Returns
+    -------
+    dict
+        ``ladder[loop][w] = (t, z)``: time after the step (s) and loop ``loop``'s flow change divided by the
+        step (1 = the set-point).
+    """
+    if isinstance(levels, bool) or not isinstance(levels, int | np.integer) or levels < 2:
+        raise ControllerSettingsError(f"levels must be an integer >= 2, got {levels!r}")
+    ev = _Responses(model, config, step, int(n_steps))
+    base = np.array(weights, dtype=float).reshape(-1)
+    if base.size != ev.n:
+        raise ControllerSettingsError(f"weights must have {ev.n} values (one per loop), got {base.size}")
+    t = np.arange(int(n_steps) + 1) * float(model.te)
+    ladder: dict[int, dict[float, tuple[np.ndarray, np.ndarray]]] = {}
+    for i in range(ev.n):
+        ladder[i] = {}
+        for g in sorted({*(k / (int(levels) - 1) for k in range(int(levels))), float(base[i])}):
+            w = base.copy()
+            w[i] = g
+            y = ev.response(i, w)
+            ladder[i][float(g)] = (t, (y[:, i] - y[0, i]) / float(step))
+    return ladder

@@ -156,9 +156,9 @@ def _progress_bars(kinds: list[str], n_steps: int, enabled: bool):
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from controllers.paper import REFERENCE_TABLES
-    from controllers.weights import optimal_weights
 
-    from .master import design_model, metrics_spec, run_scenario
+    from .design import fusion_weights
+    from .master import metrics_spec, run_scenario
     from .metrics import table3
     from .plots import plot_equipment, plot_layer_flows
     from .report import format_table3
@@ -181,15 +181,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         f"scenario {sc.name}: {sc.n_layers} layers, te = {sc.te_s:g} s, {sc.duration_s:g} s, "
         f"plant {'in-process' if fmu is None else fmu}"
     ]
-    if "fusion" in kinds and args.weights is not None:
-        weights = args.weights
-        lines.append("fusion weights (from --weights): " + ", ".join(f"{w:g}" for w in weights))
-    elif "fusion" in kinds and sc.fusion_weights == "optimal":
-        wa = optimal_weights(design_model(sc), sc.controller_config)
-        weights = wa.weights
-        lines.append("fusion weights (optimal, Sec. 3.3): " + ", ".join(f"{w:.3f}" for w in weights))
-    elif "fusion" in kinds:
-        lines.append("fusion weights (fixed): " + ", ".join(f"{w:g}" for w in sc.controller_config.fusion.weights))
+    if "fusion" in kinds:  # the same resolution as the library's run_scenario
+        fw = fusion_weights(sc, args.weights)
+        weights = fw
+        label = {"given": "from --weights", "optimal": "optimal, Sec. 3.3", "configured": "fixed"}[fw.source]
+        digits = ".3f" if fw.analysis else "g"
+        lines.append(f"fusion weights ({label}): " + ", ".join(f"{w:{digits}}" for w in fw.weights))
     print("\n".join(lines), flush=True)
     progress = _progress_bars(kinds, sc.n_steps, enabled=not args.no_progress and sys.stderr.isatty())
     results = run_scenario(sc, kinds, fmu=fmu, weights=weights, progress=progress)
@@ -229,10 +226,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 # weights
 # ---------------------------------------------------------------------------------------------------
 def _cmd_weights(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from controllers.paper import PAPER_WEIGHTS
-    from controllers.weights import fusion_step_response, optimal_weights
+    from controllers.weights import optimal_weights, weight_ladder
 
     from .master import design_model
     from .plots import plot_weight_ladder
@@ -242,25 +237,18 @@ def _cmd_weights(args: argparse.Namespace) -> int:
     if not args.step > 0:
         raise CliError(f"--step must be > 0 m3/h, got {args.step:g}")
     model = design_model(sc)
-    wa = optimal_weights(model, sc.controller_config, step=args.step)
+    wa = optimal_weights(model, sc.controller_config, step=args.step)  # what weights = "optimal" runs with
     print(
-        f"optimal fusion weights of {sc.name} (Sec. 3.3, Eq. 34-39, on the nominal linear model; "
-        f"set-point steps of {args.step:g} m3/h):"
+        f"optimal fusion weights of {sc.name} ({wa.structure} fusion; Sec. 3.3, Eq. 34-39, on the nominal linear "
+        f"model; set-point steps of {args.step:g} m3/h):"
     )
-    print(f"{'loop':>4} {'w*':>7} {'cascade overshoot':>18}  rule")
+    print(f"{'loop':>4} {'w*':>7} {'cascade overshoot':>18}  overshoot-free weights W*  rule")
     for i, w in enumerate(wa.weights):
-        print(f"{i + 1:>4} {w:>7.3f} {100 * wa.cascade_overshoot[i]:>17.2f}%  {wa.rule[i]}")
+        free = " U ".join(f"[{lo:.3f}, {hi:.3f}]" for lo, hi in wa.free_sets[i]) or "none"
+        print(f"{i + 1:>4} {w:>7.3f} {100 * wa.cascade_overshoot[i]:>17.2f}%  {free:<25}  {wa.rule[i]}")
     if sc.n_layers == len(PAPER_WEIGHTS):
         print("paper's weights for its own well: " + ", ".join(f"{w:g}" for w in PAPER_WEIGHTS))
-    ladder = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
-    responses: dict[int, dict[float, tuple]] = {}
-    for i in range(sc.n_layers):
-        responses[i] = {}
-        for w in sorted({*ladder, float(wa.weights[i])}):
-            ws = wa.weights.copy()
-            ws[i] = w
-            y = fusion_step_response(model, sc.controller_config, i, ws, args.step, 200)
-            responses[i][w] = (np.arange(y.shape[0]) * model.te, (y[:, i] - y[0, i]) / args.step)
+    responses = weight_ladder(model, sc.controller_config, wa.weights, levels=11, step=args.step, n_steps=80)
     out = Path(args.out) if args.out else Path(sc.outputs.dir)
     path = plot_weight_ladder(responses, wa.weights, out / "fig18_weights.png", args.step, f"{sc.name}: fusion weights")
     print(f"wrote {path}")

@@ -2,21 +2,25 @@
 
 Everything a run derives from the scenario before its first sample lives here (and nowhere in the scenario
 parser, which only parses): :func:`design_model` linearises the *design* well, :func:`controller_config`
-gives the controller settings a run uses.
+gives the controller settings a run uses, :func:`fusion_weights` the fusion weights it uses (computing the
+optimal ones when the scenario asks for them), for library callers and the command line alike.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from controllers.factory import ControllerConfig
-from controllers.fusion import FusionSettings
+from controllers.weights import WeightAnalysis, optimal_weights
 from fmu_plant.linear import LinearModel, linearize
 
+from .exceptions import ScenarioError
 from .scenario import Scenario
 
-__all__ = ["controller_config", "design_model"]
+__all__ = ["FusionWeights", "controller_config", "design_model", "fusion_weights"]
 
 
 def design_model(scenario: Scenario) -> LinearModel:
@@ -28,5 +32,55 @@ def controller_config(scenario: Scenario, weights: Sequence[float] | None = None
     """The controller settings of a run: the scenario's, with the fusion weights ``weights`` if given."""
     cfg = scenario.controller_config
     if weights is not None:
-        cfg = dataclasses.replace(cfg, fusion=FusionSettings(tuple(float(w) for w in weights)))
+        cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, weights=tuple(float(w) for w in weights)))
     return cfg
+
+
+@dataclass(frozen=True)
+class FusionWeights:
+    """The fusion weights of a run and where they come from."""
+
+    weights: tuple[float, ...]
+    """Cascade weight w_i of each loop, in [0, 1]."""
+    source: str
+    """"given" (passed by the caller), "optimal" (the scenario's ``weights = "optimal"``, computed on the design
+    model for the configured fusion structure) or "configured" (the scenario's fixed weights)."""
+    analysis: WeightAnalysis | None = None
+    """The weight analysis (Eq. 34-39: rules, W* per loop) when the weights are the optimal ones."""
+
+
+def fusion_weights(
+    scenario: Scenario, weights: Sequence[float] | None = None, model: LinearModel | None = None
+) -> FusionWeights:
+    """The fusion weights a run of ``scenario`` uses.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    weights : sequence of float, optional
+        Weights chosen by the caller (one per layer, each in [0, 1]); they take precedence.
+    model : LinearModel, optional
+        The design model, if already built (default: :func:`design_model`).
+
+    Returns
+    -------
+    FusionWeights
+        ``weights`` if given; else, if the scenario says ``weights = "optimal"``, the optimal weights of
+        :func:`controllers.weights.optimal_weights` on the design model with the scenario's controller settings
+        (so for its fusion structure); else the scenario's configured weights.
+    """
+    n = scenario.n_layers
+    if weights is not None:
+        try:
+            w = tuple(float(x) for x in weights)
+        except (TypeError, ValueError):
+            raise ScenarioError(f"fusion weights must be {n} numbers in [0, 1], got {weights!r}") from None
+        if len(w) != n or not all(math.isfinite(x) and 0.0 <= x <= 1.0 for x in w):
+            raise ScenarioError(f"fusion weights must be {n} numbers in [0, 1] (one per layer), got {list(w)}")
+        return FusionWeights(w, "given")
+    if scenario.fusion_weights == "optimal":
+        wa = optimal_weights(model or design_model(scenario), scenario.controller_config)
+        return FusionWeights(tuple(float(x) for x in wa.weights), "optimal", wa)
+    configured = scenario.controller_config.fusion.weights
+    w = tuple(configured) if isinstance(configured, tuple) else (float(configured),) * n
+    return FusionWeights(w, "configured")

@@ -30,7 +30,7 @@ from controllers.factory import build_controller
 from fmu_plant.linear import LinearModel
 
 from .anomalies import AnomalyInjector
-from .design import controller_config, design_model
+from .design import FusionWeights, controller_config, design_model, fusion_weights
 from .exceptions import MasterError
 from .metrics import Table3Spec
 from .plant import FmuPlant, InProcessPlant, PlantBackend, output_names, plant_parameters
@@ -50,6 +50,8 @@ class RunResult:
     weights: np.ndarray | None = None
     """Fusion weights used (fusion only)."""
     meta: dict = field(default_factory=dict)
+    """Fusion only: ``weights_source`` ("given", "optimal" or "configured", see
+    :func:`cosim.design.fusion_weights`) and ``weight_analysis`` (the Eq. 34-39 analysis, or None)."""
 
 
 def metrics_spec(scenario: Scenario) -> Table3Spec:
@@ -94,13 +96,17 @@ def run_controller(
         A plant not yet started (an :class:`FmuPlant` or :class:`InProcessPlant`).
     model : LinearModel, optional
         Design model (default: :func:`design_model`).
-    weights : array_like, optional
-        Fusion weights (default: the scenario's configured weights).
+    weights : array_like or FusionWeights, optional
+        Fusion weights (default: :func:`cosim.design.fusion_weights` of the scenario: the optimal ones if it
+        says ``weights = "optimal"``, else its configured ones).
     progress : callable, optional
         Called with the number of samples done, every sample.
     """
     model = model or design_model(scenario)
-    cfg = controller_config(scenario, weights if kind == "fusion" else None)
+    fw = None
+    if kind == "fusion":
+        fw = weights if isinstance(weights, FusionWeights) else fusion_weights(scenario, weights, model)
+    cfg = controller_config(scenario, None if fw is None else fw.weights)
     ctrl = build_controller(kind, model, cfg)
     n = scenario.n_layers
     te = scenario.te_s
@@ -163,7 +169,8 @@ def run_controller(
     ]
     table = pd.concat([pd.DataFrame(rows, columns=cols), pd.DataFrame.from_records(infos)], axis=1)
     w = getattr(ctrl, "w", None)
-    return RunResult(controller=kind, table=table, wall_s=wall, weights=None if w is None else np.array(w))
+    meta = {} if fw is None else {"weights_source": fw.source, "weight_analysis": fw.analysis}
+    return RunResult(controller=kind, table=table, wall_s=wall, weights=None if w is None else np.array(w), meta=meta)
 
 
 def run_scenario(
@@ -175,15 +182,21 @@ def run_scenario(
 ) -> list[RunResult]:
     """Run several controllers on the same scenario, each against a fresh plant instance.
 
-    ``fmu`` None uses the in-process plant. ``weights`` overrides the fusion weights (e.g. the optimal ones).
+    ``fmu`` None uses the in-process plant. ``weights`` (numbers, or a :class:`cosim.design.FusionWeights`)
+    overrides the fusion weights; without it the fusion runs with :func:`cosim.design.fusion_weights` of the
+    scenario (the optimal ones, computed once here, if the scenario says ``weights = "optimal"``).
     """
     model = design_model(scenario)
+    kinds = list(kinds or scenario.controllers)
+    fw = None
+    if "fusion" in kinds:
+        fw = weights if isinstance(weights, FusionWeights) else fusion_weights(scenario, weights, model)
     results = []
-    for kind in kinds or list(scenario.controllers):
+    for kind in kinds:
         plant = make_plant(scenario, fmu)
         try:
             cb = (lambda k, kind=kind: progress(kind, k)) if progress else None
-            results.append(run_controller(scenario, kind, plant, model, weights if kind == "fusion" else None, cb))
+            results.append(run_controller(scenario, kind, plant, model, fw if kind == "fusion" else None, cb))
         finally:
             plant.close()
     return results

@@ -215,14 +215,19 @@ def plot_equipment(runs: dict, path: str | os.PathLike, title: str = "") -> Path
 def plot_weight_ladder(responses: dict, w_star, path: str | os.PathLike, step: float, title: str = "") -> Path:
     """Fig. 18 style: each loop's set-point step response for a ladder of fusion weights.
 
-    ``responses[loop][w] = (t, y)`` (normalised by the step), ``w_star[loop]`` the optimal weight.
+    ``responses[loop][w] = (t, y)`` (normalised by the step; :func:`controllers.weights.weight_ladder` gives
+    them), ``w_star[loop]`` the optimal weight (drawn in red). One panel per loop, at most four per row.
     """
     n = len(responses)
-    fig, axes = plt.subplots(1, n, figsize=(5 * n, 4), squeeze=False)
+    ncols = min(n, 4)
+    nrows = -(-n // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5 * ncols, 4 * nrows), squeeze=False)
     cmap = plt.get_cmap("viridis")
-    for i, ax in enumerate(axes[0]):
-        ws = sorted(responses[i])
-        for w in ws:
+    for i, ax in enumerate(axes.flat):
+        if i >= n:
+            ax.set_visible(False)
+            continue
+        for w in sorted(responses[i]):
             t, z = responses[i][w]
             is_star = abs(w - w_star[i]) < 1e-9
             ax.plot(
@@ -230,13 +235,14 @@ def plot_weight_ladder(responses: dict, w_star, path: str | os.PathLike, step: f
                 z,
                 color="red" if is_star else cmap(w),
                 lw=2.2 if is_star else 1.0,
-                label=f"w* = {w:.3f}" if is_star else f"w = {w:.1f}",
+                label=f"w* = {w:.3f}" if is_star else f"w = {w:.2g}",
+                zorder=3 if is_star else 2,
             )
         ax.axhline(1.0, color="k", ls="--", lw=1)
         ax.set_title(f"loop {i + 1}")
         ax.set_xlabel("time after the set-point step (s)")
         ax.set_ylabel(f"normalised flow (step {step:g} m$^3$/h)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=6, ncol=2)
     fig.suptitle(title or "Fusion output for different cascade weights (Fig. 18 style)")
     return _save(fig, path)
