@@ -116,9 +116,8 @@ class _Parts:
         n = self.C.shape[0]
         A, C = sp.csr_matrix(self.A), sp.csr_matrix(self.C)
         B = self.B
-        U = np.eye(n)  # unit step of every input, one column each
-        rc = self.S @ U
-        direct = np.diag(1.0 - wv) @ U
+        rc = self.S  # set-points of a unit step of every input, one column each
+        direct = np.diag(1.0 - wv)
         WDd = np.diag(wv) @ self.Dd
         prs = self.Dpr @ rc
         brs = self.Bpr @ rc

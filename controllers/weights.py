@@ -258,6 +258,8 @@ class WeightAnalysis:
     """Set-point step of the analysis, m^3/h."""
     tol: float
     """Overshoot counted as none, fraction of the step."""
+    responses: int = 0
+    """Distinct closed-loop responses simulated (the analysis' cost)."""
 
 
 def _one_loop(ev: _Responses, loop: int, weights, grid: np.ndarray, tol: float, xtol: float):
@@ -376,6 +378,7 @@ def optimal_weights(
         structure=ev.structure,
         step=float(step),
         tol=float(tol),
+        responses=len(ev._memo),
     )
 
 
