@@ -168,7 +168,7 @@ def run_controller(
         *(f"par.{p}" for p in par_values),
     ]
     table = pd.concat([pd.DataFrame(rows, columns=cols), pd.DataFrame.from_records(infos)], axis=1)
-    w = getattr(ctrl, "w", None)
+    w = getattr(ctrl, "w", None) if kind == "fusion" else None  # the paper cascade is the fusion at w = 1
     meta = {} if fw is None else {"weights_source": fw.source, "weight_analysis": fw.analysis}
     return RunResult(controller=kind, table=table, wall_s=wall, weights=None if w is None else np.array(w), meta=meta)
 

@@ -184,7 +184,8 @@ def test_run_scenario_computes_optimal_weights():
     sc = load_scenario("paper_flow_control").replace(duration_s=20.0)
     assert sc.fusion_weights == "optimal"
     expected = optimal_weights(design_model(sc), sc.controller_config)
-    (res,) = run_scenario(sc, ["fusion"])
+    casc, res = run_scenario(sc, ["cascade", "fusion"])
+    assert casc.weights is None and casc.meta == {}
     assert np.array_equal(res.weights, expected.weights)
     for i in range(3):
         assert np.all(res.table[f"ctrl.w[{i + 1}]"] == expected.weights[i])
