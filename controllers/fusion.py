@@ -13,7 +13,8 @@
 
     and the MPC's prediction is corrected with the measured flows at the next sample (Eq. 28, i.e. Eq. 18).
     ``w = 0`` is exactly the MPC alone (the generalized system is then the plant), ``w = 1`` exactly the paper
-    cascade (:class:`controllers.cascade.PaperCascade`).
+    cascade (:class:`controllers.cascade.PaperCascade`). It is the default because it is the fusion the paper
+    describes and analyses (Figs. 6-7, Eq. 23-33); the blend is kept for comparison.
 
     Where the paper is garbled: Eq. 27b applies the PID's transfer function to ``u_M`` itself
     (``u* = u_M {I + w [PID(z) - I]}``), i.e. a PID without feedback; here the PID closes its loop on the

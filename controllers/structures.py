@@ -15,7 +15,8 @@ plant *together with* those loops, not on the plant alone.
   design model both branches mean the same openings by ``u_M``, for every weight. With ``"diagonal"``
   ``S = diag(G)``: the inner loop's steady-state *virtual* opening equals ``u_M`` (each loop its own gain),
   but its real openings ``beta_bar + D (u_M - beta_bar)`` differ from the direct branch's ``u_M`` by the
-  coupling; in the fusion the PID must then make up ``(1 - w)/w`` times that difference at steady state.
+  coupling; in the fusion the PID must then make up ``(1 - w)/w`` times that difference at steady state
+  (``benchmarks/compare_structures.py`` measures both maps).
 
 Either way the MPC keeps the units of Table 2 (Q per (m^3/h)^2, R per (unit opening)^2), ``w = 0`` is the
 MPC alone exactly (the generalized system is then the plant) and ``w = 1`` the paper cascade. Reading ``u_M``
