@@ -4,7 +4,7 @@ Each well is :func:`fmu_plant.params.well_for_layers` (the paper's 3 layers repe
 layer keeps its template layer's flow), written with :func:`well_to_toml` next to a scenario file in
 ``tmp_path``. Set-points repeat the paper's flow-control ones in the same way (Sec. 4.1: 2.0, 1.5, 3.0 m^3/h,
 then 1.0, 2.5, 3.7 m^3/h), so every one is reachable. The runs start at the nozzles' minimum opening (the
-paper's start-up), step the set-points at 60 s and end at 130 s.
+paper's start-up), step the set-points at 120 s and end at 250 s (the calibrated stem is a 7 s lag).
 
 Tracking is judged with the band of Table 3's settling time: a flow has reached its set-point when it is
 within +-2 % of it. The 12-layer case is in the slow tier.
@@ -32,8 +32,8 @@ from fmu_plant.params import well_for_layers, well_to_toml
 KINDS = ("pid", "mpc", "cascade", "fusion")
 START = (2.0, 1.5, 3.0)  # m^3/h, the paper's set-points of its layers 1-3 (Fig. 10) ...
 STEPPED = (1.0, 2.5, 3.7)  # ... and after its set-point steps
-T_STEP_S = 60.0
-DURATION_S = 130.0
+T_STEP_S = 120.0
+DURATION_S = 250.0
 BAND = 0.02  # Table 3's settling band: +-2 % of the set-point
 FMU_KIND = {1: "pid", 2: "mpc", 5: "cascade", 12: "fusion"}  # one controller per N through the built FMU
 N_LAYERS = [1, 2, 5, pytest.param(12, marks=pytest.mark.slow)]
@@ -164,7 +164,7 @@ class Case:
         self.analysis = optimal_weights(self.model, controller_config(self.scenario), **_analysis(n))
         # every run on the one design model (its step response is the costly part for many layers); fusion
         # with the configured (fixed) weights and, as "fusion*", with the optimal ones
-        self.results = {k: self.run(k) for k in KINDS}
+        self.results = {k: self.run(k, _cycled(PAPER_WEIGHTS, n) if k == "fusion" else None) for k in KINDS}
         self.results["fusion*"] = self.run("fusion", self.analysis.weights)
         self.tables = {k: r.table for k, r in self.results.items()}
 
