@@ -32,6 +32,7 @@ from fmu_plant.linear import LinearModel
 from .anomalies import AnomalyInjector
 from .design import controller_config, design_model
 from .exceptions import MasterError
+from .interrupts import deferred_interrupts, interrupt_point
 from .metrics import Table3Spec
 from .plant import FmuPlant, InProcessPlant, PlantBackend, output_names, plant_parameters
 from .scenario import Scenario
@@ -75,6 +76,7 @@ def make_plant(scenario: Scenario, fmu: str | Path | None) -> PlantBackend:
     return plant
 
 
+@deferred_interrupts()  # a Ctrl-C is acted on between two plant calls, never inside one (cosim.interrupts)
 def run_controller(
     scenario: Scenario,
     kind: str,
@@ -125,6 +127,7 @@ def run_controller(
     infos: list[dict[str, float]] = []
     t_wall = time.perf_counter()
     for k in range(n_steps):
+        interrupt_point()  # a Ctrl-C during the previous sample is raised here
         t = inj.time(k)
         y = plant.get_refs(out_refs)
         while pending and pending[0].t_s <= t + 1e-9:
@@ -166,6 +169,7 @@ def run_controller(
     return RunResult(controller=kind, table=table, wall_s=wall, weights=None if w is None else np.array(w))
 
 
+@deferred_interrupts()
 def run_scenario(
     scenario: Scenario,
     kinds: list[str] | None = None,

@@ -1,0 +1,87 @@
+"""Ctrl-C at a safe point: a SIGINT that arrives inside a critical section is acted on after it.
+
+Python raises :class:`KeyboardInterrupt` at the next bytecode after SIGINT, wherever that is. Inside a plant
+FMU built with pythonfmu the slave's Python code runs in this same interpreter, so the exception is raised in
+the middle of ``fmi2DoStep``; pythonfmu turns it into ``fmi2Fatal`` and the instance is lost. Likewise, an
+interrupt between two renames of one run's result files would leave a mix of old and new files.
+
+:func:`deferred_interrupts` installs, for the duration of a ``with`` block (or of a call of a function it
+decorates), a SIGINT handler that only records the signal. The block calls :func:`interrupt_point` at its
+safe points (between two plant steps); that raises :class:`KeyboardInterrupt` there, and the end of the block
+raises it if a signal arrived after the last safe point. The previous handler is restored on the way out.
+Blocks nest (only the outermost one installs the handler), and nothing is installed outside the main thread
+or when the program has its own SIGINT handler (or ignores SIGINT): then the block changes nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator
+
+__all__ = ["Interrupts", "deferred_interrupts", "interrupt_point"]
+
+
+class Interrupts:
+    """The SIGINT recorder shared by every :func:`deferred_interrupts` block of this process."""
+
+    def __init__(self) -> None:
+        self.pending = False
+        self._depth = 0
+        self._previous = None
+
+    def _handler(self, signum, frame) -> None:
+        self.pending = True
+
+    def check(self) -> None:
+        """Raise :class:`KeyboardInterrupt` if a SIGINT arrived since the last check (a safe point)."""
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
+
+    def _enter(self) -> None:
+        if self._depth == 0:
+            if threading.current_thread() is not threading.main_thread():
+                return
+            if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+                return  # the program handles (or ignores) SIGINT itself: leave it alone
+            self.pending = False
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        self._depth += 1
+
+    def _exit(self) -> None:
+        if self._depth == 0:
+            return
+        self._depth -= 1
+        if self._depth == 0:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+
+_INTERRUPTS = Interrupts()
+
+
+def interrupt_point() -> None:
+    """A safe point: raise :class:`KeyboardInterrupt` if a SIGINT was recorded (no-op outside a block)."""
+    _INTERRUPTS.check()
+
+
+@contextlib.contextmanager
+def deferred_interrupts() -> Iterator[Interrupts]:
+    """A block in which SIGINT is recorded instead of raised; see the module docstring.
+
+    >>> with deferred_interrupts():            # doctest: +SKIP
+    ...     for k in range(n):
+    ...         interrupt_point()              # a Ctrl-C during the previous step is raised here
+    ...         plant.do_step(t, h)
+    """
+    _INTERRUPTS._enter()
+    ok = False
+    try:
+        yield _INTERRUPTS
+        ok = True
+    finally:
+        _INTERRUPTS._exit()
+    if ok and _INTERRUPTS._depth == 0:
+        _INTERRUPTS.check()  # a signal after the last safe point, acted on now that the block is done
