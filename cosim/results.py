@@ -1,29 +1,268 @@
-"""Result files of a scenario run: one table (all controllers, long format) as CSV and Parquet, with the
-scenario and the software versions in the metadata, plus the Table 3 metrics. Every file is written to a
-temporary name and renamed, so it is complete or absent.
+"""Result files of a scenario run, readable by any tool, and the one description of their columns.
+
+A run writes into its output folder (all files of one run are replaced together, :class:`cosim.fileio.OutputStage`):
+
+``results.csv``
+    One table, all controllers in long format (a ``controller`` column), one header row: a plain
+    ``pandas.read_csv("results.csv")`` reads it.
+``results.parquet``
+    The same table. Every field carries its ``unit`` and ``description`` in the Arrow field metadata; the
+    run's metadata (without the wall-clock figures) is JSON under the schema metadata key ``waterflood``.
+``results.json``
+    The sidecar: the run's metadata (scenario as parsed, well, software versions, controllers, fusion
+    weights, plant FMU), the unit and description of every column, the list of the run's files, and the
+    wall-clock figures (loop times, QP solve times), which are kept out of the data so that two identical
+    runs write byte-identical ``results.csv`` and ``results.parquet``.
+``table3.csv``
+    The Table 3 metrics.
+
+:data:`COLUMNS` documents every column a run can write; ``docs/RESULTS.md`` is generated from it
+(:func:`column_table_markdown`).
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import platform
+import re
 from collections.abc import Sequence
+from dataclasses import dataclass
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
-from .fileio import atomic_path
+from fmu_plant.variables import variable_table
+
+from .fileio import OutputStage
 from .master import RunResult
 from .scenario import Scenario
 
-__all__ = ["combine", "read_results", "run_metadata", "write_results"]
+__all__ = [
+    "COLUMNS",
+    "FORMAT",
+    "MEMORY_LIMIT_BYTES",
+    "ColumnSpec",
+    "column_table_markdown",
+    "combine",
+    "describe_column",
+    "estimated_columns",
+    "estimated_run_memory",
+    "read_results",
+    "run_metadata",
+    "wall_clock_summary",
+    "write_results",
+]
 
+#: format tag of the files written by :func:`write_results`
+FORMAT = "waterflood-cosim results 2"
 _PACKAGES = ("waterflood-cosim", "numpy", "scipy", "pandas", "control", "osqp", "fmpy", "pythonfmu", "pyarrow")
 
 
+# ---------------------------------------------------------------------------------------------------
+# the columns
+# ---------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ColumnSpec:
+    """One column (or one family ``name[i]``, i = 1..N the layer or loop) of the results table."""
+
+    name: str
+    """Column name; ``[i]`` marks a per-layer (per-loop) family, e.g. ``q[i]``."""
+    unit: str
+    """Unit (FMI unit names: ``m3/h``, ``MPa``, ``s``, ``1`` for fractions and flags, ``-`` for text)."""
+    description: str
+    source: str
+    """Who produces it: master, plant, anomalies, controller."""
+    wall_clock: bool = False
+    """A wall-clock figure: kept out of the data rows, summarised in the sidecar (``results.json``)."""
+
+
+def _layer_family(name: str) -> str:
+    return name.replace("[1]", "[i]")
+
+
+def _plant_columns() -> list[ColumnSpec]:
+    cols = []
+    for s in variable_table(1):
+        desc = s.description.removesuffix(", layer 1") + (", layer i" if s.index is not None else "")
+        if s.kind == "output":
+            cols.append(ColumnSpec(_layer_family(s.name), s.unit, f"FMU output at t_k: {desc}", "plant"))
+        elif s.kind == "parameter" and s.tunable:
+            cols.append(
+                ColumnSpec(
+                    f"par.{_layer_family(s.name)}",
+                    s.unit,
+                    f"tunable FMU parameter {_layer_family(s.name)} during the sample (a column only for "
+                    f"the parameters the scenario disturbs): {desc}",
+                    "master",
+                )
+            )
+    return cols
+
+
+_PID_INFO = (
+    ("p[i]", "1", "PID proportional term of loop i (opening fraction)"),
+    ("i[i]", "1", "PID integral term of loop i used in this sample, before its update (opening fraction)"),
+    ("d[i]", "1", "PID filtered derivative term of loop i (opening fraction)"),
+    ("v[i]", "1", "PID output of loop i before the opening limits (opening fraction)"),
+    ("sat[i]", "1", "1 if the PID output of loop i was clipped at an opening limit, else 0"),
+)
+_MPC_INFO = (
+    ("qp_status", "1", "OSQP status value of the QP (1 solved, 2 solved inaccurate, other: not solved; 0 closed form)"),
+    ("qp_iter", "1", "OSQP iterations of the QP"),
+    ("qp_solve_us", "us", "wall time of the QP solve"),
+    ("qp_fallback", "1", "1 if the QP was not solved and the closed-form move clipped into the bounds was applied"),
+    ("qp_active", "1", "1 if the unconstrained optimum (Eq. 16b) violated a limit (the QP had an active set)"),
+    ("u_m[i]", "1", "opening the MPC proposed for loop i (fraction 0..1)"),
+    ("du_cf[i]", "1", "first move of the unconstrained closed-form solution (Eq. 16b), loop i"),
+    ("err[i]", "m3/h", "MPC prediction error e(k) = y(k) - y~(k|k-1) of loop i (Eq. 18)"),
+    ("y_next[i]", "m3/h", "flow of loop i the MPC predicts for the next sample"),
+    ("y_end[i]", "m3/h", "flow of loop i the MPC predicts at the end of its prediction horizon"),
+)
+
+
+def _controller_columns() -> list[ColumnSpec]:
+    cols: list[ColumnSpec] = []
+
+    def add(prefix: str, table, who: str) -> None:
+        for key, unit, desc in table:
+            by = "mpc, fusion: " if (prefix, key) == ("", "u_m[i]") else who  # the fusion records u_m too
+            cols.append(
+                ColumnSpec(f"ctrl.{prefix}{key}", unit, f"{by}{desc}", "controller", wall_clock=key == "qp_solve_us")
+            )
+
+    add("", _PID_INFO, "pid: ")
+    add("", _MPC_INFO, "mpc: ")
+    add("pid.", _PID_INFO, "cascade, fusion (inner loops): ")
+    add("mpc.", _MPC_INFO, "cascade, fusion (outer MPC): ")
+    add(
+        "",
+        (
+            ("r_c[i]", "m3/h", "inner set-point of loop i, from the MPC's plan"),
+            ("u_c[i]", "1", "opening of loop i from the inner PID through the decoupler (fraction 0..1)"),
+        ),
+        "cascade, fusion: ",
+    )
+    add("", (("w[i]", "1", "fusion weight of loop i (Eq. 22: u = w u_c + (1 - w) u_m)"),), "fusion: ")
+    return cols
+
+
+#: every column a run can write, in the order of the documented table
+COLUMNS: tuple[ColumnSpec, ...] = (
+    ColumnSpec("controller", "-", "controller of the run: pid, mpc, cascade or fusion", "master"),
+    ColumnSpec("time", "s", "sampling instant t_k = k te (plus the jitter): outputs read, inputs set", "master"),
+    ColumnSpec("r[i]", "m3/h", "flow set-point of layer i at t_k", "master"),
+    *[c for c in _plant_columns() if not c.name.startswith("par.")],
+    ColumnSpec("u[i]", "1", "nozzle opening command of layer i applied over [t_k, t_k+1) (fraction 0..1)", "master"),
+    ColumnSpec("y_meas[i]", "m3/h", "flow of layer i the controller received (after the sampling anomalies)", "master"),
+    *[c for c in _plant_columns() if c.name.startswith("par.")],
+    ColumnSpec("anom.jitter_s", "s", "offset of the sampling instant from k te", "anomalies"),
+    ColumnSpec("anom.dropped", "1", "1 if the sample was lost at random (drop_probability)", "anomalies"),
+    ColumnSpec("anom.outage", "1", "1 if the sample fell in an outage (configured or a random burst)", "anomalies"),
+    ColumnSpec("anom.held", "1", "1 if the controller got no new measurement and held the last one", "anomalies"),
+    ColumnSpec("anom.delay_samples", "1", "age of the measurement the controller received, samples", "anomalies"),
+    ColumnSpec("anom.noise[i]", "m3/h", "measurement noise added to the flow of layer i", "anomalies"),
+    *_controller_columns(),
+)
+_BY_NAME = {c.name: c for c in COLUMNS}
+_INDEXED = re.compile(r"^(?P<base>.*)\[(?P<i>\d+)\]$")
+
+
+def describe_column(name: str) -> ColumnSpec | None:
+    """The documented column ``name`` (``q[2]`` is the family ``q[i]`` with i = 2), or None if undocumented."""
+    if name in _BY_NAME:
+        return _BY_NAME[name]
+    m = _INDEXED.match(name)
+    if m is None:
+        return None
+    fam = _BY_NAME.get(f"{m.group('base')}[i]")
+    if fam is None:
+        return None
+    i = m.group("i")
+    desc = re.sub(r"\b(layer|loop) i\b", rf"\1 {i}", fam.description)
+    return ColumnSpec(name, fam.unit, desc, fam.source, fam.wall_clock)
+
+
+def _column_doc(name: str) -> dict[str, str]:
+    spec = describe_column(name)
+    if spec is None:  # a test keeps every written column documented
+        return {"unit": "", "description": "(undocumented)"}
+    return {"unit": spec.unit, "description": spec.description}
+
+
+def column_table_markdown() -> str:
+    """``docs/RESULTS.md``: the column table generated from :data:`COLUMNS` (a test compares the file)."""
+    lines = [
+        "# Result files",
+        "",
+        "<!-- generated from cosim/results.py (COLUMNS): python -m cosim.results > docs/RESULTS.md -->",
+        "",
+        "`waterflood run` writes into its output folder (every file of one run is replaced together):",
+        "",
+        "| file | what |",
+        "|---|---|",
+        "| `results.csv` | the results table: all controllers in long format, one header row "
+        "(`pandas.read_csv` reads it as it is) |",
+        "| `results.parquet` | the same table; each field has `unit` and `description` in its Arrow field "
+        "metadata, the run's metadata (without wall-clock figures) is JSON under the schema metadata key "
+        "`waterflood` |",
+        "| `results.json` | the run's metadata: scenario as parsed, well, software versions, controllers, fusion "
+        "weights, plant FMU; the unit and description of every column; the run's files; and the wall-clock "
+        "figures (loop time, QP solve times) |",
+        "| `table3.csv` | the Table 3 metrics of every controller |",
+        "| `fig11_12_layer_flows.png`, `fig13_equipment.png` | the plots (unless `--no-plots`) |",
+        "",
+        "Two runs of the same scenario with the same software write byte-identical `results.csv` and "
+        "`results.parquet`: wall-clock figures are not in the data rows but summarised in `results.json` "
+        "(`wall_clock`). A column a controller does not produce is empty (NaN) in that controller's rows. "
+        f'`results.json` has `"format": "{FORMAT}"`.',
+        "",
+        "## Columns",
+        "",
+        "`[i]` is the layer (or control loop) 1..N. Units are FMI unit names: `1` is a fraction or a 0/1 flag, "
+        "`m3/h/MPa0.5` is (m³/h)/√MPa.",
+        "",
+        "| column | unit | description | source |",
+        "|---|---|---|---|",
+    ]
+    for c in COLUMNS:
+        name = f"`{c.name}`" + (" (wall clock: in `results.json`, not in the data)" if c.wall_clock else "")
+        desc = c.description.replace("|", "\\|")  # a | would end the table cell
+        lines.append(f"| {name} | {c.unit} | {desc} | {c.source} |")
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------------
+# memory bound of a run
+# ---------------------------------------------------------------------------------------------------
+#: largest estimated peak memory of one ``waterflood run`` (the refused runs are listed by the CLI with the
+#: longest duration that fits)
+MEMORY_LIMIT_BYTES = 4_000_000_000
+# Measured (python benchmarks/bench_memory.py): while a controller runs, the master keeps every sample as
+# Python lists and dicts, about 105 bytes per column; each finished run is kept as a table of 8-byte floats
+# (12 bytes per column with pandas' copies). 3 layers, 10,000 samples: 9.0 kB/sample measured for the fusion
+# alone (estimate 9.9), 10.8 kB/sample for all four controllers (estimate 13.0).
+_BYTES_PER_COLUMN_RUNNING = 105
+_BYTES_PER_COLUMN_KEPT = 12
+
+
+def estimated_columns(n_layers: int, n_disturbed: int = 0) -> int:
+    """Columns of the widest controller's table (the fusion's) in an N-layer run: 17 + 22 N + disturbed
+    parameters (a test checks it against real runs)."""
+    return 17 + 22 * n_layers + n_disturbed
+
+
+def estimated_run_memory(n_samples: float, n_controllers: int, n_layers: int, n_disturbed: int = 0) -> float:
+    """Estimated peak memory of a run, bytes (``n_samples`` per controller; a float, it may be huge)."""
+    cols = estimated_columns(n_layers, n_disturbed)
+    return float(n_samples) * cols * (_BYTES_PER_COLUMN_RUNNING + _BYTES_PER_COLUMN_KEPT * n_controllers)
+
+
+# ---------------------------------------------------------------------------------------------------
+# metadata
+# ---------------------------------------------------------------------------------------------------
 def _version(pkg: str) -> str:
     try:
         return importlib_metadata.version(pkg)
@@ -32,15 +271,18 @@ def _version(pkg: str) -> str:
 
 
 def run_metadata(scenario: Scenario, results: Sequence[RunResult], extra: dict[str, Any] | None = None) -> dict:
-    """What produced the results: the scenario (as parsed), versions, weights, wall times."""
-    meta = {
+    """What produced the results: the scenario (as parsed), well, versions, controllers, weights.
+
+    Only deterministic figures: the wall-clock ones are in :func:`wall_clock_summary`.
+    """
+    meta: dict[str, Any] = {
+        "format": FORMAT,
         "scenario": scenario.name,
         "scenario_file": Path(scenario.source).name,
         "scenario_toml": scenario.raw,
         "well": Path(scenario.well_file).name,
         "versions": {"python": platform.python_version(), **{p: _version(p) for p in _PACKAGES}},
         "controllers": [r.controller for r in results],
-        "wall_s": {r.controller: round(r.wall_s, 4) for r in results},
     }
     for r in results:
         if r.weights is not None:
@@ -49,16 +291,58 @@ def run_metadata(scenario: Scenario, results: Sequence[RunResult], extra: dict[s
     return meta
 
 
+def _wall_clock_columns(columns) -> list[str]:
+    return [c for c in columns if (spec := describe_column(c)) is not None and spec.wall_clock]
+
+
+def wall_clock_summary(results: Sequence[RunResult]) -> dict:
+    """Wall-clock figures of the runs: loop time per controller, s, and each wall-clock column's statistics."""
+    out: dict[str, Any] = {"loop_s": {r.controller: round(r.wall_s, 6) for r in results}, "columns": {}}
+    for r in results:
+        for c in _wall_clock_columns(r.table.columns):
+            x = r.table[c].to_numpy(dtype=float)
+            x = x[np.isfinite(x)]
+            if x.size:
+                out["columns"].setdefault(c, {})[r.controller] = {
+                    "unit": describe_column(c).unit,
+                    "median": float(np.median(x)),
+                    "p95": float(np.percentile(x, 95)),
+                    "max": float(x.max()),
+                    "total": float(x.sum()),
+                }
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------
+# writing and reading
+# ---------------------------------------------------------------------------------------------------
 def combine(results: Sequence[RunResult]) -> pd.DataFrame:
-    """All runs in one table with a ``controller`` column (columns a controller lacks are empty)."""
-    frames = [r.table.assign(controller=r.controller) for r in results]
+    """All runs in one table with a ``controller`` column (columns a controller lacks are empty).
+
+    Wall-clock columns are left out (they are summarised in the metadata).
+    """
+    frames = [
+        r.table.drop(columns=_wall_clock_columns(r.table.columns)).assign(controller=r.controller) for r in results
+    ]
     df = pd.concat(frames, ignore_index=True, sort=False)
     cols = ["controller", *[c for c in df.columns if c != "controller"]]
     return df[cols]
 
 
+def _arrow_table(df: pd.DataFrame, meta_json: str):
+    import pyarrow as pa
+
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    fields = []
+    for f in table.schema:
+        doc = _column_doc(f.name)
+        fields.append(f.with_metadata({b"unit": doc["unit"].encode(), b"description": doc["description"].encode()}))
+    schema = pa.schema(fields, metadata={**(table.schema.metadata or {}), b"waterflood": meta_json.encode()})
+    return table.cast(schema)
+
+
 def write_results(
-    out_dir: str | Path,
+    out: str | Path | OutputStage,
     scenario: Scenario,
     results: Sequence[RunResult],
     table3: pd.DataFrame | None = None,
@@ -66,45 +350,63 @@ def write_results(
     parquet: bool = True,
     extra_meta: dict[str, Any] | None = None,
 ) -> list[Path]:
-    """Write ``results.csv`` (metadata as ``#`` header lines), ``results.parquet`` (metadata in the schema) and
-    ``table3.csv``; returns the written paths."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    """Write ``results.csv``, ``results.parquet``, ``results.json`` and ``table3.csv``; return their paths.
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    Parameters
+    ----------
+    out : path or OutputStage
+        The output folder: the files are written into a stage and moved there together. Or an open
+        :class:`~cosim.fileio.OutputStage` (with ``manifest="results.json"``) that holds further files of the
+        run (plots, written before this call so that the sidecar lists them); the caller commits it, and
+        the returned paths exist after that.
+    """
+    if not isinstance(out, OutputStage):
+        with OutputStage(out, manifest="results.json") as stage:
+            write_results(stage, scenario, results, table3, csv, parquet, extra_meta)
+            return stage.commit()
+    stage = out
     df = combine(results)
     meta = run_metadata(scenario, results, extra_meta)
-    meta_json = json.dumps(meta, default=str)
-    targets = ([out / "results.csv"] if csv else []) + ([out / "results.parquet"] if parquet else [])
-    targets += [out / "table3.csv"] if table3 is not None else []
-    # all files are written to temporary names first and renamed together at the end: a failure anywhere
-    # leaves every previous file as it was and no new one
-    with contextlib.ExitStack() as stack:
-        tmp = {t.name: stack.enter_context(atomic_path(t)) for t in targets}
-        if csv:
-            with open(tmp["results.csv"], "w", encoding="utf-8", newline="") as f:
-                f.write(f"# waterflood-cosim results; metadata (JSON): {meta_json}\n")
-                df.to_csv(f, index=False)
-        if parquet:
-            table = pa.Table.from_pandas(df, preserve_index=False)
-            table = table.replace_schema_metadata({**(table.schema.metadata or {}), b"waterflood": meta_json.encode()})
-            pq.write_table(table, tmp["results.parquet"])
-        if table3 is not None:
-            table3.to_csv(tmp["table3.csv"], float_format="%.6g")
-    return targets
+    meta_json = json.dumps(meta, default=str, sort_keys=True)
+    if csv:
+        with open(stage.path("results.csv"), "w", encoding="utf-8", newline="") as f:
+            df.to_csv(f, index=False)
+    if parquet:
+        import pyarrow.parquet as pq
+
+        pq.write_table(_arrow_table(df, meta_json), stage.path("results.parquet"))
+    if table3 is not None:
+        table3.to_csv(stage.path("table3.csv"), float_format="%.6g")
+    sidecar = stage.path("results.json")
+    side = {
+        **meta,
+        "files": list(stage.names),
+        "columns": {c: _column_doc(c) for c in df.columns},
+        "wall_clock": wall_clock_summary(results),
+    }
+    sidecar.write_text(json.dumps(side, default=str, indent=1) + "\n", "utf-8")
+    return stage.targets()
 
 
 def read_results(path: str | Path) -> tuple[pd.DataFrame, dict]:
-    """Read ``results.csv`` or ``results.parquet`` back: (table, metadata)."""
+    """Read a run's table and metadata back: ``results.parquet``, ``results.csv`` or the folder holding them.
+
+    For the CSV the metadata is the sidecar ``results.json`` next to it (empty if there is none); for the
+    Parquet file it is the schema metadata (no wall-clock figures).
+    """
     path = Path(path)
+    if path.is_dir():
+        path = path / "results.parquet" if (path / "results.parquet").is_file() else path / "results.csv"
     if path.suffix == ".parquet":
         import pyarrow.parquet as pq
 
         table = pq.read_table(path)
-        meta = json.loads(table.schema.metadata[b"waterflood"].decode())
-        return table.to_pandas(), meta
-    with open(path, encoding="utf-8") as f:
-        first = f.readline()
-    meta = json.loads(first.split("metadata (JSON): ", 1)[1])
-    return pd.read_csv(path, comment=None, skiprows=1), meta
+        raw = (table.schema.metadata or {}).get(b"waterflood")
+        return table.to_pandas(), json.loads(raw.decode()) if raw else {}
+    sidecar = path.with_name("results.json")
+    meta = json.loads(sidecar.read_text(encoding="utf-8")) if sidecar.is_file() else {}
+    return pd.read_csv(path), meta
+
+
+if __name__ == "__main__":  # python -m cosim.results > docs/RESULTS.md
+    print(column_table_markdown(), end="")

@@ -48,6 +48,7 @@ def test_time_is_t0_plus_k_te_never_accumulated(base):
     assert not np.array_equal(accumulated, df["time"].to_numpy())  # the difference is real
 
 
+@pytest.mark.fmu
 def test_jitter_changes_the_step_sizes_the_fmu_sees(base, built_fmu):
     sc = base.replace(anomalies=Anomalies(jitter_s=0.3))
     plant = SpyPlant(built_fmu)
@@ -101,6 +102,7 @@ def test_every_controller_sees_the_same_anomalies(base):
     assert res[0].table[cols].equals(res[1].table[cols])
 
 
+@pytest.mark.fmu
 def test_disturbances_reach_the_fmu(base, built_fmu):
     sc = base.replace(
         disturbances=(
@@ -121,6 +123,7 @@ def test_disturbances_reach_the_fmu(base, built_fmu):
     assert df["H"].iloc[30] < df["H"].iloc[15] - 50
 
 
+@pytest.mark.fmu
 def test_mismatch_reaches_the_plant_not_the_design(built_fmu):
     sc = load_scenario("paper_model_mismatch").replace(duration_s=5.0)
     plant = FmuPlant(built_fmu)
@@ -134,6 +137,7 @@ def test_mismatch_reaches_the_plant_not_the_design(built_fmu):
     assert np.allclose(k, [sc.well.k_MPa_per_m3h[0] / 1.3, sc.well.k_MPa_per_m3h[2] / 1.3], rtol=1e-12)
 
 
+@pytest.mark.fmu
 def test_fmu_and_in_process_plant_agree(base, built_fmu):
     a = _run(base, "cascade", FmuPlant(built_fmu))
     b = _run(base, "cascade")
@@ -141,6 +145,7 @@ def test_fmu_and_in_process_plant_agree(base, built_fmu):
         assert np.max(np.abs(a[col].to_numpy() - b[col].to_numpy())) <= 1e-12, col
 
 
+@pytest.mark.fmu
 def test_fmu_with_another_layer_count_is_refused(base, tmp_path):
     from fmu_plant.build import build_fmu
 
@@ -149,6 +154,7 @@ def test_fmu_with_another_layer_count_is_refused(base, tmp_path):
         make_plant(base, fmu2)
 
 
+@pytest.mark.fmu
 def test_fmu_refusal_is_reported_with_its_log(built_fmu, base):
     plant = FmuPlant(built_fmu)
     try:
@@ -185,7 +191,7 @@ def test_controller_failure_names_time_and_controller(base, monkeypatch):
 def test_results_files_roundtrip(base, tmp_path):
     res = run_scenario(base, ["pid", "fusion"], weights=[0.3, 0.4, 0.5])
     written = write_results(tmp_path, base, res)
-    assert {p.name for p in written} == {"results.csv", "results.parquet"}
+    assert [p.name for p in written] == ["results.csv", "results.parquet", "results.json"]
     for name in ("results.csv", "results.parquet"):
         df, meta = read_results(tmp_path / name)
         assert meta["scenario"] == "paper_flow_control" and meta["controllers"] == ["pid", "fusion"]
@@ -196,7 +202,13 @@ def test_results_files_roundtrip(base, tmp_path):
         fus = df[df["controller"] == "fusion"]
         assert np.allclose(fus["q[2]"].to_numpy(), res[1].table["q[2]"].to_numpy(), rtol=1e-12)
         assert "ctrl.u_m[1]" in df.columns  # the controller's internals are recorded
-    assert not list(tmp_path.glob(".*.tmp"))
+        assert "ctrl.mpc.qp_solve_us" not in df.columns  # wall clock: in the sidecar, not in the data
+    _, side = read_results(tmp_path / "results.csv")
+    assert side["wall_clock"]["loop_s"].keys() == {"pid", "fusion"}
+    qp = side["wall_clock"]["columns"]["ctrl.mpc.qp_solve_us"]["fusion"]
+    assert qp["unit"] == "us" and 0 < qp["median"] <= qp["p95"] <= qp["max"] <= qp["total"]
+    assert qp["total"] == pytest.approx(res[1].table["ctrl.mpc.qp_solve_us"].sum())
+    assert not list(tmp_path.glob(".*"))
 
 
 def test_writing_is_all_or_nothing(base, tmp_path, monkeypatch):
