@@ -3,28 +3,62 @@
 Sub-commands::
 
     waterflood run SCENARIO [--controller pid|mpc|cascade|fusion|all] [--out DIR] [--fmu FILE | --in-process]
+                   [--duration S] [--weights W,W,...] [--no-plots] [--no-progress]
     waterflood weights SCENARIO [--out DIR] [--step Q]
-    waterflood steady WELL [--beta B,B,...] [--beta0 X] [--wave-layer J --wave-range LO HI] [--out DIR]
-    waterflood build-fmu [--layers N] [--well FILE] [--out DIR]
-    waterflood calibrate SCENARIO
+    waterflood steady WELL [--beta B,B,...] [--beta0 X] [--wave-layer J] [--wave-range LO HI] [--out DIR]
+    waterflood build-fmu [--layers N] [--well WELL] [--out DIR] [--micro-step S]
+    waterflood calibrate SCENARIO [--maxfev N] [--quiet]
+    waterflood scenarios
+    waterflood well --layers N [--base WELL] --out FILE [--force]
+    waterflood --version
 
-A user mistake (bad file, bad value) prints one line ``waterflood: error: ...`` and exits with status 2;
-no traceback.
+Every option is checked before any work (cheap checks first: files, folders, the FMU, the size of the run),
+and a user mistake prints one line ``waterflood: error: ...`` naming the option, exit status 2, no
+traceback. "User mistakes" are this check's findings and the errors of the project's own classes
+(:class:`~cosim.exceptions.CosimError`, :class:`~fmu_plant.exceptions.PlantError`,
+:class:`~controllers.exceptions.ControllerError`); anything else is a bug: one ``internal error`` line and
+exit status 1. ``--debug`` (anywhere on the line) prints the traceback as well. Ctrl-C gives exit status 130
+and says what was written; one run's files are replaced together or not at all (:class:`cosim.fileio.OutputStage`).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
+import re
 import sys
+import tempfile
+import traceback
+import zipfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree as ET
 
-__all__ = ["main"]
+__all__ = ["CliError", "main"]
 
 
 class CliError(Exception):
     """A user error: printed as one line, exit status 2."""
+
+
+# ---------------------------------------------------------------------------------------------------
+# argument parsing
+# ---------------------------------------------------------------------------------------------------
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (raised, so :func:`main` prints them) and negative values.
+
+    A value such as ``-0.1,0.5,0.5`` or ``-1e3`` is taken as the option's value, not as an unknown option.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        # argparse's own pattern accepts only "-1" and "-1.5" as negative numbers
+        self._negative_number_matcher = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
+
+    def error(self, message: str):
+        raise CliError(message)
 
 
 def _float_list(text: str) -> list[float]:
@@ -34,15 +68,150 @@ def _float_list(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
 
 
+def _finite(value: float, option: str) -> float:
+    if not math.isfinite(value):
+        raise CliError(f"{option} must be a finite number, got {value!r}")
+    return value
+
+
+def _fractions(values: Sequence[float], n: int, option: str, what: str) -> list[float]:
+    if len(values) != n:
+        raise CliError(f"{option} needs {n} values ({what}), got {len(values)}")
+    bad = [v for v in values if not (math.isfinite(v) and 0.0 <= v <= 1.0)]
+    if bad:
+        raise CliError(f"{option} values must be in [0, 1], got {', '.join(f'{v:g}' for v in values)}")
+    return [float(v) for v in values]
+
+
+def _format_bytes(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB"):
+        if n < 1000:
+            return f"{n:.3g} {unit}"
+        n /= 1000
+    return f"{n:.3g} PB"
+
+
+# ---------------------------------------------------------------------------------------------------
+# checks of files and folders (before any work)
+# ---------------------------------------------------------------------------------------------------
+def _check_out_dir(path: Path, option: str) -> Path:
+    """``path`` is (or can be created as) a folder this process can write into; nothing is left behind."""
+    if path.exists():
+        if not path.is_dir():
+            raise CliError(f"{option} {path} is an existing file, not a folder")
+        probe = path
+    else:
+        probe = path.parent
+        while not probe.exists() and probe != probe.parent:
+            probe = probe.parent
+        if not probe.is_dir():
+            raise CliError(f"{option} {path} cannot be created: {probe} is a file, not a folder")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".waterflood-probe-", dir=probe))
+    except OSError as exc:
+        where = "" if probe == path else f" (in {probe})"
+        raise CliError(f"{option} {path} is not writable{where}: {exc.strerror or exc}") from None
+    return path
+
+
+def _check_out_file(path: Path, option: str, force: bool) -> Path:
+    if path.is_dir():
+        raise CliError(f"{option} {path} is a folder; give a file name")
+    if path.exists() and not force:
+        raise CliError(f"{option} {path} exists; add --force to replace it")
+    _check_out_dir(path.parent, f"the folder of {option}")
+    return path
+
+
+def _check_fmu(path: Path, n_layers: int, option: str) -> Path:
+    """``path`` is a readable FMI 2.0 co-simulation FMU of our plant, for this platform and ``n_layers``."""
+    from fmpy import platform, sharedLibraryExtension
+
+    from fmu_plant.build import MODEL_IDENTIFIER
+
+    if not path.exists():
+        raise CliError(
+            f"{option}: plant FMU {path} not found (build one with: python build_fmu.py, or run with --in-process)"
+        )
+    if not path.is_file():
+        raise CliError(f"{option} {path} is not a file")
+    try:
+        if not zipfile.is_zipfile(path):
+            raise CliError(f"{option} {path} is not an FMU: not a zip archive")
+        with zipfile.ZipFile(path) as z:
+            names = set(z.namelist())
+            if "modelDescription.xml" not in names:
+                raise CliError(f"{option} {path} is not an FMU: it has no modelDescription.xml")
+            xml = z.read("modelDescription.xml")
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise CliError(f"{option} {path} cannot be read: {exc}") from None
+    try:
+        root = ET.fromstring(xml)
+    except ET.ParseError as exc:
+        raise CliError(f"{option} {path}: modelDescription.xml is not valid XML ({exc})") from None
+    cs = root.find("CoSimulation")
+    if root.tag != "fmiModelDescription" or root.get("fmiVersion") != "2.0" or cs is None:
+        raise CliError(f"{option} {path} is not an FMI 2.0 co-simulation FMU")
+    ident = cs.get("modelIdentifier")
+    var_names = [v.get("name", "") for v in root.iter("ScalarVariable")]
+    n_fmu = sum(1 for v in var_names if re.fullmatch(r"q\[\d+\]", v))
+    if ident != MODEL_IDENTIFIER or n_fmu < 1 or "beta0" not in var_names:
+        raise CliError(
+            f"{option} {path} is not the plant FMU: model identifier {ident!r}, expected {MODEL_IDENTIFIER!r} "
+            "with outputs q[i] and input beta0"
+        )
+    binary = f"binaries/{platform}/{ident}{sharedLibraryExtension}"
+    if binary not in names:
+        have = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
+        raise CliError(
+            f"{option} {path} has no binary for this platform ({binary} missing; it has: {', '.join(have) or 'none'})"
+        )
+    if n_fmu != n_layers:
+        raise CliError(
+            f"{option} {path} has {n_fmu} layers but the scenario's well has {n_layers}: build a matching one with "
+            f"python build_fmu.py --layers {n_layers}"
+        )
+    return path
+
+
+# ---------------------------------------------------------------------------------------------------
+# what an interrupt leaves behind (told truthfully)
+# ---------------------------------------------------------------------------------------------------
+class _Outcome:
+    """What the command has written so far, for the message of a Ctrl-C."""
+
+    def __init__(self) -> None:
+        self.out: Path | None = None
+        self.stage = None
+
+    def interrupted(self) -> str:
+        if self.stage is not None and self.stage.committed:
+            return f"interrupted after this run's files were complete in {self.out} (all of them replaced)"
+        if self.out is not None and self.out.is_dir() and any(p.name[:1] != "." for p in self.out.iterdir()):
+            return f"interrupted; no result file was written (the files in {self.out} are as they were)"
+        return "interrupted; no result file was written"
+
+
 # ---------------------------------------------------------------------------------------------------
 # build-fmu
 # ---------------------------------------------------------------------------------------------------
-def _cmd_build_fmu(args: argparse.Namespace) -> int:
+def _check_layers(n: int | None, option: str = "--layers") -> int | None:
+    if n is not None and not 1 <= n <= 64:
+        raise CliError(f"{option} must be an integer in 1..64, got {n}")
+    return n
+
+
+def _cmd_build_fmu(args: argparse.Namespace, outcome: _Outcome) -> int:
     from fmu_plant.build import build_fmu
     from fmu_plant.params import load_well
 
+    _check_layers(args.layers)
+    if not (math.isfinite(args.micro_step) and args.micro_step > 0):
+        raise CliError(f"--micro-step must be a finite number of seconds > 0, got {args.micro_step!r}")
+    out = _check_out_dir(Path(args.out), "--out")
     params = load_well(args.well)
-    path = build_fmu(args.out, params, n_layers=args.layers, micro_step_s=args.micro_step)
+    outcome.out = out
+    path = build_fmu(out, params, n_layers=args.layers, micro_step_s=args.micro_step)
     print(f"wrote {path} (FMI 2.0 co-simulation, {args.layers or params.n_layers} layers)")
     return 0
 
@@ -50,24 +219,31 @@ def _cmd_build_fmu(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------------------
 # steady
 # ---------------------------------------------------------------------------------------------------
-def _cmd_steady(args: argparse.Namespace) -> int:
+def _cmd_steady(args: argparse.Namespace, outcome: _Outcome) -> int:
     import numpy as np
 
     from fmu_plant import hydraulics as hy
     from fmu_plant.params import load_well
 
+    from .fileio import OutputStage
     from .plots import plot_pressure_flow, plot_wave_amplitude
 
     params = load_well(args.well)
     n = params.n_layers
-    beta = np.asarray(params.beta_init if args.beta is None else args.beta, dtype=float)
-    if beta.size != n:
-        raise CliError(f"--beta needs {n} values (one per layer), got {beta.size}")
+    beta = np.asarray(params.beta_init if args.beta is None else _fractions(args.beta, n, "--beta", "one per layer"))
     beta0 = params.beta0_init if args.beta0 is None else args.beta0
-    try:
-        op = hy.operating_point(params, beta, beta0)
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
+    if not (math.isfinite(beta0) and 0.0 <= beta0 <= 1.0):
+        raise CliError(f"--beta0 must be in [0, 1], got {beta0:g}")
+    layer = args.wave_layer
+    if not 1 <= layer <= n:
+        raise CliError(f"--wave-layer must be in 1..{n}, got {layer}")
+    lo, hi = _fractions(args.wave_range, 2, "--wave-range", "LO HI")
+    if lo == hi:
+        raise CliError(f"--wave-range needs two different openings, got {lo:g} {hi:g}")
+    out = _check_out_dir(Path(args.out) if args.out else Path("results") / "steady" / params.name, "--out")
+    outcome.out = out
+
+    op = hy.operating_point(params, beta, beta0)
     rep = hy.check_constraints(params, op)
     fr = hy.fracturing_flow_range(params, beta0)
     lines = [
@@ -100,25 +276,20 @@ def _cmd_steady(args: argparse.Namespace) -> int:
         f"  Eq. 8  check: {'all limits satisfied' if rep.ok else 'VIOLATED'}",
     ]
     lines += [f"         - {v}" for v in rep.violations]
-    layer = args.wave_layer
-    if not 1 <= layer <= n:
-        raise CliError(f"--wave-layer must be in 1..{n}, got {layer}")
-    lo, hi = args.wave_range
-    try:
-        amp = hy.wave_code_amplitude(params, layer, lo, hi, beta, beta0)
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
+    amp = hy.wave_code_amplitude(params, layer, lo, hi, beta, beta0)
     lines += [
         "",
         f"wave-code limit amplitude, nozzle {layer} {lo:.0%} -> {hi:.0%} (Fig. 5):",
         f"  dP = {amp.dP:+.4f} MPa   dP0 = {amp.dP0:+.4f} MPa   dQ = {amp.dQ:+.4f} m3/h   "
         + "  ".join(f"dq{j + 1} = {amp.dq[j]:+.4f}" for j in range(n)),
     ]
-    out = Path(args.out) if args.out else Path("results") / "steady" / params.name
-    f4 = plot_pressure_flow(params, out / "fig4_pressure_flow.png", beta, beta0)
-    f5 = plot_wave_amplitude(params, out / "fig5_wave_amplitude.png", layer, lo, hi, beta, beta0)
-    lines += ["", f"wrote {f4}", f"wrote {f5}"]
-    print("\n".join(lines))
+    print("\n".join(lines), flush=True)
+    with OutputStage(out) as stage:
+        outcome.stage = stage
+        plot_pressure_flow(params, stage.path("fig4_pressure_flow.png"), beta, beta0)
+        plot_wave_amplitude(params, stage.path("fig5_wave_amplitude.png"), layer, lo, hi, beta, beta0)
+        written = stage.commit()
+    print("\n" + "\n".join(f"wrote {p}" for p in written))
     return 0
 
 
@@ -126,14 +297,45 @@ def _cmd_steady(args: argparse.Namespace) -> int:
 # run
 # ---------------------------------------------------------------------------------------------------
 def _default_fmu(n_layers: int) -> Path:
-    """build/LayeredInjectionWell.fmu in the current folder, built first if it is missing."""
+    """build/LayeredInjectionWell.fmu in the current folder (checked, or built first if it is missing)."""
     from fmu_plant.build import FMU_NAME, build_fmu
 
     path = Path("build") / FMU_NAME
-    if not path.is_file():
-        print(f"building the plant FMU into {path} (first run)", file=sys.stderr)
-        build_fmu("build", n_layers=n_layers)
-    return path
+    what = f"the default plant FMU {path} (give --fmu FILE or --in-process)"
+    if path.exists():
+        return _check_fmu(path, n_layers, what)
+    _check_out_dir(path.parent, f"the FMU folder {path.parent} (give --fmu FILE or --in-process)")
+    print(f"building the plant FMU into {path} (first run)", file=sys.stderr, flush=True)
+    return build_fmu(path.parent, n_layers=n_layers)
+
+
+def _check_duration(value: float, te: float, option: str) -> float:
+    if not math.isfinite(value):
+        raise CliError(f"{option} must be a finite number of seconds, got {value!r}")
+    if not value >= te:
+        raise CliError(f"{option} must be at least te_s = {te:g} s, got {value:g}")
+    n = value / te
+    if abs(n - round(n)) > 1e-9 * max(1.0, n):
+        raise CliError(f"{option} must be a whole number of samples of te_s = {te:g} s, got {value:g}")
+    return float(value)
+
+
+def _check_run_size(sc, kinds: list[str], option: str) -> None:
+    """Refuse at once a run whose results would not fit the memory bound (see the README)."""
+    from .results import MEMORY_LIMIT_BYTES, estimated_run_memory
+
+    n_dist = len({d.parameter for d in sc.disturbances})
+    n_samples = sc.duration_s / sc.te_s
+    need = estimated_run_memory(n_samples, len(kinds), sc.n_layers, n_dist)
+    if need <= MEMORY_LIMIT_BYTES:
+        return
+    per_sample = estimated_run_memory(1, len(kinds), sc.n_layers, n_dist)
+    max_d = math.floor(MEMORY_LIMIT_BYTES / per_sample) * sc.te_s
+    raise CliError(
+        f"{option} {sc.duration_s:g} s is {n_samples:.4g} samples x {len(kinds)} controller(s): the results would "
+        f"need about {_format_bytes(need)} of memory, more than the {_format_bytes(MEMORY_LIMIT_BYTES)} a run may "
+        f"use; the longest allowed here is --duration {max_d:g} s"
+    )
 
 
 def _progress_bars(kinds: list[str], n_steps: int, enabled: bool):
@@ -154,35 +356,47 @@ def _progress_bars(kinds: list[str], n_steps: int, enabled: bool):
     return update
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
+def _cmd_run(args: argparse.Namespace, outcome: _Outcome) -> int:
+    from .scenario import load_scenario
+
+    # --- cheap checks first: nothing below is computed before every option is known to be usable ---------
+    sc = load_scenario(args.scenario)
+    kinds = list(sc.controllers) if args.controller == "all" else [args.controller]
+    if args.duration is not None:
+        sc = sc.replace(duration_s=_check_duration(args.duration, sc.te_s, "--duration"))
+        _check_run_size(sc, kinds, "--duration")
+    else:
+        _check_run_size(sc, kinds, f"duration_s of {sc.source}:")
+    weights = None
+    if args.weights is not None:
+        if "fusion" not in kinds:
+            raise CliError(f"--weights sets the fusion weights, but this run has no fusion controller ({kinds})")
+        weights = _fractions(args.weights, sc.n_layers, "--weights", "one fusion weight per layer")
+    out = _check_out_dir(Path(args.out) if args.out else Path(sc.outputs.dir), "--out")
+    outcome.out = out
+    if args.in_process:
+        fmu = None
+    elif args.fmu:
+        fmu = _check_fmu(Path(args.fmu), sc.n_layers, "--fmu")
+    else:
+        fmu = _default_fmu(sc.n_layers)
+
+    # --- the work ------------------------------------------------------------------------------------
     from controllers.paper import REFERENCE_TABLES
     from controllers.weights import optimal_weights
 
+    from .fileio import OutputStage
     from .master import design_model, metrics_spec, run_scenario
     from .metrics import table3
     from .plots import plot_equipment, plot_layer_flows
     from .report import format_table3
     from .results import write_results
-    from .scenario import load_scenario
 
-    sc = load_scenario(args.scenario)
-    if args.duration is not None:
-        if not args.duration >= sc.te_s:
-            raise CliError(f"--duration must be at least te_s = {sc.te_s:g} s, got {args.duration:g}")
-        sc = sc.replace(duration_s=float(args.duration))
-    kinds = list(sc.controllers) if args.controller == "all" else [args.controller]
-    fmu = None if args.in_process else Path(args.fmu) if args.fmu else _default_fmu(sc.n_layers)
-    out = Path(args.out) if args.out else Path(sc.outputs.dir)
-    weights = None
-    if args.weights is not None:
-        if len(args.weights) != sc.n_layers or not all(0.0 <= w <= 1.0 for w in args.weights):
-            raise CliError(f"--weights needs {sc.n_layers} weights in [0, 1], got {args.weights}")
     lines = [
         f"scenario {sc.name}: {sc.n_layers} layers, te = {sc.te_s:g} s, {sc.duration_s:g} s, "
         f"plant {'in-process' if fmu is None else fmu}"
     ]
-    if "fusion" in kinds and args.weights is not None:
-        weights = args.weights
+    if "fusion" in kinds and weights is not None:
         lines.append("fusion weights (from --weights): " + ", ".join(f"{w:g}" for w in weights))
     elif "fusion" in kinds and sc.fusion_weights == "optimal":
         wa = optimal_weights(design_model(sc), sc.controller_config)
@@ -193,11 +407,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print("\n".join(lines), flush=True)
     progress = _progress_bars(kinds, sc.n_steps, enabled=not args.no_progress and sys.stderr.isatty())
     results = run_scenario(sc, kinds, fmu=fmu, weights=weights, progress=progress)
-    t3 = table3({r.controller: r.table for r in results}, metrics_spec(sc))
+    spec = metrics_spec(sc)
+    t3 = table3({r.controller: r.table for r in results}, spec)
     paper = REFERENCE_TABLES[sc.reference] if sc.reference else None
     print()
     print(format_table3(t3, paper))
-    spec = metrics_spec(sc)
     window = (
         f"from {spec.disturbance_time_s:g} s to {spec.disturbance_end_s or sc.duration_s:g} s"
         if spec.disturbance_time_s is not None
@@ -206,41 +420,56 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(
         f"\nsigma_p: start-up overshoot (max over layers); sigma_d: largest deviation {window}, % of the level;"
         "\nt_s: mean settling time of the set-point steps into +-2 % of the step; "
-        "sum L_u: total opening change (fraction)."
+        "sum L_u: total opening change (fraction).",
+        flush=True,
     )
-    written = write_results(
-        out,
-        sc,
-        results,
-        t3,
-        csv=sc.outputs.csv,
-        parquet=sc.outputs.parquet,
-        extra_meta={"fmu": None if fmu is None else str(fmu)},
-    )
-    if sc.outputs.plots and not args.no_plots:
-        runs = {r.controller: r.table for r in results}
-        written.append(plot_layer_flows(runs, out / "fig11_12_layer_flows.png", f"{sc.name}: layer flows"))
-        written.append(plot_equipment(runs, out / "fig13_equipment.png", f"{sc.name}: equipment"))
-    print("\n" + "\n".join(f"wrote {p}" for p in written))
+    # every file of the run goes into a stage inside the output folder and is moved into place at the end
+    try:
+        with OutputStage(out, manifest="results.json") as stage:
+            outcome.stage = stage
+            if sc.outputs.plots and not args.no_plots:
+                runs = {r.controller: r.table for r in results}
+                plot_layer_flows(runs, stage.path("fig11_12_layer_flows.png"), f"{sc.name}: layer flows")
+                plot_equipment(runs, stage.path("fig13_equipment.png"), f"{sc.name}: equipment")
+            write_results(
+                stage,
+                sc,
+                results,
+                t3,
+                csv=sc.outputs.csv,
+                parquet=sc.outputs.parquet,
+                extra_meta={"fmu": None if fmu is None else str(fmu)},
+            )
+            written = stage.commit()
+    except OSError as exc:
+        if outcome.stage is not None and outcome.stage.committed:
+            raise
+        raise CliError(f"cannot write the results into {out}: {exc} (the files there are as they were)") from None
+    print("\n" + "\n".join(f"wrote {p}" for p in sorted(written, key=lambda p: p.suffix == ".png")))
     return 0
 
 
 # ---------------------------------------------------------------------------------------------------
 # weights
 # ---------------------------------------------------------------------------------------------------
-def _cmd_weights(args: argparse.Namespace) -> int:
+def _cmd_weights(args: argparse.Namespace, outcome: _Outcome) -> int:
     import numpy as np
+
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    if not (math.isfinite(args.step) and args.step > 0):
+        raise CliError(f"--step must be > 0 m3/h, got {args.step:g}")
+    out = _check_out_dir(Path(args.out) if args.out else Path(sc.outputs.dir), "--out")
+    outcome.out = out
 
     from controllers.paper import PAPER_WEIGHTS
     from controllers.weights import fusion_step_response, optimal_weights
 
+    from .fileio import OutputStage
     from .master import design_model
     from .plots import plot_weight_ladder
-    from .scenario import load_scenario
 
-    sc = load_scenario(args.scenario)
-    if not args.step > 0:
-        raise CliError(f"--step must be > 0 m3/h, got {args.step:g}")
     model = design_model(sc)
     wa = optimal_weights(model, sc.controller_config, step=args.step)
     print(
@@ -261,66 +490,105 @@ def _cmd_weights(args: argparse.Namespace) -> int:
             ws[i] = w
             y = fusion_step_response(model, sc.controller_config, i, ws, args.step, 200)
             responses[i][w] = (np.arange(y.shape[0]) * model.te, (y[:, i] - y[0, i]) / args.step)
-    out = Path(args.out) if args.out else Path(sc.outputs.dir)
-    path = plot_weight_ladder(responses, wa.weights, out / "fig18_weights.png", args.step, f"{sc.name}: fusion weights")
-    print(f"wrote {path}")
+    with OutputStage(out) as stage:
+        outcome.stage = stage
+        title = f"{sc.name}: fusion weights"
+        plot_weight_ladder(responses, wa.weights, stage.path("fig18_weights.png"), args.step, title)
+        written = stage.commit()
+    print("\n".join(f"wrote {p}" for p in written))
     return 0
 
 
 # ---------------------------------------------------------------------------------------------------
 # calibrate
 # ---------------------------------------------------------------------------------------------------
-def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from .calibration import calibrate
-    from .report import format_calibration
+def _cmd_calibrate(args: argparse.Namespace, outcome: _Outcome) -> int:
     from .scenario import load_scenario
 
     sc = load_scenario(args.scenario)
+    if args.maxfev < 1:
+        raise CliError(f"--maxfev must be >= 1, got {args.maxfev}")
+
+    from .calibration import calibrate
+    from .report import format_calibration
+
     res = calibrate(sc, log=(lambda s: None) if args.quiet else print, maxfev=args.maxfev)
     print(format_calibration(res))
     return 0
 
 
 # ---------------------------------------------------------------------------------------------------
+# scenarios, well
+# ---------------------------------------------------------------------------------------------------
+def _cmd_scenarios(args: argparse.Namespace, outcome: _Outcome) -> int:
+    import tomllib
+
+    from .scenario import shipped_scenarios
+
+    shipped = shipped_scenarios()
+    width = max((len(n) for n in shipped), default=4)
+    print(f"{'name':<{width}}  description")
+    for name, path in shipped.items():
+        try:
+            desc = str(tomllib.loads(path.read_text(encoding="utf-8")).get("description", ""))
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            desc = f"(unreadable: {exc})"
+        print(f"{name:<{width}}  {desc}")
+    print("\nrun one with: waterflood run NAME (a path to a scenario file works too)")
+    return 0
+
+
+def _cmd_well(args: argparse.Namespace, outcome: _Outcome) -> int:
+    from fmu_plant.params import load_well, well_for_layers, well_to_toml
+
+    from .fileio import atomic_write
+
+    _check_layers(args.layers)
+    out = _check_out_file(Path(args.out), "--out", args.force)
+    base = load_well(args.base)
+    well = well_for_layers(args.layers, base)
+    text = well_to_toml(well)
+    atomic_write(out, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    print(f"wrote {out}: {well.name}, {well.n_layers} layers ({well.description})")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
 def _parser() -> argparse.ArgumentParser:
-    from fmu_plant.params import DEFAULT_WELL_FILE
+    from fmu_plant._version import __version__
+    from fmu_plant.params import DEFAULT_WELL
 
-    p = argparse.ArgumentParser(prog="waterflood", description="Layered water injection co-simulation toolkit")
-    sub = p.add_subparsers(dest="command", required=True)
+    debug = argparse.ArgumentParser(add_help=False)
+    debug.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="print the traceback of an error"
+    )
+    p = _Parser(prog="waterflood", description="Layered water injection co-simulation toolkit", parents=[debug])
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    b = sub.add_parser("build-fmu", help="build the plant FMU (FMI 2.0 co-simulation)")
-    b.add_argument("--layers", type=int, default=None, help="number of layers N (default: the well's)")
-    b.add_argument("--well", default=str(DEFAULT_WELL_FILE), help="well TOML file with the default parameters")
-    b.add_argument("--out", default="build", help="output folder (default: build)")
-    b.add_argument("--micro-step", type=float, default=0.1, help="default internal step, s (default 0.1)")
-    b.set_defaults(func=_cmd_build_fmu)
-
-    r = sub.add_parser("run", help="run a scenario with one or all controllers: Table 3, CSV/Parquet, plots")
-    r.add_argument("scenario", help="scenario TOML file, e.g. scenarios/paper_flow_control.toml")
+    r = sub.add_parser("run", parents=[debug], help="run a scenario with one or all controllers: Table 3, files, plots")
+    r.add_argument("scenario", help="a shipped scenario's name (waterflood scenarios) or a scenario TOML file")
     r.add_argument("--controller", default="all", choices=["pid", "mpc", "cascade", "fusion", "all"])
     r.add_argument("--out", default=None, help="output folder (default: the scenario's outputs.dir)")
-    r.add_argument("--fmu", default=None, help="plant FMU (default build/LayeredInjectionWell.fmu, built if missing)")
-    r.add_argument("--in-process", action="store_true", help="call the plant model in-process instead of the FMU")
-    r.add_argument("--duration", type=float, default=None, help="override the scenario duration, s")
+    plant = r.add_mutually_exclusive_group()
+    plant.add_argument(
+        "--fmu", default=None, help="plant FMU (default: build/LayeredInjectionWell.fmu, built if missing)"
+    )
+    plant.add_argument("--in-process", action="store_true", help="call the plant model in-process instead of the FMU")
+    r.add_argument("--duration", type=float, default=None, help="override the scenario duration, s (whole samples)")
     r.add_argument("--weights", type=_float_list, default=None, help="fusion weights, comma-separated (0..1)")
     r.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_run)
 
-    w = sub.add_parser("weights", help="optimal fusion weights of a scenario's controllers (Sec. 3.3, Fig. 18)")
-    w.add_argument("scenario", help="scenario TOML file")
+    w = sub.add_parser("weights", parents=[debug], help="optimal fusion weights (Sec. 3.3) and the Fig. 18 plot")
+    w.add_argument("scenario", help="a shipped scenario's name or a scenario TOML file")
     w.add_argument("--out", default=None, help="folder for the Fig. 18 plot (default: the scenario's outputs.dir)")
     w.add_argument("--step", type=float, default=0.1, help="set-point step of the analysis, m3/h (default 0.1)")
     w.set_defaults(func=_cmd_weights)
 
-    c = sub.add_parser("calibrate", help="fit the hidden plant parameters to the paper's PID and MPC rows")
-    c.add_argument("scenario", help="scenario TOML file (the paper's flow-control scenario)")
-    c.add_argument("--maxfev", type=int, default=200, help="Nelder-Mead evaluations at most")
-    c.add_argument("--quiet", action="store_true")
-    c.set_defaults(func=_cmd_calibrate)
-
-    s = sub.add_parser("steady", help="operating point, limits (Eq. 2-8) and Fig. 4/5 plots of a well")
-    s.add_argument("well", help="well TOML file, e.g. wells/paper_3layer.toml")
+    s = sub.add_parser("steady", parents=[debug], help="operating point, limits (Eq. 2-8) and Fig. 4/5 plots of a well")
+    s.add_argument("well", help=f"a shipped well's name (e.g. {DEFAULT_WELL}) or a well TOML file")
     s.add_argument("--beta", type=_float_list, default=None, help="nozzle openings, comma-separated (0..1)")
     s.add_argument("--beta0", type=float, default=None, help="ground valve opening (0..1)")
     s.add_argument("--wave-layer", type=int, default=2, help="layer whose nozzle makes the wave code (default 2)")
@@ -334,6 +602,29 @@ def _parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--out", default=None, help="folder for the PNG plots (default results/steady/<well>)")
     s.set_defaults(func=_cmd_steady)
+
+    b = sub.add_parser("build-fmu", parents=[debug], help="build the plant FMU (FMI 2.0 co-simulation)")
+    b.add_argument("--layers", type=int, default=None, help="number of layers N, 1..64 (default: the well's)")
+    b.add_argument("--well", default=DEFAULT_WELL, help=f"well name or TOML file (default {DEFAULT_WELL})")
+    b.add_argument("--out", default="build", help="output folder (default: build)")
+    b.add_argument("--micro-step", type=float, default=0.1, help="default internal step, s (default 0.1)")
+    b.set_defaults(func=_cmd_build_fmu)
+
+    c = sub.add_parser("calibrate", parents=[debug], help="fit the hidden plant parameters to the paper's PID/MPC rows")
+    c.add_argument("scenario", help="the paper's flow-control scenario (name or file)")
+    c.add_argument("--maxfev", type=int, default=200, help="Nelder-Mead evaluations at most (default 200)")
+    c.add_argument("--quiet", action="store_true")
+    c.set_defaults(func=_cmd_calibrate)
+
+    sc = sub.add_parser("scenarios", parents=[debug], help="list the shipped scenarios")
+    sc.set_defaults(func=_cmd_scenarios)
+
+    wl = sub.add_parser("well", parents=[debug], help="write an N-layer well file built from a well's layers")
+    wl.add_argument("--layers", type=int, required=True, help="number of layers N, 1..64")
+    wl.add_argument("--base", default=DEFAULT_WELL, help=f"well whose layers are repeated (default {DEFAULT_WELL})")
+    wl.add_argument("--out", required=True, help="the well TOML file to write")
+    wl.add_argument("--force", action="store_true", help="replace --out if it exists")
+    wl.set_defaults(func=_cmd_well)
     return p
 
 
@@ -343,22 +634,41 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
     from .exceptions import CosimError
 
-    return (CliError, CosimError, ControllerError, PlantError, ValueError, FileNotFoundError)
+    return (CliError, CosimError, ControllerError, PlantError)
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``waterflood`` console script; returns the exit status."""
-    parser = _parser()
-    args = parser.parse_args(argv)
-    func: Callable[[argparse.Namespace], int] = args.func
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    outcome = _Outcome()
     try:
-        return func(args)
-    except _user_errors() as exc:
-        print(f"waterflood: error: {exc}", file=sys.stderr)
-        return 2
+        args = _parser().parse_args(argv)
+        func: Callable[[argparse.Namespace, _Outcome], int] = args.func
+        return func(args, outcome)
+    except SystemExit as exc:  # --help, --version
+        return exc.code if isinstance(exc.code, int) else 0
     except KeyboardInterrupt:
-        print("waterflood: interrupted; no result file was written", file=sys.stderr)
+        print(f"waterflood: {outcome.interrupted()}", file=sys.stderr)
         return 130
+    except _user_errors() as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"waterflood: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        if debug:
+            traceback.print_exc()
+        print(
+            f"waterflood: internal error (a bug, please report it): {type(exc).__name__}: {_one_line(exc)}; "
+            "rerun with --debug for the traceback",
+            file=sys.stderr,
+        )
+        return 1
 
 
 if __name__ == "__main__":
