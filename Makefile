@@ -1,13 +1,14 @@
 # Quick start on a fresh machine with Python 3.11:
 #   make demo   - set up .venv, build the plant FMU, run the paper's comparison (all controllers), tables + plots
 #   make test   - set up .venv, build the plant FMU, run the test suite
+# Also: make test-fast (no FMU, no slow test: under a minute), make lint (ruff), make bench.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 FMU    := build/LayeredInjectionWell.fmu
 
-.PHONY: demo test bench lint clean setup fmu
+.PHONY: demo test test-fast bench lint clean setup fmu
 
 setup: $(STAMP)
 
@@ -28,6 +29,9 @@ demo: $(FMU)
 test: $(FMU)
 	$(BIN)/python -m pytest
 
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not fmu and not slow"
+
 bench: $(FMU)
 	$(BIN)/python benchmarks/bench_plant_fmu.py --fmu $(FMU)
 
@@ -36,4 +40,4 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 
 clean:
-	rm -rf build results .pytest_cache
+	rm -rf build dist results .pytest_cache
