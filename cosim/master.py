@@ -32,6 +32,7 @@ from fmu_plant.linear import LinearModel
 from .anomalies import AnomalyInjector
 from .design import FusionWeights, controller_config, design_model, fusion_weights
 from .exceptions import MasterError
+from .interrupts import deferred_interrupts, interrupt_point
 from .metrics import Table3Spec
 from .plant import FmuPlant, InProcessPlant, PlantBackend, output_names, plant_parameters
 from .scenario import Scenario
@@ -77,6 +78,7 @@ def make_plant(scenario: Scenario, fmu: str | Path | None) -> PlantBackend:
     return plant
 
 
+@deferred_interrupts()  # a Ctrl-C is acted on between two plant calls, never inside one (cosim.interrupts)
 def run_controller(
     scenario: Scenario,
     kind: str,
@@ -131,6 +133,7 @@ def run_controller(
     infos: list[dict[str, float]] = []
     t_wall = time.perf_counter()
     for k in range(n_steps):
+        interrupt_point()  # a Ctrl-C during the previous sample is raised here
         t = inj.time(k)
         y = plant.get_refs(out_refs)
         while pending and pending[0].t_s <= t + 1e-9:
@@ -173,6 +176,7 @@ def run_controller(
     return RunResult(controller=kind, table=table, wall_s=wall, weights=None if w is None else np.array(w), meta=meta)
 
 
+@deferred_interrupts()
 def run_scenario(
     scenario: Scenario,
     kinds: list[str] | None = None,

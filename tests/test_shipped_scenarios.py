@@ -17,6 +17,10 @@ def _load(name):
     return load_scenario(name).replace(duration_s=600.0)
 
 
+# every shipped scenario runs through the built FMU for 600 s
+pytestmark = [pytest.mark.fmu, pytest.mark.slow]
+
+
 @pytest.fixture(scope="module")
 def weights():
     """The optimal fusion weights: the three scenarios share the design model and settings."""

@@ -78,6 +78,7 @@ def test_analysis_runs_on_the_chosen_structure(analysis):
     assert wa.structure == structure and wa.step == 0.1 and wa.tol == 1e-3
 
 
+@pytest.mark.slow
 def test_brute_force_sweep_agrees(lin, analysis):
     """A sweep of 101 weights per loop (the other loops at the result) gives the same w* within 0.01, and the
     same overshoot-free set W*."""
