@@ -344,6 +344,8 @@ class WellDynamics:
         ------
         PlantInputError
             Bad step or input; the state is unchanged.
+
+        The step is atomic: if it fails for any reason (an interrupt included) the model is left as it was.
         """
         t = float(t)
         dt = float(dt)
@@ -360,14 +362,29 @@ class WellDynamics:
         n_end, frac_end = _grid_position((t_end - self._t_start) / self._h)
         if not math.isfinite(t_end) or n_end < self._n:
             raise PlantInputError(f"step from t = {t!r} s by {dt!r} s does not move forward on the time grid")
-        self._record_commands(b, t)
-        self._beta0 = b0
-        while self._n < n_end:
-            self._advance_one(1.0, commit=True)
-        x = self._x if frac_end == 0.0 else self._advance_one(frac_end, commit=False)
-        self._t_now = _end_time(self._t_start, n_end, frac_end, self._h, t_end)
-        self._outputs = self._evaluate(x)
+        saved = self._snapshot()
+        try:
+            self._record_commands(b, t)
+            self._beta0 = b0
+            while self._n < n_end:
+                self._advance_one(1.0, commit=True)
+            x = self._x if frac_end == 0.0 else self._advance_one(frac_end, commit=False)
+            self._t_now = _end_time(self._t_start, n_end, frac_end, self._h, t_end)
+            self._outputs = self._evaluate(x)
+        except BaseException:  # an interrupt or a failed output evaluation: the step did not happen
+            self._restore(saved)
+            raise
         return self.outputs
+
+    def _snapshot(self) -> tuple:
+        """What a step changes (arrays that a step replaces are kept by reference, mutated ones copied)."""
+        events = [[ch[:] for ch in row] for row in self._events]  # entries are never mutated, only consumed
+        return (self._x, self._U.copy(), events, self._next_K.copy(), self._n, self._cmd, self._beta0,
+                self._t_now, self._outputs)  # fmt: skip
+
+    def _restore(self, saved: tuple) -> None:
+        (self._x, self._U, self._events, self._next_K, self._n, self._cmd, self._beta0,
+         self._t_now, self._outputs) = saved  # fmt: skip
 
     # ------------------------------------------------------------------------------------------------
     # outputs
@@ -430,49 +447,164 @@ class WellDynamics:
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
-        """Restore a state from :meth:`get_state` (validated; the model is unchanged on error)."""
+        """Restore a state from :meth:`get_state`.
+
+        The state is validated completely before anything changes: every key present and no other, the well
+        parameters within their bounds, every number finite, openings and held commands in [0, 1], stem states
+        within +-1e6, the grid index consistent with the time, delayed command events in time order and no
+        further ahead than the longest delay. If anything is wrong, or the outputs cannot be evaluated, the
+        model is left unchanged.
+
+        Raises
+        ------
+        PlantInputError
+            The state is invalid; the message names the offending entry.
+        """
+        new = _validated_state(state, self._params.n_layers)
+        saved = dict(self.__dict__)
         try:
-            if state.get("version") != 1:
-                raise PlantInputError(f"unsupported state version {state.get('version')!r}, expected 1")
-            params = WellParams(**state["params"])
-            if params.n_layers != self._params.n_layers:
-                raise PlantInputError(f"state has {params.n_layers} layers, this model has {self._params.n_layers}")
-            n = params.n_layers
-            x = np.array(state["x"], dtype=float)
-            U = np.array(state["U"], dtype=float)
-            cmd = np.array(state["cmd"], dtype=float)
-            if x.shape != (n, n, 3) or U.shape != (n, n) or cmd.shape != (n,):
-                raise PlantInputError("state arrays have the wrong shape")
-            events = [[[[float(e[0]), float(e[1]), float(e[2])] for e in ch] for ch in row] for row in state["events"]]
-            if len(events) != n or any(len(row) != n for row in events):
-                raise PlantInputError("state event table has the wrong shape")
-            h = float(state["h"])
-            t_start, t_now, k = float(state["t_start"]), float(state["t_now"]), int(state["n"])
-            beta0 = float(state["beta0"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise PlantInputError(f"invalid saved state: {exc}") from None
-        rebuild = h != self._h or any(
-            getattr(params, f) != getattr(self._params, f)
-            for f in (
-                "act_m_s2",
-                "act_mu_s",
-                "act_eps",
-                "tau_c_s",
-                "wave_speed_m_s",
-                "layer_spacing_m",
-                "unit_tube_length_m",
+            params, h = new["params"], new["h"]
+            rebuild = h != self._h or any(
+                getattr(params, f) != getattr(self._params, f)
+                for f in (
+                    "act_m_s2",
+                    "act_mu_s",
+                    "act_eps",
+                    "tau_c_s",
+                    "wave_speed_m_s",
+                    "layer_spacing_m",
+                    "unit_tube_length_m",
+                )
             )
-        )
-        self._params, self._h = params, h
-        if rebuild:
-            self._build_matrices()
-        self._t_start, self._t_now, self._n = t_start, t_now, k
-        self._x, self._U, self._cmd, self._beta0 = x, U, cmd, beta0
-        self._events = events
-        self._next_K = np.array([[row[j][0][0] if row[j] else np.inf for j in range(n)] for row in events])
-        _, frac = _grid_position((t_now - t_start) / h)
-        xo = self._x if frac == 0.0 else self._advance_one(frac, commit=False)
-        self._outputs = self._evaluate(xo)
+            self._params, self._h = params, h
+            if rebuild:
+                self._build_matrices()
+            self._t_start, self._t_now, self._n = new["t_start"], new["t_now"], new["n"]
+            self._x, self._U, self._cmd, self._beta0 = new["x"], new["U"], new["cmd"], new["beta0"]
+            self._events = new["events"]
+            n = params.n_layers
+            self._next_K = np.array([[row[j][0][0] if row[j] else np.inf for j in range(n)] for row in self._events])
+            _, frac = _grid_position((self._t_now - self._t_start) / h)
+            xo = self._x if frac == 0.0 else self._advance_one(frac, commit=False)
+            self._outputs = self._evaluate(xo)
+        except BaseException:
+            self.__dict__.clear()
+            self.__dict__.update(saved)
+            raise
+
+
+#: Largest magnitude accepted for an actuator state in a restored state (full travels, or full travels per
+#: second for the stem velocity): far beyond anything reachable from openings in [0, 1] with the damping bounds
+#: of Eq. 10's coefficients, and small enough that no product in a step can overflow.
+_X_MAX = 1e6
+_STATE_KEYS = ("version", "params", "h", "t_start", "t_now", "n", "x", "U", "events", "cmd", "beta0")
+
+
+def _state_error(msg: str) -> PlantInputError:
+    return PlantInputError(f"invalid saved state: {msg}")
+
+
+def _state_number(name: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise _state_error(f"{name} must be a number, got {type(v).__name__}")
+    x = float(v)
+    if not math.isfinite(x):
+        raise _state_error(f"{name} is {x!r}, expected a finite number")
+    return x
+
+
+def _state_array(name: str, v: Any, shape: tuple[int, ...], lo: float, hi: float) -> np.ndarray:
+    """A nested list of numbers of exactly ``shape``, every entry finite and in [lo, hi]."""
+
+    def walk(node: Any, depth: int, where: str) -> Any:
+        if depth == len(shape):
+            x = _state_number(where, node)
+            if not lo <= x <= hi:
+                raise _state_error(f"{where} = {x!r} is outside [{lo:g}, {hi:g}]")
+            return x
+        if not isinstance(node, list | tuple) or len(node) != shape[depth]:
+            got = f"{len(node)} entries" if isinstance(node, list | tuple) else type(node).__name__
+            raise _state_error(f"{where} must be a list of {shape[depth]} entries, got {got}")
+        return [walk(c, depth + 1, f"{where}[{k}]") for k, c in enumerate(node)]
+
+    return np.array(walk(v, 0, name), dtype=float).reshape(shape)
+
+
+def _validated_state(state: Any, n_layers: int) -> dict[str, Any]:
+    """The entries of a saved state as model values, or :class:`PlantInputError` naming what is wrong."""
+    if not isinstance(state, dict):
+        raise _state_error(f"expected a mapping, got {type(state).__name__}")
+    missing = [k for k in _STATE_KEYS if k not in state]
+    unknown = sorted(str(k) for k in state if k not in _STATE_KEYS)
+    if missing or unknown:
+        parts = [f"missing key(s) {missing}" if missing else "", f"unknown key(s) {unknown}" if unknown else ""]
+        raise _state_error(", ".join(p for p in parts if p))
+    version = state["version"]
+    if isinstance(version, bool) or version != 1:
+        raise _state_error(f"unsupported state version {version!r}, expected 1")
+    if not isinstance(state["params"], dict):
+        raise _state_error(f"params must be a mapping, got {type(state['params']).__name__}")
+    try:
+        params = WellParams(**state["params"])
+    except (TypeError, ValueError) as exc:
+        raise _state_error(f"params: {exc}") from None
+    n = params.n_layers
+    if n != n_layers:
+        raise _state_error(f"the state has {n} layers, this model has {n_layers}")
+    h = _state_number("h", state["h"])
+    if not h > 0:
+        raise _state_error(f"h = {h!r} must be > 0 s")
+    t_start, t_now = _state_number("t_start", state["t_start"]), _state_number("t_now", state["t_now"])
+    k = _state_number("n", state["n"])
+    if not (k >= 0 and k.is_integer()):
+        raise _state_error(f"n = {k!r} must be a whole number >= 0")
+    k = int(k)
+    grid, _ = _grid_position((t_now - t_start) / h)
+    if grid != k:
+        raise _state_error(f"n = {k} does not match t_now = {t_now!r} s (grid index {grid} from t_start and h)")
+    x = _state_array("x", state["x"], (n, n, 3), -_X_MAX, _X_MAX)
+    U = _state_array("U", state["U"], (n, n), 0.0, 1.0)
+    cmd = _state_array("cmd", state["cmd"], (n,), 0.0, 1.0)
+    beta0 = _state_number("beta0", state["beta0"])
+    if not 0.0 <= beta0 <= 1.0:
+        raise _state_error(f"beta0 = {beta0!r} is outside [0, 1]")
+    longest = max(params.tau_c_s) + (n - 1) * params.tau_e_s  # Eq. 14: the longest command path
+    horizon = k + math.ceil(longest / h) + 2
+    raw = state["events"]
+    if (
+        not isinstance(raw, list | tuple)
+        or len(raw) != n
+        or any(not isinstance(r, list | tuple) or len(r) != n for r in raw)
+    ):
+        raise _state_error(f"events must be a {n} x {n} table of lists")
+    events: list[list[list[list[float]]]] = []
+    for i, row in enumerate(raw):
+        out_row = []
+        for j, ch in enumerate(row):
+            where = f"events[{i}][{j}]"
+            if not isinstance(ch, list | tuple):
+                raise _state_error(f"{where} must be a list, got {type(ch).__name__}")
+            evs = []
+            last = (k, 0.0)
+            for e, entry in enumerate(ch):
+                w = f"{where}[{e}]"
+                if not isinstance(entry, list | tuple) or len(entry) != 3:
+                    raise _state_error(f"{w} must be [grid index, fraction, command]")
+                K, theta, v = (_state_number(f"{w}[{c}]", entry[c]) for c in range(3))
+                if not (K.is_integer() and k <= K <= horizon):
+                    raise _state_error(f"{w}: grid index {K!r} must be whole and in [{k}, {horizon}]")
+                if not 0.0 <= theta < 1.0:
+                    raise _state_error(f"{w}: fraction {theta!r} must be in [0, 1)")
+                if not 0.0 <= v <= 1.0:
+                    raise _state_error(f"{w}: command {v!r} must be in [0, 1]")
+                if (K, theta) < last:
+                    raise _state_error(f"{w} is earlier than the event before it")
+                last = (K, theta)
+                evs.append([K, theta, v])
+            out_row.append(evs)
+        events.append(out_row)
+    return {"params": params, "h": h, "t_start": t_start, "t_now": t_now, "n": k, "x": x, "U": U, "cmd": cmd,
+            "beta0": beta0, "events": events}  # fmt: skip
 
 
 def _end_time(t_start: float, n: int, frac: float, h: float, t_end: float) -> float:

@@ -10,7 +10,7 @@ import pytest
 
 from fmu_plant import hydraulics as hy
 from fmu_plant.dynamics import WellDynamics
-from fmu_plant.exceptions import PlantInputError
+from fmu_plant.exceptions import HydraulicsError, PlantInputError
 
 OUTPUT_KEYS = ("q", "Q", "P", "P0", "H", "eta", "C", "C0", "p_layer", "beta_act")
 
@@ -220,3 +220,107 @@ def test_tunable_parameters(well):
 def test_bad_micro_step(well):
     with pytest.raises(PlantInputError, match="micro_step_s must be a finite number > 0 s"):
         WellDynamics(well, micro_step_s=0.0)
+
+
+def _driven(well, n=12):
+    """A model with commands still travelling to the stems (pending delayed events), and its reference copy."""
+    model = WellDynamics(well)
+    betas = np.random.default_rng(4).uniform(0.05, 0.95, (n, 3))
+    for k in range(n):
+        model.step(k * 0.7, 0.7, betas[k])
+    return model
+
+
+@pytest.mark.parametrize("failure", [KeyboardInterrupt, MemoryError, HydraulicsError])
+@pytest.mark.parametrize("where", ["advance", "evaluate"])
+def test_a_failed_step_leaves_the_model_unchanged(well, monkeypatch, failure, where):
+    """The step is atomic: an interrupt or a failure half-way (propagation or outputs) changes nothing."""
+    model, ref = _driven(well), _driven(well)
+    before = json.dumps(model.get_state())
+    name = "_advance_one" if where == "advance" else "_evaluate"
+    original, calls = getattr(WellDynamics, name), [0]
+
+    def failing(self, *a, **k):
+        calls[0] += 1
+        if calls[0] == 3 or where == "evaluate":
+            raise failure("injected")
+        return original(self, *a, **k)
+
+    monkeypatch.setattr(WellDynamics, name, failing)
+    with pytest.raises(failure):
+        model.step(12 * 0.7, 2.3, [0.9, 0.1, 0.5])
+    monkeypatch.undo()
+    assert json.dumps(model.get_state()) == before
+    for m in (model, ref):
+        out = m.step(12 * 0.7, 2.3, [0.9, 0.1, 0.5])
+    for key in OUTPUT_KEYS:
+        assert np.array_equal(out[key], ref.outputs[key]), key
+
+
+def _corrupt(state, path, value):
+    node = state
+    for key in path[:-1]:
+        node = node[key]
+    if value is KeyError:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return state
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "match"),
+    [
+        (("x", 1, 1, 0), math.nan, r"x\[1\]\[1\]\[0\] is nan, expected a finite number"),
+        (("x", 0, 2, 1), -math.inf, r"x\[0\]\[2\]\[1\] is -inf"),
+        (("x", 0, 0, 0), 2e6, r"x\[0\]\[0\]\[0\] = 2000000.0 is outside \[-1e\+06, 1e\+06\]"),
+        (("x", 0), [[0.0, 0.0, 0.0]], r"x\[0\] must be a list of 3 entries, got 1 entries"),
+        (("x", 0, 0, 0), "0.3", r"x\[0\]\[0\]\[0\] must be a number, got str"),
+        (("x", 0, 0, 0), True, r"x\[0\]\[0\]\[0\] must be a number, got bool"),
+        (("U", 1, 0), 1.01, r"U\[1\]\[0\] = 1.01 is outside \[0, 1\]"),
+        (("cmd", 2), math.nan, r"cmd\[2\] is nan"),
+        (("beta0",), 1.2, r"beta0 = 1.2 is outside \[0, 1\]"),
+        (("h",), 0.0, "h = 0.0 must be > 0 s"),
+        (("t_now",), math.inf, "t_now is inf"),
+        (("n",), -1, "n = -1.0 must be a whole number >= 0"),
+        (("n",), 3, "n = 3 does not match t_now"),
+        (("version",), 2, "unsupported state version 2"),
+        (
+            ("params", "k_MPa_per_m3h"),
+            [-1.0, 1.0, 1.0],
+            r"params: layer 1: flow resistance k must be",
+        ),
+        (("params", "rho"), 1000.0, "params: .*unexpected keyword"),
+        (("params",), [], "params must be a mapping"),
+        (("events",), [], "events must be a 3 x 3 table of lists"),
+        (("events", 0, 0), [[1.0, 0.0]], r"events\[0\]\[0\]\[0\] must be \[grid index, fraction, command\]"),
+        (("events", 1, 2), [[1e9, 0.0, 0.5]], r"events\[1\]\[2\]\[0\]: grid index 1000000000.0 must be whole and in"),
+        (("events", 1, 2), [[150.0, 0.25, math.nan]], r"events\[1\]\[2\]\[0\]\[2\] is nan"),
+        (("beta0",), KeyError, r"missing key\(s\) \['beta0'\]"),
+        (("extra",), 1, r"unknown key\(s\) \['extra'\]"),
+    ],
+)
+def test_invalid_saved_state_is_refused_and_changes_nothing(well, path, value, match):
+    model = _driven(well)
+    before = json.dumps(model.get_state())
+    outputs = model.outputs
+    bad = _corrupt(json.loads(before), path, value)
+    with pytest.raises(PlantInputError, match="invalid saved state: " + match):
+        model.set_state(bad)
+    assert json.dumps(model.get_state()) == before
+    for key in OUTPUT_KEYS:
+        assert np.array_equal(model.outputs[key], outputs[key]), key
+
+
+def test_restore_that_fails_at_the_outputs_changes_nothing(well, monkeypatch):
+    model, other = _driven(well), _driven(well, 20)
+    before = json.dumps(model.get_state())
+
+    def fail(self, x):
+        raise HydraulicsError("injected")
+
+    monkeypatch.setattr(WellDynamics, "_evaluate", fail)
+    with pytest.raises(HydraulicsError):
+        model.set_state(other.get_state())
+    monkeypatch.undo()
+    assert json.dumps(model.get_state()) == before
