@@ -3,7 +3,9 @@
 pythonfmu writes the archive; this module then completes its ``modelDescription.xml``:
 
 * ``UnitDefinitions`` and a ``unit`` attribute on every variable (pythonfmu writes none);
-* ``min``/``max`` on the openings, start values with 17 significant digits (exact round trip);
+* ``min``/``max`` on every input and parameter and on the outputs with a guaranteed range, from the variable
+  table (:mod:`fmu_plant.variables`, the same ranges the slave enforces; FMI's bounds are inclusive, the open
+  ends are listed in the README), start values with 17 significant digits (exact round trip);
 * ``ModelStructure``: outputs without direct feed-through (``dependencies=""``: an output changes only in
   ``fmi2DoStep``) and the ``InitialUnknowns`` that pythonfmu leaves empty;
 * a ``DefaultExperiment`` (0 to 1200 s at the paper's te = 1 s).
@@ -25,7 +27,7 @@ from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
 from .params import DEFAULT_WELL_FILE, WellParams, load_well, well_for_layers
-from .variables import variable_table
+from .variables import MICRO_STEP, variable_table
 
 __all__ = ["FMU_NAME", "MODEL_IDENTIFIER", "UNITS", "build_fmu"]
 
@@ -77,9 +79,9 @@ def _complete_model_description(xml_bytes: bytes, n_layers: int) -> bytes:
             raise RuntimeError(f"modelDescription variable {sv.get('name')!r} has no unit specification")
         real = sv.find("Real")
         real.set("unit", spec.unit)
-        if spec.unit == "1" and (spec.kind == "input" or spec.key in ("beta_act", "beta_act0", "eta")):
-            real.set("min", "0.0")
-            real.set("max", "1.0")
+        if spec.bound is not None:
+            real.set("min", repr(float(spec.bound.lo)))
+            real.set("max", repr(float(spec.bound.hi)))
         if real.get("start") is not None:
             real.set("start", repr(float(real.get("start"))))
         if spec.kind == "output":
@@ -124,8 +126,9 @@ def build_fmu(
     params = well if isinstance(well, WellParams) else load_well(well)
     if n_layers is not None:
         params = well_for_layers(n_layers, params)
-    if not (micro_step_s > 0):
-        raise ValueError(f"micro_step_s must be > 0 s, got {micro_step_s!r}")
+    msg = MICRO_STEP.violation("micro_step_s", float(micro_step_s))
+    if msg:
+        raise ValueError(msg)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="wf_fmu_") as tmp:

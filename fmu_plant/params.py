@@ -28,7 +28,10 @@ from .exceptions import WellParameterError
 __all__ = [
     "DEFAULT_WELL",
     "DEFAULT_WELL_FILE",
+    "FIELD_BOUNDS",
+    "OPENING",
     "PER_LAYER_FIELDS",
+    "Bound",
     "WellParams",
     "find_well",
     "load_well",
@@ -108,6 +111,126 @@ def _check(name: str, value: float, ok: bool, expected: str, unit: str = "") -> 
     if not ok:
         u = f" {unit}" if unit else ""
         raise WellParameterError(f"{name} must be {expected}{u}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Bound:
+    """The physically sound range of one quantity, with the reason for it.
+
+    ``lo`` and ``hi`` are inclusive unless ``lo_open`` / ``hi_open``. The same bound is enforced by
+    :class:`WellParams` (well files and keywords), by the FMU's ``fmi2SetReal`` and written as ``min`` / ``max``
+    into modelDescription.xml (where both ends are inclusive; the open ends are listed in the README).
+    """
+
+    lo: float
+    """Lower bound, in ``unit``."""
+    hi: float
+    """Upper bound, in ``unit``."""
+    unit: str
+    """Unit as written in messages (``""`` for dimensionless)."""
+    reason: str
+    """One line: why these are the limits."""
+    lo_open: bool = False
+    """The lower bound itself is excluded."""
+    hi_open: bool = False
+    """The upper bound itself is excluded."""
+
+    def contains(self, value: float) -> bool:
+        """Whether ``value`` (a finite float) lies in the range."""
+        above = value > self.lo if self.lo_open else value >= self.lo
+        below = value < self.hi if self.hi_open else value <= self.hi
+        return above and below
+
+    @property
+    def interval(self) -> str:
+        """The range in interval notation, e.g. ``[0.001, 1000]`` or ``(0, 0.2)``."""
+        return f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+
+    def violation(self, label: str, value: float) -> str:
+        """The message for ``value`` outside the range (``""`` inside it), naming ``label`` and the range.
+
+        Below the range the message names the lower bound first (``"k must be >= 0.001 MPa, got 0 (range
+        [0.001, 1000] MPa)"``); above it the range (``"d must be in (0, 0.2) m, got 0.3"``).
+        """
+        if self.contains(value):
+            return ""
+        u = f" {self.unit}" if self.unit else ""
+        low = value <= self.lo if self.lo_open else value < self.lo
+        if low:
+            op = ">" if self.lo_open else ">="
+            return f"{label} must be {op} {self.lo:g}{u}, got {value!r} (range {self.interval}{u})"
+        return f"{label} must be in {self.interval}{u}, got {value!r}"
+
+
+#: An opening (nozzle, ground valve, stem position): a fraction of the full opening.
+OPENING = Bound(0.0, 1.0, "", "a fraction of the full opening")
+
+#: The range of every numeric field of :class:`WellParams` (per-layer fields: of each layer's value).
+#: One source of truth: :class:`WellParams` checks it, the FMU enforces it and writes it into modelDescription.xml.
+FIELD_BOUNDS: dict[str, Bound] = {
+    "k_MPa_per_m3h": Bound(
+        1e-3, 1e3, "MPa/(m^3/h)", "1/k is the absorption index: 0.001-1000 m3/h per MPa spans tight to fractured layers"
+    ),
+    "b_MPa": Bound(0.0, 60.0, "MPa", "referred to the wellhead (Eq. 1); no injection pump delivers more than ~60 MPa"),
+    "beta_init": OPENING,
+    "nozzle_bore_m": Bound(
+        0.0, 0.2, "m", "a nozzle channel is millimetres to centimetres wide; 0.2 m is wider than the tubing", True, True
+    ),
+    "act_m_s2": Bound(
+        1e-4, 1e4, "s^2", "m = eps/omega_n^2: omega_n 0.01-100 rad/s, stems settling in 0.05 s to 10 min"
+    ),
+    "act_mu_s": Bound(0.0, 1e4, "s", "mu = 2 zeta sqrt(m eps): from undamped to zeta = 50 at the largest m (eps = 1)"),
+    "act_eps": Bound(
+        1e-3, 1e3, "", "the actuator has unit static gain for any eps (Eq. 10); eps only rescales m and mu"
+    ),
+    "tau_c_s": Bound(0.0, 300.0, "s", "controller cycle, motor start and backlash take ms to minutes, not hours"),
+    "discharge_coeff": Bound(
+        0.0, 1.0, "", "a discharge coefficient is at most 1 (ideal orifice); sharp-edged nozzles have 0.6-0.7", True
+    ),
+    "area_ratio_max": Bound(0.0, 1.0, "", "the open nozzle's flow area is a part of the channel's", True, True),
+    "rangeability": Bound(
+        1.0, 1000.0, "", "C_max/C_min exceeds 1; equal-percentage valves have 20-50, none above a few hundred", True
+    ),
+    "rho_kg_m3": Bound(800.0, 1300.0, "kg/m^3", "fresh water to saturated brine (1000-1200 kg/m3), with margin"),
+    "g_m_s2": Bound(9.7, 9.9, "m/s^2", "gravity at the Earth's surface is 9.78-9.83 m/s2"),
+    "C0_max": Bound(
+        0.01, 1e4, "(m^3/h)/sqrt(MPa)", "0.01 passes 0.1 m3/h at 100 MPa, 1e4 passes 1000 m3/h at 0.01 MPa"
+    ),
+    "beta0_init": OPENING,
+    "pump_H0_m": Bound(1.0, 6000.0, "m", "6000 m of water is 59 MPa, above the strongest injection pumps (~40 MPa)"),
+    "pump_a_m_per_m3h2": Bound(
+        0.0, 1e4, "m/(m^3/h)^2", "a = H0/Q_max^2: a flat curve up to a pump whose 6000 m are gone at 0.8 m3/h"
+    ),
+    "pump_Q_bep_m3h": Bound(0.01, 1e4, "m^3/h", "from a dosing pump (0.01 m3/h) to a water-plant pump (1e4 m3/h)"),
+    "pump_eta_max": Bound(0.0, 1.0, "", "an efficiency is at most 1", True),
+    "p_supply_MPa": Bound(0.0, 30.0, "MPa", "suction (gauge): atmospheric up to a booster-fed header"),
+    "Pm_MPa": Bound(
+        0.0, 100.0, "MPa", "tubing, packer and formation limits stay below 100 MPa; Pm must exceed every b", True
+    ),
+    "wave_speed_m_s": Bound(
+        100.0, 1600.0, "m/s", "at most the speed of sound in water (1480-1530 m/s); elasticity and gas lower it"
+    ),
+    "layer_spacing_m": Bound(0.0, 1000.0, "m", "depth between neighbouring injection zones: 0 (same depth) to 1 km"),
+    "unit_tube_length_m": Bound(0.0, 100.0, "m", "one tubing joint is 6-14 m, a stand about 30 m"),
+}
+
+#: Labels of the per-layer fields in messages (``"layer 2: opening pressure b"``).
+_LAYER_LABELS = {
+    "k_MPa_per_m3h": "flow resistance k",
+    "b_MPa": "opening pressure b",
+    "beta_init": "initial opening beta_init",
+    "nozzle_bore_m": "nozzle bore d",
+    "act_m_s2": "actuator inertia m",
+    "act_mu_s": "actuator friction mu",
+    "act_eps": "actuator stiffness eps",
+    "tau_c_s": "valve dead time tau_c",
+}
+
+
+def _in_bounds(label: str, field_name: str, value: float) -> None:
+    msg = FIELD_BOUNDS[field_name].violation(label, value)
+    if msg:
+        raise WellParameterError(msg)
 
 
 @dataclass(frozen=True)
@@ -201,31 +324,11 @@ class WellParams:
             object.__setattr__(self, fname, _finite(fname, getattr(self, fname)))
 
         for i in range(n):
-            lay = f"layer {i + 1}"
-            k, b = self.k_MPa_per_m3h[i], self.b_MPa[i]
-            _check(f"{lay}: flow resistance k", k, k > 0, "> 0", "MPa/(m^3/h)")
-            _check(f"{lay}: opening pressure b", b, b >= 0, ">= 0", "MPa")
-            bi = self.beta_init[i]
-            _check(f"{lay}: initial opening beta_init", bi, 0 <= bi <= 1, "in [0, 1]")
-            d = self.nozzle_bore_m[i]
-            _check(f"{lay}: nozzle bore d", d, 0 < d < 0.2, "in (0, 0.2)", "m")
-            _check(f"{lay}: actuator inertia m", self.act_m_s2[i], self.act_m_s2[i] > 0, "> 0", "s^2")
-            _check(f"{lay}: actuator friction mu", self.act_mu_s[i], self.act_mu_s[i] >= 0, ">= 0", "s")
-            _check(f"{lay}: actuator stiffness eps", self.act_eps[i], self.act_eps[i] > 0, "> 0")
-            _check(f"{lay}: valve dead time tau_c", self.tau_c_s[i], self.tau_c_s[i] >= 0, ">= 0", "s")
-
-        _check("discharge_coeff", self.discharge_coeff, 0 < self.discharge_coeff <= 1, "in (0, 1]")
-        _check("area_ratio_max", self.area_ratio_max, 0 < self.area_ratio_max < 1, "in (0, 1)")
-        _check("rangeability", self.rangeability, self.rangeability > 1, "> 1")
-        _check("rho_kg_m3", self.rho_kg_m3, self.rho_kg_m3 > 0, "> 0", "kg/m^3")
-        _check("g_m_s2", self.g_m_s2, self.g_m_s2 > 0, "> 0", "m/s^2")
-        _check("C0_max", self.C0_max, self.C0_max > 0, "> 0", "(m^3/h)/sqrt(MPa)")
-        _check("beta0_init", self.beta0_init, 0 <= self.beta0_init <= 1, "in [0, 1]")
-        _check("pump_H0_m", self.pump_H0_m, self.pump_H0_m > 0, "> 0", "m")
-        _check("pump_a_m_per_m3h2", self.pump_a_m_per_m3h2, self.pump_a_m_per_m3h2 >= 0, ">= 0")
-        _check("pump_Q_bep_m3h", self.pump_Q_bep_m3h, self.pump_Q_bep_m3h > 0, "> 0", "m^3/h")
-        _check("pump_eta_max", self.pump_eta_max, 0 < self.pump_eta_max <= 1, "in (0, 1]")
-        _check("p_supply_MPa", self.p_supply_MPa, self.p_supply_MPa >= 0, ">= 0", "MPa")
+            for fname, label in _LAYER_LABELS.items():
+                _in_bounds(f"layer {i + 1}: {label}", fname, getattr(self, fname)[i])
+        for fname in FIELD_BOUNDS:
+            if fname not in PER_LAYER_FIELDS:
+                _in_bounds("Pm_MPa (safety pressure)" if fname == "Pm_MPa" else fname, fname, getattr(self, fname))
         b_max = max(self.b_MPa)
         _check(
             "Pm_MPa (safety pressure)",
@@ -234,9 +337,6 @@ class WellParams:
             f"above every layer opening pressure (max b = {b_max:g} MPa)",
             "MPa",
         )
-        _check("wave_speed_m_s", self.wave_speed_m_s, self.wave_speed_m_s > 0, "> 0", "m/s")
-        _check("layer_spacing_m", self.layer_spacing_m, self.layer_spacing_m >= 0, ">= 0", "m")
-        _check("unit_tube_length_m", self.unit_tube_length_m, self.unit_tube_length_m >= 0, ">= 0", "m")
 
     # ------------------------------------------------------------------------------------------------
     @property

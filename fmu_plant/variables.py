@@ -11,14 +11,41 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .dynamics import TUNABLE_FIELDS
-from .params import PER_LAYER_FIELDS, WellParams
+from .params import FIELD_BOUNDS, OPENING, PER_LAYER_FIELDS, Bound, WellParams
 
-__all__ = ["VarSpec", "parameter_values", "variable_table"]
+__all__ = [
+    "MAX_STEP_MICRO_STEPS",
+    "MICRO_STEP",
+    "VarSpec",
+    "markdown_table",
+    "max_step_s",
+    "parameter_values",
+    "variable_table",
+]
+
+#: Range of the internal integration step ``micro_step``, s (independent of the host's communication step).
+MICRO_STEP = Bound(
+    1e-3,
+    1.0,
+    "s",
+    "a finer grid is no more accurate (exact ZOH) and costs 1000 propagations per second at 1 ms; above 1 s "
+    "instants are snapped within more than 1 ns (1e-9 micro-steps) and te = 1 s falls between grid points",
+)
+
+#: The largest communication step ``fmi2DoStep`` accepts, in micro-steps (see :func:`max_step_s`). A step
+#: costs about 4.4 microseconds per micro-step for 3 layers (the work grows with the N^2 wave channels): this keeps
+#: one call below about half a second; a longer step is answered with fmi2Discard and a message giving the limit.
+MAX_STEP_MICRO_STEPS = 100_000
+
+
+def max_step_s(micro_step_s: float) -> float:
+    """The largest communication step, s, that the FMU accepts at the internal step ``micro_step_s``."""
+    return MAX_STEP_MICRO_STEPS * float(micro_step_s)
 
 
 @dataclass(frozen=True)
 class VarSpec:
-    """One FMI variable: name, where its value lives, unit and description."""
+    """One FMI variable: name, where its value lives, unit, description and range."""
 
     name: str
     kind: str  # "input", "output", "parameter"
@@ -27,6 +54,8 @@ class VarSpec:
     unit: str
     description: str
     tunable: bool = False
+    bound: Bound | None = None
+    """Range enforced on set values (inputs, parameters) or guaranteed for an output; ``None``: unbounded output."""
 
 
 _PARAM_DOC = {
@@ -70,6 +99,11 @@ _OUTPUT_DOC = {
 }
 
 
+#: Outputs whose range is guaranteed by construction (stem positions are clipped at the end stops, Eq. 10;
+#: the efficiency parabola is clipped to [0, 1]).
+_BOUNDED_OUTPUTS = {"beta_act": OPENING, "eta": Bound(0.0, 1.0, "", "an efficiency, clipped to [0, 1]")}
+
+
 def variable_table(n_layers: int) -> list[VarSpec]:
     """All FMI variables of an ``n_layers`` well, in value-reference order."""
     specs: list[VarSpec] = []
@@ -82,25 +116,29 @@ def variable_table(n_layers: int) -> list[VarSpec]:
                 i,
                 "1",
                 f"nozzle opening command of layer {i + 1}, fraction 0..1",
+                bound=OPENING,
             )
         )
-    specs.append(VarSpec("beta0", "input", "beta0", None, "1", "ground valve opening, fraction 0..1"))
+    specs.append(VarSpec("beta0", "input", "beta0", None, "1", "ground valve opening, fraction 0..1", bound=OPENING))
     for key, (name, per_layer, unit, desc) in _OUTPUT_DOC.items():
+        bound = _BOUNDED_OUTPUTS.get(key)
         if per_layer:
             specs.extend(
-                VarSpec(f"{name}[{i + 1}]", "output", key, i, unit, f"{desc}, layer {i + 1}") for i in range(n_layers)
-            )
-        else:
-            specs.append(VarSpec(name, "output", key, None, unit, desc))
-    for fld, (name, unit, desc) in _PARAM_DOC.items():
-        tunable = fld in TUNABLE_FIELDS
-        if fld in PER_LAYER_FIELDS:
-            specs.extend(
-                VarSpec(f"{name}[{i + 1}]", "parameter", fld, i, unit, f"{desc}, layer {i + 1}", tunable)
+                VarSpec(f"{name}[{i + 1}]", "output", key, i, unit, f"{desc}, layer {i + 1}", bound=bound)
                 for i in range(n_layers)
             )
         else:
-            specs.append(VarSpec(name, "parameter", fld, None, unit, desc, tunable))
+            specs.append(VarSpec(name, "output", key, None, unit, desc, bound=bound))
+    for fld, (name, unit, desc) in _PARAM_DOC.items():
+        tunable = fld in TUNABLE_FIELDS
+        bound = FIELD_BOUNDS[fld]
+        if fld in PER_LAYER_FIELDS:
+            specs.extend(
+                VarSpec(f"{name}[{i + 1}]", "parameter", fld, i, unit, f"{desc}, layer {i + 1}", tunable, bound)
+                for i in range(n_layers)
+            )
+        else:
+            specs.append(VarSpec(name, "parameter", fld, None, unit, desc, tunable, bound))
     specs.extend(
         VarSpec(
             f"beta_act0[{i + 1}]",
@@ -109,6 +147,7 @@ def variable_table(n_layers: int) -> list[VarSpec]:
             i,
             "1",
             f"initial stem position of layer {i + 1} (at rest), fraction 0..1",
+            bound=OPENING,
         )
         for i in range(n_layers)
     )
@@ -120,6 +159,7 @@ def variable_table(n_layers: int) -> list[VarSpec]:
             None,
             "s",
             "internal integration step (exact ZOH propagation on this grid)",
+            bound=MICRO_STEP,
         )
     )
     return specs
@@ -140,3 +180,41 @@ def parameter_values(params: WellParams, beta_act0, micro_step_s: float) -> dict
             v = d[s.key]
             out[s.name] = float(v if s.index is None else v[s.index])
     return out
+
+
+def _layer_generic(spec: VarSpec) -> tuple[str, str]:
+    """Name and description of a per-layer variable with the layer index written as ``i``."""
+    base = spec.name.split("[")[0]
+    desc = spec.description.replace(f", layer {spec.index + 1}", "").replace(f" layer {spec.index + 1}", " layer i")
+    return f"{base}[i]", desc
+
+
+def markdown_table() -> str:
+    """The FMU's variable table in Markdown (name, causality, unit, min, max, meaning and reason for the range).
+
+    Per-layer variables are listed once, as ``name[i]``. This is the table in the README's section on the plant
+    FMU (a test keeps the two equal); ``python -m fmu_plant.variables`` prints it.
+    """
+    rows = [
+        "| name | causality | unit | min | max | meaning (and why the range) |",
+        "|---|---|---|---|---|---|",
+    ]
+    seen: set[str] = set()
+    for s in variable_table(1):
+        name, desc = _layer_generic(s) if s.index is not None else (s.name, s.description)
+        if name in seen:
+            continue
+        seen.add(name)
+        causality = s.kind if s.kind != "parameter" else f"parameter, {'tunable' if s.tunable else 'fixed'}"
+        lo = hi = ""
+        if s.bound is not None:
+            lo = f"> {s.bound.lo:g}" if s.bound.lo_open else f"{s.bound.lo:g}"
+            hi = f"< {s.bound.hi:g}" if s.bound.hi_open else f"{s.bound.hi:g}"
+            if s.kind != "output":
+                desc = f"{desc}; range: {s.bound.reason}"
+        rows.append(f"| `{name}` | {causality} | {s.unit} | {lo} | {hi} | {desc} |")
+    return "\n".join(rows) + "\n"
+
+
+if __name__ == "__main__":  # pragma: no cover - documentation helper
+    print(markdown_table(), end="")

@@ -50,6 +50,17 @@ def test_model_description_is_valid_and_complete(built_fmu):
     # openings carry their range
     beta1 = next(sv for sv in svs if sv.get("name") == "beta[1]").find("Real")
     assert (beta1.get("min"), beta1.get("max"), beta1.get("unit")) == ("0.0", "1.0", "1")
+    # every input and parameter carries the range the slave enforces, and starts inside it
+    from fmu_plant.variables import variable_table
+
+    specs = {s.name: s for s in variable_table(3)}
+    for sv in svs:
+        spec, real = specs[sv.get("name")], sv.find("Real")
+        if spec.kind != "output":
+            assert (float(real.get("min")), float(real.get("max"))) == (spec.bound.lo, spec.bound.hi), spec.name
+            assert spec.bound.lo <= float(real.get("start")) <= spec.bound.hi, spec.name
+    k1 = next(sv for sv in svs if sv.get("name") == "k[1]").find("Real")
+    assert (k1.get("min"), k1.get("max")) == ("0.001", "1000.0")
 
 
 def test_runs_and_converges_to_the_operating_point(fmu_run, well):
@@ -85,10 +96,10 @@ def test_jittered_communication_points(fmu_run):
         beta = _schedule(10 * k)
         a.set_inputs(beta)
         b.set_inputs(beta)
-        a.step(t, 1.0)
+        assert a.step(t, 1.0) == 0
         cut = float(rng.uniform(0.05, 0.95))
-        b.step(t, cut)
-        b.step(t + cut, 1.0 - cut)
+        assert b.step(t, cut) == 0
+        assert b.step(t + cut, 1.0 - cut) == 0
         t = t + 1.0
         ya, yb = np.array(a.get(*OUT_NAMES)), np.array(b.get(*OUT_NAMES))
         assert np.max(np.abs(ya - yb) / np.abs(ya)) <= 1e-12
@@ -98,14 +109,14 @@ def test_state_save_restore_and_serialisation(fmu_run):
     run = fmu_run()
     for k in range(20):
         run.set_inputs(_schedule(k))
-        run.step(float(k), 1.0)
+        assert run.step(float(k), 1.0) == 0
     state = run.fmu.getFMUstate()
 
     def segment():
         ys = []
         for k in range(20, 50):
             run.set_inputs(_schedule(k + 7))
-            run.step(float(k), 1.0)
+            assert run.step(float(k), 1.0) == 0
             ys.append(run.get(*OUT_NAMES))
         return ys
 
@@ -122,7 +133,7 @@ def test_state_save_restore_and_serialisation(fmu_run):
     ys = []
     for k in range(20, 50):
         other.set_inputs(_schedule(k + 7))
-        other.step(float(k), 1.0)
+        assert other.step(float(k), 1.0) == 0
         ys.append(other.get(*OUT_NAMES))
     assert ys == ref
     run.fmu.freeFMUstate(state)
@@ -133,8 +144,8 @@ def test_instances_are_independent(fmu_run, well):
     a, b = fmu_run(name="a"), fmu_run(name="b")
     a.set_inputs([0.9, 0.9, 0.9])
     for k in range(50):
-        a.step(float(k), 1.0)
-        b.step(float(k), 1.0)
+        assert a.step(float(k), 1.0) == 0
+        assert b.step(float(k), 1.0) == 0
     assert np.allclose(b.get(*Q_NAMES), hy.operating_point(well).q, rtol=1e-12)
     assert not np.allclose(a.get(*Q_NAMES), b.get(*Q_NAMES))
 
@@ -144,8 +155,9 @@ def test_instances_are_independent(fmu_run, well):
     [
         ("beta[2]", math.nan, "beta[2]: expected a finite value, got nan"),
         ("beta[1]", 1.2, "beta[1]: opening must be in [0, 1], got 1.2"),
-        ("beta0", -1.0, "beta0: opening must be in [0, 1], got -1.0"),
-        ("k[3]", -0.5, "k[3]: layer 3: flow resistance k must be > 0 MPa/(m^3/h), got -0.5"),
+        ("beta0", -1.0, "beta0: opening must be >= 0, got -1.0 (range [0, 1])"),
+        ("k[3]", -0.5, "k[3]: layer 3: flow resistance k must be >= 0.001 MPa/(m^3/h), got -0.5 (range [0.001, 1000]"),
+        ("pump_a", 1e300, "pump_a: pump_a_m_per_m3h2 must be in [0, 10000] m/(m^3/h)^2, got 1e+300"),
         ("m[1]", 5.0, "m[1]: fixed parameter cannot change after initialisation"),
     ],
 )
@@ -208,7 +220,7 @@ def test_fmu_is_self_contained(built_fmu, tmp_path, fmu_run):
         f.exitInitializationMode()
         f.setReal([vr["beta[1]"], vr["beta[2]"]], [0.2, 0.8])
         for k in range(30):
-            f.doStep(float(k), 1.0)
+            f.doStep(float(k), 1.0)  # fmpy raises FMICallException for any status above fmi2Warning
         out = f.getReal([vr[n] for n in ("q[1]", "q[2]", "q[3]", "P")])
         mods = {m: sys.modules[m].__file__ for m in ("slave", "_waterflood_plant.dynamics")}
         print(json.dumps({"out": out, "modules": mods}))
@@ -230,7 +242,7 @@ def test_fmu_is_self_contained(built_fmu, tmp_path, fmu_run):
     run = fmu_run()
     run.set(**{"beta[1]": 0.2, "beta[2]": 0.8})
     for k in range(30):
-        run.step(float(k), 1.0)
+        assert run.step(float(k), 1.0) == 0
     assert res["out"] == run.get("q[1]", "q[2]", "q[3]", "P")
 
 
@@ -259,7 +271,7 @@ def test_second_importer_libcosim_matches_fmpy(built_fmu, fmu_run):
         assert manipulator.slave_real_values(idx, in_refs, beta)
         run.set_inputs(beta)
         assert ex.step(1)
-        run.step(float(k), 1.0)
+        assert run.step(float(k), 1.0) == 0
         got = np.array(observer.last_real_values(idx, out_refs))
         ref = np.array(run.get(*OUT_NAMES))
         worst = max(worst, float(np.max(np.abs(got - ref))))

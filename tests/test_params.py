@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 
 import numpy as np
 import pytest
 
 from fmu_plant.params import (
+    _LAYER_LABELS,
     DEFAULT_WELL_FILE,
+    FIELD_BOUNDS,
+    PER_LAYER_FIELDS,
+    Bound,
     WellParameterError,
     WellParams,
     load_well,
@@ -85,10 +90,25 @@ def _mutate(path, value):
         ),
         (("nozzle", "rangeability"), 1.0, r"rangeability must be > 1, got 1.0"),
         (("nozzle", "full_open_area_ratio"), 1.0, r"area_ratio_max must be in \(0, 1\)"),
-        (("actuator", "mass_s2"), 0.0, r"layer 1: actuator inertia m must be > 0 s\^2, got 0.0"),
+        (
+            ("actuator", "mass_s2"),
+            0.0,
+            r"layer 1: actuator inertia m must be >= 0.0001 s\^2, got 0.0 \(range \[0.0001, 10000\] s\^2\)",
+        ),
+        (("actuator", "mass_s2"), 2e4, r"layer 1: actuator inertia m must be in \[0.0001, 10000\] s\^2, got 20000.0"),
+        (
+            ("layer", 1, "absorption_index_m3h_per_MPa"),
+            1e-300,
+            r"layer 2: flow resistance k must be in \[0.001, 1000\]",
+        ),
+        (("pump", "shutoff_head_m"), 1e300, r"pump_H0_m must be in \[1, 6000\] m, got 1e\+300"),
+        (("pump", "curve_coefficient_m_per_m3h2"), 1e300, r"pump_a_m_per_m3h2 must be in \[0, 10000\] m/\(m\^3/h\)\^2"),
+        (("ground_valve", "max_coefficient_m3h_per_sqrtMPa"), 1e300, r"C0_max must be in \[0.01, 10000\]"),
+        (("wave", "speed_m_s"), 5000.0, r"wave_speed_m_s must be in \[100, 1600\] m/s, got 5000.0"),
+        (("limits", "safety_pressure_MPa"), 500.0, r"Pm_MPa \(safety pressure\) must be in \(0, 100\] MPa, got 500.0"),
         (("actuator", "dead_time_s"), -1.0, r"valve dead time tau_c must be >= 0 s, got -1.0"),
         (("pump", "max_efficiency"), 1.2, r"pump_eta_max must be in \(0, 1\], got 1.2"),
-        (("ground_valve", "opening"), -0.1, r"beta0_init must be in \[0, 1\], got -0.1"),
+        (("ground_valve", "opening"), -0.1, r"beta0_init must be >= 0, got -0.1 \(range \[0, 1\]\)"),
         (("pump", "shutoff_head_m"), math.inf, r"pump_H0_m must be a finite number, got inf"),
         (("pump", "colour"), "red", r"unknown key\(s\) \['colour'\] in \[pump\]"),
         (("pump", "shutoff_head_m"), KeyError, r"missing key\(s\) \['shutoff_head_m'\] in \[pump\]"),
@@ -150,3 +170,49 @@ def test_well_to_toml_round_trip(well, n):
 
     w = well_for_layers(n, well)
     assert well_from_dict(tomllib.loads(well_to_toml(w))) == w
+
+
+def _with(well, field, value):
+    changes = {field: (value,) * well.n_layers if field in PER_LAYER_FIELDS else value}
+    if field == "b_MPa":
+        changes["Pm_MPa"] = 100.0  # Pm must stay above every b
+    return well.replace(**changes)
+
+
+def _labels(field):
+    return f"layer 1: {_LAYER_LABELS[field]}" if field in _LAYER_LABELS else field
+
+
+@pytest.mark.parametrize("field", sorted(FIELD_BOUNDS))
+def test_every_field_range(well, field):
+    """Each bound: the closed ends are accepted, the open ends and values beyond either end are refused."""
+    b = FIELD_BOUNDS[field]
+    for end, is_open in ((b.lo, b.lo_open), (b.hi, b.hi_open)):
+        if is_open:
+            with pytest.raises(WellParameterError, match=re.escape(b.interval)):
+                _with(well, field, end)
+        elif not (field == "Pm_MPa" and end <= max(well.b_MPa)):
+            assert getattr(_with(well, field, end), field) in (end, (end,) * well.n_layers)
+    for outside in (b.lo - 1.0 - abs(b.lo), b.hi + 1.0 + abs(b.hi), 1e300, -1e300):
+        with pytest.raises(WellParameterError) as info:
+            _with(well, field, outside)
+        msg = str(info.value)
+        label = "Pm_MPa (safety pressure)" if field == "Pm_MPa" else _labels(field)
+        assert msg.startswith(f"{label} must be ") and b.interval in msg and repr(outside) in msg, msg
+
+
+def test_bound_messages():
+    b = Bound(0.001, 1000.0, "MPa", "why", hi_open=True)
+    assert b.interval == "[0.001, 1000)"
+    assert b.violation("k", 0.5) == ""
+    assert b.violation("k", 0.0) == "k must be >= 0.001 MPa, got 0.0 (range [0.001, 1000) MPa)"
+    assert b.violation("k", 1000.0) == "k must be in [0.001, 1000) MPa, got 1000.0"
+    assert Bound(0.0, 1.0, "", "why", lo_open=True).violation("x", 0.0) == "x must be > 0, got 0.0 (range (0, 1])"
+
+
+def test_shipped_well_and_scaled_wells_are_inside_every_bound(well):
+    from fmu_plant.params import well_for_layers
+
+    for n in (1, 3, 12, 64):  # well_for_layers scales the wellhead with the number of layers
+        w = well_for_layers(n, well)
+        assert WellParams(**w.to_dict()) == w

@@ -89,8 +89,10 @@ def test_steps_and_mass_balance():
     [
         ("beta[2]", math.nan, r"beta\[2\]: expected a finite value, got nan"),
         ("beta[1]", 1.5, r"beta\[1\]: opening must be in \[0, 1\], got 1.5"),
-        ("beta0", -0.2, r"beta0: opening must be in \[0, 1\], got -0.2"),
+        ("beta0", -0.2, r"beta0: opening must be >= 0, got -0.2 \(range \[0, 1\]\)"),
         ("b[2]", -1.0, r"b\[2\]: layer 2: opening pressure b must be >= 0 MPa, got -1.0"),
+        ("k[1]", 1e300, r"k\[1\]: layer 1: flow resistance k must be in \[0.001, 1000\] MPa/\(m\^3/h\), got 1e\+300"),
+        ("C0_max", 0.0, r"C0_max: C0_max must be >= 0.01 \(m\^3/h\)/sqrt\(MPa\), got 0.0 \(range \[0.01, 10000\]"),
         ("k[1]", math.inf, r"k\[1\]: expected a finite value, got inf"),
         (
             "b[2]",
@@ -168,7 +170,9 @@ def test_fmu_state_roundtrip_bit_identical():
 def test_bad_state_is_refused_not_fatal():
     s = _slave()
     s._set_fmu_state({"values": {"nonsense": 1.0}})
-    assert any("setFMUstate: invalid state" in m for m in _messages(s, Fmi2Status.error))
+    assert any(
+        "setFMUstate: state refused" in m and "not a state of this FMU" in m for m in _messages(s, Fmi2Status.error)
+    )
     assert s.do_step(0.0, 1.0) is False
 
 
@@ -184,3 +188,337 @@ def test_parameters_before_initialisation():
     s.exit_initialization_mode()
     assert _get(s, "Pm", "beta_act[1]") == [6.5, 0.1]
     assert s.do_step(0.0, 1.0) is True
+
+
+# ---------------------------------------------------------------------------------------------------
+# hardening: states, call order, ranges, limits, internal errors
+# ---------------------------------------------------------------------------------------------------
+from fmu_plant.slave import StateFormatError, decode_state, encode_state  # noqa: E402
+from fmu_plant.variables import MAX_STEP_MICRO_STEPS, markdown_table  # noqa: E402
+
+NAMES = ("q[1]", "q[2]", "q[3]", "P", "H", "beta_act[1]", "beta_act[3]")
+
+
+def _stepped(n=5):
+    s = _slave()
+    s.set_real([_vr(s, "beta[3]")], [0.8])
+    for k in range(n):
+        assert s.do_step(float(k), 1.0)
+    _messages(s)
+    return s
+
+
+def _blob(s):
+    return LayeredInjectionWell._fmu_state_to_bytes(s._get_fmu_state())
+
+
+def _restore_refused(s, state, match):
+    before = (_get(s, *NAMES), dict(s._values))
+    s._set_fmu_state(state)
+    errors = _messages(s, Fmi2Status.error)
+    assert any(re.search(match, m) for m in errors), errors
+    assert (_get(s, *NAMES), dict(s._values)) == before  # the old state is kept
+    assert s.do_step(5.0, 1.0) is False  # and every step is discarded until a valid state is set
+    assert any("setFMUstate: state refused" in m for m in _messages(s, Fmi2Status.discard))
+
+
+def test_state_format_header_and_checksum():
+    payload = {"kind": "state", "x": [1.5, 2.0]}
+    blob = encode_state(payload)
+    assert blob[:8] == b"WFPLANT\x00" and int.from_bytes(blob[8:10], "little") == 1
+    assert int.from_bytes(blob[10:14], "little") == len(blob) - 46  # header: 8 + 2 + 4 + 32 bytes
+    assert decode_state(blob) == payload
+    cases = [
+        (b"", "shorter than the 46-byte header"),
+        (blob[:30], "shorter than the 46-byte header"),
+        (blob[:-1], "header announces"),
+        (blob + b"x", "header announces"),
+        (b"XX" + blob[2:], "do not start with"),
+        (blob[:8] + (2).to_bytes(2, "little") + blob[10:], "unsupported state format version 2"),
+        (blob[:-3] + bytes([blob[-3] ^ 1]) + blob[-2:], "checksum mismatch"),
+    ]
+    for bad, match in cases:
+        with pytest.raises(StateFormatError, match=match):
+            decode_state(bad)
+
+
+def test_deserialisation_never_raises_and_setting_garbage_is_refused():
+    s = _stepped()
+    good = _blob(s)
+    rng = np.random.default_rng(3)
+    blobs = [b"", good[:20], good[:-5], good[::-1], b"\x00" * 100]
+    blobs += [rng.bytes(int(n)) for n in rng.integers(0, 2 * len(good), 40)]
+    blobs += [good[:8] + rng.bytes(len(good) - 8) for _ in range(5)]
+    for blob in blobs:
+        state = LayeredInjectionWell._fmu_state_from_bytes(blob)  # never raises
+        again = LayeredInjectionWell._fmu_state_from_bytes(LayeredInjectionWell._fmu_state_to_bytes(state))
+        _restore_refused(s, again, "deSerializeFMUstate could not read the bytes")
+    for odd in (None, 3, "text", object(), {"kind": "state"}):
+        assert isinstance(LayeredInjectionWell._fmu_state_to_bytes(odd), bytes)
+        assert isinstance(LayeredInjectionWell._fmu_state_from_bytes(odd), object)
+    s._set_fmu_state(LayeredInjectionWell._fmu_state_from_bytes(good))  # a valid state makes it usable again
+    assert _messages(s, Fmi2Status.error) == []
+    assert s.do_step(5.0, 1.0) is True
+
+
+def _crafted(s, path, value):
+    payload = decode_state(_blob(s))
+    node = payload
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    return LayeredInjectionWell._fmu_state_from_bytes(encode_state(payload))
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "match"),
+    [
+        (("model", "x", 0, 1, 2), math.nan, r"x\[0\]\[1\]\[2\] is nan"),
+        (("model", "x", 2, 2, 0), 1e300, r"x\[2\]\[2\]\[0\] = 1e\+300 is outside"),
+        (("model", "U", 0, 0), 1.5, r"U\[0\]\[0\] = 1.5 is outside \[0, 1\]"),
+        (("model", "cmd", 1), -0.1, r"cmd\[1\] = -0.1 is outside"),
+        (("model", "beta0"), math.inf, "beta0 is inf"),
+        (("model", "t_now"), math.nan, "t_now is nan"),
+        (("model", "n"), 2.5, "n = 2.5 must be a whole number"),
+        (("model", "n"), 999, "does not match t_now"),
+        (("model", "h"), 0.2, "micro-step 0.2 differs from micro_step"),
+        (("model", "version"), 2, "unsupported state version 2"),
+        (("model", "events"), [[[[5.0, 0.0, 0.5]]]], "events must be a 3 x 3 table"),
+        (("model", "params", "rho_kg_m3"), 5000.0, r"rho_kg_m3 must be in \[800, 1300\]"),
+        (("values", "k[2]"), 1e300, r"k\[2\] must be in \[0.001, 1000\]"),
+        (("values", "beta[1]"), math.nan, r"values\['beta\[1\]'\] is nan"),
+        (("values", "rho"), 1010.0, "the model's rho_kg_m3 disagrees"),
+        (("values", "Pm"), 1.5, "Pm_MPa .* must be above every layer opening pressure"),
+        (("fmu", "n_layers"), 4, "belongs to another FMU"),
+        (("phase",), "running", "unknown phase 'running'"),
+        (("t_start",), "0", "t_start must be a number, got str"),
+        (("changed",), ["rho_kg_m3"], "changed must list tunable fields"),
+        (("model",), [1, 2], "model must be a saved model state"),
+    ],
+)
+def test_well_formed_state_with_bad_numbers_is_refused(path, value, match):
+    s = _stepped()
+    _restore_refused(s, _crafted(s, path, value), match)
+
+
+def test_event_table_is_checked():
+    s = _stepped(1)
+    s.set_real([_vr(s, "beta[1]")], [0.9])  # a command whose delayed events are still pending
+    assert s.do_step(1.0, 0.05)
+    payload = decode_state(_blob(s))
+    events = payload["model"]["events"]
+    assert events[0][0], "expected pending events"
+    n = payload["model"]["n"]
+    for entry, match in (
+        ([n - 1, 0.0, 0.9], "grid index"),
+        ([n + 10**6, 0.0, 0.9], "grid index"),
+        ([n + 1, 1.0, 0.9], r"fraction 1.0 must be in \[0, 1\)"),
+        ([n + 1, 0.5, 2.0], r"command 2.0 must be in \[0, 1\]"),
+        ([n + 1, 0.5], "must be \\[grid index, fraction, command\\]"),
+    ):
+        bad = decode_state(_blob(s))
+        bad["model"]["events"][0][0] = [entry]
+        _restore_refused(s, LayeredInjectionWell._fmu_state_from_bytes(encode_state(bad)), match)
+    bad = decode_state(_blob(s))
+    ev = bad["model"]["events"][0][1]
+    bad["model"]["events"][0][1] = [[n + 2, 0.0, 0.5], [n + 1, 0.0, 0.5]]
+    assert ev is not None
+    _restore_refused(s, LayeredInjectionWell._fmu_state_from_bytes(encode_state(bad)), "earlier than the event before")
+
+
+def test_state_restores_phase_and_pending_values():
+    s = _stepped()
+    s.set_real([_vr(s, "pump_H0")], [650.0])  # a tunable not yet seen by the model
+    state = s._get_fmu_state()
+    s.terminate()
+    s._set_fmu_state(state)  # back to 'stepping', with the pending tunable
+    assert _messages(s, Fmi2Status.error) == []
+    assert s.do_step(5.0, 1.0) is True
+    ref = _stepped()
+    ref.set_real([_vr(ref, "pump_H0")], [650.0])
+    assert ref.do_step(5.0, 1.0) is True
+    assert _get(s, *NAMES) == _get(ref, *NAMES)
+
+
+@pytest.mark.parametrize(
+    ("calls", "match"),
+    [
+        (lambda s: s.setup_experiment(3.0), "setupExperiment: not allowed in phase 'stepping'"),
+        (lambda s: s.enter_initialization_mode(), "enterInitializationMode: not allowed in phase 'stepping'"),
+        (lambda s: s.exit_initialization_mode(), "exitInitializationMode: not allowed in phase 'stepping'"),
+        (lambda s: s.set_real([10_000], [1.0]), "setReal: no variable has value reference 10000"),
+        (lambda s: s.get_real([-1]), "getReal: no variable has value reference -1"),
+        (lambda s: s.set_real([_vr(s, "Q")], [1.0]), r"setReal\(Q\): Q is an output and cannot be set"),
+        (lambda s: s.set_integer([0], [1]), r"setInteger: this FMU has no Integer variables; beta\[1\]"),
+        (lambda s: s.get_boolean([0]), "getBoolean: this FMU has no Boolean variables"),
+        (lambda s: s.set_string([3], ["x"]), "setString: this FMU has no String variables"),
+    ],
+)
+def test_refused_calls_discard_the_next_step_once(calls, match):
+    s = _slave()
+    assert s.do_step(0.0, 1.0)
+    before = _get(s, *NAMES)
+    _messages(s)
+    calls(s)
+    assert any(re.search(match, m) for m in _messages(s, Fmi2Status.error))
+    assert _get(s, *NAMES) == before
+    assert s.do_step(1.0, 1.0) is False
+    assert any(re.search(match, m) for m in _messages(s, Fmi2Status.discard))
+    assert s.do_step(1.0, 1.0) is True
+
+
+def test_answers_of_refused_reads():
+    s = _slave()
+    assert math.isnan(s.get_real([999])[0])
+    assert s.get_integer([0, 1]) == [0, 0] and s.get_boolean([0]) == [False] and s.get_string([0, 5]) == ["", ""]
+
+
+def test_life_cycle_order():
+    s = LayeredInjectionWell(instance_name="order")
+    assert s.do_step(0.0, 1.0) is False
+    assert any("not allowed before fmi2ExitInitializationMode" in m for m in _messages(s, Fmi2Status.error))
+    q = _get(s, "q[1]")[0]  # readable before initialisation: the operating point of the start values
+    assert math.isfinite(q)
+    s.setup_experiment(0.0)
+    s.setup_experiment(10.0)
+    assert any("setupExperiment called again" in m for m in _messages(s, Fmi2Status.warning))
+    s.enter_initialization_mode()
+    assert s.do_step(10.0, 1.0) is False
+    s.exit_initialization_mode()
+    assert s.do_step(10.0, 1.0) is True  # the last start time holds
+    s.terminate()
+    _messages(s)
+    s.set_real([_vr(s, "beta[1]")], [0.9])
+    assert any("setReal(beta[1]): not allowed after fmi2Terminate" in m for m in _messages(s, Fmi2Status.error))
+    assert _get(s, "beta[1]")[0] == 0.35  # not applied
+    assert s.do_step(11.0, 1.0) is False
+    assert any("doStep(t=11.0, h=1.0): not allowed after fmi2Terminate" in m for m in _messages(s, Fmi2Status.error))
+    s.terminate()
+    assert any("already terminated" in m for m in _messages(s, Fmi2Status.warning))
+    assert math.isfinite(_get(s, "q[1]")[0])  # outputs stay readable
+
+
+def test_setup_experiment_values():
+    for start, stop, match in ((math.nan, None, "start time must be finite"), (5.0, 1.0, "stop time must be")):
+        s = LayeredInjectionWell(instance_name="setup")
+        s.setup_experiment(start, stop, None)
+        assert any(match in m for m in _messages(s, Fmi2Status.error))
+        s.enter_initialization_mode()
+        s.exit_initialization_mode()
+        assert s.do_step(0.0, 1.0) is False  # reported once
+        assert s.do_step(0.0, 1.0) is True  # the start time stayed 0
+
+
+@pytest.mark.parametrize("value", [1e-9, 0.0, -0.1, 1.5, math.inf])
+def test_micro_step_bounds_at_initialisation(value):
+    s = LayeredInjectionWell(instance_name="micro")
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    s.set_real([_vr(s, "micro_step")], [value])
+    errors = _messages(s, Fmi2Status.error)
+    assert len(errors) == 1 and errors[0].startswith("micro_step: "), errors
+    assert "[0.001, 1] s" in errors[0] or "finite" in errors[0]
+    s.exit_initialization_mode()
+    assert s.do_step(0.0, 1.0) is False  # at once: the value was not applied
+    assert _get(s, "micro_step")[0] == 0.1
+
+
+def test_largest_communication_step():
+    s = _slave()
+    limit = MAX_STEP_MICRO_STEPS * 0.1
+    assert s.do_step(0.0, 1e6) is False
+    assert any(f"largest communication step is {limit:g} s" in m for m in _messages(s, Fmi2Status.discard))
+    assert s.do_step(0.0, limit * (1 + 1e-12)) is False
+    assert s.do_step(0.0, 1.0) is True
+    assert s.do_step(1.0, limit) is True  # exactly the limit is accepted
+
+
+def test_an_unexpected_error_is_logged_not_raised(monkeypatch):
+    s = _slave()
+    assert s.do_step(0.0, 1.0)
+    before = _get(s, *NAMES)
+
+    def boom(*_a, **_k):
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setattr(s, "_vector", boom)
+    assert s.do_step(1.0, 1.0) is False
+    assert any("doStep: internal error RuntimeError('disk on fire')" in m for m in _messages(s, Fmi2Status.error))
+    monkeypatch.setattr(s, "_get_output", boom)
+    assert all(math.isnan(v) for v in s.get_real([_vr(s, n) for n in NAMES]))
+    assert any("getReal: internal error" in m for m in _messages(s, Fmi2Status.error))
+    monkeypatch.undo()
+    assert _get(s, *NAMES) == before
+    assert s.do_step(1.0, 1.0) is True
+
+
+def test_interrupt_inside_a_step_leaves_the_state_unchanged(monkeypatch):
+    s, ref = _slave(), _slave()
+    for x in (s, ref):
+        assert x.do_step(0.0, 1.0)
+        x.set_real([_vr(x, "beta[1]")], [0.9])
+    from fmu_plant.dynamics import WellDynamics
+
+    original, calls = WellDynamics._advance_one, [0]
+
+    def interrupted(self, *a, **k):
+        calls[0] += 1
+        if calls[0] == 4:
+            raise KeyboardInterrupt
+        return original(self, *a, **k)
+
+    monkeypatch.setattr(WellDynamics, "_advance_one", interrupted)
+    assert s.do_step(1.0, 1.0) is False
+    assert any("doStep: interrupted by SIGINT" in m for m in _messages(s, Fmi2Status.error))
+    monkeypatch.undo()
+    for k in range(1, 20):
+        assert s.do_step(float(k), 1.0) and ref.do_step(float(k), 1.0)
+    assert _get(s, *NAMES) == _get(ref, *NAMES)  # bit-identical to a run that was never interrupted
+
+
+def test_every_parameter_range_is_enforced():
+    s = LayeredInjectionWell(instance_name="ranges")
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    for spec in variable_table(3):
+        if spec.kind == "output":
+            continue
+        b = spec.bound
+        for v in (b.lo if b.lo_open else b.lo - max(1e-3, abs(b.lo) * 0.01), b.hi if b.hi_open else b.hi * 1.01 + 1e-3):
+            old = _get(s, spec.name)[0]
+            s.set_real([_vr(s, spec.name)], [v])
+            errors = _messages(s, Fmi2Status.error)
+            assert len(errors) == 1 and errors[0].startswith(f"{spec.name}: "), (spec.name, v, errors)
+            assert b.interval in errors[0], (spec.name, errors[0])
+            assert _get(s, spec.name)[0] == old
+            s.set_real([_vr(s, spec.name)], [old])  # the valid value clears the refusal
+            assert _messages(s, Fmi2Status.error) == []
+    s.exit_initialization_mode()
+    assert s.do_step(0.0, 1.0) is True  # nothing was applied
+
+
+def test_readme_variable_table_is_generated():
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    begin, end = "<!-- variable table: python -m fmu_plant.variables -->\n", "<!-- end of variable table -->"
+    assert begin in readme and end in readme
+    assert readme.split(begin, 1)[1].split(end, 1)[0] == markdown_table()
+
+
+def test_invalid_defaults_fail_instantiation(tmp_path):
+    """A broken well_defaults.json fails fmi2Instantiate (pythonfmu returns NULL), not a later call."""
+    import json
+
+    from fmu_plant.params import load_well
+
+    (tmp_path / "well_defaults.json").write_text(json.dumps({"params": load_well().to_dict(), "micro_step": 1e-9}))
+    with pytest.raises(ValueError, match=r"well_defaults.json: micro_step must be >= 0.001 s, got 1e-09"):
+        LayeredInjectionWell(instance_name="bad", resources=str(tmp_path))
+    good = tmp_path / "good"
+    good.mkdir()
+    (good / "well_defaults.json").write_text(json.dumps({"params": load_well().to_dict(), "micro_step": 0.2}))
+    s = LayeredInjectionWell(instance_name="good", resources=str(good))
+    (good / "well_defaults.json").write_text("{")  # unreadable later: a reset uses the values read first
+    again = LayeredInjectionWell(instance_name="reset", resources=str(good))
+    assert _get(again, "micro_step") == _get(s, "micro_step") == [0.2]
