@@ -36,8 +36,8 @@ static void *symbol(void *lib, const char *name) {
 }
 
 int main(int argc, char **argv) {
-    if (argc != 5) {
-        printf("usage: %s LIBRARY RESOURCE_URI GUID free|leak\n", argv[0]);
+    if (argc != 5 && argc != 6) {
+        printf("usage: %s LIBRARY RESOURCE_URI GUID free|leak [steps-only]\n", argv[0]);
         return 2;
     }
     void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
@@ -66,10 +66,12 @@ int main(int argc, char **argv) {
     printf("enterInitializationMode %d\n", enter(c));
     printf("exitInitializationMode %d\n", leave(c));
     for (int k = 0; k < 3; k++) printf("doStep %d\n", step(c, (double)k, 1.0, 1));
-    void *state = NULL;
-    printf("deSerializeFMUstate %d\n", deserialize(c, "not a state", 11, &state));
-    printf("setFMUstate %d\n", set_state(c, state));
-    printf("doStep %d\n", step(c, 3.0, 1.0, 1));
+    if (argc == 5) {
+        void *state = NULL;
+        printf("deSerializeFMUstate %d\n", deserialize(c, "not a state", 11, &state));
+        printf("setFMUstate %d\n", set_state(c, state));
+        printf("doStep %d\n", step(c, 3.0, 1.0, 1));
+    }
     if (strcmp(argv[4], "free") == 0) {
         printf("terminate %d\n", terminate(c));
         free_instance(c);
