@@ -225,6 +225,83 @@ def test_poor_sampling_anomalies(shipped):
 
 
 # ---------------------------------------------------------------------------------------------------
+# the plant variant (paper_claims_variant on the well paper_3layer_r12)
+# ---------------------------------------------------------------------------------------------------
+def _openings_for(well, flows):
+    """Openings in [0, 1] that give ``flows`` at steady state (bounded least squares), and the flow error."""
+    from scipy.optimize import least_squares
+
+    from fmu_plant.hydraulics import operating_point
+
+    fit = least_squares(
+        lambda b: operating_point(well, np.clip(b, 0.0, 1.0)).q - flows, well.beta_init, bounds=(0.0, 1.0), xtol=1e-12
+    )
+    return fit.x, float(np.max(np.abs(fit.fun)))
+
+
+def test_claims_variant_is_the_flow_control_scenario_on_another_well():
+    variant, base = _raw("paper_claims_variant"), _raw("paper_flow_control")
+    differs = {"name", "description", "well", "disturbances", "outputs"}
+    assert {k for k in variant if variant[k] != base.get(k)} | {k for k in base if k not in variant} == differs
+    assert variant["well"] == "paper_3layer_r12"
+    assert variant["outputs"] == {"dir": "results/paper_claims_variant"}
+    s = load_scenario("paper_claims_variant")
+    assert s.name == "paper_claims_variant" and s.n_steps == 1200 and s.fusion_weights == "optimal"
+    # the same disturbance times and kinds, with the pump loss fitted on this well and a smaller 550 s rise
+    assert s.disturbances == (
+        Disturbance(t_s=450.0, parameter="pump_H0", scale=0.9287, ramp_s=12.28),
+        Disturbance(t_s=550.0, parameter="b[2]", value=2.12),
+    )
+    assert s.plant == s.well
+
+
+def test_claims_variant_well_changes_only_the_rangeability_the_bores_and_the_actuator():
+    from fmu_plant.hydraulics import flow_sensitivity, operating_point
+
+    w, base = load_well("paper_3layer_r12"), load_well(DEFAULT_WELL_FILE)
+    changed = ("rangeability", "nozzle_bore_m", "act_m_s2", "act_mu_s", "name", "description")
+    assert w == base.replace(**{f: getattr(w, f) for f in changed})  # every other field is the shipped well's
+    assert w.nozzle_bore_m == (10.591e-3, 8.466e-3, 12.222e-3)
+    assert w.rangeability == 12.0
+    # the design check of the file's header: the Table 1 openings give the initial set-points ...
+    np.testing.assert_allclose(operating_point(w).q, [2.0, 1.5, 3.0], rtol=1e-4)
+    # ... with a flow gain 16 % below the shipped well's
+    ratio = np.diag(flow_sensitivity(w)) / np.diag(flow_sensitivity(base))
+    np.testing.assert_allclose(ratio, 0.84, atol=0.01)
+    # the actuator is the documented fit: lag 8.8 s, zeta just inside the calibration's bound of 5
+    assert w.act_mu_s == (8.8,) * 3 and w.act_eps == (1.0,) * 3 and w.tau_c_s == (0.176,) * 3
+    zeta = 8.8 / (2.0 * math.sqrt(w.act_m_s2[0]))
+    assert 4.999 < zeta <= 5.0, zeta
+
+
+def test_claims_variant_setpoints_stay_reachable_after_both_disturbances():
+    s = load_scenario("paper_claims_variant")
+    w = s.well
+    final = np.array([1.0, 2.5, 3.7])
+    beta, err = _openings_for(w, final)
+    assert err < 1e-6 and np.all((beta > 0.0) & (beta < 1.0)), (beta, err)
+    after_pump = w.replace(pump_H0_m=w.pump_H0_m * 0.9287)
+    beta, err = _openings_for(after_pump.replace(b_MPa=(w.b_MPa[0], 2.12, w.b_MPa[2])), final)
+    assert err < 1e-6 and 0.98 < beta[1] < 0.99, (beta, err)
+    # paper_flow_control's rise to 2.25 MPa would put 2.5 m^3/h out of this well's reach
+    _, err = _openings_for(after_pump.replace(b_MPa=(w.b_MPa[0], 2.25, w.b_MPa[2])), final)
+    assert err > 1e-3, err
+
+
+def test_claims_variant_is_at_its_documented_pid_row_fit():
+    from cosim import calibration as cal
+
+    s = load_scenario("paper_claims_variant")
+    theta = cal.current_parameters(s)
+    assert theta["lag_s"] == 8.8 and theta["pump_scale"] == 0.9287 and theta["pump_ramp_s"] == 12.28
+    res = cal.residuals(cal.pid_row(s, None, "all"))
+    documented = {"sigma_p_q": 0.236, "sigma_p_H": -0.309, "t_s": -0.011, "sigma_d_q": 0.002, "sigma_d_H": -0.002}
+    for key, value in documented.items():
+        assert res[key] == pytest.approx(value, abs=0.003), (key, res[key])
+    assert sum(v * v for v in res.values()) == pytest.approx(0.151, abs=0.001)
+
+
+# ---------------------------------------------------------------------------------------------------
 # well path resolution and defaults
 # ---------------------------------------------------------------------------------------------------
 def test_relative_well_path_is_relative_to_the_scenario_file(tmp_path):

@@ -81,3 +81,26 @@ def test_paper_model_mismatch(built_fmu, weights):
         for t in (399, 499, 599):
             for i in (1, 2, 3):
                 assert _error_pct(df, t, i) < limit, (kind, t, i, _error_pct(df, t, i))
+
+
+def test_paper_claims_variant(built_fmu):
+    """The plant variant: its own well, its own optimal weights, the cascade's ordering of the paper."""
+    sc = _load("paper_claims_variant")
+    res = run_scenario(sc, KINDS, fmu=built_fmu)  # weights = "optimal": computed on the variant's design model
+    runs = {r.controller: r.table for r in res}
+    np.testing.assert_allclose(res[-1].weights, [0.112, 0.142, 0.045], atol=1e-3)
+    for kind, df in runs.items():
+        for t in (149, 299, 449, 549, 599):
+            for i in (1, 2, 3):
+                assert _error_pct(df, t, i) < 1.0, (kind, t, i, _error_pct(df, t, i))
+        assert df["par.pump_H0"].iloc[-1] == pytest.approx(700 * 0.9287)
+        assert df["par.b[2]"].iloc[-1] == 2.12
+        # after the smaller 550 s rise layer 2's 2.5 m^3/h is reached without the nozzle hitting full opening
+        assert df.loc[df["time"] >= 550, "u[2]"].max() < 0.999
+    t3 = table3(runs, metrics_spec(sc))  # sigma_p, sigma_d and t_s end by 550 s: those of the full run
+    sp, ts = t3["sigma_p_q"], t3["t_s"]
+    assert sp["mpc"] < sp["cascade"] < sp["pid"], sp  # the paper's ordering, which paper_flow_control misses
+    assert sp["fusion"] < 1.0 and t3.loc["fusion", "sigma_p_H"] < 1.0
+    assert ts["mpc"] < ts["fusion"] < ts["pid"] < ts["cascade"], ts  # the fusion still does not settle fastest
+    assert (t3["t_s_settled"] == 3).all()
+    assert t3["sum_Lu"].idxmin() == "fusion"
