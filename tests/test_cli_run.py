@@ -124,7 +124,10 @@ def _error_cases(tmp):
     (tmp / "text.fmu").write_text("not a zip")
     return [
         (["run", "missing.toml"], "cannot read scenario file missing.toml"),
-        (["run", "no_such_name"], "'no_such_name' is not a shipped scenario (shipped: paper_flow_control"),
+        (
+            ["run", "no_such_name"],
+            "'no_such_name' is not a shipped scenario (shipped: paper_claims_variant, paper_flow_control",
+        ),
         (["run", FLOW, "--duration", "0.5", "--in-process"], "--duration must be at least te_s = 1 s, got 0.5"),
         (["run", FLOW, "--duration", "-5", "--in-process"], "--duration must be at least te_s = 1 s, got -5"),
         (["run", FLOW, "--duration", "-1e3", "--in-process"], "--duration must be at least te_s = 1 s, got -1000"),
