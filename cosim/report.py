@@ -139,6 +139,22 @@ _TARGET_LABEL = {
 _UNIT = {"lag_s": "s", "zeta": "", "dead_time_s": "s", "pump_scale": "", "pump_ramp_s": "s"}
 
 
+def _well_mass(friction_s: float, mass_s2: float, zeta: float) -> float:
+    """The mass to print next to the printed (rounded) friction, s^2: ``friction^2 / (4 zeta^2)`` rounded *up* to
+    4 significant digits (one more unit where float rounding needs it), so that the damping read back from the
+    two printed numbers, ``friction / (2 sqrt(m))``, does not exceed the fitted ``zeta``. (A fit at the bound
+    zeta = 5, lag 8.7996 s, printed as 0.7743 and 8.8 reads back as zeta = 5.0003, outside the calibration's
+    bounds.) ``mass_s2`` (the unrounded fit) is printed as it is when ``zeta`` or the result is not positive."""
+    m = friction_s * friction_s / (4.0 * zeta * zeta) if zeta > 0.0 else math.nan
+    if not (math.isfinite(m) and m > 0.0):
+        return mass_s2
+    scale = 10.0 ** (3 - math.floor(math.log10(m)))
+    m_print = math.ceil(m * scale) / scale
+    while friction_s / (2.0 * math.sqrt(m_print)) > zeta:
+        m_print += 1.0 / scale
+    return m_print
+
+
 def format_calibration(res) -> str:
     """The result of :func:`cosim.calibration.calibrate`: the fit, its residuals and how well posed it is.
 
@@ -172,10 +188,11 @@ def format_calibration(res) -> str:
             at = "  held, not fitted"
         lines.append(f"{k:<14} {p[k]:>10.4g} {_UNIT[k]:<2} [{lo:g}, {hi:g}]{at}")
     t1, t2 = a["time_constants_s"]
+    friction = float(f"{w['friction_s']:.4g}")
     lines += [
         "",
-        f"well file [actuator]: mass_s2 = {w['mass_s2']:.4g}, friction_s = {w['friction_s']:.4g}, "
-        f"stiffness = {w['stiffness']:g}, dead_time_s = {w['dead_time_s']:.3g}",
+        f"well file [actuator]: mass_s2 = {_well_mass(friction, w['mass_s2'], p['zeta']):.4g}, "
+        f"friction_s = {friction:.4g}, stiffness = {w['stiffness']:g}, dead_time_s = {w['dead_time_s']:.3g}",
         f"  the stem: omega_n = {a['omega_n']:.4g} rad/s, zeta = {a['zeta']:.3g}, time constants {t1:.3g} s and "
         f"{t2:.3g} s, within 2 % of a command step {a['settling_2pct_s']:.1f} s after it",
         f"scenarios, pump_H0 disturbance: scale = {p['pump_scale']:.4g}, ramp_s = {p['pump_ramp_s']:.3g}",

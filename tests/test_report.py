@@ -166,7 +166,7 @@ def test_format_calibration():
     zeta = next(ln for ln in lines if ln.startswith("zeta"))
     assert zeta.endswith("(at a bound)")  # 4.99 of [0.5, 5]
     assert not next(ln for ln in lines if ln.startswith("lag_s")).endswith("(at a bound)")
-    assert "mass_s2 = 0.544, friction_s = 7.36, stiffness = 1, dead_time_s = 0" in text
+    assert "mass_s2 = 0.5439, friction_s = 7.36, stiffness = 1, dead_time_s = 0" in text  # 7.36^2 / (4 * 4.99^2)
     assert "scale = 0.9285, ramp_s = 12" in text
     row = next(ln for ln in lines if ln.startswith("sigma_p q (%)"))
     assert row.split()[3:] == ["13.65", "16.48", "+20.7%"]
@@ -180,3 +180,28 @@ def test_format_calibration():
     # without Jacobian and profile
     short = format_calibration(_result(jacobian=None, profile=(), lag_slice=(), lag_per_target={}))
     assert "Jacobian" not in short and "Profile" not in short and "Slice" not in short
+
+
+@pytest.mark.parametrize("lag", [8.7996, 7.055, 7.36, 0.31, 19.99])
+def test_printed_well_actuator_reads_back_within_the_fitted_damping(lag):
+    # the numbers printed for the well file must not read back as a damping above the fit's (its bound is 5)
+    zeta = 5.0
+    mass = lag * lag / (4 * zeta * zeta)
+    res = _result(
+        parameters={"lag_s": lag, "zeta": zeta, "dead_time_s": 0.176, "pump_scale": 0.93, "pump_ramp_s": 12.0},
+        well_actuator={"mass_s2": mass, "friction_s": lag, "stiffness": 1.0, "dead_time_s": 0.176},
+    )
+    line = next(ln for ln in format_calibration(res).splitlines() if ln.startswith("well file [actuator]"))
+    got = dict(re.findall(r"(\w+) = ([0-9.e+-]+)", line))
+    m_print, mu_print = float(got["mass_s2"]), float(got["friction_s"])
+    assert mu_print == float(f"{lag:.4g}")
+    read_back = mu_print / (2 * math.sqrt(m_print))
+    assert zeta - 2e-3 < read_back <= zeta, read_back
+    assert m_print == pytest.approx(mass, rel=2e-3)
+
+
+def test_naive_rounding_of_the_well_actuator_leaves_the_bounds():
+    # the case the rounding up is for: both numbers rounded to 4 digits read back as zeta 5.0003
+    lag = 8.7996
+    m, mu = float(f"{lag * lag / 100:.4g}"), float(f"{lag:.4g}")
+    assert mu / (2 * math.sqrt(m)) > 5.0
