@@ -20,7 +20,44 @@ per-layer value below is one number (for every layer) or a list of N numbers::
     initial = 2.0
     changes = [{ type = "step", t_s = 150.0, value = 1.0 }]   # in time order
     # type "ramp": {t_s, duration_s, value};
-    # type "square": {t_s, end_s, period_s, low, high, duty = 0.5, first = "high"} (a wave code)
+    # type "square": {t_s, end_s, period_s, low, high, duty = 0.5, first = "high"} (a plain square wave);
+    # type "wavecode": a frame sent by this layer (an upload), cosim.wavecode.schedule:
+    #   {t_s, Ts_s, message = "..." or command = {address, value}, low and high or amplitude,
+    #    code = "manchester" | "nrz", crc, preamble, invert}
+
+    [[wavecode]]                             # or a frame as a table of its own (one or several); each is put
+    layer = 3                                # into that layer's changes in time order
+    t_s = 400.0
+    Ts_s = 10.0
+    command = { address = 3, value = 3000 }
+    low = 3.0
+    high = 3.7
+    code = "nrz"
+
+    [ground_valve]                           # the ground valve opening as a schedule (default: held at
+    changes = [                              # initial.ground_valve); a wave code here is a download
+        { type = "wavecode", t_s = 100.0, Ts_s = 5.0, command = { address = 3, value = 3100 },
+          low = 0.8, high = 1.0, code = "nrz" },
+    ]                                        # also "step", "ramp", "square"; every level in [0, 1]
+
+    [wellhead]                               # the sensors the decoders read (cosim.wavecode.config):
+    te_s = 1.0                               # the wellhead recorder of Q and P0, its sampling period, its
+    noise_std = { Q = 0.03, P0 = 0.005 }     # noise and resolution (m^3/h, MPa) and whether the scenario's
+    quantization = { Q = 0.01, P0 = 0.001 }  # [anomalies] lose its samples too (its own draws)
+    anomalies = true
+    [downhole]                               # the distributor's gauge of P (downloads): te_s, noise_std = {P},
+    noise_std = { P = 0.005 }                # quantization = {P}, anomalies
+
+    [decoder]
+    method = "threshold"                     # or "matched"
+    uplink_signal = "Q"                      # or "P0"
+    separation = "slots"                     # or "cancellation" (codes of several layers at once)
+
+    [throughput]                             # the throughput search: layer, low, high, Ts_s ladder, frames (K),
+    layer = 3                                # t_s, code, preamble, payload_bytes, crc, amplitude_Ts_s, swings
+    low = 3.0
+    high = 3.7
+    Ts_s = [30.0, 20.0, 12.0, 8.0]
 
     [[disturbances]]                         # tunable FMU parameters changed during the run (inside it)
     t_s = 450.0
@@ -59,6 +96,16 @@ per-layer value below is one number (for every layer) or a list of N numbers::
     parquet = true
     plots = true
 
+Wave codes (Sec. 2.1, Fig. 5; :mod:`cosim.wavecode`): a code must end inside the run and before the next change of
+its schedule; codes of several layers that overlap must, with ``separation = "slots"``, send the same frame from
+the same instant (same direction, or opposite with ``invert``), with ``"cancellation"`` differ in their protocol;
+an upload and a download never overlap (the link is half duplex). A code may not ask for more than the wave-code
+limit amplitude at its operating point (:mod:`cosim.wavecode.limits`, on the plant): the swing of a layer code
+against the Fig. 5 amplitude of that nozzle's whole stroke, and both of its levels must be reachable with the
+other layers at their set-points; a ground-valve code may not close the valve below the opening at which the
+set-points are still reachable. When a scenario has wave codes and no ``[wellhead]`` / ``[downhole]`` table, the
+sensors are ideal (no noise, sampled every ``te_s``, losing samples with the ``[anomalies]``).
+
 Every table rejects unknown keys (listing them); every value is checked and errors name the file and the field.
 The parser (:func:`scenario_from_dict`) reads each section and computes nothing; each dataclass checks its own
 values and :class:`Scenario` the relations between sections, so a :meth:`Scenario.replace` is checked like a
@@ -90,7 +137,19 @@ from fmu_plant.params import WellParams, find_well, load_well
 from fmu_plant.variables import variable_table
 
 from .exceptions import ScenarioError
-from .wavecode.schedule import WaveCode
+from .wavecode.config import (
+    DecoderConfig,
+    DownholeSensor,
+    ThroughputSpec,
+    WellheadSensors,
+    decoder_from_data,
+    downhole_from_data,
+    throughput_from_data,
+    wellhead_from_data,
+)
+from .wavecode.exceptions import WavecodeError
+from .wavecode.limits import ground_valve_limit, layer_limit_amplitude, steady_openings
+from .wavecode.schedule import WaveCode, check_swing, wavecode_from_dict, wavecode_tables_from_data
 
 __all__ = [
     "Anomalies",
@@ -103,6 +162,7 @@ __all__ = [
     "SetpointSchedule",
     "Square",
     "Step",
+    "WaveCodeSite",
     "find_scenario",
     "load_scenario",
     "scenario_from_dict",
@@ -293,6 +353,37 @@ class SetpointSchedule:
             # a ramp starts from the value at its own start; a square wave returns to what is under it
             v = ch.value_at(t, self.value(ch.t_s, j) if isinstance(ch, Ramp) else v)
         return v
+
+
+@dataclass(frozen=True)
+class WaveCodeSite:
+    """Where a wave code of a scenario sits: an upload (a layer's set-point schedule) or a download (the ground
+    valve's schedule)."""
+
+    link: str
+    """"uplink" (distributor -> wellhead: a layer's flow follows the code) or "downlink" (wellhead ->
+    distributor: the ground valve follows it)."""
+    layer: int | None
+    """The coding layer, 1-based (None for a download)."""
+    index: int
+    """Position of the code in its schedule's changes, 0-based."""
+    code: WaveCode
+
+    @property
+    def where(self) -> str:
+        """The code in an error message: ``"layer 3, wave code at 400 s"`` or ``"ground valve, wave code at ..."``."""
+        who = f"layer {self.layer}" if self.layer is not None else "ground valve"
+        return f"{who}, wave code at {self.code.t_s:g} s"
+
+
+def _levels(ch: Step | Ramp | Square | WaveCode, before: float) -> list[tuple[str, float]]:
+    """The values a change sets, by field name (for a range check of the ground valve)."""
+    if isinstance(ch, Step | Ramp):
+        return [("value", ch.value)]
+    if isinstance(ch, Square):
+        return [("low", ch.low), ("high", ch.high)]
+    lo, hi = ch.levels(before)
+    return [("low", lo), ("high", hi)]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -505,6 +596,18 @@ class Scenario:
     ``controller_config.mpc.total_flow_min`` as configured."""
     plant: WellParams | None = None
     """The plant's parameters: the design well with the mismatch applied (derived when None)."""
+    ground_valve_changes: tuple[Step | Ramp | Square | WaveCode, ...] = ()
+    """Changes of the ground valve opening from ``ground_valve`` (fractions in [0, 1], in time order; empty:
+    held). A wave code here is a download."""
+    wellhead: WellheadSensors | None = None
+    """The wellhead recorder uploads are decoded from (ideal sensors when the scenario has uploads and no
+    ``[wellhead]`` table; None without uploads or table: the master records no wellhead signals)."""
+    downhole: DownholeSensor | None = None
+    """The distributor's pressure gauge downloads are decoded from (ideal when needed and not given)."""
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    """How the codes of a run are decoded."""
+    throughput: ThroughputSpec | None = None
+    """What the throughput search sends (None: the scenario has no ``[throughput]`` table)."""
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
     """The parsed TOML, kept for the results' metadata."""
 
@@ -617,6 +720,205 @@ class Scenario:
         put("disturbances", tuple(dist[j] for j in order))
         if not isinstance(self.outputs, Outputs):
             raise _Invalid("outputs", f"must be an Outputs, got {self.outputs!r}")
+        self._check_link(put)
+
+    # -- wave codes, the ground valve, the sensors, the decoder, the throughput search --------------------
+    def _check_link(self, put) -> None:
+        """The relations of the wave-code link with the rest of the scenario (see the module docstring)."""
+        n, te = self.n_layers, self.te_s
+        gv = self.ground_valve_changes
+        if not isinstance(gv, tuple | list):
+            raise _Invalid("ground_valve.changes", f"must be a sequence of changes, got {gv!r}")
+        try:
+            sched = SetpointSchedule(self.ground_valve, tuple(gv))
+        except _Invalid as exc:
+            raise _Invalid(f"ground_valve.{exc.field}" if exc.field else "ground_valve", exc.detail) from None
+        for j, ch in enumerate(sched.changes):
+            for name, v in _levels(ch, sched.value(ch.t_s, j)):
+                if not 0.0 <= v <= 1.0:
+                    raise _Invalid(
+                        f"ground_valve.changes[{j + 1}].{name}", f"must be a valve opening in [0, 1], got {v:g}"
+                    )
+        put("ground_valve_changes", sched.changes)
+        put("_ground_valve_schedule", sched)
+        for where, changes in [(f"setpoints[{i + 1}]", s.changes) for i, s in enumerate(self.setpoints)] + [
+            ("ground_valve", sched.changes)
+        ]:
+            for j, ch in enumerate(changes[:-1]):
+                if isinstance(ch, WaveCode) and changes[j + 1].t_s < ch.end_s - 1e-9:
+                    raise _Invalid(
+                        f"{where}.changes[{j + 2}].t_s",
+                        f"must not be before the end of the wave code changes[{j + 1}] ({ch.t_s:g} to "
+                        f"{ch.end_s:g} s), got {changes[j + 1].t_s:g}",
+                    )
+        sites = self.wave_codes
+        # sensors (ideal ones when codes need them and the scenario has no table)
+        for name, cls, link in (("wellhead", WellheadSensors, "uplink"), ("downhole", DownholeSensor, "downlink")):
+            sensor = getattr(self, name)
+            if sensor is None and any(c.link == link for c in sites):
+                sensor = cls()
+            if sensor is None:
+                continue
+            if not isinstance(sensor, cls):
+                raise _Invalid(name, f"must be a {cls.__name__}, got {sensor!r}")
+            ts = te if sensor.te_s is None else sensor.te_s
+            if ts < te - 1e-12 or abs(ts / te - round(ts / te)) > 1e-9:
+                raise _Invalid(
+                    f"{name}.te_s", f"must be a whole number (>= 1) of the sampling period te_s = {te:g} s, got {ts:g}"
+                )
+            put(name, sensor)
+        if not isinstance(self.decoder, DecoderConfig):
+            raise _Invalid("decoder", f"must be a DecoderConfig, got {self.decoder!r}")
+        self._check_overlaps(sites)
+        self._check_limits(sites)
+        tp = self.throughput
+        if tp is not None:
+            if not isinstance(tp, ThroughputSpec):
+                raise _Invalid("throughput", f"must be a ThroughputSpec, got {tp!r}")
+            if tp.layer > n:
+                raise _Invalid("throughput.layer", f"must be a layer of the well (1..{n}), got {tp.layer}")
+            r = np.array([s.initial for s in self.setpoints])
+            highs = [tp.high] + ([tp.low + tp.swings[0]] if tp.swings else [])
+            for what, level in [("low", tp.low), *(("high", h) for h in highs)]:
+                self._check_reachable(f"throughput.{what}", r, self.ground_valve, {tp.layer: level})
+
+    def _check_overlaps(self, sites: tuple[WaveCodeSite, ...]) -> None:
+        sep = self.decoder.separation
+        for a_i, a in enumerate(sites):
+            for b in sites[a_i + 1 :]:
+                if not (a.code.t_s < b.code.end_s - 1e-9 and b.code.t_s < a.code.end_s - 1e-9):
+                    continue
+                span = f"{b.where} (to {b.code.end_s:g} s)"
+                if a.link != b.link:
+                    raise _Invalid(
+                        None,
+                        f"{a.where} (to {a.code.end_s:g} s) overlaps {span}: an upload and a download "
+                        "cannot share the line at once (the link is half duplex)",
+                    )
+                mirror = math.isclose(a.code.t_s, b.code.t_s, abs_tol=1e-9) and (
+                    a.code.protocol == b.code.protocol and a.code.frame == b.code.frame
+                )
+                if sep == "slots" and not mirror:
+                    raise _Invalid(
+                        None,
+                        f"{a.where} (to {a.code.end_s:g} s) overlaps {span}: with decoder.separation = "
+                        '"slots" codes at once must send the same frame from the same instant (in the same '
+                        'direction, or opposite with invert); or set separation = "cancellation" and give them '
+                        "different bit periods, line codes or preambles",
+                    )
+                if sep == "cancellation" and a.code.protocol == b.code.protocol:
+                    raise _Invalid(
+                        None,
+                        f"{a.where} overlaps {span} with the same protocol (bit period, line code, frame "
+                        'format): decoder.separation = "cancellation" cannot tell them apart',
+                    )
+
+    def operating_point(self, t: float, sites=()) -> tuple[np.ndarray, float]:
+        """The operating point of codes starting at ``t``: the set-points under the codes ``sites`` (every other
+        layer's at ``t``), m^3/h, and the ground valve opening (under a download among ``sites``)."""
+        r = np.array([s.value(t) for s in self.setpoints])
+        for site in sites:
+            if site.layer is not None:
+                r[site.layer - 1] = self.setpoints[site.layer - 1].value(t, site.index)
+        sched = self._ground_valve_schedule
+        gv = sched.value(t)
+        for site in sites:
+            if site.layer is None:
+                gv = sched.value(t, site.index)
+        return r, float(gv)
+
+    def _check_reachable(self, where: str, r: np.ndarray, beta0: float, levels: dict[int, float]) -> None:
+        """The plant reaches the set-points ``r`` with the layers of ``levels`` at those flows."""
+        q = r.copy()
+        for layer, v in levels.items():
+            q[layer - 1] = v
+        if np.any(q <= 0) or beta0 <= 0:
+            raise _Invalid(
+                None,
+                f"{where}: a wave code needs every layer flow > 0 and an open ground valve at its operating "
+                f"point, got flows {q.tolist()} m3/h and ground valve {beta0:g}",
+            )
+        st = steady_openings(self.plant, q, beta0)
+        if not st.reachable:
+            j, b = st.worst()
+            if math.isinf(b):
+                need = f"a post-valve pressure above layer {j}'s pressure, more than the pump gives"
+            else:
+                need = f"opening {b:.3g} of layer {j} ({'more than fully open' if b > 1 else 'below its minimum'})"
+            raise _Invalid(
+                None,
+                f"{where}: the flows {np.round(q, 6).tolist()} m3/h need {need} with the ground valve at "
+                f"{beta0:g}: not reachable (beyond the wave-code limit amplitude)",
+            )
+
+    def _check_limits(self, sites: tuple[WaveCodeSite, ...]) -> None:
+        """No code asks for more than the wave-code limit amplitude at its operating point (Fig. 5)."""
+        done: set[int] = set()
+        for i, site in enumerate(sites):
+            if i in done:
+                continue
+            group = [
+                j
+                for j, o in enumerate(sites)
+                if o.link == site.link
+                and o.code.t_s == site.code.t_s
+                and (o.code.protocol, o.code.frame) == (site.code.protocol, site.code.frame)
+            ]  # one frame sent by several layers at once (same or opposite direction)
+            done.update(group)
+            members = [sites[j] for j in group]
+            r, beta0 = self.operating_point(site.code.t_s, members)
+            if site.link == "downlink":
+                lo, hi = site.code.levels(beta0)
+                self._check_reachable(f"{site.where} (its high level)", r, hi, {})
+                limit = hi - ground_valve_limit(self.plant, r, hi)
+                try:
+                    check_swing(site.code, beta0, limit, site.where + " (ground valve opening)")
+                except WavecodeError as exc:
+                    raise _Invalid(None, str(exc)) from None
+                continue
+            for m in members:
+                self._check_reachable(m.where, r, beta0, {})
+                lim = layer_limit_amplitude(self.plant, r, beta0, m.layer)
+                try:
+                    check_swing(m.code, float(r[m.layer - 1]), lim.dq, f"{m.where} (layer flow, m3/h)")
+                except WavecodeError as exc:
+                    raise _Invalid(None, str(exc)) from None
+            group_where = site.where
+            if len(members) > 1:
+                group_where = f"layers {'+'.join(str(m.layer) for m in members)}, wave code at {site.code.t_s:g} s"
+            for chip in (0, 1):
+                levels = {}
+                for m in members:
+                    lo, hi = m.code.levels(float(r[m.layer - 1]))
+                    levels[m.layer] = hi if bool(chip) != m.code.invert else lo
+                self._check_reachable(f"{group_where} ({'high' if chip else 'low'} chip)", r, beta0, levels)
+            net = sum(m.code.swing(float(r[m.layer - 1])) * (-1 if m.code.invert else 1) for m in members)
+            if abs(net) < 1e-9:
+                raise _Invalid(
+                    None,
+                    f"{group_where}: the codes of layers {[m.layer for m in members]} cancel in the "
+                    "whole-well flow (equal swings in opposite directions): the wellhead cannot see them",
+                )
+
+    @property
+    def wave_codes(self) -> tuple[WaveCodeSite, ...]:
+        """Every wave code of the scenario, uploads and downloads, in time order (stable)."""
+        sites = [
+            WaveCodeSite("uplink", i + 1, j, ch)
+            for i, s in enumerate(self.setpoints)
+            for j, ch in enumerate(s.changes)
+            if isinstance(ch, WaveCode)
+        ]
+        sites += [
+            WaveCodeSite("downlink", None, j, ch)
+            for j, ch in enumerate(self.ground_valve_changes)
+            if isinstance(ch, WaveCode)
+        ]
+        return tuple(sorted(sites, key=lambda c: c.code.t_s))
+
+    def ground_valve_at(self, t: float) -> float:
+        """Ground valve opening at time ``t``, fraction 0..1."""
+        return self._ground_valve_schedule.value(t)
 
     @property
     def n_layers(self) -> int:
@@ -682,6 +984,7 @@ def _list(data: Any) -> Any:
 _TOP = {
     "name", "description", "well", "reference", "te_s", "duration_s", "seed", "controllers", "initial",
     "setpoints", "disturbances", "anomalies", "mismatch", "outputs",
+    "wavecode", "ground_valve", "wellhead", "downhole", "decoder", "throughput",
 }  # fmt: skip
 
 
@@ -760,15 +1063,56 @@ def _schedule(data: Any, where: str) -> SetpointSchedule:
         return SetpointSchedule(d["initial"], changes)
 
 
-def _change(ch: Any, where: str) -> Step | Ramp | Square:
+def _change(ch: Any, where: str) -> Step | Ramp | Square | WaveCode:
     if not isinstance(ch, Mapping) or "type" not in ch:
         raise ScenarioError(f"{where} must be a table with a 'type', got {ch!r}")
-    if not isinstance(ch["type"], str) or ch["type"] not in _CHANGE_KEYS:
-        raise ScenarioError(f"{where}: unknown type {ch['type']!r}; expected one of {sorted(_CHANGE_KEYS)}")
+    types = sorted([*_CHANGE_KEYS, "wavecode"])
+    if not isinstance(ch["type"], str) or ch["type"] not in types:
+        raise ScenarioError(f"{where}: unknown type {ch['type']!r}; expected one of {types}")
+    if ch["type"] == "wavecode":
+        return wavecode_from_dict(ch, where)  # its own reader checks every key and names the field
     keys, cls = _CHANGE_KEYS[ch["type"]]
     _table(ch, where, keys, keys - {"duty", "first"})
     with _located(where):
         return cls(**{k: v for k, v in ch.items() if k != "type"})
+
+
+def _with_wavecode_tables(setpoints: Any, data: Any, n_layers: int, source: str) -> Any:
+    """The ``[wavecode]`` table(s) put into their layers' set-point changes, in time order (after the changes
+    that start at the same instant)."""
+    if data is None or not isinstance(setpoints, tuple) or len(setpoints) != n_layers:
+        return setpoints  # no tables, or set-points that Scenario reports
+    where = f"{source}: wavecode"
+    out = list(setpoints)
+    for layer, code in wavecode_tables_from_data(data, n_layers, where):
+        s = out[layer - 1]
+        k = sum(1 for ch in s.changes if ch.t_s <= code.t_s)
+        with _located(f"{source}: setpoints[{layer}]"):
+            out[layer - 1] = SetpointSchedule(s.initial, (*s.changes[:k], code, *s.changes[k:]))
+    return tuple(out)
+
+
+def _ground_valve(data: Any, where: str) -> tuple[Step | Ramp | Square | WaveCode, ...]:
+    """``[ground_valve]``: the changes of the ground valve opening (Scenario checks order and range)."""
+    d = _table(data, where, {"changes"})
+    raw = d.get("changes", [])
+    if not isinstance(raw, list):
+        raise ScenarioError(f"{where}.changes must be a list of tables, got {raw!r}")
+    return tuple(_change(ch, f"{where}.changes[{j + 1}]") for j, ch in enumerate(raw))
+
+
+def _link_tables(top: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """``[wellhead]``, ``[downhole]``, ``[decoder]``, ``[throughput]`` (cosim.wavecode.config)."""
+    fields: dict[str, Any] = {}
+    for key, reader in (
+        ("wellhead", wellhead_from_data),
+        ("downhole", downhole_from_data),
+        ("decoder", decoder_from_data),
+        ("throughput", throughput_from_data),
+    ):
+        if key in top:
+            fields[key] = reader(top[key], f"{source}: {key}")
+    return fields
 
 
 def _disturbances(data: Any, where: str) -> tuple[Disturbance, ...]:
@@ -835,7 +1179,11 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario", base_d
     well = fields["well"]
     fields |= _controllers(top.get("controllers", {}), f"{source}: controllers", well.n_layers)
     fields |= _initial(top.get("initial", {}), f"{source}: initial", well)
-    fields["setpoints"] = _setpoints(top["setpoints"], source)
+    fields["setpoints"] = _with_wavecode_tables(
+        _setpoints(top["setpoints"], source), top.get("wavecode"), well.n_layers, source
+    )
+    fields["ground_valve_changes"] = _ground_valve(top.get("ground_valve", {}), f"{source}: ground_valve")
+    fields |= _link_tables(top, source)
     fields["disturbances"] = _disturbances(top.get("disturbances", []), f"{source}: disturbances")
     fields["anomalies"] = _anomalies(top.get("anomalies", {}), f"{source}: anomalies")
     fields["mismatch"] = _mismatch(top.get("mismatch", {}), f"{source}: mismatch")
@@ -846,6 +1194,12 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario", base_d
             raise ScenarioError(
                 f"{source}: disturbances[{j + 1}].t_s must be inside the run (before duration_s = "
                 f"{scenario.duration_s:g} s), got {d.t_s:g}"
+            )
+    for site in scenario.wave_codes:  # a file's codes end inside its run (a shortened copy may cut them)
+        if site.code.end_s > scenario.duration_s + 1e-9:
+            raise ScenarioError(
+                f"{source}: {site.where} lasts until {site.code.end_s:g} s ({site.code.n_bits} bits of "
+                f"{site.code.Ts_s:g} s): it must end inside the run (duration_s = {scenario.duration_s:g} s)"
             )
     return scenario
 

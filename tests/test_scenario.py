@@ -410,7 +410,7 @@ BAD = [
     (
         "top-unknown",
         _set("colour", value="red"),
-        r"^s\.toml: unknown key\(s\) \['colour'\]; expected \[.*'setpoints'.*'well'\]$",
+        r"^s\.toml: unknown key\(s\) \['colour'\]; expected \[.*'setpoints'.*'well', 'wellhead'\]$",
     ),
     (
         "initial-unknown",
@@ -528,7 +528,7 @@ BAD = [
     (
         "change-unknown-type",
         _changes({"type": "sine", "t_s": 1.0, "value": 1.0}),
-        r"setpoints\[1\]\.changes\[1\]: unknown type 'sine'; expected one of \['ramp', 'square', 'step'\]",
+        r"setpoints\[1\]\.changes\[1\]: unknown type 'sine'; expected one of \['ramp', 'square', 'step', 'wavecode'\]",
     ),
     (
         "step-negative",
