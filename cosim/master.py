@@ -8,12 +8,15 @@ One run (:func:`run_controller`)::
         apply the disturbances due by t_k              (tunable FMU parameters)
         measurement = anomalies(true flows)            (noise, quantisation, delay, lost samples)
         u = controller.step(t_k, measurement, r(t_k))
-        set the openings, tell the controller what was applied
+        set the openings and the ground valve (its schedule), tell the controller what was applied
+        record the wellhead and downhole sensors (wave codes)
         record the row; fmi2DoStep(t_k, t_{k+1} - t_k)
 
 The rows are gathered and turned into one :class:`pandas.DataFrame` at the end (``time`` first; set-points
 ``r[i]``; every FMU output; applied openings ``u[i]``; measurements ``y_meas[i]``; disturbed parameters
-``par.<name>``; injected anomalies ``anom.*``; the controller's internals ``ctrl.*``).
+``par.<name>``; injected anomalies ``anom.*``; the controller's internals ``ctrl.*``; with wave codes, the
+ground valve opening ``beta0`` when it has a schedule, and what the wellhead recorder and the downhole gauge
+measured, ``wh.*`` and ``dh.*``, for the decoders: :mod:`cosim.wavecode.sensors`).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ from .interrupts import deferred_interrupts, interrupt_point
 from .metrics import Table3Spec
 from .plant import FmuPlant, InProcessPlant, PlantBackend, output_names, plant_parameters
 from .scenario import Scenario
+from .wavecode.sensors import SensorRecorder
 
 __all__ = ["RunResult", "design_model", "make_plant", "metrics_spec", "run_controller", "run_scenario"]
 
@@ -78,6 +82,23 @@ def make_plant(scenario: Scenario, fmu: str | Path | None) -> PlantBackend:
     return plant
 
 
+# -- the wave-code link: the ground valve's schedule and the sensors the decoders read ------------------
+def _ground_valve(scenario: Scenario, t: float) -> float:
+    """The ground valve opening applied from ``t`` (the scenario's schedule; a download pulses it)."""
+    return scenario.ground_valve_at(t)
+
+
+def _link_columns(
+    scenario: Scenario, sensors: SensorRecorder | None, k: int, y: np.ndarray, beta0: float
+) -> dict[str, float]:
+    """Columns of sample ``k`` for the wave-code link: the ground valve opening (``beta0``, when it has a
+    schedule) and what the wellhead recorder and the downhole gauge measured (``wh.*``, ``dh.*``)."""
+    cols = {"beta0": beta0} if scenario.ground_valve_changes else {}
+    if sensors is not None:
+        cols.update(sensors.record(k, y))
+    return cols
+
+
 @deferred_interrupts()  # a Ctrl-C is acted on between two plant calls, never inside one (cosim.interrupts)
 def run_controller(
     scenario: Scenario,
@@ -116,13 +137,14 @@ def run_controller(
     # micro-step: at most te/10 (the FMU's results do not depend on it; it bounds the integration grid)
     params = plant_parameters(scenario.plant, scenario.initial_openings, te / 10.0)
     inputs = {f"beta[{i + 1}]": scenario.initial_openings[i] for i in range(n)}
-    inputs["beta0"] = scenario.ground_valve
+    inputs["beta0"] = _ground_valve(scenario, 0.0)
     plant.start(0.0, params, inputs)
     outs = output_names(n)
     out_refs = plant.value_references(outs)
     q_idx = [outs.index(f"q[{i + 1}]") for i in range(n)]
     act_idx = [outs.index(f"beta_act[{i + 1}]") for i in range(n)]
     inj = AnomalyInjector(scenario.anomalies, n, te, n_steps, scenario.seed)
+    sensors = SensorRecorder.for_scenario(scenario, n_steps, outs)  # the wave-code link's sensors, if any
     disturbed = sorted({d.parameter for d in scenario.disturbances})
     par_values = dict(zip(disturbed, plant.get(disturbed), strict=True)) if disturbed else {}
     active: list[tuple[object, float]] = []  # (disturbance, parameter value at its start)
@@ -152,11 +174,13 @@ def run_controller(
             u = ctrl.step(t, y_meas, r)
         except Exception as exc:
             raise MasterError(f"{kind} controller failed at t = {t:g} s: {exc}") from exc
-        plant.set_inputs(u, scenario.ground_valve)
+        beta0 = _ground_valve(scenario, t)
+        plant.set_inputs(u, beta0)
         ctrl.observe_applied(u)
         rows.append([t, *r, *y, *u, *y_meas, *par_values.values()])
         info = {f"ctrl.{key}": v for key, v in ctrl.info.items()}
         info.update(anom)
+        info.update(_link_columns(scenario, sensors, k, y, beta0))
         infos.append(info)
         plant.do_step(t, inj.time(k + 1) - t)
         if progress is not None:

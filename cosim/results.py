@@ -74,7 +74,7 @@ class ColumnSpec:
     """Unit (FMI unit names: ``m3/h``, ``MPa``, ``s``, ``1`` for fractions and flags, ``-`` for text)."""
     description: str
     source: str
-    """Who produces it: master, plant, anomalies, controller."""
+    """Who produces it: master, plant, anomalies, sensors (the wave-code link), controller."""
     wall_clock: bool = False
     """A wall-clock figure: kept out of the data rows, summarised in the sidecar (``results.json``)."""
 
@@ -164,6 +164,46 @@ COLUMNS: tuple[ColumnSpec, ...] = (
     ColumnSpec("anom.held", "1", "1 if the controller got no new measurement and held the last one", "anomalies"),
     ColumnSpec("anom.delay_samples", "1", "age of the measurement the controller received, samples", "anomalies"),
     ColumnSpec("anom.noise[i]", "m3/h", "measurement noise added to the flow of layer i", "anomalies"),
+    ColumnSpec(
+        "beta0",
+        "1",
+        "ground valve opening applied over [t_k, t_k+1) (fraction 0..1; a column only when the scenario gives the "
+        "ground valve a schedule: a download pulses it)",
+        "master",
+    ),
+    ColumnSpec(
+        "wh.Q",
+        "m3/h",
+        "whole-well flow as the wellhead recorder measured it at t_k (its noise and resolution, [wellhead]); NaN "
+        "between its samples; a column only with wave codes or a [wellhead] table",
+        "sensors",
+    ),
+    ColumnSpec(
+        "wh.P0",
+        "MPa",
+        "wellhead pressure as the wellhead recorder measured it at t_k; NaN between its samples",
+        "sensors",
+    ),
+    ColumnSpec(
+        "wh.held",
+        "1",
+        "1 if the wellhead recorder lost this sample and holds its last value (the decoder ignores it), 0 if "
+        "measured; NaN between its samples",
+        "sensors",
+    ),
+    ColumnSpec(
+        "dh.P",
+        "MPa",
+        "post-valve downhole pressure as the distributor's gauge measured it at t_k ([downhole]); NaN between its "
+        "samples; a column only with downloads or a [downhole] table",
+        "sensors",
+    ),
+    ColumnSpec(
+        "dh.held",
+        "1",
+        "1 if the downhole gauge lost this sample and holds its last value, 0 if measured; NaN between its samples",
+        "sensors",
+    ),
     *_controller_columns(),
 )
 _BY_NAME = {c.name: c for c in COLUMNS}
