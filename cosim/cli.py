@@ -8,6 +8,8 @@ Sub-commands::
     waterflood steady WELL [--beta B,B,...] [--beta0 X] [--wave-layer J] [--wave-range LO HI] [--out DIR]
     waterflood build-fmu [--layers N] [--well WELL] [--out DIR] [--micro-step S]
     waterflood calibrate SCENARIO [--maxfev N] [--quiet]
+    waterflood wavecode SCENARIO [--message TEXT] [--search] [--out DIR] [--controller K] [--fmu FILE | --in-process]
+                        [--workers N] [--no-plots]
     waterflood scenarios
     waterflood well --layers N [--base WELL] --out FILE [--force]
     waterflood --version
@@ -511,6 +513,195 @@ def _cmd_calibrate(args: argparse.Namespace, outcome: _Outcome) -> int:
 
 
 # ---------------------------------------------------------------------------------------------------
+# wavecode
+# ---------------------------------------------------------------------------------------------------
+def _fmt(x, spec: str, none: str = "-") -> str:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return none
+    return format(v, spec) if math.isfinite(v) else none
+
+
+def _format_link_table(df) -> str:
+    """The decoded frames, one row per controller and frame (the CLI's table)."""
+    head = (
+        f"{'controller':<10} {'frame':<26} {'decoded':<26} {'SER':>7} {'frame ok':<16} {'bits/min':>8} "
+        f"{'tx time s':>9} {'travel/bit':>10} {'NRMSE':>6} {'overshoot':>9}"
+    )
+    lines = [head, "-" * len(head)]
+    for _, r in df.iterrows():
+        ok = "yes" if r["frame_ok"] else f"no: {r['verdict']}"
+        over = _fmt(r["overshoot_pct"], ".1f")
+        lines.append(
+            f"{r['controller']:<10} {r['frame'] + ' (' + r['signal'] + ')':<26} {str(r['decoded'])[:26]:<26} "
+            f"{_fmt(r['ser'], '.4f'):>7} {ok:<16} {_fmt(r['bits_per_min'], '.2f'):>8} "
+            f"{_fmt(r['transmission_time_s'], '.1f'):>9} {_fmt(r['valve_travel_per_bit'], '.4f'):>10} "
+            f"{_fmt(r['nrmse'] if r['link'] == 'uplink' else r['nrmse_signal'], '.3f'):>6} "
+            f"{over + ('%' if over != '-' else ''):>9}"
+        )
+    return "\n".join(lines)
+
+
+def _format_throughput(summary, frames: int, amplitude_Ts) -> str:
+    head = (
+        f"{'controller':<10} {'Ts min s':>8} {'bits/min':>8} {'line bits/min':>13} {'SER at Ts min':>13} "
+        f"{'travel/bit':>10}" + (f" {'swing min m3/h':>14}" if amplitude_Ts is not None else "")
+    )
+    lines = [head, "-" * len(head)]
+    for _, r in summary.iterrows():
+        line = (
+            f"{r['controller']:<10} {_fmt(r['Ts_min_s'], 'g', 'none'):>8} {_fmt(r['bits_per_min'], '.2f'):>8} "
+            f"{_fmt(r['line_rate_bits_per_min'], '.2f'):>13} {_fmt(r['ser_at_Ts_min'], '.4f'):>13} "
+            f"{_fmt(r['valve_travel_per_bit'], '.4f'):>10}"
+        )
+        if amplitude_Ts is not None:
+            line += f" {_fmt(r['swing_min_m3h'], 'g', 'none'):>14}"
+        lines.append(line)
+    note = (
+        f"Ts min: the shortest bit period at which all {frames} frames decoded, and at every longer one; bits/min: "
+        "payload bits per minute there (transmission time from the first pulse to the last decided bit)"
+    )
+    if amplitude_Ts is not None:
+        note += f"; swing min: the smallest swing at which all {frames} frames decoded at Ts = {amplitude_Ts:g} s"
+    return "\n".join(lines) + "\n" + note
+
+
+def _cmd_wavecode(args: argparse.Namespace, outcome: _Outcome) -> int:
+    from .scenario import load_scenario
+    from .wavecode.exceptions import WavecodeError
+    from .wavecode.link import transmissions, with_message
+
+    # --- cheap checks first --------------------------------------------------------------------------
+    sc = load_scenario(args.scenario)
+    if args.message is not None:
+        n_bytes = len(args.message.encode("utf-8"))
+        if not args.message or n_bytes > 64:
+            raise CliError(f"--message must be 1 to 64 bytes of text (UTF-8), got {n_bytes}")
+        try:
+            sc = with_message(sc, args.message)
+        except WavecodeError as exc:
+            raise CliError(f"--message: {exc}") from None
+    trs = transmissions(sc)
+    if not trs:
+        raise CliError(
+            f"{sc.source} has no wave code: give a [[wavecode]] table, a wavecode set-point change or a "
+            "[ground_valve] code"
+        )
+    if args.search and sc.throughput is None:
+        raise CliError(f"--search needs a [throughput] table in {sc.source}")
+    if args.workers < 1:
+        raise CliError(f"--workers must be an integer >= 1, got {args.workers}")
+    kinds = list(sc.controllers) if args.controller == "all" else [args.controller]
+    _check_run_size(sc, kinds, f"duration_s of {sc.source}:")
+    out = _check_out_dir(Path(args.out) if args.out else Path(sc.outputs.dir), "--out")
+    outcome.out = out
+    if args.in_process:
+        fmu = None
+    elif args.fmu:
+        fmu = _check_fmu(Path(args.fmu), sc.n_layers, "--fmu")
+    else:
+        fmu = _default_fmu(sc.n_layers)
+
+    # --- the work ------------------------------------------------------------------------------------
+    from .design import fusion_weights
+    from .fileio import OutputStage
+    from .master import run_scenario
+    from .plots import plot_throughput, plot_wavecode_equipment, plot_wavecode_layers
+    from .results import write_results
+    from .wavecode.link import decode_run, link_table
+
+    fw = fusion_weights(sc) if "fusion" in kinds else None
+    print(
+        f"scenario {sc.name}: {len(trs)} frame(s) on the line, decoded by the {sc.decoder.method} method "
+        f"({'time slots' if sc.decoder.separation == 'slots' else 'successive cancellation'}); "
+        f"{sc.duration_s:g} s, plant {'in-process' if fmu is None else fmu}",
+        flush=True,
+    )
+    for tr in trs:
+        c = tr.code
+        what = f"{c.n_bits} bits ({len(c.frame.payload)} payload bytes) of {c.Ts_s:g} s, {c.protocol.code}"
+        print(f"  {tr.name} to {c.end_s:g} s: {what}, slot {tr.t_start:g}-{tr.t_end:g} s", flush=True)
+    results = run_scenario(sc, kinds, fmu=fmu, weights=fw)
+    signals = ["Q", "P0"]
+    links = {r.controller: decode_run(sc, r.table, r.controller, signals) for r in results}
+    table = link_table([lr for ls in links.values() for lr in ls])
+    primary = {k: [lr for lr in ls if lr.signal in (sc.decoder.uplink_signal, "P")] for k, ls in links.items()}
+    shown = table[table["signal"].isin([sc.decoder.uplink_signal, "P"])]
+    print("\n" + _format_link_table(shown), flush=True)
+    print(
+        "\nSER: symbol errors / bits after the preamble; tx time: first pulse to last decided bit; travel/bit: "
+        "sum |delta opening| of the nozzle commands (upload) or the ground valve (download) per bit; NRMSE: "
+        "the layer flows (upload) or the downhole pressure (download) against the ideal square wave.",
+        flush=True,
+    )
+    for lr in links[kinds[0]]:
+        if lr.signal not in (sc.decoder.uplink_signal, "P"):
+            continue
+        tr = lr.transmission
+        if tr.link == "uplink":
+            lims = ", ".join(f"layer {k}: dq {v.dq:.3f} m3/h (dQ {v.dQ:.3f})" for k, v in lr.limits.items())
+            print(f"limit amplitude (Fig. 5, whole stroke) at {tr.name}: {lims}; the code swings {tr.net_swing:+.3f}")
+        else:
+            print(
+                f"limit at {tr.name}: the set-points stay reachable down to a ground valve opening of "
+                f"{lr.ground_valve_min:.3f}"
+            )
+    search = None
+    if args.search:
+        from .wavecode.throughput import amplitude_table, ladder_table, search, summary_table
+
+        tp = sc.throughput
+        n = len(kinds) * (len(tp.Ts_s) + len(tp.swings)) * tp.frames
+        print(f"\nthroughput search: {n} trials (in-process plant, {args.workers} worker(s))", flush=True)
+        found = search(sc, kinds, workers=args.workers, weights=None if fw is None else fw.weights)
+        summary, ladder, amp = summary_table(found), ladder_table(found), amplitude_table(found)
+        print(_format_throughput(summary, tp.frames, tp.amplitude_Ts_s), flush=True)
+        search = (found, summary, ladder, amp)
+    try:
+        with OutputStage(out, manifest="results.json") as stage:
+            outcome.stage = stage
+            table.to_csv(stage.path("wavecode.csv"), index=False, float_format="%.6g")
+            if sc.outputs.plots and not args.no_plots:
+                runs = {r.controller: r.table for r in results}
+                plot_wavecode_layers(runs, primary, stage.path("fig15_16_layer_codes.png"), f"{sc.name}: layer codes")
+                plot_wavecode_equipment(
+                    runs, primary, stage.path("fig17_equipment_codes.png"), f"{sc.name}: equipment, as measured"
+                )
+            if search is not None:
+                found, summary, ladder, amp = search
+                summary.to_csv(stage.path("throughput.csv"), index=False, float_format="%.6g")
+                ladder.to_csv(stage.path("throughput_ladder.csv"), index=False, float_format="%.6g")
+                if len(amp):
+                    amp.to_csv(stage.path("throughput_amplitude.csv"), index=False, float_format="%.6g")
+                found.trials_frame().to_csv(stage.path("throughput_trials.csv"), index=False, float_format="%.6g")
+                if sc.outputs.plots and not args.no_plots:
+                    plot_throughput(
+                        ladder,
+                        stage.path("throughput_ser.png"),
+                        amp,
+                        sc.throughput.amplitude_Ts_s,
+                        f"{sc.name}: throughput search ({sc.throughput.frames} frames per point)",
+                    )
+            write_results(
+                stage,
+                sc,
+                results,
+                None,
+                csv=sc.outputs.csv,
+                parquet=sc.outputs.parquet,
+                extra_meta={"fmu": None if fmu is None else str(fmu), "message": args.message},
+            )
+            written = stage.commit()
+    except OSError as exc:
+        if outcome.stage is not None and outcome.stage.committed:
+            raise
+        raise CliError(f"cannot write the results into {out}: {exc} (the files there are as they were)") from None
+    print("\n" + "\n".join(f"wrote {p}" for p in sorted(written, key=lambda p: p.suffix == ".png")))
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
 # scenarios, well
 # ---------------------------------------------------------------------------------------------------
 def _cmd_scenarios(args: argparse.Namespace, outcome: _Outcome) -> int:
@@ -614,6 +805,27 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--maxfev", type=int, default=200, help="Nelder-Mead evaluations at most (default 200)")
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=_cmd_calibrate)
+
+    wc = sub.add_parser(
+        "wavecode",
+        parents=[debug],
+        help="send a scenario's wave codes, decode them from the sensors, quality figures and throughput search",
+    )
+    wc.add_argument("scenario", help="a shipped scenario's name or a scenario TOML file with wave codes")
+    wc.add_argument("--message", default=None, help="text (1-64 bytes, UTF-8) to send in the first frame instead")
+    wc.add_argument("--search", action="store_true", help="run the throughput search of the [throughput] table")
+    wc.add_argument("--out", default=None, help="output folder (default: the scenario's outputs.dir)")
+    wc.add_argument("--controller", default="all", choices=["pid", "mpc", "cascade", "fusion", "all"])
+    wplant = wc.add_mutually_exclusive_group()
+    wplant.add_argument(
+        "--fmu", default=None, help="plant FMU of the runs (default: build/LayeredInjectionWell.fmu, built if missing)"
+    )
+    wplant.add_argument("--in-process", action="store_true", help="call the plant model in-process instead of the FMU")
+    wc.add_argument(
+        "--workers", type=int, default=2, help="processes of the throughput search (in-process plant; default 2)"
+    )
+    wc.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    wc.set_defaults(func=_cmd_wavecode)
 
     sc = sub.add_parser("scenarios", parents=[debug], help="list the shipped scenarios")
     sc.set_defaults(func=_cmd_scenarios)

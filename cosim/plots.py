@@ -33,11 +33,17 @@ __all__ = [
     "plot_equipment",
     "plot_layer_flows",
     "plot_pressure_flow",
+    "plot_throughput",
     "plot_wave_amplitude",
+    "plot_wavecode_equipment",
+    "plot_wavecode_layers",
     "plot_weight_ladder",
     "pressure_flow_figure",
     "save_figure",
+    "throughput_figure",
     "wave_amplitude_figure",
+    "wavecode_equipment_figure",
+    "wavecode_layers_figure",
     "weight_ladder_figure",
 ]
 
@@ -372,3 +378,191 @@ def weight_ladder_figure(responses: dict, w_star, step: float, title: str = "") 
 def plot_weight_ladder(responses: dict, w_star, path: str | os.PathLike, step: float, title: str = "") -> Path:
     """:func:`weight_ladder_figure` written to ``path`` (PNG)."""
     return save_figure(weight_ladder_figure(responses, w_star, step, title), path)
+
+
+# ---------------------------------------------------------------------------------------------------
+# wave codes (Sec. 4.2, Figs. 15-17) and the throughput search
+# ---------------------------------------------------------------------------------------------------
+def _frames_shaded(ax, links) -> None:
+    """Shade each frame's time on the line (one shade per transmission, from the first controller's links)."""
+    seen = set()
+    for lr in links:
+        tr = lr.transmission
+        if tr.name in seen:
+            continue
+        seen.add(tr.name)
+        ax.axvspan(tr.code.t_s, tr.code.end_s, color="0.85" if tr.link == "uplink" else "#dde8f5", lw=0, zorder=0)
+
+
+def _decoded_bits(ax, links_by_ctrl: dict) -> None:
+    """One row per controller: a tick at every decided bit after the preamble (its controller's colour when
+    right, a red cross when wrong), and the frame's verdict after its last bit."""
+    names = list(links_by_ctrl)
+    for row, name in enumerate(names):
+        st = _style(name)
+        for lr in links_by_ctrl[name]:
+            res = lr.result
+            ref = np.asarray(lr.transmission.code.frame.body, dtype=int)
+            t = res.decisions.t_s
+            if t.size == 0:
+                ax.text(lr.transmission.code.t_s, row, f" {res.verdict.value}", va="center", fontsize=7, color="r")
+                continue
+            bits = np.asarray(res.bits[: t.size], dtype=int)
+            m = min(bits.size, ref.size)
+            right = np.zeros(t.size, bool)
+            right[:m] = bits[:m] == ref[:m]
+            y = row + 0.25 * (2 * bits - 1)
+            ax.plot(t[right], y[right], "|", color=st["color"], ms=6, mew=1.2)
+            ax.plot(t[~right], y[~right], "x", color="r", ms=5, mew=1.2)
+            label = "ok" if res.ok else res.verdict.value
+            ax.text(t[-1], row, f"  {label}", va="center", fontsize=7, color="k" if res.ok else "r")
+    ax.set_yticks(range(len(names)), names)
+    ax.set_ylim(-0.7, len(names) - 0.3)
+    ax.set_ylabel("decoded bits\n(up 1, down 0;\nx: wrong)")
+    ax.grid(alpha=0.3, axis="x")
+
+
+def wavecode_layers_figure(runs: dict, links: dict, title: str = "") -> Figure:
+    """Fig. 15/16 style: each coding layer's flow against its wave-code set-point for every controller, frames
+    on the line shaded, and the bits each controller's run was decoded to.
+
+    ``runs`` maps a controller to its results table, ``links`` to its :class:`cosim.wavecode.link.LinkResult`
+    list (one per transmission, the primary signal).
+    """
+    first = next(iter(runs.values()))
+    layers = sorted({layer for ls in links.values() for lr in ls for layer in lr.transmission.layers})
+    n = _n_layers(first)
+    colors = layer_colors(n)
+    fig, axes = plt.subplots(
+        len(layers) + 1,
+        1,
+        figsize=(11, 2.6 * len(layers) + 1.0 + 0.45 * len(runs)),
+        sharex=True,
+        squeeze=False,
+        layout="constrained",
+        gridspec_kw={"height_ratios": [2.0] * len(layers) + [0.5 + 0.25 * len(runs)]},
+    )
+    axes = axes[:, 0]
+    any_links = next(iter(links.values()), [])
+    for ax, layer in zip(axes, layers, strict=False):
+        _frames_shaded(ax, any_links)
+        ax.plot(first["time"], first[f"r[{layer}]"], "k--", lw=1.0, label="set-point (the code)")
+        for name, df in runs.items():
+            st = _style(name)
+            ax.plot(df["time"], df[f"q[{layer}]"], color=st["color"], lw=1.1, label=name)
+        ax.set_ylabel(f"q{layer} (m$^3$/h)", color=colors[layer - 1])
+        ax.grid(alpha=0.3)
+    _decoded_bits(axes[-1], links)
+    axes[-1].set_xlabel("time (s)")
+    if layers:
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=9)
+    fig.suptitle(title or "Layer flow wave codes")
+    return fig
+
+
+def plot_wavecode_layers(runs: dict, links: dict, path: str | os.PathLike, title: str = "") -> Path:
+    """:func:`wavecode_layers_figure` written to ``path`` (PNG)."""
+    return save_figure(wavecode_layers_figure(runs, links, title), path)
+
+
+def wavecode_equipment_figure(runs: dict, links: dict, title: str = "") -> Figure:
+    """Fig. 17 style: what the wellhead recorder measured (whole-well flow, wellhead pressure), the downhole
+    pressure the distributor's gauge measured, the distributor signal (nozzle commands) and the pump efficiency
+    for every controller, with the bits decoded from them."""
+    first = next(iter(runs.values()))
+    n = _n_layers(first)
+    has_dh = "dh.P" in first
+    panels = ["Q", "P0"] + (["P"] if has_dh else []) + ["u", "eta"]
+    fig, axes = plt.subplots(
+        len(panels) + 1,
+        1,
+        figsize=(11, 2.0 * len(panels) + 1.0 + 0.45 * len(runs)),
+        sharex=True,
+        layout="constrained",
+        gridspec_kw={"height_ratios": [1.6] * len(panels) + [0.5 + 0.25 * len(runs)]},
+    )
+    any_links = next(iter(links.values()), [])
+    for ax in axes[:-1]:
+        _frames_shaded(ax, any_links)
+    for name, df in runs.items():
+        st = _style(name)
+        for ax, p in zip(axes, panels, strict=False):
+            if p in ("Q", "P0", "P"):
+                col = {"Q": "wh.Q", "P0": "wh.P0", "P": "dh.P"}[p]
+                src = df[col] if col in df else df[p]
+                ok = np.isfinite(src.to_numpy(float))
+                ax.plot(df["time"][ok], src[ok], color=st["color"], lw=0.9, label=name)
+            elif p == "u":
+                for i in range(n):
+                    ax.plot(df["time"], df[f"u[{i + 1}]"], color=st["color"], lw=0.8, ls=_NOZZLE_STYLES[i % 4])
+            else:
+                ax.plot(df["time"], 100 * df["eta"], color=st["color"], lw=0.9)
+    labels = {
+        "Q": "whole-well flow Q\nat the wellhead (m$^3$/h)",
+        "P0": "wellhead pressure\nP0 (MPa)",
+        "P": "downhole pressure\nP, gauge (MPa)",
+        "u": "distributor signal\n(opening command)",
+        "eta": "pump efficiency (%)",
+    }
+    for ax, p in zip(axes, panels, strict=False):
+        ax.set_ylabel(labels[p], fontsize=9)
+        ax.grid(alpha=0.3)
+    _decoded_bits(axes[-1], links)
+    axes[-1].set_xlabel("time (s)")
+    handles, lab = axes[0].get_legend_handles_labels()
+    if n > 1:
+        handles += [Line2D([], [], color="k", lw=0.8, ls=_NOZZLE_STYLES[i % 4]) for i in range(min(n, 4))]
+        lab += [f"nozzle {i + 1}" for i in range(min(n, 4))]
+    fig.legend(handles, lab, loc="outside lower center", ncol=min(len(lab), 8), fontsize=9)
+    fig.suptitle(title or "Equipment during the wave codes (as measured)")
+    return fig
+
+
+def plot_wavecode_equipment(runs: dict, links: dict, path: str | os.PathLike, title: str = "") -> Path:
+    """:func:`wavecode_equipment_figure` written to ``path`` (PNG)."""
+    return save_figure(wavecode_equipment_figure(runs, links, title), path)
+
+
+def throughput_figure(ladder, amplitude=None, amplitude_Ts_s: float | None = None, title: str = "") -> Figure:
+    """Symbol error rate and frame success against the bit period, per controller (the throughput search), and
+    the frame success against the swing at ``amplitude_Ts_s`` when the search had one.
+
+    ``ladder`` and ``amplitude`` are :func:`cosim.wavecode.throughput.ladder_table` frames.
+    """
+    with_amp = amplitude is not None and len(amplitude)
+    fig, axes = plt.subplots(
+        1, 3 if with_amp else 2, figsize=(15 if with_amp else 10.5, 4.2), layout="constrained", squeeze=False
+    )
+    axes = axes[0]
+    for name in dict.fromkeys(ladder["controller"]):
+        st = _style(name)
+        d = ladder[ladder["controller"] == name].sort_values("Ts_s")
+        axes[0].plot(d["Ts_s"], d["ser"], "o-", color=st["color"], label=name)
+        axes[1].plot(d["Ts_s"], 100 * d["frame_success"], "o-", color=st["color"], label=name)
+        if with_amp:
+            a = amplitude[amplitude["controller"] == name].sort_values("swing")
+            axes[2].plot(a["swing"], 100 * a["frame_success"], "o-", color=st["color"], label=name)
+    axes[0].set_yscale("symlog", linthresh=1e-3)
+    axes[0].set_ylim(bottom=0)
+    axes[0].set_xlabel("bit period Ts (s)")
+    axes[0].set_ylabel("symbol error rate")
+    axes[0].set_title("Symbol error rate")
+    axes[1].set_xlabel("bit period Ts (s)")
+    axes[1].set_ylabel("frames decoded (%)")
+    axes[1].set_title("Frame success")
+    if with_amp:
+        axes[2].set_xlabel("code swing (m$^3$/h, peak to peak)")
+        axes[2].set_ylabel("frames decoded (%)")
+        axes[2].set_title(f"Frame success at Ts = {amplitude_Ts_s:g} s")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=9)
+    fig.suptitle(title or "Throughput search")
+    return fig
+
+
+def plot_throughput(ladder, path: str | os.PathLike, amplitude=None, amplitude_Ts_s=None, title: str = "") -> Path:
+    """:func:`throughput_figure` written to ``path`` (PNG)."""
+    return save_figure(throughput_figure(ladder, amplitude, amplitude_Ts_s, title), path)
