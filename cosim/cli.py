@@ -9,7 +9,7 @@ Sub-commands::
     waterflood build-fmu [--layers N] [--well WELL] [--out DIR] [--micro-step S]
     waterflood calibrate SCENARIO [--maxfev N] [--quiet]
     waterflood wavecode SCENARIO [--message TEXT] [--search] [--out DIR] [--controller K] [--fmu FILE | --in-process]
-                        [--workers N] [--no-plots]
+                        [--workers N] [--no-plots] [--no-progress]
     waterflood scenarios
     waterflood well --layers N [--base WELL] --out FILE [--force]
     waterflood --version
@@ -567,6 +567,22 @@ def _format_throughput(summary, frames: int, amplitude_Ts) -> str:
     return "\n".join(lines) + "\n" + note
 
 
+def _search_progress(n: int, enabled: bool):
+    """A progress bar of the throughput search's trials on stderr (None when not wanted)."""
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    bar = tqdm(total=n, desc="  trials", unit="trial", file=sys.stderr)
+
+    def update(done: int, total: int) -> None:
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    return update
+
+
 def _cmd_wavecode(args: argparse.Namespace, outcome: _Outcome) -> int:
     from .scenario import load_scenario
     from .wavecode.exceptions import WavecodeError
@@ -654,7 +670,8 @@ def _cmd_wavecode(args: argparse.Namespace, outcome: _Outcome) -> int:
         tp = sc.throughput
         n = len(kinds) * (len(tp.Ts_s) + len(tp.swings)) * tp.frames
         print(f"\nthroughput search: {n} trials (in-process plant, {args.workers} worker(s))", flush=True)
-        found = search(sc, kinds, workers=args.workers, weights=None if fw is None else fw.weights)
+        progress = _search_progress(n, enabled=not args.no_progress and sys.stderr.isatty())
+        found = search(sc, kinds, workers=args.workers, weights=None if fw is None else fw.weights, progress=progress)
         summary, ladder, amp = summary_table(found), ladder_table(found), amplitude_table(found)
         print(_format_throughput(summary, tp.frames, tp.amplitude_Ts_s), flush=True)
         search = (found, summary, ladder, amp)
@@ -825,6 +842,7 @@ def _parser() -> argparse.ArgumentParser:
         "--workers", type=int, default=2, help="processes of the throughput search (in-process plant; default 2)"
     )
     wc.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    wc.add_argument("--no-progress", action="store_true", help="no progress bar of the search")
     wc.set_defaults(func=_cmd_wavecode)
 
     sc = sub.add_parser("scenarios", parents=[debug], help="list the shipped scenarios")

@@ -254,6 +254,21 @@ def column_table_markdown() -> str:
         "| `table3.csv` | the Table 3 metrics of every controller |",
         "| `fig11_12_layer_flows.png`, `fig13_equipment.png` | the plots (unless `--no-plots`) |",
         "",
+        "`waterflood wavecode` writes `results.csv`, `results.parquet` and `results.json` likewise (with the sensor "
+        "columns below), and:",
+        "",
+        "| file | what |",
+        "|---|---|",
+        "| `wavecode.csv` | one row per controller, frame and wellhead signal: the decoded payload, verdict, symbol "
+        "errors and rate, bits per minute, transmission time, 32-bit command time, valve travel per bit, square-wave "
+        "fidelity (NRMSE, rise time, overshoot), the whole-well flow's spread and the pump efficiency over the frame, "
+        "the Fig. 5 limit amplitude (`cosim.wavecode.link.LinkResult.row`) |",
+        "| `fig15_16_layer_codes.png`, `fig17_equipment_codes.png` | the layer codes and the measured equipment "
+        "signals with the decoded bits |",
+        "| `throughput.csv`, `throughput_ladder.csv`, `throughput_amplitude.csv`, `throughput_trials.csv`, "
+        "`throughput_ser.png` | with `--search`: per controller the shortest reliable bit period and its bits per "
+        "minute, each rung's frame success and symbol error rate, the swing ladder, every trial, and the plot |",
+        "",
         "Two runs of the same scenario with the same software write byte-identical `results.csv` and "
         "`results.parquet`: wall-clock figures are not in the data rows but summarised in `results.json` "
         "(`wall_clock`). A column a controller does not produce is empty (NaN) in that controller's rows. "

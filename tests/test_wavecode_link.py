@@ -42,7 +42,7 @@ weights = [0.11, 0.15, 0.04]
 """
 
 DOWNLINK = {"changes": [{"type": "wavecode", "t_s": 20.0, "Ts_s": 4.0, "command": {"address": 2, "value": 1500},
-                         "low": 0.8, "high": 1.0, "code": "nrz"}]}  # fmt: skip
+                         "low": 0.8, "high": 1.0, "code": "manchester"}]}  # fmt: skip
 UPLINK = {"layer": 3, "t_s": 20.0, "Ts_s": 16.0, "message": "A", "preamble": "barker7", "crc": "crc8",
           "low": 3.0, "high": 3.7, "code": "nrz"}  # fmt: skip
 

@@ -168,16 +168,16 @@ def run_trial(
     sc = trial_scenario(scenario, Ts_s, seed, swing)
     plant = make_plant(sc, fmu)
     try:
-        run = run_controller(sc, controller, plant, weights=None if weights is None else list(weights))
+        model = _design_model(sc)
+        run = run_controller(sc, controller, plant, model, weights=None if weights is None else list(weights))
     finally:
         plant.close()
     [link] = decode_run(sc, run.table, controller)
     row = link.row()
-    code = link.transmission.code
     return TrialResult(
         controller=controller,
         Ts_s=float(Ts_s),
-        swing=float(code.swing(code.low)),
+        swing=float(swing) if swing is not None else scenario.throughput.high - scenario.throughput.low,
         seed=int(seed),
         verdict=str(row["verdict"]),
         ok=bool(row["frame_ok"]),
@@ -191,6 +191,23 @@ def run_trial(
         nrmse=float(row["nrmse"]),
         overshoot_pct=float(row["overshoot_pct"]),
     )
+
+
+_MODELS: dict[tuple, object] = {}
+
+
+def _design_model(scenario: Scenario):
+    """The design model of a trial, built once per process: every trial of a scenario has the same one (it
+    depends on the design well, its openings, the ground valve and te_s only, :func:`cosim.design.design_model`),
+    and building it costs about as much as running a short trial."""
+    from ..design import design_model
+
+    key = (scenario.well, scenario.ground_valve, scenario.te_s)
+    if key not in _MODELS:
+        if len(_MODELS) >= 8:
+            _MODELS.clear()
+        _MODELS[key] = design_model(scenario)
+    return _MODELS[key]
 
 
 def _trial_task(args) -> TrialResult:

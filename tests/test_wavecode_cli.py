@@ -1,0 +1,128 @@
+"""`waterflood wavecode`: every option checked before any work (one line, exit 2, nothing written), and a short
+run that decodes a message and writes its files (plant in-process)."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from cosim.cli import main
+from cosim.results import read_results
+from cosim.scenario import shipped_scenarios
+
+TINY = """
+name = "tiny"
+well = "paper_3layer"
+te_s = 1.0
+duration_s = 200.0
+seed = 3
+
+[initial]
+openings = "well"
+
+[[setpoints]]
+initial = 2.0
+[[setpoints]]
+initial = 1.5
+[[setpoints]]
+initial = 3.0
+
+[ground_valve]
+changes = [{ type = "wavecode", t_s = 20.0, Ts_s = 4.0, message = "x", preamble = "barker7", crc = "crc8", low = 0.8, high = 1.0, code = "manchester" }]
+
+[downhole]
+noise_std = { P = 0.005 }
+
+[controllers]
+run = ["pid", "fusion"]
+[controllers.fusion]
+weights = [0.11, 0.15, 0.04]
+"""
+
+
+def _write(tmp_path, text=TINY, name="tiny.toml"):
+    p = tmp_path / name
+    p.write_text(text, encoding="utf-8")
+    return str(p)
+
+
+def _one_error_line(capsys, *needles):
+    err = capsys.readouterr().err
+    assert err.startswith("waterflood: error: ") and err.count("\n") == 1, err
+    for n in needles:
+        assert n in err, (n, err)
+    return err
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--message", "x" * 65], "--message must be 1 to 64 bytes of text (UTF-8), got 65"),
+        (["--message", ""], "--message must be 1 to 64 bytes of text (UTF-8), got 0"),
+        (["--search"], "--search needs a [throughput] table in"),
+        (["--workers", "0"], "--workers must be an integer >= 1, got 0"),
+        (["--workers", "two"], "argument --workers: invalid int value: 'two'"),
+        (["--controller", "lqr"], "argument --controller: invalid choice: 'lqr'"),
+        (["--fmu", "nowhere.fmu"], "--fmu: plant FMU nowhere.fmu not found"),
+        (["--fmu", "a.fmu", "--in-process"], "argument --in-process: not allowed with argument --fmu"),
+    ],
+)
+def test_option_errors_are_one_line_and_nothing_is_written(extra, message, tmp_path, capsys, monkeypatch):
+    sc = _write(tmp_path)
+    out = tmp_path / "out"
+    monkeypatch.chdir(tmp_path)
+    assert main(["wavecode", sc, "--out", str(out), *extra]) == 2
+    _one_error_line(capsys, message)
+    assert not out.exists()
+
+
+def test_a_scenario_without_codes_is_refused(tmp_path, capsys):
+    flow = str(shipped_scenarios()["paper_flow_control"])
+    assert main(["wavecode", flow, "--in-process", "--out", str(tmp_path / "o")]) == 2
+    _one_error_line(capsys, "has no wave code: give a [[wavecode]] table")
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_out_folder_that_is_a_file_is_refused(tmp_path, capsys):
+    f = tmp_path / "results"
+    f.write_text("mine")
+    assert main(["wavecode", _write(tmp_path), "--in-process", "--out", str(f)]) == 2
+    _one_error_line(capsys, f"--out {f} is an existing file, not a folder")
+    assert f.read_text() == "mine"
+
+
+def test_a_bad_scenario_and_a_message_that_cuts_a_square_wave(tmp_path, capsys):
+    bad = TINY.replace('Ts_s = 4.0, message = "x"', "Ts_s = 4.0, message = 5")
+    assert main(["wavecode", _write(tmp_path, bad), "--in-process"]) == 2
+    _one_error_line(capsys, "ground_valve.changes[1].message must be a text string, got 5")
+    cut = TINY.replace("[[setpoints]]\ninitial = 1.5", '[[setpoints]]\ninitial = 1.5\nchanges = [{ type = "square", '
+                       't_s = 30.0, end_s = 150.0, period_s = 40.0, low = 1.4, high = 1.6 }]')  # fmt: skip
+    assert main(["wavecode", _write(tmp_path, cut, "cut.toml"), "--in-process", "--message", "longer text"]) == 2
+    _one_error_line(capsys, "--message: the square wave of layer 2 from 30 to 150 s runs across the end")
+
+
+def test_a_message_is_sent_decoded_and_written(tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["wavecode", _write(tmp_path), "--in-process", "--out", str(out), "--message", "Hi"]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    # one row per controller: the decoded message, frame ok
+    rows = [line for line in text.splitlines() if line.startswith(("pid ", "fusion "))]
+    assert len(rows) == 2 and all("'Hi'" in r and " yes " in r for r in rows), text
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [
+        "fig15_16_layer_codes.png",
+        "fig17_equipment_codes.png",
+        "results.csv",
+        "results.json",
+        "results.parquet",
+        "wavecode.csv",
+    ]
+    wc = pd.read_csv(out / "wavecode.csv")
+    assert list(wc["controller"]) == ["pid", "fusion"] and wc["frame_ok"].all()
+    assert (wc["decoded"] == "'Hi'").all() and (wc["symbol_errors"] == 0).all()
+    # the run was extended to fit the longer frame: 7 + 8 + 16 + 8 bits of 4 s from 20 s, 8 more than for "x"
+    df, meta = read_results(out)
+    assert df["time"].max() == pytest.approx(200 + (39 - 31) * 4 - 1)
+    assert meta["message"] == "Hi"
+    assert {"beta0", "dh.P", "dh.held"} <= set(df.columns)
