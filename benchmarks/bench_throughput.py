@@ -20,7 +20,7 @@ from cosim.scenario import load_scenario
 from cosim.wavecode.throughput import run_trial, search, summary_table
 
 _GROUPS = (
-    ("plant: matrix exponentials (scipy expm)", ("_matfuncs",)),
+    ("plant: matrix exponentials (scipy expm)", ("_matfuncs", "pade_UV_calc", "expm")),
     ("plant: the rest of the FMU step", ("fmu_plant/",)),
     ("controllers (PID, MPC on OSQP)", ("controllers/", "osqp")),
     ("decoding and quality figures", ("cosim/wavecode/decoder.py", "cosim/wavecode/quality.py")),
@@ -39,9 +39,10 @@ def _where_the_time_goes(sc, weights) -> None:
     st = pstats.Stats(pr)
     total = sum(v[2] for v in st.stats.values())
     share = dict.fromkeys([g for g, _ in _GROUPS] + ["everything else (master, pandas, ...)"], 0.0)
-    for (fname, _, _), v in st.stats.items():
+    for (fname, _, func), v in st.stats.items():
+        where = f"{fname}:{func}"  # built-ins (scipy's compiled expm) have no file, only their name
         for group, keys in _GROUPS:
-            if any(k in fname for k in keys):
+            if any(k in where for k in keys):
                 share[group] += v[2]
                 break
         else:

@@ -35,10 +35,9 @@ per-layer value below is one number (for every layer) or a list of N numbers::
     code = "nrz"
 
     [ground_valve]                           # the ground valve opening as a schedule (default: held at
-    changes = [                              # initial.ground_valve); a wave code here is a download
-        { type = "wavecode", t_s = 100.0, Ts_s = 5.0, command = { address = 3, value = 3100 },
-          low = 0.8, high = 1.0, code = "nrz" },
-    ]                                        # also "step", "ramp", "square"; every level in [0, 1]
+    changes = [                              # initial.ground_valve); a wave code here is a download; also
+        { type = "wavecode", t_s = 100.0, Ts_s = 4.0, command = { address = 3, value = 3100 }, low = 0.8, high = 1.0 },
+    ]                                        # "step", "ramp", "square"; every level in [0, 1]
 
     [wellhead]                               # the sensors the decoders read (cosim.wavecode.config):
     te_s = 1.0                               # the wellhead recorder of Q and P0, its sampling period, its

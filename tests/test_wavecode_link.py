@@ -177,3 +177,39 @@ def test_an_upload_decodes_from_the_wellhead_flow_and_pressure(kind):
     inside = (t[1:] > code.t_s) & (t[1:] <= code.end_s)
     assert row["valve_travel_per_bit"] == pytest.approx(np.abs(np.diff(u, axis=0))[inside].sum() / 31)
     assert 0 < row["nrmse"] < 1 and row["limit_dq"] > 0.7
+
+
+def test_cancellation_decodes_two_codes_at_once_from_one_signal():
+    """``separation = "cancellation"``: a slow code on layer 1 and a fast one on layer 3 at the same time, one
+    whole-well flow (synthetic responses with short lags, where successive cancellation separates them; on the
+    calibrated plant's 7 s stem it mostly does not, docs/REPRODUCTION.md)."""
+    import pandas as pd
+
+    from cosim.wavecode.synthetic import synthesize
+
+    slow = {"layer": 1, "t_s": 100.0, "Ts_s": 60.0, "message": "L1", "low": 1.0, "high": 2.0}
+    fast = {"layer": 3, "t_s": 150.0, "Ts_s": 10.0, "message": "layer3", "low": 3.0, "high": 3.7}
+    data = tomllib.loads(TINY.replace("duration_s = 720.0", "duration_s = 2700.0"))
+    data["setpoints"][0]["initial"] = 1.0
+    sc = scenario_from_dict(
+        data | {"wavecode": [slow, fast], "decoder": {"separation": "cancellation"}}, "two.toml", SCENARIO_DIR
+    )
+    c1, c3 = (s.code for s in sc.wave_codes)
+    t = np.arange(0.0, 2700.0, 1.0)
+    q1 = synthesize(c1, t, 1.0, tau_s=3.0, noise_std=0.01, rng=3)
+    q3 = synthesize(c3, t, 3.0, tau_s=1.5, rng=4)
+    Q = q1 + 1.5 + q3
+    r = np.array([[s.value(x) for s in sc.setpoints] for x in t])
+    table = pd.DataFrame({"time": t, "Q": Q, "eta": 0.8, "P": 5.5, "wh.Q": Q, "wh.P0": 6.0, "wh.held": 0.0})
+    for i, q in enumerate((q1, np.full_like(t, 1.5), q3)):
+        table[f"q[{i + 1}]"], table[f"r[{i + 1}]"], table[f"u[{i + 1}]"] = q, r[:, i], 0.5
+    links = decode_run(sc, table, "synthetic")
+    assert [(lr.transmission.layers, lr.result.text, lr.ok) for lr in links] == [
+        ((1,), "L1", True),
+        ((3,), "layer3", True),
+    ]
+    # without the cancellation the fast code is not trusted: the slow one is interference to it
+    from cosim.wavecode import decode
+
+    alone = decode(t, Q, c3.protocol, polarity=1, t_start=links[1].transmission.t_start, reference=c3.frame)
+    assert not alone.ok

@@ -423,3 +423,19 @@ def test_a_schedule_with_a_code_is_still_a_schedule():
     code = WaveCode.from_message("A", 10.0, 5.0, low=1.0, high=2.0)
     s = SetpointSchedule(1.5, (code,))
     assert s.value(9.0) == 1.5 and s.value(code.end_s) == 1.5
+
+
+def test_the_scenario_docstring_s_wave_code_tables_parse():
+    """The wave-code part of cosim.scenario's docstring is a valid scenario part giving what it says."""
+    from cosim import scenario
+
+    doc = scenario.__doc__
+    block = textwrap.dedent(doc[doc.index("    [[wavecode]]") : doc.index("    [[disturbances]]")])
+    head = 'well = "paper_3layer"\nte_s = 1.0\nduration_s = 900.0\n' + "[[setpoints]]\ninitial = 2.0\n" * 3
+    s = _build(tomllib.loads(head + block))
+    assert [(c.link, c.layer, c.code.t_s, c.code.Ts_s) for c in s.wave_codes] == [
+        ("downlink", None, 100.0, 4.0),
+        ("uplink", 3, 400.0, 10.0),
+    ]
+    assert s.wellhead.noise_std_P0 == 0.005 and s.downhole.noise_std_P == 0.005
+    assert s.throughput.Ts_s == (30.0, 20.0, 12.0, 8.0) and s.decoder == DecoderConfig()

@@ -9,6 +9,14 @@ Signal-level only (numpy and scipy); the closed loop through the plant uses thes
 * :mod:`~cosim.wavecode.quality` - square-wave fidelity, symbol error rate, frame success, timing, valve travel.
 * :mod:`~cosim.wavecode.synthetic` - test signals (lag, overshoot, noise, drift, uneven and held samples) and the
   comparison of the decision methods (``python -m cosim.wavecode.synthetic``).
+
+The closed loop (imported by name, not from this package, since they build on :mod:`cosim.scenario`):
+
+* :mod:`~cosim.wavecode.config` - the scenario tables ``[wellhead]``, ``[downhole]``, ``[decoder]``, ``[throughput]``.
+* :mod:`~cosim.wavecode.limits` - the Fig. 5 limit amplitude at an operating point, the openings of given flows.
+* :mod:`~cosim.wavecode.sensors` - the wellhead recorder and the downhole gauge the master records.
+* :mod:`~cosim.wavecode.link` - a run's frames decoded from the sensors, and their quality figures.
+* :mod:`~cosim.wavecode.throughput` - the throughput search (trials as plain functions, a local process pool).
 """
 
 from .crc import CRC_ALIASES, CRC_CATALOGUE, CrcSpec, crc_spec
