@@ -535,14 +535,16 @@ def throughput_figure(ladder, amplitude=None, amplitude_Ts_s: float | None = Non
         1, 3 if with_amp else 2, figsize=(15 if with_amp else 10.5, 4.2), layout="constrained", squeeze=False
     )
     axes = axes[0]
-    for name in dict.fromkeys(ladder["controller"]):
+    markers = "osD^v<>"  # overlapping curves stay visible
+    for k, name in enumerate(dict.fromkeys(ladder["controller"])):
         st = _style(name)
+        kw = {"color": st["color"], "marker": markers[k % len(markers)], "ms": 7 - k, "label": name}
         d = ladder[ladder["controller"] == name].sort_values("Ts_s")
-        axes[0].plot(d["Ts_s"], d["ser"], "o-", color=st["color"], label=name)
-        axes[1].plot(d["Ts_s"], 100 * d["frame_success"], "o-", color=st["color"], label=name)
+        axes[0].plot(d["Ts_s"], d["ser"], **kw)
+        axes[1].plot(d["Ts_s"], 100 * d["frame_success"], **kw)
         if with_amp:
             a = amplitude[amplitude["controller"] == name].sort_values("swing")
-            axes[2].plot(a["swing"], 100 * a["frame_success"], "o-", color=st["color"], label=name)
+            axes[2].plot(a["swing"], 100 * a["frame_success"], **kw)
     axes[0].set_yscale("symlog", linthresh=1e-3)
     axes[0].set_ylim(bottom=0)
     axes[0].set_xlabel("bit period Ts (s)")
@@ -555,6 +557,8 @@ def throughput_figure(ladder, amplitude=None, amplitude_Ts_s: float | None = Non
         axes[2].set_xlabel("code swing (m$^3$/h, peak to peak)")
         axes[2].set_ylabel("frames decoded (%)")
         axes[2].set_title(f"Frame success at Ts = {amplitude_Ts_s:g} s")
+    for ax in axes[1:]:
+        ax.set_ylim(-5, 105)
     for ax in axes:
         ax.grid(alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()

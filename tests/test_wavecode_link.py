@@ -187,7 +187,16 @@ def test_cancellation_decodes_two_codes_at_once_from_one_signal():
 
     from cosim.wavecode.synthetic import synthesize
 
-    slow = {"layer": 1, "t_s": 100.0, "Ts_s": 60.0, "message": "L1", "low": 1.0, "high": 2.0}
+    slow = {
+        "layer": 1,
+        "t_s": 100.0,
+        "Ts_s": 60.0,
+        "message": "L1",
+        "preamble": "barker7",
+        "crc": "crc8",
+        "low": 1.0,
+        "high": 2.0,
+    }
     fast = {"layer": 3, "t_s": 150.0, "Ts_s": 10.0, "message": "layer3", "low": 3.0, "high": 3.7}
     data = tomllib.loads(TINY.replace("duration_s = 720.0", "duration_s = 2700.0"))
     data["setpoints"][0]["initial"] = 1.0
