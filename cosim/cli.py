@@ -591,7 +591,10 @@ def _cmd_wavecode(args: argparse.Namespace, outcome: _Outcome) -> int:
     # --- cheap checks first --------------------------------------------------------------------------
     sc = load_scenario(args.scenario)
     if args.message is not None:
-        n_bytes = len(args.message.encode("utf-8"))
+        try:
+            n_bytes = len(args.message.encode("utf-8"))
+        except UnicodeEncodeError:
+            raise CliError("--message must be text that can be sent as UTF-8") from None
         if not args.message or n_bytes > 64:
             raise CliError(f"--message must be 1 to 64 bytes of text (UTF-8), got {n_bytes}")
         try:

@@ -59,6 +59,7 @@ def _one_error_line(capsys, *needles):
     [
         (["--message", "x" * 65], "--message must be 1 to 64 bytes of text (UTF-8), got 65"),
         (["--message", ""], "--message must be 1 to 64 bytes of text (UTF-8), got 0"),
+        (["--message", "bad \udcff byte"], "--message must be text that can be sent as UTF-8"),
         (["--search"], "--search needs a [throughput] table in"),
         (["--workers", "0"], "--workers must be an integer >= 1, got 0"),
         (["--workers", "two"], "argument --workers: invalid int value: 'two'"),
