@@ -91,7 +91,7 @@ def test_paper_wavecode(paper):
         # the same-direction window moves the whole-well flow by about the 1.7 m3/h of both swings, the
         # opposite-direction window by far less (the paper's "constant whole-well flow")
         same, opposite = t.loc[(kind, frames[1]), "Q_range"], t.loc[(kind, frames[2]), "Q_range"]
-        assert 1.2 < same < 1.9 and opposite < 0.4 * same, (kind, same, opposite)
+        assert 1.5 < same < 2.1 and opposite < 0.2 * same, (kind, same, opposite)
     # 8 s bits: the fusion and the MPC decode the same-direction frame, the PID and the cascade do not
     for kind in ("mpc", "fusion"):
         assert t.loc[(kind, frames[1]), "decoded"] == "address 3, value 3000"

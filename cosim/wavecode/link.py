@@ -205,7 +205,10 @@ class LinkResult:
         return command_delivery_time_s(code.Ts_s, delay)
 
     def row(self) -> dict[str, object]:
-        """The figures as one table row (see :func:`link_table`)."""
+        """The figures as one table row (see :func:`link_table`). Over the sending layers' flows: ``nrmse`` the
+        largest normalised RMS error, ``rise_time_s`` the median 10-90 % rise time of the transitions that reached
+        90 % before the next one, ``transitions_reached_pct`` their share, ``overshoot_pct`` the largest
+        overshoot; ``nrmse_signal`` is the received quantity's."""
         tr, r, code = self.transmission, self.result, self.transmission.code
         fl = list(self.layer_fidelity.values())
         return {
@@ -230,7 +233,8 @@ class LinkResult:
             "nozzle_travel_per_bit": self.nozzle_travel_per_bit,
             "snr_symbol_db": r.snr_symbol_db,
             "nrmse": max((f.nrmse for f in fl), default=math.nan),
-            "rise_time_s": _mean_finite([f.mean_rise_time_s for f in fl]),
+            "rise_time_s": _median_finite([x.rise_time_s for f in fl for x in f.transitions]),
+            "transitions_reached_pct": _share_finite([x.rise_time_s for f in fl for x in f.transitions]),
             "overshoot_pct": max((f.max_overshoot_pct for f in fl), default=math.nan),
             "nrmse_signal": self.signal_fidelity.nrmse,
             "net_swing": tr.net_swing,
@@ -243,10 +247,17 @@ class LinkResult:
         }
 
 
-def _mean_finite(values) -> float:
+def _median_finite(values) -> float:
+    """Median of the finite values (a rise time is NaN when 90 % was not reached before the next change)."""
     x = np.asarray(values, dtype=float)
     x = x[np.isfinite(x)]
-    return float(x.mean()) if x.size else math.nan
+    return float(np.median(x)) if x.size else math.nan
+
+
+def _share_finite(values) -> float:
+    """Share of the finite values, % (NaN if there are none)."""
+    x = np.asarray(values, dtype=float)
+    return float(100.0 * np.isfinite(x).mean()) if x.size else math.nan
 
 
 def _signal(table: pd.DataFrame, column: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
