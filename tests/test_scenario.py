@@ -797,7 +797,7 @@ def test_nonexistent_scenario_file(tmp_path):
     path = tmp_path / "nope.toml"
     with pytest.raises(
         ScenarioError,
-        match=r"^cannot read scenario file .*nope\.toml: No such file or directory, and .* is not a shipped scenario \(shipped: paper_flow_control, paper_model_mismatch, paper_poor_sampling;",
+        match=r"^cannot read scenario file .*nope\.toml: No such file or directory, and .* is not a shipped scenario \(shipped: paper_flow_control, paper_model_mismatch, paper_poor_sampling, paper_wavecode, paper_wavecode_mismatch;",
     ):
         load_scenario(path)
 
