@@ -111,8 +111,19 @@ def test_paper_wavecode_mismatch(paper):
     assert sc.mismatch.any
     frames = ["ground valve at 180 s", "layers 1+3 at 400 s", "layers 1+3 at 800 s"]
     nominal = paper["paper_wavecode"][2]
-    for kind in ("pid", "mpc", "cascade", "fusion"):
-        # the mismatch makes every layer code farther from the square wave than on the nominal plant
+    kinds = ("pid", "mpc", "cascade", "fusion")
+    for kind in kinds:
+        assert t.loc[(kind, frames[0]), "decoded"] == "address 2, value 1500", kind  # the download still works
+        # the 8 s bits chosen on the nominal plant carry no upload under the mismatch (12 s are needed)
+        assert not t.loc[(kind, frames[1]), "frame_ok"] and not t.loc[(kind, frames[2]), "frame_ok"], kind
+        # and every layer code is farther from the square wave than on the nominal plant
         assert t.loc[(kind, frames[1]), "nrmse"] > nominal.loc[(kind, frames[1]), "nrmse"], kind
-    nrmse = t.xs(frames[1], level=1)["nrmse"]
-    assert nrmse["fusion"] < min(nrmse["pid"], nrmse["cascade"])
+    same = t.xs(frames[1], level=1)
+    opposite = t.xs(frames[2], level=1)
+    assert same["nrmse"]["fusion"] < min(same["nrmse"]["pid"], same["nrmse"]["cascade"])
+    # the fusion overshoots least, and keeps the whole-well flow nearest to constant with the MPC
+    assert same["overshoot_pct"].idxmin() == "fusion"
+    assert opposite["Q_range"]["fusion"] < min(opposite["Q_range"]["pid"], opposite["Q_range"]["cascade"])
+    # the cascade's pump efficiency falls lowest (by about 1.5 points, not to the paper's 50-60 %)
+    lowest = t.groupby(level=0)["eta_min"].min()
+    assert lowest.idxmin() == "cascade" and lowest.min() > 0.72
