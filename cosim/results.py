@@ -74,7 +74,7 @@ class ColumnSpec:
     """Unit (FMI unit names: ``m3/h``, ``MPa``, ``s``, ``1`` for fractions and flags, ``-`` for text)."""
     description: str
     source: str
-    """Who produces it: master, plant, anomalies, controller."""
+    """Who produces it: master, plant, anomalies, sensors (the wave-code link), controller."""
     wall_clock: bool = False
     """A wall-clock figure: kept out of the data rows, summarised in the sidecar (``results.json``)."""
 
@@ -164,6 +164,46 @@ COLUMNS: tuple[ColumnSpec, ...] = (
     ColumnSpec("anom.held", "1", "1 if the controller got no new measurement and held the last one", "anomalies"),
     ColumnSpec("anom.delay_samples", "1", "age of the measurement the controller received, samples", "anomalies"),
     ColumnSpec("anom.noise[i]", "m3/h", "measurement noise added to the flow of layer i", "anomalies"),
+    ColumnSpec(
+        "beta0",
+        "1",
+        "ground valve opening applied over [t_k, t_k+1) (fraction 0..1; a column only when the scenario gives the "
+        "ground valve a schedule: a download pulses it)",
+        "master",
+    ),
+    ColumnSpec(
+        "wh.Q",
+        "m3/h",
+        "whole-well flow as the wellhead recorder measured it at t_k (its noise and resolution, [wellhead]); NaN "
+        "between its samples; a column only with wave codes or a [wellhead] table",
+        "sensors",
+    ),
+    ColumnSpec(
+        "wh.P0",
+        "MPa",
+        "wellhead pressure as the wellhead recorder measured it at t_k; NaN between its samples",
+        "sensors",
+    ),
+    ColumnSpec(
+        "wh.held",
+        "1",
+        "1 if the wellhead recorder lost this sample and holds its last value (the decoder ignores it), 0 if "
+        "measured; NaN between its samples",
+        "sensors",
+    ),
+    ColumnSpec(
+        "dh.P",
+        "MPa",
+        "post-valve downhole pressure as the distributor's gauge measured it at t_k ([downhole]); NaN between its "
+        "samples; a column only with downloads or a [downhole] table",
+        "sensors",
+    ),
+    ColumnSpec(
+        "dh.held",
+        "1",
+        "1 if the downhole gauge lost this sample and holds its last value, 0 if measured; NaN between its samples",
+        "sensors",
+    ),
     *_controller_columns(),
 )
 _BY_NAME = {c.name: c for c in COLUMNS}
@@ -213,6 +253,21 @@ def column_table_markdown() -> str:
         "figures (loop time, QP solve times) |",
         "| `table3.csv` | the Table 3 metrics of every controller |",
         "| `fig11_12_layer_flows.png`, `fig13_equipment.png` | the plots (unless `--no-plots`) |",
+        "",
+        "`waterflood wavecode` writes `results.csv`, `results.parquet` and `results.json` likewise (with the sensor "
+        "columns below), and:",
+        "",
+        "| file | what |",
+        "|---|---|",
+        "| `wavecode.csv` | one row per controller, frame and wellhead signal: the decoded payload, verdict, symbol "
+        "errors and rate, bits per minute, transmission time, 32-bit command time, valve travel per bit, square-wave "
+        "fidelity (NRMSE, rise time, overshoot), the whole-well flow's spread and the pump efficiency over the frame, "
+        "the Fig. 5 limit amplitude (`cosim.wavecode.link.LinkResult.row`) |",
+        "| `fig15_16_layer_codes.png`, `fig17_equipment_codes.png` | the layer codes and the measured equipment "
+        "signals with the decoded bits |",
+        "| `throughput.csv`, `throughput_ladder.csv`, `throughput_amplitude.csv`, `throughput_trials.csv`, "
+        "`throughput_ser.png` | with `--search`: per controller the shortest reliable bit period and its bits per "
+        "minute, each rung's frame success and symbol error rate, the swing ladder, every trial, and the plot |",
         "",
         "Two runs of the same scenario with the same software write byte-identical `results.csv` and "
         "`results.parquet`: wall-clock figures are not in the data rows but summarised in `results.json` "

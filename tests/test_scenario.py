@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import shutil
 import tomllib
 from pathlib import Path
@@ -31,6 +32,7 @@ from cosim.scenario import (
     find_scenario,
     load_scenario,
     scenario_from_dict,
+    shipped_scenarios,
 )
 from fmu_plant.params import DEFAULT_WELL_FILE, load_well
 
@@ -487,7 +489,7 @@ BAD = [
     (
         "top-unknown",
         _set("colour", value="red"),
-        r"^s\.toml: unknown key\(s\) \['colour'\]; expected \[.*'setpoints'.*'well'\]$",
+        r"^s\.toml: unknown key\(s\) \['colour'\]; expected \[.*'setpoints'.*'well', 'wellhead'\]$",
     ),
     (
         "initial-unknown",
@@ -605,7 +607,7 @@ BAD = [
     (
         "change-unknown-type",
         _changes({"type": "sine", "t_s": 1.0, "value": 1.0}),
-        r"setpoints\[1\]\.changes\[1\]: unknown type 'sine'; expected one of \['ramp', 'square', 'step'\]",
+        r"setpoints\[1\]\.changes\[1\]: unknown type 'sine'; expected one of \['ramp', 'square', 'step', 'wavecode'\]",
     ),
     (
         "step-negative",
@@ -874,7 +876,8 @@ def test_nonexistent_scenario_file(tmp_path):
     path = tmp_path / "nope.toml"
     with pytest.raises(
         ScenarioError,
-        match=r"^cannot read scenario file .*nope\.toml: No such file or directory, and .* is not a shipped scenario \(shipped: paper_claims_variant, paper_flow_control, paper_model_mismatch, paper_poor_sampling;",
+        match=r"^cannot read scenario file .*nope\.toml: No such file or directory, and .* is not a shipped scenario "
+        + re.escape(f"(shipped: {', '.join(shipped_scenarios())};"),
     ):
         load_scenario(path)
 
