@@ -7,6 +7,8 @@ Every controller controls N loops (nozzle opening ``u_i`` -> layer flow ``y_i``)
     u = ctrl.step(t, y, r)           # each sample: measured flows y, set-points r -> openings u
     ctrl.observe_applied(u_applied)  # optional: the input really applied (if it differs from u)
     ctrl.info                        # what the last step did, as a flat {name: float} dict for logging
+    s = ctrl.get_state()             # everything later samples depend on, as plain JSON data
+    ctrl.set_state(s)                # back to that point: the following samples repeat bit for bit
 
 ``u`` is always inside ``[u_min, u_max]``. ``observe_applied`` lets a controller with an internal model
 (the MPC) correct its prediction with the input that actually reached the plant; controllers without a
@@ -23,9 +25,20 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from .exceptions import ControllerInputError, ControllerSettingsError
+from .exceptions import ControllerInputError, ControllerSettingsError, ControllerStateError
 
-__all__ = ["Controller", "as_loop_vector", "check_positive", "check_range", "per_loop", "settings_from_dict"]
+__all__ = [
+    "Controller",
+    "as_loop_vector",
+    "check_positive",
+    "check_range",
+    "per_loop",
+    "settings_from_dict",
+    "state_entries",
+    "state_info",
+    "state_number",
+    "state_vector",
+]
 
 _S = TypeVar("_S")
 
@@ -62,6 +75,14 @@ class Controller(ABC):
     def info(self) -> dict[str, float]:
         """Internals of the last step as a flat ``{name: value}`` dict (copied)."""
         return dict(self._info)
+
+    @abstractmethod
+    def get_state(self) -> dict[str, Any]:
+        """Everything the following samples depend on, as plain JSON-serialisable data (a copy)."""
+
+    @abstractmethod
+    def set_state(self, state: Mapping[str, Any]) -> None:
+        """Restore a state of :meth:`get_state`; :class:`ControllerStateError` (and no change) if it is invalid."""
 
     # helpers --------------------------------------------------------------------------------------
     def _vector(self, name: str, x: Sequence[float]) -> np.ndarray:
@@ -149,3 +170,62 @@ def settings_from_dict(cls: type[_S], data: Mapping[str, Any], where: str = "set
         return cls(**data)
     except ControllerSettingsError as exc:
         raise ControllerSettingsError(f"{where}: {exc}") from None
+
+
+# ---------------------------------------------------------------------------------------------------
+# validation of saved states (used by every controller's set_state)
+# ---------------------------------------------------------------------------------------------------
+def state_entries(where: str, state: Any, kind: str, keys: Sequence[str]) -> Mapping[str, Any]:
+    """``state`` is a mapping of exactly ``keys`` (plus ``kind``) whose ``kind`` is ``kind``."""
+    if not isinstance(state, Mapping):
+        raise ControllerStateError(f"{where} must be a saved controller state (a table), got {type(state).__name__}")
+    if state.get("kind") != kind:
+        raise ControllerStateError(f"{where} is a state of {state.get('kind')!r}, this controller is {kind!r}")
+    expected = {"kind", *keys}
+    missing, unknown = sorted(expected - set(state)), sorted(str(k) for k in set(state) - expected)
+    if missing or unknown:
+        parts = [f"missing key(s) {missing}" if missing else "", f"unknown key(s) {unknown}" if unknown else ""]
+        raise ControllerStateError(f"{where}: " + ", ".join(p for p in parts if p))
+    return state
+
+
+def state_number(where: str, value: Any) -> float:
+    """A finite number of a saved state."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ControllerStateError(f"{where} must be a number, got {type(value).__name__}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise ControllerStateError(f"{where} is {x!r}, expected a finite number")
+    return x
+
+
+def state_vector(where: str, value: Any, shape: int | tuple[int, ...], allow_none: bool = False) -> np.ndarray | None:
+    """A finite float array of the given shape from a saved state (nested lists); None if allowed."""
+    if value is None and allow_none:
+        return None
+    shape = (shape,) if isinstance(shape, int) else tuple(shape)
+
+    def check(v: Any, depth: int, path: str) -> None:
+        if depth == len(shape):
+            state_number(path, v)
+            return
+        if not isinstance(v, list | tuple) or len(v) != shape[depth]:
+            got = f"{len(v)} values" if isinstance(v, list | tuple) else type(v).__name__
+            raise ControllerStateError(f"{path} must be a list of {shape[depth]} values, got {got}")
+        for k, x in enumerate(v):
+            check(x, depth + 1, f"{path}[{k}]")
+
+    check(value, 0, where)
+    return np.array(value, dtype=float).reshape(shape)
+
+
+def state_info(where: str, value: Any) -> dict[str, float]:
+    """The ``info`` dict of a saved state: names -> numbers."""
+    if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
+        raise ControllerStateError(f"{where} must map names to numbers")
+    out = {}
+    for k, v in value.items():
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ControllerStateError(f"{where}[{k!r}] must be a number, got {type(v).__name__}")
+        out[k] = float(v)
+    return out

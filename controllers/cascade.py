@@ -22,14 +22,15 @@ stay in ``[u_min, u_max]`` (the decoupled openings are clipped).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from .base import Controller, as_loop_vector, settings_from_dict
+from .base import Controller, as_loop_vector, settings_from_dict, state_entries, state_info, state_vector
 from .decoupler import StaticDecoupler
-from .exceptions import ControllerSettingsError
+from .exceptions import ControllerSettingsError, ControllerStateError
 from .mpc import MPC, MPCSettings
 from .pid import PID
 from .structures import SETPOINT_MAPS, StructureModel, generalized_model, setpoint_matrix
@@ -147,6 +148,41 @@ class PlannedOutputCascade(Controller):
     def observe_applied(self, u) -> None:
         self.mpc.observe_applied(u)
 
+    #: ``kind`` of this structure's saved states
+    state_kind = "cascade/planned_output"
+
+    def get_state(self) -> dict[str, Any]:
+        """The MPC's and the PID's states, the last cascade opening and ``info``."""
+        return {
+            "kind": self.state_kind,
+            "mpc": self.mpc.get_state(),
+            "pid": self.pid.get_state(),
+            "u_c": self._u_c.tolist(),
+            "info": dict(self._info),
+        }
+
+    def set_state(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`get_state` (validated completely first; nothing changes if it is invalid)."""
+        st = state_entries("cascade state", state, self.state_kind, ("mpc", "pid", "u_c", "info"))
+        u_c = state_vector("cascade state u_c", st["u_c"], self.n_loops)
+        info = state_info("cascade state info", st["info"])
+        _restore_parts(((self.mpc, st["mpc"]), (self.pid, st["pid"])))
+        self._u_c, self._info = u_c, info
+
+
+def _restore_parts(parts: tuple[tuple[Controller, Any], ...]) -> None:
+    """Restore several parts' states: all validated (by restoring) before any stays changed."""
+    saved = [c.get_state() for c, _ in parts]
+    done = 0
+    try:
+        for c, st in parts:
+            c.set_state(st)
+            done += 1
+    except BaseException:
+        for (c, _), old in zip(parts[:done], saved, strict=False):
+            c.set_state(old)
+        raise
+
 
 class PaperCascade(Controller):
     """The paper's cascade: an MPC designed on the closed inner loop, whose output is the inner set-point.
@@ -257,3 +293,42 @@ class PaperCascade(Controller):
         u_m, r_c, u_c = self._branches(t, y, r)
         self._record(u_m, r_c, u_c, {})
         return u_c.copy()
+
+    #: ``kind`` of this structure's saved states
+    state_kind = "cascade/paper"
+
+    def get_state(self) -> dict[str, Any]:
+        """The design weights w (1 for the cascade), the MPC's and the PID's states and ``info``."""
+        return {
+            "kind": self.state_kind,
+            "w": self.w.tolist(),
+            "mpc": self.mpc.get_state(),
+            "pid": self.pid.get_state(),
+            "info": dict(self._info),
+        }
+
+    def set_state(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`get_state`. A state saved with other weights redesigns the MPC for them (the fusion's
+        :meth:`set_weights`); validated completely first, nothing changes if it is invalid."""
+        st = state_entries(f"{self.kind} state", state, self.state_kind, ("w", "mpc", "pid", "info"))
+        w = state_vector(f"{self.kind} state w", st["w"], self.n_loops)
+        if np.any((w < 0.0) | (w > 1.0)):
+            raise ControllerStateError(f"{self.kind} state w must be in [0, 1], got {w.tolist()}")
+        info = state_info(f"{self.kind} state info", st["info"])
+        if np.array_equal(w, self.w):
+            _restore_parts(((self.mpc, st["mpc"]), (self.pid, st["pid"])))
+        else:
+            self._restore_redesigned(w, st["mpc"], st["pid"])
+        self._info = info
+
+    def _restore_redesigned(self, w: np.ndarray, mpc_state: Any, pid_state: Any) -> None:
+        """Restore a state saved with other weights: redesign for them, restore, keep the old design on failure."""
+        if self.kind == "cascade":
+            raise ControllerStateError(f"cascade state w must be all 1 (the inner loop), got {w.tolist()}")
+        old = (self.w, self.design, self.mpc)
+        try:
+            self._design_weights(w)
+            _restore_parts(((self.mpc, mpc_state), (self.pid, pid_state)))
+        except BaseException:
+            self.w, self.design, self.mpc = old
+            raise

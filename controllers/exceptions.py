@@ -1,6 +1,6 @@
 """Errors raised by the controllers (messages name the setting, expected and received)."""
 
-__all__ = ["ControllerError", "ControllerInputError", "ControllerSettingsError"]
+__all__ = ["ControllerError", "ControllerInputError", "ControllerSettingsError", "ControllerStateError"]
 
 
 class ControllerError(Exception):
@@ -13,3 +13,7 @@ class ControllerSettingsError(ControllerError, ValueError):
 
 class ControllerInputError(ControllerError, ValueError):
     """A measurement or set-point passed to ``step`` is invalid (wrong length, NaN)."""
+
+
+class ControllerStateError(ControllerError, ValueError):
+    """A saved controller state cannot be restored (wrong kind, shape, missing entry, not finite)."""

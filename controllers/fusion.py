@@ -36,14 +36,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from .base import as_loop_vector, check_range, per_loop, settings_from_dict
-from .cascade import PaperCascade, PlannedOutputCascade
-from .exceptions import ControllerSettingsError
+from .base import as_loop_vector, check_range, per_loop, settings_from_dict, state_entries, state_info, state_vector
+from .cascade import PaperCascade, PlannedOutputCascade, _restore_parts
+from .exceptions import ControllerSettingsError, ControllerStateError
 from .paper import PAPER_WEIGHTS
 from .structures import MODEL_FORMS
 
@@ -101,6 +102,7 @@ class PaperFusion(PaperCascade):
     """
 
     kind = "fusion"
+    state_kind = "fusion/paper"
 
     def __init__(
         self,
@@ -172,3 +174,20 @@ class BlendFusion(PlannedOutputCascade):
             extra[f"w[{i + 1}]"] = float(self.w[i])
         self._record(u_c, r_c, extra)
         return u
+
+    state_kind = "fusion/blend"
+
+    def get_state(self) -> dict[str, Any]:
+        """The weights, the MPC's and the PID's states, the last cascade opening and ``info``."""
+        return {**super().get_state(), "w": self.w.tolist()}
+
+    def set_state(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`get_state` (validated completely first; nothing changes if it is invalid)."""
+        st = state_entries("fusion state", state, self.state_kind, ("w", "mpc", "pid", "u_c", "info"))
+        w = state_vector("fusion state w", st["w"], self.n_loops)
+        if np.any((w < 0.0) | (w > 1.0)):
+            raise ControllerStateError(f"fusion state w must be in [0, 1], got {w.tolist()}")
+        u_c = state_vector("fusion state u_c", st["u_c"], self.n_loops)
+        info = state_info("fusion state info", st["info"])
+        _restore_parts(((self.mpc, st["mpc"]), (self.pid, st["pid"])))
+        self.w, self._u_c, self._info = w, u_c, info

@@ -20,6 +20,16 @@ sample. A solve that does not end ``solved`` is reported in :attr:`MPC.info` (``
 ``qp_fallback``) and replaced by a safe move: the closed-form move clipped into the hard bounds. Nothing
 raises during a run.
 
+**The solve is a pure function of the controller's state** (so that :meth:`MPC.get_state` /
+:meth:`MPC.set_state` repeat a run bit for bit, also in a fresh controller). OSQP keeps between solves its
+iterates ``(x, z, y)``, its step size rho (adapted during a solve, every 50 iterations, and kept for the next
+solve), its settings and a factorisation that follows from rho and the bounds. The MPC therefore keeps the
+last solution ``(x, y)``, rho and the polishing switch itself and hands them to OSQP before every solve
+(``warm_start(x, y)``, which sets ``z = A x``; rho and the settings only when the solver's differ). The one
+change to what OSQP would do on its own is ``z = A x`` instead of its last ``z`` iterate (they differ by the
+primal residual, below the tolerance), and a solve whose solution is not finite restarts from zero (cold).
+If the solver's rho cannot be read (an OSQP other than 1.x), adaptive rho is switched off (a fixed rho).
+
 Units: outputs in m^3/h, inputs as opening fractions (0..1); Q per (m^3/h)^2, R per (unit opening)^2.
 """
 
@@ -27,6 +37,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,8 +52,12 @@ from .base import (
     check_range,
     per_loop,
     settings_from_dict,
+    state_entries,
+    state_info,
+    state_number,
+    state_vector,
 )
-from .exceptions import ControllerInputError, ControllerSettingsError
+from .exceptions import ControllerInputError, ControllerSettingsError, ControllerStateError
 from .paper import PAPER_MPC
 
 __all__ = ["MPC", "MPCSettings", "dynamic_matrix"]
@@ -327,6 +342,26 @@ class MPC(Controller):
             max_iter=s.max_iter,
             check_termination=5,
         )
+        if self._solver_rho() is None:  # rho cannot be read back: keep it fixed so the solve stays reproducible
+            self._qp.update_settings(adaptive_rho=0)
+        # what the next solve starts from (see the module docstring): last solution, rho
+        self._ws_x = np.zeros(nx)
+        self._ws_y = np.zeros(self._n_con)
+        self._rho = float(self._qp.settings.rho)
+
+    def _solver_rho(self) -> float | None:
+        """The step size rho OSQP will start the next solve with (OSQP 1.x), or None if it cannot be read."""
+        get = getattr(getattr(self._qp, "_solver", None), "get_settings", None)
+        try:
+            return None if get is None else float(get().rho)
+        except (AttributeError, TypeError, ValueError):
+            return None
+
+    def _prepare_solver(self) -> None:
+        """Give OSQP the MPC's rho and polishing settings (only where they differ from the solver's)."""
+        current = self._solver_rho()
+        if current is not None and current != self._rho:
+            self._qp.update_settings(rho=self._rho)
 
     def _soft_bounds(self, free: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Bounds of the soft-limit rows for the free response ``free`` (N, P)."""
@@ -430,16 +465,23 @@ class MPC(Controller):
         Ax = self._Acon @ np.concatenate([du_cf, np.zeros(self._n_slack)])
         active = bool(np.any(Ax < l_vec - 1e-12) or np.any(Ax > u_vec + 1e-12))
         if active != self._polishing:
-            eps = self.settings.eps_active if active else self.settings.eps_abs
-            eps_r = self.settings.eps_active if active else self.settings.eps_rel
-            self._qp.update_settings(polishing=active, eps_abs=eps, eps_rel=eps_r)
-            self._polishing = active
+            self._set_polishing(active)
         self._qp.update(q=qvec, l=l_vec, u=u_vec)
+        self._prepare_solver()
+        self._qp.warm_start(x=self._ws_x, y=self._ws_y)  # the solve starts from the MPC's state only
         t0 = time.perf_counter()
         res = self._qp.solve(raise_error=False)  # status checked here, never an exception mid-run
         solve_us = (time.perf_counter() - t0) * 1e6
         status = int(res.info.status_val)
-        x = None if res.x is None else np.asarray(res.x[: self._nu])
+        x_all = None if res.x is None else np.array(res.x, dtype=float)
+        y_all = None if res.y is None else np.array(res.y, dtype=float)
+        if x_all is not None and y_all is not None and np.all(np.isfinite(x_all)) and np.all(np.isfinite(y_all)):
+            self._ws_x, self._ws_y = x_all, y_all
+        else:  # nothing usable to start from: the next solve starts cold
+            self._ws_x, self._ws_y = np.zeros(self._nx), np.zeros(self._n_con)
+        rho = self._solver_rho()
+        self._rho = self._rho if rho is None else rho
+        x = None if x_all is None else x_all[: self._nu]
         finite = x is not None and bool(np.all(np.isfinite(x)))
         ok = finite and (status in _SOLVED or status == _SOLVED_INACCURATE)
         self._status_text = str(res.info.status)
@@ -448,6 +490,13 @@ class MPC(Controller):
         else:  # safe move: the last iterate (or the closed form) clipped into the bounds of every move
             du = np.clip(x if finite else du_cf, du_lo, du_hi)
         return du, status, int(res.info.iter), solve_us, ok, active
+
+    def _set_polishing(self, on: bool) -> None:
+        """Polishing (and the tolerances that go with it) on when a limit is active, off otherwise."""
+        eps = self.settings.eps_active if on else self.settings.eps_abs
+        eps_r = self.settings.eps_active if on else self.settings.eps_rel
+        self._qp.update_settings(polishing=on, eps_abs=eps, eps_rel=eps_r)
+        self._polishing = on
 
     def _commit(self, u_applied: np.ndarray) -> None:
         du_applied = u_applied - self._u_applied
@@ -462,6 +511,84 @@ class MPC(Controller):
         self._commit(u)
 
     # ------------------------------------------------------------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        """Prediction, free response, planned outputs, last applied input and proposal, ``info``, and the
+        solver's state that later solutions depend on (last solution ``x``, ``y``, rho, polishing switch)."""
+
+        def arr(name: str) -> list | None:
+            v = getattr(self, name, None)
+            return None if v is None or not self._ready else v.tolist()
+
+        qp = None
+        if self.settings.solver == "osqp":
+            qp = {"x": self._ws_x.tolist(), "y": self._ws_y.tolist(), "rho": self._rho, "polishing": self._polishing}
+        return {
+            "kind": self.kind,
+            "ready": self._ready,
+            "pred": arr("_pred"),
+            "free": arr("_free"),
+            "planned": arr("_planned"),
+            "u_applied": arr("_u_applied"),
+            "u_applied_before": arr("_u_applied_before"),
+            "u_m": arr("_u_m"),
+            "status_text": getattr(self, "_status_text", None),
+            "info": dict(self._info),
+            "qp": qp,
+        }
+
+    def set_state(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`get_state` into this MPC (same settings and model: the shapes are checked).
+
+        Everything is validated before anything changes; the solver gets the saved rho and polishing switch.
+        """
+        keys = ("ready", "pred", "free", "planned", "u_applied", "u_applied_before", "u_m", "status_text", "info")
+        st = state_entries("MPC state", state, self.kind, (*keys, "qp"))
+        n, P, Nm = self.n_loops, self.P, self.Nm
+        ready = st["ready"]
+        if not isinstance(ready, bool):
+            raise ControllerStateError(f"MPC state ready must be true or false, got {ready!r}")
+        new: dict[str, Any] = {"_ready": ready}
+        shapes = {"_pred": n * Nm, "_free": n * Nm, "_planned": (n, P), "_u_applied": n, "_u_m": n}
+        for attr, shape in shapes.items():
+            key = attr[1:]
+            if ready:
+                new[attr] = state_vector(f"MPC state {key}", st[key], shape)
+            elif st[key] is not None:
+                raise ControllerStateError(f"MPC state {key} must be null before reset, got a value")
+        new["_u_applied_before"] = state_vector("MPC state u_applied_before", st["u_applied_before"], n, True)
+        if st["status_text"] is not None and not isinstance(st["status_text"], str):
+            raise ControllerStateError("MPC state status_text must be a string or null")
+        info = state_info("MPC state info", st["info"])
+        qp = st["qp"]
+        if self.settings.solver == "osqp":
+            if not isinstance(qp, Mapping) or set(qp) != {"x", "y", "rho", "polishing"}:
+                raise ControllerStateError("MPC state qp must hold the solver's x, y, rho and polishing")
+            ws_x = state_vector("MPC state qp.x", qp["x"], self._nx)
+            ws_y = state_vector("MPC state qp.y", qp["y"], self._n_con)
+            rho = state_number("MPC state qp.rho", qp["rho"])
+            if not rho > 0:
+                raise ControllerStateError(f"MPC state qp.rho must be > 0, got {rho!r}")
+            if not isinstance(qp["polishing"], bool):
+                raise ControllerStateError("MPC state qp.polishing must be true or false")
+        elif qp is not None:
+            raise ControllerStateError("MPC state qp must be null for the closed-form solver")
+        # --- valid: apply -------------------------------------------------------------------------------
+        for attr in ("_pred", "_free", "_planned", "_u_applied", "_u_m", "_u_applied_before"):
+            if attr in new and new[attr] is not None:
+                setattr(self, attr, new[attr])
+            elif hasattr(self, attr):
+                delattr(self, attr)
+        self._ready = ready
+        if st["status_text"] is None:
+            self.__dict__.pop("_status_text", None)
+        else:
+            self._status_text = st["status_text"]
+        self._info = info
+        if self.settings.solver == "osqp":
+            self._ws_x, self._ws_y, self._rho = ws_x, ws_y, rho
+            self._set_polishing(qp["polishing"])
+            self._prepare_solver()
+
     @property
     def planned_outputs(self) -> np.ndarray:
         """Outputs planned at the last step, y~(k+1 .. k+P), shape (N, P), m^3/h."""

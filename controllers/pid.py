@@ -19,14 +19,26 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import control
 import numpy as np
 
-from .base import Controller, as_loop_vector, check_positive, check_range, per_loop, settings_from_dict
+from .base import (
+    Controller,
+    as_loop_vector,
+    check_positive,
+    check_range,
+    per_loop,
+    settings_from_dict,
+    state_entries,
+    state_info,
+    state_vector,
+)
 from .exceptions import ControllerInputError, ControllerSettingsError
 from .paper import PAPER_PID
+
+if TYPE_CHECKING:  # python-control is needed only for the linear analysis helpers, not to run the PID
+    import control
 
 __all__ = ["ANTI_WINDUP_MODES", "PID", "PIDSettings"]
 
@@ -233,8 +245,37 @@ class PID(Controller):
         self._info = {k: float(x) for k, x in info.items()}
         return u
 
+    def get_state(self) -> dict[str, Any]:
+        """Integrals (None before :meth:`reset`), filtered derivatives, previous measurements and ``info``."""
+        return {
+            "kind": self.kind,
+            "i": None if self._i is None else self._i.tolist(),
+            "d": self._d.tolist(),
+            "y_prev": self._y_prev.tolist(),
+            "info": dict(self._info),
+        }
+
+    def set_state(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`get_state` (validated completely first; nothing changes if it is invalid)."""
+        n = self.n_loops
+        st = state_entries("PID state", state, self.kind, ("i", "d", "y_prev", "info"))
+        i = state_vector("PID state i", st["i"], n, allow_none=True)
+        d = state_vector("PID state d", st["d"], n)
+        y_prev = state_vector("PID state y_prev", st["y_prev"], n)
+        info = state_info("PID state info", st["info"])
+        self._i, self._d, self._y_prev, self._info = i, d, y_prev, info
+
     def state_space(self) -> control.StateSpace:
-        """Linear (unsaturated) law of all N loops as one discrete state space, ``dt = te``.
+        """Linear (unsaturated) law of all N loops as one discrete state space, ``dt = te`` (python-control).
+
+        The matrices of :meth:`state_matrices`, see there.
+        """
+        import control
+
+        return control.ss(*self.state_matrices(), self.te)
+
+    def state_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Linear (unsaturated) law of all N loops as discrete state-space matrices ``(A, B, C, D)``, ``dt = te``.
 
         Inputs ``[r_1 .. r_N, y_1 .. y_N]`` (m^3/h), outputs the unsaturated openings ``v_1 .. v_N`` (fraction).
         From the law in the module docstring without saturation (so without the anti-windup term)::
@@ -274,7 +315,7 @@ class PID(Controller):
                 B[sd, n + i] = -bd
                 B[sy, n + i] = 1.0
                 C[i, sd], C[i, sy] = ad, bd
-        return control.ss(A, B, C, D, self.te)
+        return A, B, C, D
 
     def transfer_functions(self, loop: int) -> tuple[control.TransferFunction, control.TransferFunction]:
         """Linear (unsaturated) law of one loop as ``u = C_r(z) r - C_y(z) y``, discrete with ``dt = te``.
@@ -291,6 +332,8 @@ class PID(Controller):
             ``ki = Kp te/Ti`` (the integral used at sample k sums the errors up to k - 1), ``ad`` and ``bd`` the
             derivative filter pole and gain; in (unit opening) per (m^3/h).
         """
+        import control
+
         if isinstance(loop, bool) or not isinstance(loop, int | np.integer) or not 0 <= loop < self.n_loops:
             raise ControllerInputError(f"loop must be an integer in [0, {self.n_loops - 1}], got {loop!r}")
         kp, b, ki, ad, bd = (float(x[loop]) for x in (self.kp, self.b, self.ki, self.ad, self.bd))

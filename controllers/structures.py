@@ -46,14 +46,17 @@ All models are deviations from the operating point and use the PID without satur
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import control
 import numpy as np
 import scipy.sparse as sp
 
 from .base import as_loop_vector, check_range
 from .exceptions import ControllerSettingsError
+from .model import DesignModel
+
+if TYPE_CHECKING:  # python-control only for the ``ss`` view of a structure model, never to run a controller
+    import control
 
 __all__ = [
     "MODEL_FORMS",
@@ -139,9 +142,9 @@ class _Parts:
 
 @dataclass(frozen=True)
 class StructureModel:
-    """Linear model ``du_M -> dy`` the MPC of a paper structure is designed on (duck type of
-    :class:`fmu_plant.linear.LinearModel`: ``te``, ``beta_bar``, ``q_bar``, ``gain``, ``ss``,
-    ``step_coefficients``)."""
+    """Linear model ``du_M -> dy`` the MPC of a paper structure is designed on (a
+    :class:`controllers.model.DesignModel`: ``te``, ``beta_bar``, ``q_bar``, ``gain``, ``A``, ``B``, ``C``,
+    ``step_coefficients``; ``ss`` gives the python-control view)."""
 
     te: float
     """Sampling period, s."""
@@ -162,12 +165,11 @@ class StructureModel:
     def n_layers(self) -> int:
         return int(self.beta_bar.size)
 
-    @property
-    def ss(self) -> control.StateSpace:
-        """The model as a discrete-time state space (``dt = te``): states ``[x, s]`` (plant, PID) for
-        "closed-loop", ``[x_c, s_c, x_d]`` (cascade copy, its PID, direct copy) for "superposition"."""
-        sys = self._cache.get("ss")
-        if sys is None:
+    def _matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A, B, C)`` of the model: states ``[x, s]`` (plant, PID) for "closed-loop", ``[x_c, s_c, x_d]``
+        (cascade copy, its PID, direct copy) for "superposition"."""
+        abc = self._cache.get("abc")
+        if abc is None:
             p, n = self._parts, self.n_layers
             if self.form == "closed-loop":
                 Ag, Bg, Cg = p.closed(self.weights)
@@ -177,7 +179,34 @@ class StructureModel:
                 Ag = np.block([[Ac, np.zeros((nc, nx))], [np.zeros((nx, nc)), p.A]])
                 Bg = np.vstack([Bc, p.B])
                 Cg = np.hstack([np.diag(self.weights) @ Cc, np.diag(1.0 - self.weights) @ p.C])
-            sys = control.ss(Ag, Bg, Cg, np.zeros((n, n)), self.te)
+            abc = tuple(np.ascontiguousarray(M, dtype=float) for M in (Ag, Bg, Cg))
+            self._cache["abc"] = abc
+        return abc
+
+    @property
+    def A(self) -> np.ndarray:
+        """State matrix (see :meth:`_matrices` for the states)."""
+        return self._matrices()[0]
+
+    @property
+    def B(self) -> np.ndarray:
+        """Input matrix (the inputs are u_M)."""
+        return self._matrices()[1]
+
+    @property
+    def C(self) -> np.ndarray:
+        """Output matrix (the outputs are the layer flows)."""
+        return self._matrices()[2]
+
+    @property
+    def ss(self) -> control.StateSpace:
+        """The model as a discrete-time python-control state space (``dt = te``), matrices ``A``, ``B``, ``C``."""
+        import control
+
+        sys = self._cache.get("ss")
+        if sys is None:
+            n = self.n_layers
+            sys = control.ss(self.A, self.B, self.C, np.zeros((n, n)), self.te)
             self._cache["ss"] = sys
         return sys
 
@@ -188,7 +217,7 @@ class StructureModel:
         least-squares sense: the integrator of a loop with w = 0 is a mode at z = 1 that the output does not see."""
         g = self._cache.get("gain")
         if g is None:
-            A, B, C = (np.asarray(M, dtype=float) for M in (self.ss.A, self.ss.B, self.ss.C))
+            A, B, C = self._matrices()
             g = C @ np.linalg.lstsq(np.eye(A.shape[0]) - A, B, rcond=None)[0]
             self._cache["gain"] = g
         return g.copy()
@@ -209,7 +238,7 @@ class StructureModel:
     def _simulate(self, horizon: int, state):
         p = self._parts
         if p.A.shape[0] < _SPARSE_FROM:
-            return _simulate_step(self.ss, horizon, state)
+            return _simulate_step(*self._matrices(), horizon, state)
         if self.form == "closed-loop":
             return p.step_closed(self.weights, horizon, state)
         # superposition: the two copies' step responses, weighted per output
@@ -239,15 +268,15 @@ class StructureModel:
             )
 
 
-def _simulate_step(sys: control.StateSpace, horizon: int, x0: np.ndarray | None = None):
-    """Unit-step response of every input of a strictly proper discrete system for ``horizon`` more samples,
-    continuing from the state ``x0`` (one column per input; None: at rest). Returns (response, last state).
+def _simulate_step(A: np.ndarray, B: np.ndarray, C: np.ndarray, horizon: int, x0: np.ndarray | None = None):
+    """Unit-step response of every input of a strictly proper discrete system ``(A, B, C)`` for ``horizon`` more
+    samples, continuing from the state ``x0`` (one column per input; None: at rest). Returns (response, last state).
 
     Small systems go by blocks of ``m`` samples, ``x(n + m) = A^m x(n) + sum_{j<m} A^j B`` (one matrix product
     per block instead of m); large ones (the N^2 channel blocks of the plant model are mostly zeros) sample by
     sample with sparse matrices.
     """
-    A, B, C = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C))
+    A, B, C = (np.asarray(M, dtype=float) for M in (A, B, C))
     nx, nu = B.shape
     x = np.zeros((nx, nu)) if x0 is None else np.asarray(x0, dtype=float)
     out = np.empty((C.shape[0], nu, horizon))
@@ -278,18 +307,18 @@ def _simulate_step(sys: control.StateSpace, horizon: int, x0: np.ndarray | None 
 
 def _pid_matrices(pid: Any, n: int) -> tuple[np.ndarray, ...]:
     """The PID's linear law split by input: ``(Ap, Bpr, Bpy, Cp, Dpr, Dpy)``."""
-    s = pid.state_space()
-    Ap, Bp, Cp, Dp = (np.asarray(M, dtype=float) for M in (s.A, s.B, s.C, s.D))
+    Ap, Bp, Cp, Dp = (np.asarray(M, dtype=float) for M in pid.state_matrices())
     return Ap, Bp[:, :n], Bp[:, n:], Cp, Dp[:, :n], Dp[:, n:]
 
 
-def _check_parts(model: Any, pid: Any, decoupler: Any) -> np.ndarray:
+def _check_parts(model: DesignModel, pid: Any, decoupler: Any) -> np.ndarray:
     n = model.n_layers
     if pid.n_loops != n or not np.isclose(pid.te, model.te):
         raise ControllerSettingsError(
             f"PID ({pid.n_loops} loops, te {pid.te} s) and design model ({n} layers, te {model.te} s) differ"
         )
-    if np.asarray(model.ss.D).any():
+    D = getattr(getattr(model, "ss", None), "D", None)  # a DesignModel is strictly proper; a LinearModel says so
+    if D is not None and np.asarray(D).any():
         raise ControllerSettingsError("the plant model must be strictly proper (y[k] measured before u[k])")
     if decoupler is None:
         return np.eye(n)
@@ -318,8 +347,9 @@ def generalized_model(
 
     Parameters
     ----------
-    model : fmu_plant.linear.LinearModel
-        Plant design model (discrete, strictly proper, deviations from ``beta_bar``/``q_bar``).
+    model : controllers.model.DesignModel
+        Plant design model (discrete, strictly proper, deviations from ``beta_bar``/``q_bar``), e.g. a
+        :class:`fmu_plant.linear.LinearModel` or a :class:`controllers.model.MatrixModel`.
     pid : controllers.pid.PID
         Inner loops (their linear law, :meth:`controllers.pid.PID.state_space`).
     decoupler : controllers.decoupler.StaticDecoupler or None
@@ -341,7 +371,7 @@ def generalized_model(
     Dd = _check_parts(model, pid, decoupler)
     w = _weights(weights, n)
     S = setpoint_matrix(model.gain, setpoint_map)
-    A, B, C = (np.asarray(M, dtype=float) for M in (model.ss.A, model.ss.B, model.ss.C))
+    A, B, C = (np.asarray(M, dtype=float) for M in (model.A, model.B, model.C))
     parts = _Parts(A, B, C, *_pid_matrices(pid, n), Dd, S, w)
     return StructureModel(
         te=float(model.te),

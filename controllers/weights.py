@@ -100,15 +100,14 @@ class _Responses:
         cfg = _analysis_config(config, self.n)
         self.structure = cfg.fusion.structure
         self.ctrl = build_controller("fusion", model, cfg)
-        A, B, C = (np.asarray(M, dtype=float) for M in (model.ss.A, model.ss.B, model.ss.C))
+        A, B, C = (np.asarray(M, dtype=float) for M in (model.A, model.B, model.C))
         self._A = sp.csr_matrix(A) if A.shape[0] >= 120 else A
         self._B, self._C = B, C
         self._memo: dict[tuple, np.ndarray] = {}
         if self.structure == "paper":
-            pid = self.ctrl.pid.state_space()
+            pA, pB, pC, pD = (np.asarray(M, dtype=float) for M in self.ctrl.pid.state_matrices())
             n = self.n
-            self._pid = tuple(np.asarray(M, dtype=float) for M in (pid.A, pid.B[:, :n], pid.B[:, n:], pid.C))
-            self._pid += (np.asarray(pid.D, dtype=float)[:, :n], np.asarray(pid.D, dtype=float)[:, n:])
+            self._pid = (pA, pB[:, :n], pB[:, n:], pC, pD[:, :n], pD[:, n:])
             dec = self.ctrl.decoupler
             self._Dd = np.eye(n) if dec is None else np.asarray(dec.D, dtype=float)
 

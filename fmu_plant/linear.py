@@ -50,10 +50,26 @@ class LinearModel:
     def n_layers(self) -> int:
         return int(self.beta_bar.size)
 
+    @property
+    def A(self) -> np.ndarray:
+        """State matrix of :attr:`ss` (the design-model protocol of :class:`controllers.model.DesignModel`)."""
+        return np.asarray(self.ss.A)
+
+    @property
+    def B(self) -> np.ndarray:
+        """Input matrix of :attr:`ss`."""
+        return np.asarray(self.ss.B)
+
+    @property
+    def C(self) -> np.ndarray:
+        """Output matrix of :attr:`ss` (the model is strictly proper: its D is zero)."""
+        return np.asarray(self.ss.C)
+
     def step_coefficients(self, horizon: int) -> np.ndarray:
         """Step-response coefficients ``a[i, j, n - 1] = a_ij(n)`` of Eq. 16a, ``n = 1..horizon``.
 
-        ``a_ij(n)`` is the change of output i (m^3/h) ``n`` samples after a unit step of input j.
+        ``a_ij(n)`` is the change of output i (m^3/h) ``n`` samples after a unit step of input j. The same
+        computation as :func:`controllers.model.step_response` (a test keeps the two bit-identical).
         """
         if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
             raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
