@@ -10,22 +10,22 @@ pythonfmu writes the archive; this module then completes its ``modelDescription.
   ``fmi2DoStep``) and the ``InitialUnknowns`` that pythonfmu leaves empty;
 * a ``DefaultExperiment`` (0 to 1200 s at the paper's te = 1 s).
 
-The physics ships in the FMU as the private package ``_waterflood_plant`` (numpy and scipy only) together
-with the default well as JSON, so the FMU runs wherever Python with numpy and scipy is available.
+The physics ships in the FMU as a private package (numpy and scipy only; the slave and the shared FMI
+boundary :mod:`fmu_plant.fmi_base` with it) together with the default well as JSON, so the FMU runs wherever
+Python with numpy and scipy is available. The package and the pythonfmu slave module have names unique to the
+FMU's code and well (``_wf_plant_<hash>``, ``wf_plant_<hash>``: :mod:`fmu_plant.fmi_build`), so several FMUs
+load into one process without sharing modules.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
-import sys
-import tempfile
-import zipfile
 from pathlib import Path
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
+from .fmi_build import build_python_fmu, shipped_modules, unit_definitions
 from .params import DEFAULT_WELL_FILE, WellParams, load_well, well_for_layers
 from .variables import MICRO_STEP, variable_table
 
@@ -35,9 +35,17 @@ MODEL_IDENTIFIER = "LayeredInjectionWell"
 FMU_NAME = f"{MODEL_IDENTIFIER}.fmu"
 
 _HERE = Path(__file__).resolve().parent
-#: modules of the plain-Python physics that go into the FMU (numpy/scipy only)
-_PHYSICS_MODULES = ("_version.py", "exceptions.py", "params.py", "hydraulics.py", "dynamics.py", "variables.py")
-_PRIVATE_PACKAGE = "_waterflood_plant"
+#: modules of the plain-Python physics and the slave that go into the FMU (numpy/scipy only)
+_PHYSICS_MODULES = (
+    "_version.py",
+    "exceptions.py",
+    "params.py",
+    "hydraulics.py",
+    "dynamics.py",
+    "variables.py",
+    "fmi_base.py",
+    "slave.py",
+)
 
 #: unit name -> SI base-unit exponents and factor (None: no SI expression with integer exponents)
 UNITS: dict[str, dict[str, float] | None] = {
@@ -60,11 +68,7 @@ def _complete_model_description(xml_bytes: bytes, n_layers: int) -> bytes:
     specs = {s.name: s for s in variable_table(n_layers)}
     root = ET.fromstring(xml_bytes)
     # --- units ---------------------------------------------------------------------------------------
-    units = ET.Element("UnitDefinitions")
-    for name, base in UNITS.items():
-        u = ET.SubElement(units, "Unit", {"name": name})
-        if base is not None:
-            ET.SubElement(u, "BaseUnit", {k: repr(float(v)) if k == "factor" else str(int(v)) for k, v in base.items()})
+    units = unit_definitions(UNITS)
     cs_index = list(root).index(root.find("CoSimulation"))
     root.insert(cs_index + 1, units)
     # --- default experiment -------------------------------------------------------------------------
@@ -121,49 +125,20 @@ def build_fmu(
 
     The FMU is written to a temporary name and renamed, so the destination is either complete or untouched.
     """
-    from pythonfmu.builder import FmuBuilder
-
     params = well if isinstance(well, WellParams) else load_well(well)
     if n_layers is not None:
         params = well_for_layers(n_layers, params)
     msg = MICRO_STEP.violation("micro_step_s", float(micro_step_s))
     if msg:
         raise ValueError(msg)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="wf_fmu_") as tmp:
-        stage = Path(tmp) / "stage"
-        pkg = stage / _PRIVATE_PACKAGE
-        pkg.mkdir(parents=True)
-        for mod in _PHYSICS_MODULES:
-            shutil.copy2(_HERE / mod, pkg / mod)
-        (pkg / "__init__.py").write_text('"""Private copy of the waterflood-cosim plant physics."""\n')
-        shutil.copy2(_HERE / "slave.py", stage / "slave.py")
-        defaults = stage / "well_defaults.json"
-        defaults.write_text(json.dumps({"params": params.to_dict(), "micro_step": float(micro_step_s)}, indent=1))
-        raw_dir = Path(tmp) / "raw"
-        saved_path = list(sys.path)
-        saved_modules = set(sys.modules)
-        try:
-            raw = FmuBuilder.build_FMU(
-                stage / "slave.py",
-                dest=raw_dir,
-                project_files=[pkg, defaults],
-                canGetAndSetFMUstate=True,
-                canSerializeFMUstate=True,
-            )
-        finally:  # pythonfmu leaves its import path and the staged modules behind: remove them
-            sys.path[:] = saved_path
-            for name in set(sys.modules) - saved_modules:
-                if name == "slave" or name.startswith(_PRIVATE_PACKAGE):
-                    del sys.modules[name]
-        tmp_fmu = out_dir / f".{FMU_NAME}.tmp"
-        with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zout:
-            for item in zin.infolist():
-                data = zin.read(item.filename)
-                if item.filename == "modelDescription.xml":
-                    data = _complete_model_description(data, params.n_layers)
-                zout.writestr(item, data)
-        target = out_dir / FMU_NAME
-        os.replace(tmp_fmu, target)
-    return target
+    defaults = json.dumps({"params": params.to_dict(), "micro_step": float(micro_step_s)}, indent=1)
+    return build_python_fmu(
+        out_path=Path(out_dir) / FMU_NAME,
+        tag="plant",
+        class_name=MODEL_IDENTIFIER,
+        class_module="slave",
+        package_files=shipped_modules(_HERE, _PHYSICS_MODULES),
+        resources={"well_defaults.json": defaults.encode("utf-8")},
+        complete=lambda xml: _complete_model_description(xml, params.n_layers),
+        package_doc="Private copy of the waterflood-cosim plant physics and its FMI slave.",
+    )

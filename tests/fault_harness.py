@@ -31,6 +31,9 @@ from pathlib import Path
 from typing import Any
 
 OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
+#: Placeholder for the FMU's private package in hooks and exit probes (its name is unique to the FMU's content,
+#: see fmu_plant.fmi_build); the child replaces it with the package of the FMU under test.
+PACKAGE = "{package}"
 STATUS_NAMES = {OK: "fmi2OK", WARNING: "fmi2Warning", DISCARD: "fmi2Discard", ERROR: "fmi2Error", FATAL: "fmi2Fatal"}
 #: libcosim step outcomes recorded as statuses
 COSIM_OK, COSIM_FAILED = 0, -1
@@ -86,7 +89,8 @@ class FmuProfile:
     codec: str = ""
     """``module:encode,decode`` functions of the FMU's state payload (for well-formed crafted states); '' if none."""
     exit_probe: str = ""
-    """``module:attribute`` holding a list that the FMU fills when its exit work-around ran ('' if none)."""
+    """``module:attribute`` holding a list that the FMU fills when its exit work-around ran ('' if none); the
+    module may start with :data:`PACKAGE`."""
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -538,7 +542,7 @@ def _child_fmpy(profile: dict, case: dict) -> None:
         elif op == "step":
             status = dll.fmi2DoStep(c, args[0], args[1], 1)
         elif op == "interrupted_step":  # a SIGINT that arrives during the plant step (from a hook inside it)
-            status, values = _interrupted_step(dll, c, *args)
+            status, values = _interrupted_step(dll, c, args[0], args[1], _resolve(args[2], path), *args[3:])
             if any(s == FATAL for s, _ in logs[n_logs:]):
                 status = FATAL
         elif op == "get_state":
@@ -648,12 +652,23 @@ def _child_libcosim(profile: dict, case: dict) -> None:
         ex.stop()
 
 
+def _resolve(ref: str, fmu_path: str) -> str:
+    """``ref`` with :data:`PACKAGE` replaced by the private package of the FMU at ``fmu_path``."""
+    if PACKAGE not in ref:
+        return ref
+    import zipfile
+
+    with zipfile.ZipFile(fmu_path) as z:
+        slave = z.read("resources/slavemodule.txt").decode("utf-8").strip()
+    return ref.replace(PACKAGE, "_" + slave)  # the package is the slave module's name with a leading underscore
+
+
 def _child(spec: dict) -> None:
     import atexit
 
     profile, case = spec["profile"], spec["case"]
     if profile["exit_probe"]:  # registered first, so it runs after the FMU's own exit hooks
-        mod, _, attr = profile["exit_probe"].partition(":")
+        mod, _, attr = _resolve(profile["exit_probe"], profile["path"]).partition(":")
 
         def probe() -> None:
             m = sys.modules.get(mod)

@@ -222,13 +222,15 @@ def test_fmu_is_self_contained(built_fmu, tmp_path, fmu_run):
         for k in range(30):
             f.doStep(float(k), 1.0)  # fmpy raises FMICallException for any status above fmi2Warning
         out = f.getReal([vr[n] for n in ("q[1]", "q[2]", "q[3]", "P")])
-        mods = {m: sys.modules[m].__file__ for m in ("slave", "_waterflood_plant.dynamics")}
+        mods = {m: sys.modules[m].__file__ for m in (sys.argv[2], sys.argv[3] + ".dynamics")}
         print(json.dumps({"out": out, "modules": mods}))
     """)
     )
+    from fmu_plant.fmi_build import fmu_module_names
+
     env = {"PYTHONPATH": str(_bare_python_path(tmp_path)), "PATH": os.environ.get("PATH", "")}
     proc = subprocess.run(
-        [sys.executable, "-S", str(script), str(built_fmu)],
+        [sys.executable, "-S", str(script), str(built_fmu), *fmu_module_names(built_fmu)],
         capture_output=True,
         text=True,
         env=env,

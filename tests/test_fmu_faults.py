@@ -18,6 +18,7 @@ from fault_harness import (
     COSIM_FAILED,
     DISCARD,
     ERROR,
+    PACKAGE,
     Case,
     Expect,
     FmuProfile,
@@ -42,7 +43,7 @@ def _profile(path: Path) -> FmuProfile:
         input_value=0.4,
         outputs=OUTPUTS,
         codec="fmu_plant.slave:encode_state,decode_state",
-        exit_probe="slave:_EXIT_GUARDED",
+        exit_probe=f"{PACKAGE}.fmi_base:EXIT_GUARDED",
     )
 
 
@@ -145,7 +146,7 @@ def plant_cases(p: FmuProfile) -> list[Case]:
         )
     )
     # a SIGINT that arrives inside the plant step: fmi2Discard (not fmi2Fatal), the step does not happen
-    hook = "_waterflood_plant.dynamics:WellDynamics._advance_one"
+    hook = f"{PACKAGE}.dynamics:WellDynamics._advance_one"
     cases.append(
         Case(
             "interrupt-inside-step",

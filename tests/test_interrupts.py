@@ -40,7 +40,8 @@ HOOKS = {
         calls = [0]
         def start(self, *a, **k):
             _start(self, *a, **k)
-            cls = sys.modules["slave"].LayeredInjectionWell   # the slave class inside the FMU, this interpreter
+            slave = next(m for n, m in sys.modules.items() if n.startswith("wf_plant_"))   # the FMU's slave module
+            cls = slave.LayeredInjectionWell   # the slave class inside the FMU, this interpreter
             if getattr(cls, "_hooked", False):
                 return
             original = cls.do_step

@@ -1,0 +1,622 @@
+"""The hardened FMI 2.0 co-simulation boundary shared by every FMU of this project (pythonfmu 0.7).
+
+The plant slave (:mod:`fmu_plant.slave`) and the controller slave (:mod:`controllers.fmu_slave`) both derive
+from :class:`GuardedSlave`; each FMU ships a copy of this module in its private package.
+
+What pythonfmu 0.7 makes of our answers
+---------------------------------------
+Its C++ wrapper (``PySlaveInstance.cpp``, ``fmi2.cpp``) calls one Python method per FMI call and answers
+
+* fmi2OK when the method returns, for every call; fmi2Discard when ``do_step`` returns False. No other status
+  can come from Python: fmi2Warning and fmi2Error are unreachable (fmi2Error only comes from C++ exceptions
+  that the Python side cannot raise), and fmi2SetReal, fmi2SetFMUstate, fmi2DeSerializeFMUstate are always
+  fmi2OK unless they fail fatally;
+* fmi2Fatal when an exception escapes the method. Its handler then releases the wrapper's references to our
+  class, our instance and its log queue without forgetting them (``cleanPyObject`` in
+  ``handle_py_exception``), and every further fatal answer releases them again, so within two or three calls
+  (fmi2DeSerializeFMUstate with bad bytes: ``_fmu_state_from_bytes`` is called on the class) they are freed
+  while in use and the host segfaults. This is pythonfmu's bug; the work-around is that no method here ever
+  lets an exception escape.
+
+So every FMI entry point of :class:`GuardedSlave` is total (the guard rules):
+
+* an exception (a ``KeyboardInterrupt`` too) is caught at the entry point and logged at fmi2Error level naming
+  the call (:func:`entry`); the subclass's step must be atomic, so an interrupted or failed step leaves the
+  state as it was;
+* an invalid value (NaN, outside the variable's range, a fixed parameter changed after initialisation, an invalid
+  parameter combination) is logged at fmi2Error level with the variable's name and range, is *not* applied
+  (:meth:`GuardedSlave._reject`), and every following ``fmi2DoStep`` returns fmi2Discard (logging the reason
+  again) until a valid value is set;
+* a call that is not allowed where the instance is (see the life cycle below), an unknown value reference,
+  setting an output or a variable of another type is logged at fmi2Error level naming the call, changes
+  nothing, and makes the *next* ``fmi2DoStep`` return fmi2Discard with the same message
+  (:meth:`GuardedSlave._refuse_call`);
+* a state that cannot be restored (bytes that are not a state of this FMU, a wrong checksum, NaN, a value out of
+  range) is refused by fmi2SetFMUstate with an fmi2Error message giving the reason; the instance keeps its state
+  and every ``fmi2DoStep`` returns fmi2Discard until a valid state is set or the instance is reset;
+* the subclass answers a bad step (non-positive or non-finite step, a communication point that does not continue
+  the previous step, a step longer than it accepts) with fmi2Discard and leaves the state untouched.
+
+Life cycle: ``instantiated`` -> (setupExperiment, may be repeated: the last start time wins) ->
+enterInitializationMode -> ``initialization`` -> exitInitializationMode -> ``stepping`` -> terminate ->
+``terminated``; fmi2Reset (done by pythonfmu: a fresh Python instance) starts again. fmi2DoStep is accepted
+only in ``stepping``; values can be set in every phase but ``terminated``; getReal and the FMU-state calls work
+in every phase; fmi2Terminate twice is a no-op with a warning.
+
+The FMU state is a versioned, checksummed byte format (:class:`StateCodec`: magic, format version, payload
+length, SHA-256 of the payload, JSON payload), validated completely before anything changes. pythonfmu's
+exit-time heap corruption is worked around in :func:`guard_exit`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import json
+import math
+import os
+import struct
+import sys
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Status
+
+__all__ = [
+    "EXIT_GUARDED",
+    "INITIALIZATION",
+    "INSTANTIATED",
+    "PHASES",
+    "STEPPING",
+    "TERMINATED",
+    "FmuState",
+    "GuardedSlave",
+    "RefusedState",
+    "StateCodec",
+    "StateFormatError",
+    "entry",
+    "finite_number",
+    "guard_exit",
+]
+
+INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initialization", "stepping", "terminated"
+PHASES = (INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED)
+
+
+# ---------------------------------------------------------------------------------------------------
+# serialised FMU state: magic, format version, payload length, SHA-256 of the payload, payload (JSON)
+# ---------------------------------------------------------------------------------------------------
+_HEADER = struct.Struct("<8sHI32s")  # magic, version, payload length, sha256(payload)
+
+
+class StateFormatError(ValueError):
+    """Serialised bytes that are not a state of this FMU (the message says why)."""
+
+
+class StateCodec:
+    """The byte form of an FMU state of one FMU type: ``magic`` (8 bytes) and format ``version`` identify it."""
+
+    def __init__(self, magic: bytes, version: int) -> None:
+        if not isinstance(magic, bytes) or len(magic) != 8:
+            raise ValueError(f"magic must be 8 bytes, got {magic!r}")
+        self.magic = magic
+        self.version = int(version)
+
+    def encode(self, payload: dict[str, Any]) -> bytes:
+        """The serialised form of a state payload (plain JSON data): header with length and checksum, then JSON."""
+        body = json.dumps(payload, sort_keys=True, separators=(",", ":")).encode("utf-8")
+        return _HEADER.pack(self.magic, self.version, len(body), hashlib.sha256(body).digest()) + body
+
+    def decode(self, blob: bytes) -> dict[str, Any]:
+        """The payload of serialised state bytes; :class:`StateFormatError` if the bytes are not a whole state.
+
+        Checked in this order: length of the header, magic, format version, payload length, checksum, JSON object.
+        """
+        if not isinstance(blob, bytes | bytearray):
+            raise StateFormatError(f"expected bytes, got {type(blob).__name__}")
+        blob = bytes(blob)
+        if len(blob) < _HEADER.size:
+            raise StateFormatError(f"{len(blob)} bytes is shorter than the {_HEADER.size}-byte header of a state")
+        magic, version, length, digest = _HEADER.unpack_from(blob)
+        if magic != self.magic:
+            raise StateFormatError(f"the bytes do not start with {self.magic!r}: not a state of this FMU")
+        if version != self.version:
+            raise StateFormatError(f"unsupported state format version {version}, this FMU reads {self.version}")
+        body = blob[_HEADER.size :]
+        if len(body) != length:
+            raise StateFormatError(f"truncated or padded: the header announces {length} payload bytes, got {len(body)}")
+        if hashlib.sha256(body).digest() != digest:
+            raise StateFormatError("checksum mismatch: the state bytes are corrupted")
+        try:
+            payload = json.loads(body.decode("utf-8"))
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise StateFormatError(f"the payload is not valid JSON: {exc}") from None
+        if not isinstance(payload, dict):
+            raise StateFormatError(f"the payload must be a JSON object, got {type(payload).__name__}")
+        return payload
+
+
+class FmuState:
+    """An FMU state handed to the host by fmi2GetFMUstate / fmi2DeSerializeFMUstate (plain JSON data)."""
+
+    __slots__ = ("payload",)
+
+    def __init__(self, payload: dict[str, Any]) -> None:
+        self.payload = payload
+
+
+class RefusedState:
+    """What fmi2DeSerializeFMUstate hands out for bytes that are not a state: restoring it is refused."""
+
+    __slots__ = ("reason",)
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+
+
+def finite_number(name: str, v: Any) -> float:
+    """A finite number of a saved state (:class:`StateFormatError` naming ``name`` otherwise)."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise StateFormatError(f"{name} must be a number, got {type(v).__name__}")
+    x = float(v)
+    if not math.isfinite(x):
+        raise StateFormatError(f"{name} is {x!r}, expected a finite number")
+    return x
+
+
+# ---------------------------------------------------------------------------------------------------
+# work-around for pythonfmu's exit-time use-after-free
+# ---------------------------------------------------------------------------------------------------
+# pythonfmu's library keeps its interpreter guard in a static std::shared_ptr (``pyState``) and resets it from
+# an ELF destructor (onLibraryUnload -> finalizePythonInterpreter). The library is never unloaded (its
+# GNU_UNIQUE symbols make glibc mark it NODELETE, so fmi2FreeInstance + dlclose do not help), so at exit() the
+# C++ static destructor of ``pyState`` runs first (an exit handler) and frees the guard, and the ELF destructor
+# then writes into the freed block: heap corruption ("corrupted double-linked list", "free(): corrupted unsorted
+# chunks") in some exits of a Python host and in every exit of a C host, where pythonfmu started the
+# interpreter. The work-around registers finalizePythonInterpreter itself (a ``void (void)`` C function) as an
+# exit handler: registered after the library's statics, it runs before them and empties ``pyState`` while it is
+# alive (in a C host this is also where pythonfmu finalises the interpreter, as it would have); the later
+# destructor and ELF destructor then find it empty. The library is pinned (RTLD_NODELETE) so that the handler
+# can never outlive it. Each FMU has its own copy of the library (binaries/<platform>/<modelIdentifier>.so) and
+# of this module, so each registers its own handler.
+EXIT_GUARDED: list[str] = []  # libraries whose guard release is registered (read by tests)
+
+
+def guard_exit(resources: str | None, model_identifier: str) -> None:
+    """Register pythonfmu's ``finalizePythonInterpreter`` as a C exit handler, once per FMU library."""
+    if sys.platform != "linux" or not resources:
+        return
+    lib_path = str(Path(resources).parent / "binaries" / "linux64" / f"{model_identifier}.so")
+    if lib_path in EXIT_GUARDED or not os.path.isfile(lib_path):
+        return
+    try:  # only the library already loaded by the host; pinned so that it is never unmapped before exit
+        lib = ctypes.CDLL(lib_path, mode=os.RTLD_NOW | os.RTLD_NOLOAD | os.RTLD_NODELETE)
+        release = ctypes.cast(lib.finalizePythonInterpreter, ctypes.c_void_p)
+        register = ctypes.CDLL(None)["__cxa_atexit"]
+    except (OSError, AttributeError):
+        return
+    register.argtypes, register.restype = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p], ctypes.c_int
+    # __cxa_atexit(f, arg, dso): f(arg) at exit. f takes no argument; the x86-64 and AArch64 calling conventions
+    # let a function ignore an argument passed in a register. dso NULL: run at exit, not at a dlclose.
+    if register(release, None, None) == 0:
+        EXIT_GUARDED.append(lib_path)
+
+
+# ---------------------------------------------------------------------------------------------------
+# entry-point guard
+# ---------------------------------------------------------------------------------------------------
+def entry(call: str, default: Callable[..., Any]) -> Callable:
+    """Make an FMI entry point total: nothing escapes to pythonfmu (which would answer fmi2Fatal).
+
+    ``default(*args)`` is the answer after an unexpected exception, logged at fmi2Error level naming ``call``.
+    A ``KeyboardInterrupt`` raised inside the call (SIGINT while the FMU's Python code runs, the host using
+    Python's default handler) is answered the same way; it cannot be passed on to the host, because the
+    interpreter would deliver a re-raised interrupt inside this call again. A host that wants to stop on SIGINT
+    should install a handler that only sets a flag and check it between FMI calls.
+    """
+
+    def wrap(method: Callable) -> Callable:
+        @functools.wraps(method)
+        def guarded(self, *args):
+            try:
+                return method(self, *args)
+            except BaseException as exc:  # pythonfmu would answer fmi2Fatal and then use freed objects
+                try:
+                    if isinstance(exc, KeyboardInterrupt):
+                        self.log(f"{call}: interrupted by SIGINT (KeyboardInterrupt); not done", Fmi2Status.error)
+                    else:
+                        self.log(f"{call}: internal error {exc!r}", Fmi2Status.error)
+                    return default(*args)
+                except BaseException:  # even logging failed (a second interrupt): answer without a message
+                    return default(*args)
+
+        return guarded
+
+    return wrap
+
+
+def _none(*_args):
+    return None
+
+
+def _false(*_args):
+    return False
+
+
+_TYPE_DEFAULTS: dict[str, Any] = {"Real": math.nan, "Integer": 0, "Boolean": False, "String": ""}
+
+
+class GuardedSlave(Fmi2Slave):
+    """pythonfmu slave with the guard rules, the life cycle and the checksummed state of the module docstring.
+
+    A subclass registers its variables with :meth:`_register_spec` (a spec has ``name``, ``kind`` "input",
+    "output" or "parameter", and ``type`` "Real" or "Integer"; a spec without ``type`` is Real) and implements
+
+    * ``_read_value(spec, vr)`` and ``_set_value(spec, value)`` (the value checks; :meth:`_reject` refuses);
+    * ``_on_setup(start)``, ``_on_exit_initialization()`` (build what the run needs; log why not);
+    * ``_step(call, t, h) -> bool``: an atomic step (only called in ``stepping`` with no refused call or value);
+    * ``_extra_state() -> dict`` and ``_restore_extra(payload, values, t_start) -> apply`` for its part of the
+      FMU state (validated completely before ``apply()`` changes anything), ``_state_value(name, v)`` for the
+      check of one saved variable value;
+
+    and sets :attr:`STATE_CODEC`, the instance attributes ``_signature`` (which FMU a state belongs to) and
+    ``_values`` (the current inputs and parameters by name). Everything else is here.
+    """
+
+    #: byte format of this FMU's states (each FMU type has its own magic)
+    STATE_CODEC: StateCodec = StateCodec(b"WFFMU\x00\x00\x00", 1)
+    #: version written into every state (informative)
+    FMU_VERSION = "0"
+    #: exceptions whose message alone explains a refused state (others are logged with their repr)
+    STATE_ERRORS: tuple[type[BaseException], ...] = (StateFormatError,)
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._by_vr: dict[int, Any] = {}
+        self._types_present: set[str] = set()
+        self._values: dict[str, Any] = {}
+        self._pending: dict[str, str] = {}  # variable name -> why its last value was rejected (persistent)
+        self._call_errors: list[str] = []  # refused calls, reported by the next doStep (once)
+        self._phase = INSTANTIATED
+        self._t_start = 0.0
+        self._setup_done = False
+        self._signature: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------------------------------------
+    # logging
+    # ------------------------------------------------------------------------------------------------
+    def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: str | None = None, debug=None) -> None:
+        """Queue a message for the host; always valid UTF-8 (pythonfmu's C++ side needs it)."""
+        text = str(msg).encode("utf-8", "backslashreplace").decode("utf-8")
+        super().log(text, status, category)
+
+    def _refuse_call(self, msg: str) -> None:
+        """A call that cannot be honoured: logged now, and the next doStep is discarded with the message."""
+        self._call_errors.append(msg)
+        self.log(msg, Fmi2Status.error)
+
+    def _reject(self, name: str, msg: str) -> None:
+        """A value or state that is not applied: logged now, and every doStep is discarded until it is fixed."""
+        self._pending[name] = msg
+        self.log(msg, Fmi2Status.error)
+
+    # ------------------------------------------------------------------------------------------------
+    # variables
+    # ------------------------------------------------------------------------------------------------
+    def _register_spec(self, spec: Any, var: Any) -> None:
+        """Register the pythonfmu variable ``var`` described by ``spec`` (value references in order)."""
+        self.register_variable(var, nested=False)
+        self._by_vr[var.value_reference] = spec
+        self._types_present.add(getattr(spec, "type", "Real"))
+
+    @staticmethod
+    def _spec_type(spec: Any) -> str:
+        return getattr(spec, "type", "Real")
+
+    def _spec(self, call: str, vr: int) -> Any | None:
+        s = self._by_vr.get(vr)
+        if s is None:
+            self._refuse_call(f"{call}: no variable has value reference {vr} (this FMU has 0..{len(self._by_vr) - 1})")
+        return s
+
+    def _read_value(self, spec: Any, vr: int) -> Any:
+        """The current value of a variable (subclasses override; default: the registered getter)."""
+        return self.vars[vr].getter()
+
+    def _set_value(self, spec: Any, value: Any) -> None:  # pragma: no cover - every subclass overrides
+        raise NotImplementedError
+
+    def _wrong_type(self, call: str, kind: str, vr: int, s: Any) -> None:
+        if kind not in self._types_present:
+            what = (
+                f"{s.name} (value reference {vr}) is a {self._spec_type(s)} variable"
+                if s
+                else f"no variable has value reference {vr}"
+            )
+            self._refuse_call(f"{call}: this FMU has no {kind} variables; {what}")
+        elif s is None:
+            self._spec(call, vr)
+        else:
+            article = "an" if kind[0] in "AEIOU" else "a"
+            self._refuse_call(
+                f"{call}: {s.name} (value reference {vr}) is a {self._spec_type(s)} variable, not {article} {kind} "
+                "variable"
+            )
+
+    def _get(self, call: str, kind: str, vrs: list[int]) -> list:
+        out = []
+        for vr in vrs:
+            s = self._by_vr.get(vr)
+            if s is None or self._spec_type(s) != kind:
+                self._wrong_type(call, kind, vr, s)
+                out.append(_TYPE_DEFAULTS[kind])
+                continue
+            v = self._read_value(s, vr)
+            out.append(float(v) if kind == "Real" else int(v) if kind == "Integer" else v)
+        return out
+
+    def _set(self, call: str, kind: str, vrs: list[int], values: list) -> None:
+        for vr, value in zip(vrs, values, strict=False):
+            s = self._by_vr.get(vr)
+            if s is None or self._spec_type(s) != kind:
+                self._wrong_type(call, kind, vr, s)
+                continue
+            if s.kind == "output":
+                self._refuse_call(f"{call}({s.name}): {s.name} is an output and cannot be set; value not applied")
+            elif self._phase == TERMINATED:
+                self.log(
+                    f"{call}({s.name}): not allowed after fmi2Terminate (call fmi2Reset to start again); "
+                    "value not applied",
+                    Fmi2Status.error,
+                )
+            else:
+                self._set_value(s, value)
+
+    @entry("getReal", lambda vrs: [math.nan] * len(vrs))
+    def get_real(self, vrs: list[int]) -> list[float]:
+        return self._get("getReal", "Real", vrs)
+
+    @entry("setReal", _none)
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        self._set("setReal", "Real", vrs, values)
+
+    @entry("getInteger", lambda vrs: [0] * len(vrs))
+    def get_integer(self, vrs: list[int]) -> list[int]:
+        return self._get("getInteger", "Integer", vrs)
+
+    @entry("setInteger", _none)
+    def set_integer(self, vrs: list[int], values: list[int]) -> None:
+        self._set("setInteger", "Integer", vrs, values)
+
+    @entry("getBoolean", lambda vrs: [False] * len(vrs))
+    def get_boolean(self, vrs: list[int]) -> list[bool]:
+        return self._get("getBoolean", "Boolean", vrs)
+
+    @entry("setBoolean", _none)
+    def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
+        self._set("setBoolean", "Boolean", vrs, values)
+
+    @entry("getString", lambda vrs: [""] * len(vrs))
+    def get_string(self, vrs: list[int]) -> list[str]:
+        return self._get("getString", "String", vrs)
+
+    @entry("setString", _none)
+    def set_string(self, vrs: list[int], values: list[str]) -> None:
+        self._set("setString", "String", vrs, values)  # the values are not looked at unless the type exists
+
+    # ------------------------------------------------------------------------------------------------
+    # FMI life cycle
+    # ------------------------------------------------------------------------------------------------
+    def _on_setup(self, start: float) -> None:
+        """The start time is now ``start`` (before initialisation)."""
+
+    def _on_exit_initialization(self) -> None:
+        """Initialisation is over: build what the run needs (log at fmi2Error why not; doStep then discards)."""
+
+    def _step(self, call: str, t: float, h: float) -> bool:  # pragma: no cover - every subclass overrides
+        raise NotImplementedError
+
+    @entry("setupExperiment", _none)
+    def setup_experiment(self, start_time: float, stop_time: float | None = None, tolerance: float | None = None):
+        if self._phase != INSTANTIATED:
+            self._refuse_call(
+                f"setupExperiment: not allowed in phase '{self._phase}' (only before "
+                "fmi2EnterInitializationMode); ignored"
+            )
+            return
+        start = float(start_time)
+        if not math.isfinite(start):
+            self._refuse_call(f"setupExperiment: start time must be finite, got {start_time!r}; ignored")
+            return
+        if stop_time is not None and not (math.isfinite(float(stop_time)) and float(stop_time) >= start):
+            self._refuse_call(
+                f"setupExperiment: stop time must be finite and >= the start time {start!r} s, got {stop_time!r}; "
+                "ignored"
+            )
+            return
+        if self._setup_done:
+            self.log(f"setupExperiment called again: the start time is now {start!r} s", Fmi2Status.warning)
+        self._setup_done = True
+        self._t_start = start
+        self._on_setup(start)
+
+    @entry("enterInitializationMode", _none)
+    def enter_initialization_mode(self):
+        if self._phase != INSTANTIATED:
+            self._refuse_call(f"enterInitializationMode: not allowed in phase '{self._phase}'; ignored")
+            return
+        self._phase = INITIALIZATION
+
+    @entry("exitInitializationMode", _none)
+    def exit_initialization_mode(self):
+        if self._phase != INITIALIZATION:
+            self._refuse_call(
+                f"exitInitializationMode: not allowed in phase '{self._phase}' "
+                "(only after fmi2EnterInitializationMode); ignored"
+            )
+            return
+        self._phase = STEPPING
+        self._on_exit_initialization()
+
+    @entry("terminate", _none)
+    def terminate(self):
+        if self._phase == TERMINATED:
+            self.log("terminate: already terminated; nothing to do", Fmi2Status.warning)
+            return
+        if self._phase == INSTANTIATED:
+            self.log("terminate: called before initialisation", Fmi2Status.warning)
+        self._phase = TERMINATED
+
+    @entry("doStep", _false)
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        call = f"doStep(t={current_time!r}, h={step_size!r})"
+        if self._phase != STEPPING:
+            when = {
+                INSTANTIATED: "before fmi2ExitInitializationMode",
+                INITIALIZATION: "before fmi2ExitInitializationMode",
+                TERMINATED: "after fmi2Terminate (call fmi2Reset to start again)",
+            }[self._phase]
+            self.log(f"{call}: not allowed {when}; the instance is in phase '{self._phase}'", Fmi2Status.error)
+            return False
+        if self._call_errors:
+            for msg in self._call_errors:
+                self.log(f"{call} discarded: an earlier call was refused: {msg}", Fmi2Status.discard)
+            self._call_errors.clear()
+            return False
+        if self._pending:
+            for msg in self._pending.values():
+                self.log(f"doStep rejected: {msg}", Fmi2Status.discard)
+            return False
+        return self._step(call, current_time, step_size)
+
+    # ------------------------------------------------------------------------------------------------
+    # FMU state
+    # ------------------------------------------------------------------------------------------------
+    def _extra_state(self) -> dict[str, Any]:  # pragma: no cover - every subclass overrides
+        raise NotImplementedError
+
+    def _restore_extra(self, p: dict[str, Any], values: dict[str, Any], t_start: float) -> Callable[[], None]:
+        raise NotImplementedError  # pragma: no cover - every subclass overrides
+
+    def _state_value(self, name: str, v: Any) -> Any:  # pragma: no cover - every subclass overrides
+        raise NotImplementedError
+
+    @entry("getFMUstate", lambda: RefusedState("getFMUstate failed (see the log)"))
+    def _get_fmu_state(self) -> FmuState:
+        return FmuState(
+            {
+                "kind": "state",
+                "fmu": dict(self._signature),
+                "fmu_version": self.FMU_VERSION,
+                "phase": self._phase,
+                "setup_done": self._setup_done,
+                "t_start": self._t_start,
+                "values": dict(self._values),
+                "pending": dict(self._pending),
+                **self._extra_state(),
+            }
+        )
+
+    @entry("setFMUstate", _none)
+    def _set_fmu_state(self, state: Any) -> None:
+        try:
+            if isinstance(state, RefusedState):
+                raise StateFormatError(f"deSerializeFMUstate could not read the bytes: {state.reason}")
+            if not isinstance(state, FmuState):
+                raise StateFormatError(f"not a state of this FMU (a {type(state).__name__})")
+            phase, setup_done, t_start, values, pending, apply = self._restored(state.payload)
+        except Exception as exc:  # whatever is wrong with the state, it is refused and nothing changes
+            reason = str(exc) if isinstance(exc, self.STATE_ERRORS) else repr(exc)
+            self._reject("FMUstate", f"setFMUstate: state refused, the instance keeps its state: {reason}")
+            return
+        self._phase, self._setup_done, self._t_start, self._values, self._pending = (
+            phase,
+            setup_done,
+            t_start,
+            values,
+            pending,
+        )
+        apply()
+        self._call_errors.clear()
+
+    def _restored(self, p: dict[str, Any]) -> tuple:
+        """Everything a payload restores, validated completely (nothing is changed here)."""
+        if p.get("kind") != "state":
+            raise StateFormatError(str(p.get("reason", f"unknown state kind {p.get('kind')!r}")))
+        expected = {"kind", "fmu", "fmu_version", "phase", "setup_done", "t_start", "values", "pending"}
+        expected |= set(self._extra_state_keys())
+        if set(p) != expected:
+            missing, unknown = sorted(expected - set(p)), sorted(str(k) for k in set(p) - expected)
+            parts = [f"missing key(s) {missing}" if missing else "", f"unknown key(s) {unknown}" if unknown else ""]
+            raise StateFormatError(", ".join(x for x in parts if x))
+        if p["fmu"] != self._signature:
+            raise StateFormatError(f"the state belongs to another FMU ({p['fmu']!r}, this is {self._signature!r})")
+        if p["phase"] not in PHASES:
+            raise StateFormatError(f"unknown phase {p['phase']!r}")
+        if not isinstance(p["setup_done"], bool):
+            raise StateFormatError(f"setup_done must be true or false, got {p['setup_done']!r}")
+        t_start = finite_number("t_start", p["t_start"])
+        raw = p["values"]
+        if not isinstance(raw, dict) or set(raw) != set(self._values):
+            raise StateFormatError("the state's variables do not match this FMU")
+        values = {name: self._state_value(name, v) for name, v in raw.items()}
+        if not isinstance(p["pending"], dict) or not all(isinstance(m, str) for m in p["pending"].values()):
+            raise StateFormatError("pending must map names to messages")
+        apply = self._restore_extra(p, values, t_start)
+        return (p["phase"], p["setup_done"], t_start, values, dict(p["pending"]), apply)
+
+    def _extra_state_keys(self) -> tuple[str, ...]:
+        """Top-level keys of the subclass's part of the state (those of :meth:`_extra_state`)."""
+        return ()
+
+    @classmethod
+    def _fmu_state_to_bytes(cls, state: Any) -> bytes:
+        """Serialise a state handed out by this FMU (never raises: pythonfmu would answer fmi2Fatal)."""
+        try:
+            if isinstance(state, FmuState):
+                return cls.STATE_CODEC.encode(state.payload)
+            reason = state.reason if isinstance(state, RefusedState) else f"not a state of this FMU ({type(state)})"
+            return cls.STATE_CODEC.encode({"kind": "refused", "reason": str(reason)})
+        except BaseException as exc:  # a refused state survives the round trip with its reason
+            return cls.STATE_CODEC.encode({"kind": "refused", "reason": f"serializeFMUstate failed: {exc!r}"})
+
+    @classmethod
+    def _fmu_state_from_bytes(cls, blob: Any) -> FmuState | RefusedState:
+        """Read serialised bytes; bytes that are not a state give a state that setFMUstate refuses (never raises).
+
+        pythonfmu calls this on the class, so there is no instance to log to: the reason travels with the
+        returned object and is logged by fmi2SetFMUstate.
+        """
+        try:
+            payload = cls.STATE_CODEC.decode(blob)
+            if payload.get("kind") == "refused":
+                return RefusedState(str(payload.get("reason", "refused")))
+            return FmuState(payload)
+        except StateFormatError as exc:
+            return RefusedState(str(exc))
+        except BaseException as exc:
+            return RefusedState(f"unreadable state: {exc!r}")
+
+
+def read_json_resource(resources: str | None, name: str, cache: dict, check: Callable[[Mapping], None]) -> dict:
+    """A JSON file of the FMU's resources folder, checked by ``check``; the last good copy if it cannot be read.
+
+    fmi2Reset builds a fresh instance, and pythonfmu turns a failure there into fmi2Fatal with freed objects:
+    if the file cannot be read again, the values read by the first instance of this FMU are used. A failure of
+    the first instance fails fmi2Instantiate (which then returns NULL), as FMI expects.
+    """
+    try:
+        path = os.path.join(resources or "", name)
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+        check(data)
+    except (OSError, ValueError, KeyError, TypeError):
+        cached = cache.get(resources)
+        if cached is None:
+            raise
+        return cached
+    cache[resources] = data
+    return data

@@ -1,0 +1,187 @@
+"""How this project's Python FMUs are built with pythonfmu (shared by the plant FMU and the controller FMUs).
+
+Every FMU ships its Python code as a *private package* in its resources folder, together with its settings
+files, and a one-line slave module that imports the slave class from the package. pythonfmu runs every Python
+FMU of a process in one interpreter and puts each FMU's resources folder on ``sys.path``, so modules of the same
+name are shared between FMUs (pythonfmu issue #228): the first FMU's ``slave`` module or ``_waterflood_plant``
+package would serve every later one. Both names are therefore unique to the FMU's content:
+:func:`unique_names` derives them from a SHA-256 of the model identifier, every shipped file and every resource
+(``_wf_<tag>_<hash>`` and ``wf_<tag>_<hash>``), so FMUs built from other code or settings never share a module,
+and two FMUs with the same names are identical. Each slave reads its settings from its *own* resources folder
+(pythonfmu passes it to the instance). pythonfmu's own package (``resources/pythonfmu``) is shared, which is
+harmless for FMUs built with the same pythonfmu.
+
+:func:`build_python_fmu` stages the package and the slave module, lets pythonfmu write the archive, and hands
+``modelDescription.xml`` to the caller's completion function (units, ranges, ModelStructure, ...). The FMU is
+written to a temporary name and renamed, so the destination is either complete or untouched.
+:func:`unit_definitions` and :func:`fmi_double` are the pieces of that completion both builders share;
+:func:`fmu_module_names` reads the unique names back from a built FMU.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import sys
+import tempfile
+import zipfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+__all__ = ["build_python_fmu", "fmi_double", "fmu_module_names", "shipped_modules", "unique_names", "unit_definitions"]
+
+_HASH_CHARS = 12
+
+#: The pythonfmu slave module of every FMU. pythonfmu 0.7 (PySlaveInstance.cpp, ``findClass``) executes the
+#: slave module's file again, with the module's globals, for every new instance, and then releases one reference
+#: to those globals that it never took (``Py_DECREF`` of the borrowed ``PyModule_GetDict``): a module whose
+#: globals are referenced by nothing else is freed at the second fmi2Instantiate and the host crashes. Each
+#: execution therefore keeps one more reference (a function, whose ``__globals__`` they are, in a list the
+#: globals hold), which the release balances.
+_SHIM = """\
+\"\"\"pythonfmu slave module of this FMU: the slave class of its private package.\"\"\"
+
+globals().setdefault("_FIND_CLASS_REFERENCES", []).append(lambda: None)  # pythonfmu findClass, see the FMU builder
+
+from {package}.{module} import {cls}  # noqa: E402, F401
+"""
+
+
+def unique_names(tag: str, class_name: str, files: Mapping[str, bytes]) -> tuple[str, str]:
+    """``(package, slave_module)`` names unique to an FMU's content: ``_wf_<tag>_<hash>``, ``wf_<tag>_<hash>``.
+
+    ``files`` maps every shipped file's name (package modules and resources) to its bytes.
+    """
+    if not tag.isidentifier() or not class_name.isidentifier():
+        raise ValueError(f"tag and class name must be identifiers, got {tag!r}, {class_name!r}")
+    h = hashlib.sha256(class_name.encode("utf-8"))
+    for name in sorted(files):
+        h.update(b"\0" + name.encode("utf-8") + b"\0")
+        h.update(hashlib.sha256(files[name]).digest())
+    digest = h.hexdigest()[:_HASH_CHARS]
+    return f"_wf_{tag}_{digest}", f"wf_{tag}_{digest}"
+
+
+def fmi_double(x: float) -> str:
+    """A real for modelDescription.xml: 17 significant digits (exact round trip), ``INF``/``-INF`` for infinity."""
+    x = float(x)
+    if math.isinf(x):
+        return "INF" if x > 0 else "-INF"
+    return repr(x)
+
+
+def unit_definitions(units: Mapping[str, Mapping[str, float] | None]) -> ET.Element:
+    """A ``UnitDefinitions`` element: unit name -> SI base-unit exponents and ``factor`` (None: no BaseUnit)."""
+    el = ET.Element("UnitDefinitions")
+    for name, base in units.items():
+        u = ET.SubElement(el, "Unit", {"name": name})
+        if base is not None:
+            ET.SubElement(u, "BaseUnit", {k: repr(float(v)) if k == "factor" else str(int(v)) for k, v in base.items()})
+    return el
+
+
+def fmu_module_names(fmu: str | os.PathLike) -> tuple[str, str]:
+    """``(slave_module, package)`` of a built FMU of this project (from ``resources/slavemodule.txt``)."""
+    with zipfile.ZipFile(fmu) as z:
+        slave = z.read("resources/slavemodule.txt").decode("utf-8").strip()
+    if not slave.startswith("wf_"):
+        raise ValueError(f"{fmu}: slave module {slave!r} is not one of this project's")
+    return slave, "_" + slave
+
+
+def build_python_fmu(
+    *,
+    out_path: str | os.PathLike,
+    tag: str,
+    class_name: str,
+    class_module: str,
+    package_files: Mapping[str, Path],
+    resources: Mapping[str, bytes],
+    complete: Callable[[bytes], bytes],
+    package_doc: str,
+) -> Path:
+    """Build one FMU and return its path.
+
+    Parameters
+    ----------
+    out_path : path
+        The ``.fmu`` file to write (its folder is created if needed).
+    tag : str
+        Short name in the unique module names ("plant", "pid", ...).
+    class_name : str
+        The slave class (the FMI model identifier).
+    class_module : str
+        Module of the private package that defines ``class_name`` (e.g. "slave").
+    package_files : mapping
+        Module file name inside the package -> source file (copied as it is).
+    resources : mapping
+        File name in the resources folder -> content (settings files).
+    complete : callable
+        ``modelDescription.xml`` bytes as pythonfmu writes them -> the completed bytes.
+    package_doc : str
+        Docstring of the private package's ``__init__.py``.
+    """
+    from pythonfmu.builder import FmuBuilder
+
+    out_path = Path(out_path)
+    init = f'"""{package_doc}"""\n'.encode()
+    shipped = {f"pkg/{name}": Path(src).read_bytes() for name, src in package_files.items()}
+    shipped["pkg/__init__.py"] = init
+    shipped.update({f"res/{name}": data for name, data in resources.items()})
+    package, slave_module = unique_names(tag, class_name, shipped)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="wf_fmu_") as tmp:
+        stage = Path(tmp) / "stage"
+        pkg = stage / package
+        pkg.mkdir(parents=True)
+        for name, data in shipped.items():
+            if name.startswith("pkg/"):
+                (pkg / name[4:]).write_bytes(data)
+        resource_paths = []
+        for name, data in resources.items():
+            (stage / name).write_bytes(data)
+            resource_paths.append(stage / name)
+        script = stage / f"{slave_module}.py"
+        script.write_text(_SHIM.format(package=package, module=class_module, cls=class_name))
+        raw_dir = Path(tmp) / "raw"
+        saved_path = list(sys.path)
+        saved_modules = set(sys.modules)
+        try:
+            raw = FmuBuilder.build_FMU(
+                script,
+                dest=raw_dir,
+                project_files=[pkg, *resource_paths],
+                canGetAndSetFMUstate=True,
+                canSerializeFMUstate=True,
+            )
+        finally:  # pythonfmu leaves its import path and the staged modules behind: remove them
+            sys.path[:] = saved_path
+            for name in set(sys.modules) - saved_modules:
+                if name == slave_module or name == package or name.startswith(package + "."):
+                    del sys.modules[name]
+        tmp_fmu = out_path.parent / f".{out_path.name}.tmp"
+        try:
+            with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zout:
+                for item in zin.infolist():
+                    data = zin.read(item.filename)
+                    if item.filename == "modelDescription.xml":
+                        data = complete(data)
+                    zout.writestr(item, data)
+            os.replace(tmp_fmu, out_path)
+        finally:
+            if tmp_fmu.exists():
+                tmp_fmu.unlink()
+    return out_path
+
+
+def shipped_modules(src_dir: Path, names: tuple[str, ...]) -> dict[str, Path]:
+    """``{name: src_dir / name}`` for the modules a package ships (checked to exist)."""
+    out = {}
+    for name in names:
+        path = Path(src_dir) / name
+        if not path.is_file():
+            raise FileNotFoundError(f"module {path} to ship in the FMU is missing")
+        out[name] = path
+    return out
