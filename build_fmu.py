@@ -1,7 +1,9 @@
-"""Build the plant FMU: ``python build_fmu.py [--layers N] [--well FILE] [--out DIR]``.
+"""Build the FMUs: ``python build_fmu.py [--layers N] [--well FILE] [--out DIR] [--controllers [--scenario S]]``.
 
-Writes ``DIR/LayeredInjectionWell.fmu`` (FMI 2.0 co-simulation; default DIR is ``build``). The same is
-available as ``waterflood build-fmu``.
+Writes ``DIR/LayeredInjectionWell.fmu`` (FMI 2.0 co-simulation; default DIR is ``build``); with
+``--controllers`` also ``PIDController.fmu``, ``MPCController.fmu``, ``CascadeController.fmu`` and
+``FusionController.fmu`` next to it, for the scenario's loops, te and settings (default scenario:
+``paper_flow_control``). The same is available as ``waterflood build-fmu``.
 """
 
 import sys

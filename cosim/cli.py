@@ -7,6 +7,7 @@ Sub-commands::
     waterflood weights SCENARIO [--out DIR] [--step Q]
     waterflood steady WELL [--beta B,B,...] [--beta0 X] [--wave-layer J] [--wave-range LO HI] [--out DIR]
     waterflood build-fmu [--layers N] [--well WELL] [--out DIR] [--micro-step S]
+                         [--controllers [--scenario SCENARIO] [--weights W,W,...] [--sample-tolerance X]]
     waterflood calibrate SCENARIO [--maxfev N] [--quiet]
     waterflood scenarios
     waterflood well --layers N [--base WELL] --out FILE [--force]
@@ -203,16 +204,45 @@ def _check_layers(n: int | None, option: str = "--layers") -> int | None:
 
 def _cmd_build_fmu(args: argparse.Namespace, outcome: _Outcome) -> int:
     from fmu_plant.build import build_fmu
-    from fmu_plant.params import load_well
+    from fmu_plant.params import DEFAULT_WELL, load_well
 
     _check_layers(args.layers)
     if not (math.isfinite(args.micro_step) and args.micro_step > 0):
         raise CliError(f"--micro-step must be a finite number of seconds > 0, got {args.micro_step!r}")
+    if not args.controllers:
+        for option, given in (("--scenario", args.scenario), ("--weights", args.weights)):
+            if given is not None:
+                raise CliError(f"{option} chooses the controller FMUs' settings: add --controllers")
+        if args.sample_tolerance is not None:
+            raise CliError("--sample-tolerance sets the controller FMUs' sampling: add --controllers")
+    sc = weights = None
+    n_layers = args.layers
+    if args.controllers:
+        from .scenario import load_scenario
+
+        sc = load_scenario(args.scenario or "paper_flow_control")
+        if n_layers is not None and n_layers != sc.n_layers:
+            raise CliError(f"--layers {n_layers} differs from the {sc.n_layers} layers of scenario {sc.name}")
+        n_layers = sc.n_layers
+        if args.weights is not None:
+            weights = _fractions(args.weights, sc.n_layers, "--weights", "one fusion weight per layer")
+        st = args.sample_tolerance
+        if st is not None and not (math.isfinite(st) and 0.0 <= st <= 0.5):
+            raise CliError(f"--sample-tolerance must be in [0, 0.5] (a fraction of te), got {st!r}")
     out = _check_out_dir(Path(args.out), "--out")
-    params = load_well(args.well)
+    if args.well is not None or sc is None:
+        params = load_well(args.well or DEFAULT_WELL)
+    else:  # the plant the scenario runs
+        params = sc.plant
     outcome.out = out
-    path = build_fmu(out, params, n_layers=args.layers, micro_step_s=args.micro_step)
-    print(f"wrote {path} (FMI 2.0 co-simulation, {args.layers or params.n_layers} layers)")
+    path = build_fmu(out, params, n_layers=n_layers, micro_step_s=args.micro_step)
+    print(f"wrote {path} (FMI 2.0 co-simulation, {n_layers or params.n_layers} layers)")
+    if sc is not None:
+        from .controller_fmus import build_scenario_fmus
+
+        paths = build_scenario_fmus(sc, out, weights=weights, sample_tolerance=args.sample_tolerance)
+        for kind, p in paths.items():
+            print(f"wrote {p} ({kind} controller of scenario {sc.name}: {sc.n_layers} loops, te = {sc.te_s:g} s)")
     return 0
 
 
@@ -598,11 +628,38 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="folder for the PNG plots (default results/steady/<well>)")
     s.set_defaults(func=_cmd_steady)
 
-    b = sub.add_parser("build-fmu", parents=[debug], help="build the plant FMU (FMI 2.0 co-simulation)")
+    b = sub.add_parser(
+        "build-fmu",
+        parents=[debug],
+        help="build the plant FMU, and with --controllers the four controller FMUs (FMI 2.0 co-simulation)",
+    )
     b.add_argument("--layers", type=int, default=None, help="number of layers N, 1..64 (default: the well's)")
-    b.add_argument("--well", default=DEFAULT_WELL, help=f"well name or TOML file (default {DEFAULT_WELL})")
+    b.add_argument(
+        "--well",
+        default=None,
+        help=f"well name or TOML file of the plant FMU (default {DEFAULT_WELL}; with --controllers the scenario's)",
+    )
     b.add_argument("--out", default="build", help="output folder (default: build)")
     b.add_argument("--micro-step", type=float, default=0.1, help="default internal step, s (default 0.1)")
+    b.add_argument(
+        "--controllers",
+        action="store_true",
+        help="also write PIDController.fmu, MPCController.fmu, CascadeController.fmu, FusionController.fmu",
+    )
+    b.add_argument(
+        "--scenario",
+        default=None,
+        help="with --controllers: scenario (name or file) whose settings the controllers get (default "
+        "paper_flow_control)",
+    )
+    b.add_argument("--weights", type=_float_list, default=None, help="fusion weights, comma-separated (0..1)")
+    b.add_argument(
+        "--sample-tolerance",
+        type=float,
+        default=None,
+        help="start value of the controllers' sample_tolerance, fraction of te in [0, 0.5] (default: 0.5 if "
+        "the scenario jitters its sampling, else 0)",
+    )
     b.set_defaults(func=_cmd_build_fmu)
 
     c = sub.add_parser(

@@ -27,7 +27,7 @@ from xml.etree import ElementTree as ET
 
 from .fmi_build import build_python_fmu, shipped_modules, unit_definitions
 from .params import DEFAULT_WELL_FILE, WellParams, load_well, well_for_layers
-from .variables import MICRO_STEP, variable_table
+from .variables import MICRO_STEP, parameter_values, variable_table
 
 __all__ = ["FMU_NAME", "MODEL_IDENTIFIER", "UNITS", "build_fmu"]
 
@@ -64,7 +64,7 @@ UNITS: dict[str, dict[str, float] | None] = {
 }
 
 
-def _complete_model_description(xml_bytes: bytes, n_layers: int) -> bytes:
+def _complete_model_description(xml_bytes: bytes, n_layers: int, start: dict[str, float]) -> bytes:
     specs = {s.name: s for s in variable_table(n_layers)}
     root = ET.fromstring(xml_bytes)
     # --- units ---------------------------------------------------------------------------------------
@@ -86,8 +86,8 @@ def _complete_model_description(xml_bytes: bytes, n_layers: int) -> bytes:
         if spec.bound is not None:
             real.set("min", repr(float(spec.bound.lo)))
             real.set("max", repr(float(spec.bound.hi)))
-        if real.get("start") is not None:
-            real.set("start", repr(float(real.get("start"))))
+        if real.get("start") is not None:  # pythonfmu writes 16 digits: write the exact value
+            real.set("start", repr(float(start[spec.name])))
         if spec.kind == "output":
             outputs.append(idx)
     # --- model structure --------------------------------------------------------------------------------
@@ -132,6 +132,8 @@ def build_fmu(
     if msg:
         raise ValueError(msg)
     defaults = json.dumps({"params": params.to_dict(), "micro_step": float(micro_step_s)}, indent=1)
+    start = parameter_values(params, params.beta_init, float(micro_step_s))  # what the slave starts with
+    start.update({f"beta[{i + 1}]": float(b) for i, b in enumerate(params.beta_init)}, beta0=float(params.beta0_init))
     return build_python_fmu(
         out_path=Path(out_dir) / FMU_NAME,
         tag="plant",
@@ -139,6 +141,6 @@ def build_fmu(
         class_module="slave",
         package_files=shipped_modules(_HERE, _PHYSICS_MODULES),
         resources={"well_defaults.json": defaults.encode("utf-8")},
-        complete=lambda xml: _complete_model_description(xml, params.n_layers),
+        complete=lambda xml: _complete_model_description(xml, params.n_layers, start),
         package_doc="Private copy of the waterflood-cosim plant physics and its FMI slave.",
     )
