@@ -156,9 +156,10 @@ def _parts(ctrl: Controller) -> list[Controller]:
     return out
 
 
-def _snapshot(ctrl: Controller) -> list[tuple[Controller, dict]]:
-    """What a sample can change: a sample replaces the arrays it changes, so shallow copies suffice."""
-    return [(c, dict(vars(c))) for c in _parts(ctrl)]
+def _snapshot(parts: list[Controller]) -> list[tuple[Controller, dict]]:
+    """What a sample can change in the controller's ``parts``: a sample replaces the arrays it changes, so
+    shallow copies suffice."""
+    return [(c, dict(vars(c))) for c in parts]
 
 
 def _restore_snapshot(snap: list[tuple[Controller, dict]]) -> None:
@@ -188,10 +189,13 @@ class ControllerFmu(GuardedSlave):
         self._te = self._design.te
         self._specs = variable_table(self.kind, self._n)
         self._by_name = {s.name: s for s in self._specs}
+        self._out_specs = [s for s in self._specs if s.kind == "output"]
         start = data["start"]
         self._values = {s.name: start[s.name] for s in self._specs if s.kind in ("input", "parameter")}
         self._ctrl: Controller | None = None
         self._ctrl_key: str | None = None  # the parameter values the controller was built from
+        self._parts: list[Controller] = []
+        self._parts_of: Controller | None = None
         self._started = False
         self._t_now = 0.0
         self._k_next = 0
@@ -266,7 +270,7 @@ class ControllerFmu(GuardedSlave):
         u = np.array([self._values[f"u_start[{i + 1}]"] for i in range(self._n)])
         if self._ctrl is not None:
             u = np.minimum(np.maximum(u, self._ctrl.u_min), self._ctrl.u_max)
-        self._outputs = output_values(self._specs, {}, u, 0)
+        self._outputs = output_values(self._out_specs, {}, u, 0)
 
     def _set_value(self, s: VarSpec, value: Any) -> None:
         if s.kind == "calculatedParameter":
@@ -286,7 +290,7 @@ class ControllerFmu(GuardedSlave):
             if math.isnan(v) or (math.isinf(v) and not (s.range is not None and _allows(s.range, v))):
                 self._reject(s.name, f"{s.name}: expected a finite value, got {v!r}; value not applied")
                 return
-        msg = s.range.violation(s.name, float(v), s.unit) if s.range is not None else ""
+        msg = s.range.violation(s.name, v, s.unit) if s.range is not None else ""
         if msg:
             self._reject(s.name, f"{msg}; value not applied")
             return
@@ -381,7 +385,9 @@ class ControllerFmu(GuardedSlave):
             self._t_now = t + h
             return True
         ctrl = self._ctrl
-        snap = _snapshot(ctrl)
+        if self._parts_of is not ctrl:  # the parts of a controller never change: found once per controller
+            self._parts, self._parts_of = _parts(ctrl), ctrl
+        snap = _snapshot(self._parts)
         saved = (self._started, self._outputs, self._samples)
         try:
             if not self._started:
@@ -399,7 +405,7 @@ class ControllerFmu(GuardedSlave):
                         f"{info.get('qp_status', info.get('mpc.qp_status'))!r}); the safe move was applied",
                         Fmi2Status.warning,
                     )
-            outputs = output_values(self._specs, info, u, samples)
+            outputs = output_values(self._out_specs, info, u, samples)
         except BaseException as exc:  # the step did not happen
             _restore_snapshot(snap)
             self._started, self._outputs, self._samples = saved
@@ -438,7 +444,7 @@ class ControllerFmu(GuardedSlave):
             x = float(v)
             if math.isnan(x) or (math.isinf(x) and not _allows(s.range, x)):
                 raise StateFormatError(f"values[{name!r}] is {x!r}, expected a finite number")
-        msg = s.range.violation(name, float(x), s.unit) if s.range is not None else ""
+        msg = s.range.violation(name, x, s.unit) if s.range is not None else ""
         if msg:
             raise StateFormatError(f"values: {msg}")
         return x

@@ -401,17 +401,19 @@ def config_from_values(kind: str, values: Mapping[str, Any], n_loops: int) -> Co
 
 
 def output_values(spec_list: Sequence[VarSpec], info: Mapping[str, float], u: np.ndarray, samples: int) -> dict:
-    """Every output's value after a sample: ``u``, ``samples`` and the internals from the controller's ``info``."""
+    """Every output's value after a sample: ``u``, ``samples`` and the internals from the controller's ``info``
+    (0 for an internal the controller did not report)."""
     out: dict[str, float] = {}
+    get = info.get
     for s in spec_list:
         if s.kind != "output":
             continue
-        if s.name.startswith("u[") and s.index is not None:
-            out[s.name] = float(u[s.index])
+        if s.key:
+            out[s.name] = float(get(s.key, 0.0))
         elif s.name == "samples":
             out[s.name] = float(samples)
-        else:
-            out[s.name] = float(info.get(s.key, 0.0))
+        else:  # u[i]
+            out[s.name] = float(u[s.index])
     return out
 
 

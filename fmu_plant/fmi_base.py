@@ -276,6 +276,7 @@ class GuardedSlave(Fmi2Slave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._by_vr: dict[int, Any] = {}
+        self._vr_type: dict[int, str] = {}  # value reference -> FMI type (the hot path of get/set)
         self._types_present: set[str] = set()
         self._values: dict[str, Any] = {}
         self._pending: dict[str, str] = {}  # variable name -> why its last value was rejected (persistent)
@@ -310,7 +311,8 @@ class GuardedSlave(Fmi2Slave):
         """Register the pythonfmu variable ``var`` described by ``spec`` (value references in order)."""
         self.register_variable(var, nested=False)
         self._by_vr[var.value_reference] = spec
-        self._types_present.add(getattr(spec, "type", "Real"))
+        self._vr_type[var.value_reference] = self._spec_type(spec)
+        self._types_present.add(self._spec_type(spec))
 
     @staticmethod
     def _spec_type(spec: Any) -> str:
@@ -330,38 +332,39 @@ class GuardedSlave(Fmi2Slave):
         raise NotImplementedError
 
     def _wrong_type(self, call: str, kind: str, vr: int, s: Any) -> None:
+        def a(t: str) -> str:
+            return f"an {t}" if t[0] in "AEIOU" else f"a {t}"
+
         if kind not in self._types_present:
             what = (
-                f"{s.name} (value reference {vr}) is a {self._spec_type(s)} variable"
+                f"{s.name} (value reference {vr}) is {a(self._spec_type(s))} variable"
                 if s
-                else f"no variable has value reference {vr}"
+                else (f"no variable has value reference {vr}")
             )
             self._refuse_call(f"{call}: this FMU has no {kind} variables; {what}")
         elif s is None:
             self._spec(call, vr)
         else:
-            article = "an" if kind[0] in "AEIOU" else "a"
             self._refuse_call(
-                f"{call}: {s.name} (value reference {vr}) is a {self._spec_type(s)} variable, not {article} {kind} "
-                "variable"
+                f"{call}: {s.name} (value reference {vr}) is {a(self._spec_type(s))} variable, not {a(kind)} variable"
             )
 
     def _get(self, call: str, kind: str, vrs: list[int]) -> list:
         out = []
+        types, by_vr, read = self._vr_type, self._by_vr, self._read_value
+        convert = float if kind == "Real" else int if kind == "Integer" else (lambda v: v)
         for vr in vrs:
-            s = self._by_vr.get(vr)
-            if s is None or self._spec_type(s) != kind:
-                self._wrong_type(call, kind, vr, s)
+            if types.get(vr) != kind:
+                self._wrong_type(call, kind, vr, by_vr.get(vr))
                 out.append(_TYPE_DEFAULTS[kind])
-                continue
-            v = self._read_value(s, vr)
-            out.append(float(v) if kind == "Real" else int(v) if kind == "Integer" else v)
+            else:
+                out.append(convert(read(by_vr[vr], vr)))
         return out
 
     def _set(self, call: str, kind: str, vrs: list[int], values: list) -> None:
         for vr, value in zip(vrs, values, strict=False):
             s = self._by_vr.get(vr)
-            if s is None or self._spec_type(s) != kind:
+            if self._vr_type.get(vr) != kind:
                 self._wrong_type(call, kind, vr, s)
                 continue
             if s.kind == "output":

@@ -91,6 +91,15 @@ class FmuProfile:
     exit_probe: str = ""
     """``module:attribute`` holding a list that the FMU fills when its exit work-around ran ('' if none); the
     module may start with :data:`PACKAGE`."""
+    types: tuple[str, ...] = ("Real",)
+    """The FMI types the FMU has variables of (what a wrong-type call is told)."""
+    state_key: str = "model"
+    """Key of the FMU's own part of a state payload (crafted states replace it), and the message that refuses
+    a value there that is not a state."""
+    state_key_message: str = "saved model state"
+    nan_path: tuple = ("model", "x", 0, 0, 0)
+    """Path of a number inside the FMU's own part of a state, and the message that refuses NaN there."""
+    nan_message: str = r"x\[0\]\[0\]\[0\] is nan"
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -221,9 +230,9 @@ def generic_cases(p: FmuProfile) -> list[Case]:
     ]
     if p.codec:
         cases += [
-            bad_blob("state-nan-number", ("craft", "good", ["model", "x", 0, 0, 0], "nan"), r"x\[0\]\[0\]\[0\] is nan"),
+            bad_blob("state-nan-number", ("craft", "good", list(p.nan_path), "nan"), p.nan_message),
             bad_blob("state-inf-value", ("craft", "good", ["values", p.input], "inf"), "is inf"),
-            bad_blob("state-not-a-mapping", ("craft", "good", ["model"], [1, 2]), "saved model state"),
+            bad_blob("state-not-a-mapping", ("craft", "good", [p.state_key], [1, 2]), p.state_key_message),
             bad_blob("state-other-fmu", ("craft", "good", ["fmu", "n_layers"], 7), "belongs to another FMU"),
         ]
     cases.append(
@@ -246,6 +255,8 @@ def generic_cases(p: FmuProfile) -> list[Case]:
     )
     # --- call order -------------------------------------------------------------------------------
     order = "out-of-order calls"
+    # value reference 0 is a Real variable: an FMU without Integer variables says so, one with them says the type
+    no_integer = "is a Real variable, not an Integer variable" if "Integer" in p.types else "no Integer variables"
     cases += [
         Case(
             "after-terminate",
@@ -353,9 +364,9 @@ def generic_cases(p: FmuProfile) -> list[Case]:
                 *_start(p),
                 Step("set_vr", (999_999, 1.0), Expect(OK, ((ERROR, "no variable has value reference 999999"),))),
                 Step("get_vr", (999_999,), Expect(OK, ((ERROR, "no variable has value reference 999999"),))),
-                Step("set_integer", (0, 3), Expect(OK, ((ERROR, "no Integer variables"),))),
+                Step("set_integer", (0, 3), Expect(OK, ((ERROR, no_integer),))),
                 Step("set_boolean", (0, 1), Expect(OK, ((ERROR, "no Boolean variables"),))),
-                Step("get_integer", (0,), Expect(OK, ((ERROR, "no Integer variables"),))),
+                Step("get_integer", (0,), Expect(OK, ((ERROR, no_integer),))),
                 Step("get_boolean", (0,), Expect(OK, ((ERROR, "no Boolean variables"),))),
                 Step("get_string", (0,), Expect(OK, ((ERROR, "no String variables"),))),
                 Step("set_string", (0, "abc"), Expect(OK, ((ERROR, "no String variables"),))),
@@ -525,6 +536,12 @@ def _child_fmpy(profile: dict, case: dict) -> None:
             out = (c_double * n)()
             status = dll.fmi2GetReal(c, refs, n, out)
             values = list(out)
+        elif op == "set_int":  # an Integer variable by name
+            status = dll.fmi2SetInteger(c, (c_uint * 1)(vr[args[0]]), 1, (c_int * 1)(args[1]))
+        elif op == "get_int":
+            out = (c_int * 1)()
+            status = dll.fmi2GetInteger(c, (c_uint * 1)(vr[args[0]]), 1, out)
+            values = list(out)
         elif op in ("set_integer", "set_boolean"):
             fn = dll.fmi2SetInteger if op == "set_integer" else dll.fmi2SetBoolean
             status = fn(c, (c_uint * 1)(args[0]), 1, (c_int * 1)(args[1]))
@@ -633,6 +650,8 @@ def _child_libcosim(profile: dict, case: dict) -> None:
         status, values = None, []
         if op == "initial":
             status = COSIM_OK if ex.real_initial_value(idx, vr[args[0]], float(args[1])) else COSIM_FAILED
+        elif op == "initial_int":
+            status = COSIM_OK if ex.integer_initial_value(idx, vr[args[0]], int(args[1])) else COSIM_FAILED
         elif op == "override":
             status = COSIM_OK if manipulator.slave_real_values(idx, [vr[args[0]]], [float(args[1])]) else COSIM_FAILED
         elif op == "step":
