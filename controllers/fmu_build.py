@@ -44,7 +44,15 @@ from .fmu_variables import (
 )
 from .model import DesignModel, matrix_model
 
-__all__ = ["FMU_KINDS", "MODEL_IDENTIFIERS", "UNITS", "build_controller_fmu", "build_controller_fmus", "fmu_name"]
+__all__ = [
+    "FMU_KINDS",
+    "MODEL_IDENTIFIERS",
+    "UNITS",
+    "build_controller_fmu",
+    "build_controller_fmus",
+    "fmu_name",
+    "start_values",
+]
 
 _HERE = Path(__file__).resolve().parent
 #: modules of :mod:`controllers` that go into every controller FMU (what running a controller needs)

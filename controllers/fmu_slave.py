@@ -52,6 +52,7 @@ import copy
 import hashlib
 import json
 import math
+import os
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -130,9 +131,8 @@ def _check_resource(data: Any, kind: str) -> None:
 
 
 def _read_resource(resources: str | None, kind: str) -> dict[str, Any]:
-    """The FMU's resource (the last good copy if it cannot be read again, e.g. at fmi2Reset)."""
-    import os
-
+    """The FMU's resource (the last good copy if it cannot be read again, e.g. at fmi2Reset: pythonfmu turns a
+    failure there into fmi2Fatal; a failure of the first instance fails fmi2Instantiate, as FMI expects)."""
     try:
         with open(os.path.join(resources or "", RESOURCE_FILE), encoding="utf-8") as f:
             data = json.load(f)

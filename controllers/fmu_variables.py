@@ -53,6 +53,7 @@ __all__ = [
     "Range",
     "Setting",
     "VarSpec",
+    "check_table_covers_settings",
     "config_from_values",
     "markdown_table",
     "output_values",

@@ -58,7 +58,7 @@ import math
 import os
 import struct
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -602,24 +602,3 @@ class GuardedSlave(Fmi2Slave):
             return RefusedState(str(exc))
         except BaseException as exc:
             return RefusedState(f"unreadable state: {exc!r}")
-
-
-def read_json_resource(resources: str | None, name: str, cache: dict, check: Callable[[Mapping], None]) -> dict:
-    """A JSON file of the FMU's resources folder, checked by ``check``; the last good copy if it cannot be read.
-
-    fmi2Reset builds a fresh instance, and pythonfmu turns a failure there into fmi2Fatal with freed objects:
-    if the file cannot be read again, the values read by the first instance of this FMU are used. A failure of
-    the first instance fails fmi2Instantiate (which then returns NULL), as FMI expects.
-    """
-    try:
-        path = os.path.join(resources or "", name)
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-        check(data)
-    except (OSError, ValueError, KeyError, TypeError):
-        cached = cache.get(resources)
-        if cached is None:
-            raise
-        return cached
-    cache[resources] = data
-    return data
