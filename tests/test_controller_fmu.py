@@ -30,7 +30,13 @@ from controllers.fmu_variables import FMU_KINDS, MODEL_IDENTIFIERS, config_from_
 
 pytestmark = pytest.mark.fmu
 
-SCENARIOS = ("paper_flow_control", "paper_poor_sampling", "paper_model_mismatch")
+def _shipped() -> tuple[str, ...]:
+    from cosim.scenario import shipped_scenarios
+
+    return tuple(sorted(shipped_scenarios()))
+
+
+SCENARIOS = _shipped()  # every shipped scenario (paper_flow_control, paper_model_mismatch, ... are used by name)
 N = 3
 
 
