@@ -8,17 +8,26 @@ One run (:func:`run_controller`)::
         apply the disturbances due by t_k              (tunable FMU parameters)
         measurement = anomalies(true flows)            (noise, quantisation, delay, lost samples)
         u = controller.step(t_k, measurement, r(t_k))
-        set the openings, tell the controller what was applied
+        set the openings (u, or the command of io_delay_samples samples ago), tell the controller its command
         record the row; fmi2DoStep(t_k, t_{k+1} - t_k)
+
+The controller is the in-process one (:func:`controllers.factory.build_controller`) or a controller FMU
+(``controller_fmu``: :class:`cosim.plant.FmuController`, stepped through fmpy on its own nominal grid k te,
+one control sample per ``fmi2DoStep``), with the same loop, anomalies, disturbances and mismatch.
+``io_delay_samples`` (the scenario's, or the argument) delays every command by that many samples before it
+reaches the plant (:class:`CommandDelay`): 1 is the coupling of a fixed-step FMI master (see
+:mod:`cosim.scenario`).
 
 The rows are gathered and turned into one :class:`pandas.DataFrame` at the end (``time`` first; set-points
 ``r[i]``; every FMU output; applied openings ``u[i]``; measurements ``y_meas[i]``; disturbed parameters
-``par.<name>``; injected anomalies ``anom.*``; the controller's internals ``ctrl.*``).
+``par.<name>``; injected anomalies ``anom.*``; the controller's internals ``ctrl.*``; with an io delay the
+commands ``u_cmd[i]`` too).
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,10 +43,19 @@ from .design import FusionWeights, controller_config, design_model, fusion_weigh
 from .exceptions import MasterError
 from .interrupts import deferred_interrupts, interrupt_point
 from .metrics import Table3Spec
-from .plant import FmuPlant, InProcessPlant, PlantBackend, output_names, plant_parameters
+from .plant import FmuController, FmuPlant, InProcessPlant, PlantBackend, output_names, plant_parameters
 from .scenario import Scenario
 
-__all__ = ["RunResult", "design_model", "make_plant", "metrics_spec", "run_controller", "run_scenario"]
+__all__ = [
+    "CommandDelay",
+    "DisturbanceSchedule",
+    "RunResult",
+    "design_model",
+    "make_plant",
+    "metrics_spec",
+    "run_controller",
+    "run_scenario",
+]
 
 
 @dataclass
@@ -52,7 +70,10 @@ class RunResult:
     """Fusion weights used (fusion only)."""
     meta: dict = field(default_factory=dict)
     """Fusion only: ``weights_source`` ("given", "optimal" or "configured", see
-    :func:`cosim.design.fusion_weights`) and ``weight_analysis`` (the Eq. 34-39 analysis, or None)."""
+    :func:`cosim.design.fusion_weights`) and ``weight_analysis`` (the Eq. 34-39 analysis, or None). A controller
+    FMU's run: ``controller_fmu`` (its file, model identifier and parameter values)."""
+    io_delay_samples: int = 0
+    """Samples from a command to the plant in this run (:class:`CommandDelay`)."""
 
 
 def metrics_spec(scenario: Scenario) -> Table3Spec:
@@ -78,6 +99,85 @@ def make_plant(scenario: Scenario, fmu: str | Path | None) -> PlantBackend:
     return plant
 
 
+class DisturbanceSchedule:
+    """The scenario's disturbances as the parameter changes the master makes at its sampling instants.
+
+    ``changes_at(t_k)`` (called once per sample, in time order) returns the (parameter, value) changes due at
+    t_k, applied before the step from t_k: a disturbance starts at the first sample at or after its ``t_s``
+    (within 1e-9 s) from the parameter's value then, a later one on the same parameter takes over, a ramp is
+    evaluated at each sample until it ends. :attr:`values` holds every disturbed parameter's current value.
+    The exported systems schedule the same changes (:mod:`cosim.engines.export`).
+    """
+
+    def __init__(self, disturbances, start_values: dict[str, float]) -> None:
+        missing = sorted({d.parameter for d in disturbances} - set(start_values))
+        if missing:
+            raise MasterError(f"no start value for the disturbed parameter(s) {missing}")
+        self.values = {name: float(v) for name, v in sorted(start_values.items())}
+        self._pending = sorted(disturbances, key=lambda d: d.t_s)
+        self._active: list[tuple[object, float]] = []  # (disturbance, parameter value at its start)
+
+    def changes_at(self, t: float) -> list[tuple[str, float]]:
+        """The parameter changes due at the sampling instant ``t`` (s), in the order they are applied."""
+        while self._pending and self._pending[0].t_s <= t + 1e-9:
+            d = self._pending.pop(0)
+            self._active = [(a, s0) for a, s0 in self._active if a.parameter != d.parameter]  # a later one wins
+            self._active.append((d, self.values[d.parameter]))
+        changes = []
+        for d, start in self._active:
+            new = d.value_at(t, start)
+            if new != self.values[d.parameter]:
+                changes.append((d.parameter, new))
+                self.values[d.parameter] = new
+        self._active = [(d, s0) for d, s0 in self._active if t < d.t_s + d.ramp_s]
+        return changes
+
+
+class CommandDelay:
+    """The commands on their way to the plant: ``push(u_k)`` returns the opening applied over [t_k, t_k+1).
+
+    With ``samples`` = d it is the command of sample k - d, and the initial openings before the first command
+    arrives (d = 0: ``u_k`` itself). d = 1 is the coupling of a fixed-step FMI master, whose controller FMU
+    output computed in the step from t_k reaches the plant at t_k+1 (:mod:`cosim.scenario`).
+    """
+
+    def __init__(self, samples: int, initial_openings) -> None:
+        if isinstance(samples, bool) or not isinstance(samples, int | np.integer) or samples < 0:
+            raise MasterError(f"io_delay_samples must be an integer >= 0, got {samples!r}")
+        self.samples = int(samples)
+        u0 = np.array(initial_openings, dtype=float)
+        self._queue: deque[np.ndarray] = deque(u0.copy() for _ in range(self.samples))
+
+    def push(self, u) -> np.ndarray:
+        """The opening applied now, given the command ``u`` just computed."""
+        self._queue.append(np.array(u, dtype=float))
+        return self._queue.popleft()
+
+
+def _io_delay(scenario: Scenario, io_delay_samples: int | None) -> int:
+    """The io delay of a run: the argument if given (checked), else the scenario's."""
+    if io_delay_samples is None:
+        return scenario.io_delay_samples
+    if isinstance(io_delay_samples, bool) or not isinstance(io_delay_samples, int | np.integer):
+        raise MasterError(f"io_delay_samples must be an integer >= 0, got {io_delay_samples!r}")
+    if io_delay_samples < 0:
+        raise MasterError(f"io_delay_samples must be an integer >= 0, got {io_delay_samples!r}")
+    return int(io_delay_samples)
+
+
+def _controller_from_fmu(scenario: Scenario, kind: str | None, path: str | Path) -> FmuController:
+    """The controller FMU at ``path``, checked against the scenario (loops, te) and the kind asked for."""
+    ctrl = FmuController(path)
+    try:
+        ctrl.check_against(scenario.n_layers, scenario.te_s)
+        if kind is not None and kind != ctrl.kind:
+            raise MasterError(f"the controller FMU {Path(path).name} is a {ctrl.kind} controller, not {kind}")
+    except BaseException:
+        ctrl.close()
+        raise
+    return ctrl
+
+
 @deferred_interrupts()  # a Ctrl-C is acted on between two plant calls, never inside one (cosim.interrupts)
 def run_controller(
     scenario: Scenario,
@@ -86,14 +186,16 @@ def run_controller(
     model: LinearModel | None = None,
     weights=None,
     progress: Callable[[int], None] | None = None,
+    controller_fmu: str | Path | None = None,
+    io_delay_samples: int | None = None,
 ) -> RunResult:
     """Run one controller against ``plant`` (started here, closed by the caller).
 
     Parameters
     ----------
     scenario : Scenario
-    kind : str
-        "pid", "mpc", "cascade" or "fusion".
+    kind : str or None
+        "pid", "mpc", "cascade" or "fusion" (None with ``controller_fmu``: the FMU's kind).
     plant : PlantBackend
         A plant not yet started (an :class:`FmuPlant` or :class:`InProcessPlant`).
     model : LinearModel, optional
@@ -103,13 +205,32 @@ def run_controller(
         says ``weights = "optimal"``, else its configured ones).
     progress : callable, optional
         Called with the number of samples done, every sample.
+    controller_fmu : path, optional
+        A controller FMU (FMI 2.0 co-simulation, inputs ``y[i]``, ``r[i]``, output ``u[i]``) to close the loop
+        with instead of the in-process controller; it runs with its own parameter values (``model`` and
+        ``weights`` are not used). Its loops and sampling period must be the scenario's.
+    io_delay_samples : int, optional
+        Samples from a command to the plant (default: the scenario's ``io_delay_samples``).
     """
+    delay = CommandDelay(_io_delay(scenario, io_delay_samples), scenario.initial_openings)
+    if controller_fmu is not None:
+        ctrl = _controller_from_fmu(scenario, kind, controller_fmu)
+        try:
+            return _run_loop(scenario, ctrl.kind, ctrl, plant, delay, None, progress, {"controller_fmu": ctrl.meta})
+        finally:
+            ctrl.close()
     model = model or design_model(scenario)
     fw = None
     if kind == "fusion":
         fw = weights if isinstance(weights, FusionWeights) else fusion_weights(scenario, weights, model)
     cfg = controller_config(scenario, None if fw is None else fw.weights)
     ctrl = build_controller(kind, model, cfg)
+    meta = {} if fw is None else {"weights_source": fw.source, "weight_analysis": fw.analysis}
+    return _run_loop(scenario, kind, ctrl, plant, delay, fw, progress, meta)
+
+
+def _run_loop(scenario: Scenario, kind: str, ctrl, plant: PlantBackend, delay: CommandDelay, fw, progress, meta):
+    """The stepping loop of :func:`run_controller` with a built controller (in-process or an FMU)."""
     n = scenario.n_layers
     te = scenario.te_s
     n_steps = scenario.n_steps
@@ -124,9 +245,7 @@ def run_controller(
     act_idx = [outs.index(f"beta_act[{i + 1}]") for i in range(n)]
     inj = AnomalyInjector(scenario.anomalies, n, te, n_steps, scenario.seed)
     disturbed = sorted({d.parameter for d in scenario.disturbances})
-    par_values = dict(zip(disturbed, plant.get(disturbed), strict=True)) if disturbed else {}
-    active: list[tuple[object, float]] = []  # (disturbance, parameter value at its start)
-    pending = list(scenario.disturbances)
+    dist = DisturbanceSchedule(scenario.disturbances, dict(zip(disturbed, plant.get(disturbed), strict=True)))
     y0 = plant.get_refs(out_refs)
     ctrl.reset(y0[act_idx], y0[q_idx])  # start from the current stem positions and flows
     rows: list[list[float]] = []
@@ -136,25 +255,18 @@ def run_controller(
         interrupt_point()  # a Ctrl-C during the previous sample is raised here
         t = inj.time(k)
         y = plant.get_refs(out_refs)
-        while pending and pending[0].t_s <= t + 1e-9:
-            d = pending.pop(0)
-            active = [(a, s0) for a, s0 in active if a.parameter != d.parameter]  # a later one takes over
-            active.append((d, par_values[d.parameter]))
-        for d, start in active:
-            new = d.value_at(t, start)
-            if new != par_values[d.parameter]:
-                plant.set_parameter(d.parameter, new)
-                par_values[d.parameter] = new
-        active = [(d, s0) for d, s0 in active if t < d.t_s + d.ramp_s]
+        for name, value in dist.changes_at(t):
+            plant.set_parameter(name, value)
         y_meas, anom = inj.measure(k, y[q_idx])
         r = scenario.setpoints_at(t)
         try:
-            u = ctrl.step(t, y_meas, r)
+            u_cmd = ctrl.step(t, y_meas, r)
         except Exception as exc:
             raise MasterError(f"{kind} controller failed at t = {t:g} s: {exc}") from exc
+        u = delay.push(u_cmd)
         plant.set_inputs(u, scenario.ground_valve)
-        ctrl.observe_applied(u)
-        rows.append([t, *r, *y, *u, *y_meas, *par_values.values()])
+        ctrl.observe_applied(u_cmd)  # its own command: with an io delay it reaches the plant later
+        rows.append([t, *r, *y, *u, *y_meas, *dist.values.values(), *(u_cmd if delay.samples else ())])
         info = {f"ctrl.{key}": v for key, v in ctrl.info.items()}
         info.update(anom)
         infos.append(info)
@@ -168,12 +280,19 @@ def run_controller(
         *outs,
         *(f"u[{i + 1}]" for i in range(n)),
         *(f"y_meas[{i + 1}]" for i in range(n)),
-        *(f"par.{p}" for p in par_values),
+        *(f"par.{p}" for p in dist.values),
+        *((f"u_cmd[{i + 1}]" for i in range(n)) if delay.samples else ()),
     ]
     table = pd.concat([pd.DataFrame(rows, columns=cols), pd.DataFrame.from_records(infos)], axis=1)
     w = getattr(ctrl, "w", None) if kind == "fusion" else None  # the paper cascade is the fusion at w = 1
-    meta = {} if fw is None else {"weights_source": fw.source, "weight_analysis": fw.analysis}
-    return RunResult(controller=kind, table=table, wall_s=wall, weights=None if w is None else np.array(w), meta=meta)
+    return RunResult(
+        controller=kind,
+        table=table,
+        wall_s=wall,
+        weights=None if w is None else np.array(w),
+        meta=meta,
+        io_delay_samples=delay.samples,
+    )
 
 
 @deferred_interrupts()
@@ -183,13 +302,29 @@ def run_scenario(
     fmu: str | Path | None = None,
     weights=None,
     progress: Callable[[str, int], None] | None = None,
+    controller_fmu: str | Path | None = None,
+    io_delay_samples: int | None = None,
 ) -> list[RunResult]:
     """Run several controllers on the same scenario, each against a fresh plant instance.
 
     ``fmu`` None uses the in-process plant. ``weights`` (numbers, or a :class:`cosim.design.FusionWeights`)
     overrides the fusion weights; without it the fusion runs with :func:`cosim.design.fusion_weights` of the
     scenario (the optimal ones, computed once here, if the scenario says ``weights = "optimal"``).
+    ``controller_fmu`` runs that controller FMU instead (one run, its kind; ``kinds`` may only name that kind,
+    ``weights`` must be None). ``io_delay_samples`` overrides the scenario's.
     """
+    if controller_fmu is not None:
+        if weights is not None:
+            raise MasterError("weights are the controller FMU's parameters: give them to the FMU, not here")
+        kind = kinds[0] if kinds and len(kinds) == 1 else None
+        if kinds and len(kinds) > 1:
+            raise MasterError(f"a controller FMU is one controller; got kinds {list(kinds)}")
+        plant = make_plant(scenario, fmu)
+        try:
+            cb = (lambda k: progress("fmu", k)) if progress else None
+            return [run_controller(scenario, kind, plant, None, None, cb, controller_fmu, io_delay_samples)]
+        finally:
+            plant.close()
     model = design_model(scenario)
     kinds = list(kinds or scenario.controllers)
     fw = None
@@ -200,7 +335,8 @@ def run_scenario(
         plant = make_plant(scenario, fmu)
         try:
             cb = (lambda k, kind=kind: progress(kind, k)) if progress else None
-            results.append(run_controller(scenario, kind, plant, model, fw if kind == "fusion" else None, cb))
+            w = fw if kind == "fusion" else None
+            results.append(run_controller(scenario, kind, plant, model, w, cb, io_delay_samples=io_delay_samples))
         finally:
             plant.close()
     return results

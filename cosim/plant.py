@@ -1,10 +1,14 @@
 """The plant as the master sees it: the built FMU through fmpy (a real FMI 2.0 step loop), or the same slave
 class called in-process (for comparison and calibration). Both are driven through FMI variable names.
+
+A controller FMU (:class:`FmuController`) is driven through fmpy the same way and offers the controllers'
+interface (``reset``, ``step``, ``observe_applied``, ``info``), so the master's loop takes either.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import tempfile
 from abc import ABC, abstractmethod
@@ -19,7 +23,15 @@ from fmu_plant.variables import parameter_values, variable_table
 
 from .exceptions import MasterError
 
-__all__ = ["FmuPlant", "InProcessPlant", "PlantBackend", "output_names", "plant_parameters"]
+__all__ = [
+    "CONTROLLER_FMU_KINDS",
+    "FmuController",
+    "FmuPlant",
+    "InProcessPlant",
+    "PlantBackend",
+    "output_names",
+    "plant_parameters",
+]
 
 
 def output_names(n_layers: int) -> list[str]:
@@ -78,6 +90,29 @@ class PlantBackend(ABC):
         self.close()
 
 
+def _fmpy_callbacks(log: list[tuple[int, str]]):
+    """fmpy callbacks that append every FMU log message to ``log`` as (status, text); returns (callbacks, keep):
+    ``keep`` must stay referenced as long as the instance lives (the ctypes callbacks)."""
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (
+        fmi2CallbackAllocateMemoryTYPE,
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+    )
+    from fmpy.logging import addLoggerProxy
+
+    def logger(component, instance, status, category, message):
+        log.append((int(status), message.decode("utf-8", "replace")))
+
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(logger)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(byref(cb))
+    return cb, (cb, logger)
+
+
 class FmuPlant(PlantBackend):
     """The plant FMU through fmpy's ``FMU2Slave`` (fmi2DoStep at every sample)."""
 
@@ -104,24 +139,7 @@ class FmuPlant(PlantBackend):
         self.log: list[tuple[int, str]] = []
 
     def _callbacks(self):
-        from fmpy import calloc, free
-        from fmpy.fmi2 import (
-            fmi2CallbackAllocateMemoryTYPE,
-            fmi2CallbackFreeMemoryTYPE,
-            fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
-        )
-        from fmpy.logging import addLoggerProxy
-
-        def logger(component, instance, status, category, message):
-            self.log.append((int(status), message.decode("utf-8", "replace")))
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(cb))
-        self._keep = (cb, logger)  # keep the ctypes callbacks alive
+        cb, self._keep = _fmpy_callbacks(self.log)
         return cb
 
     def _last_messages(self, n: int = 3) -> str:
@@ -236,3 +254,201 @@ class InProcessPlant(PlantBackend):
     def close(self) -> None:
         self._slave = None
         shutil.rmtree(self._resources, ignore_errors=True)
+
+
+#: model identifier of each controller FMU -> the controller kind it implements
+CONTROLLER_FMU_KINDS = {
+    "PIDController": "pid",
+    "MPCController": "mpc",
+    "CascadeController": "cascade",
+    "FusionController": "fusion",
+}
+
+
+class FmuController:
+    """A controller FMU through fmpy's ``FMU2Slave``, with the controllers' interface.
+
+    The FMU (FMI 2.0 co-simulation) has inputs ``y[i]`` (measured layer flow, m^3/h) and ``r[i]`` (set-point,
+    m^3/h), the output ``u[i]`` (opening command, 0..1) and its internals as further outputs; a ``fmi2DoStep``
+    of one sampling period computes ``u`` from the inputs present at its start. :meth:`step` sets the inputs,
+    steps the FMU over one period of its own nominal grid (``k te``, whatever the plant's sampling instants:
+    the control law does not depend on time) and reads ``u`` and every other output (:attr:`info`, recorded
+    as ``ctrl.<name>``). The FMU applies its own command; :meth:`observe_applied` has nothing to tell it.
+
+    Parameters
+    ----------
+    fmu_path : path
+        The controller FMU.
+    instance_name : str
+    """
+
+    def __init__(self, fmu_path: str | Path, instance_name: str = "controller") -> None:
+        from fmpy import extract, read_model_description
+
+        path = Path(fmu_path)
+        if not path.is_file():
+            raise MasterError(f"controller FMU {path} not found")
+        try:
+            self.md = read_model_description(str(path))
+        except Exception as exc:  # fmpy raises plain exceptions for broken archives
+            raise MasterError(f"{path} is not a readable FMU: {exc}") from None
+        if self.md.coSimulation is None:
+            raise MasterError(f"{path} has no co-simulation interface")
+        ident = self.md.coSimulation.modelIdentifier
+        if ident not in CONTROLLER_FMU_KINDS:
+            raise MasterError(
+                f"{path} is not a controller FMU of this project: model identifier {ident!r}, expected one of "
+                f"{sorted(CONTROLLER_FMU_KINDS)}"
+            )
+        self.kind = CONTROLLER_FMU_KINDS[ident]
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.n_loops = sum(1 for v in self.md.modelVariables if v.causality == "output" and _is_indexed(v.name, "u"))
+        n = self.n_loops
+        missing = [
+            name
+            for i in range(1, n + 1)
+            for name, causality in ((f"y[{i}]", "input"), (f"r[{i}]", "input"), (f"u[{i}]", "output"))
+            if name not in self.variables or self.variables[name].causality != causality
+        ]
+        if n < 1 or missing:
+            raise MasterError(
+                f"{path} lacks the controller interface (inputs y[i], r[i], output u[i] for i = 1..{max(n, 1)}): "
+                f"missing {missing or ['u[1]']}"
+            )
+        self.te_s = _controller_period(self.md, path)
+        self.path = path
+        self.instance_name = instance_name
+        self._u_refs = [self.vr[f"u[{i + 1}]"] for i in range(n)]
+        self._in_refs = [self.vr[f"y[{i + 1}]"] for i in range(n)] + [self.vr[f"r[{i + 1}]"] for i in range(n)]
+        self.internal_names = [
+            v.name for v in self.md.modelVariables if v.causality == "output" and not _is_indexed(v.name, "u")
+        ]
+        self._int_refs = [self.vr[name] for name in self.internal_names]
+        self._unzip = extract(str(path))
+        self._fmu = None
+        self._k = 0
+        self._info: dict[str, float] = {}
+        self.log: list[tuple[int, str]] = []
+
+    @property
+    def meta(self) -> dict:
+        """What ran: the FMU's file, model identifier, GUID and the start value of every parameter."""
+        params = {
+            v.name: (float(v.start) if v.type == "Real" and v.start is not None else v.start)
+            for v in self.md.modelVariables
+            if v.causality == "parameter"
+        }
+        return {
+            "file": self.path.name,
+            "model_identifier": self.md.coSimulation.modelIdentifier,
+            "guid": self.md.guid,
+            "kind": self.kind,
+            "te_s": self.te_s,
+            "parameters": params,
+        }
+
+    def check_against(self, n_layers: int, te_s: float) -> None:
+        """The FMU must control ``n_layers`` loops at the sampling period ``te_s``."""
+        if self.n_loops != n_layers:
+            raise MasterError(
+                f"the controller FMU {self.path.name} has {self.n_loops} loops but the scenario's well has "
+                f"{n_layers} layers: build one for this scenario (python build_fmu.py --controllers --scenario FILE)"
+            )
+        if not math.isclose(self.te_s, te_s, rel_tol=1e-12, abs_tol=0.0):
+            raise MasterError(
+                f"the controller FMU {self.path.name} samples every {self.te_s:g} s but the scenario's te_s is "
+                f"{te_s:g} s: build one for this scenario (python build_fmu.py --controllers --scenario FILE)"
+            )
+
+    def _last_messages(self, n: int = 3) -> str:
+        msgs = [m for s, m in self.log[-n:] if s >= 2]
+        return ("; FMU log: " + " | ".join(msgs)) if msgs else ""
+
+    def reset(self, u0, y0) -> None:
+        """Instantiate and initialise the FMU: inputs ``y = y0`` (the measured flows at the start) and ``r = y0``;
+        a parameter ``u0[i]`` (the openings applied at the start), if the FMU has it, is set to ``u0``."""
+        from fmpy.fmi2 import FMU2Slave
+
+        self.close_instance()
+        n = self.n_loops
+        self._fmu = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=self._unzip,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=self.instance_name,
+        )
+        cb, self._keep = _fmpy_callbacks(self.log)
+        self._fmu.instantiate(callbacks=cb, loggingOn=True)
+        self._fmu.setupExperiment(startTime=0.0)
+        self._fmu.enterInitializationMode()
+        y0 = [float(v) for v in y0]
+        self._fmu.setReal(self._in_refs, y0 + y0)
+        u0_names = [f"u0[{i + 1}]" for i in range(n)]
+        if all(name in self.vr for name in u0_names):
+            self._fmu.setReal([self.vr[name] for name in u0_names], [float(v) for v in u0])
+        errors = [m for s, m in self.log if s >= 3]
+        if errors:
+            raise MasterError(f"the controller FMU rejected its start values: {' | '.join(errors)}")
+        self._fmu.exitInitializationMode()
+        self._k = 0
+        self._info = {}
+
+    def step(self, t: float, y, r) -> np.ndarray:
+        """One sample: inputs ``y``, ``r`` (m^3/h), one ``fmi2DoStep`` of te on the FMU's grid, the command ``u``."""
+        from fmpy.fmi1 import FMICallException
+
+        if self._fmu is None:
+            raise MasterError("FmuController.step called before reset(u0, y0)")
+        self._fmu.setReal(self._in_refs, [*map(float, y), *map(float, r)])
+        t_fmu = self._k * self.te_s
+        try:
+            self._fmu.doStep(currentCommunicationPoint=t_fmu, communicationStepSize=self.te_s)
+        except FMICallException as exc:
+            msg = f"fmi2DoStep(t={t_fmu!r}, h={self.te_s!r}) returned status {exc.status}{self._last_messages()}"
+            raise MasterError(msg) from None
+        self._k += 1
+        u = np.array(self._fmu.getReal(self._u_refs))
+        values = self._fmu.getReal(self._int_refs) if self._int_refs else []
+        self._info = dict(zip(self.internal_names, map(float, values), strict=True))
+        return u
+
+    def observe_applied(self, u) -> None:
+        """Nothing to tell: the FMU takes its own command as applied (as in any FMI master)."""
+
+    @property
+    def info(self) -> dict[str, float]:
+        """Every output but ``u[i]`` after the last step, by FMI name."""
+        return dict(self._info)
+
+    def close_instance(self) -> None:
+        if self._fmu is not None:
+            try:
+                self._fmu.terminate()
+            finally:
+                self._fmu.freeInstance()
+                self._fmu = None
+
+    def close(self) -> None:
+        """Terminate and free the instance and remove the unpacked FMU."""
+        self.close_instance()
+        if self._unzip:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            self._unzip = None
+
+
+def _is_indexed(name: str, base: str) -> bool:
+    """``name`` is ``base[i]`` with a whole number i >= 1."""
+    head, sep, tail = name.partition("[")
+    return head == base and sep == "[" and tail.endswith("]") and tail[:-1].isdigit() and int(tail[:-1]) >= 1
+
+
+def _controller_period(md, path: Path) -> float:
+    """The sampling period of a controller FMU: its parameter ``te`` (s)."""
+    var = next((v for v in md.modelVariables if v.name == "te" and v.causality == "parameter"), None)
+    if var is None or var.start is None:
+        raise MasterError(f"{path} has no parameter te (the sampling period, s): not a controller FMU of this project")
+    te = float(var.start)
+    if not (math.isfinite(te) and te > 0):
+        raise MasterError(f"{path}: parameter te must be a sampling period > 0 s, got {te!r}")
+    return te

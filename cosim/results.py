@@ -157,6 +157,13 @@ COLUMNS: tuple[ColumnSpec, ...] = (
     *[c for c in _plant_columns() if not c.name.startswith("par.")],
     ColumnSpec("u[i]", "1", "nozzle opening command of layer i applied over [t_k, t_k+1) (fraction 0..1)", "master"),
     ColumnSpec("y_meas[i]", "m3/h", "flow of layer i the controller received (after the sampling anomalies)", "master"),
+    ColumnSpec(
+        "u_cmd[i]",
+        "1",
+        "opening of layer i the controller commanded at t_k; it reaches the plant io_delay_samples samples later "
+        "(a column only when io_delay_samples > 0; otherwise it is u[i])",
+        "master",
+    ),
     *[c for c in _plant_columns() if c.name.startswith("par.")],
     ColumnSpec("anom.jitter_s", "s", "offset of the sampling instant from k te", "anomalies"),
     ColumnSpec("anom.dropped", "1", "1 if the sample was lost at random (drop_probability)", "anomalies"),
@@ -209,8 +216,8 @@ def column_table_markdown() -> str:
         "metadata, the run's metadata (without wall-clock figures) is JSON under the schema metadata key "
         "`waterflood` |",
         "| `results.json` | the run's metadata: scenario as parsed, well, software versions, controllers, fusion "
-        "weights, plant FMU; the unit and description of every column; the run's files; and the wall-clock "
-        "figures (loop time, QP solve times) |",
+        "weights, plant FMU, io delay, controller FMU or external engine; the unit and description of every "
+        "column; the run's files; and the wall-clock figures (loop time, QP solve times) |",
         "| `table3.csv` | the Table 3 metrics of every controller |",
         "| `fig11_12_layer_flows.png`, `fig13_equipment.png` | the plots (unless `--no-plots`) |",
         "",
@@ -248,15 +255,17 @@ _BYTES_PER_COLUMN_RUNNING = 105
 _BYTES_PER_COLUMN_KEPT = 12
 
 
-def estimated_columns(n_layers: int, n_disturbed: int = 0) -> int:
+def estimated_columns(n_layers: int, n_disturbed: int = 0, io_delay: bool = False) -> int:
     """Columns of the widest controller's table (the fusion's) in an N-layer run: 17 + 22 N + disturbed
-    parameters (a test checks it against real runs)."""
-    return 17 + 22 * n_layers + n_disturbed
+    parameters, N more with an io delay (``u_cmd[i]``) (a test checks it against real runs)."""
+    return 17 + 22 * n_layers + n_disturbed + (n_layers if io_delay else 0)
 
 
-def estimated_run_memory(n_samples: float, n_controllers: int, n_layers: int, n_disturbed: int = 0) -> float:
+def estimated_run_memory(
+    n_samples: float, n_controllers: int, n_layers: int, n_disturbed: int = 0, io_delay: bool = False
+) -> float:
     """Estimated peak memory of a run, bytes (``n_samples`` per controller; a float, it may be huge)."""
-    cols = estimated_columns(n_layers, n_disturbed)
+    cols = estimated_columns(n_layers, n_disturbed, io_delay)
     return float(n_samples) * cols * (_BYTES_PER_COLUMN_RUNNING + _BYTES_PER_COLUMN_KEPT * n_controllers)
 
 
@@ -283,7 +292,11 @@ def run_metadata(scenario: Scenario, results: Sequence[RunResult], extra: dict[s
         "well": Path(scenario.well_file).name,
         "versions": {"python": platform.python_version(), **{p: _version(p) for p in _PACKAGES}},
         "controllers": [r.controller for r in results],
+        "io_delay_samples": results[0].io_delay_samples if results else scenario.io_delay_samples,
     }
+    fmus = {r.controller: r.meta["controller_fmu"] for r in results if "controller_fmu" in r.meta}
+    if fmus:
+        meta["controller_fmu"] = fmus
     for r in results:
         if r.weights is not None:
             meta["fusion_weights"] = [float(w) for w in r.weights]

@@ -11,6 +11,7 @@ per-layer value below is one number (for every layer) or a list of N numbers::
     te_s = 1.0                               # sampling period of the controllers, s (> 0)
     duration_s = 1200.0                      # a whole number of te_s
     seed = 1                                 # of every random anomaly (integer >= 0, default 0)
+    io_delay_samples = 0                     # samples between the controller's command and the plant (default 0)
 
     [initial]                                # plant state at t = 0
     openings = [0.0, 0.0, 0.0]               # stem positions in [0, 1], per layer (default "well": the well's own)
@@ -58,6 +59,14 @@ per-layer value below is one number (for every layer) or a list of N numbers::
     csv = true
     parquet = true
     plots = true
+
+``io_delay_samples`` says when a command reaches the plant. 0 (the default, the master's own coupling): the
+opening computed from the flows at t_k is applied over [t_k, t_k+1). 1: it is applied one sample later, over
+[t_k+1, t_k+2) (the scenario's initial openings over the first sample), which is how a fixed-step FMI master
+(libcosim, OMSimulator's default, fmpy's SSP master, Ecos) couples a controller FMU and a plant FMU: both step
+from t_k with the values exchanged at t_k, so a command computed in the step from t_k reaches the plant at
+t_k+1. Larger values model a longer transport delay of the command. Either way the controller is told its own
+command (what it will see applied), as a controller FMU in such a master is.
 
 Every table rejects unknown keys (listing them); every value is checked and errors name the file and the field.
 The parser (:func:`scenario_from_dict`) reads each section and computes nothing; each dataclass checks its own
@@ -505,6 +514,9 @@ class Scenario:
     ``controller_config.mpc.total_flow_min`` as configured."""
     plant: WellParams | None = None
     """The plant's parameters: the design well with the mismatch applied (derived when None)."""
+    io_delay_samples: int = 0
+    """Samples from a controller's command to the plant (>= 0): 0 applies the opening computed at t_k over
+    [t_k, t_k+1), 1 over [t_k+1, t_k+2) as a fixed-step FMI master does (see the module docstring)."""
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
     """The parsed TOML, kept for the results' metadata."""
 
@@ -537,6 +549,7 @@ class Scenario:
         put("te_s", te)
         put("duration_s", duration)
         put("seed", _int("seed", self.seed))
+        put("io_delay_samples", _int("io_delay_samples", self.io_delay_samples))
         # controllers
         kinds = self.controllers
         if (
@@ -680,13 +693,14 @@ def _list(data: Any) -> Any:
 
 
 _TOP = {
-    "name", "description", "well", "reference", "te_s", "duration_s", "seed", "controllers", "initial",
-    "setpoints", "disturbances", "anomalies", "mismatch", "outputs",
+    "name", "description", "well", "reference", "te_s", "duration_s", "seed", "io_delay_samples", "controllers",
+    "initial", "setpoints", "disturbances", "anomalies", "mismatch", "outputs",
 }  # fmt: skip
 
 
 def _top_level(top: Mapping[str, Any], source: str, base_dir: Path) -> dict[str, Any]:
-    """The top-level keys: the well file (read here), name, description, reference, te_s, duration_s, seed."""
+    """The top-level keys: the well file (read here), name, description, reference, te_s, duration_s, seed,
+    io_delay_samples."""
     well_file = top["well"]
     if not isinstance(well_file, str):
         raise ScenarioError(f"{source}: well must be a path string, got {well_file!r}")
@@ -704,6 +718,7 @@ def _top_level(top: Mapping[str, Any], source: str, base_dir: Path) -> dict[str,
         "te_s": top["te_s"],
         "duration_s": top["duration_s"],
         "seed": top.get("seed", 0),
+        "io_delay_samples": top.get("io_delay_samples", 0),
     }
 
 
