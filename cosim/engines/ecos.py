@@ -1,0 +1,112 @@
+"""The exported system in Ecos (``ecospy``), from the SSP archive.
+
+``EcosSimulation(step_size=te, ssp_path=...)`` loads the exported ``.ssp`` (components, connectors,
+connections); ``init(0, "scenario")`` applies the archive's parameter set ``scenario`` (every start value of the
+system) in initialisation. The disturbances (the archive's events) are set through Ecos' own
+``set_real("well::<parameter>", value)`` just before the step from their sampling instant; Ecos applies a set
+value when that step begins. Ecos' scenario actions would be the natural route, but in ecospy 0.7.2 they are
+not reliable here: its binding cannot load a scenario file (it passes the wrong string), and actions given with
+``add_scenario(real_actions=...)`` were now and then applied too early when the machine was loaded (the first
+value of the pump head ramp due at 451 s acted in the first step; the plant and controller FMUs step in
+parallel threads), while the same changes made with ``set_real`` were applied on time in every run.
+
+Ecos' fixed-step algorithm, like libcosim's, steps every FMU from t_k with the values exchanged at t_k; its
+initialisation passes outputs to connected inputs (iterated once per instance), and a scenario action due at t_k
+is applied before the step from t_k. So it is our master with ``io_delay_samples = 1`` exactly.
+
+Between two steps, Ecos' getters return each output at t_k and each input as it will be during the next step
+(the exchange has been done); the controller's outputs are read after the step.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from ..exceptions import CosimError
+from ..interrupts import interrupt_point
+from ..scenario import Scenario
+from .export import ExportedSystem
+from .osp_writer import read_events
+from .ssp_writer import PARAMETER_SET
+from .system import CONTROLLER, PLANT, SETPOINTS
+
+__all__ = ["NAME", "run_ecos", "version"]
+
+NAME = "ecos"
+
+
+def version() -> str:
+    from importlib.metadata import version as v
+
+    return f"ecospy {v('ecospy')}"
+
+
+def _fail(what: str, exc: BaseException | None = None) -> CosimError:
+    from ecospy import EcosLib
+
+    detail = EcosLib.get_last_error() or (str(exc) if exc else "")
+    return CosimError(f"Ecos: {what} failed{': ' + detail if detail else ''}")
+
+
+def run_ecos(
+    scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None
+) -> tuple[dict[str, np.ndarray], float, list[str]]:
+    """Run ``system`` in Ecos for the scenario's duration; return the recorded columns
+    (:mod:`cosim.engines.record`), the wall time of the stepping, s, and the controller's internal outputs."""
+    try:
+        from ecospy import EcosLib, EcosSimulation
+    except OSError as exc:  # the native library needs libtbb.so.12 (Debian: apt-get install libtbb12)
+        raise CosimError(f"Ecos cannot be loaded: {exc} (on Debian: apt-get install libtbb12)") from None
+
+    EcosLib.set_log_level("warn")
+    spec = system.spec
+    n, n_steps, te = spec.n_layers, scenario.n_steps, spec.te_s
+    ctrl = spec.component(CONTROLLER)
+    internal = [c.name for c in ctrl.connectors if c.causality == "output" and not c.name.startswith("u[")]
+    disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
+    plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
+    before = [(f"r[{i + 1}]", f"{SETPOINTS}::r[{i + 1}]") for i in range(n)]
+    before += [(name, f"{PLANT}::{name}") for name in plant_outputs]
+    before += [(f"u[{i + 1}]", f"{PLANT}::beta[{i + 1}]") for i in range(n)]
+    before += [(f"y_meas[{i + 1}]", f"{CONTROLLER}::y[{i + 1}]") for i in range(n)]
+    after = [(f"par.{p}", f"{PLANT}::{p}") for p in disturbed]
+    after += [(f"u_cmd[{i + 1}]", f"{CONTROLLER}::u[{i + 1}]") for i in range(n)]
+    after += [(f"ctrl.{name}", f"{CONTROLLER}::{name}") for name in internal]
+    try:
+        sim = EcosSimulation(step_size=te, ssp_path=str(system.ssp))
+    except Exception as exc:  # ecospy raises plain exceptions
+        raise _fail(f"loading {system.ssp.name}", exc) from None
+    try:
+        pending = sorted(read_events(system.events), key=lambda e: e.t_s)
+        if not sim.init(0.0, PARAMETER_SET):
+            raise _fail("initialisation")
+        data = {col: np.empty(n_steps) for col, _ in before + after}
+        t_wall = time.perf_counter()
+        for k in range(n_steps):
+            if k % 100 == 0:
+                interrupt_point()
+            try:
+                for col, ident in before:
+                    data[col][k] = sim.get_real(ident)
+                while pending and pending[0].t_s <= k * te + 1e-9:  # applied by Ecos before this step
+                    e = pending.pop(0)
+                    sim.set_real(f"{e.component}::{e.variable}", e.value)
+                t_new = sim.step(1)
+                for col, ident in after:
+                    data[col][k] = sim.get_real(ident)
+            except Exception as exc:  # ecospy raises plain exceptions
+                raise _fail(f"the step from t = {k * te:g} s", exc) from None
+            if not math.isclose(t_new, (k + 1) * te, rel_tol=1e-9, abs_tol=1e-9):
+                raise _fail(f"the step from t = {k * te:g} s (it reached t = {t_new!r})")
+            if progress is not None:
+                progress(k + 1)
+        wall = time.perf_counter() - t_wall
+        sim.terminate()
+    finally:
+        sim.free()
+    data["time"] = np.arange(n_steps) * te
+    return data, wall, internal

@@ -1,0 +1,162 @@
+"""``waterflood export``: the closed loop of a scenario as a folder any FMI master opens.
+
+The folder holds
+
+==============================  =====================================================================
+``LayeredInjectionWell.fmu``    the plant, built for the scenario's plant (mismatch included)
+``<Kind>Controller.fmu``        the controller FMU (PID, MPC, cascade or fusion) with the scenario's settings
+``WaterfloodSetpoints.fmu``     the set-points r[i] (:mod:`cosim.engines.source_fmu`)
+``OspSystemStructure.xml``      the system for OSP tools (libcosim, ``cosim``, Vico)
+``disturbances.json``           the disturbances as parameter events, in libcosim's scenario format
+``<scenario>_<kind>.ssp``       the same system as an SSP 1.0 archive (FMUs and events inside)
+``waterflood_system.json``      what was exported (scenario, kind, te, files), listing every file
+==============================  =====================================================================
+
+Why this split. Set-points are signals: a source FMU connected to the controller's ``r[i]`` reproduces them in
+every master, fmpy's SSP master (which has no events) included. The ground valve is constant in a scenario: a
+start value of the plant input ``beta0``. The disturbances change tunable plant parameters, and FMI 2.0
+connects outputs to inputs only (libcosim refuses a parameter as a connection target; SSP 1.0 has parameter
+connections for initialisation only), so no FMU can drive them: they are events of the master itself
+(libcosim's scenario file, Ecos' scenario actions; fmpy's SSP master has none, see :mod:`cosim.engines.fmpy_ssp`).
+
+Only what every engine can reproduce is exported: a scenario with sampling anomalies is refused (the anomalies
+live in our master, between the plant and the controller). The folder is written whole or not at all.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from fmu_plant.build import FMU_NAME, UNITS, build_fmu
+
+from ..exceptions import CosimError
+from ..fileio import OutputStage
+from ..plant import CONTROLLER_FMU_KINDS, FmuController
+from ..scenario import Scenario
+from .osp_writer import EVENTS_FILE, OSP_FILE, events_document, osp_document
+from .source_fmu import SETPOINT_FMU_NAME, build_setpoint_fmu
+from .ssp_writer import write_ssp
+from .system import SystemSpec, system_spec
+
+__all__ = ["MANIFEST", "ExportedSystem", "check_exportable", "controller_fmu_name", "export_system"]
+
+MANIFEST = "waterflood_system.json"
+_KIND_IDENT = {kind: ident for ident, kind in CONTROLLER_FMU_KINDS.items()}
+
+
+def controller_fmu_name(kind: str) -> str:
+    """File name of the controller FMU of ``kind`` (its model identifier)."""
+    return f"{_KIND_IDENT[kind]}.fmu"
+
+
+@dataclass(frozen=True)
+class ExportedSystem:
+    """An exported folder: where it is and what it holds."""
+
+    folder: Path
+    spec: SystemSpec
+
+    @property
+    def osp(self) -> Path:
+        return self.folder / OSP_FILE
+
+    @property
+    def ssp(self) -> Path:
+        return self.folder / f"{self.spec.name}.ssp"
+
+    @property
+    def events(self) -> Path:
+        return self.folder / EVENTS_FILE
+
+    def fmu(self, component: str) -> Path:
+        return self.folder / self.spec.component(component).fmu
+
+
+def check_exportable(scenario: Scenario, kind: str) -> None:
+    """Refuse what the exported system cannot reproduce: sampling anomalies, an unknown controller kind."""
+    if kind not in _KIND_IDENT:
+        raise CosimError(f"controller kind must be one of {sorted(_KIND_IDENT)}, got {kind!r}")
+    if scenario.anomalies.any:
+        raise CosimError(
+            f"{scenario.source}: the scenario has sampling anomalies ([anomalies]), which only our master injects "
+            "(between the plant and the controller); an exported FMU system cannot reproduce them: remove them"
+        )
+
+
+def _build_controller_fmu(scenario: Scenario, kind: str, out_dir: Path) -> Path:
+    """The controller FMU of ``kind`` for ``scenario``, built into ``out_dir``."""
+    try:
+        from controllers.fmu_build import build_controller_fmu  # the controller FMUs' builder
+    except ImportError:
+        raise CosimError(
+            "this installation cannot build controller FMUs; give one with --controller-fmu FILE"
+        ) from None
+    return Path(build_controller_fmu(kind, out_dir, scenario=scenario))
+
+
+def _units() -> dict[str, dict[str, float]]:
+    return {name: base for name, base in UNITS.items() if base is not None}
+
+
+def export_system(
+    scenario: Scenario, kind: str, out: str | os.PathLike, controller_fmu: str | os.PathLike | None = None
+) -> ExportedSystem:
+    """Write the closed loop of ``scenario`` with the ``kind`` controller into the folder ``out``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Without sampling anomalies (:func:`check_exportable`).
+    kind : str
+        "pid", "mpc", "cascade" or "fusion".
+    out : path
+        The folder (created if needed); the files of an earlier export there are replaced together.
+    controller_fmu : path, optional
+        A controller FMU of ``kind`` to use (checked against the scenario's loops and te); default: one built
+        for the scenario.
+    """
+    check_exportable(scenario, kind)
+    if controller_fmu is not None:
+        probe = FmuController(controller_fmu)
+        try:
+            probe.check_against(scenario.n_layers, scenario.te_s)
+            if probe.kind != kind:
+                name = Path(controller_fmu).name
+                raise CosimError(f"the controller FMU {name} is a {probe.kind} controller, not {kind}")
+        finally:
+            probe.close()
+    with OutputStage(out, manifest=MANIFEST) as stage:
+        plant = stage.path(FMU_NAME)
+        build_fmu(stage.dir, scenario.plant)
+        ctrl = stage.path(controller_fmu_name(kind))
+        if controller_fmu is not None:
+            shutil.copyfile(controller_fmu, ctrl)
+        else:
+            built = _build_controller_fmu(scenario, kind, stage.dir)
+            if built != ctrl:
+                os.replace(built, ctrl)
+        setpoints = stage.path(SETPOINT_FMU_NAME)
+        build_setpoint_fmu(scenario, stage.dir)
+        spec = system_spec(scenario, kind, plant, ctrl, setpoints)
+        stage.path(OSP_FILE).write_bytes(osp_document(spec))
+        stage.path(EVENTS_FILE).write_bytes(events_document(spec))
+        write_ssp(spec, stage.dir, stage.path(f"{spec.name}.ssp"), _units())
+        manifest = {
+            "format": "waterflood-cosim system 1",
+            "scenario": scenario.name,
+            "scenario_file": Path(scenario.source).name,
+            "controller": kind,
+            "te_s": spec.te_s,
+            "stop_s": spec.stop_s,
+            "n_layers": spec.n_layers,
+            "n_parameter_events": len(spec.events),
+            "components": {c.name: c.fmu for c in spec.components},
+            "files": [*stage.names, MANIFEST],
+        }
+        stage.path(MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+        stage.commit()
+    return ExportedSystem(Path(out), spec)

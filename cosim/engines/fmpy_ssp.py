@@ -1,0 +1,147 @@
+"""The exported system in fmpy's own SSP master (``fmpy.ssp.simulation.simulate_ssp``), from the SSP archive.
+
+fmpy's master reads ``SystemStructure.ssd`` (schema-validated), instantiates every component, applies a
+parameter set before initialisation and then, at every step from t, for each component sets its inputs from
+the connectors, calls ``fmi2DoStep(t, te)`` and reads its outputs, and only after all components have stepped
+passes outputs to inputs. What it does not do, and what that means here:
+
+* It does not apply the SSD's own parameter bindings: this engine hands them over as its ``parameter_set``
+  (``<component>.<variable>`` = value), the values the other engines take from the same archive.
+* It has no events and no manipulator (its ``input`` argument drives system-level inputs, and a tunable
+  parameter is no input). This engine adds the disturbance events by wrapping fmpy's per-component step
+  function during the run: before the plant's step from t_k it sets the parameters due at t_k (the same
+  events as libcosim and Ecos), then calls fmpy's step unchanged. The same wrapper records the values.
+* It initialises every connector to 0.0 and passes values only after a step, so in its first step every
+  connected input is 0: the controller computes its first command from y = 0 and r = 0, and the plant's
+  openings are 0 whatever the controller's initial output. libcosim and Ecos pass the initial outputs to the
+  inputs during initialisation. This start-up difference decays with the closed loop (see ``docs/FMI.md`` for
+  how fast); after it the flows agree with the other engines and our master with ``io_delay_samples = 1``.
+* Its time is accumulated (``time += step_size``); with te = 1 s that is exact.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from ..exceptions import CosimError
+from ..interrupts import interrupt_point
+from ..scenario import Scenario
+from .export import ExportedSystem
+from .osp_writer import read_events
+from .system import CONTROLLER, PLANT, SETPOINTS
+
+__all__ = ["NAME", "run_fmpy_ssp", "version"]
+
+NAME = "ssp"
+
+
+def version() -> str:
+    from importlib.metadata import version as v
+
+    return f"fmpy {v('fmpy')} (fmpy.ssp.simulation.simulate_ssp)"
+
+
+class _Parameter:
+    """A parameter as fmpy's ``set_parameters`` reads it: ``name`` (``<component>.<variable>``), ``value``."""
+
+    def __init__(self, name: str, value: str) -> None:
+        self.name = name
+        self.value = value
+
+
+class _ParameterSet:
+    def __init__(self, parameters: list[_Parameter]) -> None:
+        self.parameters = parameters
+
+
+def _bindings(ssd) -> _ParameterSet:
+    """The inline parameter bindings of every component of the SSD, as one fmpy parameter set."""
+    params = []
+    for element in ssd.system.elements:
+        for binding in getattr(element, "parameterBindings", []):
+            for pset in binding.parameterValues:
+                params += [_Parameter(f"{element.name}.{p.name}", p.value) for p in pset.parameters]
+    return _ParameterSet(params)
+
+
+def run_fmpy_ssp(
+    scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None
+) -> tuple[dict[str, np.ndarray], float, list[str]]:
+    """Run ``system`` in fmpy's SSP master for the scenario's duration; return the recorded columns
+    (:mod:`cosim.engines.record`), the wall time of the run, s, and the controller's internal outputs."""
+    import fmpy.ssp.simulation as fmpy_ssp
+    from fmpy.ssp.ssd import read_ssd
+
+    spec = system.spec
+    n, n_steps, te = spec.n_layers, scenario.n_steps, spec.te_s
+    ctrl = spec.component(CONTROLLER)
+    internal = [c.name for c in ctrl.connectors if c.causality == "output" and not c.name.startswith("u[")]
+    disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
+    plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
+    # per component: (column, variable) read before its step from t_k, and after it
+    before = {
+        SETPOINTS: [(f"r[{i + 1}]", f"r[{i + 1}]") for i in range(n)],
+        PLANT: [(name, name) for name in plant_outputs],
+    }
+    during = {  # inputs during the step: the connector values fmpy sets just before it
+        PLANT: [(f"u[{i + 1}]", f"beta[{i + 1}]") for i in range(n)],
+        CONTROLLER: [(f"y_meas[{i + 1}]", f"y[{i + 1}]") for i in range(n)],
+    }
+    after = {
+        PLANT: [(f"par.{p}", p) for p in disturbed],
+        CONTROLLER: [(f"u_cmd[{i + 1}]", f"u[{i + 1}]") for i in range(n)]
+        + [(f"ctrl.{name}", name) for name in internal],
+    }
+    try:
+        ssd = read_ssd(str(system.ssp))
+    except Exception as exc:  # fmpy raises plain exceptions (schema errors among them)
+        raise CosimError(f"fmpy cannot read {system.ssp.name}: {exc}") from None
+    events = sorted(read_events(system.events), key=lambda e: e.t_s)
+    data = {col: np.full(n_steps, np.nan) for group in (before, during, after) for cols in group.values()
+            for col, _ in cols}  # fmt: skip
+    original = fmpy_ssp.do_step
+    pending = list(events)
+
+    def step(component, t, h):
+        k = round(t / te)
+        if not math.isclose(t, k * te, rel_tol=0.0, abs_tol=1e-9 * max(1.0, abs(t))) or k >= n_steps:
+            raise CosimError(f"fmpy's SSP master stepped from t = {t!r}, not a sampling instant of the run")
+        if component.name == PLANT:
+            if k % 100 == 0:
+                interrupt_point()
+            while pending and pending[0].t_s <= t + 1e-9:
+                e = pending.pop(0)
+                fmpy_ssp.set_value(component, e.variable, e.value)
+        for col, var in before.get(component.name, ()):
+            data[col][k] = fmpy_ssp.get_value(component, var)
+        for col, var in during.get(component.name, ()):
+            connector = next(c for c in component.connectors if c.name == var)
+            data[col][k] = connector.value
+        original(component, t, h)
+        for col, var in after.get(component.name, ()):
+            data[col][k] = fmpy_ssp.get_value(component, var)
+        if component.name == CONTROLLER and progress is not None:
+            progress(k + 1)
+
+    t_wall = time.perf_counter()
+    fmpy_ssp.do_step = step
+    try:
+        fmpy_ssp.simulate_ssp(
+            str(system.ssp), start_time=0.0, stop_time=spec.stop_s - te / 2, step_size=te, parameter_set=_bindings(ssd)
+        )
+    except CosimError:
+        raise
+    except Exception as exc:  # fmpy raises plain exceptions for an FMU that fails
+        raise CosimError(f"fmpy's SSP master failed: {exc}") from None
+    finally:
+        fmpy_ssp.do_step = original
+    wall = time.perf_counter() - t_wall
+    unfilled = sorted(col for col, x in data.items() if np.isnan(x).any())
+    if unfilled:
+        raise CosimError(f"fmpy's SSP master did not run every sample: {unfilled[:4]} incomplete")
+    data["time"] = np.arange(n_steps) * te
+    return data, wall, internal

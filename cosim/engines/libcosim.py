@@ -1,0 +1,127 @@
+"""The exported system in libcosim (Open Simulation Platform), through libcosimpy.
+
+``CosimExecution.from_osp_config_file`` opens the exported folder's ``OspSystemStructure.xml`` as it is; a
+scenario manager loads ``disturbances.json`` (libcosim's own scenario events: an ``override`` of a plant
+parameter at a sampling instant); a time-series observer records every connected and output variable. The
+execution steps with libcosim's fixed-step algorithm (in chunks, so that a Ctrl-C is acted on between them).
+
+libcosim's fixed-step algorithm steps every FMU from t_k with the values exchanged at t_k (outputs are passed to
+inputs after each step) and, in initialisation, passes the initial outputs to the connected inputs, so the
+controller's first sample sees y(t_0) and r(t_0) and the plant's first step the controller's initial output.
+A scenario event due at t_k is applied when the step from t_k begins. That is our master with
+``io_delay_samples = 1`` exactly: the flows agree to the last bit.
+
+The time-series observer samples after initialisation (step 0) and after every step. An output's sample at step
+k is its value at t_k; an input's sample at step k + 1 is the value it had during the step from t_k (observed
+before the exchange that follows the step).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from ..exceptions import CosimError
+from ..interrupts import interrupt_point
+from ..scenario import Scenario
+from .export import ExportedSystem
+from .system import CONTROLLER, PLANT, SETPOINTS
+
+__all__ = ["NAME", "run_libcosim", "version"]
+
+NAME = "libcosim"
+_CHUNK = 100  # steps per call between two safe points for a Ctrl-C
+
+
+def version() -> str:
+    from importlib.metadata import version as v
+
+    return f"libcosimpy {v('libcosimpy')}"
+
+
+def _check(ok, what: str) -> None:
+    if not ok:
+        from libcosimpy.CosimExecution import get_last_error_message
+
+        raise CosimError(f"libcosim: {what} failed: {get_last_error_message()}")
+
+
+def _samples(observer, slave: int, ref: int, first: int, count: int) -> np.ndarray:
+    """The observed values of one real variable at steps first .. first + count - 1."""
+    if first == 0:  # libcosimpy drops step numbers 0 when it trims its arrays: read step 0 on its own
+        _, steps0, values0 = observer.time_series_real_samples(slave, ref, 0, 2)
+        if not steps0 or steps0[0] != 0:
+            raise CosimError(f"libcosim: no initial sample of variable {ref} of simulator {slave}")
+        rest = _samples(observer, slave, ref, 1, count - 1) if count > 1 else np.empty(0)
+        return np.concatenate([[values0[0]], rest])
+    _, steps, values = observer.time_series_real_samples(slave, ref, first, count)
+    if list(steps) != list(range(first, first + count)):
+        raise CosimError(
+            f"libcosim: observed steps {steps[:3]}..{steps[-3:] if steps else []} of variable {ref} of simulator "
+            f"{slave}, expected {first} .. {first + count - 1}"
+        )
+    return np.asarray(values, dtype=float)
+
+
+def run_libcosim(
+    scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None
+) -> tuple[dict[str, np.ndarray], float, list[str]]:
+    """Run ``system`` in libcosim for the scenario's duration; return the recorded columns
+    (:mod:`cosim.engines.record`), the wall time of the stepping, s, and the controller's internal outputs."""
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimManipulator import CosimManipulator
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.ERROR)
+    spec = system.spec
+    n, n_steps = spec.n_layers, scenario.n_steps
+    try:
+        ex = CosimExecution.from_osp_config_file(str(system.osp))
+    except AssertionError as exc:  # libcosimpy reports a failed creation with assert
+        raise CosimError(f"libcosim cannot open {system.osp}: {exc}") from None
+    observer = CosimObserver.create_time_series()
+    _check(ex.add_observer(observer), "adding the observer")
+    if spec.events:
+        manager = CosimManipulator.create_scenario_manager()
+        _check(ex.add_manipulator(manager), "adding the scenario manager")
+        _check(ex.load_scenario(manager, str(system.events)), f"loading the scenario {system.events.name}")
+    index = {name: ex.slave_index_from_instance_name(name) for name in (PLANT, CONTROLLER, SETPOINTS)}
+    if None in index.values():
+        raise CosimError(f"libcosim: {system.osp.name} lacks a simulator of {sorted(index)}")
+    refs = {name: {v.name.decode(): v.reference for v in ex.slave_variables(idx)} for name, idx in index.items()}
+    ctrl = spec.component(CONTROLLER)
+    internal = [c.name for c in ctrl.connectors if c.causality == "output" and not c.name.startswith("u[")]
+    disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
+    plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
+    # (column, component, variable, first observed step): outputs at t_k are step k, inputs and what the
+    # controller computed in the step from t_k are step k + 1
+    wanted = [(f"r[{i + 1}]", SETPOINTS, f"r[{i + 1}]", 0) for i in range(n)]
+    wanted += [(name, PLANT, name, 0) for name in plant_outputs]
+    wanted += [(f"u[{i + 1}]", PLANT, f"beta[{i + 1}]", 1) for i in range(n)]
+    wanted += [(f"y_meas[{i + 1}]", CONTROLLER, f"y[{i + 1}]", 1) for i in range(n)]
+    wanted += [(f"par.{p}", PLANT, p, 1) for p in disturbed]
+    wanted += [(f"u_cmd[{i + 1}]", CONTROLLER, f"u[{i + 1}]", 1) for i in range(n)]
+    wanted += [(f"ctrl.{name}", CONTROLLER, name, 1) for name in internal]
+    for _, comp, var, _ in wanted:
+        if var not in refs[comp]:
+            raise CosimError(f"libcosim: simulator {comp} has no variable {var}")
+        _check(observer.start_time_series(index[comp], refs[comp][var], CosimVariableType.REAL), f"observing {var}")
+    t_wall = time.perf_counter()
+    done = 0
+    while done < n_steps:
+        interrupt_point()
+        k = min(_CHUNK, n_steps - done)
+        _check(ex.step(k), f"stepping from t = {done * spec.te_s:g} s")
+        done += k
+        if progress is not None:
+            progress(done)
+    wall = time.perf_counter() - t_wall
+    data = {"time": np.arange(n_steps) * spec.te_s}
+    for column, comp, var, first in wanted:
+        data[column] = _samples(observer, index[comp], refs[comp][var], first, n_steps)
+    ex.stop()
+    return data, wall, internal

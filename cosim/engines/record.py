@@ -1,0 +1,62 @@
+"""The results table of a run in another master, in our master's columns (:mod:`cosim.master`).
+
+Every engine records, for each sample k (t_k = k te, k = 0 .. n - 1):
+
+* ``r[i]``: the set-point source's outputs at t_k (the set-points as defined);
+* the plant's outputs at t_k;
+* ``u[i]``: the plant's inputs ``beta[i]`` during the step from t_k (what the master applied);
+* ``y_meas[i]``: the controller's inputs ``y[i]`` during that step (what it received);
+* ``par.<name>``: each disturbed parameter during that step;
+* ``u_cmd[i]`` and every other controller output (``ctrl.<name>``) after that step: the command and the
+  internals computed from the inputs at t_k.
+
+The anomaly columns are those of a run without anomalies (the exported systems have none). A fixed-step master
+hands a command to the plant one step later, so these runs have ``io_delay_samples = 1``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from ..anomalies import AnomalyInjector
+from ..exceptions import CosimError
+from ..plant import output_names
+from ..scenario import Scenario
+
+__all__ = ["engine_table", "recorded_names"]
+
+
+def recorded_names(scenario: Scenario, internal_names: Sequence[str]) -> list[str]:
+    """The data columns an engine records (everything but the anomaly columns), in the table's order."""
+    n = scenario.n_layers
+    disturbed = sorted({d.parameter for d in scenario.disturbances})
+    return [
+        "time",
+        *(f"r[{i + 1}]" for i in range(n)),
+        *output_names(n),
+        *(f"u[{i + 1}]" for i in range(n)),
+        *(f"y_meas[{i + 1}]" for i in range(n)),
+        *(f"par.{p}" for p in disturbed),
+        *(f"u_cmd[{i + 1}]" for i in range(n)),
+        *(f"ctrl.{name}" for name in internal_names),
+    ]
+
+
+def engine_table(scenario: Scenario, data: Mapping[str, np.ndarray], internal_names: Sequence[str]) -> pd.DataFrame:
+    """The results table from an engine's recorded columns (each ``n_steps`` long)."""
+    names = recorded_names(scenario, internal_names)
+    n_steps = scenario.n_steps
+    missing = [c for c in names if c not in data]
+    if missing:
+        raise CosimError(f"the engine recorded no {missing}")
+    bad = [c for c in names if np.shape(data[c]) != (n_steps,)]
+    if bad:
+        raise CosimError(f"the engine recorded {n_steps} samples expected, got other lengths for {bad}")
+    table = pd.DataFrame({c: np.asarray(data[c], dtype=float) for c in names})
+    inj = AnomalyInjector(scenario.anomalies, scenario.n_layers, scenario.te_s, n_steps, scenario.seed)
+    q = table[[f"q[{i + 1}]" for i in range(scenario.n_layers)]].to_numpy()
+    anomalies = pd.DataFrame.from_records([inj.measure(k, q[k])[1] for k in range(n_steps)])
+    return pd.concat([table, anomalies], axis=1)

@@ -1,0 +1,119 @@
+"""The SSP archive (System Structure and Parameterization 1.0) of a :class:`~cosim.engines.system.SystemSpec`.
+
+The archive ``<name>.ssp`` is a zip holding
+
+* ``SystemStructure.ssd``: one system ``<name>`` with the three components (``source="resources/<fmu>"``), their
+  connectors (every output and every connected input, typed ``ssc:Real`` with its FMI unit), one inline
+  parameter binding per component (an ``ssv:ParameterSet`` named ``scenario`` with every start value of the
+  system), the connections and a ``DefaultExperiment`` from 0 to the scenario's duration; the step size te
+  (which SSP 1.0 does not standardise) is in the OSP annotation libcosim reads (``osp:FixedStepMaster``);
+* ``resources/``: the three FMUs and ``disturbances.json`` (the parameter events, in the libcosim scenario
+  format of :mod:`cosim.engines.osp_writer`).
+
+The standard's namespace prefixes ``ssd``, ``ssc``, ``ssv`` are used as the standard writes them (some readers,
+Ecos among them, look elements up by these prefixed names). fmpy reads it with schema validation.
+"""
+
+from __future__ import annotations
+
+import os
+import zipfile
+from pathlib import Path
+from xml.dom.minidom import parseString
+from xml.etree import ElementTree as ET
+
+from .osp_writer import EVENTS_FILE, events_document
+from .system import SystemSpec
+
+__all__ = ["PARAMETER_SET", "SSD_FILE", "ssd_document", "write_ssp"]
+
+SSD_FILE = "SystemStructure.ssd"
+#: name of the parameter set of every component's binding (Ecos applies a set by name: ``init(parameter_set=)``)
+PARAMETER_SET = "scenario"
+_NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+}
+
+
+def _q(prefix: str, tag: str) -> str:
+    return f"{prefix}:{tag}"
+
+
+def _num(x: float) -> str:
+    return repr(float(x))
+
+
+def ssd_document(spec: SystemSpec, units: dict[str, dict[str, float]] | None = None) -> bytes:
+    """``SystemStructure.ssd`` of ``spec``, UTF-8. ``units``: FMI unit name -> SI base-unit exponents (and
+    ``factor``/``offset``) for the ``Units`` section; a connector's unit outside it is not written."""
+    units = units or {}
+    attrs = {f"xmlns:{p}": uri for p, uri in _NS.items() if p != "osp"}
+    attrs |= {"version": "1.0", "name": spec.name}
+    root = ET.Element(_q("ssd", "SystemStructureDescription"), attrs)
+    system = ET.SubElement(
+        root,
+        _q("ssd", "System"),
+        {"name": spec.name, "description": f"closed loop of {spec.name}: plant, {spec.kind} controller, set-points"},
+    )
+    elements = ET.SubElement(system, _q("ssd", "Elements"))
+    used_units: set[str] = set()
+    for c in spec.components:
+        comp = ET.SubElement(
+            elements,
+            _q("ssd", "Component"),
+            {"name": c.name, "type": "application/x-fmu-sharedlibrary", "source": f"resources/{c.fmu}"},
+        )
+        conns = ET.SubElement(comp, _q("ssd", "Connectors"))
+        for k in c.connectors:
+            conn = ET.SubElement(conns, _q("ssd", "Connector"), {"name": k.name, "kind": k.causality})
+            real = ET.SubElement(conn, _q("ssc", "Real"))
+            if k.unit and k.unit in units:
+                real.set("unit", k.unit)
+                used_units.add(k.unit)
+        if c.start_values:
+            bindings = ET.SubElement(comp, _q("ssd", "ParameterBindings"))
+            binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
+            values = ET.SubElement(binding, _q("ssd", "ParameterValues"))
+            pset = ET.SubElement(values, _q("ssv", "ParameterSet"), {"version": "1.0", "name": PARAMETER_SET})
+            params = ET.SubElement(pset, _q("ssv", "Parameters"))
+            for name, value in c.start_values:
+                p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": name})
+                ET.SubElement(p, _q("ssv", "Real"), {"value": _num(value)})
+    connections = ET.SubElement(system, _q("ssd", "Connections"))
+    for k in spec.connections:
+        ET.SubElement(
+            connections,
+            _q("ssd", "Connection"),
+            {"startElement": k.start_component, "startConnector": k.start, "endElement": k.end_component,
+             "endConnector": k.end},
+        )  # fmt: skip
+    annotations = ET.SubElement(system, _q("ssd", "Annotations"))
+    osp = ET.SubElement(
+        annotations, _q("ssc", "Annotation"), {"type": "org.open-simulation-platform", "xmlns:osp": _NS["osp"]}
+    )
+    info = ET.SubElement(osp, _q("osp", "SimulationInformation"))
+    fixed_step = {"description": "FixedStepAlgorithm", "stepSize": _num(spec.te_s)}
+    ET.SubElement(info, _q("osp", "FixedStepMaster"), fixed_step)
+    if used_units:
+        units_el = ET.SubElement(root, _q("ssd", "Units"))
+        for name in sorted(used_units):
+            u = ET.SubElement(units_el, _q("ssc", "Unit"), {"name": name})
+            base = {k: (_num(v) if k in ("factor", "offset") else str(int(v))) for k, v in units[name].items()}
+            ET.SubElement(u, _q("ssc", "BaseUnit"), base)
+    experiment = {"startTime": _num(spec.start_s), "stopTime": _num(spec.stop_s)}
+    ET.SubElement(root, _q("ssd", "DefaultExperiment"), experiment)
+    return parseString(ET.tostring(root, encoding="UTF-8")).toprettyxml(indent="  ", encoding="UTF-8")
+
+
+def write_ssp(spec: SystemSpec, fmu_dir: str | os.PathLike, path: str | os.PathLike, units=None) -> Path:
+    """Write the SSP archive of ``spec`` to ``path``, taking the FMUs from ``fmu_dir``; return ``path``."""
+    path, fmu_dir = Path(path), Path(fmu_dir)
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr(SSD_FILE, ssd_document(spec, units))
+        for c in spec.components:
+            z.write(fmu_dir / c.fmu, f"resources/{c.fmu}")
+        z.writestr(f"resources/{EVENTS_FILE}", events_document(spec))
+    return path

@@ -1,0 +1,200 @@
+"""The exported closed loop as data: components, connections, start values and parameter events.
+
+One :class:`SystemSpec` is written as ``OspSystemStructure.xml`` (:mod:`cosim.engines.osp_writer`) and as an SSP
+archive (:mod:`cosim.engines.ssp_writer`), so both files describe the same system:
+
+* ``well``: the plant FMU, every parameter set to the scenario's plant (mismatch included) at rest at the
+  initial openings, the inputs ``beta[i]`` starting at the initial openings and ``beta0`` (the ground valve,
+  constant in a scenario) set once as a start value;
+* ``controller``: the controller FMU with the start value of every parameter it has (the scenario's settings,
+  from its modelDescription.xml);
+* ``setpoints``: ``WaterfloodSetpoints.fmu`` (:mod:`cosim.engines.source_fmu`);
+* connections ``well.q[i] -> controller.y[i]``, ``controller.u[i] -> well.beta[i]``,
+  ``setpoints.r[i] -> controller.r[i]``;
+* the step size te, the start time 0 and the stop time (the scenario's duration);
+* the disturbances as parameter events ``(t_k, well, parameter, value)`` at the sampling instants, the very
+  changes our master makes (:class:`cosim.master.DisturbanceSchedule`): a tunable parameter is not an FMI input,
+  so no connection can drive it, and each master applies these events its own way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..exceptions import CosimError
+from ..master import DisturbanceSchedule
+from ..plant import output_names, plant_parameters
+from ..scenario import Scenario
+
+__all__ = [
+    "CONTROLLER",
+    "PLANT",
+    "SETPOINTS",
+    "Component",
+    "Connection",
+    "Connector",
+    "ParameterEvent",
+    "SystemSpec",
+    "parameter_events",
+    "system_spec",
+]
+
+#: instance names of the three components
+PLANT, CONTROLLER, SETPOINTS = "well", "controller", "setpoints"
+
+
+@dataclass(frozen=True)
+class Connector:
+    """An FMU variable the system connects or records: ``causality`` "input" or "output", FMI ``unit``."""
+
+    name: str
+    causality: str
+    unit: str | None = None
+
+
+@dataclass(frozen=True)
+class Component:
+    """One FMU instance of the system."""
+
+    name: str
+    """Instance name."""
+    fmu: str
+    """File name of the FMU (next to the system file; under ``resources/`` in the SSP archive)."""
+    connectors: tuple[Connector, ...]
+    """Every output and every connected input."""
+    start_values: tuple[tuple[str, float], ...]
+    """(variable, value) set before initialisation: parameters and unconnected or initial inputs."""
+
+
+@dataclass(frozen=True)
+class Connection:
+    """``start_component.start -> end_component.end`` (an output to an input)."""
+
+    start_component: str
+    start: str
+    end_component: str
+    end: str
+
+
+@dataclass(frozen=True)
+class ParameterEvent:
+    """At ``t_s`` (a sampling instant), before the step from it, set ``component.variable`` to ``value``."""
+
+    t_s: float
+    component: str
+    variable: str
+    value: float
+
+
+@dataclass(frozen=True)
+class SystemSpec:
+    """The closed loop of one scenario and one controller kind."""
+
+    name: str
+    kind: str
+    te_s: float
+    stop_s: float
+    n_layers: int
+    components: tuple[Component, ...]
+    connections: tuple[Connection, ...]
+    events: tuple[ParameterEvent, ...]
+    start_s: float = 0.0
+
+    def component(self, name: str) -> Component:
+        for c in self.components:
+            if c.name == name:
+                return c
+        raise KeyError(name)
+
+
+def parameter_events(scenario: Scenario, start_values: dict[str, float]) -> tuple[ParameterEvent, ...]:
+    """The scenario's disturbances as events at its sampling instants k te (no jitter), with the values the
+    master computes (:class:`cosim.master.DisturbanceSchedule` from the parameters' start values)."""
+    disturbed = sorted({d.parameter for d in scenario.disturbances})
+    if not disturbed:
+        return ()
+    schedule = DisturbanceSchedule(scenario.disturbances, {p: start_values[p] for p in disturbed})
+    events = []
+    for k in range(scenario.n_steps):
+        t = k * scenario.te_s
+        events += [ParameterEvent(t, PLANT, name, value) for name, value in schedule.changes_at(t)]
+    return tuple(events)
+
+
+def _fmu_variables(path: Path):
+    from fmpy import read_model_description
+
+    try:
+        md = read_model_description(str(path))
+    except Exception as exc:  # fmpy raises plain exceptions for broken archives
+        raise CosimError(f"{path} is not a readable FMU: {exc}") from None
+    return md
+
+
+def _unit(v) -> str | None:
+    if getattr(v, "unit", None):
+        return v.unit
+    dt = getattr(v, "declaredType", None)
+    return getattr(dt, "unit", None) if dt is not None else None
+
+
+def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: Path, setpoint_fmu: Path) -> SystemSpec:
+    """The closed loop of ``scenario`` with the controller FMU of ``kind`` (files as named here)."""
+    n = scenario.n_layers
+    te = scenario.te_s
+    plant_md = _fmu_variables(plant_fmu)
+    ctrl_md = _fmu_variables(controller_fmu)
+    sp_md = _fmu_variables(setpoint_fmu)
+    plant_vars = {v.name: v for v in plant_md.modelVariables}
+    ctrl_vars = {v.name: v for v in ctrl_md.modelVariables}
+    # the plant: every parameter as our master sets it, the openings and the ground valve as start values
+    params = plant_parameters(scenario.plant, scenario.initial_openings, te / 10.0)
+    inputs = {f"beta[{i + 1}]": float(scenario.initial_openings[i]) for i in range(n)}
+    inputs["beta0"] = float(scenario.ground_valve)
+    unknown = sorted((set(params) | set(inputs)) - set(plant_vars))
+    if unknown:
+        raise CosimError(f"the plant FMU {plant_fmu.name} has no variable(s) {unknown}")
+    plant_connectors = [Connector(f"beta[{i + 1}]", "input", _unit(plant_vars[f"beta[{i + 1}]"])) for i in range(n)]
+    plant_connectors += [Connector(name, "output", _unit(plant_vars[name])) for name in output_names(n)]
+    plant = Component(
+        PLANT,
+        plant_fmu.name,
+        tuple(plant_connectors),
+        tuple((name, float(v)) for name, v in {**params, **inputs}.items()),
+    )
+    # the controller: its interface, every output, every parameter's start value (the scenario's settings)
+    ctrl_connectors = [Connector(f"y[{i + 1}]", "input", _unit(ctrl_vars[f"y[{i + 1}]"])) for i in range(n)]
+    ctrl_connectors += [Connector(f"r[{i + 1}]", "input", _unit(ctrl_vars[f"r[{i + 1}]"])) for i in range(n)]
+    ctrl_connectors += [
+        Connector(v.name, "output", _unit(v))
+        for v in ctrl_md.modelVariables
+        if v.causality == "output" and v.type == "Real"
+    ]
+    ctrl_starts = tuple(
+        (v.name, float(v.start))
+        for v in ctrl_md.modelVariables
+        if v.causality == "parameter" and v.type == "Real" and v.start is not None
+    )
+    controller = Component(CONTROLLER, controller_fmu.name, tuple(ctrl_connectors), ctrl_starts)
+    setpoints = Component(
+        SETPOINTS,
+        setpoint_fmu.name,
+        tuple(Connector(v.name, "output", _unit(v)) for v in sp_md.modelVariables if v.causality == "output"),
+        (),
+    )
+    connections = []
+    for i in range(1, n + 1):
+        connections.append(Connection(PLANT, f"q[{i}]", CONTROLLER, f"y[{i}]"))
+        connections.append(Connection(CONTROLLER, f"u[{i}]", PLANT, f"beta[{i}]"))
+        connections.append(Connection(SETPOINTS, f"r[{i}]", CONTROLLER, f"r[{i}]"))
+    return SystemSpec(
+        name=f"{scenario.name}_{kind}",
+        kind=kind,
+        te_s=te,
+        stop_s=scenario.duration_s,
+        n_layers=n,
+        components=(plant, controller, setpoints),
+        connections=tuple(connections),
+        events=parameter_events(scenario, params),
+    )
