@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from controllers.fmu_variables import MODEL_IDENTIFIERS
+from controllers.fmu_variables import variable_table as controller_variable_table
 from fmu_plant.params import WellParams
 from fmu_plant.variables import parameter_values, variable_table
 
@@ -29,6 +31,7 @@ __all__ = [
     "FmuPlant",
     "InProcessPlant",
     "PlantBackend",
+    "controller_output_columns",
     "output_names",
     "plant_parameters",
 ]
@@ -257,23 +260,45 @@ class InProcessPlant(PlantBackend):
 
 
 #: model identifier of each controller FMU -> the controller kind it implements
-CONTROLLER_FMU_KINDS = {
-    "PIDController": "pid",
-    "MPCController": "mpc",
-    "CascadeController": "cascade",
-    "FusionController": "fusion",
-}
+CONTROLLER_FMU_KINDS = {ident: kind for kind, ident in MODEL_IDENTIFIERS.items()}
+
+
+def controller_output_columns(kind: str, n_loops: int, output_names: list[str]) -> list[tuple[str, str]]:
+    """(FMU output, ``info`` key) of a controller FMU's internal outputs (every output but ``u[i]``).
+
+    The key is the in-process controller's ``info`` key of the same quantity (the FMU's variable table,
+    :func:`controllers.fmu_variables.variable_table`), so a run with the FMU records the internals in the same
+    ``ctrl.*`` columns as a run with the in-process controller; an output the table does not know, or that has
+    no in-process counterpart (``samples``), keeps its FMI name, and so does an output whose key is the name of
+    another output (the nested FMUs' ``u_m[i]``, next to ``mpc.u_m[i]``).
+    """
+    keys = {s.name: s.key for s in controller_variable_table(kind, n_loops) if s.kind == "output"}
+    names = set(output_names)
+    out, seen = [], set()
+    for name in output_names:
+        if _is_indexed(name, "u"):
+            continue
+        key = keys.get(name) or name
+        if key != name and key in names:  # another output is that quantity under its own name: keep ours
+            key = name
+        if key not in seen:
+            seen.add(key)
+            out.append((name, key))
+    return out
 
 
 class FmuController:
     """A controller FMU through fmpy's ``FMU2Slave``, with the controllers' interface.
 
-    The FMU (FMI 2.0 co-simulation) has inputs ``y[i]`` (measured layer flow, m^3/h) and ``r[i]`` (set-point,
-    m^3/h), the output ``u[i]`` (opening command, 0..1) and its internals as further outputs; a ``fmi2DoStep``
-    of one sampling period computes ``u`` from the inputs present at its start. :meth:`step` sets the inputs,
-    steps the FMU over one period of its own nominal grid (``k te``, whatever the plant's sampling instants:
-    the control law does not depend on time) and reads ``u`` and every other output (:attr:`info`, recorded
-    as ``ctrl.<name>``). The FMU applies its own command; :meth:`observe_applied` has nothing to tell it.
+    The FMU (FMI 2.0 co-simulation, :mod:`controllers.fmu_slave`) has inputs ``y[i]`` (measured layer flow,
+    m^3/h) and ``r[i]`` (set-point, m^3/h), the output ``u[i]`` (opening command, 0..1) and its internals as
+    further outputs; a ``fmi2DoStep`` of one sampling period from a sampling instant computes ``u`` from the
+    inputs present at its start. :meth:`reset` instantiates it and initialises it with ``y[i]`` set to the
+    measured flows and ``u_start[i]`` to the applied openings (the controller starts there, bumpless);
+    :meth:`step` sets the inputs, steps the FMU over one period of its own nominal grid (``k te``, whatever the
+    plant's jittered sampling instants: the control law does not depend on time) and reads ``u`` and every
+    internal output (:attr:`info`, keys as the in-process controller's, :func:`controller_output_columns`).
+    The FMU applies its own command; :meth:`observe_applied` has nothing to tell it.
 
     Parameters
     ----------
@@ -287,7 +312,7 @@ class FmuController:
 
         path = Path(fmu_path)
         if not path.is_file():
-            raise MasterError(f"controller FMU {path} not found")
+            raise MasterError(f"controller FMU {path} not found (build one with: waterflood build-fmu --controllers)")
         try:
             self.md = read_model_description(str(path))
         except Exception as exc:  # fmpy raises plain exceptions for broken archives
@@ -308,23 +333,32 @@ class FmuController:
         missing = [
             name
             for i in range(1, n + 1)
-            for name, causality in ((f"y[{i}]", "input"), (f"r[{i}]", "input"), (f"u[{i}]", "output"))
+            for name, causality in (
+                (f"y[{i}]", "input"),
+                (f"r[{i}]", "input"),
+                (f"u[{i}]", "output"),
+                (f"u_start[{i}]", "parameter"),
+            )
             if name not in self.variables or self.variables[name].causality != causality
         ]
+        if "te" not in self.variables:
+            missing.append("te")
         if n < 1 or missing:
             raise MasterError(
-                f"{path} lacks the controller interface (inputs y[i], r[i], output u[i] for i = 1..{max(n, 1)}): "
-                f"missing {missing or ['u[1]']}"
+                f"{path} lacks the controller interface (inputs y[i], r[i], output u[i], parameters u_start[i], "
+                f"te for i = 1..{max(n, 1)}): missing {missing or ['u[1]']}"
             )
         self.te_s = _controller_period(self.md, path)
         self.path = path
         self.instance_name = instance_name
         self._u_refs = [self.vr[f"u[{i + 1}]"] for i in range(n)]
         self._in_refs = [self.vr[f"y[{i + 1}]"] for i in range(n)] + [self.vr[f"r[{i + 1}]"] for i in range(n)]
-        self.internal_names = [
-            v.name for v in self.md.modelVariables if v.causality == "output" and not _is_indexed(v.name, "u")
-        ]
-        self._int_refs = [self.vr[name] for name in self.internal_names]
+        self._u0_refs = [self.vr[f"u_start[{i + 1}]"] for i in range(n)]
+        outputs = [v.name for v in self.md.modelVariables if v.causality == "output" and v.type == "Real"]
+        self.internal = controller_output_columns(self.kind, n, outputs)
+        """(FMU output, ``info`` key) of every internal output."""
+        self._int_refs = [self.vr[name] for name, _ in self.internal]
+        self._int_keys = [key for _, key in self.internal]
         self._unzip = extract(str(path))
         self._fmu = None
         self._k = 0
@@ -332,33 +366,45 @@ class FmuController:
         self.log: list[tuple[int, str]] = []
 
     @property
+    def parameters(self) -> dict[str, float | int]:
+        """The start value of every parameter of the FMU (the settings it was built with), by FMI name."""
+        out: dict[str, float | int] = {}
+        for v in self.md.modelVariables:
+            if v.causality == "parameter" and v.start is not None:
+                out[v.name] = int(v.start) if v.type == "Integer" else float(v.start)
+        return out
+
+    @property
+    def weights(self) -> np.ndarray | None:
+        """The fusion weights (``fusion.weights[i]``), None for the other kinds."""
+        p = self.parameters
+        names = [f"fusion.weights[{i + 1}]" for i in range(self.n_loops)]
+        return np.array([p[k] for k in names]) if all(k in p for k in names) else None
+
+    @property
     def meta(self) -> dict:
-        """What ran: the FMU's file, model identifier, GUID and the start value of every parameter."""
-        params = {
-            v.name: (float(v.start) if v.type == "Real" and v.start is not None else v.start)
-            for v in self.md.modelVariables
-            if v.causality == "parameter"
-        }
+        """What ran: the FMU's file, model identifier, GUID, te and the start value of every parameter."""
         return {
             "file": self.path.name,
             "model_identifier": self.md.coSimulation.modelIdentifier,
             "guid": self.md.guid,
             "kind": self.kind,
             "te_s": self.te_s,
-            "parameters": params,
+            "parameters": self.parameters,
         }
 
     def check_against(self, n_layers: int, te_s: float) -> None:
         """The FMU must control ``n_layers`` loops at the sampling period ``te_s``."""
+        build = "build one for this scenario: waterflood build-fmu --controllers --scenario FILE"
         if self.n_loops != n_layers:
             raise MasterError(
                 f"the controller FMU {self.path.name} has {self.n_loops} loops but the scenario's well has "
-                f"{n_layers} layers: build one for this scenario (python build_fmu.py --controllers --scenario FILE)"
+                f"{n_layers} layers: {build}"
             )
         if not math.isclose(self.te_s, te_s, rel_tol=1e-12, abs_tol=0.0):
             raise MasterError(
-                f"the controller FMU {self.path.name} samples every {self.te_s:g} s but the scenario's te_s is "
-                f"{te_s:g} s: build one for this scenario (python build_fmu.py --controllers --scenario FILE)"
+                f"the controller FMU {self.path.name} samples every te = {self.te_s:g} s but the scenario's te_s "
+                f"is {te_s:g} s: {build}"
             )
 
     def _last_messages(self, n: int = 3) -> str:
@@ -366,12 +412,11 @@ class FmuController:
         return ("; FMU log: " + " | ".join(msgs)) if msgs else ""
 
     def reset(self, u0, y0) -> None:
-        """Instantiate and initialise the FMU: inputs ``y = y0`` (the measured flows at the start) and ``r = y0``;
-        a parameter ``u0[i]`` (the openings applied at the start), if the FMU has it, is set to ``u0``."""
+        """Instantiate and initialise the FMU with ``y[i] = y0`` (the flows measured at the start) and
+        ``u_start[i] = u0`` (the openings applied then): the controller starts there (bumpless)."""
         from fmpy.fmi2 import FMU2Slave
 
         self.close_instance()
-        n = self.n_loops
         self._fmu = FMU2Slave(
             guid=self.md.guid,
             unzipDirectory=self._unzip,
@@ -382,15 +427,20 @@ class FmuController:
         self._fmu.instantiate(callbacks=cb, loggingOn=True)
         self._fmu.setupExperiment(startTime=0.0)
         self._fmu.enterInitializationMode()
-        y0 = [float(v) for v in y0]
-        self._fmu.setReal(self._in_refs, y0 + y0)
-        u0_names = [f"u0[{i + 1}]" for i in range(n)]
-        if all(name in self.vr for name in u0_names):
-            self._fmu.setReal([self.vr[name] for name in u0_names], [float(v) for v in u0])
+        n = self.n_loops
+        self._fmu.setReal(self._in_refs[:n] + self._u0_refs, [*map(float, y0), *map(float, u0)])
         errors = [m for s, m in self.log if s >= 3]
         if errors:
             raise MasterError(f"the controller FMU rejected its start values: {' | '.join(errors)}")
         self._fmu.exitInitializationMode()
+        errors = [m for s, m in self.log if s >= 3]
+        if errors:
+            raise MasterError(f"the controller FMU cannot start: {' | '.join(errors)}")
+        te = self._fmu.getReal([self.vr["te"]])[0]
+        if not math.isclose(te, self.te_s, rel_tol=1e-12, abs_tol=0.0):
+            raise MasterError(
+                f"the controller FMU {self.path.name} reports te = {te!r} s, its DefaultExperiment {self.te_s!r} s"
+            )
         self._k = 0
         self._info = {}
 
@@ -410,7 +460,7 @@ class FmuController:
         self._k += 1
         u = np.array(self._fmu.getReal(self._u_refs))
         values = self._fmu.getReal(self._int_refs) if self._int_refs else []
-        self._info = dict(zip(self.internal_names, map(float, values), strict=True))
+        self._info = dict(zip(self._int_keys, map(float, values), strict=True))
         return u
 
     def observe_applied(self, u) -> None:
@@ -418,10 +468,11 @@ class FmuController:
 
     @property
     def info(self) -> dict[str, float]:
-        """Every output but ``u[i]`` after the last step, by FMI name."""
+        """Every internal output after the last step, by the in-process ``info`` key."""
         return dict(self._info)
 
     def close_instance(self) -> None:
+        """Terminate and free the FMU instance (the unpacked FMU stays for another :meth:`reset`)."""
         if self._fmu is not None:
             try:
                 self._fmu.terminate()
@@ -444,11 +495,15 @@ def _is_indexed(name: str, base: str) -> bool:
 
 
 def _controller_period(md, path: Path) -> float:
-    """The sampling period of a controller FMU: its parameter ``te`` (s)."""
-    var = next((v for v in md.modelVariables if v.name == "te" and v.causality == "parameter"), None)
-    if var is None or var.start is None:
-        raise MasterError(f"{path} has no parameter te (the sampling period, s): not a controller FMU of this project")
-    te = float(var.start)
+    """The sampling period of a controller FMU: the step size of its DefaultExperiment (its ``te``), s."""
+    de = md.defaultExperiment
+    step = None if de is None else de.stepSize
+    try:
+        te = float(step)
+    except (TypeError, ValueError):
+        raise MasterError(
+            f"{path} states no sampling period (DefaultExperiment stepSize): not a controller FMU of this project"
+        ) from None
     if not (math.isfinite(te) and te > 0):
-        raise MasterError(f"{path}: parameter te must be a sampling period > 0 s, got {te!r}")
+        raise MasterError(f"{path}: the sampling period (DefaultExperiment stepSize) must be > 0 s, got {step!r}")
     return te

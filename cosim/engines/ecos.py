@@ -28,6 +28,7 @@ import numpy as np
 
 from ..exceptions import CosimError
 from ..interrupts import interrupt_point
+from ..plant import controller_output_columns
 from ..scenario import Scenario
 from .export import ExportedSystem
 from .osp_writer import read_events
@@ -56,7 +57,8 @@ def run_ecos(
     scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None
 ) -> tuple[dict[str, np.ndarray], float, list[str]]:
     """Run ``system`` in Ecos for the scenario's duration; return the recorded columns
-    (:mod:`cosim.engines.record`), the wall time of the stepping, s, and the controller's internal outputs."""
+    (:mod:`cosim.engines.record`), the wall time of the stepping, s, and the ``info`` keys of the controller's
+    internal outputs."""
     try:
         from ecospy import EcosLib, EcosSimulation
     except OSError as exc:  # the native library needs libtbb.so.12 (Debian: apt-get install libtbb12)
@@ -66,7 +68,7 @@ def run_ecos(
     spec = system.spec
     n, n_steps, te = spec.n_layers, scenario.n_steps, spec.te_s
     ctrl = spec.component(CONTROLLER)
-    internal = [c.name for c in ctrl.connectors if c.causality == "output" and not c.name.startswith("u[")]
+    internal = controller_output_columns(spec.kind, n, [c.name for c in ctrl.connectors if c.causality == "output"])
     disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
     plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
     before = [(f"r[{i + 1}]", f"{SETPOINTS}::r[{i + 1}]") for i in range(n)]
@@ -75,7 +77,7 @@ def run_ecos(
     before += [(f"y_meas[{i + 1}]", f"{CONTROLLER}::y[{i + 1}]") for i in range(n)]
     after = [(f"par.{p}", f"{PLANT}::{p}") for p in disturbed]
     after += [(f"u_cmd[{i + 1}]", f"{CONTROLLER}::u[{i + 1}]") for i in range(n)]
-    after += [(f"ctrl.{name}", f"{CONTROLLER}::{name}") for name in internal]
+    after += [(f"ctrl.{key}", f"{CONTROLLER}::{name}") for name, key in internal]
     try:
         sim = EcosSimulation(step_size=te, ssp_path=str(system.ssp))
     except Exception as exc:  # ecospy raises plain exceptions
@@ -109,4 +111,4 @@ def run_ecos(
     finally:
         sim.free()
     data["time"] = np.arange(n_steps) * te
-    return data, wall, internal
+    return data, wall, [key for _, key in internal]

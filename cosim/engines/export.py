@@ -88,14 +88,10 @@ def check_exportable(scenario: Scenario, kind: str) -> None:
 
 
 def _build_controller_fmu(scenario: Scenario, kind: str, out_dir: Path) -> Path:
-    """The controller FMU of ``kind`` for ``scenario``, built into ``out_dir``."""
-    try:
-        from controllers.fmu_build import build_controller_fmu  # the controller FMUs' builder
-    except ImportError:
-        raise CosimError(
-            "this installation cannot build controller FMUs; give one with --controller-fmu FILE"
-        ) from None
-    return Path(build_controller_fmu(kind, out_dir, scenario=scenario))
+    """The controller FMU of ``kind`` for ``scenario`` (its settings and fusion weights), built into ``out_dir``."""
+    from ..controller_fmus import build_scenario_fmus
+
+    return Path(build_scenario_fmus(scenario, out_dir, [kind])[kind])
 
 
 def _units() -> dict[str, dict[str, float]]:

@@ -29,6 +29,7 @@ import numpy as np
 
 from ..exceptions import CosimError
 from ..interrupts import interrupt_point
+from ..plant import controller_output_columns
 from ..scenario import Scenario
 from .export import ExportedSystem
 from .osp_writer import read_events
@@ -72,14 +73,15 @@ def run_fmpy_ssp(
     scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None
 ) -> tuple[dict[str, np.ndarray], float, list[str]]:
     """Run ``system`` in fmpy's SSP master for the scenario's duration; return the recorded columns
-    (:mod:`cosim.engines.record`), the wall time of the run, s, and the controller's internal outputs."""
+    (:mod:`cosim.engines.record`), the wall time of the run, s, and the ``info`` keys of the controller's
+    internal outputs."""
     import fmpy.ssp.simulation as fmpy_ssp
     from fmpy.ssp.ssd import read_ssd
 
     spec = system.spec
     n, n_steps, te = spec.n_layers, scenario.n_steps, spec.te_s
     ctrl = spec.component(CONTROLLER)
-    internal = [c.name for c in ctrl.connectors if c.causality == "output" and not c.name.startswith("u[")]
+    internal = controller_output_columns(spec.kind, n, [c.name for c in ctrl.connectors if c.causality == "output"])
     disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
     plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
     # per component: (column, variable) read before its step from t_k, and after it
@@ -94,7 +96,7 @@ def run_fmpy_ssp(
     after = {
         PLANT: [(f"par.{p}", p) for p in disturbed],
         CONTROLLER: [(f"u_cmd[{i + 1}]", f"u[{i + 1}]") for i in range(n)]
-        + [(f"ctrl.{name}", name) for name in internal],
+        + [(f"ctrl.{key}", name) for name, key in internal],
     }
     try:
         ssd = read_ssd(str(system.ssp))
@@ -144,4 +146,4 @@ def run_fmpy_ssp(
     if unfilled:
         raise CosimError(f"fmpy's SSP master did not run every sample: {unfilled[:4]} incomplete")
     data["time"] = np.arange(n_steps) * te
-    return data, wall, internal
+    return data, wall, [key for _, key in internal]

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..exceptions import CosimError
 from ..interrupts import interrupt_point
+from ..plant import controller_output_columns
 from ..scenario import Scenario
 from .export import ExportedSystem
 from .system import CONTROLLER, PLANT, SETPOINTS
@@ -69,7 +70,8 @@ def run_libcosim(
     scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None
 ) -> tuple[dict[str, np.ndarray], float, list[str]]:
     """Run ``system`` in libcosim for the scenario's duration; return the recorded columns
-    (:mod:`cosim.engines.record`), the wall time of the stepping, s, and the controller's internal outputs."""
+    (:mod:`cosim.engines.record`), the wall time of the stepping, s, and the ``info`` keys of the controller's
+    internal outputs."""
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
@@ -94,7 +96,7 @@ def run_libcosim(
         raise CosimError(f"libcosim: {system.osp.name} lacks a simulator of {sorted(index)}")
     refs = {name: {v.name.decode(): v.reference for v in ex.slave_variables(idx)} for name, idx in index.items()}
     ctrl = spec.component(CONTROLLER)
-    internal = [c.name for c in ctrl.connectors if c.causality == "output" and not c.name.startswith("u[")]
+    internal = controller_output_columns(spec.kind, n, [c.name for c in ctrl.connectors if c.causality == "output"])
     disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
     plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
     # (column, component, variable, first observed step): outputs at t_k are step k, inputs and what the
@@ -105,7 +107,7 @@ def run_libcosim(
     wanted += [(f"y_meas[{i + 1}]", CONTROLLER, f"y[{i + 1}]", 1) for i in range(n)]
     wanted += [(f"par.{p}", PLANT, p, 1) for p in disturbed]
     wanted += [(f"u_cmd[{i + 1}]", CONTROLLER, f"u[{i + 1}]", 1) for i in range(n)]
-    wanted += [(f"ctrl.{name}", CONTROLLER, name, 1) for name in internal]
+    wanted += [(f"ctrl.{key}", CONTROLLER, name, 1) for name, key in internal]
     for _, comp, var, _ in wanted:
         if var not in refs[comp]:
             raise CosimError(f"libcosim: simulator {comp} has no variable {var}")
@@ -124,4 +126,4 @@ def run_libcosim(
     for column, comp, var, first in wanted:
         data[column] = _samples(observer, index[comp], refs[comp][var], first, n_steps)
     ex.stop()
-    return data, wall, internal
+    return data, wall, [key for _, key in internal]

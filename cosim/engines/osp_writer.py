@@ -20,6 +20,8 @@ from pathlib import Path
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
+from fmu_plant.fmi_build import fmi_double
+
 from ..exceptions import CosimError
 from .system import ParameterEvent, SystemSpec
 
@@ -31,7 +33,7 @@ OSP_NAMESPACE = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
 
 
 def _num(x: float) -> str:
-    return repr(float(x))  # 17 significant digits: the exact double
+    return fmi_double(x)  # 17 significant digits (the exact double), INF for infinity
 
 
 def osp_document(spec: SystemSpec) -> bytes:
@@ -47,7 +49,11 @@ def osp_document(spec: SystemSpec) -> bytes:
         if c.start_values:
             iv = ET.SubElement(sim, "InitialValues")
             for name, value in c.start_values:
-                ET.SubElement(ET.SubElement(iv, "InitialValue", {"variable": name}), "Real", {"value": _num(value)})
+                el = ET.SubElement(iv, "InitialValue", {"variable": name})
+                if isinstance(value, int):
+                    ET.SubElement(el, "Integer", {"value": str(value)})
+                else:
+                    ET.SubElement(el, "Real", {"value": _num(value)})
     conns = ET.SubElement(root, "Connections")
     for k in spec.connections:
         vc = ET.SubElement(conns, "VariableConnection")

@@ -7,8 +7,9 @@ Every engine records, for each sample k (t_k = k te, k = 0 .. n - 1):
 * ``u[i]``: the plant's inputs ``beta[i]`` during the step from t_k (what the master applied);
 * ``y_meas[i]``: the controller's inputs ``y[i]`` during that step (what it received);
 * ``par.<name>``: each disturbed parameter during that step;
-* ``u_cmd[i]`` and every other controller output (``ctrl.<name>``) after that step: the command and the
-  internals computed from the inputs at t_k.
+* ``u_cmd[i]`` and every other controller output after that step: the command and the internals computed
+  from the inputs at t_k (``ctrl.<key>``, named as our master names them,
+  :func:`cosim.plant.controller_output_columns`).
 
 The anomaly columns are those of a run without anomalies (the exported systems have none). A fixed-step master
 hands a command to the plant one step later, so these runs have ``io_delay_samples = 1``.
@@ -29,7 +30,7 @@ from ..scenario import Scenario
 __all__ = ["engine_table", "recorded_names"]
 
 
-def recorded_names(scenario: Scenario, internal_names: Sequence[str]) -> list[str]:
+def recorded_names(scenario: Scenario, internal_keys: Sequence[str]) -> list[str]:
     """The data columns an engine records (everything but the anomaly columns), in the table's order."""
     n = scenario.n_layers
     disturbed = sorted({d.parameter for d in scenario.disturbances})
@@ -41,13 +42,13 @@ def recorded_names(scenario: Scenario, internal_names: Sequence[str]) -> list[st
         *(f"y_meas[{i + 1}]" for i in range(n)),
         *(f"par.{p}" for p in disturbed),
         *(f"u_cmd[{i + 1}]" for i in range(n)),
-        *(f"ctrl.{name}" for name in internal_names),
+        *(f"ctrl.{key}" for key in internal_keys),
     ]
 
 
-def engine_table(scenario: Scenario, data: Mapping[str, np.ndarray], internal_names: Sequence[str]) -> pd.DataFrame:
+def engine_table(scenario: Scenario, data: Mapping[str, np.ndarray], internal_keys: Sequence[str]) -> pd.DataFrame:
     """The results table from an engine's recorded columns (each ``n_steps`` long)."""
-    names = recorded_names(scenario, internal_names)
+    names = recorded_names(scenario, internal_keys)
     n_steps = scenario.n_steps
     missing = [c for c in names if c not in data]
     if missing:

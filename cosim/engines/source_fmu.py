@@ -5,36 +5,35 @@ outputs ``r[i]``: set-points are signals, so an FMI connection carries them to t
 fmpy's SSP master included, and a user can replace this FMU by a set-point source of their own. The FMU holds
 the set-points at the scenario's sampling instants (what our master hands the controller), computed here with
 :meth:`cosim.scenario.Scenario.setpoints_at`, so ramps, square waves and wave codes come out exactly as in our
-master; its slave (:mod:`cosim.engines._setpoint_slave`) only looks them up.
+master; its slave (:mod:`cosim.engines.setpoint_slave`) only looks them up.
 
-The slave module is shipped under a name unique to its source code (``_wf_setpoints_<digest>``): pythonfmu runs
-every Python FMU of a process in one interpreter and shares same-named modules, so two set-point FMUs of
-different versions in one process never pick up each other's code; two of the same version share the code and
-each reads its own table from its own resources folder.
+It is built like the plant and the controller FMUs (:func:`fmu_plant.fmi_build.build_python_fmu`): the slave and
+a copy of the shared FMI boundary (:mod:`fmu_plant.fmi_base`) ship as a private package under names unique to
+the FMU's content, the table as a resource, units and a complete ModelStructure in modelDescription.xml.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import sys
-import tempfile
-import zipfile
 from pathlib import Path
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
-from fmu_plant.build import UNITS
+from fmu_plant import fmi_base
+from fmu_plant.fmi_build import build_python_fmu, fmi_double, unit_definitions
 
 from ..scenario import Scenario
-from ._setpoint_slave import DATA_FILE, DATA_FORMAT, read_table
+from .setpoint_slave import DATA_FILE, DATA_FORMAT, check_table
 
 __all__ = ["SETPOINT_FMU_NAME", "SETPOINT_MODEL_IDENTIFIER", "build_setpoint_fmu", "setpoint_table"]
 
 SETPOINT_MODEL_IDENTIFIER = "WaterfloodSetpoints"
 SETPOINT_FMU_NAME = f"{SETPOINT_MODEL_IDENTIFIER}.fmu"
-_SLAVE = Path(__file__).with_name("_setpoint_slave.py")
+_SLAVE = Path(__file__).with_name("setpoint_slave.py")
+_FMI_BASE = Path(fmi_base.__file__)
+#: the unit of the outputs
+_UNITS = {"m3/h": {"m": 3, "s": -1, "factor": 1.0 / 3600.0}}
 
 
 def setpoint_table(scenario: Scenario, t0: float = 0.0) -> dict:
@@ -60,12 +59,6 @@ def setpoint_table(scenario: Scenario, t0: float = 0.0) -> dict:
     }
 
 
-def _module_name() -> str:
-    """The slave's module name inside the FMU: unique to the slave's source code."""
-    digest = hashlib.sha256(_SLAVE.read_bytes()).hexdigest()[:12]
-    return f"_wf_setpoints_{digest}"
-
-
 def _complete_model_description(xml_bytes: bytes, scenario: Scenario) -> bytes:
     """Units, a complete ModelStructure and a DefaultExperiment, which pythonfmu does not write."""
     root = ET.fromstring(xml_bytes)
@@ -74,16 +67,11 @@ def _complete_model_description(xml_bytes: bytes, scenario: Scenario) -> bytes:
         f"Set-points r[i] (m3/h) of the layers of scenario {scenario.name}, sampled every te = {scenario.te_s:g} s "
         f"from t = 0 to {scenario.duration_s:g} s (held before and after)",
     )
-    units = ET.Element("UnitDefinitions")
-    u = ET.SubElement(units, "Unit", {"name": "m3/h"})
-    ET.SubElement(
-        u, "BaseUnit", {k: repr(float(v)) if k == "factor" else str(int(v)) for k, v in UNITS["m3/h"].items()}
-    )
-    root.insert(list(root).index(root.find("CoSimulation")) + 1, units)
+    root.insert(list(root).index(root.find("CoSimulation")) + 1, unit_definitions(_UNITS))
     if root.find("DefaultExperiment") is None:
         de = ET.Element(
             "DefaultExperiment",
-            {"startTime": "0.0", "stopTime": repr(float(scenario.duration_s)), "stepSize": repr(float(scenario.te_s))},
+            {"startTime": "0.0", "stopTime": fmi_double(scenario.duration_s), "stepSize": fmi_double(scenario.te_s)},
         )
         root.insert(list(root).index(root.find("ModelVariables")), de)
     outputs = []
@@ -106,35 +94,15 @@ def build_setpoint_fmu(scenario: Scenario, out_dir: str | os.PathLike) -> Path:
 
     The FMU is written under a temporary name and renamed: the destination is complete or untouched.
     """
-    from pythonfmu.builder import FmuBuilder
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    module = _module_name()
-    with tempfile.TemporaryDirectory(prefix="wf_setpoints_") as tmp:
-        stage = Path(tmp) / "stage"
-        stage.mkdir()
-        script = stage / f"{module}.py"
-        script.write_bytes(_SLAVE.read_bytes())
-        data = stage / DATA_FILE
-        data.write_text(json.dumps(setpoint_table(scenario), indent=1), encoding="utf-8")
-        read_table(str(stage))  # the table the FMU will read, checked as the FMU checks it
-        saved_path = list(sys.path)
-        saved_modules = set(sys.modules)
-        try:
-            raw = FmuBuilder.build_FMU(script, dest=Path(tmp) / "raw", project_files=[data])
-        finally:  # pythonfmu leaves its import path and the staged module behind: remove them
-            sys.path[:] = saved_path
-            for name in set(sys.modules) - saved_modules:
-                if name == module:
-                    del sys.modules[name]
-        tmp_fmu = out_dir / f".{SETPOINT_FMU_NAME}.tmp"
-        with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zout:
-            for item in zin.infolist():
-                content = zin.read(item.filename)
-                if item.filename == "modelDescription.xml":
-                    content = _complete_model_description(content, scenario)
-                zout.writestr(item, content)
-        target = out_dir / SETPOINT_FMU_NAME
-        os.replace(tmp_fmu, target)
-    return target
+    table = setpoint_table(scenario)
+    check_table(table)  # the table the FMU will read, checked as the FMU checks it
+    return build_python_fmu(
+        out_path=Path(out_dir) / SETPOINT_FMU_NAME,
+        tag="setpoints",
+        class_name=SETPOINT_MODEL_IDENTIFIER,
+        class_module="setpoint_slave",
+        package_files={"setpoint_slave.py": _SLAVE, "fmi_base.py": _FMI_BASE},
+        resources={DATA_FILE: (json.dumps(table, indent=1) + "\n").encode("utf-8")},
+        complete=lambda xml: _complete_model_description(xml, scenario),
+        package_doc=f"Private copy of the waterflood-cosim set-point source of scenario {scenario.name}.",
+    )

@@ -22,6 +22,8 @@ from pathlib import Path
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
+from fmu_plant.fmi_build import fmi_double
+
 from .osp_writer import EVENTS_FILE, events_document
 from .system import SystemSpec
 
@@ -43,7 +45,7 @@ def _q(prefix: str, tag: str) -> str:
 
 
 def _num(x: float) -> str:
-    return repr(float(x))
+    return fmi_double(x)  # 17 significant digits (the exact double), INF for infinity
 
 
 def ssd_document(spec: SystemSpec, units: dict[str, dict[str, float]] | None = None) -> bytes:
@@ -81,7 +83,10 @@ def ssd_document(spec: SystemSpec, units: dict[str, dict[str, float]] | None = N
             params = ET.SubElement(pset, _q("ssv", "Parameters"))
             for name, value in c.start_values:
                 p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": name})
-                ET.SubElement(p, _q("ssv", "Real"), {"value": _num(value)})
+                if isinstance(value, int):
+                    ET.SubElement(p, _q("ssv", "Integer"), {"value": str(value)})
+                else:
+                    ET.SubElement(p, _q("ssv", "Real"), {"value": _num(value)})
     connections = ET.SubElement(system, _q("ssd", "Connections"))
     for k in spec.connections:
         ET.SubElement(

@@ -63,8 +63,9 @@ class Component:
     """File name of the FMU (next to the system file; under ``resources/`` in the SSP archive)."""
     connectors: tuple[Connector, ...]
     """Every output and every connected input."""
-    start_values: tuple[tuple[str, float], ...]
-    """(variable, value) set before initialisation: parameters and unconnected or initial inputs."""
+    start_values: tuple[tuple[str, float | int], ...]
+    """(variable, value) set before initialisation: parameters and initial inputs (an ``int`` is an FMI
+    Integer, a ``float`` a Real)."""
 
 
 @dataclass(frozen=True)
@@ -172,9 +173,9 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
         if v.causality == "output" and v.type == "Real"
     ]
     ctrl_starts = tuple(
-        (v.name, float(v.start))
+        (v.name, int(v.start) if v.type == "Integer" else float(v.start))
         for v in ctrl_md.modelVariables
-        if v.causality == "parameter" and v.type == "Real" and v.start is not None
+        if v.causality == "parameter" and v.type in ("Real", "Integer") and v.start is not None
     )
     controller = Component(CONTROLLER, controller_fmu.name, tuple(ctrl_connectors), ctrl_starts)
     setpoints = Component(

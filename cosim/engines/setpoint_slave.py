@@ -1,0 +1,174 @@
+"""FMI 2.0 co-simulation slave of a scenario's set-points: outputs ``r[i]`` (m^3/h), no inputs or parameters.
+
+Inside the built FMU (``WaterfloodSetpoints.fmu``, :func:`cosim.engines.source_fmu.build_setpoint_fmu`) this
+module lives in the FMU's private package next to a copy of the shared FMI boundary
+(:mod:`fmu_plant.fmi_base`), under names unique to the FMU's content (:mod:`fmu_plant.fmi_build`); it imports
+nothing else but the standard library and pythonfmu. The set-points come from ``setpoints.json`` in the FMU's
+own resources folder: the scenario's set-points at its sampling instants t0 + k te (t0 = 0), stored as the
+samples where they change.
+
+Semantics
+---------
+* The output at time t is the set-point of the last sampling instant at or before t (within 1e-9 te): a
+  sampled set-point, held between instants, as our master hands it to the controller; before t0 it is the
+  first value, after the last sample the last one.
+* After initialisation the outputs are the set-points at the start time; after ``fmi2DoStep(t, h)`` those at
+  t + h. So a fixed-step master hands the controller r(t_k) in its step from t_k.
+* The boundary is the project's (:class:`fmu_plant.fmi_base.GuardedSlave`): every entry point total, a refused
+  call logged and answered with fmi2Discard at the next doStep, never fmi2Fatal; setting an output is refused.
+  A non-positive or non-finite step, or a communication point that does not continue the previous step, is
+  discarded. The FMU state (the current time) can be saved, serialised and restored.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from pythonfmu import Fmi2Causality, Fmi2Variability, Real
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+try:  # inside the FMU the private package holds a copy of the shared FMI boundary
+    from .fmi_base import GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
+except ImportError:  # in the project
+    from fmu_plant.fmi_base import GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
+
+__all__ = ["DATA_FILE", "DATA_FORMAT", "STATE_MAGIC", "WaterfloodSetpoints", "check_table", "read_table"]
+
+DATA_FILE = "setpoints.json"
+DATA_FORMAT = "waterflood setpoints 1"
+STATE_MAGIC = b"WFSETPT\x00"
+_TIME_TOL = 1e-9  # fraction of te: instants closer than this are the same instant
+
+
+def check_table(table: Any) -> dict[str, Any]:
+    """The set-point table (the content of :data:`DATA_FILE`), checked and normalised; ValueError otherwise."""
+    if not isinstance(table, dict) or table.get("format") != DATA_FORMAT:
+        raise ValueError(f"{DATA_FILE}: not a set-point table of format {DATA_FORMAT!r}")
+    n, te, t0 = int(table["n_layers"]), float(table["te_s"]), float(table["t0_s"])
+    samples, values = [int(k) for k in table["change_samples"]], table["values"]
+    if n < 1 or not (math.isfinite(te) and te > 0) or not math.isfinite(t0):
+        raise ValueError(f"{DATA_FILE}: n_layers {n}, te_s {te!r}, t0_s {t0!r} out of range")
+    if not samples or samples[0] != 0 or samples != sorted(set(samples)) or len(values) != len(samples):
+        raise ValueError(f"{DATA_FILE}: change_samples must start at 0, rise and match the values")
+    for row in values:
+        ok = isinstance(row, list) and len(row) == n
+        if not ok or not all(isinstance(x, int | float) and math.isfinite(x) and x >= 0 for x in row):
+            raise ValueError(f"{DATA_FILE}: every row of values must be {n} finite flows >= 0 m3/h, got {row!r}")
+    return {"n": n, "te": te, "t0": t0, "samples": samples, "values": [[float(x) for x in r] for r in values]}
+
+
+_CACHE: dict[str | None, dict[str, Any]] = {}
+
+
+def read_table(resources: str | None) -> dict[str, Any]:
+    """The FMU's set-point table; the last good copy if it cannot be read again (fmi2Reset builds a new
+    instance, and a failure there would be fmi2Fatal)."""
+    try:
+        with open(os.path.join(resources or "", DATA_FILE), encoding="utf-8") as f:
+            table = check_table(json.load(f))
+    except (OSError, ValueError, KeyError, TypeError):
+        cached = _CACHE.get(resources)
+        if cached is None:
+            raise
+        return cached
+    _CACHE[resources] = table
+    return table
+
+
+@dataclass(frozen=True)
+class _Spec:
+    name: str
+    index: int
+    kind: str = "output"
+    type: str = "Real"
+
+
+class WaterfloodSetpoints(GuardedSlave):
+    """The layer-flow set-points of a waterflood-cosim scenario as FMU outputs (m^3/h), sampled at its te."""
+
+    author = "waterflood-cosim"
+    description = "Set-points r[i] of the layers (m3/h) of a waterflood-cosim scenario, sampled at its te"
+    license = "MIT"
+    version = "1"
+    STATE_CODEC = StateCodec(STATE_MAGIC, 1)
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._table = read_table(self.resources)
+        self._time = self._table["t0"]
+        self._r = list(self._table["values"][0])
+        for i in range(self._table["n"]):
+            spec = _Spec(f"r[{i + 1}]", i)
+            var = Real(
+                spec.name,
+                causality=Fmi2Causality.output,
+                variability=Fmi2Variability.discrete,
+                initial=Fmi2Initial.calculated,
+                description=f"flow set-point of layer {i + 1} (sampled at te, held between samples)",
+                getter=lambda i=i: self._r[i],
+            )
+            self._register_spec(spec, var)
+        self._signature = {"model": type(self).__name__, "n_layers": self._table["n"], "te": self._table["te"]}
+        guard_exit(self.resources, type(self).__name__)
+
+    def _at(self, t: float) -> list[float]:
+        """The set-points at time ``t``: those of the last sampling instant at or before it."""
+        tab = self._table
+        k = math.floor((t - tab["t0"]) / tab["te"] + _TIME_TOL)
+        j = bisect.bisect_right(tab["samples"], max(k, 0)) - 1
+        return list(tab["values"][j])
+
+    def _read_value(self, spec: Any, vr: int) -> float:
+        return self._r[spec.index]
+
+    def _set_value(self, spec: Any, value: Any) -> None:  # only outputs exist: GuardedSlave refuses those
+        self._refuse_call(f"set({spec.name}): {spec.name} is an output; value not applied")
+
+    def _on_setup(self, start: float) -> None:
+        self._time = start
+        self._r = self._at(start)
+
+    def _on_exit_initialization(self) -> None:
+        self._time = self._t_start
+        self._r = self._at(self._time)
+
+    def _step(self, call: str, t: float, h: float) -> bool:
+        tol = _TIME_TOL * self._table["te"]
+        if not (math.isfinite(h) and h > 0):
+            self.log(f"{call} rejected: step size must be a finite number > 0 s, got {h!r}", Fmi2Status.discard)
+            return False
+        if not math.isfinite(t) or not math.isclose(t, self._time, rel_tol=1e-12, abs_tol=tol):
+            self.log(
+                f"{call} rejected: communication point t = {t!r} s does not continue the previous step, which "
+                f"ended at {self._time!r} s (restore a saved state to go back in time)",
+                Fmi2Status.discard,
+            )
+            return False
+        self._time = t + h
+        self._r = self._at(self._time)
+        return True
+
+    # FMU state: the current time (the outputs follow from it)
+    def _extra_state_keys(self) -> tuple[str, ...]:
+        return ("time",)
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {"time": self._time}
+
+    def _state_value(self, name: str, v: Any) -> Any:
+        raise StateFormatError(f"this FMU has no inputs or parameters, the state gives {name!r}")
+
+    def _restore_extra(self, p: dict[str, Any], values: dict[str, Any], t_start: float) -> Callable[[], None]:
+        t = finite_number("time", p["time"])
+
+        def apply() -> None:
+            self._time = t
+            self._r = self._at(t)
+
+        return apply
