@@ -4,6 +4,9 @@ Sub-commands::
 
     waterflood run SCENARIO [--controller pid|mpc|cascade|fusion|all] [--out DIR] [--fmu FILE | --in-process]
                    [--duration S] [--weights W,W,...] [--no-plots] [--no-progress]
+                   [--controller-fmu FILE] [--io-delay-samples N] [--engine libcosim|ssp|ecos]
+    waterflood export SCENARIO --controller pid|mpc|cascade|fusion --out DIR [--controller-fmu FILE]
+                   [--weights W,W,...] [--duration S]
     waterflood weights SCENARIO [--out DIR] [--step Q]
     waterflood steady WELL [--beta B,B,...] [--beta0 X] [--wave-layer J] [--wave-range LO HI] [--out DIR]
     waterflood build-fmu [--layers N] [--well WELL] [--out DIR] [--micro-step S]
@@ -402,9 +405,10 @@ def _cmd_run(args: argparse.Namespace, outcome: _Outcome) -> int:
         if "fusion" not in kinds:
             raise CliError(f"--weights sets the fusion weights, but this run has no fusion controller ({kinds})")
         weights = _fractions(args.weights, sc.n_layers, "--weights", "one fusion weight per layer")
+    sc, kinds, other = _check_other_masters(args, sc, kinds)
     out = _check_out_dir(Path(args.out) if args.out else Path(sc.outputs.dir), "--out")
     outcome.out = out
-    if args.in_process:
+    if args.in_process or other.engine:
         fmu = None
     elif args.fmu:
         fmu = _check_fmu(Path(args.fmu), sc.n_layers, "--fmu")
@@ -424,9 +428,10 @@ def _cmd_run(args: argparse.Namespace, outcome: _Outcome) -> int:
 
     lines = [
         f"scenario {sc.name}: {sc.n_layers} layers, te = {sc.te_s:g} s, {sc.duration_s:g} s, "
-        f"plant {'in-process' if fmu is None else fmu}"
+        + (other.describe() if other.engine else f"plant {'in-process' if fmu is None else fmu}")
     ]
-    if "fusion" in kinds:  # the same resolution as the library's run_scenario
+    lines += other.lines(sc)
+    if "fusion" in kinds and other.controller_fmu is None:  # the same resolution as the library's run_scenario
         fw = fusion_weights(sc, weights)
         weights = fw
         label = {"given": "from --weights", "optimal": "optimal, Sec. 3.3", "configured": "fixed"}[fw.source]
@@ -434,7 +439,9 @@ def _cmd_run(args: argparse.Namespace, outcome: _Outcome) -> int:
         lines.append(f"fusion weights ({label}): " + ", ".join(f"{w:{digits}}" for w in fw.weights))
     print("\n".join(lines), flush=True)
     progress = _progress_bars(kinds, sc.n_steps, enabled=not args.no_progress and sys.stderr.isatty())
-    results = run_scenario(sc, kinds, fmu=fmu, weights=weights, progress=progress)
+    results = other.run(sc, kinds, fmu, weights, progress) if other.active else None
+    if results is None:
+        results = run_scenario(sc, kinds, fmu=fmu, weights=weights, progress=progress)
     spec = metrics_spec(sc)
     runs = {r.controller: r.table for r in results}
     t3 = table3(runs, spec)
@@ -477,6 +484,162 @@ def _cmd_run(args: argparse.Namespace, outcome: _Outcome) -> int:
             raise
         raise CliError(f"cannot write the results into {out}: {exc} (the files there are as they were)") from None
     print("\n" + "\n".join(f"wrote {p}" for p in sorted(written, key=lambda p: p.suffix == ".png")))
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
+# run with a controller FMU, an io delay or another master; export
+# ---------------------------------------------------------------------------------------------------
+class _OtherMasters:
+    """The run options ``--controller-fmu``, ``--io-delay-samples`` and ``--engine``, checked."""
+
+    def __init__(self, controller_fmu: Path | None = None, engine: str | None = None, fmu_kind: str = "") -> None:
+        self.controller_fmu = controller_fmu
+        self.engine = engine
+        self.fmu_kind = fmu_kind
+
+    @property
+    def active(self) -> bool:
+        return self.controller_fmu is not None or self.engine is not None
+
+    def describe(self) -> str:
+        from .engines import ENGINES
+
+        return f"the exported FMU system in {self.engine} ({ENGINES[self.engine][0]})"
+
+    def lines(self, sc) -> list[str]:
+        out = []
+        if self.controller_fmu is not None:
+            out.append(f"controller FMU {self.controller_fmu} ({self.fmu_kind}, its own parameter values)")
+        if self.engine is not None:
+            out.append("coupling: the engine's fixed-step master (commands reach the plant one sample later)")
+        elif sc.io_delay_samples:
+            out.append(f"io delay: commands reach the plant {sc.io_delay_samples} sample(s) later")
+        return out
+
+    def run(self, sc, kinds, fmu, weights, progress):
+        if self.engine is not None:
+            from .engines import run_engine
+
+            w = None if weights is None else list(weights.weights)
+            return run_engine(sc, self.engine, kinds, progress, self.controller_fmu, w)
+        from .master import run_scenario
+
+        return run_scenario(sc, kinds, fmu=fmu, progress=progress, controller_fmu=self.controller_fmu)
+
+
+def _check_controller_fmu(path: Path, sc, option: str = "--controller-fmu") -> str:
+    """``path`` is a controller FMU for the scenario's loops and te; returns its kind."""
+    from .exceptions import MasterError
+    from .plant import FmuController
+
+    if not path.is_file():
+        raise CliError(f"{option} {path}: no such file (build one with: waterflood build-fmu --controllers)")
+    try:
+        ctrl = FmuController(path)
+    except MasterError as exc:
+        raise CliError(f"{option} {exc}") from None
+    try:
+        ctrl.check_against(sc.n_layers, sc.te_s)
+    except MasterError as exc:
+        raise CliError(f"{option}: {exc}") from None
+    finally:
+        ctrl.close()
+    return ctrl.kind
+
+
+def _check_engine(engine: str, sc, kinds: list[str]) -> None:
+    from .engines import check_exportable, engine_available
+
+    why = engine_available(engine)
+    if why:
+        raise CliError(f"--engine {engine}: {why}")
+    if engine == "ecos":
+        try:
+            import ecospy  # noqa: F401 - loads the native library
+        except OSError as exc:
+            raise CliError(
+                f"--engine ecos: Ecos' native library cannot be loaded ({exc}); on Debian: apt-get install libtbb12"
+            ) from None
+    for kind in kinds:
+        try:
+            check_exportable(sc, kind)
+        except Exception as exc:
+            raise CliError(f"--engine {engine}: {exc}") from None
+
+
+def _check_other_masters(args: argparse.Namespace, sc, kinds: list[str]):
+    """Check ``--controller-fmu``, ``--io-delay-samples`` and ``--engine`` (before any work)."""
+    other = _OtherMasters()
+    if args.io_delay_samples is not None:
+        if args.io_delay_samples < 0:
+            raise CliError(f"--io-delay-samples must be an integer >= 0, got {args.io_delay_samples}")
+        if args.engine and args.io_delay_samples != 1:
+            raise CliError(
+                f"--engine {args.engine} couples the FMUs as every fixed-step FMI master does, a command reaching the "
+                f"plant one sample later (io delay 1); --io-delay-samples {args.io_delay_samples} cannot apply"
+            )
+        sc = sc.replace(io_delay_samples=args.io_delay_samples)
+    if args.engine and (args.fmu or args.in_process):
+        raise CliError(
+            f"--engine {args.engine} runs the exported system with its own plant FMU: drop --fmu/--in-process"
+        )
+    if args.controller_fmu is not None:
+        path = Path(args.controller_fmu)
+        kind = _check_controller_fmu(path, sc)
+        if args.controller != "all" and args.controller != kind:
+            raise CliError(f"--controller {args.controller} and --controller-fmu {path.name} (a {kind} controller)")
+        if args.weights is not None:
+            raise CliError("--weights and --controller-fmu: the FMU's parameters fusion.weights[i] are its weights")
+        kinds = [kind]
+        other.controller_fmu, other.fmu_kind = path, kind
+    if args.engine:
+        _check_engine(args.engine, sc, kinds)
+        other.engine = args.engine
+    return sc, kinds, other
+
+
+def _cmd_export(args: argparse.Namespace, outcome: _Outcome) -> int:
+    from .scenario import load_scenario
+
+    # --- checks before any work ------------------------------------------------------------------------
+    sc = load_scenario(args.scenario)
+    if args.duration is not None:
+        sc = sc.replace(duration_s=_check_duration(args.duration, sc.te_s, "--duration"))
+    kind = args.controller
+    from .engines import check_exportable
+
+    try:
+        check_exportable(sc, kind)
+    except Exception as exc:
+        raise CliError(str(exc)) from None
+    controller_fmu = None
+    if args.controller_fmu is not None:
+        controller_fmu = Path(args.controller_fmu)
+        got = _check_controller_fmu(controller_fmu, sc)
+        if got != kind:
+            raise CliError(f"--controller {kind} and --controller-fmu {controller_fmu.name} (a {got} controller)")
+        if args.weights is not None:
+            raise CliError("--weights and --controller-fmu: the FMU's parameters fusion.weights[i] are its weights")
+    weights = None
+    if args.weights is not None:
+        if kind != "fusion":
+            raise CliError(f"--weights sets the fusion weights, but --controller is {kind}")
+        weights = _fractions(args.weights, sc.n_layers, "--weights", "one fusion weight per layer")
+    out = _check_out_dir(Path(args.out), "--out")
+    outcome.out = out
+
+    # --- the work ------------------------------------------------------------------------------------
+    from .engines.export import export_system
+
+    system = export_system(sc, kind, out, controller_fmu, weights)
+    print(f"exported {sc.name} with the {kind} controller into {out} (te = {sc.te_s:g} s, {sc.duration_s:g} s):")
+    for name in sorted(p.name for p in out.iterdir() if not p.name.startswith(".")):
+        print(f"  {name}")
+    print(
+        f"open {system.osp.name} in OSP tools (libcosim: cosim run {system.osp.name} --scenario "
+        f"{system.events.name}), or {system.ssp.name} in an SSP tool; docs/FMI.md says how"
+    )
     return 0
 
 
@@ -602,7 +765,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--weights", type=_float_list, default=None, help="fusion weights, comma-separated (0..1)")
     r.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_other_master_options(r)
     r.set_defaults(func=_cmd_run)
+    _add_export_parser(sub, debug)
 
     w = sub.add_parser("weights", parents=[debug], help="optimal fusion weights (Sec. 3.3) and the Fig. 18 plot")
     w.add_argument("scenario", help="a shipped scenario's name or a scenario TOML file")
@@ -682,6 +847,45 @@ def _parser() -> argparse.ArgumentParser:
     wl.add_argument("--force", action="store_true", help="replace --out if it exists")
     wl.set_defaults(func=_cmd_well)
     return p
+
+
+def _add_other_master_options(r: argparse.ArgumentParser) -> None:
+    """``run``'s options for a controller FMU, the io delay and another master."""
+    r.add_argument(
+        "--controller-fmu",
+        default=None,
+        metavar="FILE",
+        help="close the loop with this controller FMU instead of the in-process controller (its kind, loops, te)",
+    )
+    r.add_argument(
+        "--io-delay-samples",
+        type=int,
+        default=None,
+        metavar="N",
+        help="samples before a command reaches the plant: 0 our master's coupling, 1 a fixed-step FMI master's "
+        "(default: the scenario's io_delay_samples)",
+    )
+    r.add_argument(
+        "--engine",
+        choices=["libcosim", "ssp", "ecos"],
+        default=None,
+        help="run the exported FMU system in another master: libcosim (OSP), ssp (fmpy's SSP master), ecos",
+    )
+
+
+def _add_export_parser(sub, debug: argparse.ArgumentParser) -> None:
+    e = sub.add_parser(
+        "export",
+        parents=[debug],
+        help="write the closed loop as FMUs, OspSystemStructure.xml and an SSP archive for other FMI masters",
+    )
+    e.add_argument("scenario", help="a shipped scenario's name or a scenario TOML file (without [anomalies])")
+    e.add_argument("--controller", required=True, choices=["pid", "mpc", "cascade", "fusion"])
+    e.add_argument("--out", required=True, help="the folder to write (its earlier export is replaced)")
+    e.add_argument("--controller-fmu", default=None, metavar="FILE", help="use this controller FMU (default: built)")
+    e.add_argument("--weights", type=_float_list, default=None, help="fusion weights of the built controller FMU")
+    e.add_argument("--duration", type=float, default=None, help="override the scenario duration, s (whole samples)")
+    e.set_defaults(func=_cmd_export)
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:

@@ -188,6 +188,7 @@ def run_controller(
     progress: Callable[[int], None] | None = None,
     controller_fmu: str | Path | None = None,
     io_delay_samples: int | None = None,
+    controller=None,
 ) -> RunResult:
     """Run one controller against ``plant`` (started here, closed by the caller).
 
@@ -211,14 +212,23 @@ def run_controller(
         ``weights`` are not used). Its loops and sampling period must be the scenario's.
     io_delay_samples : int, optional
         Samples from a command to the plant (default: the scenario's ``io_delay_samples``).
+    controller : optional
+        A controller already built (anything with the controllers' interface, ``reset``, ``step``,
+        ``observe_applied``, ``info``), recorded under ``kind``; ``model`` and ``weights`` are not used.
     """
     delay = CommandDelay(_io_delay(scenario, io_delay_samples), scenario.initial_openings)
+    if controller is not None:
+        if controller_fmu is not None or not isinstance(kind, str):
+            raise MasterError("give a built controller with its kind (a name) and without a controller FMU")
+        return _run_loop(scenario, kind, controller, plant, delay, None, progress, {})
     if controller_fmu is not None:
         ctrl = _controller_from_fmu(scenario, kind, controller_fmu)
         try:
-            return _run_loop(scenario, ctrl.kind, ctrl, plant, delay, None, progress, {"controller_fmu": ctrl.meta})
+            result = _run_loop(scenario, ctrl.kind, ctrl, plant, delay, None, progress, {"controller_fmu": ctrl.meta})
         finally:
             ctrl.close()
+        result.weights = ctrl.weights
+        return result
     model = model or design_model(scenario)
     fw = None
     if kind == "fusion":
@@ -321,7 +331,7 @@ def run_scenario(
             raise MasterError(f"a controller FMU is one controller; got kinds {list(kinds)}")
         plant = make_plant(scenario, fmu)
         try:
-            cb = (lambda k: progress("fmu", k)) if progress else None
+            cb = (lambda k: progress(kind or "fmu", k)) if progress else None
             return [run_controller(scenario, kind, plant, None, None, cb, controller_fmu, io_delay_samples)]
         finally:
             plant.close()

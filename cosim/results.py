@@ -146,6 +146,14 @@ def _controller_columns() -> list[ColumnSpec]:
         "cascade, fusion: ",
     )
     add("", (("w[i]", "1", "fusion weight of loop i (Eq. 22: u = w u_c + (1 - w) u_m)"),), "fusion: ")
+    cols.append(
+        ColumnSpec(
+            "ctrl.samples",
+            "1",
+            "controller FMUs only: control samples the FMU has taken, this one included (output samples)",
+            "controller",
+        )
+    )
     return cols
 
 
@@ -224,6 +232,9 @@ def column_table_markdown() -> str:
         "Two runs of the same scenario with the same software write byte-identical `results.csv` and "
         "`results.parquet`: wall-clock figures are not in the data rows but summarised in `results.json` "
         "(`wall_clock`). A column a controller does not produce is empty (NaN) in that controller's rows. "
+        "A run with a controller FMU (`--controller-fmu`, or another master with `--engine`) records the FMU's "
+        "internals in the same `ctrl.*` columns as the in-process controller (no wall-clock ones), and "
+        "`ctrl.samples`; `results.json` then names the FMU, its parameter values and the engine. "
         f'`results.json` has `"format": "{FORMAT}"`.',
         "",
         "## Columns",
@@ -297,6 +308,9 @@ def run_metadata(scenario: Scenario, results: Sequence[RunResult], extra: dict[s
     fmus = {r.controller: r.meta["controller_fmu"] for r in results if "controller_fmu" in r.meta}
     if fmus:
         meta["controller_fmu"] = fmus
+    engines = {r.controller: r.meta["engine"] for r in results if "engine" in r.meta}
+    if engines:
+        meta["engine"] = engines
     for r in results:
         if r.weights is not None:
             meta["fusion_weights"] = [float(w) for w in r.weights]

@@ -30,7 +30,7 @@ from .export import ExportedSystem, check_exportable, export_system
 from .record import engine_table
 from .system import CONTROLLER
 
-__all__ = ["ENGINES", "engine_available", "run_engine", "run_exported"]
+__all__ = ["ENGINES", "check_exportable", "engine_available", "export_system", "run_engine", "run_exported"]
 
 #: engine name -> (module, run function, the Python package it needs, the extra that installs it)
 ENGINES = {
@@ -63,14 +63,14 @@ def run_exported(
     table = engine_table(scenario, data, internal)
     ctrl = FmuController(system.fmu(CONTROLLER))
     try:
-        ctrl_meta = ctrl.meta
+        ctrl_meta, weights = ctrl.meta, ctrl.weights
     finally:
         ctrl.close()
     meta = {
         "engine": {"name": engine, "version": module.version(), "system": system.spec.name},
         "controller_fmu": ctrl_meta,
     }
-    return RunResult(system.spec.kind, table, wall, meta=meta, io_delay_samples=1)
+    return RunResult(system.spec.kind, table, wall, weights=weights, meta=meta, io_delay_samples=1)
 
 
 def run_engine(
@@ -79,10 +79,12 @@ def run_engine(
     kinds: list[str],
     progress: Callable[[str, int], None] | None = None,
     controller_fmu: str | Path | None = None,
+    weights=None,
 ) -> list[RunResult]:
     """Export the closed loop of each controller kind (into a temporary folder) and run it in ``engine``.
 
-    ``controller_fmu`` (one kind only) uses that controller FMU instead of building one.
+    ``controller_fmu`` (one kind only) uses that controller FMU instead of building one; ``weights`` are the
+    fusion weights of a built fusion FMU (default: the scenario's).
     """
     why = engine_available(engine)
     if why:
@@ -94,7 +96,8 @@ def run_engine(
     results = []
     for kind in kinds:
         with tempfile.TemporaryDirectory(prefix=f"wf_{engine}_{kind}_") as tmp:
-            system = export_system(scenario, kind, Path(tmp) / "system", controller_fmu)
+            w = weights if kind == "fusion" else None
+            system = export_system(scenario, kind, Path(tmp) / "system", controller_fmu, w)
             cb = (lambda k, kind=kind: progress(kind, k)) if progress else None
             results.append(run_exported(scenario, engine, system, cb))
     return results

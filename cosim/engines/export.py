@@ -87,11 +87,12 @@ def check_exportable(scenario: Scenario, kind: str) -> None:
         )
 
 
-def _build_controller_fmu(scenario: Scenario, kind: str, out_dir: Path) -> Path:
-    """The controller FMU of ``kind`` for ``scenario`` (its settings and fusion weights), built into ``out_dir``."""
+def _build_controller_fmu(scenario: Scenario, kind: str, out_dir: Path, weights=None) -> Path:
+    """The controller FMU of ``kind`` for ``scenario`` (its settings; the fusion weights ``weights``, else the
+    scenario's), built into ``out_dir``."""
     from ..controller_fmus import build_scenario_fmus
 
-    return Path(build_scenario_fmus(scenario, out_dir, [kind])[kind])
+    return Path(build_scenario_fmus(scenario, out_dir, [kind], weights)[kind])
 
 
 def _units() -> dict[str, dict[str, float]]:
@@ -99,7 +100,11 @@ def _units() -> dict[str, dict[str, float]]:
 
 
 def export_system(
-    scenario: Scenario, kind: str, out: str | os.PathLike, controller_fmu: str | os.PathLike | None = None
+    scenario: Scenario,
+    kind: str,
+    out: str | os.PathLike,
+    controller_fmu: str | os.PathLike | None = None,
+    weights=None,
 ) -> ExportedSystem:
     """Write the closed loop of ``scenario`` with the ``kind`` controller into the folder ``out``.
 
@@ -114,7 +119,11 @@ def export_system(
     controller_fmu : path, optional
         A controller FMU of ``kind`` to use (checked against the scenario's loops and te); default: one built
         for the scenario.
+    weights : sequence of float, optional
+        Fusion weights of the built controller FMU (default: the scenario's, optimal or configured).
     """
+    if controller_fmu is not None and weights is not None:
+        raise CosimError("weights are for a built controller FMU; a given one has its own (fusion.weights[i])")
     check_exportable(scenario, kind)
     if controller_fmu is not None:
         probe = FmuController(controller_fmu)
@@ -132,7 +141,7 @@ def export_system(
         if controller_fmu is not None:
             shutil.copyfile(controller_fmu, ctrl)
         else:
-            built = _build_controller_fmu(scenario, kind, stage.dir)
+            built = _build_controller_fmu(scenario, kind, stage.dir, weights)
             if built != ctrl:
                 os.replace(built, ctrl)
         setpoints = stage.path(SETPOINT_FMU_NAME)
