@@ -93,9 +93,16 @@ class PlantBackend(ABC):
         self.close()
 
 
-def _fmpy_callbacks(log: list[tuple[int, str]]):
-    """fmpy callbacks that append every FMU log message to ``log`` as (status, text); returns (callbacks, keep):
-    ``keep`` must stay referenced as long as the instance lives (the ctypes callbacks)."""
+#: instance name -> the log of the live instance of that name (fmpy's native logger proxy keeps one logger per
+#: process, the last one registered, so every callback dispatches each message by its instance name)
+_FMU_LOGS: dict[str, list[tuple[int, str]]] = {}
+
+
+def _fmpy_callbacks(log: list[tuple[int, str]], instance_name: str):
+    """fmpy callbacks under which every message of the instance ``instance_name`` is appended to ``log`` as
+    (status, text); returns (callbacks, keep): ``keep`` must stay referenced as long as the instance lives (the
+    ctypes callbacks). Live instances need distinct names (the master's plant is "well", its controller
+    "controller")."""
     from fmpy import calloc, free
     from fmpy.fmi2 import (
         fmi2CallbackAllocateMemoryTYPE,
@@ -105,8 +112,13 @@ def _fmpy_callbacks(log: list[tuple[int, str]]):
     )
     from fmpy.logging import addLoggerProxy
 
+    _FMU_LOGS[instance_name] = log
+
     def logger(component, instance, status, category, message):
-        log.append((int(status), message.decode("utf-8", "replace")))
+        name = instance.decode("utf-8", "replace") if instance else ""
+        target = _FMU_LOGS.get(name)
+        if target is not None:
+            target.append((int(status), message.decode("utf-8", "replace")))
 
     cb = fmi2CallbackFunctions()
     cb.logger = fmi2CallbackLoggerTYPE(logger)
@@ -142,7 +154,7 @@ class FmuPlant(PlantBackend):
         self.log: list[tuple[int, str]] = []
 
     def _callbacks(self):
-        cb, self._keep = _fmpy_callbacks(self.log)
+        cb, self._keep = _fmpy_callbacks(self.log, self.instance_name)
         return cb
 
     def _last_messages(self, n: int = 3) -> str:
@@ -423,7 +435,7 @@ class FmuController:
             modelIdentifier=self.md.coSimulation.modelIdentifier,
             instanceName=self.instance_name,
         )
-        cb, self._keep = _fmpy_callbacks(self.log)
+        cb, self._keep = _fmpy_callbacks(self.log, self.instance_name)
         self._fmu.instantiate(callbacks=cb, loggingOn=True)
         self._fmu.setupExperiment(startTime=0.0)
         self._fmu.enterInitializationMode()
