@@ -239,3 +239,19 @@ def test_export_cli_errors(tmp_path, capsys, args, message):
     assert err.startswith("waterflood: error: ") and len(err.splitlines()) == 1
     assert re.search(message, err), err
     assert not (tmp_path / "out").exists()
+
+
+def test_fmi_doc_tables_are_generated_from_the_code():
+    from pathlib import Path
+
+    from controllers.fmu_variables import markdown_table as controller_table
+    from cosim.engines.source_fmu import markdown_table as setpoint_table
+    from fmu_plant.variables import markdown_table as plant_table
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "FMI.md").read_text(encoding="utf-8")
+    tables = {"plant": plant_table(), "setpoints": setpoint_table()}
+    tables |= {kind: controller_table(kind) for kind in ("pid", "mpc", "cascade", "fusion")}
+    for tag, table in tables.items():
+        m = re.search(rf"<!-- table {tag}: [^>]*-->\n(.*?)<!-- end of table {tag} -->", doc, re.S)
+        assert m is not None, f"docs/FMI.md has no table {tag}"
+        assert m.group(1) == table, f"docs/FMI.md: table {tag} is stale"

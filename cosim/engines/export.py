@@ -3,7 +3,8 @@
 The folder holds
 
 ==============================  =====================================================================
-``LayeredInjectionWell.fmu``    the plant, built for the scenario's plant (mismatch included)
+``LayeredInjectionWell.fmu``    the plant, built for the scenario's plant (mismatch included) at rest
+                                at its initial openings
 ``<Kind>Controller.fmu``        the controller FMU (PID, MPC, cascade or fusion) with the scenario's settings
 ``WaterfloodSetpoints.fmu``     the set-points r[i] (:mod:`cosim.engines.source_fmu`)
 ``OspSystemStructure.xml``      the system for OSP tools (libcosim, ``cosim``, Vico)
@@ -136,7 +137,12 @@ def export_system(
             probe.close()
     with OutputStage(out, manifest=MANIFEST) as stage:
         plant = stage.path(FMU_NAME)
-        build_fmu(stage.dir, scenario.plant)
+        # the plant FMU's own defaults are the scenario's plant at rest at its initial openings, so that it starts
+        # right in a tool that ignores the system's start values; the system files set them all the same
+        at_rest = scenario.plant.replace(
+            beta_init=tuple(scenario.initial_openings), beta0_init=float(scenario.ground_valve)
+        )
+        build_fmu(stage.dir, at_rest, micro_step_s=scenario.te_s / 10.0)
         ctrl = stage.path(controller_fmu_name(kind))
         if controller_fmu is not None:
             shutil.copyfile(controller_fmu, ctrl)

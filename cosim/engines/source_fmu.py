@@ -26,7 +26,7 @@ from fmu_plant.fmi_build import build_python_fmu, fmi_double, unit_definitions
 from ..scenario import Scenario
 from .setpoint_slave import DATA_FILE, DATA_FORMAT, check_table
 
-__all__ = ["SETPOINT_FMU_NAME", "SETPOINT_MODEL_IDENTIFIER", "build_setpoint_fmu", "setpoint_table"]
+__all__ = ["SETPOINT_FMU_NAME", "SETPOINT_MODEL_IDENTIFIER", "build_setpoint_fmu", "markdown_table", "setpoint_table"]
 
 SETPOINT_MODEL_IDENTIFIER = "WaterfloodSetpoints"
 SETPOINT_FMU_NAME = f"{SETPOINT_MODEL_IDENTIFIER}.fmu"
@@ -106,3 +106,17 @@ def build_setpoint_fmu(scenario: Scenario, out_dir: str | os.PathLike) -> Path:
         complete=lambda xml: _complete_model_description(xml, scenario),
         package_doc=f"Private copy of the waterflood-cosim set-point source of scenario {scenario.name}.",
     )
+
+
+def markdown_table() -> str:
+    """The variable table of the set-point FMU in Markdown (``docs/FMI.md``; a test keeps the two equal)."""
+    return (
+        "| name | causality | type | unit | range | meaning |\n"
+        "|---|---|---|---|---|---|\n"
+        "| `r[i]` | output | Real | m3/h | [0, INF) | flow set-point of layer i (sampled at te, held between "
+        "samples) |\n"
+    )
+
+
+if __name__ == "__main__":  # pragma: no cover - documentation helper
+    print(markdown_table(), end="")
