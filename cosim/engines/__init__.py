@@ -23,6 +23,7 @@ from importlib.util import find_spec
 from pathlib import Path
 
 from ..exceptions import CosimError
+from ..interrupts import deferred_interrupts
 from ..master import RunResult
 from ..plant import FmuController
 from ..scenario import Scenario
@@ -50,6 +51,7 @@ def engine_available(engine: str) -> str | None:
     return None
 
 
+@deferred_interrupts()  # a Ctrl-C is acted on between two steps of the engine, never inside an FMU call
 def run_exported(
     scenario: Scenario, engine: str, system: ExportedSystem, progress: Callable[[int], None] | None = None
 ) -> RunResult:
@@ -73,6 +75,7 @@ def run_exported(
     return RunResult(system.spec.kind, table, wall, weights=weights, meta=meta, io_delay_samples=1)
 
 
+@deferred_interrupts()
 def run_engine(
     scenario: Scenario,
     engine: str,
