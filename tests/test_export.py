@@ -255,3 +255,16 @@ def test_fmi_doc_tables_are_generated_from_the_code():
         m = re.search(rf"<!-- table {tag}: [^>]*-->\n(.*?)<!-- end of table {tag} -->", doc, re.S)
         assert m is not None, f"docs/FMI.md has no table {tag}"
         assert m.group(1) == table, f"docs/FMI.md: table {tag} is stale"
+
+
+def test_engine_availability_is_told_in_one_line(monkeypatch):
+    import cosim.engines as engines
+
+    assert engines.engine_available("libcosim") is None and engines.engine_available("ecos") is None
+    assert "unknown engine 'ode45'" in engines.engine_available("ode45")
+    monkeypatch.setattr(engines, "find_spec", lambda name: None)
+    assert engines.engine_available("ecos") == (
+        "the ecos engine needs the Python package ecospy: pip install 'waterflood-cosim[ecos]'"
+    )
+    with pytest.raises(CosimError, match=r"pip install 'waterflood-cosim\[libcosim\]'"):
+        engines.run_engine(load_scenario("paper_flow_control"), "libcosim", ["pid"])
