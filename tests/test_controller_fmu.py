@@ -30,6 +30,7 @@ from controllers.fmu_variables import FMU_KINDS, MODEL_IDENTIFIERS, config_from_
 
 pytestmark = pytest.mark.fmu
 
+
 def _shipped() -> tuple[str, ...]:
     from cosim.scenario import shipped_scenarios
 
