@@ -63,10 +63,11 @@ per-layer value below is one number (for every layer) or a list of N numbers::
 ``io_delay_samples`` says when a command reaches the plant. 0 (the default, the master's own coupling): the
 opening computed from the flows at t_k is applied over [t_k, t_k+1). 1: it is applied one sample later, over
 [t_k+1, t_k+2) (the scenario's initial openings over the first sample), which is how a fixed-step FMI master
-(libcosim, OMSimulator's default, fmpy's SSP master, Ecos) couples a controller FMU and a plant FMU: both step
-from t_k with the values exchanged at t_k, so a command computed in the step from t_k reaches the plant at
-t_k+1. Larger values model a longer transport delay of the command. Either way the controller is told its own
-command (what it will see applied), as a controller FMU in such a master is.
+couples a controller FMU and a plant FMU (libcosim, fmpy's SSP master and Ecos, checked in the tests; OMSimulator's
+default master and most tools, by their documentation): both step from t_k with the values exchanged at t_k, so a
+command computed in the step from t_k reaches the plant at t_k+1. Larger values model a longer transport delay
+of the command. Either way the controller is told its own command (what it will see applied), as a controller FMU
+in such a master is.
 
 Every table rejects unknown keys (listing them); every value is checked and errors name the file and the field.
 The parser (:func:`scenario_from_dict`) reads each section and computes nothing; each dataclass checks its own
