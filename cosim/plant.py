@@ -1,10 +1,14 @@
 """The plant as the master sees it: the built FMU through fmpy (a real FMI 2.0 step loop), or the same slave
 class called in-process (for comparison and calibration). Both are driven through FMI variable names.
+
+A controller FMU (:class:`FmuController`) is driven through fmpy the same way and offers the controllers'
+interface (``reset``, ``step``, ``observe_applied``, ``info``), so the master's loop takes either.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import tempfile
 from abc import ABC, abstractmethod
@@ -14,12 +18,23 @@ from pathlib import Path
 
 import numpy as np
 
+from controllers.fmu_variables import MODEL_IDENTIFIERS
+from controllers.fmu_variables import variable_table as controller_variable_table
 from fmu_plant.params import WellParams
 from fmu_plant.variables import parameter_values, variable_table
 
 from .exceptions import MasterError
 
-__all__ = ["FmuPlant", "InProcessPlant", "PlantBackend", "output_names", "plant_parameters"]
+__all__ = [
+    "CONTROLLER_FMU_KINDS",
+    "FmuController",
+    "FmuPlant",
+    "InProcessPlant",
+    "PlantBackend",
+    "controller_output_columns",
+    "output_names",
+    "plant_parameters",
+]
 
 
 def output_names(n_layers: int) -> list[str]:
@@ -78,6 +93,41 @@ class PlantBackend(ABC):
         self.close()
 
 
+#: instance name -> the log of the live instance of that name (fmpy's native logger proxy keeps one logger per
+#: process, the last one registered, so every callback dispatches each message by its instance name)
+_FMU_LOGS: dict[str, list[tuple[int, str]]] = {}
+
+
+def _fmpy_callbacks(log: list[tuple[int, str]], instance_name: str):
+    """fmpy callbacks under which every message of the instance ``instance_name`` is appended to ``log`` as
+    (status, text); returns (callbacks, keep): ``keep`` must stay referenced as long as the instance lives (the
+    ctypes callbacks). Live instances need distinct names (the master's plant is "well", its controller
+    "controller")."""
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (
+        fmi2CallbackAllocateMemoryTYPE,
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+    )
+    from fmpy.logging import addLoggerProxy
+
+    _FMU_LOGS[instance_name] = log
+
+    def logger(component, instance, status, category, message):
+        name = instance.decode("utf-8", "replace") if instance else ""
+        target = _FMU_LOGS.get(name)
+        if target is not None:
+            target.append((int(status), message.decode("utf-8", "replace")))
+
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(logger)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(byref(cb))
+    return cb, (cb, logger)
+
+
 class FmuPlant(PlantBackend):
     """The plant FMU through fmpy's ``FMU2Slave`` (fmi2DoStep at every sample)."""
 
@@ -104,24 +154,7 @@ class FmuPlant(PlantBackend):
         self.log: list[tuple[int, str]] = []
 
     def _callbacks(self):
-        from fmpy import calloc, free
-        from fmpy.fmi2 import (
-            fmi2CallbackAllocateMemoryTYPE,
-            fmi2CallbackFreeMemoryTYPE,
-            fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
-        )
-        from fmpy.logging import addLoggerProxy
-
-        def logger(component, instance, status, category, message):
-            self.log.append((int(status), message.decode("utf-8", "replace")))
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(cb))
-        self._keep = (cb, logger)  # keep the ctypes callbacks alive
+        cb, self._keep = _fmpy_callbacks(self.log, self.instance_name)
         return cb
 
     def _last_messages(self, n: int = 3) -> str:
@@ -236,3 +269,253 @@ class InProcessPlant(PlantBackend):
     def close(self) -> None:
         self._slave = None
         shutil.rmtree(self._resources, ignore_errors=True)
+
+
+#: model identifier of each controller FMU -> the controller kind it implements
+CONTROLLER_FMU_KINDS = {ident: kind for kind, ident in MODEL_IDENTIFIERS.items()}
+
+
+def controller_output_columns(kind: str, n_loops: int, output_names: list[str]) -> list[tuple[str, str]]:
+    """(FMU output, ``info`` key) of a controller FMU's internal outputs (every output but ``u[i]``).
+
+    The key is the in-process controller's ``info`` key of the same quantity (the FMU's variable table,
+    :func:`controllers.fmu_variables.variable_table`), so a run with the FMU records the internals in the same
+    ``ctrl.*`` columns as a run with the in-process controller; an output the table does not know, or that has
+    no in-process counterpart (``samples``), keeps its FMI name, and so does an output whose key is the name of
+    another output (the nested FMUs' ``u_m[i]``, next to ``mpc.u_m[i]``).
+    """
+    keys = {s.name: s.key for s in controller_variable_table(kind, n_loops) if s.kind == "output"}
+    names = set(output_names)
+    out, seen = [], set()
+    for name in output_names:
+        if _is_indexed(name, "u"):
+            continue
+        key = keys.get(name) or name
+        if key != name and key in names:  # another output is that quantity under its own name: keep ours
+            key = name
+        if key not in seen:
+            seen.add(key)
+            out.append((name, key))
+    return out
+
+
+class FmuController:
+    """A controller FMU through fmpy's ``FMU2Slave``, with the controllers' interface.
+
+    The FMU (FMI 2.0 co-simulation, :mod:`controllers.fmu_slave`) has inputs ``y[i]`` (measured layer flow,
+    m^3/h) and ``r[i]`` (set-point, m^3/h), the output ``u[i]`` (opening command, 0..1) and its internals as
+    further outputs; a ``fmi2DoStep`` of one sampling period from a sampling instant computes ``u`` from the
+    inputs present at its start. :meth:`reset` instantiates it and initialises it with ``y[i]`` set to the
+    measured flows and ``u_start[i]`` to the applied openings (the controller starts there, bumpless);
+    :meth:`step` sets the inputs, steps the FMU over one period of its own nominal grid (``k te``, whatever the
+    plant's jittered sampling instants: the control law does not depend on time) and reads ``u`` and every
+    internal output (:attr:`info`, keys as the in-process controller's, :func:`controller_output_columns`).
+    The FMU applies its own command; :meth:`observe_applied` has nothing to tell it.
+
+    Parameters
+    ----------
+    fmu_path : path
+        The controller FMU.
+    instance_name : str
+    """
+
+    def __init__(self, fmu_path: str | Path, instance_name: str = "controller") -> None:
+        from fmpy import extract, read_model_description
+
+        path = Path(fmu_path)
+        if not path.is_file():
+            raise MasterError(f"controller FMU {path} not found (build one with: waterflood build-fmu --controllers)")
+        try:
+            self.md = read_model_description(str(path))
+        except Exception as exc:  # fmpy raises plain exceptions for broken archives
+            raise MasterError(f"{path} is not a readable FMU: {exc}") from None
+        if self.md.coSimulation is None:
+            raise MasterError(f"{path} has no co-simulation interface")
+        ident = self.md.coSimulation.modelIdentifier
+        if ident not in CONTROLLER_FMU_KINDS:
+            raise MasterError(
+                f"{path} is not a controller FMU of this project: model identifier {ident!r}, expected one of "
+                f"{sorted(CONTROLLER_FMU_KINDS)}"
+            )
+        self.kind = CONTROLLER_FMU_KINDS[ident]
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.n_loops = sum(1 for v in self.md.modelVariables if v.causality == "output" and _is_indexed(v.name, "u"))
+        n = self.n_loops
+        missing = [
+            name
+            for i in range(1, n + 1)
+            for name, causality in (
+                (f"y[{i}]", "input"),
+                (f"r[{i}]", "input"),
+                (f"u[{i}]", "output"),
+                (f"u_start[{i}]", "parameter"),
+            )
+            if name not in self.variables or self.variables[name].causality != causality
+        ]
+        if "te" not in self.variables:
+            missing.append("te")
+        if n < 1 or missing:
+            raise MasterError(
+                f"{path} lacks the controller interface (inputs y[i], r[i], output u[i], parameters u_start[i], "
+                f"te for i = 1..{max(n, 1)}): missing {missing or ['u[1]']}"
+            )
+        self.te_s = _controller_period(self.md, path)
+        self.path = path
+        self.instance_name = instance_name
+        self._u_refs = [self.vr[f"u[{i + 1}]"] for i in range(n)]
+        self._in_refs = [self.vr[f"y[{i + 1}]"] for i in range(n)] + [self.vr[f"r[{i + 1}]"] for i in range(n)]
+        self._u0_refs = [self.vr[f"u_start[{i + 1}]"] for i in range(n)]
+        outputs = [v.name for v in self.md.modelVariables if v.causality == "output" and v.type == "Real"]
+        self.internal = controller_output_columns(self.kind, n, outputs)
+        """(FMU output, ``info`` key) of every internal output."""
+        self._int_refs = [self.vr[name] for name, _ in self.internal]
+        self._int_keys = [key for _, key in self.internal]
+        self._unzip = extract(str(path))
+        self._fmu = None
+        self._k = 0
+        self._info: dict[str, float] = {}
+        self.log: list[tuple[int, str]] = []
+
+    @property
+    def parameters(self) -> dict[str, float | int]:
+        """The start value of every parameter of the FMU (the settings it was built with), by FMI name."""
+        out: dict[str, float | int] = {}
+        for v in self.md.modelVariables:
+            if v.causality == "parameter" and v.start is not None:
+                out[v.name] = int(v.start) if v.type == "Integer" else float(v.start)
+        return out
+
+    @property
+    def weights(self) -> np.ndarray | None:
+        """The fusion weights (``fusion.weights[i]``), None for the other kinds."""
+        p = self.parameters
+        names = [f"fusion.weights[{i + 1}]" for i in range(self.n_loops)]
+        return np.array([p[k] for k in names]) if all(k in p for k in names) else None
+
+    @property
+    def meta(self) -> dict:
+        """What ran: the FMU's file, model identifier, GUID, te and the start value of every parameter."""
+        return {
+            "file": self.path.name,
+            "model_identifier": self.md.coSimulation.modelIdentifier,
+            "guid": self.md.guid,
+            "kind": self.kind,
+            "te_s": self.te_s,
+            "parameters": self.parameters,
+        }
+
+    def check_against(self, n_layers: int, te_s: float) -> None:
+        """The FMU must control ``n_layers`` loops at the sampling period ``te_s``."""
+        build = "build one for this scenario: waterflood build-fmu --controllers --scenario FILE"
+        if self.n_loops != n_layers:
+            raise MasterError(
+                f"the controller FMU {self.path.name} has {self.n_loops} loops but the scenario's well has "
+                f"{n_layers} layers: {build}"
+            )
+        if not math.isclose(self.te_s, te_s, rel_tol=1e-12, abs_tol=0.0):
+            raise MasterError(
+                f"the controller FMU {self.path.name} samples every te = {self.te_s:g} s but the scenario's te_s "
+                f"is {te_s:g} s: {build}"
+            )
+
+    def _last_messages(self, n: int = 3) -> str:
+        msgs = [m for s, m in self.log[-n:] if s >= 2]
+        return ("; FMU log: " + " | ".join(msgs)) if msgs else ""
+
+    def reset(self, u0, y0) -> None:
+        """Instantiate and initialise the FMU with ``y[i] = y0`` (the flows measured at the start) and
+        ``u_start[i] = u0`` (the openings applied then): the controller starts there (bumpless)."""
+        from fmpy.fmi2 import FMU2Slave
+
+        self.close_instance()
+        self._fmu = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=self._unzip,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=self.instance_name,
+        )
+        cb, self._keep = _fmpy_callbacks(self.log, self.instance_name)
+        self._fmu.instantiate(callbacks=cb, loggingOn=True)
+        self._fmu.setupExperiment(startTime=0.0)
+        self._fmu.enterInitializationMode()
+        n = self.n_loops
+        self._fmu.setReal(self._in_refs[:n] + self._u0_refs, [*map(float, y0), *map(float, u0)])
+        errors = [m for s, m in self.log if s >= 3]
+        if errors:
+            raise MasterError(f"the controller FMU rejected its start values: {' | '.join(errors)}")
+        self._fmu.exitInitializationMode()
+        errors = [m for s, m in self.log if s >= 3]
+        if errors:
+            raise MasterError(f"the controller FMU cannot start: {' | '.join(errors)}")
+        te = self._fmu.getReal([self.vr["te"]])[0]
+        if not math.isclose(te, self.te_s, rel_tol=1e-12, abs_tol=0.0):
+            raise MasterError(
+                f"the controller FMU {self.path.name} reports te = {te!r} s, its DefaultExperiment {self.te_s!r} s"
+            )
+        self._k = 0
+        self._info = {}
+
+    def step(self, t: float, y, r) -> np.ndarray:
+        """One sample: inputs ``y``, ``r`` (m^3/h), one ``fmi2DoStep`` of te on the FMU's grid, the command ``u``."""
+        from fmpy.fmi1 import FMICallException
+
+        if self._fmu is None:
+            raise MasterError("FmuController.step called before reset(u0, y0)")
+        self._fmu.setReal(self._in_refs, [*map(float, y), *map(float, r)])
+        t_fmu = self._k * self.te_s
+        try:
+            self._fmu.doStep(currentCommunicationPoint=t_fmu, communicationStepSize=self.te_s)
+        except FMICallException as exc:
+            msg = f"fmi2DoStep(t={t_fmu!r}, h={self.te_s!r}) returned status {exc.status}{self._last_messages()}"
+            raise MasterError(msg) from None
+        self._k += 1
+        u = np.array(self._fmu.getReal(self._u_refs))
+        values = self._fmu.getReal(self._int_refs) if self._int_refs else []
+        self._info = dict(zip(self._int_keys, map(float, values), strict=True))
+        return u
+
+    def observe_applied(self, u) -> None:
+        """Nothing to tell: the FMU takes its own command as applied (as in any FMI master)."""
+
+    @property
+    def info(self) -> dict[str, float]:
+        """Every internal output after the last step, by the in-process ``info`` key."""
+        return dict(self._info)
+
+    def close_instance(self) -> None:
+        """Terminate and free the FMU instance (the unpacked FMU stays for another :meth:`reset`)."""
+        if self._fmu is not None:
+            try:
+                self._fmu.terminate()
+            finally:
+                self._fmu.freeInstance()
+                self._fmu = None
+
+    def close(self) -> None:
+        """Terminate and free the instance and remove the unpacked FMU."""
+        self.close_instance()
+        if self._unzip:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            self._unzip = None
+
+
+def _is_indexed(name: str, base: str) -> bool:
+    """``name`` is ``base[i]`` with a whole number i >= 1."""
+    head, sep, tail = name.partition("[")
+    return head == base and sep == "[" and tail.endswith("]") and tail[:-1].isdigit() and int(tail[:-1]) >= 1
+
+
+def _controller_period(md, path: Path) -> float:
+    """The sampling period of a controller FMU: the step size of its DefaultExperiment (its ``te``), s."""
+    de = md.defaultExperiment
+    step = None if de is None else de.stepSize
+    try:
+        te = float(step)
+    except (TypeError, ValueError):
+        raise MasterError(
+            f"{path} states no sampling period (DefaultExperiment stepSize): not a controller FMU of this project"
+        ) from None
+    if not (math.isfinite(te) and te > 0):
+        raise MasterError(f"{path}: the sampling period (DefaultExperiment stepSize) must be > 0 s, got {step!r}")
+    return te

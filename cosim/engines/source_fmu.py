@@ -1,0 +1,122 @@
+"""``WaterfloodSetpoints.fmu``: the scenario's set-points as an FMI 2.0 co-simulation FMU (pythonfmu).
+
+The exported system (:mod:`cosim.engines.export`) feeds the controller FMU's inputs ``r[i]`` from this FMU's
+outputs ``r[i]``: set-points are signals, so an FMI connection carries them to the controller in every master,
+fmpy's SSP master included, and a user can replace this FMU by a set-point source of their own. The FMU holds
+the set-points at the scenario's sampling instants (what our master hands the controller), computed here with
+:meth:`cosim.scenario.Scenario.setpoints_at`, so ramps, square waves and wave codes come out exactly as in our
+master; its slave (:mod:`cosim.engines.setpoint_slave`) only looks them up.
+
+It is built like the plant and the controller FMUs (:func:`fmu_plant.fmi_build.build_python_fmu`): the slave and
+a copy of the shared FMI boundary (:mod:`fmu_plant.fmi_base`) ship as a private package under names unique to
+the FMU's content, the table as a resource, units and a complete ModelStructure in modelDescription.xml.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from xml.dom.minidom import parseString
+from xml.etree import ElementTree as ET
+
+from fmu_plant import fmi_base
+from fmu_plant.fmi_build import build_python_fmu, fmi_double, unit_definitions
+
+from ..scenario import Scenario
+from .setpoint_slave import DATA_FILE, DATA_FORMAT, check_table
+
+__all__ = ["SETPOINT_FMU_NAME", "SETPOINT_MODEL_IDENTIFIER", "build_setpoint_fmu", "markdown_table", "setpoint_table"]
+
+SETPOINT_MODEL_IDENTIFIER = "WaterfloodSetpoints"
+SETPOINT_FMU_NAME = f"{SETPOINT_MODEL_IDENTIFIER}.fmu"
+_SLAVE = Path(__file__).with_name("setpoint_slave.py")
+_FMI_BASE = Path(fmi_base.__file__)
+#: the unit of the outputs
+_UNITS = {"m3/h": {"m": 3, "s": -1, "factor": 1.0 / 3600.0}}
+
+
+def setpoint_table(scenario: Scenario, t0: float = 0.0) -> dict:
+    """The set-points of ``scenario`` at its sampling instants t0 + k te, k = 0 .. n_steps - 1, as the samples
+    where they change (``change_samples``) and the values from there on (``values``, m^3/h per layer)."""
+    te = scenario.te_s
+    samples: list[int] = []
+    values: list[list[float]] = []
+    for k in range(scenario.n_steps):
+        r = [float(x) for x in scenario.setpoints_at(t0 + k * te)]  # the master's instants (no jitter)
+        if not values or r != values[-1]:
+            samples.append(k)
+            values.append(r)
+    return {
+        "format": DATA_FORMAT,
+        "scenario": scenario.name,
+        "n_layers": scenario.n_layers,
+        "te_s": te,
+        "t0_s": t0,
+        "n_samples": scenario.n_steps,
+        "change_samples": samples,
+        "values": values,
+    }
+
+
+def _complete_model_description(xml_bytes: bytes, scenario: Scenario) -> bytes:
+    """Units, a complete ModelStructure and a DefaultExperiment, which pythonfmu does not write."""
+    root = ET.fromstring(xml_bytes)
+    root.set(
+        "description",
+        f"Set-points r[i] (m3/h) of the layers of scenario {scenario.name}, sampled every te = {scenario.te_s:g} s "
+        f"from t = 0 to {scenario.duration_s:g} s (held before and after)",
+    )
+    root.insert(list(root).index(root.find("CoSimulation")) + 1, unit_definitions(_UNITS))
+    if root.find("DefaultExperiment") is None:
+        de = ET.Element(
+            "DefaultExperiment",
+            {"startTime": "0.0", "stopTime": fmi_double(scenario.duration_s), "stepSize": fmi_double(scenario.te_s)},
+        )
+        root.insert(list(root).index(root.find("ModelVariables")), de)
+    outputs = []
+    for idx, sv in enumerate(root.find("ModelVariables").findall("ScalarVariable"), start=1):
+        sv.find("Real").set("unit", "m3/h")
+        outputs.append(idx)
+    ms = root.find("ModelStructure")
+    for child in list(ms):
+        ms.remove(child)
+    out_el = ET.SubElement(ms, "Outputs")
+    init_el = ET.SubElement(ms, "InitialUnknowns")
+    for idx in outputs:
+        ET.SubElement(out_el, "Unknown", {"index": str(idx), "dependencies": ""})
+        ET.SubElement(init_el, "Unknown", {"index": str(idx)})
+    return parseString(ET.tostring(root, encoding="UTF-8")).toprettyxml(indent="  ", encoding="UTF-8")
+
+
+def build_setpoint_fmu(scenario: Scenario, out_dir: str | os.PathLike) -> Path:
+    """Build ``WaterfloodSetpoints.fmu`` for ``scenario`` into ``out_dir``; return its path.
+
+    The FMU is written under a temporary name and renamed: the destination is complete or untouched.
+    """
+    table = setpoint_table(scenario)
+    check_table(table)  # the table the FMU will read, checked as the FMU checks it
+    return build_python_fmu(
+        out_path=Path(out_dir) / SETPOINT_FMU_NAME,
+        tag="setpoints",
+        class_name=SETPOINT_MODEL_IDENTIFIER,
+        class_module="setpoint_slave",
+        package_files={"setpoint_slave.py": _SLAVE, "fmi_base.py": _FMI_BASE},
+        resources={DATA_FILE: (json.dumps(table, indent=1) + "\n").encode("utf-8")},
+        complete=lambda xml: _complete_model_description(xml, scenario),
+        package_doc=f"Private copy of the waterflood-cosim set-point source of scenario {scenario.name}.",
+    )
+
+
+def markdown_table() -> str:
+    """The variable table of the set-point FMU in Markdown (``docs/FMI.md``; a test keeps the two equal)."""
+    return (
+        "| name | causality | type | unit | range | meaning |\n"
+        "|---|---|---|---|---|---|\n"
+        "| `r[i]` | output | Real | m3/h | [0, INF) | flow set-point of layer i (sampled at te, held between "
+        "samples) |\n"
+    )
+
+
+if __name__ == "__main__":  # pragma: no cover - documentation helper
+    print(markdown_table(), end="")
