@@ -88,12 +88,15 @@ class Controller(ABC):
     def _vector(self, name: str, x: Sequence[float]) -> np.ndarray:
         """A measured/reference vector of length N, finite."""
         try:
-            v = np.array(x, dtype=float).reshape(-1)
+            v = np.array(x, dtype=float)
         except (TypeError, ValueError):
             raise ControllerInputError(f"{name} must be {self.n_loops} numbers, got {x!r}") from None
+        if v.ndim != 1:
+            v = v.reshape(-1)
         if v.size != self.n_loops:
             raise ControllerInputError(f"{name} must have {self.n_loops} values (one per loop), got {v.size}")
-        if not np.all(np.isfinite(v)):
+        # a finite sum means every value is finite (NaN and inf propagate); an overflowing sum is checked in full
+        if not (math.isfinite(np.add.reduce(v)) or np.isfinite(v).all()):
             raise ControllerInputError(f"{name} must be finite, got {v.tolist()}")
         return v
 

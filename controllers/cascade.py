@@ -30,7 +30,7 @@ import numpy as np
 
 from .base import Controller, as_loop_vector, settings_from_dict, state_entries, state_info, state_vector
 from .decoupler import StaticDecoupler
-from .exceptions import ControllerSettingsError, ControllerStateError
+from .exceptions import ControllerInputError, ControllerSettingsError, ControllerStateError
 from .mpc import MPC, MPCSettings
 from .pid import PID
 from .structures import SETPOINT_MAPS, StructureModel, generalized_model, setpoint_matrix
@@ -123,20 +123,19 @@ class PlannedOutputCascade(Controller):
 
     def _inner(self, t: float, y, r) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """MPC plan -> inner set-points -> PID -> decoupler. Returns (u_c, u_m, r_c)."""
-        u_m = self.mpc.step(t, y, r)
-        r_c = self.mpc.planned_outputs[:, self._ref_index]
-        v = self.pid.step(t, y, r_c)
+        if not self.mpc._ready:
+            raise ControllerInputError("MPC.step called before reset(u0, y0)")
+        y = self._vector("y", y)
+        u_m = self.mpc._step(y, self._vector("r", r))
+        r_c = self.mpc._planned[:, self._ref_index].copy()
+        v = self.pid._step(y, r_c)
         u_c = self._clip(v if self.decoupler is None else self.decoupler.apply(v))
         return u_c, u_m, r_c
 
-    def _record(self, u_c: np.ndarray, r_c: np.ndarray, extra: dict[str, float] | None = None) -> None:
-        info = {f"mpc.{k}": v for k, v in self.mpc.info.items()}
-        info.update({f"pid.{k}": v for k, v in self.pid.info.items()})
-        for i in range(self.n_loops):
-            info[f"r_c[{i + 1}]"] = float(r_c[i])
-            info[f"u_c[{i + 1}]"] = float(u_c[i])
-        info.update(extra or {})
-        self._info = info
+    def _record(self, u_c: np.ndarray, r_c: np.ndarray, extra: tuple = ()) -> None:
+        """``info``: the MPC's (``mpc.``), the PID's (``pid.``), per loop ``r_c[i]`` and ``u_c[i]``, then the
+        groups ``extra`` (see :func:`_compose_info`)."""
+        self._info = _compose_info(self, ((("r_c", "u_c"), (r_c, u_c)), *extra))
 
     def step(self, t: float, y, r) -> np.ndarray:
         u_c, _, r_c = self._inner(t, y, r)
@@ -168,6 +167,30 @@ class PlannedOutputCascade(Controller):
         info = state_info("cascade state info", st["info"])
         _restore_parts(((self.mpc, st["mpc"]), (self.pid, st["pid"])))
         self._u_c, self._info = u_c, info
+
+
+def _compose_info(ctrl: Any, groups: tuple[tuple[tuple[str, ...], tuple[np.ndarray, ...]], ...]) -> dict[str, float]:
+    """A composite controller's ``info``: its MPC's entries prefixed ``mpc.``, its PID's ``pid.``, then for each
+    group ``(names, vectors)`` the entries ``name[i]`` loop by loop (``name[1]`` of every name, then ``name[2]``
+    ...), the values of ``names[k]`` from ``vectors[k]``."""
+    mpc_info, pid_info = ctrl.mpc._info, ctrl.pid._info
+    layout = tuple(names for names, _ in groups)
+    key = (ctrl.mpc._info_keys, ctrl.pid._info_keys, layout)
+    cached = ctrl.__dict__.get("_info_names")
+    if cached is None or cached[0] != key:
+        n = ctrl.n_loops
+        names = [*(f"mpc.{k}" for k in mpc_info), *(f"pid.{k}" for k in pid_info)]
+        for group in layout:
+            names += [f"{name}[{i + 1}]" for i in range(n) for name in group]
+        cached = (key, tuple(names))
+        ctrl._info_names = cached
+    values = [*mpc_info.values(), *pid_info.values()]
+    for names, vectors in groups:
+        cols = np.empty((ctrl.n_loops, len(names)))
+        for k, v in enumerate(vectors):
+            cols[:, k] = v
+        values += cols.reshape(-1).tolist()
+    return dict(zip(cached[1], values, strict=True))
 
 
 def _restore_parts(parts: tuple[tuple[Controller, Any], ...]) -> None:
@@ -271,27 +294,25 @@ class PaperCascade(Controller):
 
     def _branches(self, t: float, y: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """MPC -> u_M -> set-points -> PID -> decoupler. Returns (u_M, r_c, u_c)."""
-        u_m = self.mpc.step(t, y, r)  # prediction updated with its own move (Eq. 19)
-        r_c = self.setpoint(u_m)
-        v = self.pid.step(t, y, r_c)
+        u_m = self.mpc._step(y, r)  # prediction updated with its own move (Eq. 19)
+        r_c = self.model.q_bar + self.S @ (u_m - self.model.beta_bar)  # self.setpoint(u_m)
+        v = self.pid._step(y, r_c)
         u_c = self._clip(v if self.decoupler is None else self.decoupler.apply(v))
         return u_m, r_c, u_c
 
-    def _record(self, u_m: np.ndarray, r_c: np.ndarray, u_c: np.ndarray, extra: dict[str, float]) -> None:
-        info = {f"mpc.{k}": v for k, v in self.mpc.info.items()}
-        info.update({f"pid.{k}": v for k, v in self.pid.info.items()})
-        for i in range(self.n_loops):
-            info[f"u_m[{i + 1}]"] = float(u_m[i])
-            info[f"r_c[{i + 1}]"] = float(r_c[i])
-            info[f"u_c[{i + 1}]"] = float(u_c[i])
-        info.update(extra)
-        self._info = info
+    def _record(self, u_m: np.ndarray, r_c: np.ndarray, u_c: np.ndarray, weights: np.ndarray | None = None) -> None:
+        """``info``: the MPC's (``mpc.``), the PID's (``pid.``), then per loop ``u_m[i]``, ``r_c[i]``, ``u_c[i]``,
+        then ``w[i]`` of every loop if ``weights`` are given."""
+        groups = ((("u_m", "r_c", "u_c"), (u_m, r_c, u_c)),)
+        if weights is not None:
+            groups += (((("w",), (weights,))),)
+        self._info = _compose_info(self, groups)
 
     def step(self, t: float, y, r) -> np.ndarray:
         y = self._vector("y", y)
         r = self._vector("r", r)
         u_m, r_c, u_c = self._branches(t, y, r)
-        self._record(u_m, r_c, u_c, {})
+        self._record(u_m, r_c, u_c)
         return u_c.copy()
 
     #: ``kind`` of this structure's saved states

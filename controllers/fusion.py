@@ -139,7 +139,7 @@ class PaperFusion(PaperCascade):
         r = self._vector("r", r)
         u_m, r_c, u_c = self._branches(t, y, r)
         u = self._clip((1.0 - self.w) * u_m + self.w * u_c)  # Eq. 22: direct branch u_M, cascade branch u_c
-        self._record(u_m, r_c, u_c, {f"w[{i + 1}]": float(self.w[i]) for i in range(self.n_loops)})
+        self._record(u_m, r_c, u_c, self.w)
         return u
 
 
@@ -168,11 +168,7 @@ class BlendFusion(PlannedOutputCascade):
         u_c, u_m, r_c = self._inner(t, y, r)
         u = self._clip(self.w * u_c + (1.0 - self.w) * u_m)  # Eq. 22
         self.mpc.observe_applied(u)  # prediction corrected with the input actually applied
-        extra = {}
-        for i in range(self.n_loops):
-            extra[f"u_m[{i + 1}]"] = float(u_m[i])
-            extra[f"w[{i + 1}]"] = float(self.w[i])
-        self._record(u_c, r_c, extra)
+        self._record(u_c, r_c, ((("u_m", "w"), (u_m, self.w)),))
         return u
 
     state_kind = "fusion/blend"

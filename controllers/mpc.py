@@ -176,6 +176,11 @@ def _rate_bound(v: Any) -> tuple[float, ...] | float:
     return tuple(out) if isinstance(v, tuple | list | np.ndarray) else out[0]
 
 
+def _finite(v: np.ndarray) -> bool:
+    """Every entry of ``v`` finite (a finite sum means that; an overflowing sum is checked entry by entry)."""
+    return math.isfinite(np.add.reduce(v)) or bool(np.isfinite(v).all())
+
+
 def dynamic_matrix(a: np.ndarray, P: int, M: int) -> np.ndarray:
     """Dynamic matrix of Eq. 16a, shape (N_out P, N_in M).
 
@@ -261,8 +266,14 @@ class MPC(Controller):
         self._aN = self.a.transpose(0, 2, 1).reshape(n * Nm, n)
         # cumulative-sum matrix: u(k + l) = u(k - 1) + sum_{m <= l} du(k + m)
         self._T = np.kron(np.eye(n), np.tril(np.ones((M, M))))
-        if s.solver == "osqp":
+        self._closed_form = s.solver == "closed-form"
+        if not self._closed_form:
             self._build_qp()
+            self._step_buffers()
+        #: names of the ``info`` entries, in this order (the values follow them every sample)
+        per = ("u_m", "du_cf", "err", "y_next", "y_end")
+        loops = (f"{name}[{i + 1}]" for i in range(n) for name in per)
+        self._info_keys = ("qp_status", "qp_iter", "qp_solve_us", "qp_fallback", "qp_active", *loops)
         self._ready = False
 
     @classmethod
@@ -362,26 +373,47 @@ class MPC(Controller):
         current = self._solver_rho()
         if current is not None and current != self._rho:
             self._qp.update_settings(rho=self._rho)
+        self._rho_synced = True
 
-    def _soft_bounds(self, free: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """Bounds of the soft-limit rows for the free response ``free`` (N, P)."""
-        P = self.P
-        s = self.settings
-        b_of = {
-            "y_min": lambda: np.repeat(self.y_min, P) - free.reshape(-1),
-            "y_max": lambda: np.repeat(self.y_max, P) - free.reshape(-1),
-            "Q_min": lambda: s.total_flow_min - free.sum(axis=0),
-            "Q_max": lambda: s.total_flow_max - free.sum(axis=0),
-        }
-        lo, hi = [], []
+    def _soft_bound(self, name: str, free: np.ndarray) -> np.ndarray:
+        """Bound ``b`` of the soft-limit rows ``name`` for the free response ``free`` (N, P), before ``keep``."""
+        if name == "y_min":
+            return (self.y_min[:, None] - free).reshape(-1)
+        if name == "y_max":
+            return (self.y_max[:, None] - free).reshape(-1)
+        if name == "Q_min":
+            return self.settings.total_flow_min - free.sum(axis=0)
+        return self.settings.total_flow_max - free.sum(axis=0)
+
+    def _step_buffers(self) -> None:
+        """Index arrays and buffers of the per-sample QP update (filled in place every sample)."""
+        n, M, nu = self.n_loops, self.M, self.n_loops * self.M
+        self._first_moves = np.arange(n) * M
+        self._du_rep = np.repeat(self.du_max, M)
+        self._neg_du_rep = -self._du_rep
+        self._later_loops = self._later_rows // M  # the loop of each later-move row
+        self._n_hard = nu + self._later_rows.size
+        self._qvec = np.zeros(self._nx)  # the slacks' linear cost is zero
+        self._l_vec = np.empty(self._n_con)
+        self._u_vec = np.empty(self._n_con)
+        self._soft_rows = []
+        start = self._n_hard
         for name, k, sign in self._soft_blocks:
-            b = b_of[name]()[self._keep[name]]
-            lo.append(b if sign > 0 else np.full(k, -_INF))
-            hi.append(np.full(k, _INF) if sign > 0 else b)
-        if self._n_slack:
-            lo.append(np.zeros(self._n_slack))
-            hi.append(np.full(self._n_slack, _INF))
-        return lo, hi
+            rows = slice(start, start + k)
+            if sign > 0:
+                self._u_vec[rows] = _INF
+            else:
+                self._l_vec[rows] = -_INF
+            self._soft_rows.append((name, rows, self._keep[name], sign))
+            start += k
+        self._l_vec[start:] = 0.0  # s >= 0
+        self._u_vec[start:] = _INF
+        # the constraint rows applied to the moves alone (the slacks at zero): the active-set check
+        self._Acon_du = self._Acon[:, :nu].toarray()
+        solver = getattr(self._qp, "_solver", None)
+        ok = all(callable(getattr(solver, m, None)) for m in ("update_data_vec", "warm_start", "solve"))
+        self._osqp_solver = solver if ok and hasattr(solver, "info") and hasattr(solver, "solution") else None
+        self._rho_synced = False
 
     # ------------------------------------------------------------------------------------------------
     def reset(self, u0, y0) -> None:
@@ -397,99 +429,127 @@ class MPC(Controller):
 
     def _hard_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Bounds of the hard rows: (move_lo, move_hi) of every move, (cum_lo, cum_hi) of the later moves."""
-        M = self.M
-        du = np.repeat(self.du_max, M)
-        lo_u = np.repeat(self.u_min - self._u_applied, M)
-        hi_u = np.repeat(self.u_max - self._u_applied, M)
-        first = np.arange(du.size) % M == 0
-        move_lo = np.where(first, np.maximum(-du, lo_u), -du)
-        move_hi = np.where(first, np.minimum(du, hi_u), du)
-        move_lo = np.minimum(move_lo, move_hi)  # an input applied outside its limits: move back as far as allowed
-        return move_lo, move_hi, lo_u[self._later_rows], hi_u[self._later_rows]
+        lo_u = self.u_min - self._u_applied
+        hi_u = self.u_max - self._u_applied
+        first = self._first_moves  # the first move of every input carries its opening bound
+        move_lo = self._neg_du_rep.copy()
+        move_hi = self._du_rep.copy()
+        move_lo[first] = np.maximum(move_lo[first], lo_u)
+        move_hi[first] = np.minimum(move_hi[first], hi_u)
+        np.minimum(move_lo, move_hi, out=move_lo)  # an input applied outside its limits: move back as far as allowed
+        return move_lo, move_hi, lo_u[self._later_loops], hi_u[self._later_loops]
 
     def step(self, t: float, y, r) -> np.ndarray:
         if not self._ready:
             raise ControllerInputError("MPC.step called before reset(u0, y0)")
-        y = self._vector("y", y)
-        r = self._vector("r", r)
+        return self._step(self._vector("y", y), self._vector("r", r))
+
+    def _step(self, y: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """:meth:`step` with ``y`` and ``r`` already checked (float vectors of N finite values)."""
+        if not self._ready:
+            raise ControllerInputError("MPC.step called before reset(u0, y0)")
         n, P, Nm, M = self.n_loops, self.P, self.Nm, self.M
-        # 1-2. error feedback (Eq. 18) and shift (Eq. 19)
+        # 1-2. error feedback (Eq. 18) and shift (Eq. 19): y~_N0 = S [y~_N1 + H e], h_t = [1, h, ..., h]
         pred = self._pred.reshape(n, Nm)
         e = y - pred[:, 0]
-        cor = pred + self.h[:, None] * e[:, None]
-        cor[:, 0] = pred[:, 0] + e  # first element of h_t is 1
-        free = np.concatenate([cor[:, 1:], cor[:, -1:]], axis=1)  # S: drop the past, repeat the last
+        free = np.empty((n, Nm))
+        if Nm > 1:  # the corrected first element is the one S drops
+            np.add(pred[:, 1:], (self.h * e)[:, None], out=free[:, :-1])
+            free[:, -1] = free[:, -2]  # S: repeat the last
+        else:
+            free[:, 0] = pred[:, 0] + e
         self._free = free.reshape(-1)
-        free_P = free[:, :P].reshape(-1)
-        Rw = np.repeat(r, P)
+        free_P = free[:, :P]
         # 3. optimisation: closed form (Eq. 16b) and the constrained QP
-        dev = Rw - free_P
+        dev = (r[:, None] - free_P).reshape(-1)  # R_w - y~_P0
         du_cf = self._K @ dev
-        if self.settings.solver == "closed-form":
+        if self._closed_form:
             du, status, iters, solve_us, ok, active = du_cf, 0, 0, 0.0, True, False
             self._status_text = "closed form"
         else:
-            du, status, iters, solve_us, ok, active = self._solve_qp(dev, du_cf, free[:, :P])
-        first = du.reshape(n, M)[:, 0]
-        u_m = self._clip(self._u_applied + first)
+            du, status, iters, solve_us, ok, active = self._solve_qp(dev, du_cf, free_P)
+        first = du[::M] if M > 1 else du
+        du_cf_first = du_cf[::M] if M > 1 else du_cf
+        u_m = np.minimum(np.maximum(self._u_applied + first, self.u_min), self.u_max)
         self._u_m = u_m
-        self._planned = (free_P + self.A @ du).reshape(n, P)
+        planned = free_P + (self.A @ du).reshape(n, P)
+        self._planned = planned
         # 4. prediction update, assuming u_m is applied (observe_applied corrects it)
         self._commit(u_m)
-        info = {
-            "qp_status": float(status),
-            "qp_iter": float(iters),
-            "qp_solve_us": solve_us,
-            "qp_fallback": 0.0 if ok else 1.0,
-            "qp_active": 1.0 if active else 0.0,
-        }
-        for i in range(n):
-            info[f"u_m[{i + 1}]"] = float(u_m[i])
-            info[f"du_cf[{i + 1}]"] = float(du_cf.reshape(n, M)[i, 0])
-            info[f"err[{i + 1}]"] = float(e[i])
-            info[f"y_next[{i + 1}]"] = float(self._planned[i, 0])
-            info[f"y_end[{i + 1}]"] = float(self._planned[i, -1])
-        self._info = info
+        per_loop = np.empty((n, 5))
+        per_loop[:, 0] = u_m
+        per_loop[:, 1] = du_cf_first
+        per_loop[:, 2] = e
+        per_loop[:, 3] = planned[:, 0]
+        per_loop[:, 4] = planned[:, -1]
+        values = [float(status), float(iters), solve_us, 0.0 if ok else 1.0, 1.0 if active else 0.0]
+        values += per_loop.reshape(-1).tolist()
+        self._info = dict(zip(self._info_keys, values, strict=True))
         return u_m.copy()
 
     def _solve_qp(self, dev: np.ndarray, du_cf: np.ndarray, free: np.ndarray):
         """Update and solve the QP; returns (du, status, iterations, solve time us, solved?, limit active?)."""
-        qvec = np.concatenate([-2.0 * (self._AtQ @ dev), self._q_slack])
+        nu = self._nu
+        qvec = self._qvec
+        np.multiply(self._AtQ @ dev, -2.0, out=qvec[:nu])
         du_lo, du_hi, lo_u, hi_u = self._hard_bounds()
-        soft_lo, soft_hi = self._soft_bounds(free)
-        l_vec = np.maximum(np.concatenate([du_lo, lo_u, *soft_lo]), -_INF)
-        u_vec = np.minimum(np.concatenate([du_hi, hi_u, *soft_hi]), _INF)
+        l_vec, u_vec = self._l_vec, self._u_vec
+        l_vec[:nu], u_vec[:nu] = du_lo, du_hi
+        l_vec[nu : self._n_hard], u_vec[nu : self._n_hard] = lo_u, hi_u
+        for name, rows, keep, sign in self._soft_rows:
+            b = self._soft_bound(name, free)[keep]
+            if sign > 0:
+                l_vec[rows] = b
+            else:
+                u_vec[rows] = b
+        np.maximum(l_vec, -_INF, out=l_vec)
+        np.minimum(u_vec, _INF, out=u_vec)
         # Does the unconstrained optimum (Eq. 16b) violate a limit? Then the optimum has an active set and
         # OSQP's polishing step (exact solution of the active set's KKT system) is switched on; otherwise
         # plain ADMM converges in a few warm-started iterations.
-        Ax = self._Acon @ np.concatenate([du_cf, np.zeros(self._n_slack)])
-        active = bool(np.any(Ax < l_vec - 1e-12) or np.any(Ax > u_vec + 1e-12))
+        Ax = self._Acon_du @ du_cf
+        active = bool(((Ax < l_vec - 1e-12) | (Ax > u_vec + 1e-12)).any())
         if active != self._polishing:
             self._set_polishing(active)
-        self._qp.update(q=qvec, l=l_vec, u=u_vec)
-        self._prepare_solver()
+        solver = self._osqp_solver
+        if solver is None:  # not OSQP 1.x's extension: its Python interface
+            self._qp.update(q=qvec, l=l_vec, u=u_vec)
+        else:
+            solver.update_data_vec(q=qvec, l=l_vec, u=u_vec)
+        if not self._rho_synced:
+            self._prepare_solver()
         self._qp.warm_start(x=self._ws_x, y=self._ws_y)  # the solve starts from the MPC's state only
-        t0 = time.perf_counter()
-        res = self._qp.solve(raise_error=False)  # status checked here, never an exception mid-run
-        solve_us = (time.perf_counter() - t0) * 1e6
-        status = int(res.info.status_val)
-        x_all = None if res.x is None else np.array(res.x, dtype=float)
-        y_all = None if res.y is None else np.array(res.y, dtype=float)
-        if x_all is not None and y_all is not None and np.all(np.isfinite(x_all)) and np.all(np.isfinite(y_all)):
+        if solver is None:
+            t0 = time.perf_counter()
+            res = self._qp.solve(raise_error=False)  # status checked here, never an exception mid-run
+            solve_us = (time.perf_counter() - t0) * 1e6
+            info, sol_x, sol_y = res.info, res.x, res.y
+        else:
+            t0 = time.perf_counter()
+            solver.solve()  # status checked here, never an exception mid-run
+            solve_us = (time.perf_counter() - t0) * 1e6
+            info, sol = solver.info, solver.solution
+            sol_x, sol_y = sol.x, sol.y
+        status = int(info.status_val)
+        x_all = None if sol_x is None else np.array(sol_x, dtype=float)
+        y_all = None if sol_y is None else np.array(sol_y, dtype=float)
+        finite_all = x_all is not None and y_all is not None and _finite(x_all) and _finite(y_all)
+        if finite_all:
             self._ws_x, self._ws_y = x_all, y_all
         else:  # nothing usable to start from: the next solve starts cold
             self._ws_x, self._ws_y = np.zeros(self._nx), np.zeros(self._n_con)
         rho = self._solver_rho()
         self._rho = self._rho if rho is None else rho
-        x = None if x_all is None else x_all[: self._nu]
-        finite = x is not None and bool(np.all(np.isfinite(x)))
+        self._rho_synced = rho is not None
+        x = None if x_all is None else x_all[:nu]
+        finite = x is not None and (finite_all or _finite(x))
         ok = finite and (status in _SOLVED or status == _SOLVED_INACCURATE)
-        self._status_text = str(res.info.status)
+        self._status_text = str(info.status)
         if ok:
             du = x
         else:  # safe move: the last iterate (or the closed form) clipped into the bounds of every move
             du = np.clip(x if finite else du_cf, du_lo, du_hi)
-        return du, status, int(res.info.iter), solve_us, ok, active
+        return du, status, int(info.iter), solve_us, ok, active
 
     def _set_polishing(self, on: bool) -> None:
         """Polishing (and the tolerances that go with it) on when a limit is active, off otherwise."""
@@ -497,6 +557,7 @@ class MPC(Controller):
         eps_r = self.settings.eps_active if on else self.settings.eps_rel
         self._qp.update_settings(polishing=on, eps_abs=eps, eps_rel=eps_r)
         self._polishing = on
+        self._rho_synced = False  # the solver's rho is checked again before the next solve
 
     def _commit(self, u_applied: np.ndarray) -> None:
         du_applied = u_applied - self._u_applied

@@ -184,6 +184,9 @@ class PID(Controller):
         self.kt = np.where(np.isfinite(self.ti), te / self.tt, 0.0)  # no integrator, nothing to wind up
         self.ad = self.td / (self.td + self.nf * te)  # derivative filter pole
         self.bd = self.kp * self.td * self.nf / (self.td + self.nf * te)  # derivative gain
+        self._mode = ANTI_WINDUP_MODES.index(settings.anti_windup)
+        #: names of the ``info`` entries, in this order
+        self._info_keys = tuple(f"{name}[{k + 1}]" for k in range(n) for name in ("p", "i", "d", "v", "sat"))
         self._i: np.ndarray | None = None
         self._d = np.zeros(n)
         self._y_prev = np.zeros(n)
@@ -218,31 +221,36 @@ class PID(Controller):
         """
         if self._i is None:
             raise ControllerInputError("PID.step called before reset(u0, y0)")
-        y = self._vector("y", y)
-        r = self._vector("r", r)
+        return self._step(self._vector("y", y), self._vector("r", r))
+
+    def _step(self, y: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """:meth:`step` with ``y`` and ``r`` already checked (float vectors of N finite values)."""
+        if self._i is None:
+            raise ControllerInputError("PID.step called before reset(u0, y0)")
         e = r - y
         p = self.kp * (self.b * r - y)
         # filtered derivative of -y, backward difference (A&H 2006 ch. 13)
         d = self.ad * self._d - self.bd * (y - self._y_prev)
         i = self._i
         v = i + p + d
-        u = self._clip(v)
-        mode = self.settings.anti_windup
-        if mode == "back-calculation":  # tracking of the saturated output (A&H 2006)
+        u = np.minimum(np.maximum(v, self.u_min), self.u_max)
+        mode = self._mode
+        if mode == 0:  # back-calculation: tracking of the saturated output (A&H 2006)
             self._i = i + self.ki * e + self.kt * (u - v)
-        elif mode == "conditional":  # integrate only if inside the limits or if e drives v back inside
+        elif mode == 1:  # conditional: integrate only if inside the limits or if e drives v back inside
             ok = ((v >= self.u_min) & (v <= self.u_max)) | ((v > self.u_max) & (e < 0)) | ((v < self.u_min) & (e > 0))
             self._i = i + np.where(ok, self.ki * e, 0.0)
         else:
             self._i = i + self.ki * e
         self._d = d
         self._y_prev = y
-        info: dict[str, float] = {}
-        for k in range(self.n_loops):
-            j = k + 1
-            info.update({f"p[{j}]": p[k], f"i[{j}]": i[k], f"d[{j}]": d[k], f"v[{j}]": v[k]})
-            info[f"sat[{j}]"] = 1.0 if u[k] != v[k] else 0.0
-        self._info = {k: float(x) for k, x in info.items()}
+        per_loop = np.empty((self.n_loops, 5))
+        per_loop[:, 0] = p
+        per_loop[:, 1] = i
+        per_loop[:, 2] = d
+        per_loop[:, 3] = v
+        per_loop[:, 4] = u != v  # sat: 1.0 if clipped
+        self._info = dict(zip(self._info_keys, per_loop.reshape(-1).tolist(), strict=True))
         return u
 
     def get_state(self) -> dict[str, Any]:
