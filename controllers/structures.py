@@ -317,7 +317,7 @@ def _check_parts(model: DesignModel, pid: Any, decoupler: Any) -> np.ndarray:
         raise ControllerSettingsError(
             f"PID ({pid.n_loops} loops, te {pid.te} s) and design model ({n} layers, te {model.te} s) differ"
         )
-    D = getattr(getattr(model, "ss", None), "D", None)  # a DesignModel is strictly proper; a LinearModel says so
+    D = getattr(model, "D", None)  # a DesignModel is strictly proper; a model with a feed-through says so
     if D is not None and np.asarray(D).any():
         raise ControllerSettingsError("the plant model must be strictly proper (y[k] measured before u[k])")
     if decoupler is None:

@@ -24,26 +24,51 @@ every weight overshoots -> the weight with the smallest overshoot.
 The loops interact, so loop i is analysed with the other loops at their current weights, starting from the
 cascade (all 1) and sweeping the loops in turn until no weight moves by more than 0.001 (Gauss-Seidel).
 The configured weights are not used (only their structure), so the analysis works for any number of loops.
+
+**Speed.** The paper structure's closed loop is linear, so the candidates of the coarse grid are simulated
+together (one stacked closed loop, :meth:`_Responses.prefetch`), and so are the midpoints the next three
+bisection steps can ask for; the bisection then takes exactly the steps it would take one by one.
+
+**Cache.** :func:`optimal_weights` keeps its result per design model and settings: in memory for the process,
+and on disk as one JSON file per result, under ``$WATERFLOOD_CACHE_DIR/weights`` (default: the user cache
+folder, ``$XDG_CACHE_HOME/waterflood-cosim`` or ``~/.cache/waterflood-cosim``). The key is a SHA-256 hash of
+the design model's coefficients (A, B, C, te, operating point, static gain), the controller settings, the
+analysis settings (step, samples, tolerances, grid) and the software version. A file is written whole
+(a temporary file renamed into place); one that cannot be read or does not hold a valid result is ignored
+and recomputed; a folder that cannot be written only means no disk cache. The environment variable
+``WATERFLOOD_WEIGHT_CACHE`` switches it: ``0`` (or ``off``, ``no``, ``false``) no cache at all, ``memory``
+the in-memory one only; anything else (or unset) both.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
+import os
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
+from fmu_plant._version import __version__
+
 from .exceptions import ControllerSettingsError
 from .factory import ControllerConfig, build_controller
 
 __all__ = [
+    "CACHE_DIR_ENV",
+    "CACHE_ENV",
     "RULE_ALWAYS",
     "RULE_LARGEST",
     "RULE_NEVER",
     "RULE_SMALLEST",
     "WeightAnalysis",
+    "cache_dir",
+    "clear_weight_cache",
     "first_peak_overshoot",
     "fusion_step_response",
     "optimal_weights",
@@ -55,6 +80,7 @@ RULE_LARGEST = "cascade overshoots: largest overshoot-free weight"
 RULE_SMALLEST = "cascade does not overshoot: smallest overshoot-free weight"
 RULE_NEVER = "no weight overshoots: weight with the highest first peak"
 RULE_ALWAYS = "every weight overshoots: weight with the smallest overshoot"
+_LOOKAHEAD = 3  # bisection steps whose possible midpoints are simulated together (2^3 - 1 = 7 candidates)
 
 
 def first_peak_overshoot(z: np.ndarray) -> float:
@@ -124,6 +150,25 @@ class _Responses:
             self._memo[key] = y_all
         return y_all.copy()
 
+    def prefetch(self, loop: int, candidates: list[np.ndarray]) -> None:
+        """Simulate, all at once, the responses of ``loop`` for the weight vectors not simulated yet (paper
+        structure: one stacked linear closed loop; blend: one after the other)."""
+        todo, seen = [], set()
+        for w in candidates:
+            w = np.array(w, dtype=float).reshape(-1)
+            key = (int(loop), w.tobytes())
+            if key not in self._memo and key not in seen:
+                seen.add(key)
+                todo.append(w)
+        if not todo:
+            return
+        if self.structure != "paper" or len(todo) == 1:
+            for w in todo:
+                self.response(loop, w)
+            return
+        for w, y in zip(todo, self._simulate_paper_many(int(loop), todo), strict=True):
+            self._memo[(int(loop), w.tobytes())] = y
+
     def sigma(self, loop: int, weights: Any) -> float:
         y = self.response(loop, weights)
         return first_peak_overshoot((y[:, loop] - y[0, loop]) / self.step)
@@ -168,6 +213,62 @@ class _Responses:
             dy = C @ x
             out[k + 1] = dy
         return out + np.asarray(self.model.q_bar, dtype=float)
+
+    def _simulate_paper_many(self, loop: int, candidates: list[np.ndarray]) -> list[np.ndarray]:
+        """:meth:`_simulate_paper` for many weight vectors at once: each candidate's MPC is designed (its own
+        generalized system), then all closed loops are stepped together, candidates along the first axis.
+
+        The candidates' model horizons differ; the shorter step responses are padded with their final value,
+        which leaves Eq. 19 unchanged (the shift repeats the last element, so every padded element of the
+        prediction stays equal to the last real one)."""
+        ctrl, n = self.ctrl, self.n
+        K1, a_all, Nms, ws = [], [], [], []
+        for w in candidates:
+            ctrl.set_weights(w)
+            mpc = ctrl.mpc
+            K1.append(mpc._K[:: mpc.M])  # Eq. 16b's first move of every input
+            a_all.append(mpc.a)
+            Nms.append(mpc.Nm)
+            ws.append(ctrl.w.copy())
+        P, h = mpc.P, mpc.h
+        c, Nmax = len(candidates), max(Nms)
+        a_pad = np.empty((c, n, n, Nmax))  # a[c, i, j, t]: output i, input j, t + 1 samples after the step
+        for k, a in enumerate(a_all):
+            a_pad[k, :, :, : a.shape[2]] = a
+            a_pad[k, :, :, a.shape[2] :] = a[:, :, -1:]
+        K1 = np.array(K1)  # (c, n, n P)
+        w = np.array(ws)  # (c, n)
+        Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
+        S, Dd = ctrl.S, self._Dd
+        A, B, C = self._A, self._B, self._C
+        Rw = np.zeros(n * P)
+        Rw[loop * P : (loop + 1) * P] = self.step
+        pred = np.zeros((c, n, Nmax))
+        u_m = np.zeros((c, n))
+        st = np.zeros((c, Ap.shape[0]))
+        x = np.zeros((c, B.shape[0]))
+        dy = np.zeros((c, n))
+        out = np.empty((self.n_steps + 1, c, n))
+        out[0] = 0.0
+        hc = h[None, :, None]
+        for k in range(self.n_steps):
+            e = dy - pred[:, :, 0]  # Eq. 18
+            cor = pred + hc * e[:, :, None]
+            cor[:, :, 0] = pred[:, :, 0] + e
+            free = np.concatenate([cor[:, :, 1:], cor[:, :, -1:]], axis=2)  # Eq. 19's shift
+            dev = Rw - free[:, :, :P].reshape(c, n * P)
+            du = np.einsum("cip,cp->ci", K1, dev)  # Eq. 16b
+            u_m = u_m + du
+            pred = free + np.einsum("cijt,cj->cit", a_pad, du)
+            r_c = u_m @ S.T
+            v = st @ Cp.T + r_c @ Dpr.T + dy @ Dpy.T
+            st = st @ Ap.T + r_c @ Bpr.T + dy @ Bpy.T
+            u = (1.0 - w) * u_m + w * (v @ Dd.T)  # Eq. 22
+            x = (A @ x.T).T + u @ B.T
+            dy = x @ C.T
+            out[k + 1] = dy
+        q_bar = np.asarray(self.model.q_bar, dtype=float)
+        return [out[:, k, :] + q_bar for k in range(c)]
 
     def _simulate_controller(self, loop: int) -> np.ndarray:
         m, ctrl = self.model, self.ctrl
@@ -225,6 +326,11 @@ def overshoot_curve(
 
 def _curve(ev: _Responses, loop: int, grid: np.ndarray, weights) -> np.ndarray:
     w = np.array(weights, dtype=float)
+    cands = []
+    for g in grid:
+        w[loop] = g
+        cands.append(w.copy())
+    ev.prefetch(loop, cands)
     out = []
     for g in grid:
         w[loop] = g
@@ -271,9 +377,32 @@ def _one_loop(ev: _Responses, loop: int, weights, grid: np.ndarray, tol: float, 
         w[loop] = x
         return ev.sigma(loop, w) <= tol
 
+    def lookahead(a: float, b: float) -> None:
+        """Simulate at once every midpoint the next _LOOKAHEAD bisection steps from (a, b) can ask for."""
+        points: list[float] = []
+
+        def collect(a: float, b: float, depth: int) -> None:
+            if depth == 0 or abs(b - a) <= xtol:
+                return
+            m = 0.5 * (a + b)
+            points.append(m)
+            collect(m, b, depth - 1)
+            collect(a, m, depth - 1)
+
+        collect(a, b, _LOOKAHEAD)
+        cands = []
+        for x in points:
+            w[loop] = x
+            cands.append(w.copy())
+        ev.prefetch(loop, cands)
+
     def boundary(a: float, b: float) -> float:
         """The overshoot-free end (within xtol) of the boundary between a (free) and b (overshooting)."""
+        done = 0
         while abs(b - a) > xtol:
+            if done % _LOOKAHEAD == 0:
+                lookahead(a, b)
+            done += 1
             m = 0.5 * (a + b)
             if is_free(m):
                 a = m
@@ -302,6 +431,137 @@ def _one_loop(ev: _Responses, loop: int, weights, grid: np.ndarray, tol: float, 
         return intervals[-1][1], RULE_LARGEST, sig, tuple(intervals)
     # the cascade does not overshoot: the lower end of the part of W* that reaches w = 1 (w_sigma-bar*)
     return intervals[-1][0], RULE_SMALLEST, sig, tuple(intervals)
+
+
+# ---------------------------------------------------------------------------------------------------
+# the cache of optimal_weights
+# ---------------------------------------------------------------------------------------------------
+CACHE_ENV = "WATERFLOOD_WEIGHT_CACHE"
+"""Environment variable switching the cache: ``0``/``off``/``no``/``false`` none, ``memory`` in memory only."""
+CACHE_DIR_ENV = "WATERFLOOD_CACHE_DIR"
+"""Environment variable naming the cache folder (the weights go into its ``weights`` subfolder)."""
+_CACHE_FORMAT = "waterflood-cosim optimal weights 1"
+_MEMO: dict[str, WeightAnalysis] = {}
+
+
+def _cache_mode() -> str:
+    """ "off", "memory" or "disk" (from :data:`CACHE_ENV`)."""
+    v = os.environ.get(CACHE_ENV, "").strip().lower()
+    if v in ("0", "off", "no", "false"):
+        return "off"
+    return "memory" if v == "memory" else "disk"
+
+
+def cache_dir() -> Path:
+    """The folder of the on-disk weight cache."""
+    root = os.environ.get(CACHE_DIR_ENV)
+    if not root:
+        root = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.join(Path.home(), ".cache"), "waterflood-cosim")
+    return Path(root) / "weights"
+
+
+def _cache_key(model: Any, config: ControllerConfig | None, settings: dict[str, Any]) -> str:
+    """SHA-256 of the design model's coefficients, the controller and analysis settings and the version."""
+    h = hashlib.sha256()
+    h.update(f"{_CACHE_FORMAT}\n{__version__}\n{settings!r}\n{config or ControllerConfig()!r}\n".encode())
+    h.update(f"te={float(model.te)!r}\n".encode())
+    for name in ("A", "B", "C", "beta_bar", "q_bar", "gain"):
+        a = np.ascontiguousarray(np.asarray(getattr(model, name), dtype=float))
+        h.update(f"{name}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _to_json(wa: WeightAnalysis) -> dict[str, Any]:
+    return {
+        "format": _CACHE_FORMAT,
+        "weights": wa.weights.tolist(),
+        "rule": list(wa.rule),
+        "free_sets": [[list(iv) for iv in sets] for sets in wa.free_sets],
+        "cascade_overshoot": wa.cascade_overshoot.tolist(),
+        "grid": wa.grid.tolist(),
+        "sigma": wa.sigma.tolist(),
+        "sweeps": wa.sweeps,
+        "structure": wa.structure,
+        "step": wa.step,
+        "tol": wa.tol,
+        "responses": wa.responses,
+    }
+
+
+def _from_json(d: Any, n: int) -> WeightAnalysis | None:
+    """The analysis of a cache file, or None if it is not a valid one for n loops."""
+    try:
+        if d["format"] != _CACHE_FORMAT:
+            return None
+        wa = WeightAnalysis(
+            weights=np.array(d["weights"], dtype=float),
+            rule=tuple(str(r) for r in d["rule"]),
+            free_sets=tuple(tuple((float(lo), float(hi)) for lo, hi in sets) for sets in d["free_sets"]),
+            cascade_overshoot=np.array(d["cascade_overshoot"], dtype=float),
+            grid=np.array(d["grid"], dtype=float),
+            sigma=np.array(d["sigma"], dtype=float),
+            sweeps=int(d["sweeps"]),
+            structure=str(d["structure"]),
+            step=float(d["step"]),
+            tol=float(d["tol"]),
+            responses=int(d["responses"]),
+        )
+    except (KeyError, TypeError, ValueError, IndexError):
+        return None
+    shapes_ok = (
+        wa.weights.shape == (n,)
+        and len(wa.rule) == n
+        and len(wa.free_sets) == n
+        and wa.cascade_overshoot.shape == (n,)
+        and wa.sigma.shape == (n, wa.grid.size)
+    )
+    finite = all(np.all(np.isfinite(a)) for a in (wa.weights, wa.grid, wa.sigma))
+    in_range = bool(np.all((wa.weights >= 0.0) & (wa.weights <= 1.0)))
+    return wa if shapes_ok and finite and in_range else None
+
+
+def _copy(wa: WeightAnalysis) -> WeightAnalysis:
+    """A copy whose arrays the caller may change without changing the cached result."""
+    return dataclasses.replace(
+        wa,
+        weights=wa.weights.copy(),
+        cascade_overshoot=wa.cascade_overshoot.copy(),
+        grid=wa.grid.copy(),
+        sigma=wa.sigma.copy(),
+    )
+
+
+def _read_cached(path: Path, n: int) -> WeightAnalysis | None:
+    try:
+        with open(path, encoding="utf-8") as f:
+            return _from_json(json.load(f), n)
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None  # unreadable or corrupt: recomputed (and rewritten)
+
+
+def _write_cached(path: Path, wa: WeightAnalysis) -> None:
+    """Write the file whole or not at all (a temporary file in the same folder, renamed into place)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                json.dump(_to_json(wa), f)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError:
+        pass  # a folder that cannot be written: no disk cache
+
+
+def clear_weight_cache(disk: bool = False) -> None:
+    """Forget the in-memory results (and, with ``disk``, delete the cache files of :func:`cache_dir`)."""
+    _MEMO.clear()
+    if disk:
+        for f in cache_dir().glob("*.json"):
+            f.unlink(missing_ok=True)
 
 
 def optimal_weights(
@@ -334,6 +594,9 @@ def optimal_weights(
         Bisection tolerance on w.
     max_sweeps : int
         Gauss-Seidel sweeps over the loops at most.
+
+    The result is cached (module docstring): a second call with the same model and settings returns a copy of
+    the first result, from memory or from the on-disk cache.
     """
     if not (
         step > 0
@@ -351,6 +614,41 @@ def optimal_weights(
             f"max_sweeps >= 1; got step={step!r}, n_steps={n_steps!r}, coarse={coarse!r}, xtol={xtol!r}, "
             f"tol={tol!r}, max_sweeps={max_sweeps!r}"
         )
+    mode = _cache_mode()
+    if mode == "off":
+        return _optimal_weights(model, config, step, int(n_steps), tol, int(coarse), xtol, int(max_sweeps))
+    settings = {
+        "step": float(step),
+        "n_steps": int(n_steps),
+        "tol": float(tol),
+        "coarse": int(coarse),
+        "xtol": float(xtol),
+        "max_sweeps": int(max_sweeps),
+    }
+    key = _cache_key(model, config, settings)
+    wa = _MEMO.get(key)
+    path = cache_dir() / f"{key}.json"
+    if wa is None and mode == "disk":
+        wa = _read_cached(path, model.n_layers)
+    if wa is None:
+        wa = _optimal_weights(model, config, step, int(n_steps), tol, int(coarse), xtol, int(max_sweeps))
+        if mode == "disk":
+            _write_cached(path, wa)
+    _MEMO[key] = wa
+    return _copy(wa)
+
+
+def _optimal_weights(
+    model: Any,
+    config: ControllerConfig | None,
+    step: float,
+    n_steps: int,
+    tol: float,
+    coarse: int,
+    xtol: float,
+    max_sweeps: int,
+) -> WeightAnalysis:
+    """The analysis of :func:`optimal_weights` (settings checked), without the cache."""
     n = model.n_layers
     ev = _Responses(model, config, step, int(n_steps))
     grid = np.linspace(0.0, 1.0, int(coarse))

@@ -1,4 +1,4 @@
-"""Linear model of the well around an operating point, for control design (python-control).
+"""Linear model of the well around an operating point, for control design.
 
 The small-signal model of :class:`fmu_plant.dynamics.WellDynamics` from the nozzle openings ``beta`` to the
 layer flows ``q``: for every channel (nozzle i -> layer j)
@@ -14,19 +14,26 @@ It is discretised exactly at the sampling period ``te`` with a zero-order hold; 
 input matrix, ``x[k+1] = Phi x[k] + Gamma0 u[k-d] + Gamma1 u[k-d-1]`` (Franklin, Powell & Workman, *Digital
 Control of Dynamic Systems*, Sec. 4.3.4). Sampling convention: ``y[k] = q(k te)`` is measured before
 ``u[k]`` is applied over ``[k te, (k+1) te)``, as the co-simulation master does.
+
+The model holds plain matrices; python-control (slow to import) is imported only when its state space
+:attr:`LinearModel.ss` is asked for, never to build or run a controller.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 from scipy.linalg import expm
 
 from .hydraulics import flow_sensitivity, operating_point
 from .params import WellParams
+
+if TYPE_CHECKING:  # python-control only for the ``ss`` view of the model
+    import control
 
 __all__ = ["LinearModel", "linearize"]
 
@@ -43,27 +50,30 @@ class LinearModel:
     """Layer flows at the operating point, m^3/h."""
     gain: np.ndarray
     """Static gain ``G[j, i] = dq_j / dbeta_i``, (m^3/h) per unit opening."""
-    ss: control.StateSpace
-    """The model as a discrete-time python-control state space (``dt = te``); delays are states."""
+    A: np.ndarray
+    """State matrix, ``x[k+1] = A x[k] + B du[k]`` (the design-model protocol of
+    :class:`controllers.model.DesignModel`); delays are states."""
+    B: np.ndarray
+    """Input matrix."""
+    C: np.ndarray
+    """Output matrix, ``dq[k] = C x[k]`` (the model is strictly proper: no direct feed-through)."""
 
     @property
     def n_layers(self) -> int:
         return int(self.beta_bar.size)
 
     @property
-    def A(self) -> np.ndarray:
-        """State matrix of :attr:`ss` (the design-model protocol of :class:`controllers.model.DesignModel`)."""
-        return np.asarray(self.ss.A)
+    def D(self) -> np.ndarray:
+        """Feed-through matrix: zero (``y[k]`` is measured before ``u[k]`` is applied)."""
+        return np.zeros((self.C.shape[0], self.B.shape[1]))
 
-    @property
-    def B(self) -> np.ndarray:
-        """Input matrix of :attr:`ss`."""
-        return np.asarray(self.ss.B)
+    @cached_property
+    def ss(self) -> control.StateSpace:
+        """The model as a discrete-time python-control state space (``dt = te``), built on first use."""
+        import control
 
-    @property
-    def C(self) -> np.ndarray:
-        """Output matrix of :attr:`ss` (the model is strictly proper: its D is zero)."""
-        return np.asarray(self.ss.C)
+        n = self.n_layers
+        return control.ss(self.A, self.B, self.C, np.zeros((n, n)), self.te)
 
     def step_coefficients(self, horizon: int) -> np.ndarray:
         """Step-response coefficients ``a[i, j, n - 1] = a_ij(n)`` of Eq. 16a, ``n = 1..horizon``.
@@ -76,7 +86,7 @@ class LinearModel:
         cached = self.__dict__.get("_step_cache")
         if cached is not None and cached.shape[2] >= horizon:
             return cached[:, :, :horizon].copy()
-        A, B, C = (np.asarray(M) for M in (self.ss.A, self.ss.B, self.ss.C))
+        A, B, C = self.A, self.B, self.C
         n_u = B.shape[1]
         out = np.empty((C.shape[0], n_u, horizon))
         x = np.zeros((A.shape[0], n_u))
@@ -183,9 +193,8 @@ def linearize(params: WellParams, beta=None, beta0=None, te: float = 1.0) -> Lin
             add_input(rows, i, d + 1, G1)
         Cd[j, rows] = G[j, i] * c
         pos += k
-    sys = control.ss(Ad, Bd, Cd, np.zeros((n, n)), te)
     return LinearModel(
-        te=te, beta_bar=np.asarray(op.beta, dtype=float), q_bar=np.asarray(op.q, dtype=float), gain=G, ss=sys
+        te=te, beta_bar=np.asarray(op.beta, dtype=float), q_bar=np.asarray(op.q, dtype=float), gain=G, A=Ad, B=Bd, C=Cd
     )
 
 

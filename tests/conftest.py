@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from fmu_plant.params import DEFAULT_WELL_FILE, load_well
@@ -13,6 +15,8 @@ def pytest_configure(config):
     from hypothesis.configuration import set_hypothesis_home_dir
 
     set_hypothesis_home_dir(config._tmp_path_factory.getbasetemp() / "hypothesis")
+    # the weight cache of controllers.weights (also of the command-line runs the tests start) stays in here too
+    os.environ["WATERFLOOD_CACHE_DIR"] = str(config._tmp_path_factory.getbasetemp() / "cache")
 
 
 @pytest.fixture(scope="session")
