@@ -63,9 +63,14 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import multiprocessing
+import os
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
@@ -497,26 +502,142 @@ class CalibrationResult:
 # ---------------------------------------------------------------------------------------------------
 # the fit
 # ---------------------------------------------------------------------------------------------------
-class _Evaluator:
-    """Runs the PID row for parameter vectors, with a cache and an evaluation count."""
+def _row_key(theta: Mapping[str, float], stage: str) -> tuple:
+    return (stage, *(round(float(theta[k]), 9) for k in PARAM_NAMES if k in theta))
 
-    def __init__(self, scenario: Scenario, log: Callable[[str], None]) -> None:
+
+# the worker processes' scenario and design model (set once per worker by the pool's initializer)
+_WORKER: dict[str, object] = {}
+
+
+def _init_worker(scenario: Scenario, model: LinearModel) -> None:
+    _WORKER["scenario"], _WORKER["model"] = scenario, model
+
+
+def _row_task(theta: dict[str, float], stage: str) -> tuple[str, object]:
+    """One evaluation in a worker: ("ok", row) or ("failed", message) for a run that failed."""
+    try:
+        return "ok", pid_row(_WORKER["scenario"], theta, stage, _WORKER["model"])
+    except _RUN_ERRORS as exc:
+        return "failed", str(exc)
+
+
+def _sum_lu_task(theta: dict[str, float]) -> float:
+    """sum L_u of the PID over the whole scenario with the parameters ``theta`` (in a worker or here)."""
+    scenario = _WORKER["scenario"]
+    full = run_scenario(apply_parameters(scenario, theta), ["pid"], fmu=None)[0].table
+    return run_metrics(full, metrics_spec(scenario))["sum_Lu"]
+
+
+def default_workers() -> int:
+    """Worker processes of :func:`calibrate` by default: the cores this process may use."""
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:  # not on Linux
+        return max(os.cpu_count() or 1, 1)
+
+
+class _Evaluator:
+    """Runs the PID row for parameter vectors, with a cache and an evaluation count; with ``workers > 1`` on a
+    process pool, to which :meth:`prefetch` hands the runs the search will ask for next.
+
+    Every run is a pure function of its parameters, so the results (and the search, which asks for them in the
+    same order) do not depend on the number of workers; with more than one worker, ``count`` also counts the
+    speculative runs whose results the search did not need."""
+
+    def __init__(self, scenario: Scenario, log: Callable[[str], None], workers: int = 1) -> None:
         self.scenario = scenario
-        self.log = log
         self.cache: dict[tuple, dict[str, float] | None] = {}
         self.count = 0
         self.model = design_model(scenario)
+        self.workers = int(workers)
+        self._log = log
+        self._pool: ProcessPoolExecutor | None = None
+        self._pending: dict[tuple, Future] = {}
+        self._lock = threading.Lock()
+        self._local = threading.local()
+
+    # the pool ------------------------------------------------------------------------------------
+    def _submit(self, fn: Callable, *args: Any) -> Future:
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker,
+                initargs=(self.scenario, self.model),
+            )
+        return self._pool.submit(fn, *args)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def sum_lu(self, theta: dict[str, float]) -> Callable[[], float]:
+        """Start the whole-scenario run of :func:`_sum_lu_task` (on the pool if there is one); returns a
+        function that waits for its result."""
+        self.count += 1
+        if self.workers > 1:
+            fut = self._submit(_sum_lu_task, dict(theta))
+            return lambda: (lambda v: math.nan if v != v else v)(fut.result())
+        _init_worker(self.scenario, self.model)
+        return lambda: _sum_lu_task(dict(theta))
+
+    # logging: a thread can collect its lines, written later in a fixed order ----------------------
+    def log(self, line: str) -> None:
+        buf = getattr(self._local, "buffer", None)
+        if buf is None:
+            self._log(line)
+        else:
+            buf.append(line)
+
+    def buffered(self, fn: Callable[[], Any]) -> tuple[Any, list[str]]:
+        """Run ``fn`` with this thread's log lines collected; returns (its result, the lines)."""
+        self._local.buffer = []
+        try:
+            return fn(), self._local.buffer
+        finally:
+            self._local.buffer = None
+
+    # the runs -----------------------------------------------------------------------------------
+    def prefetch(self, requests: Iterable[tuple[Mapping[str, float], str]]) -> None:
+        """Start the runs of ``(theta, stage)`` not done or under way (only with more than one worker)."""
+        if self.workers <= 1:
+            return
+        with self._lock:
+            for theta, stage in requests:
+                key = _row_key(theta, stage)
+                if key not in self.cache and key not in self._pending:
+                    self.count += 1
+                    self._pending[key] = self._submit(_row_task, dict(theta), stage)
 
     def row(self, theta: Mapping[str, float], stage: str) -> dict[str, float] | None:
-        key = (stage, *(round(float(theta[k]), 9) for k in PARAM_NAMES if k in theta))
-        if key not in self.cache:
-            self.count += 1
+        key = _row_key(theta, stage)
+        with self._lock:
+            if key in self.cache:
+                return self.cache[key]
+            fut = self._pending.get(key)
+            if fut is None and self.workers > 1:
+                self.count += 1
+                fut = self._pending[key] = self._submit(_row_task, dict(theta), stage)
+            if fut is None:
+                self.count += 1
+        if fut is None:
             try:
-                self.cache[key] = pid_row(self.scenario, theta, stage, self.model)
+                row = pid_row(self.scenario, theta, stage, self.model)
             except _RUN_ERRORS as exc:  # an unstable or invalid parameter set must not stop the search
                 self.log(f"  run failed for {dict(theta)}: {exc}")
-                self.cache[key] = None
-        return self.cache[key]
+                row = None
+        else:
+            status, value = fut.result()
+            if status == "failed":
+                self.log(f"  run failed for {dict(theta)}: {value}")
+            # a NaN comes back from a worker as a new float: the metrics' own math.nan again, as in-process
+            row = {k: math.nan if v != v else v for k, v in value.items()} if status == "ok" else None
+        with self._lock:
+            self.cache[key] = row
+            self._pending.pop(key, None)
+        return row
 
     def cost(self, theta: Mapping[str, float], stage: str, keys: Sequence[str]) -> float:
         row = self.row(theta, stage)
@@ -527,8 +648,114 @@ class _Evaluator:
         return c
 
 
+class _MaxFev(Exception):
+    """The Nelder-Mead evaluation budget is spent."""
+
+
+def _nelder_mead_bounded(
+    f: Callable[[np.ndarray], float],
+    x0: np.ndarray,
+    bounds: Sequence[tuple[float, float]],
+    initial_simplex: np.ndarray,
+    maxfev: int,
+    xatol: float,
+    fatol: float,
+    prefetch: Callable[[list[np.ndarray]], None] | None = None,
+) -> np.ndarray:
+    """Bounded Nelder-Mead, step for step the algorithm of ``scipy.optimize.minimize(method="Nelder-Mead",
+    bounds=..., options={"maxfev", "xatol", "fatol", "initial_simplex"})`` (SciPy 1.17; reflection 1,
+    expansion 2, contraction 1/2, shrink 1/2; trial points clipped into the bounds), so that it visits the
+    same points and returns the same minimum (a test compares the two). What it adds: ``prefetch`` is told,
+    before a trial point is evaluated, the points the iteration may evaluate next (the reflection with the
+    likeliest second point, every vertex of a shrink), so that they can be evaluated in parallel; ``f`` is
+    then asked for them one by one as SciPy would."""
+    lb = np.array([lo for lo, _ in bounds], dtype=float)
+    ub = np.array([hi for _, hi in bounds], dtype=float)
+    rho, chi, psi, sigma = 1.0, 2.0, 0.5, 0.5
+    sim = np.asarray(np.atleast_2d(initial_simplex), dtype=float).copy()
+    N = sim.shape[1]
+    sim = np.clip(np.where(sim > ub, 2 * ub - sim, sim), lb, ub)  # reflected into the interior, as SciPy does
+    calls = [0]
+
+    def func(x: np.ndarray) -> float:
+        if calls[0] >= maxfev:
+            raise _MaxFev
+        calls[0] += 1
+        fx = f(np.copy(x))
+        return fx if np.isscalar(fx) else np.asarray(fx).item()
+
+    def ahead(points: list[np.ndarray]) -> None:
+        if prefetch is not None:
+            prefetch(points[: max(maxfev - calls[0], 0)])
+
+    fsim = np.full((N + 1,), np.inf, dtype=float)
+    ahead(list(sim))
+    try:
+        for k in range(N + 1):
+            fsim[k] = func(sim[k])
+    except _MaxFev:
+        pass
+    ind = np.argsort(fsim)
+    sim, fsim = np.take(sim, ind, 0), np.take(fsim, ind, 0)
+    ind = np.argsort(fsim)
+    fsim, sim = np.take(fsim, ind, 0), np.take(sim, ind, 0)
+    last = "expand"  # which second point the last iteration needed (the guess for this one's)
+    while calls[0] < maxfev:
+        try:
+            if np.max(np.ravel(np.abs(sim[1:] - sim[0]))) <= xatol and np.max(np.abs(fsim[0] - fsim[1:])) <= fatol:
+                break
+            xbar = np.add.reduce(sim[:-1], 0) / N
+            xr = np.clip((1 + rho) * xbar - rho * sim[-1], lb, ub)
+            xe = np.clip((1 + rho * chi) * xbar - rho * chi * sim[-1], lb, ub)
+            xc = np.clip((1 + psi * rho) * xbar - psi * rho * sim[-1], lb, ub)
+            xcc = np.clip((1 - psi) * xbar + psi * sim[-1], lb, ub)
+            ahead([xr, {"expand": xe, "outside": xc}.get(last, xcc)])
+            fxr = func(xr)
+            doshrink = 0
+            if fxr < fsim[0]:
+                last = "expand"
+                fxe = func(xe)
+                if fxe < fxr:
+                    sim[-1], fsim[-1] = xe, fxe
+                else:
+                    sim[-1], fsim[-1] = xr, fxr
+            elif fxr < fsim[-2]:
+                sim[-1], fsim[-1] = xr, fxr
+            else:
+                if fxr < fsim[-1]:
+                    last = "outside"
+                    fxc = func(xc)
+                    if fxc <= fxr:
+                        sim[-1], fsim[-1] = xc, fxc
+                    else:
+                        doshrink = 1
+                else:
+                    last = "inside"
+                    fxcc = func(xcc)
+                    if fxcc < fsim[-1]:
+                        sim[-1], fsim[-1] = xcc, fxcc
+                    else:
+                        doshrink = 1
+                if doshrink:
+                    shrunk = [np.clip(sim[0] + sigma * (sim[j] - sim[0]), lb, ub) for j in range(1, N + 1)]
+                    ahead(shrunk)
+                    for j in range(1, N + 1):
+                        sim[j] = shrunk[j - 1]
+                        fsim[j] = func(sim[j])
+        except _MaxFev:
+            pass
+        ind = np.argsort(fsim)
+        sim, fsim = np.take(sim, ind, 0), np.take(fsim, ind, 0)
+    return sim[0].copy()
+
+
 def _nelder_mead(
-    f: Callable[[np.ndarray], float], x0: np.ndarray, names: Sequence[str], maxfev: int, tol: tuple[float, float]
+    f: Callable[[np.ndarray], float],
+    x0: np.ndarray,
+    names: Sequence[str],
+    maxfev: int,
+    tol: tuple[float, float],
+    prefetch: Callable[[list[np.ndarray]], None] | None = None,
 ) -> np.ndarray:
     bounds = [BOUNDS[k] for k in names]
     pts = [x0.copy()]
@@ -539,14 +766,7 @@ def _nelder_mead(
         p[j] = x0[j] + step if x0[j] + step <= hi else x0[j] - step
         p[j] = min(max(p[j], lo), hi)
         pts.append(p)
-    res = minimize(
-        f,
-        x0,
-        method="Nelder-Mead",
-        bounds=bounds,
-        options={"maxfev": int(maxfev), "xatol": tol[0], "fatol": tol[1], "initial_simplex": np.array(pts)},
-    )
-    return np.asarray(res.x, dtype=float)
+    return _nelder_mead_bounded(f, x0, bounds, np.array(pts), int(maxfev), tol[0], tol[1], prefetch)
 
 
 def _grid_points(grid: Mapping[str, Sequence[float]], names: Sequence[str]) -> list[dict[str, float]]:
@@ -576,7 +796,9 @@ def _fit_stage(
     if not names:
         return {}
     best, best_cost = None, math.inf
-    for p in _grid_points(grid, names):
+    points = _grid_points(grid, names)
+    ev.prefetch(({**fixed, **p}, stage) for p in points)
+    for p in points:
         c = ev.cost({**fixed, **p}, stage, keys)
         if c < best_cost:
             best, best_cost = p, c
@@ -584,22 +806,35 @@ def _fit_stage(
         return dict(best)
     x0 = np.array([best[k] for k in names])
 
-    def f(x):
-        return ev.cost({**fixed, **dict(zip(names, map(float, x), strict=True))}, stage, keys)
+    def theta_of(x) -> dict[str, float]:
+        return {**fixed, **dict(zip(names, map(float, x), strict=True))}
 
-    x = _nelder_mead(f, x0, names, maxfev, _TOL[stage])
+    def f(x):
+        return ev.cost(theta_of(x), stage, keys)
+
+    def ahead(xs: list[np.ndarray]) -> None:
+        ev.prefetch((theta_of(x), stage) for x in xs)
+
+    x = _nelder_mead(f, x0, names, maxfev, _TOL[stage], ahead)
     fit = dict(zip(names, map(float, x), strict=True))
     return fit if f(x) <= best_cost else dict(best)
+
+
+def _jacobian_points(theta: dict[str, float]) -> list[tuple[str, float, float]]:
+    """(parameter, value up, value down) of every column of the central-difference Jacobian."""
+    out = []
+    for k in PARAM_NAMES:
+        kind, size = JACOBIAN_STEPS[k]
+        h = size * abs(theta[k]) if kind == "rel" else size
+        lo, hi = BOUNDS[k]
+        out.append((k, min(theta[k] + h, hi), max(theta[k] - h, lo)))
+    return out
 
 
 def _jacobian(ev: _Evaluator, theta: dict[str, float]) -> tuple[np.ndarray, dict[str, float]]:
     J = np.zeros((len(TARGET_KEYS), len(PARAM_NAMES)))
     steps = {}
-    for j, k in enumerate(PARAM_NAMES):
-        kind, size = JACOBIAN_STEPS[k]
-        h = size * abs(theta[k]) if kind == "rel" else size
-        lo, hi = BOUNDS[k]
-        up, down = min(theta[k] + h, hi), max(theta[k] - h, lo)
+    for j, (k, up, down) in enumerate(_jacobian_points(theta)):
         r_up = residuals(ev.row({**theta, k: up}, "all") or {}, TARGET_KEYS)
         r_dn = residuals(ev.row({**theta, k: down}, "all") or {}, TARGET_KEYS)
         J[:, j] = [(r_up[t] - r_dn[t]) / (up - down) for t in TARGET_KEYS]
@@ -648,13 +883,28 @@ def _profile(
     order = sorted(lags)
     k0 = min(range(len(order)), key=lambda k: abs(order[k] - theta["lag_s"]))
     fits: dict[int, dict[str, float]] = {}
-    for path in (range(k0, len(order)), range(k0 - 1, -1, -1)):
+
+    def walk(path: Iterable[int]) -> None:
         for k in path:
             prev = fits.get(k - 1 if k > k0 else k + 1, theta)
             held = {"lag_s": order[k], **{n: theta[n] for n in ("zeta", "dead_time_s") if n not in refit}}
             start = {name: (prev[name],) for name in refit}
             fit = _fit_stage(ev, held, refit, "actuator", ACTUATOR_TARGETS, start, maxfev) if refit else {}
             fits[k] = {**held, **fit}
+
+    walk([k0])
+    # the two walks away from k0 depend on fits[k0] only: with workers, side by side (each in a thread that
+    # waits for its runs), their log lines written afterwards in the order of the walk one by one
+    up, down = range(k0 + 1, len(order)), range(k0 - 1, -1, -1)
+    if ev.workers > 1:
+        with ThreadPoolExecutor(max_workers=2) as threads:
+            walks = [threads.submit(ev.buffered, lambda p=p: walk(p)) for p in (up, down)]
+            for w in walks:
+                for line in w.result()[1]:
+                    ev.log(line)
+    else:
+        walk(up)
+        walk(down)
     return tuple(_point(ev, fits[k]) for k in range(len(order)))
 
 
@@ -756,6 +1006,7 @@ def calibrate(
     profile_maxfev: int = 12,
     jacobian: bool = True,
     fixed: Sequence[str] | Mapping[str, float] = ("dead_time_s",),
+    workers: int | None = None,
 ) -> CalibrationResult:
     """Fit the actuator and the 450 s pump disturbance to the paper's PID row of Table 3 (deterministic).
 
@@ -785,6 +1036,13 @@ def calibrate(
         determine it (its effect is that of about 1.6 times as much lag, and with the lag re-fitted any dead
         time below about 0.5 s gives the same cost to within a few %), so it stays the well file's
         assumption. ``()`` fits all five.
+    workers : int, optional
+        Processes the closed-loop runs are spread over (default: :func:`default_workers`, every core this
+        process may use; 1: all in this process). The fit does not depend on it: every run is a pure function
+        of its parameters and the search asks for them in the same order; with more than one worker the runs
+        the search will ask for next are started ahead (the grid points, the Nelder-Mead trial points that an
+        iteration may need, the Jacobian and slice points, the two halves of the profile side by side), so
+        :attr:`CalibrationResult.evaluations` then also counts the speculative runs it did not need.
 
     Returns
     -------
@@ -800,6 +1058,10 @@ def calibrate(
     for name, v in (("maxfev", maxfev), ("maxfev_disturbance", maxfev_disturbance), ("profile_maxfev", profile_maxfev)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
             raise ValueError(f"{name} must be an integer >= 0: got {v!r}")
+    if workers is None:
+        workers = default_workers()
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1: got {workers!r}")
     lags = tuple(float(x) for x in profile_lags)
     bad = [x for x in lags if not BOUNDS["lag_s"][0] <= x <= BOUNDS["lag_s"][1]]
     if bad:
@@ -818,7 +1080,47 @@ def calibrate(
         held = _check_parameters({k: min(max(own[k], BOUNDS[k][0]), BOUNDS[k][1]) for k in fixed})
     free_act = [k for k in ACTUATOR_PARAMS if k not in held]
     free_dist = [k for k in DISTURBANCE_PARAMS if k not in held]
-    ev = _Evaluator(scenario, log)
+    ev = _Evaluator(scenario, log, workers)
+    try:
+        return _calibrate(
+            ev,
+            scenario,
+            t_start,
+            t_act,
+            t_all,
+            own,
+            held,
+            free_act,
+            free_dist,
+            grid,
+            maxfev,
+            maxfev_disturbance,
+            lags,
+            profile_maxfev,
+            jacobian,
+        )
+    finally:
+        ev.close()
+
+
+def _calibrate(
+    ev,
+    scenario,
+    t_start,
+    t_act,
+    t_all,
+    own,
+    held,
+    free_act,
+    free_dist,
+    grid,
+    maxfev,
+    maxfev_disturbance,
+    lags,
+    profile_maxfev,
+    jacobian,
+) -> CalibrationResult:
+    """The stages of :func:`calibrate` (settings checked) on the evaluator ``ev``."""
 
     # stage 1: the actuator, from the runs up to the disturbance
     if grid is True:
@@ -847,6 +1149,11 @@ def calibrate(
     if row is None:
         raise CosimError(f"the PID run at the fit {theta} failed; see the log")
     res = residuals(row)
+    # the runs that depend on the fit alone, started now (with workers): sum L_u, the Jacobian, the slice
+    sum_lu = ev.sum_lu(theta)
+    if jacobian:
+        ev.prefetch(({**theta, k: v}, "all") for k, up, down in _jacobian_points(theta) for v in (up, down))
+    ev.prefetch(({**act, "lag_s": lag}, "actuator") for lag in sorted(lags))
 
     J = steps = None
     sv: tuple[float, ...] = ()
@@ -875,9 +1182,7 @@ def calibrate(
     cut = tuple(_point(ev, {**act, "lag_s": lag}) for lag in sorted(lags))
 
     # sum L_u: not a target; ours over the whole scenario (first move counted) next to the paper's number
-    full = run_scenario(apply_parameters(scenario, theta), ["pid"], fmu=None)[0].table
-    ev.count += 1
-    achieved = {**row, "sum_Lu": run_metrics(full, metrics_spec(scenario))["sum_Lu"]}
+    achieved = {**row, "sum_Lu": sum_lu()}
     m, mu = _actuator_fields(theta["lag_s"], theta["zeta"])
     return CalibrationResult(
         parameters=theta,

@@ -264,3 +264,70 @@ def test_fit_per_layer_lags_starts_from_the_common_lag(scenario):
     assert out["residuals"] == common
     with pytest.raises(ValueError, match=r"maxfev must be an integer >= 0"):
         cal.fit_per_layer_lags(scenario, SLOW, maxfev=-2)
+
+
+@pytest.mark.slow
+def test_calibration_does_not_depend_on_the_worker_count(scenario):
+    sc = _compressed(scenario)
+    one = cal.calibrate(sc, log=lambda s: None, workers=1, **REDUCED)
+    lines: list[str] = []
+    two = cal.calibrate(sc, log=lines.append, workers=2, **REDUCED)
+    for f in dataclasses.fields(cal.CalibrationResult):
+        if f.name in ("evaluations", "wall_s"):
+            continue
+        a, b = getattr(one, f.name), getattr(two, f.name)
+        if isinstance(a, np.ndarray):
+            assert np.array_equal(a, b), f.name
+        else:
+            assert a == b, f.name
+    assert two.evaluations >= one.evaluations  # plus the speculative runs
+    assert lines and all(line.startswith("  ") for line in lines)
+
+
+def _scipy_trace(f, x0, bounds, simplex, maxfev, xatol, fatol):
+    from scipy.optimize import minimize
+
+    seen = []
+
+    def g(x):
+        seen.append(np.array(x))
+        return f(x)
+
+    res = minimize(
+        g,
+        x0,
+        method="Nelder-Mead",
+        bounds=bounds,
+        options={"maxfev": maxfev, "xatol": xatol, "fatol": fatol, "initial_simplex": simplex},
+    )
+    return np.asarray(res.x), seen
+
+
+@pytest.mark.parametrize("maxfev", [3, 7, 40, 400])
+@pytest.mark.parametrize("fn", ["rosenbrock", "kinked", "flat"])
+def test_nelder_mead_visits_the_points_scipy_visits(fn, maxfev):
+    """The bounded Nelder-Mead with look-ahead is SciPy's, point for point (the reference implementation)."""
+
+    def f(x):
+        if fn == "rosenbrock":
+            return float((1 - x[0]) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2)
+        if fn == "kinked":
+            return float(abs(x[0] - 0.3) + 2 * abs(x[1] + 0.7) + 0.1 * x[0] * x[1])
+        return float(np.round(x[0] ** 2 + x[1] ** 2, 1))  # plateaus: ties and shrinks
+
+    bounds = [(-1.0, 2.0), (-1.5, 1.0)]
+    x0 = np.array([1.9, 0.9])
+    simplex = np.array([x0, [2.2, 0.9], [1.9, 0.6]])  # one vertex outside: reflected into the bounds
+    want_x, want_seen = _scipy_trace(f, x0, bounds, simplex, maxfev, 1e-6, 1e-9)
+    seen, asked = [], []
+
+    def g(x):
+        seen.append(np.array(x))
+        return f(x)
+
+    got = cal._nelder_mead_bounded(g, x0, bounds, simplex, maxfev, 1e-6, 1e-9, asked.extend)
+    assert np.array_equal(got, want_x)
+    assert len(seen) == len(want_seen) and all(np.array_equal(a, b) for a, b in zip(seen, want_seen, strict=True))
+    # the vertices and the reflections were announced before they were evaluated (the second points are a guess)
+    announced = sum(any(np.array_equal(p, q) for q in asked) for p in seen)
+    assert announced >= min(len(seen), 3)
