@@ -10,11 +10,14 @@ bounds are active in part of the samples. Per kind it reports the median wall ti
 * ``step``: ``ctrl.step(t, y, r)`` alone;
 * ``sample``: what the master pays per sample: ``step``, ``observe_applied`` and reading ``info``;
 
-and, in the same run, the median OSQP solve time of the MPC (``info["qp_solve_us"]``, OSQP's ``solve()``
-alone): the floor of an MPC step. Printed ratios: MPC step / MPC solve (goal <= 2), fusion step / MPC solve
-(goal <= 2.5). The machine may be shared: each figure is the range (min - max) of the medians over
-``--repeat`` closed loops. No assertion; it only prints figures. ``--profile KIND`` prints where the time of
-that kind's loop goes (cProfile, top functions by own time).
+and, in the same run, the median OSQP solve time of the MPC (``info["qp_solve_us"]``, the solver's ``solve()``
+alone): the floor of an MPC step. The MPC calls OSQP's compiled extension directly; ``mpc-py`` is the same
+MPC made to go through OSQP's Python interface (``osqp.OSQP.update`` / ``solve``, as before), whose
+``solve()`` wraps the same compiled solve in Python bookkeeping of its own: its solve time is the floor the
+MPC step was compared with before. Printed ratios: MPC step / MPC solve (goal <= 2), fusion step / MPC solve
+(goal <= 2.5), each against both floors. The machine may be shared: each figure is the range (min - max) of
+the medians over ``--repeat`` closed loops. No assertion; it only prints figures. ``--profile KIND`` prints
+where the time of that kind's loop goes (cProfile, top functions by own time).
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from controllers.paper import PAPER_WEIGHTS
 from cosim.design import controller_config, design_model
 from cosim.scenario import load_scenario
 
-KINDS = ("pid", "mpc", "cascade", "fusion")
+KINDS = ("pid", "mpc", "mpc-py", "cascade", "fusion")
 SCENARIO = Path(__file__).resolve().parents[1] / "cosim" / "scenarios" / "paper_flow_control.toml"
 
 
@@ -89,9 +92,10 @@ def main(argv=None) -> int:
     model = design_model(sc)
     cfg = controller_config(sc, PAPER_WEIGHTS)
     r_seq = setpoints(model, args.samples)
-    ctrls = {kind: build_controller(kind, model, cfg) for kind in KINDS}
+    ctrls = {kind: build_controller(kind.removesuffix("-py"), model, cfg) for kind in KINDS}
+    ctrls["mpc-py"]._osqp_solver = None  # through osqp.OSQP's Python methods
     med: dict[str, dict[str, list[float]]] = {k: {"step": [], "sample": [], "solve": []} for k in KINDS}
-    ratios: dict[str, list[float]] = {"mpc": [], "fusion": []}
+    ratios: dict[str, list[float]] = {"mpc": [], "fusion": [], "mpc/py": [], "fusion/py": []}
     for _ in range(args.repeat):
         for kind in KINDS:  # interleaved, so that a busy moment of the machine hits every kind alike
             st, sa, so = closed_loop(ctrls[kind], model, r_seq)
@@ -99,9 +103,11 @@ def main(argv=None) -> int:
             med[kind]["sample"].append(statistics.median(sa))
             if so:
                 med[kind]["solve"].append(statistics.median(so))
-        solve = med["mpc"]["solve"][-1]
+        solve, solve_py = med["mpc"]["solve"][-1], med["mpc-py"]["solve"][-1]
         ratios["mpc"].append(med["mpc"]["step"][-1] / solve)
         ratios["fusion"].append(med["fusion"]["step"][-1] / solve)
+        ratios["mpc/py"].append(med["mpc"]["step"][-1] / solve_py)
+        ratios["fusion/py"].append(med["fusion"]["step"][-1] / solve_py)
     print(f"controller step, {sc.name}, N = {sc.n_layers}, {args.samples} samples x {args.repeat} loops")
     print("range of the medians over the loops, us:")
     print(f"{'kind':<8} {'step':>17} {'step+observe+info':>19} {'its OSQP solve':>17}")
@@ -109,9 +115,14 @@ def main(argv=None) -> int:
         m = med[kind]
         solve = span(m["solve"]) if m["solve"] else f"{'-':>17}"
         print(f"{kind:<8} {span(m['step'])} {span(m['sample']):>19} {solve:>17}")
-    rm, rf = ratios["mpc"], ratios["fusion"]
-    print(f"MPC step / MPC solve (same loop):    {min(rm):.2f} - {max(rm):.2f}  (goal <= 2)")
-    print(f"fusion step / MPC solve (same run):  {min(rf):.2f} - {max(rf):.2f}  (goal <= 2.5)")
+    for label, key, goal in (
+        ("MPC step / its compiled solve", "mpc", 2),
+        ("fusion step / MPC compiled solve", "fusion", 2.5),
+        ("MPC step / osqp Python solve()", "mpc/py", 2),
+        ("fusion step / osqp Python solve()", "fusion/py", 2.5),
+    ):
+        r = ratios[key]
+        print(f"{label + ' (same run):':<44} {min(r):5.2f} - {max(r):5.2f}  (goal <= {goal})")
     if args.profile:
         prof = cProfile.Profile()
         prof.enable()

@@ -404,7 +404,8 @@ class MPC(Controller):
                 self._u_vec[rows] = _INF
             else:
                 self._l_vec[rows] = -_INF
-            self._soft_rows.append((name, rows, self._keep[name], sign))
+            keep = self._keep[name]
+            self._soft_rows.append((name, rows, slice(None) if keep.all() else np.nonzero(keep)[0], sign))
             start += k
         self._l_vec[start:] = 0.0  # s >= 0
         self._u_vec[start:] = _INF
@@ -492,10 +493,16 @@ class MPC(Controller):
         nu = self._nu
         qvec = self._qvec
         np.multiply(self._AtQ @ dev, -2.0, out=qvec[:nu])
-        du_lo, du_hi, lo_u, hi_u = self._hard_bounds()
         l_vec, u_vec = self._l_vec, self._u_vec
-        l_vec[:nu], u_vec[:nu] = du_lo, du_hi
-        l_vec[nu : self._n_hard], u_vec[nu : self._n_hard] = lo_u, hi_u
+        if self.M == 1:  # every move is a first move: its rate bound and its opening bound, in place
+            du_lo, du_hi = l_vec[:nu], u_vec[:nu]
+            np.maximum(self._neg_du_rep, np.subtract(self.u_min, self._u_applied, out=du_lo), out=du_lo)
+            np.minimum(self._du_rep, np.subtract(self.u_max, self._u_applied, out=du_hi), out=du_hi)
+            np.minimum(du_lo, du_hi, out=du_lo)  # an input applied outside its limits: move back as far as allowed
+        else:
+            du_lo, du_hi, lo_u, hi_u = self._hard_bounds()
+            l_vec[:nu], u_vec[:nu] = du_lo, du_hi
+            l_vec[nu : self._n_hard], u_vec[nu : self._n_hard] = lo_u, hi_u
         for name, rows, keep, sign in self._soft_rows:
             b = self._soft_bound(name, free)[keep]
             if sign > 0:
@@ -507,8 +514,11 @@ class MPC(Controller):
         # Does the unconstrained optimum (Eq. 16b) violate a limit? Then the optimum has an active set and
         # OSQP's polishing step (exact solution of the active set's KKT system) is switched on; otherwise
         # plain ADMM converges in a few warm-started iterations.
-        Ax = self._Acon_du @ du_cf
-        active = bool(((Ax < l_vec - 1e-12) | (Ax > u_vec + 1e-12)).any())
+        if self._n_con == nu:  # the rows are the moves themselves
+            active = bool((du_cf < l_vec - 1e-12).any() or (du_cf > u_vec + 1e-12).any())
+        else:
+            Ax = self._Acon_du @ du_cf
+            active = bool((Ax < l_vec - 1e-12).any() or (Ax > u_vec + 1e-12).any())
         if active != self._polishing:
             self._set_polishing(active)
         solver = self._osqp_solver

@@ -80,7 +80,7 @@ RULE_LARGEST = "cascade overshoots: largest overshoot-free weight"
 RULE_SMALLEST = "cascade does not overshoot: smallest overshoot-free weight"
 RULE_NEVER = "no weight overshoots: weight with the highest first peak"
 RULE_ALWAYS = "every weight overshoots: weight with the smallest overshoot"
-_LOOKAHEAD = 3  # bisection steps whose possible midpoints are simulated together (2^3 - 1 = 7 candidates)
+_LOOKAHEAD = 2  # bisection steps whose possible midpoints are simulated together (2^3 - 1 = 7 candidates)
 
 
 def first_peak_overshoot(z: np.ndarray) -> float:
@@ -237,6 +237,7 @@ class _Responses:
             a_pad[k, :, :, : a.shape[2]] = a
             a_pad[k, :, :, a.shape[2] :] = a[:, :, -1:]
         K1 = np.array(K1)  # (c, n, n P)
+        aT = np.ascontiguousarray(a_pad.transpose(0, 1, 3, 2)).reshape(c, n * Nmax, n)  # Eq. 19's a_N per candidate
         w = np.array(ws)  # (c, n)
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
         S, Dd = ctrl.S, self._Dd
@@ -257,9 +258,9 @@ class _Responses:
             cor[:, :, 0] = pred[:, :, 0] + e
             free = np.concatenate([cor[:, :, 1:], cor[:, :, -1:]], axis=2)  # Eq. 19's shift
             dev = Rw - free[:, :, :P].reshape(c, n * P)
-            du = np.einsum("cip,cp->ci", K1, dev)  # Eq. 16b
+            du = np.matmul(K1, dev[:, :, None])[:, :, 0]  # Eq. 16b
             u_m = u_m + du
-            pred = free + np.einsum("cijt,cj->cit", a_pad, du)
+            pred = free + np.matmul(aT, du[:, :, None]).reshape(c, n, Nmax)
             r_c = u_m @ S.T
             v = st @ Cp.T + r_c @ Dpr.T + dy @ Dpy.T
             st = st @ Ap.T + r_c @ Bpr.T + dy @ Bpy.T
@@ -378,7 +379,10 @@ def _one_loop(ev: _Responses, loop: int, weights, grid: np.ndarray, tol: float, 
         return ev.sigma(loop, w) <= tol
 
     def lookahead(a: float, b: float) -> None:
-        """Simulate at once every midpoint the next _LOOKAHEAD bisection steps from (a, b) can ask for."""
+        """Simulate at once every midpoint the next _LOOKAHEAD bisection steps from (a, b) can ask for (paper
+        structure: stacked; the blend's closed loop is simulated one at a time, so there it would only cost)."""
+        if ev.structure != "paper":
+            return
         points: list[float] = []
 
         def collect(a: float, b: float, depth: int) -> None:

@@ -556,6 +556,8 @@ class _Evaluator:
         self._pending: dict[tuple, Future] = {}
         self._lock = threading.Lock()
         self._local = threading.local()
+        #: ("submit" | "wait", key) in the order this process did them (benchmarks/bench_calibrate.py)
+        self.trace: list[tuple[str, tuple]] = []
 
     # the pool ------------------------------------------------------------------------------------
     def _submit(self, fn: Callable, *args: Any) -> Future:
@@ -577,6 +579,7 @@ class _Evaluator:
         """Start the whole-scenario run of :func:`_sum_lu_task` (on the pool if there is one); returns a
         function that waits for its result."""
         self.count += 1
+        self.trace += [("submit", ("sum_Lu",)), ("wait", ("sum_Lu",))]
         if self.workers > 1:
             fut = self._submit(_sum_lu_task, dict(theta))
             return lambda: (lambda v: math.nan if v != v else v)(fut.result())
@@ -609,6 +612,7 @@ class _Evaluator:
                 key = _row_key(theta, stage)
                 if key not in self.cache and key not in self._pending:
                     self.count += 1
+                    self.trace.append(("submit", key))
                     self._pending[key] = self._submit(_row_task, dict(theta), stage)
 
     def row(self, theta: Mapping[str, float], stage: str) -> dict[str, float] | None:
@@ -617,11 +621,12 @@ class _Evaluator:
             if key in self.cache:
                 return self.cache[key]
             fut = self._pending.get(key)
-            if fut is None and self.workers > 1:
-                self.count += 1
-                fut = self._pending[key] = self._submit(_row_task, dict(theta), stage)
             if fut is None:
                 self.count += 1
+                self.trace.append(("submit", key))
+                if self.workers > 1:
+                    fut = self._pending[key] = self._submit(_row_task, dict(theta), stage)
+            self.trace.append(("wait", key))
         if fut is None:
             try:
                 row = pid_row(self.scenario, theta, stage, self.model)
