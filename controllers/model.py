@@ -3,11 +3,11 @@
 The controllers are designed on a discrete-time linear model ``du -> dy`` of the well around an operating
 point (deviations from ``beta_bar`` and ``q_bar``), sampled at ``te``, strictly proper (``y[k]`` is measured
 before ``u[k]`` is applied, so a move at sample k shows first in ``y[k+1]``). :class:`DesignModel` is that
-dependency as a protocol: the project's :class:`fmu_plant.linear.LinearModel` (python-control) satisfies it,
-and so does :class:`MatrixModel`, a frozen dataclass of numpy arrays that can be written to and read from JSON
-exactly (:meth:`MatrixModel.to_dict`, :meth:`MatrixModel.from_dict`). The controller FMUs ship a
-:class:`MatrixModel` as a resource, so the controllers run where python-control is not installed (numpy,
-scipy and osqp are all they need).
+dependency as a protocol: the project's :class:`fmu_plant.linear.LinearModel` (numpy matrices; python-control
+only for its ``ss`` view) satisfies it, and so does :class:`MatrixModel`, a frozen dataclass of numpy arrays that
+can be written to and read from JSON exactly (:meth:`MatrixModel.to_dict`, :meth:`MatrixModel.from_dict`). The
+controller FMUs ship a :class:`MatrixModel` as a resource, so the controllers run where python-control is not
+installed (numpy, scipy and osqp are all they need).
 
 :func:`step_response` is the one implementation of the unit-step response of such a model; both model
 classes use it, so a :class:`MatrixModel` made from a :class:`~fmu_plant.linear.LinearModel` gives the same
