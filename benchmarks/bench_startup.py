@@ -12,14 +12,16 @@ Each figure is the wall time of a fresh Python process, from its start to its ex
 * ``run, cache warm``: the same with an on-disk weight cache (``WATERFLOOD_CACHE_DIR`` in a temporary
   folder, filled by one run before the timing): the optimal weights are read back.
 
-Printed ratios: each run over the floor (goal <= 5). The plant is the FMU (built once, before the timing, if
-missing) unless ``--in-process``. No assertion; it only prints figures.
+Printed ratios: each run over the floor (goal <= 5), in wall time and in CPU time (user + system of the
+process; on a machine shared with other jobs the wall time mostly measures the other jobs). The plant is the
+FMU (built once, before the timing, if missing) unless ``--in-process``. No assertion; it only prints figures.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -30,10 +32,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def timed(cmd: list[str], env: dict[str, str]) -> float:
-    t0 = time.perf_counter()
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def timed(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """Wall time and CPU time (user + system) of one process, s."""
+    c0, t0 = _children_cpu(), time.perf_counter()
     subprocess.run(cmd, check=True, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _children_cpu() - c0
 
 
 def main(argv=None) -> int:
@@ -60,17 +68,26 @@ def main(argv=None) -> int:
         }
         timed(cases["run, cache warm"][0], warm)  # builds the FMU if missing and fills the weight cache
         times: dict[str, list[float]] = {name: [] for name in cases}
+        cpus: dict[str, list[float]] = {name: [] for name in cases}
         for _ in range(args.repeat):
             for name, (cmd, env) in cases.items():
-                times[name].append(timed(cmd, env))
-    floor = statistics.median(times["floor"])
+                wall, cpu = timed(cmd, env)
+                times[name].append(wall)
+                cpus[name].append(cpu)
+    floor, floor_cpu = statistics.median(times["floor"]), statistics.median(cpus["floor"])
     plant = "in-process plant" if args.in_process else "plant FMU"
     print(f"whole processes, {args.scenario}, fusion, {plant}, median (range) over {args.repeat}, s:")
-    for name, ts in times.items():
-        med = statistics.median(ts)
-        ratio = "" if name == "floor" else f"   {med / floor:5.2f} x floor"
-        print(f"{name:<16} {med:6.2f}  ({min(ts):.2f} - {max(ts):.2f}){ratio}")
-    print("goal: run <= 5 x floor")
+    print(f"{'':<16} {'wall':>6} {'(range)':<15} {'':<14} {'CPU':>6} {'(range)':<15}")
+    for name in cases:
+        ts, cs = times[name], cpus[name]
+        med, cmed = statistics.median(ts), statistics.median(cs)
+        ratio = f"{med / floor:5.2f} x floor" if name != "floor" else ""
+        cratio = f"{cmed / floor_cpu:5.2f} x floor" if name != "floor" else ""
+        print(
+            f"{name:<16} {med:6.2f} ({min(ts):.2f} - {max(ts):.2f})  {ratio:<14} "
+            f"{cmed:6.2f} ({min(cs):.2f} - {max(cs):.2f})  {cratio}"
+        )
+    print("goal: run <= 5 x floor (CPU time: the figure to compare when the machine is shared)")
     return 0
 
 
