@@ -26,8 +26,10 @@ cascade (all 1) and sweeping the loops in turn until no weight moves by more tha
 The configured weights are not used (only their structure), so the analysis works for any number of loops.
 
 **Speed.** The paper structure's closed loop is linear, so the candidates of the coarse grid are simulated
-together (one stacked closed loop, :meth:`_Responses.prefetch`), and so are the midpoints the next three
-bisection steps can ask for; the bisection then takes exactly the steps it would take one by one.
+together (one stacked closed loop, :meth:`_Responses.prefetch`). The bisection's midpoints are simulated one
+by one: simulating the midpoints a few steps ahead together as well was measured to cost more than it saves,
+because every candidate needs its own MPC design (its generalized system's step response), which dominates
+for many loops.
 
 **Cache.** :func:`optimal_weights` keeps its result per design model and settings: in memory for the process,
 and on disk as one JSON file per result, under ``$WATERFLOOD_CACHE_DIR/weights`` (default: the user cache
@@ -80,7 +82,6 @@ RULE_LARGEST = "cascade overshoots: largest overshoot-free weight"
 RULE_SMALLEST = "cascade does not overshoot: smallest overshoot-free weight"
 RULE_NEVER = "no weight overshoots: weight with the highest first peak"
 RULE_ALWAYS = "every weight overshoots: weight with the smallest overshoot"
-_LOOKAHEAD = 2  # bisection steps whose possible midpoints are simulated together (2^3 - 1 = 7 candidates)
 
 
 def first_peak_overshoot(z: np.ndarray) -> float:
@@ -378,35 +379,9 @@ def _one_loop(ev: _Responses, loop: int, weights, grid: np.ndarray, tol: float, 
         w[loop] = x
         return ev.sigma(loop, w) <= tol
 
-    def lookahead(a: float, b: float) -> None:
-        """Simulate at once every midpoint the next _LOOKAHEAD bisection steps from (a, b) can ask for (paper
-        structure: stacked; the blend's closed loop is simulated one at a time, so there it would only cost)."""
-        if ev.structure != "paper":
-            return
-        points: list[float] = []
-
-        def collect(a: float, b: float, depth: int) -> None:
-            if depth == 0 or abs(b - a) <= xtol:
-                return
-            m = 0.5 * (a + b)
-            points.append(m)
-            collect(m, b, depth - 1)
-            collect(a, m, depth - 1)
-
-        collect(a, b, _LOOKAHEAD)
-        cands = []
-        for x in points:
-            w[loop] = x
-            cands.append(w.copy())
-        ev.prefetch(loop, cands)
-
     def boundary(a: float, b: float) -> float:
         """The overshoot-free end (within xtol) of the boundary between a (free) and b (overshooting)."""
-        done = 0
         while abs(b - a) > xtol:
-            if done % _LOOKAHEAD == 0:
-                lookahead(a, b)
-            done += 1
             m = 0.5 * (a + b)
             if is_free(m):
                 a = m
