@@ -28,12 +28,24 @@ the wellhead quantities follow from it by Eq. 6 and the pump curve.
 Integration
 -----------
 Every state is linear time-invariant and every input is piecewise constant (the host holds commands between
-communication points; delayed commands switch at known instants). The model therefore advances on a fixed
-internal grid of micro-steps ``h`` with the exact transition matrices (zero-order hold), and adds any input
-switch that falls inside a micro-step by superposition of the exact step response. Results do not depend on
-how a host slices time: communication points on the grid give bit-identical states; off the grid the only
-difference is floating-point rounding (below 1e-12 relative). Instants closer than 1e-9 micro-steps to a
-grid point are snapped to it.
+communication points; delayed commands switch at known instants). Between switches the exact solution is the
+zero-order-hold transition ``[x; u](t + s) = E(s) [x; u](t)`` with ``E(s) = expm([[A, B], [0, 0]] s)`` of each
+nozzle's channel (Eq. 10 for the stem, the wave lag of Eq. 13 for the lag state). The model keeps its state
+on a fixed internal grid of micro-steps ``h`` and honours the grid only where it matters, at the switches:
+
+* a communication step that ends on the grid is one transition ``E(h)**M`` (M micro-steps, binary powers of
+  the micro-step transition, cached by the integer M) applied to every channel at once;
+* a delayed switch at ``theta`` micro-steps into micro-step K (Eq. 14's path delay from the command instant)
+  adds its exact step response by superposition, ``E(h)**m E((1 - theta) h) [0; dv]`` with m the whole
+  micro-steps from the end of micro-step K to the end of the step (all switches of one command at once);
+* the part of a step beyond the last grid point (a communication point off the grid) is ``E(f h)`` for the
+  remaining fraction f, computed by scaling and squaring of a Taylor polynomial (truncation below 1e-17) and
+  cached by f.
+
+Every cached matrix is a function of its key alone (never of the cache's history), so a model restored from a
+saved state continues bit for bit like the original. How a host slices time changes results only by
+floating-point rounding (powers composed in a different order: about 1e-15 relative, far below 1e-12).
+Instants closer than 1e-9 micro-steps to a grid point are snapped to it.
 """
 
 from __future__ import annotations
@@ -72,6 +84,7 @@ TUNABLE_FIELDS = (
 
 _SNAP = 1e-9  # in micro-steps
 _CACHE_MAX = 4096
+_TAYLOR_DEGREE = 12  # truncation error of the Taylor polynomial below 0.25**13 / 13! = 2.4e-18 for |X| <= 0.25
 
 
 def _grid_position(rel: float) -> tuple[int, float]:
@@ -81,6 +94,43 @@ def _grid_position(rel: float) -> tuple[int, float]:
         return int(r), 0.0
     n = math.floor(rel)
     return int(n), rel - n
+
+
+def _grid_positions(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_grid_position` of every entry of ``rel`` (the same floating-point operations, element-wise)."""
+    r = np.rint(rel)  # round half to even, as Python's round
+    snap = np.abs(rel - r) <= _SNAP * np.maximum(1.0, np.abs(rel) * 1e-6)
+    n = np.floor(rel)
+    return np.where(snap, r, n).astype(np.int64), np.where(snap, 0.0, rel - n)
+
+
+def _expm_scaled(X: np.ndarray, squarings: int) -> np.ndarray:
+    """``expm(X * 2**squarings)`` for a stack of matrices ``X`` (..., k, k) with 1-norm <= 0.25.
+
+    Taylor polynomial of degree 12 in Horner form, then ``squarings`` squarings (scaling and squaring).
+    """
+    eye = np.eye(X.shape[-1])
+    T = eye + X / _TAYLOR_DEGREE
+    for k in range(_TAYLOR_DEGREE - 1, 0, -1):
+        T = eye + np.matmul(X, T) / k
+    for _ in range(squarings):
+        T = np.matmul(T, T)
+    return T
+
+
+class _Switches:
+    """The channel switches of one command (or one row of a restored state's event lists).
+
+    ``K``, ``theta``: grid index of the micro-step each channel's switch falls in and its fraction into it;
+    ``v``: the channel's new value; ``pending``: switches not yet applied (N, N) each; ``g``: the augmented
+    step response ``E((1 - theta) h)[:, :, 3]`` of every channel, (N, N, 4). Never mutated (a step that
+    consumes switches makes a new object), so a snapshot may keep references.
+    """
+
+    __slots__ = ("K", "g", "pending", "theta", "v")
+
+    def __init__(self, K, theta, v, pending, g) -> None:
+        self.K, self.theta, self.v, self.pending, self.g = K, theta, v, pending, g
 
 
 class WellDynamics:
@@ -136,36 +186,81 @@ class WellDynamics:
         self._Aaug = A
         idx = np.arange(n)
         dist = np.abs(idx[:, None] - idx[None, :])  # [i, j] = |i - j|
-        self._delay = np.asarray(p.tau_c_s)[:, None] + dist * p.tau_e_s  # D[i, j], s
+        self._delay = np.asarray(p.tau_c_s)[:, None] + dist * p.tau_e_s  # D[i, j], s (Eq. 14 plus tau_c)
+        self._delay_steps = self._delay / self._h  # D[i, j] in micro-steps
         # channel (i, j) feeds layer j with nozzle i's position: the stem itself for j == i, else the lag state
         self._out_idx = np.where((dist == 0) | (tau_w <= 0), 0, 2)
-        self._gamma_cache: dict[float, np.ndarray] = {}
-        self._phi_cache: dict[float, np.ndarray] = {}
-        Phi, Gam = self._transition(1.0)
-        self._Phi_h_T = np.ascontiguousarray(np.transpose(Phi, (0, 2, 1)))
-        self._Gam_h = Gam
-        self._gamma_cache[1.0] = Gam
+        self._row = idx[:, None]  # nozzle index of every channel, for gathers
+        self._diag = (idx, idx)
+        self._view_index = (idx[None, :], idx[:, None], self._out_idx.T)  # view[j, i] = x[i, j, out_idx[i, j]]
+        # scaling of the Taylor polynomial for any fraction of a micro-step: |A h| / 2**s <= 0.25
+        norm = float(np.abs(A * self._h).sum(axis=-2).max())
+        self._squarings = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
+        self._Ah_scaled = A * (self._h / 2.0**self._squarings)
+        self._frac_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._g_cache: dict[bytes, np.ndarray] = {}
+        E1 = expm(A * self._h)  # the micro-step transition, (N, 4, 4)
+        self._pow_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._squares = [E1]  # E1 ** (2 ** k)
+        self._eye_T = (np.ascontiguousarray(np.broadcast_to(np.eye(3), (n, 3, 3))), np.zeros((n, 3)))
 
-    def _transition(self, frac: float) -> tuple[np.ndarray, np.ndarray]:
-        """Exact ZOH transition over ``frac`` micro-steps: Phi (N, 3, 3) and Gamma (N, 3)."""
-        E = expm(self._Aaug * (frac * self._h))
-        return E[:, :3, :3], E[:, :3, 3]
+    @staticmethod
+    def _split(E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Phi transposed, Gamma) of augmented transitions E (..., 4, 4): (..., 3, 3) contiguous and (..., 3)."""
+        return np.ascontiguousarray(np.swapaxes(E[..., :3, :3], -1, -2)), np.ascontiguousarray(E[..., :3, 3])
 
-    def _gamma(self, frac: float) -> np.ndarray:
-        """Step-response state after ``frac`` micro-steps, (N, 3); cached."""
-        g = self._gamma_cache.get(frac)
+    def _power(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """Transition over ``m`` whole micro-steps, ``E(h)**m`` by binary powers: (Phi^T (N, 3, 3), Gamma (N, 3)).
+
+        Cached by the integer ``m``; the value depends on ``m`` alone (the powers are multiplied in a fixed order).
+        """
+        got = self._pow_cache.get(m)
+        if got is not None:
+            return got
+        if m == 0:
+            return self._eye_T
+        E = None
+        k = 0
+        rest = m
+        while rest:
+            if k == len(self._squares):
+                self._squares.append(np.matmul(self._squares[-1], self._squares[-1]))
+            if rest & 1:
+                E = self._squares[k] if E is None else np.matmul(self._squares[k], E)
+            rest >>= 1
+            k += 1
+        if len(self._pow_cache) > _CACHE_MAX:
+            self._pow_cache.clear()
+        got = self._pow_cache[m] = self._split(E)
+        return got
+
+    def _fraction(self, f: np.ndarray) -> np.ndarray:
+        """Augmented transitions ``E_i(f h)`` for fractions ``f`` in [0, 1] of a micro-step.
+
+        ``f`` has shape (N,) (one fraction per nozzle) or (N, N) (one per channel, nozzle = row); returns
+        f.shape + (4, 4). Scaling and squaring of a Taylor polynomial with the model's fixed number of squarings,
+        so each entry depends on its own fraction alone.
+        """
+        A = self._Ah_scaled if f.ndim == 1 else self._Ah_scaled[:, None]
+        return _expm_scaled(A * f[..., None, None], self._squarings)
+
+    def _frac_transition(self, frac: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Phi^T, Gamma) over ``frac`` of a micro-step for every nozzle; cached by ``frac``."""
+        got = self._frac_cache.get(frac)
+        if got is None:
+            if len(self._frac_cache) > _CACHE_MAX:
+                self._frac_cache.clear()
+            got = self._frac_cache[frac] = self._split(self._fraction(np.full(self._params.n_layers, frac)))
+        return got
+
+    def _switch_response(self, theta: np.ndarray) -> np.ndarray:
+        """Augmented step responses ``E_i((1 - theta_ij) h)[:, 3]`` of every channel, (N, N, 4); cached by theta."""
+        key = theta.tobytes()
+        g = self._g_cache.get(key)
         if g is None:
-            if len(self._gamma_cache) > _CACHE_MAX:
-                self._gamma_cache.clear()
-            g = self._gamma_cache[frac] = self._transition(frac)[1]
-        return g
-
-    def _phi_T(self, frac: float) -> np.ndarray:
-        g = self._phi_cache.get(frac)
-        if g is None:
-            if len(self._phi_cache) > _CACHE_MAX:
-                self._phi_cache.clear()
-            g = self._phi_cache[frac] = np.ascontiguousarray(np.transpose(self._transition(frac)[0], (0, 2, 1)))
+            if len(self._g_cache) > _CACHE_MAX:
+                self._g_cache.clear()
+            g = self._g_cache[key] = np.ascontiguousarray(self._fraction(1.0 - theta)[..., 3])
         return g
 
     def reset(self, t_start: float = 0.0, beta_act0=None, beta0: float | None = None) -> None:
@@ -183,8 +278,7 @@ class WellDynamics:
         self._x[:, :, 0] = b0[:, None]
         self._x[:, :, 2] = b0[:, None]
         self._U = np.repeat(b0[:, None], n, axis=1)  # input value of channel (i, j) now
-        self._events: list[list[list[list[float]]]] = [[[] for _ in range(n)] for _ in range(n)]
-        self._next_K = np.full((n, n), np.inf)
+        self._switches: list[_Switches] = []  # pending delayed switches, oldest command first
         self._cmd = b0.copy()
         self._beta0 = self._check_scalar_beta("beta0", p.beta0_init if beta0 is None else beta0)
         self._outputs = self._evaluate(self._x)
@@ -273,53 +367,66 @@ class WellDynamics:
     # stepping
     # ------------------------------------------------------------------------------------------------
     def _record_commands(self, beta: np.ndarray, t: float) -> None:
-        """Record the command switches at time ``t`` as delayed channel events."""
-        changed = np.nonzero(beta != self._cmd)[0]
-        if changed.size == 0:
+        """Record the command switches at time ``t`` as delayed channel switches (Eq. 14's path delays)."""
+        changed = beta != self._cmd
+        if not changed.any():
             return
         m, theta_c = _grid_position((t - self._t_start) / self._h)
+        K, theta = _grid_positions(m + theta_c + self._delay_steps)
         n = self._params.n_layers
-        for i in changed:
-            v = float(beta[i])
-            for j in range(n):
-                K, theta = _grid_position(m + theta_c + self._delay[i, j] / self._h)
-                evs = self._events[i][j]
-                evs.append([float(K), theta, v])
-                if len(evs) == 1:
-                    self._next_K[i, j] = K
+        v = np.broadcast_to(beta[:, None], (n, n))
+        pending = np.broadcast_to(changed[:, None], (n, n))
+        self._switches = [*self._switches, _Switches(K, theta, v, pending, self._switch_response(theta))]
         self._cmd = beta.copy()
 
-    def _advance_one(self, frac: float, commit: bool) -> np.ndarray:
-        """Propagate from grid point n over ``frac`` micro-steps (``frac == 1``: a full micro-step).
+    def _advance_one(self, n_end: int, frac_end: float, commit: bool) -> np.ndarray:
+        """Propagate from grid point n to grid point ``n_end``, then ``frac_end`` of a micro-step further.
 
-        With ``commit`` the state moves to grid point n + 1 and the consumed events are dropped; otherwise
-        the state at ``t_n + frac h`` is returned and nothing changes.
+        One transition for the whole interval (``E(h)**M``), plus the exact step response of every delayed
+        switch that falls inside it (superposition: the model is linear). With ``commit`` the state moves to
+        grid point ``n_end`` and the consumed switches are dropped (the part beyond ``n_end`` is never
+        committed); the state at ``t_{n_end} + frac_end h`` is returned.
         """
         n = self._n
-        if frac == 1.0:
-            x = np.matmul(self._x, self._Phi_h_T) + self._U[:, :, None] * self._Gam_h[:, None, :]
-        else:
-            x = np.matmul(self._x, self._phi_T(frac)) + self._U[:, :, None] * self._gamma(frac)[:, None, :]
-        if self._next_K.min() <= n:
-            U = self._U if commit else self._U.copy()
-            for i, j in zip(*np.nonzero(self._next_K <= n), strict=True):
-                evs = self._events[i][j]
-                used = 0
-                for K, theta, v in evs:
-                    if K > n or theta >= frac:
-                        break
-                    if K < n:  # cannot happen for a consistent state
-                        raise PlantInputError(f"internal: stale event at grid {K} < {n}")
-                    x[i, j] += self._gamma(frac - theta)[i] * (v - U[i, j])
-                    U[i, j] = v
-                    used += 1
-                if commit and used:
-                    del evs[:used]
-                    self._next_K[i, j] = evs[0][0] if evs else np.inf
+        x, U = self._x, self._U
+        if n_end > n:
+            PhiT, Gam = self._power(n_end - n)
+            x = np.matmul(x, PhiT) + U[:, :, None] * Gam[:, None, :]
+        kept: list[_Switches] = []
+        for sw in self._switches:
+            if n_end > n:
+                due = sw.pending & (sw.K < n_end)
+                if due.any():
+                    if (sw.pending & (sw.K < n)).any():  # cannot happen for a consistent state
+                        raise PlantInputError(f"internal: stale switch before grid {n}")
+                    m = n_end - 1 - sw.K  # whole micro-steps from the end of the switch's micro-step to n_end
+                    dv = np.where(due, sw.v - U, 0.0)
+                    for mu in np.unique(m[due]).tolist():
+                        PhiT, Gam = self._power(mu)
+                        w = np.where(m == mu, dv, 0.0)
+                        # E(h)^mu applied to the augmented step response [gamma((1 - theta) h); 1] times dv
+                        x = (
+                            x
+                            + (np.matmul(sw.g[:, :, None, :3], PhiT[:, None])[:, :, 0] + Gam[:, None, :]) * w[..., None]
+                        )
+                    U = np.where(due, sw.v, U)
+                    if not commit or (sw.pending & ~due).any():
+                        kept.append(_Switches(sw.K, sw.theta, sw.v, sw.pending & ~due, sw.g))
+                    continue
+            kept.append(sw)
         if commit:
-            self._x = x
-            self._n = n + 1
-        return x
+            self._x, self._U, self._switches, self._n = x, U, [sw for sw in kept if sw.pending.any()], n_end
+        if frac_end == 0.0:
+            return x
+        PhiT, Gam = self._frac_transition(frac_end)
+        xo = np.matmul(x, PhiT) + U[:, :, None] * Gam[:, None, :]
+        for sw in kept:  # switches inside the last, partial micro-step
+            due = sw.pending & (sw.K == n_end) & (sw.theta < frac_end)
+            if due.any():
+                g = self._fraction(np.where(due, frac_end - sw.theta, 0.0))[..., :3, 3]
+                xo = xo + g * np.where(due, sw.v - U, 0.0)[..., None]
+                U = np.where(due, sw.v, U)
+        return xo
 
     def step(self, t: float, dt: float, beta=None, beta0: float | None = None) -> dict[str, Any]:
         """Advance from ``t`` to ``t + dt`` with commands held constant over the step.
@@ -366,9 +473,7 @@ class WellDynamics:
         try:
             self._record_commands(b, t)
             self._beta0 = b0
-            while self._n < n_end:
-                self._advance_one(1.0, commit=True)
-            x = self._x if frac_end == 0.0 else self._advance_one(frac_end, commit=False)
+            x = self._advance_one(n_end, frac_end, commit=True)
             self._t_now = _end_time(self._t_start, n_end, frac_end, self._h, t_end)
             self._outputs = self._evaluate(x)
         except BaseException:  # an interrupt or a failed output evaluation: the step did not happen
@@ -378,13 +483,12 @@ class WellDynamics:
 
     def _snapshot(self) -> tuple:
         """What a step changes (arrays that a step replaces are kept by reference, mutated ones copied)."""
-        events = [[ch[:] for ch in row] for row in self._events]  # entries are never mutated, only consumed
-        return (self._x, self._U.copy(), events, self._next_K.copy(), self._n, self._cmd, self._beta0,
-                self._t_now, self._outputs)  # fmt: skip
+        return (self._x, self._U, self._switches, self._n, self._cmd, self._beta0, self._t_now,
+                self._outputs)  # fmt: skip
 
     def _restore(self, saved: tuple) -> None:
-        (self._x, self._U, self._events, self._next_K, self._n, self._cmd, self._beta0,
-         self._t_now, self._outputs) = saved  # fmt: skip
+        (self._x, self._U, self._switches, self._n, self._cmd, self._beta0, self._t_now,
+         self._outputs) = saved  # fmt: skip
 
     # ------------------------------------------------------------------------------------------------
     # outputs
@@ -441,10 +545,36 @@ class WellDynamics:
             "n": self._n,
             "x": self._x.tolist(),
             "U": self._U.tolist(),
-            "events": [[[list(e) for e in ch] for ch in row] for row in self._events],
+            "events": self._event_lists(),
             "cmd": self._cmd.tolist(),
             "beta0": self._beta0,
         }
+
+    def _event_lists(self) -> list[list[list[list[float]]]]:
+        """The pending switches as the saved state lists them: per channel (i, j), [grid index, fraction, value]."""
+        n = self._params.n_layers
+        events: list[list[list[list[float]]]] = [[[] for _ in range(n)] for _ in range(n)]
+        for sw in self._switches:
+            for i, j in zip(*np.nonzero(sw.pending), strict=True):
+                events[i][j].append([float(sw.K[i, j]), float(sw.theta[i, j]), float(sw.v[i, j])])
+        return events
+
+    def _switches_from(self, events: list[list[list[list[float]]]]) -> list[_Switches]:
+        """Pending switches from per-channel event lists (the e-th switch of every channel forms one group)."""
+        n = self._params.n_layers
+        depth = max((len(ch) for row in events for ch in row), default=0)
+        out = []
+        for e in range(depth):
+            K = np.zeros((n, n), dtype=np.int64)
+            theta, v = np.zeros((n, n)), np.zeros((n, n))
+            pending = np.zeros((n, n), dtype=bool)
+            for i in range(n):
+                for j in range(n):
+                    if len(events[i][j]) > e:
+                        Ke, theta[i, j], v[i, j] = events[i][j][e]
+                        K[i, j], pending[i, j] = int(Ke), True
+            out.append(_Switches(K, theta, v, pending, self._switch_response(theta)))
+        return out
 
     def set_state(self, state: dict[str, Any]) -> None:
         """Restore a state from :meth:`get_state`.
@@ -481,11 +611,9 @@ class WellDynamics:
                 self._build_matrices()
             self._t_start, self._t_now, self._n = new["t_start"], new["t_now"], new["n"]
             self._x, self._U, self._cmd, self._beta0 = new["x"], new["U"], new["cmd"], new["beta0"]
-            self._events = new["events"]
-            n = params.n_layers
-            self._next_K = np.array([[row[j][0][0] if row[j] else np.inf for j in range(n)] for row in self._events])
+            self._switches = self._switches_from(new["events"])
             _, frac = _grid_position((self._t_now - self._t_start) / h)
-            xo = self._x if frac == 0.0 else self._advance_one(frac, commit=False)
+            xo = self._advance_one(self._n, frac, commit=False)
             self._outputs = self._evaluate(xo)
         except BaseException:
             self.__dict__.clear()

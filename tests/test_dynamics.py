@@ -98,7 +98,11 @@ def test_wave_path_delays_eq14(well):
 
 @pytest.mark.parametrize("seed", [3, 4])
 def test_slicing_invariance_on_grid(well, seed):
-    """doStep(0, 1) + doStep(1, 1) equals doStep(0, 2) (to 1e-9; in fact bit for bit)."""
+    """doStep(0, 1) + doStep(1, 1) equals doStep(0, 2): outputs to 1e-9, states to rounding (1e-12).
+
+    A step is one transition E(h)**M of its M micro-steps, so other slices compose the same powers in another
+    order (about 1e-16 apart, not bit for bit).
+    """
     rng = np.random.default_rng(seed)
     a, b = WellDynamics(well), WellDynamics(well)
     t = 0.0
@@ -118,7 +122,8 @@ def test_slicing_invariance_on_grid(well, seed):
         t = t + H
         for key in OUTPUT_KEYS:
             assert np.max(np.abs(np.asarray(out_a[key]) - np.asarray(out_b[key]))) <= 1e-9, key
-    assert a.get_state()["x"] == b.get_state()["x"]
+    dx = np.max(np.abs(np.array(a.get_state()["x"]) - np.array(b.get_state()["x"])))
+    assert dx <= 1e-12, dx
 
 
 def test_slicing_invariance_off_grid(well):
@@ -244,7 +249,7 @@ def test_a_failed_step_leaves_the_model_unchanged(well, monkeypatch, failure, wh
 
     def failing(self, *a, **k):
         calls[0] += 1
-        if calls[0] == 3 or where == "evaluate":
+        if calls[0] == 1 or where == "evaluate":  # the step propagates in one call
             raise failure("injected")
         return original(self, *a, **k)
 

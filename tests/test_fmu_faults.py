@@ -156,7 +156,7 @@ def plant_cases(p: FmuProfile) -> list[Case]:
                 Step("exit"),
                 Step("step", (0.0, 1.0)),
                 Step("get", OUTPUTS),
-                Step("interrupted_step", (1.0, 1.0, hook, 3), Expect(DISCARD, ((ERROR, "interrupted"),))),
+                Step("interrupted_step", (1.0, 1.0, hook, 1), Expect(DISCARD, ((ERROR, "interrupted"),))),
                 Step("get", OUTPUTS, Expect(same_values_as=5)),  # the step did not happen
                 Step("step", (1.0, 1.0)),
             ),

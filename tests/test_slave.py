@@ -463,7 +463,7 @@ def test_interrupt_inside_a_step_leaves_the_state_unchanged(monkeypatch):
 
     def interrupted(self, *a, **k):
         calls[0] += 1
-        if calls[0] == 4:
+        if calls[0] == 1:  # the step propagates in one call
             raise KeyboardInterrupt
         return original(self, *a, **k)
 
