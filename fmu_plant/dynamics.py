@@ -57,15 +57,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from .exceptions import PlantInputError
-from .hydraulics import (
-    _wellhead_resistance,
-    ground_valve_coefficient,
-    layer_pressure,
-    nozzle_coefficients,
-    pump_efficiency,
-    pump_head,
-    solve_flows_scalar,
-)
+from .hydraulics import _nozzle_scale, layer_pressure, solve_view_flows
 from .params import WellParams
 
 __all__ = ["TUNABLE_FIELDS", "WellDynamics"]
@@ -97,10 +89,15 @@ def _grid_position(rel: float) -> tuple[int, float]:
 
 
 def _grid_positions(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_grid_position` of every entry of ``rel`` (the same floating-point operations, element-wise)."""
+    """:func:`_grid_position` of every entry of ``rel`` >= 0 (the same floating-point operations, element-wise)."""
     r = np.rint(rel)  # round half to even, as Python's round
-    snap = np.abs(rel - r) <= _SNAP * np.maximum(1.0, np.abs(rel) * 1e-6)
+    dist = np.abs(rel - r)
+    # the snap tolerance is _SNAP * max(1, |rel| 1e-6): just _SNAP while every |rel| <= 1e6
+    tol = _SNAP if rel.max() <= 1e6 else _SNAP * np.maximum(1.0, np.abs(rel) * 1e-6)
+    snap = dist <= tol
     n = np.floor(rel)
+    if not snap.any():
+        return n.astype(np.int64), rel - n
     return np.where(snap, r, n).astype(np.int64), np.where(snap, 0.0, rel - n)
 
 
@@ -122,15 +119,18 @@ class _Switches:
     """The channel switches of one command (or one row of a restored state's event lists).
 
     ``K``, ``theta``: grid index of the micro-step each channel's switch falls in and its fraction into it;
-    ``v``: the channel's new value; ``pending``: switches not yet applied (N, N) each; ``g``: the augmented
-    step response ``E((1 - theta) h)[:, :, 3]`` of every channel, (N, N, 4). Never mutated (a step that
+    ``v``: the channel's new value; ``pending``: switches not yet applied (N, N) each. ``K_first`` and
+    ``K_done``: the first pending switch's micro-step and the first grid point after the last one. ``g``: the
+    augmented step response ``E((1 - theta) h)[:, :, 3]`` of every channel (N, N, 4); ``r``: the state response
+    at grid point ``K_done`` to a unit switch, ``E(h)**(K_done - 1 - K) g`` (N, N, 3). Never mutated (a step that
     consumes switches makes a new object), so a snapshot may keep references.
     """
 
-    __slots__ = ("K", "g", "pending", "theta", "v")
+    __slots__ = ("K", "K_done", "K_first", "g", "pending", "r", "theta", "v")
 
-    def __init__(self, K, theta, v, pending, g) -> None:
+    def __init__(self, K, theta, v, pending, g, r, K_first, K_done) -> None:
         self.K, self.theta, self.v, self.pending, self.g = K, theta, v, pending, g
+        self.r, self.K_first, self.K_done = r, K_first, K_done
 
 
 class WellDynamics:
@@ -162,6 +162,7 @@ class WellDynamics:
         self._h = h
         self._params = params
         self._build_matrices()
+        self._hydraulic_constants()
         self.reset(t_start, beta_act0, beta0)
 
     # ------------------------------------------------------------------------------------------------
@@ -203,6 +204,42 @@ class WellDynamics:
         self._pow_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._squares = [E1]  # E1 ** (2 ** k)
         self._eye_T = (np.ascontiguousarray(np.broadcast_to(np.eye(3), (n, 3, 3))), np.zeros((n, 3)))
+
+    def _hydraulic_constants(self) -> None:
+        """Per-parameter constants of the output evaluation (again whenever the parameters change)."""
+        p = self._params
+        self._nozzle_scale = _nozzle_scale(np.asarray(p.nozzle_bore_m), p.discharge_coeff, p.rho_kg_m3)
+        self._k_arr, self._b_arr = np.asarray(p.k_MPa_per_m3h), np.asarray(p.b_MPa)
+        self._a_P = p.rho_kg_m3 * p.g_m_s2 * p.pump_a_m_per_m3h2 * 1e-6  # pump curve in MPa/(m^3/h)^2
+        self._Ps = p.shutoff_pressure_MPa
+        self._b_min = float(min(p.b_MPa))
+
+    def _nozzle_C(self, beta: np.ndarray) -> np.ndarray:
+        """Nozzle coefficients for openings ``beta`` (..., N): :func:`nozzle_coefficients` with its constant part
+        computed once (Eq. 9 with the equal-percentage area ratio, the same operations)."""
+        p = self._params
+        ratio = p.area_ratio_max * np.power(p.rangeability, beta - 1.0)
+        return self._nozzle_scale * ratio / np.sqrt(1.0 - ratio**2)
+
+    def _make_switches(self, K: np.ndarray, theta: np.ndarray, v: np.ndarray, pending: np.ndarray) -> _Switches:
+        """A group of switches with its step responses (cached by the switches' fractions and spacing)."""
+        Kp = K[pending]
+        K_first, K_done = int(Kp.min()), int(Kp.max()) + 1
+        o = np.where(pending, K_done - 1 - K, 0)  # whole micro-steps from each switch's micro-step to K_done
+        key = theta.tobytes() + o.tobytes()
+        got = self._g_cache.get(key)
+        if got is None:
+            if len(self._g_cache) > _CACHE_MAX:
+                self._g_cache.clear()
+            g = np.ascontiguousarray(self._fraction(1.0 - theta)[..., 3])
+            r = np.empty((*g.shape[:-1], 3))
+            for m in np.unique(o).tolist():
+                PhiT, Gam = self._power(m)
+                sel = o == m
+                r_m = np.matmul(g[:, :, None, :3], PhiT[:, None])[:, :, 0] + Gam[:, None, :]
+                r[sel] = r_m[sel]
+            got = self._g_cache[key] = (g, r)
+        return _Switches(K, theta, v, pending, got[0], got[1], K_first, K_done)
 
     @staticmethod
     def _split(E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -252,16 +289,6 @@ class WellDynamics:
                 self._frac_cache.clear()
             got = self._frac_cache[frac] = self._split(self._fraction(np.full(self._params.n_layers, frac)))
         return got
-
-    def _switch_response(self, theta: np.ndarray) -> np.ndarray:
-        """Augmented step responses ``E_i((1 - theta_ij) h)[:, 3]`` of every channel, (N, N, 4); cached by theta."""
-        key = theta.tobytes()
-        g = self._g_cache.get(key)
-        if g is None:
-            if len(self._g_cache) > _CACHE_MAX:
-                self._g_cache.clear()
-            g = self._g_cache[key] = np.ascontiguousarray(self._fraction(1.0 - theta)[..., 3])
-        return g
 
     def reset(self, t_start: float = 0.0, beta_act0=None, beta0: float | None = None) -> None:
         """Put every stem at rest at ``beta_act0`` at time ``t_start`` and forget the command history."""
@@ -332,6 +359,8 @@ class WellDynamics:
             raise PlantInputError(f"{name} must be {n} numbers in [0, 1], got {beta!r}") from None
         if b.size != n:
             raise PlantInputError(f"{name} must have {n} values (one per layer), got {b.size}")
+        if ((b >= 0.0) & (b <= 1.0)).all():  # NaN fails both comparisons, +-inf one of them
+            return b
         for i, v in enumerate(b):
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise PlantInputError(f"{name}[{i + 1}] must be a finite opening in [0, 1], got {float(v)!r}")
@@ -362,6 +391,7 @@ class WellDynamics:
             self._params = self._params.replace(**changes)
         except ValueError as exc:
             raise PlantInputError(str(exc)) from None
+        self._hydraulic_constants()
 
     # ------------------------------------------------------------------------------------------------
     # stepping
@@ -373,10 +403,9 @@ class WellDynamics:
             return
         m, theta_c = _grid_position((t - self._t_start) / self._h)
         K, theta = _grid_positions(m + theta_c + self._delay_steps)
-        n = self._params.n_layers
-        v = np.broadcast_to(beta[:, None], (n, n))
-        pending = np.broadcast_to(changed[:, None], (n, n))
-        self._switches = [*self._switches, _Switches(K, theta, v, pending, self._switch_response(theta))]
+        v = np.repeat(beta[:, None], self._params.n_layers, axis=1)
+        pending = np.repeat(changed[:, None], self._params.n_layers, axis=1)
+        self._switches = [*self._switches, self._make_switches(K, theta, v, pending)]
         self._cmd = beta.copy()
 
     def _advance_one(self, n_end: int, frac_end: float, commit: bool) -> np.ndarray:
@@ -394,28 +423,33 @@ class WellDynamics:
             x = np.matmul(x, PhiT) + U[:, :, None] * Gam[:, None, :]
         kept: list[_Switches] = []
         for sw in self._switches:
-            if n_end > n:
-                due = sw.pending & (sw.K < n_end)
-                if due.any():
-                    if (sw.pending & (sw.K < n)).any():  # cannot happen for a consistent state
-                        raise PlantInputError(f"internal: stale switch before grid {n}")
-                    m = n_end - 1 - sw.K  # whole micro-steps from the end of the switch's micro-step to n_end
-                    dv = np.where(due, sw.v - U, 0.0)
-                    for mu in np.unique(m[due]).tolist():
-                        PhiT, Gam = self._power(mu)
-                        w = np.where(m == mu, dv, 0.0)
-                        # E(h)^mu applied to the augmented step response [gamma((1 - theta) h); 1] times dv
-                        x = (
-                            x
-                            + (np.matmul(sw.g[:, :, None, :3], PhiT[:, None])[:, :, 0] + Gam[:, None, :]) * w[..., None]
-                        )
-                    U = np.where(due, sw.v, U)
-                    if not commit or (sw.pending & ~due).any():
-                        kept.append(_Switches(sw.K, sw.theta, sw.v, sw.pending & ~due, sw.g))
-                    continue
-            kept.append(sw)
+            if sw.K_first >= n_end:  # nothing of it inside this step
+                kept.append(sw)
+                continue
+            if sw.K_first < n:  # cannot happen for a consistent state
+                raise PlantInputError(f"internal: stale switch at grid {sw.K_first} before {n}")
+            if sw.K_done <= n_end:  # every switch of the group inside this step: one response for all
+                dv = np.where(sw.pending, sw.v - U, 0.0)[..., None]
+                if sw.K_done == n_end:
+                    x = x + sw.r * dv
+                else:
+                    PhiT, Gam = self._power(n_end - sw.K_done)
+                    x = x + (np.matmul(sw.r, PhiT) + Gam[:, None, :]) * dv
+                U = np.where(sw.pending, sw.v, U)
+                continue
+            due = sw.pending & (sw.K < n_end)  # the step ends among the group's switches
+            m = n_end - 1 - sw.K  # whole micro-steps from the end of the switch's micro-step to n_end
+            dv = np.where(due, sw.v - U, 0.0)
+            for mu in np.unique(m[due]).tolist():
+                PhiT, Gam = self._power(mu)
+                w = np.where(m == mu, dv, 0.0)[..., None]
+                # E(h)^mu applied to the augmented step response [gamma((1 - theta) h); 1], times dv
+                x = x + (np.matmul(sw.g[:, :, None, :3], PhiT[:, None])[:, :, 0] + Gam[:, None, :]) * w
+            U = np.where(due, sw.v, U)
+            rest = sw.pending & ~due
+            kept.append(self._make_switches(sw.K, sw.theta, sw.v, rest))
         if commit:
-            self._x, self._U, self._switches, self._n = x, U, [sw for sw in kept if sw.pending.any()], n_end
+            self._x, self._U, self._switches, self._n = x, U, kept, n_end
         if frac_end == 0.0:
             return x
         PhiT, Gam = self._frac_transition(frac_end)
@@ -454,6 +488,11 @@ class WellDynamics:
 
         The step is atomic: if it fails for any reason (an interrupt included) the model is left as it was.
         """
+        self.advance(t, dt, beta, beta0)
+        return self.outputs
+
+    def advance(self, t: float, dt: float, beta=None, beta0: float | None = None) -> None:
+        """:meth:`step` without building the outputs' copies (read them with :meth:`output_value`)."""
         t = float(t)
         dt = float(dt)
         if not (math.isfinite(dt) and dt > 0):
@@ -479,7 +518,6 @@ class WellDynamics:
         except BaseException:  # an interrupt or a failed output evaluation: the step did not happen
             self._restore(saved)
             raise
-        return self.outputs
 
     def _snapshot(self) -> tuple:
         """What a step changes (arrays that a step replaces are kept by reference, mutated ones copied)."""
@@ -497,38 +535,34 @@ class WellDynamics:
         """Outputs for channel states ``x`` (N, N, 3)."""
         p = self._params
         n = p.n_layers
-        idx = np.arange(n)
-        # view[j, i]: position of nozzle i as seen by layer j (end stops clip it to [0, 1])
-        view = np.clip(x[idx[:, None], idx[None, :], self._out_idx].T, 0.0, 1.0)
-        beta_act = np.clip(x[idx, idx, 0], 0.0, 1.0)
-        C_view = nozzle_coefficients(p, view).tolist()
-        C0 = float(ground_valve_coefficient(self._beta0, p.C0_max))
-        c = float(_wellhead_resistance(p, C0))
-        k, b, Ps = p.k_MPa_per_m3h, p.b_MPa, p.shutoff_pressure_MPa
-        q = np.empty(n)
-        solved: dict[tuple[float, ...], list[float]] = {}
-        for j in range(n):
-            row = tuple(C_view[j])
-            qj = solved.get(row)
-            if qj is None:  # at rest every layer sees the same positions: solve once
-                qj = solved[row] = solve_flows_scalar(row, k, b, Ps, c)[1]
-            q[j] = qj[j]
-        Q = float(q.sum())
-        H = float(pump_head(Q, p.pump_H0_m, p.pump_a_m_per_m3h2))
+        # view[j, i]: position of nozzle i as seen by layer j (end stops clip it to [0, 1]); last row: the stems
+        pos = np.empty((n + 1, n))
+        pos[:n] = x[self._view_index]
+        pos[n] = x[(*self._diag, 0)]
+        np.clip(pos, 0.0, 1.0, out=pos)
+        C_all = self._nozzle_C(pos)  # Eq. 9 for every view and the stems in one call
+        C_view = C_all[:n].tolist()
+        C0 = float(p.C0_max * self._beta0)  # ground valve, linear characteristic
+        c = self._a_P + 1.0 / (C0 * C0) if C0 > 0 else math.inf  # pump curve plus Eq. 6
+        q = solve_view_flows(C_view, p.k_MPa_per_m3h, p.b_MPa, self._Ps, c)  # Eq. 6-7 once per distinct view
+        Q = math.fsum(q)
+        H = p.pump_H0_m - p.pump_a_m_per_m3h2 * Q * Q  # pump curve
         P0 = p.p_supply_MPa + p.rho_kg_m3 * p.g_m_s2 * H * 1e-6
         # wellhead from the mass balance, Eq. 6: P = P0(Q) - Q^2 / C0^2 (at rest: the solver's P)
-        P = P0 - Q * Q / (C0 * C0) if C0 > 0 else float(min(p.b_MPa))
+        P = P0 - Q * Q / (C0 * C0) if C0 > 0 else self._b_min
+        xq = Q / p.pump_Q_bep_m3h
+        q_arr = np.array(q)
         return {
-            "q": q,
+            "q": q_arr,
             "Q": Q,
             "P": P,
             "P0": P0,
             "H": H,
-            "eta": float(pump_efficiency(Q, p.pump_Q_bep_m3h, p.pump_eta_max)),
-            "C": nozzle_coefficients(p, beta_act),
+            "eta": min(max(p.pump_eta_max * xq * (2.0 - xq), 0.0), 1.0),  # pump efficiency parabola
+            "C": C_all[n],
             "C0": C0,
-            "p_layer": layer_pressure(q, np.asarray(p.k_MPa_per_m3h), np.asarray(p.b_MPa)),
-            "beta_act": beta_act,
+            "p_layer": layer_pressure(q_arr, self._k_arr, self._b_arr),  # Eq. 1
+            "beta_act": pos[n].copy(),
         }
 
     # ------------------------------------------------------------------------------------------------
@@ -573,7 +607,7 @@ class WellDynamics:
                     if len(events[i][j]) > e:
                         Ke, theta[i, j], v[i, j] = events[i][j][e]
                         K[i, j], pending[i, j] = int(Ke), True
-            out.append(_Switches(K, theta, v, pending, self._switch_response(theta)))
+            out.append(self._make_switches(K, theta, v, pending))
         return out
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -609,6 +643,7 @@ class WellDynamics:
             self._params, self._h = params, h
             if rebuild:
                 self._build_matrices()
+            self._hydraulic_constants()
             self._t_start, self._t_now, self._n = new["t_start"], new["t_now"], new["n"]
             self._x, self._U, self._cmd, self._beta0 = new["x"], new["U"], new["cmd"], new["beta0"]
             self._switches = self._switches_from(new["events"])

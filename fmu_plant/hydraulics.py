@@ -52,6 +52,7 @@ __all__ = [
     "pump_head",
     "solve_flows",
     "solve_flows_scalar",
+    "solve_view_flows",
     "wave_code_amplitude",
 ]
 
@@ -261,11 +262,14 @@ def solve_flows(C, k, b, Ps, c):
     return P, q
 
 
-def solve_flows_scalar(C, k, b, Ps: float, c: float) -> tuple[float, list[float]]:
+def solve_flows_scalar(C, k, b, Ps: float, c: float, Q_start: float | None = None) -> tuple[float, list[float]]:
     """Same algorithm as :func:`solve_flows` for one well, in plain Python floats.
 
     About 10x faster than the vectorised solver for a handful of layers; the dynamic model calls it once per
-    layer view at every communication point. ``C``, ``k``, ``b`` are sequences of length N.
+    distinct layer view at every communication point. ``C``, ``k``, ``b`` are sequences of length N.
+    ``Q_start`` (m^3/h, optional) starts Newton's method there instead of at the right end of the bracket
+    (a nearby root, such as another view of the same well, saves iterations); the bracket and the convergence
+    test are the same, so the result is the same root to rounding.
     """
     n = len(C)
     if math.isinf(c):
@@ -276,23 +280,29 @@ def solve_flows_scalar(C, k, b, Ps: float, c: float) -> tuple[float, list[float]
     if Q <= 0.0:
         return Ps - c * Q * Q, [0.0] * n
     lo, hi = 0.0, Q
+    if Q_start is not None and 0.0 < Q_start < hi:
+        Q = Q_start
     sqrt = math.sqrt
+    # per layer, the parts of Eq. 7 and of its derivative that do not change with P (same operations as inline)
+    rows = []
+    for j in range(n):
+        Cj = C[j]
+        ck = Cj * k[j]
+        rows.append((b[j], ck * ck, ck, 2.0 * Cj, ck * Cj, Cj * Cj))
     for _ in range(_MAX_ITER):
         P = Ps - c * Q * Q
         qs = 0.0
         ss = 0.0
-        for j in range(n):
-            dp = P - b[j]
+        for bj, ck2, ck, C2x, ckC, CC in rows:
+            dp = P - bj
             if dp > 0.0:
-                Cj = C[j]
-                ck = Cj * k[j]
-                den = sqrt(ck * ck + 4.0 * dp) + ck
+                den = sqrt(ck2 + 4.0 * dp) + ck
                 if den > 0.0:
-                    qj = 2.0 * Cj * dp / den
+                    qj = C2x * dp / den  # Eq. 7 in its non-cancelling form
                     qs += qj
-                    d2 = 2.0 * qj + ck * Cj
+                    d2 = 2.0 * qj + ckC
                     if d2 > 0.0:
-                        ss += Cj * Cj / d2
+                        ss += CC / d2
         h = qs - Q
         if h == 0.0:
             break
@@ -311,15 +321,36 @@ def solve_flows_scalar(C, k, b, Ps: float, c: float) -> tuple[float, list[float]
         raise HydraulicsError(f"operating point: Newton did not converge in {_MAX_ITER} iterations")
     P = Ps - c * Q * Q
     q = []
-    for j in range(n):
-        dp = P - b[j]
+    for bj, ck2, ck, C2x, _, _ in rows:
+        dp = P - bj
         if dp > 0.0:
-            ck = C[j] * k[j]
-            den = sqrt(ck * ck + 4.0 * dp) + ck
-            q.append(2.0 * C[j] * dp / den if den > 0.0 else 0.0)
+            den = sqrt(ck2 + 4.0 * dp) + ck
+            q.append(C2x * dp / den if den > 0.0 else 0.0)
         else:
             q.append(0.0)
     return P, q
+
+
+def solve_view_flows(C_views, k, b, Ps: float, c: float) -> list[float]:
+    """Flow of every layer in its own view of the nozzles: ``q_j`` of the operating point with coefficients
+    ``C_views[j]`` (the dynamic model's delayed views, :mod:`fmu_plant.dynamics`), m^3/h.
+
+    One :func:`solve_flows_scalar` per distinct view (at rest every layer sees the same positions); each solve
+    after the first starts Newton's method at the previous view's root, which differs from its own only by the
+    small differences between the views. The result depends on the views alone (in order), not on any history.
+    """
+    n = len(C_views)
+    q = [0.0] * n
+    solved: dict[tuple[float, ...], list[float]] = {}
+    Q_start = None
+    for j in range(n):
+        row = tuple(C_views[j])
+        qj = solved.get(row)
+        if qj is None:
+            qj = solved[row] = solve_flows_scalar(row, k, b, Ps, c, Q_start)[1]
+            Q_start = math.fsum(qj)
+        q[j] = qj[j]
+    return q
 
 
 @dataclass(frozen=True)

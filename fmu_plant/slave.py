@@ -127,6 +127,7 @@ class LayeredInjectionWell(GuardedSlave):
             if s.kind == "input":
                 self._values[s.name] = float(params.beta_init[s.index] if s.key == "beta" else params.beta0_init)
         self._base = params.to_dict()  # name / description / beta_init for rebuilding WellParams
+        self._vector_names = {b: [f"{b}[{i + 1}]" for i in range(self._n)] for b in ("beta", "beta_act0")}
         self._model: WellDynamics | None = None
         self._changed: set[str] = set()  # tunable fields set since the model last saw them
         for s in self._specs:
@@ -244,7 +245,8 @@ class LayeredInjectionWell(GuardedSlave):
         return WellParams(**d)
 
     def _vector(self, base: str) -> list[float]:
-        return [self._values[f"{base}[{i + 1}]"] for i in range(self._n)]
+        values = self._values
+        return [values[name] for name in self._vector_names[base]]
 
     def _ensure_model(self) -> WellDynamics:
         if self._model is None:
@@ -287,7 +289,7 @@ class LayeredInjectionWell(GuardedSlave):
                 new = self._params_from(self._values)
                 model.set_parameters(**{k: getattr(new, k) for k in self._changed})
                 self._changed.clear()
-            model.step(current_time, step_size, self._vector("beta"), self._values["beta0"])
+            model.advance(current_time, step_size, self._vector("beta"), self._values["beta0"])
         except PlantError as exc:
             self.log(f"{call} rejected: {exc}", Fmi2Status.discard)
             return False
