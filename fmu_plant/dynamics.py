@@ -54,7 +54,6 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
 from .exceptions import PlantInputError
 from .hydraulics import _nozzle_scale, layer_pressure, solve_view_flows
@@ -104,15 +103,20 @@ def _grid_positions(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _expm_scaled(X: np.ndarray, squarings: int) -> np.ndarray:
     """``expm(X * 2**squarings)`` for a stack of matrices ``X`` (..., k, k) with 1-norm <= 0.25.
 
-    Taylor polynomial of degree 12 in Horner form, then ``squarings`` squarings (scaling and squaring).
+    Taylor polynomial of degree 12 in Horner form, then ``squarings`` squarings (scaling and squaring), carried
+    out in numpy's extended precision (``longdouble``: 64-bit mantissa on x86-64) so that the squarings, which
+    double the relative rounding error each, still leave a result correct to double precision. numpy only:
+    scipy's expm is slower on stacked arrays, and its LAPACK calls run on OpenBLAS threads that cost
+    milliseconds per 4 x 4 matrix on a loaded machine.
     """
-    eye = np.eye(X.shape[-1])
+    X = X.astype(np.longdouble)
+    eye = np.eye(X.shape[-1], dtype=np.longdouble)
     T = eye + X / _TAYLOR_DEGREE
     for k in range(_TAYLOR_DEGREE - 1, 0, -1):
         T = eye + np.matmul(X, T) / k
     for _ in range(squarings):
         T = np.matmul(T, T)
-    return T
+    return T.astype(float)
 
 
 class _Switches:
@@ -200,7 +204,7 @@ class WellDynamics:
         self._Ah_scaled = A * (self._h / 2.0**self._squarings)
         self._frac_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._g_cache: dict[bytes, np.ndarray] = {}
-        E1 = expm(A * self._h)  # the micro-step transition, (N, 4, 4)
+        E1 = _expm_scaled(self._Ah_scaled, self._squarings)  # the micro-step transition E(h), (N, 4, 4)
         self._pow_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._squares = [E1]  # E1 ** (2 ** k)
         self._eye_T = (np.ascontiguousarray(np.broadcast_to(np.eye(3), (n, 3, 3))), np.zeros((n, 3)))
