@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from .exceptions import PlantInputError
-from .hydraulics import _nozzle_scale, layer_pressure, solve_view_flows
+from .hydraulics import _nozzle_scale, solve_view_flows
 from .params import WellParams
 
 __all__ = ["TUNABLE_FIELDS", "WellDynamics"]
@@ -75,6 +75,7 @@ TUNABLE_FIELDS = (
 
 _SNAP = 1e-9  # in micro-steps
 _CACHE_MAX = 4096
+_K_NONE = np.iinfo(np.int64).max
 _TAYLOR_DEGREE = 12  # truncation error of the Taylor polynomial below 0.25**13 / 13! = 2.4e-18 for |X| <= 0.25
 
 
@@ -122,8 +123,9 @@ def _expm_scaled(X: np.ndarray, squarings: int) -> np.ndarray:
 class _Switches:
     """The channel switches of one command (or one row of a restored state's event lists).
 
-    ``K``, ``theta``: grid index of the micro-step each channel's switch falls in and its fraction into it;
-    ``v``: the channel's new value; ``pending``: switches not yet applied (N, N) each. ``K_first`` and
+    ``K``, ``theta``: grid index of the micro-step each channel's switch falls in and its fraction into it
+    (N, N); ``v``: the channel's new value, ``pending``: switches not yet applied, (N, N) or (N, 1) for one per
+    nozzle (a command). ``K_first`` and
     ``K_done``: the first pending switch's micro-step and the first grid point after the last one. ``g``: the
     augmented step response ``E((1 - theta) h)[:, :, 3]`` of every channel (N, N, 4); ``r``: the state response
     at grid point ``K_done`` to a unit switch, ``E(h)**(K_done - 1 - K) g`` (N, N, 3). Never mutated (a step that
@@ -195,9 +197,12 @@ class WellDynamics:
         self._delay_steps = self._delay / self._h  # D[i, j] in micro-steps
         # channel (i, j) feeds layer j with nozzle i's position: the stem itself for j == i, else the lag state
         self._out_idx = np.where((dist == 0) | (tau_w <= 0), 0, 2)
-        self._row = idx[:, None]  # nozzle index of every channel, for gathers
-        self._diag = (idx, idx)
-        self._view_index = (idx[None, :], idx[:, None], self._out_idx.T)  # view[j, i] = x[i, j, out_idx[i, j]]
+        # flat indices into x (N, N, 3) of what the outputs read: rows j < N the view of layer j,
+        # view[j, i] = x[i, j, out_idx[i, j]]; row N the stems x[i, i, 0]
+        pos = np.empty((n + 1, n), dtype=np.int64)
+        pos[:n] = (idx[None, :] * n + idx[:, None]) * 3 + self._out_idx.T
+        pos[n] = (idx * n + idx) * 3
+        self._pos_flat = pos
         # scaling of the Taylor polynomial for any fraction of a micro-step: |A h| / 2**s <= 0.25
         norm = float(np.abs(A * self._h).sum(axis=-2).max())
         self._squarings = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
@@ -227,9 +232,9 @@ class WellDynamics:
 
     def _make_switches(self, K: np.ndarray, theta: np.ndarray, v: np.ndarray, pending: np.ndarray) -> _Switches:
         """A group of switches with its step responses (cached by the switches' fractions and spacing)."""
-        Kp = K[pending]
-        K_first, K_done = int(Kp.min()), int(Kp.max()) + 1
-        o = np.where(pending, K_done - 1 - K, 0)  # whole micro-steps from each switch's micro-step to K_done
+        K_first = int(K.min(initial=_K_NONE, where=pending))
+        K_done = int(K.max(initial=-1, where=pending)) + 1
+        o = np.where(pending, (K_done - 1) - K, 0)  # whole micro-steps from each switch's micro-step to K_done
         key = theta.tobytes() + o.tobytes()
         got = self._g_cache.get(key)
         if got is None:
@@ -363,7 +368,7 @@ class WellDynamics:
             raise PlantInputError(f"{name} must be {n} numbers in [0, 1], got {beta!r}") from None
         if b.size != n:
             raise PlantInputError(f"{name} must have {n} values (one per layer), got {b.size}")
-        if ((b >= 0.0) & (b <= 1.0)).all():  # NaN fails both comparisons, +-inf one of them
+        if b.min() >= 0.0 and b.max() <= 1.0:  # a NaN makes min/max NaN and fails
             return b
         for i, v in enumerate(b):
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
@@ -407,9 +412,8 @@ class WellDynamics:
             return
         m, theta_c = _grid_position((t - self._t_start) / self._h)
         K, theta = _grid_positions(m + theta_c + self._delay_steps)
-        v = np.repeat(beta[:, None], self._params.n_layers, axis=1)
-        pending = np.repeat(changed[:, None], self._params.n_layers, axis=1)
-        self._switches = [*self._switches, self._make_switches(K, theta, v, pending)]
+        # one value and one pending flag per nozzle (row), broadcast over its channels
+        self._switches = [*self._switches, self._make_switches(K, theta, beta[:, None], changed[:, None])]
         self._cmd = beta.copy()
 
     def _advance_one(self, n_end: int, frac_end: float, commit: bool) -> np.ndarray:
@@ -540,9 +544,7 @@ class WellDynamics:
         p = self._params
         n = p.n_layers
         # view[j, i]: position of nozzle i as seen by layer j (end stops clip it to [0, 1]); last row: the stems
-        pos = np.empty((n + 1, n))
-        pos[:n] = x[self._view_index]
-        pos[n] = x[(*self._diag, 0)]
+        pos = np.take(x, self._pos_flat)
         np.clip(pos, 0.0, 1.0, out=pos)
         C_all = self._nozzle_C(pos)  # Eq. 9 for every view and the stems in one call
         C_view = C_all[:n].tolist()
@@ -565,7 +567,7 @@ class WellDynamics:
             "eta": min(max(p.pump_eta_max * xq * (2.0 - xq), 0.0), 1.0),  # pump efficiency parabola
             "C": C_all[n],
             "C0": C0,
-            "p_layer": layer_pressure(q_arr, self._k_arr, self._b_arr),  # Eq. 1
+            "p_layer": self._k_arr * q_arr + self._b_arr,  # Eq. 1, p = k q + b
             "beta_act": pos[n].copy(),
         }
 
@@ -593,8 +595,9 @@ class WellDynamics:
         n = self._params.n_layers
         events: list[list[list[list[float]]]] = [[[] for _ in range(n)] for _ in range(n)]
         for sw in self._switches:
-            for i, j in zip(*np.nonzero(sw.pending), strict=True):
-                events[i][j].append([float(sw.K[i, j]), float(sw.theta[i, j]), float(sw.v[i, j])])
+            v = np.broadcast_to(sw.v, sw.K.shape)
+            for i, j in zip(*np.nonzero(np.broadcast_to(sw.pending, sw.K.shape)), strict=True):
+                events[i][j].append([float(sw.K[i, j]), float(sw.theta[i, j]), float(v[i, j])])
         return events
 
     def _switches_from(self, events: list[list[list[list[float]]]]) -> list[_Switches]:

@@ -262,33 +262,14 @@ def solve_flows(C, k, b, Ps, c):
     return P, q
 
 
-def solve_flows_scalar(C, k, b, Ps: float, c: float, Q_start: float | None = None) -> tuple[float, list[float]]:
-    """Same algorithm as :func:`solve_flows` for one well, in plain Python floats.
+def _newton_total_flow(rows, Ps: float, c: float, Q: float, hi: float) -> float:
+    """Newton's method of :func:`solve_flows` on ``h(Q) = sum_j q_j(Ps - c Q^2) - Q`` in plain Python floats.
 
-    About 10x faster than the vectorised solver for a handful of layers; the dynamic model calls it once per
-    distinct layer view at every communication point. ``C``, ``k``, ``b`` are sequences of length N.
-    ``Q_start`` (m^3/h, optional) starts Newton's method there instead of at the right end of the bracket
-    (a nearby root, such as another view of the same well, saves iterations); the bracket and the convergence
-    test are the same, so the result is the same root to rounding.
+    ``rows`` holds per layer ``(b, (C k)^2, C k, 2 C, C^2 k, C^2)``, the parts of Eq. 7 and of its derivative
+    that do not change with P; the bracket is ``[0, hi]`` and Newton starts at ``Q`` (in it).
     """
-    n = len(C)
-    if math.isinf(c):
-        P = min(b)
-        return P, [0.0] * n
-    P_lo = min(Ps, min(b))
-    Q = math.sqrt(max(Ps - P_lo, 0.0) / c)
-    if Q <= 0.0:
-        return Ps - c * Q * Q, [0.0] * n
-    lo, hi = 0.0, Q
-    if Q_start is not None and 0.0 < Q_start < hi:
-        Q = Q_start
+    lo = 0.0
     sqrt = math.sqrt
-    # per layer, the parts of Eq. 7 and of its derivative that do not change with P (same operations as inline)
-    rows = []
-    for j in range(n):
-        Cj = C[j]
-        ck = Cj * k[j]
-        rows.append((b[j], ck * ck, ck, 2.0 * Cj, ck * Cj, Cj * Cj))
     for _ in range(_MAX_ITER):
         P = Ps - c * Q * Q
         qs = 0.0
@@ -305,7 +286,7 @@ def solve_flows_scalar(C, k, b, Ps: float, c: float, Q_start: float | None = Non
                         ss += CC / d2
         h = qs - Q
         if h == 0.0:
-            break
+            return Q
         if h > 0.0:
             lo = Q
         else:
@@ -316,40 +297,81 @@ def solve_flows_scalar(C, k, b, Ps: float, c: float, Q_start: float | None = Non
         step = abs(Qn - Q)
         Q = Qn
         if step <= 4e-16 * max(Q, 1.0) or hi - lo <= 4e-16 * max(hi, 1.0):
-            break
-    else:
-        raise HydraulicsError(f"operating point: Newton did not converge in {_MAX_ITER} iterations")
+            return Q
+    raise HydraulicsError(f"operating point: Newton did not converge in {_MAX_ITER} iterations")
+
+
+def _flow(row, P: float) -> float:
+    """Eq. 7 for one layer (``row`` as in :func:`_newton_total_flow`) at the post-valve pressure P."""
+    dp = P - row[0]
+    if dp > 0.0:
+        den = math.sqrt(row[1] + 4.0 * dp) + row[2]
+        return row[3] * dp / den if den > 0.0 else 0.0
+    return 0.0
+
+
+def _bracket(b, Ps: float, c: float) -> float:
+    """Right end of the bracket of Q, ``sqrt((Ps - P_lo) / c)`` with ``P_lo = min(Ps, min b)``; 0 if closed."""
+    if math.isinf(c):
+        return 0.0
+    return math.sqrt(max(Ps - min(Ps, min(b)), 0.0) / c)
+
+
+def solve_flows_scalar(C, k, b, Ps: float, c: float, Q_start: float | None = None) -> tuple[float, list[float]]:
+    """Same algorithm as :func:`solve_flows` for one well, in plain Python floats.
+
+    About 10x faster than the vectorised solver for a handful of layers. ``C``, ``k``, ``b`` are sequences of
+    length N. ``Q_start`` (m^3/h, optional) starts Newton's method there instead of at the right end of the
+    bracket (a nearby root saves iterations); the bracket and the convergence test are the same, so the result
+    is the same root to rounding.
+    """
+    n = len(C)
+    if math.isinf(c):
+        return min(b), [0.0] * n
+    hi = _bracket(b, Ps, c)
+    if hi <= 0.0:
+        return Ps, [0.0] * n
+    rows = []
+    for j in range(n):
+        Cj = C[j]
+        ck = Cj * k[j]
+        rows.append((b[j], ck * ck, ck, 2.0 * Cj, ck * Cj, Cj * Cj))
+    start = Q_start if Q_start is not None and 0.0 < Q_start < hi else hi
+    Q = _newton_total_flow(rows, Ps, c, start, hi)
     P = Ps - c * Q * Q
-    q = []
-    for bj, ck2, ck, C2x, _, _ in rows:
-        dp = P - bj
-        if dp > 0.0:
-            den = sqrt(ck2 + 4.0 * dp) + ck
-            q.append(C2x * dp / den if den > 0.0 else 0.0)
-        else:
-            q.append(0.0)
-    return P, q
+    return P, [_flow(row, P) for row in rows]
 
 
 def solve_view_flows(C_views, k, b, Ps: float, c: float) -> list[float]:
     """Flow of every layer in its own view of the nozzles: ``q_j`` of the operating point with coefficients
-    ``C_views[j]`` (the dynamic model's delayed views, :mod:`fmu_plant.dynamics`), m^3/h.
+    ``C_views[j]`` (N, N; the dynamic model's delayed views, :mod:`fmu_plant.dynamics`), m^3/h.
 
-    One :func:`solve_flows_scalar` per distinct view (at rest every layer sees the same positions); each solve
-    after the first starts Newton's method at the previous view's root, which differs from its own only by the
-    small differences between the views. The result depends on the views alone (in order), not on any history.
+    One Newton solve of :func:`solve_flows_scalar` per distinct view (at rest every layer sees the same
+    positions); each solve after the first starts at the previous view's root, which differs from its own only
+    by the small differences between the views. The per-layer constants of all views are formed at once (the
+    same floating-point operations as :func:`solve_flows_scalar`), and only layer j's flow is formed from view
+    j's root. The result depends on the views alone (in order), not on any history.
     """
-    n = len(C_views)
+    C = np.asarray(C_views, dtype=float)
+    n = C.shape[0]
+    if math.isinf(c):
+        return [0.0] * n
+    hi = _bracket(b, Ps, c)
+    if hi <= 0.0:
+        return [0.0] * n
+    ck = C * np.asarray(k, dtype=float)
+    table = np.stack((np.broadcast_to(np.asarray(b, dtype=float), C.shape), ck * ck, ck, 2.0 * C, ck * C, C * C), -1)
+    keys = C.tolist()
     q = [0.0] * n
-    solved: dict[tuple[float, ...], list[float]] = {}
-    Q_start = None
-    for j in range(n):
-        row = tuple(C_views[j])
-        qj = solved.get(row)
-        if qj is None:
-            qj = solved[row] = solve_flows_scalar(row, k, b, Ps, c, Q_start)[1]
-            Q_start = math.fsum(qj)
-        q[j] = qj[j]
+    roots: dict[tuple[float, ...], float] = {}
+    Q = hi
+    for j, rows in enumerate(table.tolist()):
+        key = tuple(keys[j])
+        root = roots.get(key)
+        if root is None:
+            root = roots[key] = _newton_total_flow(rows, Ps, c, Q, hi)
+            Q = root if 0.0 < root < hi else hi
+        q[j] = _flow(rows[j], Ps - c * root * root)
     return q
 
 

@@ -174,6 +174,10 @@ class LayeredInjectionWell(GuardedSlave):
             )
         self._register_spec(s, var)
 
+    def _read_value(self, spec: VarSpec, vr: int) -> float:
+        """What the registered getter returns, without its two call layers (getReal reads every output)."""
+        return self._get_output(spec) if spec.kind == "output" else self._values[spec.name]
+
     def _get_output(self, s: VarSpec) -> float:
         try:
             model = self._ensure_model()

@@ -21,8 +21,8 @@ from scipy.linalg import expm
 from cosim.master import DisturbanceSchedule
 from cosim.scenario import load_scenario, shipped_scenarios
 from fmu_plant.dynamics import WellDynamics, _expm_scaled
-from fmu_plant.hydraulics import nozzle_coefficients, solve_flows_scalar
-from fmu_plant.params import load_well
+from fmu_plant.hydraulics import nozzle_coefficients, solve_flows_scalar, solve_view_flows
+from fmu_plant.params import load_well, well_for_layers
 from fmu_plant.variables import variable_table
 
 ABS = ("q", "Q", "P", "P0", "p_layer", "beta_act", "eta", "C0")  # m^3/h, MPa, fraction
@@ -148,3 +148,20 @@ def test_jittered_runs_reuse_whole_step_transitions():
         model.step(t, t_next - t, rng.uniform(0.1, 0.9, 3))
         t = t_next
     assert len(model._pow_cache) <= 20, sorted(model._pow_cache)
+
+
+@pytest.mark.parametrize("n_layers", [1, 3, 12])
+def test_view_flows_are_each_view_s_own_operating_point(n_layers):
+    """solve_view_flows (warm-started, constants of all views at once) against a cold solve of every view."""
+    well = well_for_layers(n_layers)
+    rng = np.random.default_rng(n_layers)
+    c = well.rho_kg_m3 * well.g_m_s2 * well.pump_a_m_per_m3h2 * 1e-6 + 1.0 / well.C0_max**2
+    args = (well.k_MPa_per_m3h, well.b_MPa, well.shutoff_pressure_MPa)
+    for spread in (0.0, 1e-3, 0.3):  # identical views (at rest), nearby views (moving), far apart
+        base = rng.uniform(0.1, 0.9, n_layers)
+        views = np.clip(base + spread * rng.uniform(-1, 1, (n_layers, n_layers)), 0.0, 1.0)
+        C = nozzle_coefficients(well, views)
+        got = solve_view_flows(C, *args, c)
+        want = [solve_flows_scalar(C[j].tolist(), *args, c)[1][j] for j in range(n_layers)]
+        assert np.max(np.abs(np.array(got) - want)) <= 1e-13, (spread, got, want)
+    assert solve_view_flows(C, *args, np.inf) == [0.0] * n_layers  # closed ground valve: no flow
