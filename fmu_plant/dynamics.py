@@ -75,8 +75,10 @@ TUNABLE_FIELDS = (
 
 _SNAP = 1e-9  # in micro-steps
 _CACHE_MAX = 4096
+_SWITCH_CACHE_MAX = 512  # switch responses: a handful of distinct ones on the grid, none repeat under jitter
 _K_NONE = np.iinfo(np.int64).max
 _TAYLOR_DEGREE = 12  # truncation error of the Taylor polynomial below 0.25**13 / 13! = 2.4e-18 for |X| <= 0.25
+_BUCKET_BITS = 8  # at most 257 cached transitions over fractions of a micro-step
 
 
 def _grid_position(rel: float) -> tuple[int, float]:
@@ -101,23 +103,25 @@ def _grid_positions(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.where(snap, r, n).astype(np.int64), np.where(snap, 0.0, rel - n)
 
 
-def _expm_scaled(X: np.ndarray, squarings: int) -> np.ndarray:
+def _expm_scaled(X: np.ndarray, squarings: int, extended: bool = True) -> np.ndarray:
     """``expm(X * 2**squarings)`` for a stack of matrices ``X`` (..., k, k) with 1-norm <= 0.25.
 
-    Taylor polynomial of degree 12 in Horner form, then ``squarings`` squarings (scaling and squaring), carried
-    out in numpy's extended precision (``longdouble``: 64-bit mantissa on x86-64) so that the squarings, which
-    double the relative rounding error each, still leave a result correct to double precision. numpy only:
+    Taylor polynomial of degree 12 in Horner form (truncation below 2.4e-18), then ``squarings`` squarings
+    (scaling and squaring). With ``extended`` the work is done in numpy's extended precision (``longdouble``:
+    a 64-bit mantissa on x86-64), so that the squarings, which double the relative rounding error each, still
+    leave a result correct to double precision; without squarings double precision is enough. numpy only:
     scipy's expm is slower on stacked arrays, and its LAPACK calls run on OpenBLAS threads that cost
     milliseconds per 4 x 4 matrix on a loaded machine.
     """
-    X = X.astype(np.longdouble)
-    eye = np.eye(X.shape[-1], dtype=np.longdouble)
+    if extended:
+        X = X.astype(np.longdouble)
+    eye = np.eye(X.shape[-1], dtype=X.dtype)
     T = eye + X / _TAYLOR_DEGREE
     for k in range(_TAYLOR_DEGREE - 1, 0, -1):
         T = eye + np.matmul(X, T) / k
     for _ in range(squarings):
         T = np.matmul(T, T)
-    return T.astype(float)
+    return T.astype(float) if extended else T
 
 
 class _Switches:
@@ -207,6 +211,11 @@ class WellDynamics:
         norm = float(np.abs(A * self._h).sum(axis=-2).max())
         self._squarings = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
         self._Ah_scaled = A * (self._h / 2.0**self._squarings)
+        # E(a h / B) for a = 0..B, B = 2**min(s, 8), computed when first needed (see _fraction)
+        self._n_buckets = 2 ** min(self._squarings, _BUCKET_BITS)
+        self._buckets = np.zeros((self._n_buckets + 1, n, 4, 4))
+        self._bucket_done = np.zeros(self._n_buckets + 1, dtype=bool)
+        self._rows = idx
         self._frac_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._g_cache: dict[bytes, np.ndarray] = {}
         E1 = _expm_scaled(self._Ah_scaled, self._squarings)  # the micro-step transition E(h), (N, 4, 4)
@@ -238,7 +247,7 @@ class WellDynamics:
         key = theta.tobytes() + o.tobytes()
         got = self._g_cache.get(key)
         if got is None:
-            if len(self._g_cache) > _CACHE_MAX:
+            if len(self._g_cache) > _SWITCH_CACHE_MAX:
                 self._g_cache.clear()
             g = np.ascontiguousarray(self._fraction(1.0 - theta)[..., 3])
             r = np.empty((*g.shape[:-1], 3))
@@ -284,11 +293,25 @@ class WellDynamics:
         """Augmented transitions ``E_i(f h)`` for fractions ``f`` in [0, 1] of a micro-step.
 
         ``f`` has shape (N,) (one fraction per nozzle) or (N, N) (one per channel, nozzle = row); returns
-        f.shape + (4, 4). Scaling and squaring of a Taylor polynomial with the model's fixed number of squarings,
-        so each entry depends on its own fraction alone.
+        f.shape + (4, 4). With ``B = 2**min(s, 8)`` (s the model's squarings, ``|A h| / 2**s <= 0.25``) and
+        ``f B = a + r`` (a whole, r in [0, 1), both exact), ``E(f h) = E(a h / B) E(r h / B)``: the first factor
+        from a table cached by the integer a (so jittered instants hit it too), the second a Taylor polynomial
+        (squared ``s - 8`` times if s > 8). Each entry depends on its own fraction alone.
         """
+        fB = f * self._n_buckets
+        a = np.floor(fB).astype(np.int64)
+        np.minimum(a, self._n_buckets, out=a)
+        missing = ~self._bucket_done[a]
+        if missing.any():
+            new = np.unique(a[missing])
+            X = self._Ah_scaled[None] * (new / self._n_buckets)[:, None, None, None]
+            self._buckets[new] = _expm_scaled(X, self._squarings)
+            self._bucket_done[new] = True
         A = self._Ah_scaled if f.ndim == 1 else self._Ah_scaled[:, None]
-        return _expm_scaled(A * f[..., None, None], self._squarings)
+        rest = self._squarings - min(self._squarings, _BUCKET_BITS)  # squarings left for the second factor
+        T = _expm_scaled(A * (fB - a)[..., None, None], rest, extended=rest > 0)
+        rows = self._rows if f.ndim == 1 else self._rows[:, None]
+        return np.matmul(self._buckets[a, rows], T)
 
     def _frac_transition(self, frac: float) -> tuple[np.ndarray, np.ndarray]:
         """(Phi^T, Gamma) over ``frac`` of a micro-step for every nozzle; cached by ``frac``."""
