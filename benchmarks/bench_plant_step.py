@@ -1,6 +1,7 @@
 """Benchmark: one plant communication step through fmpy, against a trivial pythonfmu FMU in the same run.
 
     python benchmarks/bench_plant_step.py [--steps 600] [--repeat 5] [--te 1.0] [--jitter 0.0] [--profile]
+                                          [--before CHECKOUT]
 
 Three FMUs are built into a temporary folder: a trivial pythonfmu FMU (one input, one output, doStep copies the
 input to the output: the floor of any pythonfmu step), and the plant FMU for N = 3 and N = 12 layers
@@ -13,6 +14,9 @@ in [-J, J] s (the master's sampling jitter), so communication points fall off th
 Printed: the median microseconds per step of each repetition, their range over the repetitions, and the ratios
 that count on a shared machine (N = 3 to the trivial FMU, N = 12 to N = 3) from the same run. ``--profile``
 adds a cProfile breakdown of the N = 3 plant step in-process (the slave class called directly).
+``--before CHECKOUT`` also builds the plant FMUs from another checkout of the project (for instance main's, with
+``git worktree add ../before main``) in a subprocess run there, and steps them in the same run, so that before
+and after are measured against the same floor (each FMU carries its own private copy of the physics).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import io
 import math
 import pstats
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -58,6 +63,20 @@ def build_trivial_fmu(out_dir: Path) -> Path:
     script = out_dir / "trivialcopy.py"
     script.write_text(_TRIVIAL_SOURCE, encoding="utf-8")
     return Path(FmuBuilder.build_FMU(script, dest=out_dir))
+
+
+def build_plant_elsewhere(checkout: Path, out_dir: Path, n_layers: int, micro_step_s: float) -> Path:
+    """The plant FMU built by the code of another checkout (a subprocess started in it)."""
+    code = (
+        "import sys; from fmu_plant.build import build_fmu; "
+        f"print(build_fmu({str(out_dir)!r}, n_layers={n_layers}, micro_step_s={micro_step_s!r}))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=checkout, capture_output=True, text=True, check=False, timeout=600
+    )
+    if done.returncode != 0:
+        raise RuntimeError(f"building the plant FMU in {checkout} failed: {done.stderr.strip()[-400:]}")
+    return Path(done.stdout.strip().splitlines()[-1])
 
 
 def _openings(n: int, k: int) -> list[float]:
@@ -142,6 +161,7 @@ def main(argv=None) -> int:
     ap.add_argument("--te", type=float, default=1.0, help="communication step, s")
     ap.add_argument("--jitter", type=float, default=0.0, help="uniform jitter of the communication points, s")
     ap.add_argument("--profile", action="store_true", help="also print a cProfile breakdown of the N = 3 step")
+    ap.add_argument("--before", type=Path, default=None, help="also time the plant FMUs built by this checkout")
     args = ap.parse_args(argv)
     if args.steps < 1 or args.repeat < 1 or not args.te > 0 or not 0 <= args.jitter < args.te / 2:
         print("bench_plant_step: need --steps >= 1, --repeat >= 1, --te > 0 and 0 <= --jitter < te/2", file=sys.stderr)
@@ -151,12 +171,19 @@ def main(argv=None) -> int:
     offsets = np.random.default_rng(12).uniform(-args.jitter, args.jitter, args.steps + 1) if args.jitter else None
     offsets = np.zeros(args.steps + 1) if offsets is None else offsets
     offsets[0] = 0.0
-    med: dict[str, list[float]] = {"trivial": [], "N=3": [], "N=12": []}
+    if args.before is not None and not (args.before / "fmu_plant" / "build.py").is_file():
+        print(f"bench_plant_step: --before {args.before}: not a checkout of the project", file=sys.stderr)
+        return 2
+    keys = ["trivial", "N=3", "N=12"] + (["before N=3", "before N=12"] if args.before else [])
+    med: dict[str, list[float]] = {k: [] for k in keys}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         paths = {"trivial": build_trivial_fmu(tmp / "trivial")}
         for n in (3, 12):
             paths[f"N={n}"] = build_fmu(tmp / f"plant{n}", n_layers=n, micro_step_s=args.te / 10.0)
+            if args.before:
+                before_dir = (tmp / f"before{n}").resolve()
+                paths[f"before N={n}"] = build_plant_elsewhere(args.before.resolve(), before_dir, n, args.te / 10.0)
         steppers = {k: _Stepper(p, f"bench_{k}") for k, p in paths.items()}
         for _ in range(args.repeat):  # interleaved, so that machine load hits every FMU alike
             for key, st in steppers.items():
@@ -167,15 +194,20 @@ def main(argv=None) -> int:
         f"{args.repeat} repetitions (median us/step of each; range over repetitions)"
     )
     for key, vals in med.items():
-        print(f"  {key:8s}: median {statistics.median(vals):8.1f} us   range {min(vals):8.1f} .. {max(vals):8.1f} us")
-    r3 = [a / b for a, b in zip(med["N=3"], med["trivial"], strict=True)]
-    r12 = [a / b for a, b in zip(med["N=12"], med["N=3"], strict=True)]
-    print(
-        f"  N=3 / trivial : median {statistics.median(r3):5.1f}x  range {min(r3):5.1f} .. {max(r3):5.1f}x  (goal <= 10x)"
-    )
-    print(
-        f"  N=12 / N=3    : median {statistics.median(r12):5.1f}x  range {min(r12):5.1f} .. {max(r12):5.1f}x  (goal <= 4x)"
-    )
+        print(f"  {key:11s}: median {statistics.median(vals):8.1f} us   range {min(vals):8.1f} .. {max(vals):8.1f} us")
+
+    def ratio(num: str, den: str, goal: str) -> None:
+        r = [a / b for a, b in zip(med[num], med[den], strict=True)]
+        label = f"{num} / {den}"
+        print(f"  {label:22s}: median {statistics.median(r):5.1f}x  range {min(r):5.1f} .. {max(r):5.1f}x  {goal}")
+
+    ratio("N=3", "trivial", "(goal <= 10x)")
+    ratio("N=12", "N=3", "(goal <= 4x)")
+    if args.before:
+        ratio("before N=3", "trivial", "")
+        ratio("before N=12", "before N=3", "")
+        ratio("before N=3", "N=3", "(speed-up)")
+        ratio("before N=12", "N=12", "(speed-up)")
     if args.profile:
         print("\ncProfile of the N = 3 plant step in-process (slave class called directly), by own time:")
         print(_profile_in_process(args.steps, args.te, offsets))

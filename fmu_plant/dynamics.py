@@ -199,6 +199,8 @@ class WellDynamics:
         dist = np.abs(idx[:, None] - idx[None, :])  # [i, j] = |i - j|
         self._delay = np.asarray(p.tau_c_s)[:, None] + dist * p.tau_e_s  # D[i, j], s (Eq. 14 plus tau_c)
         self._delay_steps = self._delay / self._h  # D[i, j] in micro-steps
+        self._max_delay_steps = float(self._delay_steps.max())
+        self._layout_cache: dict[bytes, tuple] = {}
         # channel (i, j) feeds layer j with nozzle i's position: the stem itself for j == i, else the lag state
         self._out_idx = np.where((dist == 0) | (tau_w <= 0), 0, 2)
         # flat indices into x (N, N, 3) of what the outputs read: rows j < N the view of layer j,
@@ -239,6 +241,19 @@ class WellDynamics:
         ratio = p.area_ratio_max * np.power(p.rangeability, beta - 1.0)
         return self._nozzle_scale * ratio / np.sqrt(1.0 - ratio**2)
 
+    def _responses(self, theta: np.ndarray, o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Step responses of switches at fractions ``theta``, ``o`` whole micro-steps before a common grid point:
+        ``g = E((1 - theta) h)[:, :, 3]`` (N, N, 4) and ``r = E(h)**o g`` without its last row (N, N, 3). Each
+        channel's entries depend on its own theta and o alone."""
+        g = np.ascontiguousarray(self._fraction(1.0 - theta)[..., 3])
+        r = np.empty((*g.shape[:-1], 3))
+        for m in np.unique(o).tolist():
+            PhiT, Gam = self._power(m)
+            sel = o == m
+            r_m = np.matmul(g[:, :, None, :3], PhiT[:, None])[:, :, 0] + Gam[:, None, :]
+            r[sel] = r_m[sel]
+        return g, r
+
     def _make_switches(self, K: np.ndarray, theta: np.ndarray, v: np.ndarray, pending: np.ndarray) -> _Switches:
         """A group of switches with its step responses (cached by the switches' fractions and spacing)."""
         K_first = int(K.min(initial=_K_NONE, where=pending))
@@ -249,15 +264,44 @@ class WellDynamics:
         if got is None:
             if len(self._g_cache) > _SWITCH_CACHE_MAX:
                 self._g_cache.clear()
-            g = np.ascontiguousarray(self._fraction(1.0 - theta)[..., 3])
-            r = np.empty((*g.shape[:-1], 3))
-            for m in np.unique(o).tolist():
-                PhiT, Gam = self._power(m)
-                sel = o == m
-                r_m = np.matmul(g[:, :, None, :3], PhiT[:, None])[:, :, 0] + Gam[:, None, :]
-                r[sel] = r_m[sel]
-            got = self._g_cache[key] = (g, r)
+            got = self._g_cache[key] = self._responses(theta, o)
         return _Switches(K, theta, v, pending, got[0], got[1], K_first, K_done)
+
+    def _command_switches(self, m: int, base: float, beta: np.ndarray, changed: np.ndarray) -> _Switches:
+        """The switches of a command given at grid position ``base = m + theta_c`` (micro-steps).
+
+        The same switches as ``_make_switches(*_grid_positions(base + D / h), ...)``, with the layout cached by
+        the exact offsets ``rel - m`` of the switch instants from grid point m: for ``rel = fl(base + D / h)``
+        (what the generic path computes), ``rel - m`` is exact (both are multiples of the ulp of rel), so
+        ``floor(rel) = m + floor(rel - m)``, ``rel - floor(rel) = (rel - m) - floor(rel - m)``, and the distance
+        to the nearest integer, which decides the snapping, is the same (a tie at 0.5 is never snapped). On the
+        grid (theta_c = 0) the offsets repeat, so the layout and the responses are found in the cache.
+        """
+        if base + self._max_delay_steps > 1e6:  # the snap tolerance grows with rel there: the generic path
+            K, theta = _grid_positions(base + self._delay_steps)
+            return self._make_switches(K, theta, beta[:, None], changed[:, None])
+        offsets = (base + self._delay_steps) - m
+        key = offsets.tobytes()
+        layout = self._layout_cache.get(key)
+        if layout is None:
+            if len(self._layout_cache) > _SWITCH_CACHE_MAX:
+                self._layout_cache.clear()
+            K_rel, theta = _grid_positions(offsets)
+            layout = self._layout_cache[key] = (
+                K_rel,
+                theta,
+                K_rel.min(axis=1).tolist(),
+                K_rel.max(axis=1).tolist(),
+                {},
+            )
+        K_rel, theta, row_first, row_last, responses = layout
+        rows = np.flatnonzero(changed).tolist()
+        first = min(row_first[i] for i in rows)
+        done = max(row_last[i] for i in rows) + 1
+        got = responses.get(done)
+        if got is None:  # every channel's response at the common grid point (channels of other rows unused)
+            got = responses[done] = self._responses(theta, np.maximum((done - 1) - K_rel, 0))
+        return _Switches(K_rel + m, theta, beta[:, None], changed[:, None], got[0], got[1], m + first, m + done)
 
     @staticmethod
     def _split(E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -434,9 +478,8 @@ class WellDynamics:
         if not changed.any():
             return
         m, theta_c = _grid_position((t - self._t_start) / self._h)
-        K, theta = _grid_positions(m + theta_c + self._delay_steps)
         # one value and one pending flag per nozzle (row), broadcast over its channels
-        self._switches = [*self._switches, self._make_switches(K, theta, beta[:, None], changed[:, None])]
+        self._switches = [*self._switches, self._command_switches(m, m + theta_c, beta, changed)]
         self._cmd = beta.copy()
 
     def _advance_one(self, n_end: int, frac_end: float, commit: bool) -> np.ndarray:

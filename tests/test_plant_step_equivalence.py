@@ -20,7 +20,7 @@ from scipy.linalg import expm
 
 from cosim.master import DisturbanceSchedule
 from cosim.scenario import load_scenario, shipped_scenarios
-from fmu_plant.dynamics import WellDynamics, _expm_scaled
+from fmu_plant.dynamics import WellDynamics, _expm_scaled, _grid_positions
 from fmu_plant.hydraulics import nozzle_coefficients, solve_flows_scalar, solve_view_flows
 from fmu_plant.params import load_well, well_for_layers
 from fmu_plant.variables import variable_table
@@ -165,3 +165,24 @@ def test_view_flows_are_each_view_s_own_operating_point(n_layers):
         want = [solve_flows_scalar(C[j].tolist(), *args, c)[1][j] for j in range(n_layers)]
         assert np.max(np.abs(np.array(got) - want)) <= 1e-13, (spread, got, want)
     assert solve_view_flows(C, *args, np.inf) == [0.0] * n_layers  # closed ground valve: no flow
+
+
+def test_cached_command_layout_equals_the_generic_grid_positions():
+    """Switches of a command from the cached layout are those of the element-wise grid positions, bit for bit:
+    on the grid and off it, near powers of two of the grid index, and beyond 1e6 micro-steps."""
+    model = WellDynamics(well_for_layers(5), micro_step_s=0.1)
+    rng = np.random.default_rng(11)
+    ms = [0, 1, 2, 3, 7, 8, 63, 64, 65, 1023, 1024, 2**20 - 1, 2**20, 999_999, 1_000_000, 3_000_000]
+    for m in ms:
+        for theta_c in (0.0, 0.5, float(rng.uniform()), 1.0 - 2**-40):
+            changed = rng.uniform(size=5) < 0.6
+            changed[int(rng.integers(5))] = True
+            beta = rng.uniform(size=5)
+            got = model._command_switches(m, m + theta_c, beta, changed)
+            K, theta = _grid_positions(m + theta_c + model._delay_steps)
+            want = model._make_switches(K, theta, beta[:, None], changed[:, None])
+            pend = np.broadcast_to(changed[:, None], K.shape)
+            assert np.array_equal(got.K[pend], want.K[pend]), (m, theta_c)
+            assert np.array_equal(got.theta[pend], want.theta[pend]), (m, theta_c)
+            assert (got.K_first, got.K_done) == (want.K_first, want.K_done), (m, theta_c)
+            assert np.array_equal(got.g[pend], want.g[pend]) and np.array_equal(got.r[pend], want.r[pend])
