@@ -360,12 +360,14 @@ def solve_view_flows(C_views, k, b, Ps: float, c: float) -> list[float]:
     if hi <= 0.0:
         return [0.0] * n
     ck = C * np.asarray(k, dtype=float)
-    table = np.stack((np.broadcast_to(np.asarray(b, dtype=float), C.shape), ck * ck, ck, 2.0 * C, ck * C, C * C), -1)
+    cols = [col.tolist() for col in (ck * ck, ck, 2.0 * C, ck * C, C * C)]
+    b = list(b)
     keys = C.tolist()
     q = [0.0] * n
     roots: dict[tuple[float, ...], float] = {}
     Q = hi
-    for j, rows in enumerate(table.tolist()):
+    for j in range(n):
+        rows = list(zip(b, *(col[j] for col in cols), strict=True))
         key = tuple(keys[j])
         root = roots.get(key)
         if root is None:
