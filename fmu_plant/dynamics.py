@@ -611,7 +611,7 @@ class WellDynamics:
         n = p.n_layers
         # view[j, i]: position of nozzle i as seen by layer j (end stops clip it to [0, 1]); last row: the stems
         pos = np.take(x, self._pos_flat)
-        np.clip(pos, 0.0, 1.0, out=pos)
+        np.minimum(np.maximum(pos, 0.0, out=pos), 1.0, out=pos)  # end stops (np.clip has a slow wrapper)
         C_all = self._nozzle_C(pos)  # Eq. 9 for every view and the stems in one call
         C_view = C_all[:n].tolist()
         C0 = float(p.C0_max * self._beta0)  # ground valve, linear characteristic
