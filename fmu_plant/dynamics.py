@@ -39,8 +39,15 @@ on a fixed internal grid of micro-steps ``h`` and honours the grid only where it
   adds its exact step response by superposition, ``E(h)**m E((1 - theta) h) [0; dv]`` with m the whole
   micro-steps from the end of micro-step K to the end of the step (all switches of one command at once);
 * the part of a step beyond the last grid point (a communication point off the grid) is ``E(f h)`` for the
-  remaining fraction f, computed by scaling and squaring of a Taylor polynomial (truncation below 1e-17) and
-  cached by f.
+  remaining fraction f, cached by f, and any fraction of a micro-step is ``E(a h / B) E(r h / B)`` with
+  ``f B = a + r``: the first factor from a table cached by the integer a (so jittered instants hit it too),
+  the second a Taylor polynomial (truncation below 1e-17).
+
+The matrix exponentials are Taylor polynomials with scaling and squaring, in numpy's extended precision where
+squarings are needed (one micro-step of the stiff wave lag, ``h / tau_w = 10`` for the paper's well, takes six).
+Closed forms of the stem's second-order block from its eigenvalues would lose accuracy near the repeated
+eigenvalue of critical damping (zeta = 1) and where a stem pole meets the lag's ``-1 / tau_w``; the Taylor
+form is accurate for every damping the parameter bounds allow.
 
 Every cached matrix is a function of its key alone (never of the cache's history), so a model restored from a
 saved state continues bit for bit like the original. How a host slices time changes results only by
@@ -185,6 +192,7 @@ class WellDynamics:
         tau_w = p.tau_w_s
         for i in range(n):
             m, mu, eps = p.act_m_s2[i], p.act_mu_s[i], p.act_eps[i]
+            # Eq. 10: m x'' + mu x' + eps x = eps u (states x, x'); Eq. 13's wave lag z' = (x - z) / tau_w
             A[i, 0, 1] = 1.0
             A[i, 1, 0] = -eps / m
             A[i, 1, 1] = -mu / m
