@@ -28,13 +28,14 @@ MICRO_STEP = Bound(
     1e-3,
     1.0,
     "s",
-    "a finer grid is no more accurate (exact ZOH) and costs 1000 propagations per second at 1 ms; above 1 s "
-    "instants are snapped within more than 1 ns (1e-9 micro-steps) and te = 1 s falls between grid points",
+    "a finer grid is no more accurate (exact ZOH between the delayed command switches, which act on this grid); "
+    "above 1 s instants are snapped within more than 1 ns (1e-9 micro-steps) and te = 1 s falls between grid points",
 )
 
-#: The largest communication step ``fmi2DoStep`` accepts, in micro-steps (see :func:`max_step_s`). A step
-#: costs about 4.4 microseconds per micro-step for 3 layers (the work grows with the N^2 wave channels): this keeps
-#: one call below about half a second; a longer step is answered with fmi2Discard and a message giving the limit.
+#: The largest communication step ``fmi2DoStep`` accepts, in micro-steps (see :func:`max_step_s`). A step without
+#: command switches is one exact transition whatever its length (a 100,000 micro-step doStep takes about 30 ms for
+#: 3 layers); the limit bounds the transition's matrix powers and keeps the contract of earlier versions; a longer
+#: step is answered with fmi2Discard and a message giving the limit.
 MAX_STEP_MICRO_STEPS = 100_000
 
 
