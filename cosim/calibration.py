@@ -98,12 +98,14 @@ __all__ = [
     "JACOBIAN_STEPS",
     "PARAM_NAMES",
     "TARGET_KEYS",
+    "WORKERS_ENV",
     "CalibrationResult",
     "ProfilePoint",
     "actuator_properties",
     "apply_parameters",
     "calibrate",
     "current_parameters",
+    "default_workers",
     "fit_per_layer_lags",
     "pid_row",
     "residuals",
@@ -529,8 +531,30 @@ def _sum_lu_task(theta: dict[str, float]) -> float:
     return run_metrics(full, metrics_spec(scenario))["sum_Lu"]
 
 
+def _mp_context():
+    """Worker processes forked where the platform can (they start in milliseconds instead of importing the
+    package again: a run takes a tenth of a second), else spawned."""
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+
+
+WORKERS_ENV = "WATERFLOOD_CALIBRATION_WORKERS"
+"""Environment variable: the worker processes of :func:`calibrate` when it is not given ``workers`` (e.g. 1 on a
+machine whose cores other jobs use: the runs are short, and speculative runs only pay with a free core)."""
+
+
 def default_workers() -> int:
-    """Worker processes of :func:`calibrate` by default: the cores this process may use."""
+    """Worker processes of :func:`calibrate` by default: :data:`WORKERS_ENV` if set, else the cores this process
+    may use."""
+    v = os.environ.get(WORKERS_ENV, "").strip()
+    if v:
+        try:
+            n = int(v)
+        except ValueError:
+            raise ValueError(f"{WORKERS_ENV} must be an integer >= 1: got {v!r}") from None
+        if n < 1:
+            raise ValueError(f"{WORKERS_ENV} must be an integer >= 1: got {v!r}")
+        return n
     try:
         return max(len(os.sched_getaffinity(0)), 1)
     except AttributeError:  # not on Linux
@@ -564,7 +588,7 @@ class _Evaluator:
         if self._pool is None:
             self._pool = ProcessPoolExecutor(
                 max_workers=self.workers,
-                mp_context=multiprocessing.get_context("spawn"),
+                mp_context=_mp_context(),
                 initializer=_init_worker,
                 initargs=(self.scenario, self.model),
             )
@@ -1042,9 +1066,10 @@ def calibrate(
         time below about 0.5 s gives the same cost to within a few %), so it stays the well file's
         assumption. ``()`` fits all five.
     workers : int, optional
-        Processes the closed-loop runs are spread over (default: :func:`default_workers`, every core this
-        process may use; 1: all in this process). The fit does not depend on it: every run is a pure function
-        of its parameters and the search asks for them in the same order; with more than one worker the runs
+        Processes the closed-loop runs are spread over (default: :func:`default_workers`,
+        ``$WATERFLOOD_CALIBRATION_WORKERS`` or every core this process may use; 1: all in this process). The fit
+        does not depend on it: every run is a pure function of its parameters and the search asks for them in the
+        same order; with more than one worker the runs
         the search will ask for next are started ahead (the grid points, the Nelder-Mead trial points that an
         iteration may need, the Jacobian and slice points, the two halves of the profile side by side), so
         :attr:`CalibrationResult.evaluations` then also counts the speculative runs it did not need.

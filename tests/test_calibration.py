@@ -331,3 +331,14 @@ def test_nelder_mead_visits_the_points_scipy_visits(fn, maxfev):
     # the vertices and the reflections were announced before they were evaluated (the second points are a guess)
     announced = sum(any(np.array_equal(p, q) for q in asked) for p in seen)
     assert announced >= min(len(seen), 3)
+
+
+def test_default_workers_from_the_environment(monkeypatch):
+    monkeypatch.setenv(cal.WORKERS_ENV, "3")
+    assert cal.default_workers() == 3
+    for bad in ("0", "two"):
+        monkeypatch.setenv(cal.WORKERS_ENV, bad)
+        with pytest.raises(ValueError, match=cal.WORKERS_ENV):
+            cal.default_workers()
+    monkeypatch.delenv(cal.WORKERS_ENV)
+    assert cal.default_workers() >= 1
