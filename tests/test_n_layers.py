@@ -36,7 +36,7 @@ T_STEP_S = 120.0
 DURATION_S = 250.0
 BAND = 0.02  # Table 3's settling band: +-2 % of the set-point
 FMU_KIND = {1: "pid", 2: "mpc", 5: "cascade", 12: "fusion"}  # one controller per N through the built FMU
-N_LAYERS = [1, 2, 5, pytest.param(12, marks=pytest.mark.slow)]
+N_LAYERS = [1, 2, pytest.param(5, marks=pytest.mark.slow), pytest.param(12, marks=pytest.mark.slow)]
 
 
 def _analysis(n: int) -> dict:

@@ -130,7 +130,7 @@ def test_fast_linear_loop_is_the_paper_fusion(lin, w):
         assert np.max(np.abs(fast - slow)) <= 1e-12, np.max(np.abs(fast - slow))
 
 
-@pytest.mark.parametrize("n_layers", [1, 5])
+@pytest.mark.parametrize("n_layers", [1, pytest.param(5, marks=pytest.mark.slow)])
 def test_any_number_of_loops(n_layers):
     """The analysis does not use the configured weights (three by default), only the structure."""
     model = linearize(well_for_layers(n_layers), te=1.0)
