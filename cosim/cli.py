@@ -14,6 +14,8 @@ Sub-commands::
     waterflood calibrate SCENARIO [--maxfev N] [--quiet]
     waterflood wavecode SCENARIO [--message TEXT] [--search] [--out DIR] [--controller K] [--fmu FILE | --in-process]
                         [--workers N] [--no-plots] [--no-progress]
+    waterflood sweep SWEEP --out DIR [--runs N] [--workers K] [--dask local|tcp://HOST:PORT] [--fmu FILE]
+                     [--no-plots] [--no-progress]
     waterflood scenarios
     waterflood well --layers N [--base WELL] --out FILE [--force]
     waterflood --version
@@ -189,8 +191,17 @@ class _Outcome:
     def __init__(self) -> None:
         self.out: Path | None = None
         self.stage = None
+        self.sweep = None  # cosim.sweep.SweepProgress of a sweep
 
     def interrupted(self) -> str:
+        if self.sweep is not None:
+            s = self.sweep
+            if s.finished:
+                return f"interrupted after the sweep was complete in {s.out} (summary written)"
+            return (
+                f"interrupted: {s.done} of {s.total} runs done ({s.new} in this call), their files are complete in "
+                f"{s.out / 'runs'}; no summary was written; run the same command again to continue"
+            )
         if self.stage is not None and self.stage.committed:
             return f"interrupted after this run's files were complete in {self.out} (all of them replaced)"
         if self.out is not None and self.out.is_dir() and any(p.name[:1] != "." for p in self.out.iterdir()):
@@ -915,6 +926,110 @@ def _cmd_wavecode(args: argparse.Namespace, outcome: _Outcome) -> int:
 
 
 # ---------------------------------------------------------------------------------------------------
+# sweep
+# ---------------------------------------------------------------------------------------------------
+_DASK_ADDRESS = re.compile(r"^(tcp|tls|ws|wss)://[^\s/:]+:\d{1,5}$")
+
+
+def _sweep_progress(enabled: bool, name: str):
+    from tqdm import tqdm
+
+    bar = None
+
+    def update(done: int, total: int) -> None:
+        nonlocal bar
+        if not enabled:
+            return
+        if bar is None:
+            bar = tqdm(total=total, initial=done, desc=name, unit="run", leave=True, file=sys.stderr)
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    return update
+
+
+def _cmd_sweep(args: argparse.Namespace, outcome: _Outcome) -> int:
+    from .sweep_config import load_sweep
+
+    # --- cheap checks first --------------------------------------------------------------------------
+    sw = load_sweep(args.sweep)
+    if args.runs is not None and args.runs < 1:
+        raise CliError(f"--runs must be an integer >= 1, got {args.runs}")
+    runs = sw.runs if args.runs is None else args.runs
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers must be an integer >= 1, got {args.workers}")
+    if args.dask is not None and args.dask != "local":
+        if not _DASK_ADDRESS.match(args.dask):
+            raise CliError(f"--dask must be 'local' or a scheduler address such as tcp://HOST:8786, got {args.dask!r}")
+        if args.workers is not None:
+            raise CliError(
+                "--workers sets the processes of the local pool or of --dask local; a running scheduler "
+                "has its own workers"
+            )
+    if args.dask is not None:
+        import importlib.util
+
+        if importlib.util.find_spec("distributed") is None:
+            raise CliError("--dask needs dask.distributed: pip install 'waterflood-cosim[dask]'")
+    base = sw.base_scenario
+    _check_run_size(base, list(sw.controllers), f"duration_s of {sw.source}:")
+    fmu = _check_fmu(Path(args.fmu), base.n_layers, "--fmu") if args.fmu else None
+    out = _check_out_dir(Path(args.out), "--out")
+    outcome.out = out
+
+    # --- the work ------------------------------------------------------------------------------------
+    from .sweep import SweepProgress, run_sweep
+
+    workers = args.workers or (os.cpu_count() or 1)
+    where = (
+        f"Dask scheduler {args.dask}"
+        if args.dask not in (None, "local")
+        else f"{'a Dask LocalCluster' if args.dask else 'a local pool'} of {workers} process(es)"
+    )
+    print(
+        f"sweep {sw.name}: {runs} run(s) of {base.name} ({', '.join(sw.controllers)}; "
+        f"{', '.join(p.key for p in sw.parameters) or 'nothing'} varied), plant "
+        f"{'in-process' if fmu is None else fmu}, on {where}",
+        flush=True,
+    )
+    state = SweepProgress(out=out, total=runs)
+    outcome.sweep = state
+    progress = _sweep_progress(not args.no_progress and sys.stderr.isatty(), sw.name)
+    try:
+        run_sweep(
+            sw,
+            out,
+            runs=runs,
+            workers=args.workers,
+            dask=args.dask,
+            fmu=fmu,
+            progress=progress,
+            state=state,
+            plots=not args.no_plots,
+        )
+    except OSError as exc:
+        raise CliError(f"cannot write the sweep's files into {out}: {exc}") from None
+    if state.skipped:
+        print(f"{state.skipped} run(s) were already done (their files are complete), {state.new} run now")
+    sp = state.spread
+    if sp is not None and len(sp):
+        print("\nmedian [10th, 90th percentile] over the runs (NaN: undefined in that many runs):")
+        kinds = list(dict.fromkeys(sp["controller"]))
+        print(f"{'':>10} " + " ".join(f"{k:>26}" for k in kinds))
+        for m, g in sp.groupby("metric", sort=False):
+            cells = []
+            for kind in kinds:
+                r = g[g["controller"] == kind].iloc[0]
+                cell = f"{r['median']:.3g} [{r['p10']:.3g}, {r['p90']:.3g}]"
+                cells.append(cell + (f" {int(r['n_nan'])} NaN" if r["n_nan"] else ""))
+            print(f"{m:>10} " + " ".join(f"{c:>26}" for c in cells))
+    print("\n" + "\n".join(f"wrote {p}" for p in sorted(state.outputs, key=lambda p: p.suffix == ".png")))
+    print(f"run files: {out / 'runs'}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
 # scenarios, well
 # ---------------------------------------------------------------------------------------------------
 def _cmd_scenarios(args: argparse.Namespace, outcome: _Outcome) -> int:
@@ -1069,6 +1184,27 @@ def _parser() -> argparse.ArgumentParser:
     wc.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     wc.add_argument("--no-progress", action="store_true", help="no progress bar of the search")
     wc.set_defaults(func=_cmd_wavecode)
+
+    sw = sub.add_parser(
+        "sweep",
+        parents=[debug],
+        help="many runs of a scenario over distributions or grids of its values, on a local pool or Dask",
+    )
+    sw.add_argument(
+        "sweep", help="a shipped sweep's name (mismatch_robustness, sampling_robustness) or a sweep TOML file"
+    )
+    sw.add_argument("--out", required=True, help="output folder (run files, summary; a rerun continues it)")
+    sw.add_argument("--runs", type=int, default=None, help="number of runs (default: the sweep file's runs)")
+    sw.add_argument(
+        "--workers", type=int, default=None, help="processes of the local pool or LocalCluster (default: all cores)"
+    )
+    sw.add_argument(
+        "--dask", default=None, metavar="ADDRESS", help="run on Dask: 'local' (a LocalCluster) or tcp://HOST:PORT"
+    )
+    sw.add_argument("--fmu", default=None, help="run the plant FMU (default: the in-process plant)")
+    sw.add_argument("--no-plots", action="store_true", help="do not write the box plots")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.set_defaults(func=_cmd_sweep)
 
     sc = sub.add_parser("scenarios", parents=[debug], help="list the shipped scenarios")
     sc.set_defaults(func=_cmd_scenarios)
