@@ -253,11 +253,11 @@ def execute_run(task: RunTask, fmu_blob: bytes | None = None) -> RunOutput:
     ``fmu_blob`` is the plant FMU's bytes (a Dask worker gets them with the task, as a scattered value; a pool
     worker from its initializer); they are unpacked once per worker.
     """
-    import pyarrow as pa
     import pyarrow.parquet as pq
 
     from .master import design_model, make_plant, run_controller
     from .metrics import table3
+    from .results import _arrow_table, combine, run_metadata
 
     t0 = time.perf_counter()
     sc = task.scenario
@@ -278,9 +278,6 @@ def execute_run(task: RunTask, fmu_blob: bytes | None = None) -> RunOutput:
         finally:
             plant.close()
     t3 = table3({r.controller: r.table for r in results}, task.spec)
-    frames = [r.table.assign(controller=r.controller) for r in results]
-    table = pd.concat(frames, ignore_index=True)
-    table = table[["controller", *[c for c in table.columns if c != "controller"]]]
     meta = {
         "index": task.index,
         "fingerprint": task.fingerprint,
@@ -291,10 +288,13 @@ def execute_run(task: RunTask, fmu_blob: bytes | None = None) -> RunOutput:
         "weights": None if fw is None else list(fw.weights),
         "plant": "in-process" if task.fmu_digest is None else f"fmu:{task.fmu_digest}",
     }
-    at = pa.Table.from_pandas(table, preserve_index=False)
-    at = at.replace_schema_metadata({**(at.schema.metadata or {}), META_KEY: json.dumps(meta).encode("utf-8")})
+    # the format of `waterflood run`'s results.parquet (a unit and a description on every field, the run's
+    # metadata under "waterflood", no wall-clock column), with the sweep's metadata under META_KEY: a run's
+    # file is the same bytes whichever worker wrote it
+    table = _arrow_table(combine(results), json.dumps(run_metadata(sc, results), default=str, sort_keys=True))
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}), META_KEY: json.dumps(meta).encode()})
     buf = io.BytesIO()
-    pq.write_table(at, buf)
+    pq.write_table(table, buf)
     return RunOutput(
         index=task.index,
         parquet=buf.getvalue(),

@@ -101,6 +101,7 @@ def test_a_run_in_a_worker_is_the_master_s_run(sweep_file):
             assert all(got[k] == want[k] or (np.isnan(got[k]) and np.isnan(want[k])) for k in got), kind
         table = pd.read_parquet(__import__("io").BytesIO(out.parquet))
         assert list(table["controller"].unique()) == list(sw.controllers)
+        assert not [c for c in table.columns if str(c).endswith("_us")]  # no wall-clock column
         for r in results:
             mine = table[table["controller"] == r.controller].drop(columns="controller").reset_index(drop=True)
             cols = _not_timed(r.table)
@@ -135,6 +136,9 @@ def test_two_workers_and_a_local_cluster_give_the_same_summary(reference, sweep_
     assert (tmp_path / "pool2" / "summary.csv").read_bytes() == ref
     run_sweep(sw, tmp_path / "dask", workers=2, dask="local", plots=False)
     assert (tmp_path / "dask" / "summary.csv").read_bytes() == ref
+    for i in range(5):  # and every run's file, whichever worker wrote it
+        assert run_file(tmp_path / "dask", i).read_bytes() == run_file(reference[0], i).read_bytes()
+        assert run_file(tmp_path / "pool2", i).read_bytes() == run_file(reference[0], i).read_bytes()
     a = pd.read_parquet(tmp_path / "dask" / "summary.parquet")
     b = pd.read_parquet(tmp_path / "pool2" / "summary.parquet")
     pd.testing.assert_frame_equal(a, b, check_exact=True)
