@@ -53,7 +53,7 @@ initial = 1.5
 initial = 3.0
 
 [anomalies]
-jitter_s = 0.2
+jitter_s = 0.0
 noise_std = 0.02
 
 [controllers.fusion]
@@ -98,7 +98,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fmu", required=True, help="the plant FMU (python build_fmu.py --out build)")
     ap.add_argument("--runs", type=int, default=2000)
-    ap.add_argument("--duration", type=float, default=30.0, help="s per run (default 30: a short run)")
+    ap.add_argument("--duration", type=float, default=20.0, help="s per run (default 20: a short run)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--mode", choices=["pool", "threads", "fresh"], default="pool")
     args = ap.parse_args()

@@ -6,7 +6,8 @@ A sweep is a TOML file (shipped ones in ``cosim/sweeps/``, named like the scenar
     description = "..."
     scenario = "paper_model_mismatch"        # a shipped scenario by name, or a path relative to this file
     seed = 2026                              # of every draw (integer >= 0)
-    runs = 200                               # default: the size of the grid (1 without a grid)
+    runs = 200                               # default: the size of the grid times repeat (1 without a grid)
+    repeat = 1                               # runs in a row at each grid point (each with its own seed)
     controllers = ["pid", "mpc", "cascade", "fusion"]   # default: the scenario's controllers.run
     scenario_seed = "per-run"                # the anomalies' seed: "per-run" (default) or "scenario" (its own)
 
@@ -34,8 +35,8 @@ starts with ``well.`` changes a parameter of the scenario's well (:class:`fmu_pl
 design well and so the plant): ``well.b_MPa[2]``, ``well.pump_H0_m``. A per-layer value given as one number in
 the scenario (or left out: the default) is spread over the layers before one of its layers is changed.
 
-Run ``i`` (0-based) takes point ``i mod G`` of the grid (G points: every combination of the grids, the first
-grid varying slowest) and one draw of each distribution from ``numpy.random.SeedSequence(seed,
+Run ``i`` (0-based) takes point ``(i // repeat) mod G`` of the grid (G points: every combination of the grids,
+the first grid varying slowest) and one draw of each distribution from ``numpy.random.SeedSequence(seed,
 spawn_key=(i, 0))`` in the file's order; with ``scenario_seed = "per-run"`` its scenario seed comes from
 ``spawn_key=(i, 1)``. A run's values therefore depend only on the file and its index, never on how many runs
 or workers there are or in which order they finish.
@@ -229,6 +230,7 @@ class Sweep:
     metrics: tuple[tuple[str, Any], ...]
     parameters: tuple[Parameter, ...]
     fixed: tuple[tuple[str, Any], ...] = ()
+    repeat: int = 1
 
     @property
     def grid(self) -> list[Parameter]:
@@ -243,7 +245,9 @@ class Sweep:
         if isinstance(index, bool) or not isinstance(index, numbers.Integral) or index < 0:
             raise SweepError(f"run index must be an integer >= 0, got {index!r}")
         grid = self.grid
-        point = next(itertools.islice(itertools.product(*(p.grid for p in grid)), index % self.grid_size, None))
+        point = next(
+            itertools.islice(itertools.product(*(p.grid for p in grid)), (index // self.repeat) % self.grid_size, None)
+        )
         at = dict(zip((p.key for p in grid), point, strict=True))
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(int(index), 0)))
         return {p.key: copy.deepcopy(at[p.key]) if p.grid is not None else p.draw(rng) for p in self.parameters}
@@ -378,7 +382,10 @@ def _with_well(sc: Scenario, changes, source: str) -> Scenario:
         raise SweepError(str(exc)) from None
 
 
-_TOP = {"name", "description", "scenario", "seed", "runs", "controllers", "scenario_seed", "set", "metrics", "vary"}
+_TOP = {
+    "name", "description", "scenario", "seed", "runs", "repeat", "controllers", "scenario_seed", "set", "metrics",
+    "vary",
+}  # fmt: skip
 _METRIC_KEYS = {f.name for f in dataclasses.fields(Table3Spec)}
 
 
@@ -469,7 +476,10 @@ def sweep_from_dict(data: Mapping[str, Any], source: str = "sweep", base_dir: Pa
     if dup:
         raise SweepError(f"{source}: vary: key(s) {dup} varied more than once")
     grid_size = math.prod(len(p.grid) for p in params if p.grid is not None)
-    runs = data.get("runs", grid_size)
+    repeat = data.get("repeat", 1)
+    if isinstance(repeat, bool) or not isinstance(repeat, numbers.Integral) or repeat < 1:
+        raise SweepError(f"{source}: repeat must be an integer >= 1, got {repeat!r}")
+    runs = data.get("runs", grid_size * repeat)
     if isinstance(runs, bool) or not isinstance(runs, numbers.Integral) or runs < 1:
         raise SweepError(f"{source}: runs must be an integer >= 1, got {runs!r}")
     sweep = Sweep(
@@ -487,6 +497,7 @@ def sweep_from_dict(data: Mapping[str, Any], source: str = "sweep", base_dir: Pa
         metrics=tuple(metrics.items()),
         parameters=params,
         fixed=tuple(fixed_items),
+        repeat=int(repeat),
     )
     sweep.metrics_spec(base_sc)  # the [metrics] values are checked now
     return sweep

@@ -144,6 +144,17 @@ def test_two_workers_and_a_local_cluster_give_the_same_summary(reference, sweep_
     pd.testing.assert_frame_equal(a, b, check_exact=True)
 
 
+@pytest.mark.slow
+def test_a_running_scheduler_with_two_threads_per_worker_gives_the_same_summary(reference, sweep_file, tmp_path):
+    """--dask tcp://HOST:PORT: a scheduler started elsewhere (here: a LocalCluster of one process, two threads)."""
+    distributed = pytest.importorskip("distributed")
+    _, ref = reference
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None) as c:
+        assert c.scheduler_address.startswith("tcp://")
+        run_sweep(load_sweep(sweep_file), tmp_path / "tcp", dask=c.scheduler_address, plots=False)
+    assert (tmp_path / "tcp" / "summary.csv").read_bytes() == ref
+
+
 def test_a_restart_skips_finished_runs_and_redoes_broken_ones(reference, sweep_file, tmp_path):
     out_ref, ref = reference
     sw = load_sweep(sweep_file)

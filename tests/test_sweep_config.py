@@ -82,7 +82,7 @@ def test_values_are_the_draws_of_the_run_s_own_seed_sequence_and_its_grid_point(
         rng = np.random.default_rng(np.random.SeedSequence(11, spawn_key=(i, 0)))
         gain = 1.1 * math.exp(0.2 * rng.standard_normal())
         sp = rng.uniform(2.5, 3.5)
-        j, k = divmod(i % 6, 3)  # the first grid varies slowest
+        j, k = divmod(i % 6, 3)  # the first grid varies slowest (repeat = 1)
         assert sw.values(i) == {
             "mismatch.gain[2]": gain,
             "anomalies.jitter_s": jitters[j],
@@ -91,6 +91,17 @@ def test_values_are_the_draws_of_the_run_s_own_seed_sequence_and_its_grid_point(
         }
         seed = int(np.random.SeedSequence(11, spawn_key=(i, 1)).generate_state(1, np.uint32)[0])
         assert sw.scenario_seed_of(i) == seed
+
+
+def test_repeat_runs_each_grid_point_several_times_in_a_row(tmp_path):
+    sw = load_sweep(write_sweep(tmp_path, MIXED.replace("seed = 11", "seed = 11\n    repeat = 3")))
+    assert sw.runs == 18
+    noises = [0.0, 0.01, 0.03]
+    for i in range(40):
+        j, k = divmod((i // 3) % 6, 3)
+        v = sw.values(i)
+        assert (v["anomalies.jitter_s"], v["anomalies.noise_std"]) == ([0.0, 0.2][j], noises[k])
+    assert len({sw.scenario_seed_of(i) for i in range(18)}) == 18
 
 
 def test_a_run_s_scenario_is_the_base_with_its_values(tmp_path):
@@ -170,6 +181,7 @@ def test_fixed_changes_well_parameters_and_the_scenario_s_own_seed(tmp_path):
         ("scenario = 'nope'", r"s\.toml: scenario: .*'nope' is not a shipped scenario"),
         ("scenario = 'tiny.toml'\nseed = -1", r"s\.toml: seed must be an integer >= 0, got -1"),
         ("scenario = 'tiny.toml'\nruns = 0", r"s\.toml: runs must be an integer >= 1, got 0"),
+        ("scenario = 'tiny.toml'\nrepeat = 0", r"s\.toml: repeat must be an integer >= 1, got 0"),
         ("scenario = 'tiny.toml'\nscenario_seed = 'x'", r"scenario_seed must be one of \['per-run', 'scenario'\]"),
         ("scenario = 'tiny.toml'\ncontrollers = ['pid', 'lqr']", r"controllers must be a non-empty list .*'lqr'"),
         ("scenario = 'tiny.toml'\n[metrics]\nband = 1", r"metrics: unknown key\(s\) \['band'\]"),
@@ -267,5 +279,6 @@ def test_the_shipped_sweeps_parse_and_every_run_is_valid():
         for r in (sp.run(i).scenario for i in range(sp.runs))
     }
     assert len(points) == 36
-    assert sp.values(5) == sp.values(41)  # run i and i + 36 share a grid point ...
-    assert sp.scenario_seed_of(5) != sp.scenario_seed_of(41)  # ... not an anomaly seed
+    assert sp.values(4) == sp.values(5) != sp.values(6)  # runs 2k and 2k + 1 share a grid point ...
+    assert sp.scenario_seed_of(4) != sp.scenario_seed_of(5)  # ... not an anomaly seed
+    assert {sp.values(i)["anomalies.jitter_s"] for i in range(18)} == {0.0}  # the jitter varies slowest
