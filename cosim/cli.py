@@ -1021,6 +1021,9 @@ def _cmd_sweep(args: argparse.Namespace, outcome: _Outcome) -> int:
             cells = []
             for kind in kinds:
                 r = g[g["controller"] == kind].iloc[0]
+                if r["n_nan"] == state.total:
+                    cells.append("undefined")
+                    continue
                 cell = f"{r['median']:.3g} [{r['p10']:.3g}, {r['p90']:.3g}]"
                 cells.append(cell + (f" {int(r['n_nan'])} NaN" if r["n_nan"] else ""))
             print(f"{m:>10} " + " ".join(f"{c:>26}" for c in cells))
