@@ -24,6 +24,7 @@ with the growth per 1,000 runs (a straight-line fit over the second half of its 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 import textwrap
@@ -64,7 +65,7 @@ SWEEP = """
 scenario = "soak.toml"
 seed = 2000
 runs = {runs}
-controllers = ["pid", "fusion"]
+controllers = {controllers}
 
 [[vary]]
 key = "mismatch.gain[1]"
@@ -101,6 +102,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=20.0, help="s per run (default 20: a short run)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--mode", choices=["pool", "threads", "fresh"], default="pool")
+    ap.add_argument("--controllers", default="pid,fusion", help="comma-separated (default pid,fusion)")
     args = ap.parse_args()
 
     from cosim.sweep import run_sweep
@@ -109,7 +111,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="soak_sweep_") as tmp:
         tmp = Path(tmp)
         (tmp / "soak.toml").write_text(SCENARIO.format(duration=args.duration, step=args.duration / 2))
-        (tmp / "s.toml").write_text(textwrap.dedent(SWEEP.format(runs=args.runs)))
+        (tmp / "s.toml").write_text(
+            textwrap.dedent(SWEEP.format(runs=args.runs, controllers=json.dumps(args.controllers.split(","))))
+        )
         sw = load_sweep(tmp / "s.toml")
         print(
             f"{args.runs} runs of {args.duration:g} s ({', '.join(sw.controllers)}), FMU plant, mode {args.mode}, "
