@@ -55,6 +55,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from controllers.exceptions import ControllerError
+from fmu_plant.exceptions import PlantError
+
 from .exceptions import CosimError, MasterError
 from .fileio import OutputStage, atomic_write, remove_stale_temporaries
 from .interrupts import deferred_interrupts, interrupt_point
@@ -621,8 +624,8 @@ def _drive(executor, todo: list[RunTask], out: Path, metas: dict, state: SweepPr
                     f"a worker process died during run {task.index} ({exc}); the finished runs are kept, "
                     "run the same command again to continue"
                 ) from None
-            except CosimError as exc:
-                raise type(exc)(f"run {task.index}: {exc}") from None
+            except (CosimError, ControllerError, PlantError) as exc:  # a run that failed: say which
+                raise MasterError(f"run {task.index} ({task.scenario.source}): {exc}") from None
             atomic_write(run_file(out, result.index), lambda tmp, b=result.parquet: tmp.write_bytes(b))
             metas[result.index] = result.meta
             state.done += 1
