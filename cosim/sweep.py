@@ -229,10 +229,22 @@ class _WorkerState:
 _STATE = _WorkerState()
 
 
+def _watch_parent(sentinel) -> None:
+    """End this worker when the client is gone (killed): the runs queued for it would be lost anyway."""
+    from multiprocessing.connection import wait
+
+    wait([sentinel])  # readable once the parent process has ended
+    os._exit(1)
+
+
 def _init_pool_worker(blob: bytes | None) -> None:
-    """The pool's initializer: the FMU's bytes, and SIGINT left to the client (it stops the pool)."""
+    """The pool's initializer: the FMU's bytes, SIGINT left to the client (it stops the pool), and a watch on
+    the client (a killed client leaves no worker running)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _STATE.blob = blob
+    parent = multiprocessing.parent_process()
+    if parent is not None and parent.sentinel is not None:
+        threading.Thread(target=_watch_parent, args=(parent.sentinel,), daemon=True, name="watch-client").start()
 
 
 def _rss_bytes() -> int:
