@@ -435,7 +435,6 @@ def _cmd_run(args: argparse.Namespace, outcome: _Outcome) -> int:
     from .fileio import OutputStage
     from .master import metrics_spec, run_scenario
     from .metrics import step_table, table3
-    from .plots import plot_equipment, plot_layer_flows
     from .report import format_step_table, format_table3
     from .results import write_results
 
@@ -480,6 +479,8 @@ def _cmd_run(args: argparse.Namespace, outcome: _Outcome) -> int:
             outcome.stage = stage
             steps.to_csv(stage.path("steps.csv"), index=False, float_format="%.6g")
             if sc.outputs.plots and not args.no_plots:
+                from .plots import plot_equipment, plot_layer_flows  # matplotlib only when there are plots
+
                 plot_layer_flows(runs, stage.path("fig11_12_layer_flows.png"), f"{sc.name}: layer flows")
                 plot_equipment(runs, stage.path("fig13_equipment.png"), f"{sc.name}: equipment")
             write_results(

@@ -277,3 +277,19 @@ def test_debug_shows_the_traceback_of_a_user_error(capsys):
     err = capsys.readouterr().err
     assert "Traceback (most recent call last)" in err and "ScenarioError" in err
     assert err.splitlines()[-1].startswith("waterflood: error: cannot read scenario file missing.toml")
+
+
+def test_a_run_without_plots_imports_neither_matplotlib_nor_python_control(tmp_path):
+    """The run path stays light: matplotlib only when plots are written, python-control only for an ss view."""
+    code = (
+        "import sys\n"
+        "from cosim.cli import main\n"
+        f"rc = main(['run', 'paper_flow_control', '--controller', 'fusion', '--in-process', '--no-plots',\n"
+        f"           '--no-progress', '--duration', '10', '--out', {str(tmp_path / 'out')!r}])\n"
+        "print(rc, sorted(m for m in ('matplotlib', 'control', 'scipy.signal') if m in sys.modules))\n"
+    )
+    env = {**os.environ, "WATERFLOOD_CACHE_DIR": str(tmp_path / "cache")}
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path, check=True
+    )
+    assert out.stdout.strip().splitlines()[-1] == "0 []", out.stdout + out.stderr
