@@ -174,6 +174,12 @@ class FmuPlant(PlantBackend):
             instanceName=self.instance_name,
         )
         self._fmu.instantiate(callbacks=self._callbacks(), loggingOn=True)
+        self._initialise(t0, parameters, inputs)
+        self._beta_vr = [self.vr[f"beta[{i + 1}]"] for i in range(self.n_layers)] + [self.vr["beta0"]]
+
+    def _initialise(self, t0, parameters, inputs) -> None:
+        """Set up the experiment at ``t0``, the start values, and leave initialisation mode (an instance that
+        is instantiated or reset)."""
         self._fmu.setupExperiment(startTime=t0)
         self._fmu.enterInitializationMode()
         values = {**parameters, **inputs}
@@ -183,7 +189,6 @@ class FmuPlant(PlantBackend):
         if errors:
             raise MasterError(f"the FMU rejected start values: {' | '.join(errors)}")
         self._fmu.exitInitializationMode()
-        self._beta_vr = [self.vr[f"beta[{i + 1}]"] for i in range(self.n_layers)] + [self.vr["beta0"]]
 
     def set_inputs(self, beta, beta0) -> None:
         self._fmu.setReal(self._beta_vr, [*map(float, beta), float(beta0)])

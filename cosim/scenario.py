@@ -1219,14 +1219,26 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario", base_d
     return scenario
 
 
-def _scenarios_dir() -> Path:
-    return Path(str(importlib.resources.files("cosim") / "scenarios"))
+def shipped_files(folder: str) -> dict[str, Path]:
+    """The TOML files shipped in the package folder ``cosim/<folder>``: ``{name: path}``, sorted by name."""
+    d = Path(str(importlib.resources.files("cosim") / folder))
+    return {p.stem: p for p in sorted(d.glob("*.toml"))} if d.is_dir() else {}
+
+
+def find_shipped(name_or_path: str | os.PathLike, shipped: Mapping[str, Path]) -> Path | None:
+    """``name_or_path`` if it exists (a folder or unreadable file is reported when it is read), else the shipped
+    file of that bare name, else None."""
+    path = Path(name_or_path)
+    if path.exists():
+        return path
+    if path.suffix == "" and path.name == str(name_or_path) and path.name in shipped:
+        return shipped[path.name]
+    return None
 
 
 def shipped_scenarios() -> dict[str, Path]:
     """The scenarios shipped with the package: ``{name: path}``, sorted by name."""
-    d = _scenarios_dir()
-    return {p.stem: p for p in sorted(d.glob("*.toml"))} if d.is_dir() else {}
+    return shipped_files("scenarios")
 
 
 def find_scenario(name_or_path: str | os.PathLike) -> Path:
@@ -1237,15 +1249,13 @@ def find_scenario(name_or_path: str | os.PathLike) -> Path:
     ScenarioError
         Neither an existing file nor a shipped scenario's name (the message lists the shipped names).
     """
-    path = Path(name_or_path)
-    if path.exists():  # a folder or unreadable file is reported when it is read
-        return path
     shipped = shipped_scenarios()
-    if path.suffix == "" and path.name == str(name_or_path) and path.name in shipped:
-        return shipped[path.name]
+    found = find_shipped(name_or_path, shipped)
+    if found is not None:
+        return found
     raise ScenarioError(
-        f"cannot read scenario file {path}: No such file or directory, and {str(name_or_path)!r} is not a "
-        f"shipped scenario (shipped: {', '.join(shipped) or 'none'}; `waterflood scenarios` lists them)"
+        f"cannot read scenario file {Path(name_or_path)}: No such file or directory, and {str(name_or_path)!r} is "
+        f"not a shipped scenario (shipped: {', '.join(shipped) or 'none'}; `waterflood scenarios` lists them)"
     )
 
 

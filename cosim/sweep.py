@@ -156,15 +156,7 @@ class _ReusedFmuPlant(FmuPlant):
             raise MasterError(f"the FMU {self.path.name} has no variable(s) {unknown}")
         self.log.clear()
         self._fmu.reset()
-        self._fmu.setupExperiment(startTime=t0)
-        self._fmu.enterInitializationMode()
-        values = {**parameters, **inputs}
-        names = list(values)
-        self._fmu.setReal([self.vr[n] for n in names], [float(values[n]) for n in names])
-        errors = [m for s, m in self.log if s >= 3]
-        if errors:
-            raise MasterError(f"the FMU rejected start values: {' | '.join(errors)}")
-        self._fmu.exitInitializationMode()
+        self._initialise(t0, parameters, inputs)
 
     def close(self) -> None:
         """Kept for the next run (see :meth:`dispose`)."""

@@ -51,7 +51,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import hashlib
-import importlib.resources
 import itertools
 import json
 import math
@@ -71,7 +70,7 @@ from fmu_plant.exceptions import WellParameterError
 
 from .exceptions import CosimError, ScenarioError
 from .metrics import Table3Spec
-from .scenario import Scenario, find_scenario, scenario_from_dict
+from .scenario import Scenario, find_scenario, find_shipped, scenario_from_dict, shipped_files
 
 __all__ = [
     "DISTRIBUTIONS",
@@ -516,14 +515,9 @@ def _read_toml(path: Path, error: type[CosimError]) -> dict[str, Any]:
         raise error(f"{path}: not valid TOML: {exc}") from None
 
 
-def _sweeps_dir() -> Path:
-    return Path(str(importlib.resources.files("cosim") / "sweeps"))
-
-
 def shipped_sweeps() -> dict[str, Path]:
     """The sweeps shipped with the package: ``{name: path}``, sorted by name."""
-    d = _sweeps_dir()
-    return {p.stem: p for p in sorted(d.glob("*.toml"))} if d.is_dir() else {}
+    return shipped_files("sweeps")
 
 
 def find_sweep(name_or_path: str | os.PathLike) -> Path:
@@ -534,15 +528,13 @@ def find_sweep(name_or_path: str | os.PathLike) -> Path:
     SweepError
         Neither an existing file nor a shipped sweep's name (the message lists the shipped names).
     """
-    path = Path(name_or_path)
-    if path.exists():
-        return path
     shipped = shipped_sweeps()
-    if path.suffix == "" and path.name == str(name_or_path) and path.name in shipped:
-        return shipped[path.name]
+    found = find_shipped(name_or_path, shipped)
+    if found is not None:
+        return found
     raise SweepError(
-        f"cannot read sweep file {path}: No such file or directory, and {str(name_or_path)!r} is not a shipped "
-        f"sweep (shipped: {', '.join(shipped) or 'none'})"
+        f"cannot read sweep file {Path(name_or_path)}: No such file or directory, and {str(name_or_path)!r} is not "
+        f"a shipped sweep (shipped: {', '.join(shipped) or 'none'})"
     )
 
 
