@@ -145,7 +145,7 @@ from fmu_plant.exceptions import WellParameterError
 from fmu_plant.params import WellParams, find_well, load_well
 from fmu_plant.variables import variable_table
 
-from .exceptions import ScenarioError
+from .exceptions import CosimError, ScenarioError
 from .wavecode.config import (
     DecoderConfig,
     DownholeSensor,
@@ -1268,14 +1268,19 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         Missing file, invalid TOML, unknown keys (listed) or invalid values (field, expected, got).
     """
     path = find_scenario(path)
+    return scenario_from_dict(read_toml(path), source=str(path), base_dir=path.parent)
+
+
+def read_toml(path: Path, error: type[CosimError] = ScenarioError, what: str = "scenario file") -> dict[str, Any]:
+    """The TOML document at ``path``; an unreadable file, one that is not UTF-8 or not TOML raises ``error``
+    naming ``what`` it is and the file."""
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ScenarioError(f"cannot read scenario file {path}: {exc.strerror}") from None
+        raise error(f"cannot read {what} {path}: {exc.strerror}") from None
     except UnicodeDecodeError as exc:
-        raise ScenarioError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+        raise error(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    return scenario_from_dict(data, source=str(path), base_dir=path.parent)
+        raise error(f"{path}: not valid TOML: {exc}") from None

@@ -57,7 +57,6 @@ import math
 import numbers
 import os
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,7 +69,7 @@ from fmu_plant.exceptions import WellParameterError
 
 from .exceptions import CosimError, ScenarioError
 from .metrics import Table3Spec
-from .scenario import Scenario, find_scenario, find_shipped, scenario_from_dict, shipped_files
+from .scenario import Scenario, find_scenario, find_shipped, read_toml, scenario_from_dict, shipped_files
 
 __all__ = [
     "DISTRIBUTIONS",
@@ -420,7 +419,7 @@ def sweep_from_dict(data: Mapping[str, Any], source: str = "sweep", base_dir: Pa
     except ScenarioError as exc:
         raise SweepError(f"{source}: scenario: {exc}") from None
     try:
-        doc = _read_toml(path, ScenarioError)
+        doc = read_toml(path)
     except ScenarioError as exc:
         raise SweepError(f"{source}: scenario: {exc}") from None
     seed = data.get("seed", 0)
@@ -502,19 +501,6 @@ def sweep_from_dict(data: Mapping[str, Any], source: str = "sweep", base_dir: Pa
     return sweep
 
 
-def _read_toml(path: Path, error: type[CosimError]) -> dict[str, Any]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise error(f"cannot read {path}: {exc.strerror}") from None
-    except UnicodeDecodeError as exc:
-        raise error(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise error(f"{path}: not valid TOML: {exc}") from None
-
-
 def shipped_sweeps() -> dict[str, Path]:
     """The sweeps shipped with the package: ``{name: path}``, sorted by name."""
     return shipped_files("sweeps")
@@ -549,5 +535,5 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     path = find_sweep(path)
     if path.is_dir():
         raise SweepError(f"cannot read sweep file {path}: it is a folder")
-    data = _read_toml(path, SweepError)
+    data = read_toml(path, SweepError, "sweep file")
     return sweep_from_dict(data, source=str(path), base_dir=path.parent)
