@@ -128,21 +128,30 @@ def _fmpy_callbacks(log: list[tuple[int, str]], instance_name: str):
     return cb, (cb, logger)
 
 
+def _model_description(path: Path, what: str, hint: str):
+    """The model description of the co-simulation FMU at ``path`` (``what`` it should be; ``hint``: how to get
+    one), or a :class:`MasterError` saying why it cannot be used."""
+    from fmpy import read_model_description
+
+    if not path.is_file():
+        raise MasterError(f"{what} {path} not found ({hint})")
+    try:
+        md = read_model_description(str(path))
+    except Exception as exc:  # fmpy raises plain exceptions for broken archives
+        raise MasterError(f"{path} is not a readable FMU: {exc}") from None
+    if md.coSimulation is None:
+        raise MasterError(f"{path} has no co-simulation interface")
+    return md
+
+
 class FmuPlant(PlantBackend):
     """The plant FMU through fmpy's ``FMU2Slave`` (fmi2DoStep at every sample)."""
 
     def __init__(self, fmu_path: str | Path, instance_name: str = "well") -> None:
-        from fmpy import extract, read_model_description
+        from fmpy import extract
 
         path = Path(fmu_path)
-        if not path.is_file():
-            raise MasterError(f"plant FMU {path} not found (build it with: python build_fmu.py)")
-        try:
-            self.md = read_model_description(str(path))
-        except Exception as exc:  # fmpy raises plain exceptions for broken archives
-            raise MasterError(f"{path} is not a readable FMU: {exc}") from None
-        if self.md.coSimulation is None:
-            raise MasterError(f"{path} has no co-simulation interface")
+        self.md = _model_description(path, "plant FMU", "build it with: python build_fmu.py")
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.n_layers = sum(1 for name in self.vr if name.startswith("q["))
         if self.n_layers < 1 or "beta0" not in self.vr:
@@ -325,17 +334,10 @@ class FmuController:
     """
 
     def __init__(self, fmu_path: str | Path, instance_name: str = "controller") -> None:
-        from fmpy import extract, read_model_description
+        from fmpy import extract
 
         path = Path(fmu_path)
-        if not path.is_file():
-            raise MasterError(f"controller FMU {path} not found (build one with: waterflood build-fmu --controllers)")
-        try:
-            self.md = read_model_description(str(path))
-        except Exception as exc:  # fmpy raises plain exceptions for broken archives
-            raise MasterError(f"{path} is not a readable FMU: {exc}") from None
-        if self.md.coSimulation is None:
-            raise MasterError(f"{path} has no co-simulation interface")
+        self.md = _model_description(path, "controller FMU", "build one with: waterflood build-fmu --controllers")
         ident = self.md.coSimulation.modelIdentifier
         if ident not in CONTROLLER_FMU_KINDS:
             raise MasterError(
