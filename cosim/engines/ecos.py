@@ -28,10 +28,10 @@ import numpy as np
 
 from ..exceptions import CosimError
 from ..interrupts import interrupt_point
-from ..plant import controller_output_columns
 from ..scenario import Scenario
 from .export import ExportedSystem
 from .osp_writer import read_events
+from .record import recorded_signals
 from .ssp_writer import PARAMETER_SET
 from .system import CONTROLLER, PLANT, SETPOINTS
 
@@ -67,10 +67,7 @@ def run_ecos(
     EcosLib.set_log_level("warn")
     spec = system.spec
     n, n_steps, te = spec.n_layers, scenario.n_steps, spec.te_s
-    ctrl = spec.component(CONTROLLER)
-    internal = controller_output_columns(spec.kind, n, [c.name for c in ctrl.connectors if c.causality == "output"])
-    disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
-    plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
+    internal, disturbed, plant_outputs = recorded_signals(spec, scenario)
     before = [(f"r[{i + 1}]", f"{SETPOINTS}::r[{i + 1}]") for i in range(n)]
     before += [(name, f"{PLANT}::{name}") for name in plant_outputs]
     before += [(f"u[{i + 1}]", f"{PLANT}::beta[{i + 1}]") for i in range(n)]

@@ -29,10 +29,10 @@ import numpy as np
 
 from ..exceptions import CosimError
 from ..interrupts import interrupt_point
-from ..plant import controller_output_columns
 from ..scenario import Scenario
 from .export import ExportedSystem
 from .osp_writer import read_events
+from .record import recorded_signals
 from .system import CONTROLLER, PLANT, SETPOINTS
 
 __all__ = ["NAME", "run_fmpy_ssp", "version"]
@@ -80,10 +80,7 @@ def run_fmpy_ssp(
 
     spec = system.spec
     n, n_steps, te = spec.n_layers, scenario.n_steps, spec.te_s
-    ctrl = spec.component(CONTROLLER)
-    internal = controller_output_columns(spec.kind, n, [c.name for c in ctrl.connectors if c.causality == "output"])
-    disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
-    plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
+    internal, disturbed, plant_outputs = recorded_signals(spec, scenario)
     # per component: (column, variable) read before its step from t_k, and after it
     before = {
         SETPOINTS: [(f"r[{i + 1}]", f"r[{i + 1}]") for i in range(n)],

@@ -25,9 +25,9 @@ import numpy as np
 
 from ..exceptions import CosimError
 from ..interrupts import interrupt_point
-from ..plant import controller_output_columns
 from ..scenario import Scenario
 from .export import ExportedSystem
+from .record import recorded_signals
 from .system import CONTROLLER, PLANT, SETPOINTS
 
 __all__ = ["NAME", "run_libcosim", "version"]
@@ -95,10 +95,7 @@ def run_libcosim(
     if None in index.values():
         raise CosimError(f"libcosim: {system.osp.name} lacks a simulator of {sorted(index)}")
     refs = {name: {v.name.decode(): v.reference for v in ex.slave_variables(idx)} for name, idx in index.items()}
-    ctrl = spec.component(CONTROLLER)
-    internal = controller_output_columns(spec.kind, n, [c.name for c in ctrl.connectors if c.causality == "output"])
-    disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
-    plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
+    internal, disturbed, plant_outputs = recorded_signals(spec, scenario)
     # (column, component, variable, first observed step): outputs at t_k are step k, inputs and what the
     # controller computed in the step from t_k are step k + 1
     wanted = [(f"r[{i + 1}]", SETPOINTS, f"r[{i + 1}]", 0) for i in range(n)]

@@ -24,10 +24,22 @@ import pandas as pd
 
 from ..anomalies import AnomalyInjector
 from ..exceptions import CosimError
-from ..plant import output_names
+from ..plant import controller_output_columns, output_names
 from ..scenario import Scenario
+from .system import CONTROLLER, PLANT, SystemSpec
 
-__all__ = ["engine_table", "recorded_names"]
+__all__ = ["engine_table", "recorded_names", "recorded_signals"]
+
+
+def recorded_signals(spec: SystemSpec, scenario: Scenario) -> tuple[list[tuple[str, str]], list[str], list[str]]:
+    """What an engine reads of the exported system ``spec``: the controller's internal outputs as (FMU output,
+    ``info`` key) pairs, the disturbed plant parameters (the system's events and the scenario's disturbances) and
+    the plant's outputs."""
+    outputs = [c.name for c in spec.component(CONTROLLER).connectors if c.causality == "output"]
+    internal = controller_output_columns(spec.kind, spec.n_layers, outputs)
+    disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
+    plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
+    return internal, disturbed, plant_outputs
 
 
 def recorded_names(scenario: Scenario, internal_keys: Sequence[str]) -> list[str]:
