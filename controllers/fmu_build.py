@@ -67,6 +67,8 @@ _MODULES = (
     "structures.py",
     "cascade.py",
     "fusion.py",
+    "config.py",
+    "registry.py",
     "factory.py",
     "fmu_variables.py",
     "fmu_slave.py",
