@@ -1,12 +1,15 @@
 # Quick start on a fresh machine with Python 3.11:
 #   make demo   - set up .venv, build the plant FMU, run the paper's comparison (all controllers), tables + plots
 #   make test   - set up .venv, build the plant FMU, run the test suite
-# Also: make test-fast (no FMU, no slow test: under a minute), make lint (ruff), make bench.
+# Also: make test-fast (no FMU, no slow test), make lint (ruff, mypy), make bench.
+# The tests run on every core (pytest-xdist, -n auto); PYTEST_WORKERS=0 runs them in one process.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 FMU    := build/LayeredInjectionWell.fmu
+PYTEST_WORKERS ?= auto
+PYTEST := $(BIN)/python -m pytest -n $(PYTEST_WORKERS)
 
 .PHONY: demo test test-fast bench lint clean setup fmu
 
@@ -27,10 +30,10 @@ demo: $(FMU)
 	$(BIN)/waterflood run paper_flow_control --controller all --fmu $(FMU) --out results/paper_flow_control
 
 test: $(FMU)
-	$(BIN)/python -m pytest
+	$(PYTEST)
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -m "not fmu and not slow"
+	$(PYTEST) -m "not fmu and not slow"
 
 bench: $(FMU)
 	$(BIN)/python benchmarks/bench_plant_fmu.py --fmu $(FMU)
@@ -38,6 +41,7 @@ bench: $(FMU)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 clean:
 	rm -rf build dist results .pytest_cache

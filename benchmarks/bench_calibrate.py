@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     print(f"calibration of {sc.name}: runs of {t_act:g} s (actuator), {t_all:g} s (disturbance), {sc.duration_s:g} s")
     for w in args.workers:
         c0, t0 = cpu_s(), time.perf_counter()
-        res = cal.calibrate(sc, log=lambda s: None, workers=w)
+        res = cal.calibrate(sc, log=lambda _msg: None, workers=w)
         wall, cpu = time.perf_counter() - t0, cpu_s() - c0
         trace = seen[-1].trace
         asked = len({key for event, key in trace if event == "wait"})

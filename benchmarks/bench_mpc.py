@@ -219,11 +219,11 @@ def make_ocp_system(model, A, B, C, M: int):
     bb, qb, te = model.beta_bar, model.q_bar, model.te
     t_last = (M - 0.5) * te  # t = 0, te, ..., (M-1) te are "moves"; half a sample of slack for rounding
 
-    def update(t, z, v, params):
+    def update(t, z, v, _params):  # python-control calls update(t, x, u, params)
         u_new = z[nx:] + (v if t < t_last else 0.0)
         return np.concatenate([A @ z[:nx] + B @ (u_new - bb), u_new])
 
-    def output(t, z, v, params):
+    def output(_t, z, _v, _params):
         return qb + C @ z[:nx]
 
     return control.NonlinearIOSystem(update, output, dt=te, inputs=n, outputs=n, states=nx + n, name=f"dmc_M{M}")

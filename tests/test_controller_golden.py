@@ -6,6 +6,14 @@ openings, every ``info`` entry (but the wall-clock ``qp_solve_us``) and the fina
 Besides the shipped scenarios, variants of ``paper_flow_control`` cover the settings they do not use (control
 horizons above 1 with rate bounds, soft flow limits, the closed-form solver, the blend and planned-output
 structures, the other anti-windup modes, the diagonal set-point map).
+
+What this test is and is not: a **regression guard** for refactoring (the code gives what the earlier code
+gave), not a check of correctness. The reference is our own earlier output; if that output was wrong, this test
+keeps it wrong. Correctness is checked against independent references elsewhere: the unconstrained MPC move
+against the DMC closed form (test_mpc.py), the fusion limits w = 0 / w = 1 against the MPC and the cascade
+alone (test_fusion.py), the optimal weights against a brute-force sweep (test_weights.py), the PID against
+hand-computed sequences (test_pid.py). Regenerate the reference only for an intended change of a control law,
+and say so in the commit.
 """
 
 from __future__ import annotations

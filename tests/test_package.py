@@ -36,8 +36,12 @@ def installed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("package")
     _copy_sources(tmp / "src")
     pip = [sys.executable, "-m", "pip", "--no-input"]
+    # the copy has no git metadata: the version the checkout was installed with (from its git tag, setuptools-scm)
+    build_env = {**os.environ, "SETUPTOOLS_SCM_PRETEND_VERSION": __version__}
     subprocess.run(
-        [*pip, "wheel", "--quiet", "--no-deps", "--wheel-dir", str(tmp / "dist"), str(tmp / "src")], check=True
+        [*pip, "wheel", "--quiet", "--no-deps", "--wheel-dir", str(tmp / "dist"), str(tmp / "src")],
+        check=True,
+        env=build_env,
     )
     (wheel,) = (tmp / "dist").glob("waterflood_cosim-*.whl")
     site = tmp / "site"
