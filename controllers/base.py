@@ -21,11 +21,15 @@ import dataclasses
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, TypeVar, overload
 
 import numpy as np
 
 from .exceptions import ControllerInputError, ControllerSettingsError, ControllerStateError
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+    from numpy.typing import ArrayLike
 
 __all__ = [
     "Controller",
@@ -40,7 +44,7 @@ __all__ = [
     "state_vector",
 ]
 
-_S = TypeVar("_S")
+_S = TypeVar("_S", bound="DataclassInstance")
 
 
 class Controller(ABC):
@@ -61,14 +65,14 @@ class Controller(ABC):
         self._info: dict[str, float] = {}
 
     @abstractmethod
-    def reset(self, u0: Sequence[float], y0: Sequence[float]) -> None:
+    def reset(self, u0: ArrayLike, y0: ArrayLike) -> None:
         """Start from the openings ``u0`` currently applied and the flows ``y0`` currently measured."""
 
     @abstractmethod
-    def step(self, t: float, y: Sequence[float], r: Sequence[float]) -> np.ndarray:
+    def step(self, t: float, y: ArrayLike, r: ArrayLike) -> np.ndarray:
         """One sample: measured flows ``y`` (m^3/h) and set-points ``r`` (m^3/h) -> openings ``u`` (0..1)."""
 
-    def observe_applied(self, u: Sequence[float]) -> None:  # noqa: B027 - optional hook, no-op by default
+    def observe_applied(self, u: ArrayLike) -> None:  # noqa: B027 - optional hook, no-op by default
         """Tell the controller which input was really applied after the last ``step`` (default: ignored)."""
 
     @property
@@ -85,7 +89,7 @@ class Controller(ABC):
         """Restore a state of :meth:`get_state`; :class:`ControllerStateError` (and no change) if it is invalid."""
 
     # helpers --------------------------------------------------------------------------------------
-    def _vector(self, name: str, x: Sequence[float]) -> np.ndarray:
+    def _vector(self, name: str, x: ArrayLike) -> np.ndarray:
         """A measured/reference vector of length N, finite."""
         try:
             v = np.array(x, dtype=float)
@@ -118,6 +122,14 @@ def as_loop_vector(name: str, value: Any, n: int) -> np.ndarray:
     if not np.all(np.isfinite(v)):
         raise ControllerSettingsError(f"{name} must be finite, got {v.tolist()}")
     return v
+
+
+@overload
+def per_loop(value: Sequence[Any] | np.ndarray, name: str) -> tuple[float, ...]: ...
+
+
+@overload
+def per_loop(value: Any, name: str) -> tuple[float, ...] | float: ...
 
 
 def per_loop(value: Any, name: str) -> tuple[float, ...] | float:
@@ -200,6 +212,16 @@ def state_number(where: str, value: Any) -> float:
     if not math.isfinite(x):
         raise ControllerStateError(f"{where} is {x!r}, expected a finite number")
     return x
+
+
+@overload
+def state_vector(
+    where: str, value: Any, shape: int | tuple[int, ...], allow_none: Literal[False] = False
+) -> np.ndarray: ...
+
+
+@overload
+def state_vector(where: str, value: Any, shape: int | tuple[int, ...], allow_none: bool) -> np.ndarray | None: ...
 
 
 def state_vector(where: str, value: Any, shape: int | tuple[int, ...], allow_none: bool = False) -> np.ndarray | None:

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -34,6 +34,9 @@ from .exceptions import ControllerInputError, ControllerSettingsError, Controlle
 from .mpc import MPC, MPCSettings
 from .pid import PID
 from .structures import SETPOINT_MAPS, StructureModel, generalized_model, setpoint_matrix
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["CASCADE_STRUCTURES", "CascadeSettings", "PaperCascade", "PlannedOutputCascade"]
 
@@ -121,7 +124,7 @@ class PlannedOutputCascade(Controller):
         self._u_c = u0.copy()
         self._info = {}
 
-    def _inner(self, t: float, y, r) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _inner(self, y: ArrayLike, r: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """MPC plan -> inner set-points -> PID -> decoupler. Returns (u_c, u_m, r_c)."""
         if not self.mpc._ready:
             raise ControllerInputError("MPC.step called before reset(u0, y0)")
@@ -137,8 +140,8 @@ class PlannedOutputCascade(Controller):
         groups ``extra`` (see :func:`_compose_info`)."""
         self._info = _compose_info(self, ((("r_c", "u_c"), (r_c, u_c)), *extra))
 
-    def step(self, t: float, y, r) -> np.ndarray:
-        u_c, _, r_c = self._inner(t, y, r)
+    def step(self, t: float, y: ArrayLike, r: ArrayLike) -> np.ndarray:  # noqa: ARG002 - the Controller interface
+        u_c, _, r_c = self._inner(y, r)
         self.mpc.observe_applied(u_c)  # the cascade applies the PID's input
         self._u_c = u_c
         self._record(u_c, r_c)
@@ -185,8 +188,8 @@ def _compose_info(ctrl: Any, groups: tuple[tuple[tuple[str, ...], tuple[np.ndarr
         cached = (key, tuple(names))
         ctrl._info_names = cached
     values = [*mpc_info.values(), *pid_info.values()]
-    for names, vectors in groups:
-        cols = np.empty((ctrl.n_loops, len(names)))
+    for group, vectors in groups:
+        cols = np.empty((ctrl.n_loops, len(group)))
         for k, v in enumerate(vectors):
             cols[:, k] = v
         values += cols.reshape(-1).tolist()
@@ -292,7 +295,7 @@ class PaperCascade(Controller):
         y0 = self._vector("y0", y0)
         self._start(u0, y0, np.ones(self.n_loops))
 
-    def _branches(self, t: float, y: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _branches(self, y: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """MPC -> u_M -> set-points -> PID -> decoupler. Returns (u_M, r_c, u_c)."""
         u_m = self.mpc._step(y, r)  # prediction updated with its own move (Eq. 19)
         r_c = self.model.q_bar + self.S @ (u_m - self.model.beta_bar)  # self.setpoint(u_m)
@@ -303,15 +306,15 @@ class PaperCascade(Controller):
     def _record(self, u_m: np.ndarray, r_c: np.ndarray, u_c: np.ndarray, weights: np.ndarray | None = None) -> None:
         """``info``: the MPC's (``mpc.``), the PID's (``pid.``), then per loop ``u_m[i]``, ``r_c[i]``, ``u_c[i]``,
         then ``w[i]`` of every loop if ``weights`` are given."""
-        groups = ((("u_m", "r_c", "u_c"), (u_m, r_c, u_c)),)
+        groups: tuple[tuple[tuple[str, ...], tuple[np.ndarray, ...]], ...] = ((("u_m", "r_c", "u_c"), (u_m, r_c, u_c)),)
         if weights is not None:
             groups += (((("w",), (weights,))),)
         self._info = _compose_info(self, groups)
 
-    def step(self, t: float, y, r) -> np.ndarray:
-        y = self._vector("y", y)
-        r = self._vector("r", r)
-        u_m, r_c, u_c = self._branches(t, y, r)
+    def step(self, t: float, y: ArrayLike, r: ArrayLike) -> np.ndarray:  # noqa: ARG002 - the Controller interface
+        yv = self._vector("y", y)
+        rv = self._vector("r", r)
+        u_m, r_c, u_c = self._branches(yv, rv)
         self._record(u_m, r_c, u_c)
         return u_c.copy()
 

@@ -55,7 +55,7 @@ class ControllerConfig:
             raise ControllerSettingsError(f"{where}: unknown table(s) {unknown}; valid: {sorted(parts)}")
         if n_loops is not None and (isinstance(n_loops, bool) or not isinstance(n_loops, int) or n_loops < 1):
             raise ControllerSettingsError(f"n_loops must be an integer >= 1, got {n_loops!r}")
-        settings = {}
+        settings: dict[str, Any] = {}  # {table: its settings object}
         for k, part in parts.items():
             given = data.get(k, {})
             if not isinstance(given, Mapping):
@@ -98,19 +98,9 @@ def _loop_defaults(settings_cls: type, given: Mapping[str, Any], n_loops: int) -
     return out
 
 
-def _loop_defaults(settings_cls: type, given: Mapping[str, Any], n_loops: int) -> dict[str, tuple[float, ...]]:
-    """The per-loop defaults of ``settings_cls`` that ``given`` lacks, for ``n_loops`` loops: loop j takes the
-    default of loop ``(j - 1) mod len(default) + 1`` (the paper's loops repeated in turn)."""
-    out = {}
-    for f in dataclasses.fields(settings_cls):
-        d = f.default
-        if f.name not in given and isinstance(d, tuple) and len(d) != n_loops:
-            out[f.name] = tuple(d[j % len(d)] for j in range(n_loops))
-    return out
-
-
-def settings_tables() -> dict[str, type]:
+def settings_tables() -> dict[str, type[PIDSettings | MPCSettings | CascadeSettings | FusionSettings]]:
     """``{table: settings class}`` of :class:`ControllerConfig`, in its order (``pid``, ``mpc``, ...)."""
+    # typeshed types a field's default_factory as a factory or MISSING; each of these fields has its class
     return {f.name: f.default_factory for f in dataclasses.fields(ControllerConfig)}  # type: ignore[misc]
 
 

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -47,6 +47,9 @@ from .cascade import PaperCascade, PlannedOutputCascade, _restore_parts
 from .exceptions import ControllerSettingsError, ControllerStateError
 from .paper import PAPER_WEIGHTS
 from .structures import MODEL_FORMS
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["FUSION_STRUCTURES", "BlendFusion", "FusionSettings", "PaperFusion"]
 
@@ -134,10 +137,10 @@ class PaperFusion(PaperCascade):
         y0 = self._vector("y0", y0)
         self._start(u0, y0, self.w)
 
-    def step(self, t: float, y, r) -> np.ndarray:
-        y = self._vector("y", y)
-        r = self._vector("r", r)
-        u_m, r_c, u_c = self._branches(t, y, r)
+    def step(self, t: float, y: ArrayLike, r: ArrayLike) -> np.ndarray:  # noqa: ARG002 - the Controller interface
+        yv = self._vector("y", y)
+        rv = self._vector("r", r)
+        u_m, r_c, u_c = self._branches(yv, rv)
         u = self._clip((1.0 - self.w) * u_m + self.w * u_c)  # Eq. 22: direct branch u_M, cascade branch u_c
         self._record(u_m, r_c, u_c, self.w)
         return u
@@ -164,8 +167,8 @@ class BlendFusion(PlannedOutputCascade):
         """Change the weights (e.g. for a weight sweep); each in [0, 1]."""
         self.w = _weight_vector(w, self.n_loops)
 
-    def step(self, t: float, y, r) -> np.ndarray:
-        u_c, u_m, r_c = self._inner(t, y, r)
+    def step(self, t: float, y: ArrayLike, r: ArrayLike) -> np.ndarray:  # noqa: ARG002 - the Controller interface
+        u_c, u_m, r_c = self._inner(y, r)
         u = self._clip(self.w * u_c + (1.0 - self.w) * u_m)  # Eq. 22
         self.mpc.observe_applied(u)  # prediction corrected with the input actually applied
         self._record(u_c, r_c, ((("u_m", "w"), (u_m, self.w)),))

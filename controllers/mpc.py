@@ -39,7 +39,7 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import osqp
@@ -59,6 +59,9 @@ from .base import (
 )
 from .exceptions import ControllerInputError, ControllerSettingsError, ControllerStateError
 from .paper import PAPER_MPC
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["MPC", "MPCSettings", "dynamic_matrix"]
 
@@ -150,7 +153,10 @@ class MPCSettings:
         for name in ("total_flow_min", "total_flow_max"):
             v = getattr(self, name)
             if v is not None:
-                object.__setattr__(self, name, float(per_loop(v, name)))
+                x = per_loop(v, name)
+                if isinstance(x, tuple):
+                    raise ControllerSettingsError(f"{name} must be a number (the whole-well flow, m^3/h), got {v!r}")
+                object.__setattr__(self, name, float(x))
         check_positive("soft_weight", self.soft_weight)
         if self.solver not in ("osqp", "closed-form"):
             raise ControllerSettingsError(f"solver must be 'osqp' or 'closed-form', got {self.solver!r}")
@@ -293,9 +299,10 @@ class MPC(Controller):
         n, P = self.n_loops, self.P
         nu = n * self.M
         s = self.settings
-        Asum = sum(self.A[i * P : (i + 1) * P] for i in range(n))  # whole-well flow over the horizon
+        # whole-well flow over the horizon (n >= 1 terms: never the sum's start value 0)
+        Asum = cast(np.ndarray, sum(self.A[i * P : (i + 1) * P] for i in range(n)))
         # (name, G, sign): sign +1 for a lower limit, -1 for an upper limit
-        blocks = []
+        blocks: list[tuple[str, np.ndarray, float]] = []
         if self.y_min is not None:
             blocks.append(("y_min", self.A, 1.0))
         if self.y_max is not None:
@@ -377,10 +384,11 @@ class MPC(Controller):
 
     def _soft_bound(self, name: str, free: np.ndarray) -> np.ndarray:
         """Bound ``b`` of the soft-limit rows ``name`` for the free response ``free`` (N, P), before ``keep``."""
-        if name == "y_min":
-            return (self.y_min[:, None] - free).reshape(-1)
-        if name == "y_max":
-            return (self.y_max[:, None] - free).reshape(-1)
+        if name in ("y_min", "y_max"):
+            limit = self.y_min if name == "y_min" else self.y_max
+            if limit is None:  # only an enabled limit has rows
+                raise ControllerSettingsError(f"internal: MPC soft limit {name} has constraint rows but is not set")
+            return (limit[:, None] - free).reshape(-1)
         if name == "Q_min":
             return self.settings.total_flow_min - free.sum(axis=0)
         return self.settings.total_flow_max - free.sum(axis=0)
@@ -440,7 +448,7 @@ class MPC(Controller):
         np.minimum(move_lo, move_hi, out=move_lo)  # an input applied outside its limits: move back as far as allowed
         return move_lo, move_hi, lo_u[self._later_loops], hi_u[self._later_loops]
 
-    def step(self, t: float, y, r) -> np.ndarray:
+    def step(self, t: float, y: ArrayLike, r: ArrayLike) -> np.ndarray:  # noqa: ARG002 - the Controller interface
         if not self._ready:
             raise ControllerInputError("MPC.step called before reset(u0, y0)")
         return self._step(self._vector("y", y), self._vector("r", r))
@@ -543,22 +551,25 @@ class MPC(Controller):
         status = int(info.status_val)
         x_all = None if sol_x is None else np.array(sol_x, dtype=float)
         y_all = None if sol_y is None else np.array(sol_y, dtype=float)
-        finite_all = x_all is not None and y_all is not None and _finite(x_all) and _finite(y_all)
-        if finite_all:
+        if x_all is not None and y_all is not None and _finite(x_all) and _finite(y_all):
+            finite_all = True
             self._ws_x, self._ws_y = x_all, y_all
         else:  # nothing usable to start from: the next solve starts cold
+            finite_all = False
             self._ws_x, self._ws_y = np.zeros(self._nx), np.zeros(self._n_con)
         rho = self._solver_rho()
         self._rho = self._rho if rho is None else rho
         self._rho_synced = rho is not None
         x = None if x_all is None else x_all[:nu]
-        finite = x is not None and (finite_all or _finite(x))
-        ok = finite and (status in _SOLVED or status == _SOLVED_INACCURATE)
+        if x is not None and not (finite_all or _finite(x)):
+            x = None  # not finite: no usable iterate
+        solved = status in _SOLVED or status == _SOLVED_INACCURATE
+        ok = x is not None and solved
         self._status_text = str(info.status)
-        if ok:
+        if x is not None and solved:
             du = x
         else:  # safe move: the last iterate (or the closed form) clipped into the bounds of every move
-            du = np.clip(x if finite else du_cf, du_lo, du_hi)
+            du = np.clip(du_cf if x is None else x, du_lo, du_hi)
         return du, status, int(info.iter), solve_us, ok, active
 
     def _set_polishing(self, on: bool) -> None:
@@ -619,7 +630,13 @@ class MPC(Controller):
         if not isinstance(ready, bool):
             raise ControllerStateError(f"MPC state ready must be true or false, got {ready!r}")
         new: dict[str, Any] = {"_ready": ready}
-        shapes = {"_pred": n * Nm, "_free": n * Nm, "_planned": (n, P), "_u_applied": n, "_u_m": n}
+        shapes: dict[str, int | tuple[int, ...]] = {
+            "_pred": n * Nm,
+            "_free": n * Nm,
+            "_planned": (n, P),
+            "_u_applied": n,
+            "_u_m": n,
+        }
         for attr, shape in shapes.items():
             key = attr[1:]
             if ready:

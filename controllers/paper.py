@@ -9,6 +9,7 @@ The controller defaults (:class:`controllers.pid.PIDSettings`, :class:`controlle
 from __future__ import annotations
 
 from types import MappingProxyType
+from typing import Any
 
 __all__ = [
     "PAPER_MPC",
@@ -20,7 +21,7 @@ __all__ = [
 ]
 
 #: Table 2, "Basic MIMO-MPC design parameters": horizons in samples, Q per (m^3/h)^2, R per (unit opening)^2.
-PAPER_MPC = MappingProxyType(
+PAPER_MPC: MappingProxyType[str, Any] = MappingProxyType(  # horizons int, the per-loop values tuples
     {
         "prediction_horizon": 25,
         "control_horizon": 1,

@@ -39,6 +39,7 @@ from .paper import PAPER_PID
 
 if TYPE_CHECKING:  # python-control is needed only for the linear analysis helpers, not to run the PID
     import control
+    from numpy.typing import ArrayLike
 
 __all__ = ["ANTI_WINDUP_MODES", "PID", "PIDSettings"]
 
@@ -191,7 +192,7 @@ class PID(Controller):
         self._d = np.zeros(n)
         self._y_prev = np.zeros(n)
 
-    def reset(self, u0: Sequence[float], y0: Sequence[float]) -> None:
+    def reset(self, u0: ArrayLike, y0: ArrayLike) -> None:
         """Bumpless start from the applied openings ``u0`` (fraction) and the measured flows ``y0`` (m^3/h).
 
         The integral is set so that with ``r = y0`` the first output is ``u0`` (clipped to the limits):
@@ -204,7 +205,7 @@ class PID(Controller):
         self._y_prev = y0v.copy()
         self._info = {}
 
-    def step(self, t: float, y: Sequence[float], r: Sequence[float]) -> np.ndarray:
+    def step(self, t: float, y: ArrayLike, r: ArrayLike) -> np.ndarray:  # noqa: ARG002 - the Controller interface
         """One sample: measured flows ``y`` and set-points ``r`` (m^3/h) -> openings ``u`` (fraction).
 
         Parameters

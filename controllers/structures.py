@@ -305,7 +305,7 @@ def _simulate_step(A: np.ndarray, B: np.ndarray, C: np.ndarray, horizon: int, x0
         X = (Am @ X.reshape(nx, m * nu)).reshape(nx, m, nu) + SmB[:, None, :]
 
 
-def _pid_matrices(pid: Any, n: int) -> tuple[np.ndarray, ...]:
+def _pid_matrices(pid: Any, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The PID's linear law split by input: ``(Ap, Bpr, Bpy, Cp, Dpr, Dpy)``."""
     Ap, Bp, Cp, Dp = (np.asarray(M, dtype=float) for M in pid.state_matrices())
     return Ap, Bp[:, :n], Bp[:, n:], Cp, Dp[:, :n], Dp[:, n:]

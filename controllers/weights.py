@@ -60,6 +60,7 @@ from fmu_plant._version import __version__
 
 from .exceptions import ControllerSettingsError
 from .factory import ControllerConfig, build_controller
+from .fusion import BlendFusion, PaperFusion
 
 __all__ = [
     "CACHE_DIR_ENV",
@@ -126,7 +127,10 @@ class _Responses:
         self.n = model.n_layers
         cfg = _analysis_config(config, self.n)
         self.structure = cfg.fusion.structure
-        self.ctrl = build_controller("fusion", model, cfg)
+        ctrl = build_controller("fusion", model, cfg)
+        if not isinstance(ctrl, PaperFusion | BlendFusion):
+            raise ControllerSettingsError(f"the fusion kind must build a fusion controller, got {type(ctrl).__name__}")
+        self.ctrl = ctrl
         A, B, C = (np.asarray(M, dtype=float) for M in (model.A, model.B, model.C))
         self._A = sp.csr_matrix(A) if A.shape[0] >= 120 else A
         self._B, self._C = B, C
@@ -177,12 +181,20 @@ class _Responses:
     def _simulate(self, loop: int) -> np.ndarray:
         return self._simulate_paper(loop) if self.structure == "paper" else self._simulate_controller(loop)
 
+    def _paper_fusion(self) -> PaperFusion:
+        """The controller of the paper structure (its linear closed loop is simulated directly)."""
+        if not isinstance(self.ctrl, PaperFusion):
+            raise ControllerSettingsError(
+                f"the paper structure's closed loop needs a PaperFusion, got {type(self.ctrl).__name__}"
+            )
+        return self.ctrl
+
     def _simulate_paper(self, loop: int) -> np.ndarray:
         """The paper fusion's linear closed loop (Eq. 18-19, 22, 27b with feedback; the closed loop of Eq. 29-32),
         sample by sample in deviations from the operating point, from the designed MPC's closed-form move, the
         PID's state space, the decoupler and the plant model: the same law as :meth:`PaperFusion.step` without
         its (here inactive) limits and bookkeeping, several times faster (tests compare the two)."""
-        ctrl, n = self.ctrl, self.n
+        ctrl, n = self._paper_fusion(), self.n
         mpc = ctrl.mpc
         P, Nm, h = mpc.P, mpc.Nm, mpc.h
         aN = mpc.a.transpose(0, 2, 1).reshape(n * Nm, n)  # Eq. 19's a_N
@@ -222,12 +234,12 @@ class _Responses:
         The candidates' model horizons differ; the shorter step responses are padded with their final value,
         which leaves Eq. 19 unchanged (the shift repeats the last element, so every padded element of the
         prediction stays equal to the last real one)."""
-        ctrl, n = self.ctrl, self.n
-        K1, a_all, Nms, ws = [], [], [], []
+        ctrl, n = self._paper_fusion(), self.n
+        K1s, a_all, Nms, ws = [], [], [], []
         for w in candidates:
             ctrl.set_weights(w)
             mpc = ctrl.mpc
-            K1.append(mpc._K[:: mpc.M])  # Eq. 16b's first move of every input
+            K1s.append(mpc._K[:: mpc.M])  # Eq. 16b's first move of every input
             a_all.append(mpc.a)
             Nms.append(mpc.Nm)
             ws.append(ctrl.w.copy())
@@ -237,7 +249,7 @@ class _Responses:
         for k, a in enumerate(a_all):
             a_pad[k, :, :, : a.shape[2]] = a
             a_pad[k, :, :, a.shape[2] :] = a[:, :, -1:]
-        K1 = np.array(K1)  # (c, n, n P)
+        K1 = np.array(K1s)  # (c, n, n P)
         aT = np.ascontiguousarray(a_pad.transpose(0, 1, 3, 2)).reshape(c, n * Nmax, n)  # Eq. 19's a_N per candidate
         w = np.array(ws)  # (c, n)
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
