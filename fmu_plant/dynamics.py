@@ -227,7 +227,7 @@ class WellDynamics:
         self._bucket_done = np.zeros(self._n_buckets + 1, dtype=bool)
         self._rows = idx
         self._frac_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
-        self._g_cache: dict[bytes, np.ndarray] = {}
+        self._g_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
         E1 = _expm_scaled(self._Ah_scaled, self._squarings)  # the micro-step transition E(h), (N, 4, 4)
         self._pow_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._squares = [E1]  # E1 ** (2 ** k)
@@ -336,6 +336,8 @@ class WellDynamics:
                 E = self._squares[k] if E is None else np.matmul(self._squares[k], E)
             rest >>= 1
             k += 1
+        if E is None:  # only m = 0 has no set bit, returned above
+            raise PlantInputError(f"internal: transition over {m!r} micro-steps, expected a whole number >= 0")
         if len(self._pow_cache) > _CACHE_MAX:
             self._pow_cache.clear()
         got = self._pow_cache[m] = self._split(E)
@@ -829,7 +831,7 @@ def _validated_state(state: Any, n_layers: int) -> dict[str, Any]:
             if not isinstance(ch, list | tuple):
                 raise _state_error(f"{where} must be a list, got {type(ch).__name__}")
             evs = []
-            last = (k, 0.0)
+            last: tuple[float, float] = (k, 0.0)
             for e, entry in enumerate(ch):
                 w = f"{where}[{e}]"
                 if not isinstance(entry, list | tuple) or len(entry) != 3:
