@@ -18,7 +18,9 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from types import FrameType
+from typing import Any
 
 __all__ = ["Interrupts", "deferred_interrupts", "interrupt_point"]
 
@@ -29,9 +31,10 @@ class Interrupts:
     def __init__(self) -> None:
         self.pending = False
         self._depth = 0
-        self._previous = None
+        #: the SIGINT handler replaced by the outermost block (a function, SIG_DFL/SIG_IGN or None)
+        self._previous: Callable[[int, FrameType | None], Any] | int | None = None
 
-    def _handler(self, signum, frame) -> None:
+    def _handler(self, _signum: int, _frame: FrameType | None) -> None:
         self.pending = True
 
     def check(self) -> None:

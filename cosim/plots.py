@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -443,7 +444,7 @@ def wavecode_layers_figure(runs: dict, links: dict, title: str = "") -> Figure:
         gridspec_kw={"height_ratios": [2.0] * len(layers) + [0.5 + 0.25 * len(runs)]},
     )
     axes = axes[:, 0]
-    any_links = next(iter(links.values()), [])
+    any_links: list[Any] = next(iter(links.values()), [])  # the first controller's links
     for ax, layer in zip(axes, layers, strict=False):
         _frames_shaded(ax, any_links)
         ax.plot(first["time"], first[f"r[{layer}]"], "k--", lw=1.0, label="set-point (the code)")
@@ -482,7 +483,7 @@ def wavecode_equipment_figure(runs: dict, links: dict, title: str = "") -> Figur
         layout="constrained",
         gridspec_kw={"height_ratios": [1.6] * len(panels) + [0.5 + 0.25 * len(runs)]},
     )
-    any_links = next(iter(links.values()), [])
+    any_links: list[Any] = next(iter(links.values()), [])  # the first controller's links
     for ax in axes[:-1]:
         _frames_shaded(ax, any_links)
     for name, df in runs.items():

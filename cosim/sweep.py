@@ -59,7 +59,7 @@ from controllers.exceptions import ControllerError
 from fmu_plant.exceptions import PlantError
 
 from .exceptions import CosimError, MasterError
-from .fileio import OutputStage, atomic_write, remove_stale_temporaries
+from .fileio import OutputStage, atomic_path, remove_stale_temporaries
 from .interrupts import deferred_interrupts, interrupt_point
 from .metrics import Table3Spec
 from .plant import FmuPlant
@@ -198,7 +198,14 @@ class _WorkerState:
         """The fusion weights of ``sc`` (the optimal ones are computed once per design: they depend only on it)."""
         from .design import fusion_weights
 
-        key = (sc.well, sc.ground_valve, sc.te_s, sc.controller_config, sc.total_flow_min_at, sc.fusion_weights)
+        key: tuple[Any, ...] | bytes = (
+            sc.well,
+            sc.ground_valve,
+            sc.te_s,
+            sc.controller_config,
+            sc.total_flow_min_at,
+            sc.fusion_weights,
+        )
         try:
             hash(key)
         except TypeError:
@@ -408,7 +415,7 @@ class _DaskExecutor:
             return set()
         return done
 
-    def close(self, abort: bool) -> None:
+    def close(self, abort: bool) -> None:  # noqa: ARG002 - the executors' interface (the pool's uses it)
         with contextlib.suppress(Exception):
             self.client.close()
         if self.cluster is not None:
@@ -630,7 +637,8 @@ def _drive(executor, todo: list[RunTask], out: Path, metas: dict, state: SweepPr
                 ) from None
             except (CosimError, ControllerError, PlantError) as exc:  # a run that failed: say which
                 raise MasterError(f"run {task.index} ({task.scenario.source}): {exc}") from None
-            atomic_write(run_file(out, result.index), lambda tmp, b=result.parquet: tmp.write_bytes(b))
+            with atomic_path(run_file(out, result.index)) as tmp:
+                tmp.write_bytes(result.parquet)
             metas[result.index] = result.meta
             state.done += 1
             state.new += 1

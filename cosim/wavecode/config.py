@@ -344,4 +344,5 @@ def throughput_from_data(data: Any, where: str = "throughput") -> ThroughputSpec
     if missing:
         raise WavecodeSpecError(f"{where}: missing key(s) {missing}")
     with _at(where):
-        return ThroughputSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # checked there
+        return ThroughputSpec(**fields)

@@ -220,7 +220,7 @@ def bits_per_minute(result: DecodeResult) -> float:
     """Payload bits per minute of a decoded frame: ``8 len(payload) * 60 / transmission time`` (0 if not ok)."""
     if not isinstance(result, DecodeResult):
         raise WavecodeError(f"result must be a DecodeResult, got {type(result).__name__}")
-    if not result.ok:
+    if not result.ok or result.payload is None:  # an ok frame was read to its end: it has its payload
         return 0.0
     return 8 * len(result.payload) * 60.0 / result.transmission_time_s
 

@@ -65,6 +65,13 @@ _TIME_TOL = 1e-9
 """Chip boundaries are compared with this tolerance, in chips, so that ``t = k * te`` lands on the intended chip."""
 
 
+def _level(name: str, v: float | None) -> float:
+    """An absolute level of a code: a finite number."""
+    if v is None or isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise WavecodeError(f"{name} must be a finite number, got {v!r}")
+    return v
+
+
 @dataclass(frozen=True)
 class WaveCode:
     """One frame sent as a set-point schedule change (see the module docstring)."""
@@ -98,11 +105,8 @@ class WaveCode:
         if absolute == (self.amplitude is not None):
             raise WavecodeError("give either low and high or amplitude, not both and not neither")
         if absolute:
-            for name in ("low", "high"):
-                v = getattr(self, name)
-                if v is None or isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                    raise WavecodeError(f"{name} must be a finite number, got {v!r}")
-            if not self.low < self.high:
+            low, high = _level("low", self.low), _level("high", self.high)
+            if not low < high:
                 raise WavecodeError(f"low must be below high, got low = {self.low!r}, high = {self.high!r}")
         else:
             a = self.amplitude
@@ -151,6 +155,8 @@ class WaveCode:
         """``(low, high)`` for a set-point ``before`` under the code."""
         if self.amplitude is not None:
             return before - 0.5 * self.amplitude, before + 0.5 * self.amplitude
+        if self.low is None or self.high is None:  # either amplitude or both levels (checked when made)
+            raise WavecodeError("give either low and high or amplitude, not both and not neither")
         return float(self.low), float(self.high)
 
     def swing(self, before: float) -> float:

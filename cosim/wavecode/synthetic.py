@@ -41,7 +41,7 @@ def _check(name: str, v, lo: float = 0.0, lo_open: bool = False) -> float:
 
 def _response(u: np.ndarray, h: float, tau_s: float, zeta: float | None, omega_n: float | None) -> np.ndarray:
     """Unit-gain response to the piecewise-constant input ``u`` on a grid of step ``h``, from rest at ``u[0]``."""
-    if omega_n is not None:
+    if zeta is not None and omega_n is not None:  # given together (checked by synthesize)
         num, den = [omega_n**2], [1.0, 2.0 * zeta * omega_n, omega_n**2]
     elif tau_s > 0:
         num, den = [1.0], [tau_s, 1.0]
@@ -202,6 +202,8 @@ def _trial(code_name, method, snr_db, ts_over_tau, seed, n_bytes, settings) -> t
         code, t, 3.0, gain=_GAIN, offset=13.0, tau_s=_TS / ts_over_tau, noise_std=noise, drift_per_s=-2e-4, rng=rng
     )
     r = decode(t, y, code.protocol, method=method, reference=code.frame, settings=settings)
+    if r.symbol_errors is None:  # counted whenever a reference is given
+        raise WavecodeError("internal: a decode against a reference frame did not count its symbol errors")
     return int(r.symbol_errors), int(r.n_reference_bits), r.polarity != 0, r.ok
 
 
