@@ -65,7 +65,7 @@ _TIME_TOL = 1e-9
 """Chip boundaries are compared with this tolerance, in chips, so that ``t = k * te`` lands on the intended chip."""
 
 
-def _level(name: str, v: float | None) -> float:
+def _level(name: str, v: object) -> float:
     """An absolute level of a code: a finite number."""
     if v is None or isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
         raise WavecodeError(f"{name} must be a finite number, got {v!r}")
