@@ -385,7 +385,7 @@ class _DaskExecutor:
                 n_workers=workers,
                 threads_per_worker=1,
                 processes=True,
-                dashboard_address=None,
+                dashboard_address=":0",  # a free port (None means the default 8787, taken by a second cluster)
                 silence_logs=logging.ERROR,
             )
             self.client = Client(self.cluster)

@@ -149,7 +149,7 @@ def test_a_running_scheduler_with_two_threads_per_worker_gives_the_same_summary(
     """--dask tcp://HOST:PORT: a scheduler started elsewhere (here: a LocalCluster of one process, two threads)."""
     distributed = pytest.importorskip("distributed")
     _, ref = reference
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None) as c:
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=":0") as c:
         assert c.scheduler_address.startswith("tcp://")
         run_sweep(load_sweep(sweep_file), tmp_path / "tcp", dask=c.scheduler_address, plots=False)
     assert (tmp_path / "tcp" / "summary.csv").read_bytes() == ref
