@@ -141,7 +141,7 @@ def main() -> None:
         if args.mode == "threads":
             from distributed import LocalCluster
 
-            cluster = LocalCluster(n_workers=1, threads_per_worker=args.workers, processes=True, dashboard_address=None)
+            cluster = LocalCluster(n_workers=1, threads_per_worker=args.workers, processes=True, dashboard_address=":0")
             dask = cluster.scheduler_address
         try:
             state = run_sweep(
