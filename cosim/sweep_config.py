@@ -64,7 +64,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers.factory import CONTROLLER_KINDS
+from controllers.registry import CONTROLLER_KINDS
 from fmu_plant.exceptions import WellParameterError
 
 from .exceptions import CosimError, ScenarioError
