@@ -57,7 +57,7 @@ import math
 import numbers
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -96,6 +96,8 @@ DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
     "choice": ("values",),
 }
 _SCENARIO_SEEDS = ("per-run", "scenario")
+_KeyPath = tuple[tuple[str, int | None], ...]
+"""A key of the scenario file as (name, 1-based index or None) pairs: ``"a.b[2]"`` is ((a, None), (b, 2))."""
 _KEY_RE = re.compile(r"^(?P<name>[A-Za-z_][A-Za-z0-9_]*)(?:\[(?P<index>\d+)\])?$")
 
 
@@ -105,7 +107,7 @@ def _finite(where: str, v: Any) -> float:
     return float(v)
 
 
-def _parse_key(key: Any, where: str) -> tuple[tuple[str, int | None], ...]:
+def _parse_key(key: Any, where: str) -> _KeyPath:
     """``"a.b[2].c"`` as ((a, None), (b, 2), (c, None)); indices are 1-based."""
     if not isinstance(key, str) or not key:
         raise SweepError(f"{where} must be a key of the scenario file such as 'mismatch.gain[1]', got {key!r}")
@@ -128,8 +130,10 @@ def _check_value(where: str, v: Any) -> Any:
     """A value a TOML file can hold (number, string, boolean or a list of them)."""
     if isinstance(v, bool | str):
         return v
+    if isinstance(v, numbers.Integral):
+        return int(v)
     if isinstance(v, numbers.Real):
-        return _finite(where, v) if isinstance(v, float) else int(v)
+        return _finite(where, v)
     if isinstance(v, list) and v:
         return [_check_value(f"{where}[{i + 1}]", x) for i, x in enumerate(v)]
     raise SweepError(f"{where} must be a number, a string, a boolean or a non-empty list of them, got {v!r}")
@@ -140,7 +144,7 @@ class Parameter:
     """One varied key: a distribution (``distribution`` and its ``args``) or a grid (``grid``)."""
 
     key: str
-    path: tuple[tuple[str, int | None], ...]
+    path: _KeyPath
     distribution: str | None = None
     args: tuple[tuple[str, Any], ...] = ()
     grid: tuple[Any, ...] | None = None
@@ -159,6 +163,7 @@ class Parameter:
 
 
 def _parameter(data: Any, where: str) -> Parameter:
+    """One ``[[vary]]`` table: a key and a grid or a distribution with its parameters."""
     if not isinstance(data, Mapping):
         raise SweepError(f"{where} must be a table, got {data!r}")
     dist = data.get("distribution")
@@ -180,6 +185,11 @@ def _parameter(data: Any, where: str) -> Parameter:
         )
     if dist not in DISTRIBUTIONS:
         raise SweepError(f"{where}.distribution must be one of {sorted(DISTRIBUTIONS)}, got {dist!r}")
+    return Parameter(data["key"], path, distribution=dist, args=tuple(_distribution_args(data, dist, where).items()))
+
+
+def _distribution_args(data: Mapping[str, Any], dist: str, where: str) -> dict[str, Any]:
+    """The parameters of the distribution ``dist`` in the ``[[vary]]`` table ``data``, checked."""
     missing = sorted(set(DISTRIBUTIONS[dist]) - set(data))
     if missing:
         raise SweepError(f"{where}: a {dist} distribution needs {list(DISTRIBUTIONS[dist])}; missing {missing}")
@@ -187,15 +197,14 @@ def _parameter(data: Any, where: str) -> Parameter:
         values = data["values"]
         if not isinstance(values, list) or not values:
             raise SweepError(f"{where}.values must be a non-empty list, got {values!r}")
-        args = {"values": [_check_value(f"{where}.values[{i + 1}]", v) for i, v in enumerate(values)]}
-    else:
-        args = {k: _finite(f"{where}.{k}", data[k]) for k in DISTRIBUTIONS[dist]}
-        if dist == "uniform" and not args["low"] < args["high"]:
-            raise SweepError(f"{where}: uniform needs low < high, got low = {args['low']:g}, high = {args['high']:g}")
-        for k in ("std", "sigma", "median"):
-            if k in args and not args[k] > 0:
-                raise SweepError(f"{where}.{k} must be > 0, got {args[k]:g}")
-    return Parameter(data["key"], path, distribution=dist, args=tuple(args.items()))
+        return {"values": [_check_value(f"{where}.values[{i + 1}]", v) for i, v in enumerate(values)]}
+    args = {k: _finite(f"{where}.{k}", data[k]) for k in DISTRIBUTIONS[dist]}
+    if dist == "uniform" and not args["low"] < args["high"]:
+        raise SweepError(f"{where}: uniform needs low < high, got low = {args['low']:g}, high = {args['high']:g}")
+    for k in ("std", "sigma", "median"):
+        if k in args and not args[k] > 0:
+            raise SweepError(f"{where}.{k} must be > 0, got {args[k]:g}")
+    return args
 
 
 @dataclass(frozen=True)
@@ -236,7 +245,7 @@ class Sweep:
 
     @property
     def grid_size(self) -> int:
-        return math.prod(len(p.grid) for p in self.grid)
+        return math.prod([len(p.grid) for p in self.grid if p.grid is not None])
 
     def values(self, index: int) -> dict[str, Any]:
         """The varied values of run ``index`` (key -> value, in the file's order)."""
@@ -320,7 +329,7 @@ def _base_value(sc: Scenario, table: str, name: str) -> Any:
     return None
 
 
-def _apply(doc: dict, path, value: Any, key: str, base: Scenario, where: str) -> None:
+def _apply(doc: dict[str, Any], path: _KeyPath, value: Any, key: str, base: Scenario, where: str) -> None:
     """Put ``value`` at ``path`` of the scenario document ``doc`` (tables created on the way)."""
     node: Any = doc
     n = base.n_layers
@@ -354,7 +363,8 @@ def _apply(doc: dict, path, value: Any, key: str, base: Scenario, where: str) ->
         node = current[index - 1]
 
 
-def _with_well(sc: Scenario, changes, source: str) -> Scenario:
+def _with_well(sc: Scenario, changes: Sequence[tuple[Parameter, Any]], source: str) -> Scenario:
+    """``sc`` with its well (the design well, and so the plant) changed by the ``well.`` keys ``changes``."""
     well = sc.well
     fields = {f.name for f in dataclasses.fields(well)}
     for p, value in changes:
@@ -387,15 +397,8 @@ _TOP = {
 _METRIC_KEYS = {f.name for f in dataclasses.fields(Table3Spec)}
 
 
-def sweep_from_dict(data: Mapping[str, Any], source: str = "sweep", base_dir: Path | None = None) -> Sweep:
-    """A sweep from a parsed TOML document; ``base_dir`` resolves a relative scenario path.
-
-    Raises
-    ------
-    SweepError
-        Unknown keys (listed), missing keys or invalid values; the message names ``source`` and the field.
-        Every run's scenario is checked when it is built (:meth:`Sweep.run`).
-    """
+def _top_table(data: Any, source: str) -> Mapping[str, Any]:
+    """The sweep file as a table of the known top-level keys, with its ``scenario``."""
     if not isinstance(data, Mapping):
         raise SweepError(f"{source} must be a table, got {data!r}")
     unknown = sorted(set(data) - _TOP)
@@ -403,34 +406,58 @@ def sweep_from_dict(data: Mapping[str, Any], source: str = "sweep", base_dir: Pa
         raise SweepError(f"{source}: unknown key(s) {unknown}; expected {sorted(_TOP)}")
     if "scenario" not in data:
         raise SweepError(f"{source}: missing key(s) ['scenario']")
-    base_dir = base_dir or Path(".")
+    return data
+
+
+def _name_and_description(data: Mapping[str, Any], source: str) -> tuple[str, str]:
+    """``name`` (default: the file's name without .toml) and ``description``."""
     name = data.get("name", Path(source).stem)
     if not isinstance(name, str) or not name:
         raise SweepError(f"{source}: name must be a non-empty string, got {name!r}")
     description = data.get("description", "")
     if not isinstance(description, str):
         raise SweepError(f"{source}: description must be a string, got {description!r}")
+    return name, description
+
+
+def _base_document(data: Mapping[str, Any], source: str, base_dir: Path) -> tuple[Path, dict[str, Any]]:
+    """The base scenario's file (a path relative to ``base_dir``, or a shipped scenario's name) and its TOML
+    document."""
     scen = data["scenario"]
     if not isinstance(scen, str) or not scen:
         raise SweepError(f"{source}: scenario must be a shipped scenario's name or a path, got {scen!r}")
     rel = base_dir / scen
     try:
         path = find_scenario(rel if rel.exists() else scen)
+        return path, read_toml(path)
     except ScenarioError as exc:
         raise SweepError(f"{source}: scenario: {exc}") from None
-    try:
-        doc = read_toml(path)
-    except ScenarioError as exc:
-        raise SweepError(f"{source}: scenario: {exc}") from None
+
+
+def _seeds(data: Mapping[str, Any], source: str) -> tuple[int, str]:
+    """``seed`` (integer >= 0, default 0) and ``scenario_seed`` ("per-run" or "scenario")."""
     seed = data.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
         raise SweepError(f"{source}: seed must be an integer >= 0, got {seed!r}")
     ss = data.get("scenario_seed", "per-run")
     if ss not in _SCENARIO_SEEDS:
         raise SweepError(f"{source}: scenario_seed must be one of {list(_SCENARIO_SEEDS)}, got {ss!r}")
+    return int(seed), ss
+
+
+def _set_table(data: Mapping[str, Any], source: str) -> Mapping[str, Any]:
+    """``[set]``: key = value."""
     fixed = data.get("set", {})
     if not isinstance(fixed, Mapping):
         raise SweepError(f"{source}: set must be a table of key = value, got {fixed!r}")
+    return fixed
+
+
+def _base_scenario(
+    doc: dict[str, Any], path: Path, fixed: Mapping[str, Any], source: str
+) -> tuple[Scenario, tuple[tuple[str, Any], ...]]:
+    """The base scenario of the document ``doc`` of the file ``path``, with the ``[set]`` changes ``fixed`` put
+    into ``doc``; those changes as checked (key, value) pairs."""
     try:
         base_sc = scenario_from_dict(doc, source=str(path), base_dir=path.parent)
     except ScenarioError as exc:
@@ -448,7 +475,12 @@ def sweep_from_dict(data: Mapping[str, Any], source: str = "sweep", base_dir: Pa
             base_sc = scenario_from_dict(doc, source=f"{source}: scenario {path} with [set]", base_dir=path.parent)
         except ScenarioError as exc:
             raise SweepError(str(exc)) from None
-    ctrl = data.get("controllers", list(base_sc.controllers))
+    return base_sc, tuple(fixed_items)
+
+
+def _controllers(data: Mapping[str, Any], source: str, base: Scenario) -> tuple[str, ...]:
+    """``controllers``: distinct registered kinds (default: the base scenario's ``controllers.run``)."""
+    ctrl = data.get("controllers", list(base.controllers))
     if (
         not isinstance(ctrl, list)
         or not ctrl
@@ -459,12 +491,23 @@ def sweep_from_dict(data: Mapping[str, Any], source: str = "sweep", base_dir: Pa
             f"{source}: controllers must be a non-empty list of distinct names from {list(CONTROLLER_KINDS)}, "
             f"got {ctrl!r}"
         )
+    return tuple(ctrl)
+
+
+def _metrics(data: Mapping[str, Any], source: str) -> tuple[tuple[str, Any], ...]:
+    """``[metrics]``: fields of :class:`~cosim.metrics.Table3Spec` (their values are checked with the base
+    scenario, :meth:`Sweep.metrics_spec`)."""
     metrics = data.get("metrics", {})
     if not isinstance(metrics, Mapping):
         raise SweepError(f"{source}: metrics must be a table, got {metrics!r}")
     unknown = sorted(set(metrics) - _METRIC_KEYS)
     if unknown:
         raise SweepError(f"{source}: metrics: unknown key(s) {unknown}; expected {sorted(_METRIC_KEYS)}")
+    return tuple(metrics.items())
+
+
+def _parameters(data: Mapping[str, Any], source: str) -> tuple[Parameter, ...]:
+    """``[[vary]]``: each key varied once."""
     vary = data.get("vary", [])
     if not isinstance(vary, list):
         raise SweepError(f"{source}: vary must be a list of [[vary]] tables, got {vary!r}")
@@ -473,13 +516,40 @@ def sweep_from_dict(data: Mapping[str, Any], source: str = "sweep", base_dir: Pa
     dup = sorted({k for k in keys if keys.count(k) > 1})
     if dup:
         raise SweepError(f"{source}: vary: key(s) {dup} varied more than once")
-    grid_size = math.prod(len(p.grid) for p in params if p.grid is not None)
+    return params
+
+
+def _runs(data: Mapping[str, Any], source: str, params: tuple[Parameter, ...]) -> tuple[int, int]:
+    """``repeat`` (>= 1, default 1) and ``runs`` (>= 1, default: the size of the grid times repeat)."""
+    grid_size = math.prod([len(p.grid) for p in params if p.grid is not None])
     repeat = data.get("repeat", 1)
     if isinstance(repeat, bool) or not isinstance(repeat, numbers.Integral) or repeat < 1:
         raise SweepError(f"{source}: repeat must be an integer >= 1, got {repeat!r}")
     runs = data.get("runs", grid_size * repeat)
     if isinstance(runs, bool) or not isinstance(runs, numbers.Integral) or runs < 1:
         raise SweepError(f"{source}: runs must be an integer >= 1, got {runs!r}")
+    return int(repeat), int(runs)
+
+
+def sweep_from_dict(data: Mapping[str, Any], source: str = "sweep", base_dir: Path | None = None) -> Sweep:
+    """A sweep from a parsed TOML document; ``base_dir`` resolves a relative scenario path.
+
+    Raises
+    ------
+    SweepError
+        Unknown keys (listed), missing keys or invalid values; the message names ``source`` and the field.
+        Every run's scenario is checked when it is built (:meth:`Sweep.run`).
+    """
+    data = _top_table(data, source)
+    name, description = _name_and_description(data, source)
+    path, doc = _base_document(data, source, base_dir or Path("."))
+    seed, scenario_seed = _seeds(data, source)
+    fixed = _set_table(data, source)
+    base_sc, fixed_items = _base_scenario(doc, path, fixed, source)
+    controllers = _controllers(data, source, base_sc)
+    metrics = _metrics(data, source)
+    params = _parameters(data, source)
+    repeat, runs = _runs(data, source, params)
     sweep = Sweep(
         name=name,
         description=description,
@@ -488,14 +558,14 @@ def sweep_from_dict(data: Mapping[str, Any], source: str = "sweep", base_dir: Pa
         base=doc,
         base_dir=str(path.parent),
         base_scenario=base_sc,
-        seed=int(seed),
-        runs=int(runs),
-        controllers=tuple(ctrl),
-        scenario_seed=ss,
-        metrics=tuple(metrics.items()),
+        seed=seed,
+        runs=runs,
+        controllers=controllers,
+        scenario_seed=scenario_seed,
+        metrics=metrics,
         parameters=params,
-        fixed=tuple(fixed_items),
-        repeat=int(repeat),
+        fixed=fixed_items,
+        repeat=repeat,
     )
     sweep.metrics_spec(base_sc)  # the [metrics] values are checked now
     return sweep
