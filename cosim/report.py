@@ -177,6 +177,11 @@ def format_calibration(res) -> str:
         and condition numbers of the Jacobian, the parameter changes a +10 % change of each target asks for,
         and the profile over the actuator lag.
     """
+    return "\n".join(_calibration_fit(res) + _calibration_jacobian(res) + _calibration_profiles(res))
+
+
+def _calibration_fit(res) -> list[str]:
+    """The fitted parameters, what to write into the well file and the scenarios, and the residuals."""
     from .calibration import BOUNDS, PARAM_NAMES, TARGET_KEYS
 
     p, a, w = res.parameters, res.actuator, res.well_actuator
@@ -215,21 +220,35 @@ def format_calibration(res) -> str:
         "gives no unit (ours: fraction of full opening, first move counted, whole run)"
     )
     lines.append(f"cost (sum of squared residuals) {res.cost:.4g}")
-    if res.jacobian is not None:
-        cond = res.condition
-        fitted = [k for k in PARAM_NAMES if k in res.sensitivity.get(TARGET_KEYS[0], {})]
-        lines += [
-            "",
-            "Jacobian of the residuals (parameters scaled to 10 % of their value, dead time to 0.1 s):",
-            "  singular values " + ", ".join(f"{s:.3g}" for s in res.singular_values),
-            f"  condition number {cond['all']:.3g} (actuator block {cond['actuator']:.3g}, "
-            f"disturbance block {cond['disturbance']:.3g})",
-            f"  condition number of the fitted parameters' columns {cond['fitted']:.3g}",
-            "change of the fitted parameters for a +10 % change of one target (least squares):",
-            f"  {'target':<14}" + "".join(f"{k:>13}" for k in fitted),
-        ]
-        for t in TARGET_KEYS:
-            lines.append(f"  {_TARGET_LABEL[t]:<14}" + "".join(f"{res.sensitivity[t][k]:>13.3g}" for k in fitted))
+    return lines
+
+
+def _calibration_jacobian(res) -> list[str]:
+    """The singular values and condition numbers of the Jacobian and the sensitivity of the fit (if computed)."""
+    from .calibration import PARAM_NAMES, TARGET_KEYS
+
+    if res.jacobian is None:
+        return []
+    cond = res.condition
+    fitted = [k for k in PARAM_NAMES if k in res.sensitivity.get(TARGET_KEYS[0], {})]
+    lines = [
+        "",
+        "Jacobian of the residuals (parameters scaled to 10 % of their value, dead time to 0.1 s):",
+        "  singular values " + ", ".join(f"{s:.3g}" for s in res.singular_values),
+        f"  condition number {cond['all']:.3g} (actuator block {cond['actuator']:.3g}, "
+        f"disturbance block {cond['disturbance']:.3g})",
+        f"  condition number of the fitted parameters' columns {cond['fitted']:.3g}",
+        "change of the fitted parameters for a +10 % change of one target (least squares):",
+        f"  {'target':<14}" + "".join(f"{k:>13}" for k in fitted),
+    ]
+    for t in TARGET_KEYS:
+        lines.append(f"  {_TARGET_LABEL[t]:<14}" + "".join(f"{res.sensitivity[t][k]:>13.3g}" for k in fitted))
+    return lines
+
+
+def _calibration_profiles(res) -> list[str]:
+    """The profile and the slice over the actuator lag, and the lag at which each actuator target is met."""
+    lines: list[str] = []
     header = (
         f"  {'lag':>6} {'dominant':>9} {'zeta':>6} {'dead time':>9} {'sigma_p q':>10} {'sigma_p H':>10} "
         f"{'t_s':>7} {'cost':>8}\n  {'s':>6} {'s':>9} {'':>6} {'s':>9} {'%':>10} {'%':>10} {'s':>7}"
@@ -253,7 +272,7 @@ def format_calibration(res) -> str:
             for k, v in res.lag_per_target.items()
         )
         lines.append(f"  on the slice each actuator target alone is met at a lag of: {alone}")
-    return "\n".join(lines)
+    return lines
 
 
 def _fmt(x, spec: str, none: str = "-") -> str:

@@ -27,6 +27,14 @@ traceback. "User mistakes" are this check's findings and the errors of the proje
 :class:`~controllers.exceptions.ControllerError`); anything else is a bug: one ``internal error`` line and
 exit status 1. ``--debug`` (anywhere on the line) prints the traceback as well. Ctrl-C gives exit status 130
 and says what was written; one run's files are replaced together or not at all (:class:`cosim.fileio.OutputStage`).
+
+The package's modules (private; this one holds :func:`main` and its net of user errors):
+
+* ``_parser`` - the argparse tree, one function per command group; ``_options`` - the checks before any work;
+  ``_progress`` - the progress bars; ``_outcome`` - what a Ctrl-C leaves behind; ``_errors`` - :class:`CliError`.
+* the commands: ``_run`` (run, export) with ``_masters`` (run's ``--controller-fmu``, ``--io-delay-samples``,
+  ``--engine``), ``_design`` (weights, steady, calibrate, build-fmu, well), ``_wavecode``, ``_sweep``, ``_info``
+  (scenarios).
 """
 
 from __future__ import annotations
@@ -43,10 +51,6 @@ from ._progress import run_progress as _progress_bars
 
 __all__ = ["CliError", "main"]
 
-# The package's modules: _parser (the argparse tree), _options (the checks before any work), _progress (the
-# progress bars), _outcome (what a Ctrl-C leaves behind), and the commands by group: _run and _masters (run,
-# export), _design (weights, steady, calibrate, build-fmu, well), _wavecode, _sweep, _info (scenarios).
-#
 # ``_progress_bars`` makes the progress callback of ``run``; main hands the run command this name of the
 # package when it starts, so that a caller may replace it here (``cosim.cli._progress_bars = ...``), e.g. to
 # act at a given sample of the run.

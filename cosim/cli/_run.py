@@ -175,7 +175,7 @@ def _check_export(args: argparse.Namespace, outcome: Outcome) -> tuple[Scenario,
     if args.duration is not None:
         sc = sc.replace(duration_s=check_duration(args.duration, sc.te_s, "--duration"))
     kind = args.controller
-    from ..engines import check_exportable  # after the scenario: the engines' modules are many
+    from ..engines import check_exportable  # once the scenario is read: a mistake in it is told without the engines
 
     try:
         check_exportable(sc, kind)
