@@ -5,7 +5,7 @@
 
 Three FMUs are built into a temporary folder: a trivial pythonfmu FMU (one input, one output, doStep copies the
 input to the output: the floor of any pythonfmu step), and the plant FMU for N = 3 and N = 12 layers
-(:func:`fmu_plant.params.well_for_layers`, :func:`fmu_plant.build.build_fmu`). Each is stepped through fmpy the
+(:func:`fmu_plant.scaling.well_for_layers`, :func:`fmu_plant.build.build_fmu`). Each is stepped through fmpy the
 way the master steps the plant (:class:`cosim.plant.FmuPlant`): set the N openings and the ground valve, doStep,
 get every output. The openings change at every sample (a slow sine per layer), so every delayed channel has a
 command switch to integrate in every step. ``--jitter J`` moves each communication point by a uniform offset

@@ -4,7 +4,7 @@ with ``weights = "optimal"``.
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_weights.py [--layers 1 3 5] [--repeat 1] [--structures paper blend]
 
 For the paper's 3-layer well with the Table 2/3 settings (``paper_flow_control``) and for N-layer wells of
-:func:`fmu_plant.params.well_for_layers` (scalar PID/MPC settings), per fusion structure ("paper", "blend"):
+:func:`fmu_plant.scaling.well_for_layers` (scalar PID/MPC settings), per fusion structure ("paper", "blend"):
 the wall time of :func:`controllers.weights.optimal_weights` (best of ``--repeat``), the Gauss-Seidel sweeps,
 the number of distinct closed-loop responses simulated and the time per response, all with the weight cache
 switched off (``WATERFLOOD_WEIGHT_CACHE=0``: the analysis itself). ``cpu (s)`` is the process's CPU time of
@@ -31,7 +31,7 @@ from controllers.pid import PIDSettings
 from cosim.design import design_model
 from cosim.scenario import load_scenario
 from fmu_plant.linear import linearize
-from fmu_plant.params import well_for_layers
+from fmu_plant.scaling import well_for_layers
 
 
 def _structure(cfg: ControllerConfig, structure: str) -> ControllerConfig:

@@ -44,7 +44,7 @@ class ControllerConfig:
         n_loops : int, optional
             Number of loops N (layers). A per-loop setting the table does not give takes the paper's value
             of loop ``(j - 1) mod 3 + 1`` for loop j (the paper's 3 loops repeated in turn, as
-            :func:`fmu_plant.params.well_for_layers` repeats the paper's 3 layers); a given one must be a
+            :func:`fmu_plant.scaling.well_for_layers` repeats the paper's 3 layers); a given one must be a
             scalar or have N values. None: the defaults as they are (the paper's 3 loops), lengths unchecked.
         """
         if not isinstance(data, Mapping):

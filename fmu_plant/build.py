@@ -26,7 +26,8 @@ from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
 from .fmi_build import build_python_fmu, shipped_modules, unit_definitions
-from .params import DEFAULT_WELL_FILE, WellParams, load_well, well_for_layers
+from .params import DEFAULT_WELL_FILE, WellParams, load_well
+from .scaling import well_for_layers
 from .variables import MICRO_STEP, parameter_values, variable_table
 
 __all__ = ["FMU_NAME", "MODEL_IDENTIFIER", "UNITS", "build_fmu"]
@@ -119,7 +120,7 @@ def build_fmu(
         Default parameter values of the FMU (every one stays an FMU parameter).
     n_layers : int, optional
         Number of layers; if it differs from the well's, the well's layers are repeated in turn and its
-        wellhead scaled with the flow (see :func:`fmu_plant.params.well_for_layers`).
+        wellhead scaled with the flow (see :func:`fmu_plant.scaling.well_for_layers`).
     micro_step_s : float
         Default internal integration step, s.
 

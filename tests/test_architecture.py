@@ -130,7 +130,9 @@ def test_every_project_import_names_a_module():
 
 def test_no_import_cycle():
     cycles = _cycles(GRAPH)
-    detail = [" <-> ".join(c) + ": " + "; ".join(f"{a} -> {b}" for a in c for b in sorted(GRAPH[a]) if b in c) for c in cycles]
+    detail = [
+        " <-> ".join(c) + ": " + "; ".join(f"{a} -> {b}" for a in c for b in sorted(GRAPH[a]) if b in c) for c in cycles
+    ]
     assert not cycles, "import cycles:\n" + "\n".join(detail)
 
 
@@ -140,9 +142,13 @@ def test_the_cycle_finder_finds_cycles():
     assert _cycles({"a": {"b"}, "b": set()}) == []
 
 
-@pytest.mark.parametrize("lower,upper", [("fmu_plant", "controllers"), ("fmu_plant", "cosim"), ("controllers", "cosim")])
+@pytest.mark.parametrize(
+    "lower,upper", [("fmu_plant", "controllers"), ("fmu_plant", "cosim"), ("controllers", "cosim")]
+)
 def test_packages_do_not_import_upwards(lower, upper):
-    up = sorted(f"{m} -> {d}" for m, ds in GRAPH.items() if m.split(".")[0] == lower for d in ds if d.split(".")[0] == upper)
+    up = sorted(
+        f"{m} -> {d}" for m, ds in GRAPH.items() if m.split(".")[0] == lower for d in ds if d.split(".")[0] == upper
+    )
     assert not up, f"{lower} must not import {upper}:\n" + "\n".join(up)
 
 

@@ -11,7 +11,8 @@ import pytest
 
 from cosim.cli import main
 from fmu_plant._version import __version__
-from fmu_plant.params import DEFAULT_WELL_FILE, load_well, well_for_layers
+from fmu_plant.params import DEFAULT_WELL_FILE, load_well
+from fmu_plant.scaling import well_for_layers
 
 ROOT = Path(__file__).resolve().parent.parent
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

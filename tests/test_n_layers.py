@@ -1,6 +1,6 @@
 """N layers end to end (1, 2, 5 and 12): settings, every controller, optimal weights, the FMU and the plots.
 
-Each well is :func:`fmu_plant.params.well_for_layers` (the paper's 3 layers repeated, wellhead scaled so every
+Each well is :func:`fmu_plant.scaling.well_for_layers` (the paper's 3 layers repeated, wellhead scaled so every
 layer keeps its template layer's flow), written with :func:`well_to_toml` next to a scenario file in
 ``tmp_path``. Set-points repeat the paper's flow-control ones in the same way (Sec. 4.1: 2.0, 1.5, 3.0 m^3/h,
 then 1.0, 2.5, 3.7 m^3/h), so every one is reachable. The runs start at the nozzles' minimum opening (the
@@ -27,7 +27,8 @@ from cosim.design import controller_config, design_model
 from cosim.exceptions import ScenarioError
 from cosim.master import make_plant, run_controller
 from cosim.scenario import load_scenario
-from fmu_plant.params import well_for_layers, well_to_toml
+from fmu_plant.params import well_to_toml
+from fmu_plant.scaling import well_for_layers
 
 KINDS = ("pid", "mpc", "cascade", "fusion")
 START = (2.0, 1.5, 3.0)  # m^3/h, the paper's set-points of its layers 1-3 (Fig. 10) ...

@@ -151,7 +151,7 @@ def test_load_errors(tmp_path):
 def test_well_for_layers_keeps_every_layer_at_its_template_flow(well, n):
     """The scaled wellhead leaves P unchanged, so layer j takes exactly the flow of template layer (j-1) mod 3."""
     from fmu_plant.hydraulics import operating_point
-    from fmu_plant.params import well_for_layers
+    from fmu_plant.scaling import well_for_layers
 
     base = operating_point(well)
     w = well_for_layers(n, well)
@@ -166,7 +166,8 @@ def test_well_for_layers_keeps_every_layer_at_its_template_flow(well, n):
 
 @pytest.mark.parametrize("n", [1, 3, 12])
 def test_well_to_toml_round_trip(well, n):
-    from fmu_plant.params import well_for_layers, well_to_toml
+    from fmu_plant.params import well_to_toml
+    from fmu_plant.scaling import well_for_layers
 
     w = well_for_layers(n, well)
     assert well_from_dict(tomllib.loads(well_to_toml(w))) == w
@@ -211,7 +212,7 @@ def test_bound_messages():
 
 
 def test_shipped_well_and_scaled_wells_are_inside_every_bound(well):
-    from fmu_plant.params import well_for_layers
+    from fmu_plant.scaling import well_for_layers
 
     for n in (1, 3, 12, 64):  # well_for_layers scales the wellhead with the number of layers
         w = well_for_layers(n, well)

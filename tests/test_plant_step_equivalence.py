@@ -22,7 +22,8 @@ from cosim.master import DisturbanceSchedule
 from cosim.scenario import load_scenario, shipped_scenarios
 from fmu_plant.dynamics import WellDynamics, _expm_scaled, _grid_positions
 from fmu_plant.hydraulics import nozzle_coefficients, solve_flows_scalar, solve_view_flows
-from fmu_plant.params import load_well, well_for_layers
+from fmu_plant.params import load_well
+from fmu_plant.scaling import well_for_layers
 from fmu_plant.variables import variable_table
 
 ABS = ("q", "Q", "P", "P0", "p_layer", "beta_act", "eta", "C0")  # m^3/h, MPa, fraction

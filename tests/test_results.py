@@ -26,7 +26,8 @@ from cosim.results import (
     write_results,
 )
 from cosim.scenario import find_scenario, load_scenario, scenario_from_dict
-from fmu_plant.params import load_well, well_for_layers, well_to_toml
+from fmu_plant.params import load_well, well_to_toml
+from fmu_plant.scaling import well_for_layers
 
 ROOT = Path(__file__).resolve().parent.parent
 KINDS = ["pid", "mpc", "cascade", "fusion"]

@@ -27,7 +27,7 @@ from controllers.weights import (
     weight_ladder,
 )
 from fmu_plant.linear import linearize
-from fmu_plant.params import well_for_layers
+from fmu_plant.scaling import well_for_layers
 
 CONFIGS = {
     "paper": ControllerConfig(),

@@ -224,7 +224,8 @@ def cmd_calibrate(args: argparse.Namespace, _outcome: Outcome) -> int:
 # ---------------------------------------------------------------------------------------------------
 def cmd_well(args: argparse.Namespace, _outcome: Outcome) -> int:
     """``waterflood well``: write an N-layer well file built from a well's layers."""
-    from fmu_plant.params import load_well, well_for_layers, well_to_toml
+    from fmu_plant.params import load_well, well_to_toml
+    from fmu_plant.scaling import well_for_layers
 
     from ..fileio import atomic_write
 

@@ -86,7 +86,7 @@ per-layer value below is one number (for every layer) or a list of N numbers::
     [controllers.pid]   /  [controllers.mpc]  /  [controllers.cascade]  /  [controllers.fusion]
     # settings of controllers.pid.PIDSettings etc. A per-loop setting is one number or N numbers; left out,
     # loop j takes the paper's value of loop (j - 1) mod 3 + 1 (the paper's 3 loops repeated, as
-    # fmu_plant.params.well_for_layers repeats its 3 layers; controllers.config.ControllerConfig.from_dict).
+    # fmu_plant.scaling.well_for_layers repeats its 3 layers; controllers.config.ControllerConfig.from_dict).
     # fusion.weights may be "optimal" (Sec. 3.3, computed on the design model before the run);
     # mpc.total_flow_min may be "Pm": the whole-well flow at the well's safety pressure (cosim.design).
 
