@@ -32,11 +32,13 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from fmu_plant import hydraulics as hy
+from fmu_plant.params import WellParams
 
 from ..scenario import Scenario, SetpointSchedule, Square, WaveCodeSite
 from .decoder import DecodeResult, DecoderSettings, decode, decode_many
@@ -95,6 +97,13 @@ class Transmission:
         return f"layer{'s' if len(ls) > 1 else ''} {'+'.join(map(str, ls))} at {self.code.t_s:g} s"
 
 
+def _plant(scenario: Scenario) -> WellParams:
+    """The scenario's plant parameters (a Scenario derives them from its well and mismatch)."""
+    if scenario.plant is None:
+        raise WavecodeError(f"{scenario.source}: the scenario has no plant parameters")
+    return scenario.plant
+
+
 def slot_guard_s(code: WaveCode) -> float:
     """Time after a frame's last chip that its slot keeps, s: the lag of the channel and the last decision."""
     return max(2.0 * code.Ts_s, 30.0)
@@ -125,7 +134,11 @@ def transmissions(scenario: Scenario) -> tuple[Transmission, ...]:
         t_end = min([code.end_s + slot_guard_s(code), *later[:1]]) if later else code.end_s + slot_guard_s(code)
         if g[0].link == "uplink":
             r, _ = scenario.operating_point(code.t_s, g)
-            net = sum(s.code.swing(float(r[s.layer - 1])) * (-1.0 if s.code.invert else 1.0) for s in g)
+            net: float = sum(
+                s.code.swing(float(r[layer - 1])) * (-1.0 if s.code.invert else 1.0)
+                for s in g
+                if (layer := s.layer) is not None  # an upload's sites are layers
+            )
         else:
             net = code.swing(scenario.operating_point(code.t_s, g)[1])
         out.append(Transmission(g[0].link, tuple(g), max(0.0, code.t_s - code.chip_s), t_end, float(net)))
@@ -149,7 +162,7 @@ def describe_payload(result: DecodeResult) -> str:
 def ideal_post_valve_pressure(scenario: Scenario, table: pd.DataFrame) -> np.ndarray:
     """The post-valve pressure P the ground valve opening of each row gives with every layer at its set-point
     (Eq. 6 and the pump curve, on the plant), MPa: the ideal of a download's pressure code."""
-    p = scenario.plant
+    p = _plant(scenario)
     n = scenario.n_layers
     Q = table[[f"r[{i + 1}]" for i in range(n)]].to_numpy(float).sum(axis=1)
     beta0 = table["beta0"].to_numpy(float) if "beta0" in table else np.full(len(table), scenario.ground_valve)
@@ -178,8 +191,9 @@ class LinkResult:
     (downlink)."""
     nozzle_travel_per_bit: float
     """All nozzle commands' travel per bit over the frame (for a download: the distributor compensating)."""
-    limits: dict[int, LimitAmplitude]
-    """Uplink: the Fig. 5 limit amplitude of each sending layer at the operating point."""
+    limits: dict[int, LimitAmplitude | None]
+    """Uplink: the Fig. 5 limit amplitude of each sending layer at the operating point (None: its set-points
+    cannot be reached there)."""
     ground_valve_min: float
     """Downlink: the smallest ground-valve opening with the set-points still reachable (NaN for an upload)."""
     Q_range: float
@@ -204,7 +218,7 @@ class LinkResult:
         delay = max(0.0, self.result.t_last_bit_s - code.t_s - code.duration_s)
         return command_delivery_time_s(code.Ts_s, delay)
 
-    def row(self) -> dict[str, object]:
+    def row(self) -> dict[str, Any]:
         """The figures as one table row (see :func:`link_table`). Over the sending layers' flows: ``nrmse`` the
         largest normalised RMS error, ``rise_time_s`` the median 10-90 % rise time of the transitions that reached
         90 % before the next one, ``transitions_reached_pct`` their share, ``overshoot_pct`` the largest
@@ -238,8 +252,8 @@ class LinkResult:
             "overshoot_pct": max((f.max_overshoot_pct for f in fl), default=math.nan),
             "nrmse_signal": self.signal_fidelity.nrmse,
             "net_swing": tr.net_swing,
-            "limit_dq": min((lim.dq for lim in self.limits.values()), default=math.nan),
-            "limit_dQ": min((lim.dQ for lim in self.limits.values()), default=math.nan),
+            "limit_dq": min((lim.dq for lim in self.limits.values() if lim is not None), default=math.nan),
+            "limit_dQ": min((lim.dQ for lim in self.limits.values() if lim is not None), default=math.nan),
             "ground_valve_min": self.ground_valve_min,
             "Q_range": self.Q_range,
             "eta_mean": self.eta_mean,
@@ -394,13 +408,13 @@ def _quality(
         }
         ideal_Q = table[[f"r[{i + 1}]" for i in range(n)]].to_numpy(float).sum(axis=1)
         sig_fid = square_wave_fidelity(t, table["Q"], ideal_Q, lo, hi)
-        limits = {layer: layer_limit_amplitude(scenario.plant, r_op, beta0, layer) for layer in tr.layers}
+        limits = {layer: layer_limit_amplitude(_plant(scenario), r_op, beta0, layer) for layer in tr.layers}
         return LinkResult(
             controller, tr, signal, res, layer_fid, sig_fid, nozzle_travel, nozzle_travel, limits, math.nan, *moves
         )
     sig_fid = square_wave_fidelity(t, table["P"], ideal_post_valve_pressure(scenario, table), lo, hi)
     gv_travel = valve_travel_per_bit(t, table["beta0"].to_numpy(float), lo, hi, code.n_bits)
-    gv_min = ground_valve_limit(scenario.plant, r_op, code.levels(beta0)[1])
+    gv_min = ground_valve_limit(_plant(scenario), r_op, code.levels(beta0)[1])
     return LinkResult(controller, tr, signal, res, {}, sig_fid, gv_travel, nozzle_travel, {}, gv_min, *moves)
 
 
@@ -448,7 +462,7 @@ def with_message(scenario: Scenario, message: str) -> Scenario:
             c.Ts_s,
             code=c.protocol.code,
             crc=crc,
-            preamble=fmt.preamble,
+            preamble=fmt.preamble,  # type: ignore[arg-type]  # from_message takes a preamble's bits too
             low=c.low,
             high=c.high,
             amplitude=c.amplitude,

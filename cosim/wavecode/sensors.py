@@ -55,14 +55,16 @@ class _Channel:
         if k % self.every:
             return {**{f"{p}.{s}": math.nan for s in self.signals}, f"{p}.held": math.nan}
         held = bool(self.lost[k]) and self.last is not None
-        if not held:
+        if held and self.last is not None:
+            vals = self.last
+        else:
             vals = []
             for j, i in enumerate(self.idx):
                 v = float(y[i]) + float(self.noise[k, j])
                 q = self.quant[j]
                 vals.append(round(v / q) * q if q else v)
             self.last = vals
-        return {**{f"{p}.{s}": v for s, v in zip(self.signals, self.last, strict=True)}, f"{p}.held": float(held)}
+        return {**{f"{p}.{s}": v for s, v in zip(self.signals, vals, strict=True)}, f"{p}.held": float(held)}
 
 
 class SensorRecorder:

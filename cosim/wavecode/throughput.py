@@ -32,7 +32,14 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
+from controllers.factory import CONTROLLER_KINDS
+from fmu_plant.linear import LinearModel
+from fmu_plant.params import WellParams
+
+from ..design import design_model, fusion_weights
+from ..master import make_plant, run_controller
 from ..scenario import Scenario, SetpointSchedule
+from .config import ThroughputSpec
 from .exceptions import WavecodeError
 from .limits import steady_openings
 from .link import decode_run, slot_guard_s
@@ -53,12 +60,19 @@ __all__ = [
 _MESSAGE_TAG = 0x5450  # "TP": the stream of the trial messages, apart from the run's anomalies and sensors
 
 
-def _spec(scenario: Scenario):
+def _spec(scenario: Scenario) -> ThroughputSpec:
     if not isinstance(scenario, Scenario):
         raise WavecodeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     if scenario.throughput is None:
         raise WavecodeError(f"{scenario.source}: the scenario has no [throughput] table")
     return scenario.throughput
+
+
+def _plant(scenario: Scenario) -> WellParams:
+    """The scenario's plant parameters (a Scenario derives them from its well and mismatch)."""
+    if scenario.plant is None:
+        raise WavecodeError(f"{scenario.source}: the scenario has no plant parameters")
+    return scenario.plant
 
 
 def _check_trial_args(Ts_s: float, seed: int, swing: float | None) -> None:
@@ -79,12 +93,15 @@ def trial_code(scenario: Scenario, Ts_s: float, seed: int, swing: float | None =
     _check_trial_args(Ts_s, seed, swing)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), _MESSAGE_TAG]))
     high = tp.high if swing is None else tp.low + float(swing)
-    kw = {"code": tp.code, "preamble": tp.preamble, "low": tp.low, "high": high}
     if tp.payload_bytes == 0:
         address, value = int(rng.integers(0, 256)), int(rng.integers(0, 65536))
-        return WaveCode.from_command(address, value, tp.t_s, float(Ts_s), **kw)
+        return WaveCode.from_command(
+            address, value, tp.t_s, float(Ts_s), code=tp.code, preamble=tp.preamble, low=tp.low, high=high
+        )
     payload = bytes(rng.integers(0, 256, tp.payload_bytes, dtype=np.uint8).tolist())
-    return WaveCode.from_message(payload, tp.t_s, float(Ts_s), crc=tp.crc, **kw)
+    return WaveCode.from_message(
+        payload, tp.t_s, float(Ts_s), crc=tp.crc, code=tp.code, preamble=tp.preamble, low=tp.low, high=high
+    )
 
 
 def trial_scenario(scenario: Scenario, Ts_s: float, seed: int, swing: float | None = None) -> Scenario:
@@ -95,7 +112,7 @@ def trial_scenario(scenario: Scenario, Ts_s: float, seed: int, swing: float | No
         SetpointSchedule(s.initial, (code,) if i + 1 == tp.layer else ()) for i, s in enumerate(scenario.setpoints)
     )
     r = np.array([s.initial for s in scenario.setpoints])
-    st = steady_openings(scenario.plant, r, scenario.ground_valve)
+    st = steady_openings(_plant(scenario), r, scenario.ground_valve)
     openings = tuple(float(b) for b in np.clip(st.beta, 0.0, 1.0)) if st.reachable else scenario.initial_openings
     te = scenario.te_s
     duration = math.ceil((code.end_s + slot_guard_s(code)) / te - 1e-9) * te
@@ -163,8 +180,7 @@ def run_trial(
     fmu : path, optional
         The plant FMU (default: the plant in-process).
     """
-    from ..master import make_plant, run_controller
-
+    tp = _spec(scenario)
     sc = trial_scenario(scenario, Ts_s, seed, swing)
     plant = make_plant(sc, fmu)
     try:
@@ -177,7 +193,7 @@ def run_trial(
     return TrialResult(
         controller=controller,
         Ts_s=float(Ts_s),
-        swing=float(swing) if swing is not None else scenario.throughput.high - scenario.throughput.low,
+        swing=float(swing) if swing is not None else tp.high - tp.low,
         seed=int(seed),
         verdict=str(row["verdict"]),
         ok=bool(row["frame_ok"]),
@@ -193,15 +209,13 @@ def run_trial(
     )
 
 
-_MODELS: dict[tuple, object] = {}
+_MODELS: dict[tuple, LinearModel] = {}
 
 
-def _design_model(scenario: Scenario):
+def _design_model(scenario: Scenario) -> LinearModel:
     """The design model of a trial, built once per process: every trial of a scenario has the same one (it
     depends on the design well, its openings, the ground valve and te_s only, :func:`cosim.design.design_model`),
     and building it costs about as much as running a short trial."""
-    from ..design import design_model
-
     key = (scenario.well, scenario.ground_valve, scenario.te_s)
     if key not in _MODELS:
         if len(_MODELS) >= 8:
@@ -210,7 +224,11 @@ def _design_model(scenario: Scenario):
     return _MODELS[key]
 
 
-def _trial_task(args) -> TrialResult:
+#: One trial as a picklable task: (scenario, controller, Ts_s, seed, swing, fusion weights).
+_Task = tuple[Scenario, str, float, int, float | None, Sequence[float] | None]
+
+
+def _trial_task(args: _Task) -> TrialResult:
     scenario, controller, Ts_s, seed, swing, weights = args
     return run_trial(scenario, controller, Ts_s, seed, swing, weights)
 
@@ -262,10 +280,6 @@ def search(
     progress : callable, optional
         Called with (trials done, trials in all) after every trial.
     """
-    from controllers.factory import CONTROLLER_KINDS
-
-    from ..design import fusion_weights
-
     tp = _spec(scenario)
     kinds = tuple(controllers or scenario.controllers)
     bad = [k for k in kinds if k not in CONTROLLER_KINDS]
@@ -277,7 +291,7 @@ def search(
     if "fusion" in kinds:
         w = fusion_weights(scenario, weights).weights
     seeds = [scenario.seed + k for k in range(tp.frames)]
-    tasks = [
+    tasks: list[_Task] = [
         (scenario, kind, Ts, s, None, w if kind == "fusion" else None)
         for kind in kinds
         for Ts in tp.Ts_s
