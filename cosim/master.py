@@ -32,28 +32,32 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Protocol, cast
 
 import numpy as np
 import pandas as pd
 
 from controllers.factory import build_controller
 from fmu_plant.linear import LinearModel
+from fmu_plant.params import WellParams
 
 from .anomalies import AnomalyInjector
+from .columns import data_columns
 from .design import FusionWeights, controller_config, design_model, fusion_weights
 from .exceptions import MasterError
 from .interrupts import deferred_interrupts, interrupt_point
 from .metrics import Table3Spec
 from .plant import FmuController, FmuPlant, InProcessPlant, PlantBackend, output_names, plant_parameters
-from .scenario import Scenario
+from .scenario import Disturbance, Scenario
 from .wavecode.sensors import SensorRecorder
 
 __all__ = [
     "CommandDelay",
     "DisturbanceSchedule",
+    "LoopController",
     "RunResult",
     "design_model",
     "make_plant",
@@ -61,6 +65,28 @@ __all__ = [
     "run_controller",
     "run_scenario",
 ]
+
+
+class LoopController(Protocol):
+    """What the stepping loop needs of a controller: the in-process controllers
+    (:class:`controllers.base.Controller`) and a controller FMU (:class:`cosim.plant.FmuController`) have it."""
+
+    def reset(self, u0: Any, y0: Any) -> None:
+        """Start from the openings ``u0`` applied and the flows ``y0`` measured now."""
+        ...
+
+    def step(self, t: float, y: Any, r: Any) -> np.ndarray:
+        """One sample: measured flows ``y`` and set-points ``r`` (m^3/h) at ``t`` (s) -> openings (0..1)."""
+        ...
+
+    def observe_applied(self, u: Any) -> None:
+        """The command of the last step as it was applied."""
+        ...
+
+    @property
+    def info(self) -> dict[str, float]:
+        """Internals of the last step, ``{name: value}``."""
+        ...
 
 
 @dataclass
@@ -90,10 +116,17 @@ def metrics_spec(scenario: Scenario) -> Table3Spec:
     )
 
 
+def _plant(scenario: Scenario) -> WellParams:
+    """The scenario's plant parameters (a Scenario derives them from its well and mismatch)."""
+    if scenario.plant is None:
+        raise MasterError(f"{scenario.source}: the scenario has no plant parameters")
+    return scenario.plant
+
+
 def make_plant(scenario: Scenario, fmu: str | Path | None) -> PlantBackend:
     """The plant FMU at ``fmu`` (fmpy), or the in-process slave when ``fmu`` is None."""
     if fmu is None:
-        return InProcessPlant(scenario.plant)
+        return InProcessPlant(_plant(scenario))
     plant = FmuPlant(fmu)
     if plant.n_layers != scenario.n_layers:
         plant.close()
@@ -131,13 +164,13 @@ class DisturbanceSchedule:
     The exported systems schedule the same changes (:mod:`cosim.engines.export`).
     """
 
-    def __init__(self, disturbances, start_values: dict[str, float]) -> None:
+    def __init__(self, disturbances: Sequence[Disturbance], start_values: dict[str, float]) -> None:
         missing = sorted({d.parameter for d in disturbances} - set(start_values))
         if missing:
             raise MasterError(f"no start value for the disturbed parameter(s) {missing}")
         self.values = {name: float(v) for name, v in sorted(start_values.items())}
         self._pending = sorted(disturbances, key=lambda d: d.t_s)
-        self._active: list[tuple[object, float]] = []  # (disturbance, parameter value at its start)
+        self._active: list[tuple[Disturbance, float]] = []  # (disturbance, parameter value at its start)
 
     def changes_at(self, t: float) -> list[tuple[str, float]]:
         """The parameter changes due at the sampling instant ``t`` (s), in the order they are applied."""
@@ -203,7 +236,7 @@ def _controller_from_fmu(scenario: Scenario, kind: str | None, path: str | Path)
 @deferred_interrupts()  # a Ctrl-C is acted on between two plant calls, never inside one (cosim.interrupts)
 def run_controller(
     scenario: Scenario,
-    kind: str,
+    kind: str | None,
     plant: PlantBackend,
     model: LinearModel | None = None,
     weights=None,
@@ -242,11 +275,11 @@ def run_controller(
     if controller is not None:
         if controller_fmu is not None or not isinstance(kind, str):
             raise MasterError("give a built controller with its kind (a name) and without a controller FMU")
-        return _run_loop(scenario, kind, controller, plant, delay, None, progress, {})
+        return _run_loop(scenario, kind, controller, plant, delay, progress, {})
     if controller_fmu is not None:
         ctrl = _controller_from_fmu(scenario, kind, controller_fmu)
         try:
-            result = _run_loop(scenario, ctrl.kind, ctrl, plant, delay, None, progress, {"controller_fmu": ctrl.meta})
+            result = _run_loop(scenario, ctrl.kind, ctrl, plant, delay, progress, {"controller_fmu": ctrl.meta})
         finally:
             ctrl.close()
         result.weights = ctrl.weights
@@ -256,18 +289,27 @@ def run_controller(
     if kind == "fusion":
         fw = weights if isinstance(weights, FusionWeights) else fusion_weights(scenario, weights, model)
     cfg = controller_config(scenario, None if fw is None else fw.weights)
-    ctrl = build_controller(kind, model, cfg)
-    meta = {} if fw is None else {"weights_source": fw.source, "weight_analysis": fw.analysis}
-    return _run_loop(scenario, kind, ctrl, plant, delay, fw, progress, meta)
+    name = cast(str, kind)  # None is refused by build_controller, like any name that is not a controller kind
+    built = build_controller(name, model, cfg)
+    meta: dict[str, Any] = {} if fw is None else {"weights_source": fw.source, "weight_analysis": fw.analysis}
+    return _run_loop(scenario, name, built, plant, delay, progress, meta)
 
 
-def _run_loop(scenario: Scenario, kind: str, ctrl, plant: PlantBackend, delay: CommandDelay, fw, progress, meta):
+def _run_loop(
+    scenario: Scenario,
+    kind: str,
+    ctrl: LoopController,
+    plant: PlantBackend,
+    delay: CommandDelay,
+    progress: Callable[[int], None] | None,
+    meta: dict[str, Any],
+) -> RunResult:
     """The stepping loop of :func:`run_controller` with a built controller (in-process or an FMU)."""
     n = scenario.n_layers
     te = scenario.te_s
     n_steps = scenario.n_steps
     # micro-step: at most te/10 (the FMU's results do not depend on it; it bounds the integration grid)
-    params = plant_parameters(scenario.plant, scenario.initial_openings, te / 10.0)
+    params = plant_parameters(_plant(scenario), scenario.initial_openings, te / 10.0)
     inputs = {f"beta[{i + 1}]": scenario.initial_openings[i] for i in range(n)}
     inputs["beta0"] = _ground_valve(scenario, 0.0)
     plant.start(0.0, params, inputs)
@@ -309,15 +351,7 @@ def _run_loop(scenario: Scenario, kind: str, ctrl, plant: PlantBackend, delay: C
         if progress is not None:
             progress(k + 1)
     wall = time.perf_counter() - t_wall
-    cols = [
-        "time",
-        *(f"r[{i + 1}]" for i in range(n)),
-        *outs,
-        *(f"u[{i + 1}]" for i in range(n)),
-        *(f"y_meas[{i + 1}]" for i in range(n)),
-        *(f"par.{p}" for p in dist.values),
-        *((f"u_cmd[{i + 1}]" for i in range(n)) if delay.samples else ()),
-    ]
+    cols = data_columns(n, dist.values, commands=delay.samples > 0)
     table = pd.concat([pd.DataFrame(rows, columns=cols), pd.DataFrame.from_records(infos)], axis=1)
     w = getattr(ctrl, "w", None) if kind == "fusion" else None  # the paper cascade is the fusion at w = 1
     return RunResult(

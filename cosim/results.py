@@ -373,20 +373,25 @@ def run_metadata(scenario: Scenario, results: Sequence[RunResult], extra: dict[s
     return meta
 
 
+def _wall_clock_specs(columns) -> list[tuple[str, ColumnSpec]]:
+    """The wall-clock columns among ``columns`` with their documentation."""
+    return [(c, spec) for c in columns if (spec := describe_column(c)) is not None and spec.wall_clock]
+
+
 def _wall_clock_columns(columns) -> list[str]:
-    return [c for c in columns if (spec := describe_column(c)) is not None and spec.wall_clock]
+    return [c for c, _ in _wall_clock_specs(columns)]
 
 
 def wall_clock_summary(results: Sequence[RunResult]) -> dict:
     """Wall-clock figures of the runs: loop time per controller, s, and each wall-clock column's statistics."""
     out: dict[str, Any] = {"loop_s": {r.controller: round(r.wall_s, 6) for r in results}, "columns": {}}
     for r in results:
-        for c in _wall_clock_columns(r.table.columns):
+        for c, spec in _wall_clock_specs(r.table.columns):
             x = r.table[c].to_numpy(dtype=float)
             x = x[np.isfinite(x)]
             if x.size:
                 out["columns"].setdefault(c, {})[r.controller] = {
-                    "unit": describe_column(c).unit,
+                    "unit": spec.unit,
                     "median": float(np.median(x)),
                     "p95": float(np.percentile(x, 95)),
                     "max": float(x.max()),

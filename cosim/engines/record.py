@@ -1,4 +1,4 @@
-"""The results table of a run in another master, in our master's columns (:mod:`cosim.master`).
+"""The results table of a run in another master, in our master's columns (:func:`cosim.columns.data_columns`).
 
 Every engine records, for each sample k (t_k = k te, k = 0 .. n - 1):
 
@@ -23,8 +23,9 @@ import numpy as np
 import pandas as pd
 
 from ..anomalies import AnomalyInjector
+from ..columns import data_columns
 from ..exceptions import CosimError
-from ..plant import controller_output_columns, output_names
+from ..plant import controller_output_columns
 from ..scenario import Scenario
 from .system import CONTROLLER, PLANT, SystemSpec
 
@@ -44,16 +45,9 @@ def recorded_signals(spec: SystemSpec, scenario: Scenario) -> tuple[list[tuple[s
 
 def recorded_names(scenario: Scenario, internal_keys: Sequence[str]) -> list[str]:
     """The data columns an engine records (everything but the anomaly columns), in the table's order."""
-    n = scenario.n_layers
     disturbed = sorted({d.parameter for d in scenario.disturbances})
     return [
-        "time",
-        *(f"r[{i + 1}]" for i in range(n)),
-        *output_names(n),
-        *(f"u[{i + 1}]" for i in range(n)),
-        *(f"y_meas[{i + 1}]" for i in range(n)),
-        *(f"par.{p}" for p in disturbed),
-        *(f"u_cmd[{i + 1}]" for i in range(n)),
+        *data_columns(scenario.n_layers, disturbed, commands=True),
         *(f"ctrl.{key}" for key in internal_keys),
     ]
 
