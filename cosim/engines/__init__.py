@@ -12,11 +12,28 @@ and returns our results table (:mod:`cosim.engines.record`) as a :class:`cosim.m
 plots and result files are those of our master. Only the modules of this package import ``libcosimpy``,
 ``ecospy`` and ``fmpy.ssp``; each engine is an optional extra of the package (``pip install
 waterflood-cosim[libcosim]``, ``[ssp]``, ``[ecos]``).
+
+The engines
+-----------
+An engine is an object that satisfies :class:`~cosim.engines.engine.Engine`: its ``name``, the Python
+``package`` it needs and the pip ``extra`` that installs it, ``version()`` and ``run(scenario, system,
+progress) -> (data, wall_s, internal)``. :data:`ENGINES` maps each name to an
+:class:`~cosim.engines.engine.EngineEntry` ``(module, engine)``. To add an engine:
+
+1. Write a module ``cosim/engines/<name>.py`` whose run function reads the exported system
+   (:class:`~cosim.engines.export.ExportedSystem`: ``OspSystemStructure.xml``, the ``.ssp``, the events file),
+   records what :func:`cosim.engines.record.recorded_signals` names, one value per sample (the columns
+   :func:`cosim.engines.record.recorded_names` lists, without the anomaly columns), and returns them with the
+   wall time and the controller's ``info`` keys. Import the engine's package inside that function only.
+2. Give the module one object ``ENGINE: Engine`` (a small class with ``name``, ``package``, ``extra``,
+   ``version`` and ``run``, as in :mod:`cosim.engines.libcosim`).
+3. Add the module to :data:`_ENGINE_MODULES` below, the package as an optional extra in ``pyproject.toml``, and
+   the name to the command line's ``--engine`` choices; check the engine's coupling against our master's
+   (``tests/test_engines.py``).
 """
 
 from __future__ import annotations
 
-import importlib
 import tempfile
 from collections.abc import Callable
 from importlib.util import find_spec
@@ -27,25 +44,36 @@ from ..interrupts import deferred_interrupts
 from ..master import RunResult
 from ..plant import FmuController
 from ..scenario import Scenario
+from . import ecos, fmpy_ssp, libcosim
+from .engine import Engine, EngineEntry, EngineRun
 from .export import ExportedSystem, check_exportable, export_system
 from .record import engine_table
 from .system import CONTROLLER
 
-__all__ = ["ENGINES", "check_exportable", "engine_available", "export_system", "run_engine", "run_exported"]
+__all__ = [
+    "ENGINES",
+    "Engine",
+    "EngineEntry",
+    "EngineRun",
+    "check_exportable",
+    "engine_available",
+    "export_system",
+    "run_engine",
+    "run_exported",
+]
 
-#: engine name -> (module, run function, the Python package it needs, the extra that installs it)
-ENGINES = {
-    "libcosim": ("cosim.engines.libcosim", "run_libcosim", "libcosimpy", "libcosim"),
-    "ssp": ("cosim.engines.fmpy_ssp", "run_fmpy_ssp", "fmpy", "ssp"),
-    "ecos": ("cosim.engines.ecos", "run_ecos", "ecospy", "ecos"),
-}
+#: the engine modules, each with its ``ENGINE`` (importing them imports none of the engines' packages)
+_ENGINE_MODULES = (libcosim, fmpy_ssp, ecos)
+
+#: engine name -> (module, engine): ``ENGINES[name].module`` (also ``[0]``) names the module that implements it
+ENGINES: dict[str, EngineEntry] = {m.ENGINE.name: EngineEntry(m.__name__, m.ENGINE) for m in _ENGINE_MODULES}
 
 
 def engine_available(engine: str) -> str | None:
     """None if ``engine`` can run here, else why not (one line)."""
     if engine not in ENGINES:
         return f"unknown engine {engine!r}; expected one of {sorted(ENGINES)}"
-    package, extra = ENGINES[engine][2], ENGINES[engine][3]
+    package, extra = ENGINES[engine].engine.package, ENGINES[engine].engine.extra
     if find_spec(package) is None:
         return f"the {engine} engine needs the Python package {package}: pip install 'waterflood-cosim[{extra}]'"
     return None
@@ -59,9 +87,8 @@ def run_exported(
     why = engine_available(engine)
     if why:
         raise CosimError(why)
-    module_name, func, _, _ = ENGINES[engine]
-    module = importlib.import_module(module_name)
-    data, wall, internal = getattr(module, func)(scenario, system, progress)
+    runner = ENGINES[engine].engine
+    data, wall, internal = runner.run(scenario, system, progress)
     table = engine_table(scenario, data, internal)
     ctrl = FmuController(system.fmu(CONTROLLER))
     try:
@@ -69,7 +96,7 @@ def run_exported(
     finally:
         ctrl.close()
     meta = {
-        "engine": {"name": engine, "version": module.version(), "system": system.spec.name},
+        "engine": {"name": engine, "version": runner.version(), "system": system.spec.name},
         "controller_fmu": ctrl_meta,
     }
     return RunResult(system.spec.kind, table, wall, weights=weights, meta=meta, io_delay_samples=1)

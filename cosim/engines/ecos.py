@@ -29,13 +29,14 @@ import numpy as np
 from ..exceptions import CosimError
 from ..interrupts import interrupt_point
 from ..scenario import Scenario
+from .engine import Engine, EngineRun
 from .export import ExportedSystem
 from .osp_writer import read_events
 from .record import recorded_signals
 from .ssp_writer import PARAMETER_SET
 from .system import CONTROLLER, PLANT, SETPOINTS
 
-__all__ = ["NAME", "run_ecos", "version"]
+__all__ = ["ENGINE", "NAME", "run_ecos", "version"]
 
 NAME = "ecos"
 
@@ -53,9 +54,7 @@ def _fail(what: str, exc: BaseException | None = None) -> CosimError:
     return CosimError(f"Ecos: {what} failed{': ' + detail if detail else ''}")
 
 
-def run_ecos(
-    scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None
-) -> tuple[dict[str, np.ndarray], float, list[str]]:
+def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None) -> EngineRun:
     """Run ``system`` in Ecos for the scenario's duration; return the recorded columns
     (:mod:`cosim.engines.record`), the wall time of the stepping, s, and the ``info`` keys of the controller's
     internal outputs."""
@@ -83,7 +82,7 @@ def run_ecos(
         pending = sorted(read_events(system.events), key=lambda e: e.t_s)
         if not sim.init(0.0, PARAMETER_SET):
             raise _fail("initialisation")
-        data = {col: np.empty(n_steps) for col, _ in before + after}
+        data: dict[str, np.ndarray] = {col: np.empty(n_steps) for col, _ in before + after}
         t_wall = time.perf_counter()
         for k in range(n_steps):
             if k % 100 == 0:
@@ -109,3 +108,23 @@ def run_ecos(
         sim.free()
     data["time"] = np.arange(n_steps) * te
     return data, wall, [key for _, key in internal]
+
+
+class _Ecos:
+    """Ecos through ecospy as an :class:`~cosim.engines.engine.Engine`."""
+
+    name = NAME
+    package = "ecospy"
+    extra = "ecos"
+
+    def version(self) -> str:
+        return version()
+
+    def run(
+        self, scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None
+    ) -> EngineRun:
+        return run_ecos(scenario, system, progress)
+
+
+ENGINE: Engine = _Ecos()
+"""This module's engine (registered in :data:`cosim.engines.ENGINES`)."""

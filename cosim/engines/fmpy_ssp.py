@@ -30,12 +30,13 @@ import numpy as np
 from ..exceptions import CosimError
 from ..interrupts import interrupt_point
 from ..scenario import Scenario
+from .engine import Engine, EngineRun
 from .export import ExportedSystem
 from .osp_writer import read_events
 from .record import recorded_signals
 from .system import CONTROLLER, PLANT, SETPOINTS
 
-__all__ = ["NAME", "run_fmpy_ssp", "version"]
+__all__ = ["ENGINE", "NAME", "run_fmpy_ssp", "version"]
 
 NAME = "ssp"
 
@@ -71,7 +72,7 @@ def _bindings(ssd) -> _ParameterSet:
 
 def run_fmpy_ssp(
     scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None
-) -> tuple[dict[str, np.ndarray], float, list[str]]:
+) -> EngineRun:
     """Run ``system`` in fmpy's SSP master for the scenario's duration; return the recorded columns
     (:mod:`cosim.engines.record`), the wall time of the run, s, and the ``info`` keys of the controller's
     internal outputs."""
@@ -144,3 +145,23 @@ def run_fmpy_ssp(
         raise CosimError(f"fmpy's SSP master did not run every sample: {unfilled[:4]} incomplete")
     data["time"] = np.arange(n_steps) * te
     return data, wall, [key for _, key in internal]
+
+
+class _FmpySsp:
+    """Fmpy's SSP master as an :class:`~cosim.engines.engine.Engine`."""
+
+    name = NAME
+    package = "fmpy"
+    extra = "ssp"
+
+    def version(self) -> str:
+        return version()
+
+    def run(
+        self, scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None
+    ) -> EngineRun:
+        return run_fmpy_ssp(scenario, system, progress)
+
+
+ENGINE: Engine = _FmpySsp()
+"""This module's engine (registered in :data:`cosim.engines.ENGINES`)."""

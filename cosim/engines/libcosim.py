@@ -26,11 +26,12 @@ import numpy as np
 from ..exceptions import CosimError
 from ..interrupts import interrupt_point
 from ..scenario import Scenario
+from .engine import Engine, EngineRun
 from .export import ExportedSystem
 from .record import recorded_signals
 from .system import CONTROLLER, PLANT, SETPOINTS
 
-__all__ = ["NAME", "run_libcosim", "version"]
+__all__ = ["ENGINE", "NAME", "run_libcosim", "version"]
 
 NAME = "libcosim"
 _CHUNK = 100  # steps per call between two safe points for a Ctrl-C
@@ -68,7 +69,7 @@ def _samples(observer, slave: int, ref: int, first: int, count: int) -> np.ndarr
 
 def run_libcosim(
     scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None
-) -> tuple[dict[str, np.ndarray], float, list[str]]:
+) -> EngineRun:
     """Run ``system`` in libcosim for the scenario's duration; return the recorded columns
     (:mod:`cosim.engines.record`), the wall time of the stepping, s, and the ``info`` keys of the controller's
     internal outputs."""
@@ -124,3 +125,23 @@ def run_libcosim(
         data[column] = _samples(observer, index[comp], refs[comp][var], first, n_steps)
     ex.stop()
     return data, wall, [key for _, key in internal]
+
+
+class _Libcosim:
+    """Libcosim (Open Simulation Platform) through libcosimpy as an :class:`~cosim.engines.engine.Engine`."""
+
+    name = NAME
+    package = "libcosimpy"
+    extra = "libcosim"
+
+    def version(self) -> str:
+        return version()
+
+    def run(
+        self, scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None
+    ) -> EngineRun:
+        return run_libcosim(scenario, system, progress)
+
+
+ENGINE: Engine = _Libcosim()
+"""This module's engine (registered in :data:`cosim.engines.ENGINES`)."""
