@@ -44,6 +44,12 @@ period, line code, frame format) and optionally the polarity of the channel, nev
    level), ``confidence = min(1, |margin|)``.
 6. **Frame.** The length field (if the format has one) gives the number of bits to decide; the CRC is checked.
 
+:func:`decode` is these steps in turn: the signal (:func:`_as_signal`, :class:`_Signal`, :func:`_time_slot`), the
+frame start (:func:`_find_preamble`), the decisions of both passes (:func:`_decide_frame`: the windows from
+:func:`_settled_timing` and :func:`_refine_timing`, the preamble fit :func:`_preamble_fit`, the tracker
+:class:`_Tracker`, one pass :func:`_run` deciding each bit with :func:`_decide`), the levels and SNRs
+(:func:`_levels`) and the verdict (:func:`_outcome`).
+
 The verdict names the outcome, in this order: ``no_preamble``, ``weak_signal`` (symbol SNR below
 ``min_snr_db``: the decisions are made but not trusted, since a CRC-8 also passes 1 random frame in 256; the
 symbol SNR counts everything that scatters the preamble's chip statistics around the fitted levels, sensor noise
@@ -66,9 +72,11 @@ and goes on; a code that does not decode after the others were removed is return
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -80,7 +88,7 @@ from .exceptions import (
     WavecodeError,
     WeakSignalError,
 )
-from .protocol import Frame, Protocol, bits_to_bytes, line_encode, parse_body
+from .protocol import Frame, FrameFormat, Protocol, bits_to_bytes, line_encode, parse_body
 
 __all__ = [
     "DECODE_METHODS",
@@ -288,7 +296,8 @@ class _Signal:
         return np.searchsorted(self.t, b, side="left") - np.searchsorted(self.t, a, side="left")
 
 
-def _as_signal(t, y, valid) -> tuple[np.ndarray, np.ndarray]:
+def _as_signal(t: Any, y: Any, valid: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The valid samples of ``(t, y)`` (finite values, ``valid`` where given), checked."""
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     if t.ndim != 1 or y.ndim != 1:
@@ -313,8 +322,28 @@ def _as_signal(t, y, valid) -> tuple[np.ndarray, np.ndarray]:
     return t, y
 
 
+def _time_slot(t: np.ndarray, t_start: float | None, t_end: float | None) -> tuple[float, float]:
+    """The part ``[t_lo, t_hi]`` of the record ``t`` (s) inside the time slot ``[t_start, t_end]``, checked."""
+    t_lo, t_hi = float(t[0]), float(t[-1])
+    for name, v in (("t_start", t_start), ("t_end", t_end)):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)):
+            raise WavecodeError(f"{name} must be a finite time in s or None, got {v!r}")
+    if t_start is not None:
+        t_lo = max(t_lo, float(t_start))
+    if t_end is not None:
+        t_hi = min(t_hi, float(t_end))
+    if not t_hi > t_lo:
+        raise WavecodeError(f"the time slot [{t_lo:g}, {t_hi:g}] s holds no part of the record")
+    return t_lo, t_hi
+
+
+def _chips(bits: Any, code: str) -> np.ndarray:
+    """The chips of ``bits`` under the line ``code``, +1 high and -1 low."""
+    return line_encode(bits, code).astype(float) * 2 - 1
+
+
 # ---------------------------------------------------------------------------------------------------
-# preamble search
+# frame start: preamble correlation
 # ---------------------------------------------------------------------------------------------------
 def _detrended(v: np.ndarray) -> np.ndarray:
     u = np.arange(v.size) - (v.size - 1) / 2
@@ -322,11 +351,11 @@ def _detrended(v: np.ndarray) -> np.ndarray:
     return v - u * (u @ v) / (u @ u)
 
 
-def _correlate(x: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Normalised correlation of the detrended template ``s`` with every window of ``x``, itself detrended."""
-    L = s.size
-    x = x - x.mean()
-    num = np.correlate(x, s, mode="valid")
+def _correlate(cells: np.ndarray, template: np.ndarray) -> np.ndarray:
+    """Normalised correlation of the detrended ``template`` with every window of ``cells``, itself detrended."""
+    L = template.size
+    x = cells - cells.mean()
+    num = np.correlate(x, template, mode="valid")
     c0 = np.concatenate(([0.0], np.cumsum(x)))
     c1 = np.concatenate(([0.0], np.cumsum(x * np.arange(x.size))))
     c2 = np.concatenate(([0.0], np.cumsum(x * x)))
@@ -337,7 +366,7 @@ def _correlate(x: np.ndarray, s: np.ndarray) -> np.ndarray:
     su = S1 - (j + (L - 1) / 2) * S0
     uu = L * (L * L - 1) / 12.0
     E = S2 - S0 * S0 / L - su * su / uu
-    scale = np.sqrt(np.maximum(E, 0.0)) * np.sqrt(s @ s)
+    scale = np.sqrt(np.maximum(E, 0.0)) * np.sqrt(template @ template)
     floor = 1e-12 * max(float(np.max(scale)), 1e-300)
     return np.where(scale > floor, num / np.where(scale > floor, scale, 1.0), 0.0)
 
@@ -354,11 +383,14 @@ class _Sync:
     reason: str = ""
 
 
-def _find_preamble(sig: _Signal, t_lo: float, t_hi: float, protocol: Protocol, polarity, st: DecoderSettings) -> _Sync:
-    M = st.cells_per_chip
+def _find_preamble(
+    sig: _Signal, t_lo: float, t_hi: float, protocol: Protocol, polarity: int | None, settings: DecoderSettings
+) -> _Sync:
+    """The frame start: the earliest candidate peak of the preamble correlation (module docstring, step 2)."""
+    M = settings.cells_per_chip
     c = protocol.chip_s
     h = c / M
-    pre = line_encode(protocol.format.preamble_bits, protocol.code).astype(float) * 2 - 1
+    pre = _chips(protocol.format.preamble_bits, protocol.code)
     s = _detrended(np.repeat(pre, M))
     n_cells = math.floor((t_hi - t_lo) / h + 1e-9)
     if n_cells < s.size + 2:
@@ -381,14 +413,14 @@ def _find_preamble(sig: _Signal, t_lo: float, t_hi: float, protocol: Protocol, p
     padded = np.pad(score, half, mode="constant", constant_values=-np.inf)
     win = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
     is_peak = score >= win.max(axis=1)
-    cand = np.nonzero(is_peak & (score >= st.min_correlation) & (stat >= st.min_detection))[0]
+    cand = np.nonzero(is_peak & (score >= settings.min_correlation) & (stat >= settings.min_detection))[0]
     best = int(np.argmax(score))
     if cand.size == 0:
         why = []
-        if score[best] < st.min_correlation:
-            why.append(f"below min_correlation = {st.min_correlation:g}")
-        if stat[best] < st.min_detection:
-            why.append(f"detection {stat[best]:.2f} below min_detection = {st.min_detection:g}")
+        if score[best] < settings.min_correlation:
+            why.append(f"below min_correlation = {settings.min_correlation:g}")
+        if stat[best] < settings.min_detection:
+            why.append(f"detection {stat[best]:.2f} below min_detection = {settings.min_detection:g}")
         return _Sync(
             False,
             best_rho=float(rho[best]),
@@ -398,7 +430,7 @@ def _find_preamble(sig: _Signal, t_lo: float, t_hi: float, protocol: Protocol, p
     top = score[cand].max()
     if polarity is not None:
         flip = int(np.argmax(-score))
-        if -score[flip] * st.peak_fraction > top:
+        if -score[flip] * settings.peak_fraction > top:
             return _Sync(
                 False,
                 best_rho=float(rho[flip]),
@@ -408,7 +440,7 @@ def _find_preamble(sig: _Signal, t_lo: float, t_hi: float, protocol: Protocol, p
                     f"{rho[flip]:+.3f} at t = {edges[flip]:.6g} s: check the polarity"
                 ),
             )
-    j = int(cand[np.nonzero(score[cand] >= st.peak_fraction * top)[0][0]])
+    j = int(cand[np.nonzero(score[cand] >= settings.peak_fraction * top)[0][0]])
     # sub-cell refinement of the lag: the correlation of a rectangular-chip template peaks like a "V" (a triangle),
     # so the apex of the two lines through the three samples around the peak
     frac = 0.0
@@ -430,7 +462,7 @@ def _find_preamble(sig: _Signal, t_lo: float, t_hi: float, protocol: Protocol, p
 
 
 # ---------------------------------------------------------------------------------------------------
-# preamble fit and timing
+# levels and baseline at the preamble, decision windows and timing
 # ---------------------------------------------------------------------------------------------------
 @dataclass
 class _Fit:
@@ -442,9 +474,9 @@ class _Fit:
     t_mid: float
 
 
-def _preamble_design(pre: np.ndarray, centres: np.ndarray) -> tuple[np.ndarray, float]:
+def _preamble_design(preamble: np.ndarray, centres: np.ndarray) -> tuple[np.ndarray, float]:
     t_mid = float(centres.mean())
-    return np.column_stack([np.ones(pre.size), centres - t_mid, pre]), t_mid
+    return np.column_stack([np.ones(preamble.size), centres - t_mid, preamble]), t_mid
 
 
 def _fit_windows(means: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -456,18 +488,29 @@ def _fit_windows(means: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return coef, (res * res).sum(axis=1) / dof
 
 
-def _best_onset(sig, pol, candidates, chips, c, f, degree, t_lo, t_hi) -> float | None:
-    """Of the ``candidates`` chip onsets, the one whose windows (the last ``f`` of each chip) best separate the
-    known or decided ``chips`` (+-1): the window means are fitted by a polynomial baseline of ``degree`` plus
+def _best_onset(
+    sig: _Signal,
+    polarity: int,
+    candidates: np.ndarray,
+    chips: np.ndarray,
+    chip_s: float,
+    fraction: float,
+    degree: int,
+    t_lo: float,
+    t_hi: float,
+) -> float | None:
+    """Of the ``candidates`` chip onsets, the one whose windows (the last ``fraction`` of each chip) best separate
+    the known or decided ``chips`` (+-1): the window means are fitted by a polynomial baseline of ``degree`` plus
     ``a chips``, the separation is ``a^2 / residual variance``, and the result is the centre of the stretch of
     candidates within 5 % of the best (the middle of the open eye). None if no candidate fits the record."""
+    c, f = chip_s, fraction
     k = np.arange(chips.size)
     cand = candidates[(candidates + (1 - f) * c >= t_lo) & (candidates + chips.size * c <= t_hi)]
     if cand.size == 0:
         return None
     a = cand[:, None] + (k + 1 - f) * c
     b = cand[:, None] + (k + 1) * c
-    means = pol * sig.mean(a.ravel(), b.ravel()).reshape(a.shape)
+    means = polarity * sig.mean(a.ravel(), b.ravel()).reshape(a.shape)
     u = (k - (chips.size - 1) / 2) / max(chips.size / 2, 1)
     X = np.column_stack([u**p for p in range(degree + 1)] + [chips])
     coef, var = _fit_windows(means, X)
@@ -483,25 +526,39 @@ def _best_onset(sig, pol, candidates, chips, c, f, degree, t_lo, t_hi) -> float 
     return float(cand[lo : hi + 1].mean())
 
 
-def _settled_timing(sig, pol, t0, t_lo, t_hi, pre, c, st) -> float:
+def _settled_timing(
+    sig: _Signal,
+    polarity: int,
+    t0: float,
+    t_lo: float,
+    t_hi: float,
+    preamble: np.ndarray,
+    chip_s: float,
+    settings: DecoderSettings,
+) -> float:
     """Chip onset from the preamble: candidates from one chip before to half a chip after the correlation's
     ``t0``, in cells, with a linear baseline."""
-    h = c / st.cells_per_chip
+    c = chip_s
+    h = c / settings.cells_per_chip
     cand = t0 + np.arange(-c, 0.5 * c + 0.5 * h, h)
-    best = _best_onset(sig, pol, cand, pre, c, st.settled_fraction, 1, t_lo, t_hi)
+    best = _best_onset(sig, polarity, cand, preamble, c, settings.settled_fraction, 1, t_lo, t_hi)
     return t0 if best is None else best
 
 
-def _windows(onset: float, chips: np.ndarray, c: float, f: float) -> tuple[np.ndarray, np.ndarray]:
-    """Decision windows of chips ``chips`` (indices from the frame start): the last ``f`` of each chip."""
-    return onset + (chips + 1 - f) * c, onset + (chips + 1) * c
+def _windows(onset: float, chips: np.ndarray, chip_s: float, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """Decision windows of chips ``chips`` (indices from the frame start): the last ``fraction`` of each chip."""
+    return onset + (chips + 1 - fraction) * chip_s, onset + (chips + 1) * chip_s
 
 
-def _preamble_fit(sig: _Signal, onset: float, pre: np.ndarray, c: float, f: float, pol: int) -> tuple[_Fit, float]:
-    k = np.arange(pre.size)
-    a, b = _windows(onset, k, c, f)
-    means = pol * sig.mean(a, b)
-    X, t_mid = _preamble_design(pre, 0.5 * (a + b))
+def _preamble_fit(
+    sig: _Signal, onset: float, preamble: np.ndarray, chip_s: float, fraction: float, polarity: int
+) -> tuple[_Fit, float]:
+    """Baseline, slope and half-swing of the preamble's window means, and the sensor noise (module docstring,
+    step 4)."""
+    k = np.arange(preamble.size)
+    a, b = _windows(onset, k, chip_s, fraction)
+    means = polarity * sig.mean(a, b)
+    X, t_mid = _preamble_design(preamble, 0.5 * (a + b))
     coef, var = _fit_windows(means[None, :], X)
     fit = _Fit(float(coef[0, 0]), float(coef[0, 1]), float(coef[0, 2]), float(math.sqrt(var[0])), t_mid)
     # sensor noise: raw samples around their window means
@@ -532,22 +589,22 @@ def _snr_db(a: float, sigma: float) -> float:
 class _Tracker:
     """Decision-directed baseline (offset + slope, alpha-beta) and half-swing (plain floats: it runs per chip)."""
 
-    def __init__(self, fit: _Fit, t_ref: float, c: float, st: DecoderSettings):
+    def __init__(self, fit: _Fit, t_ref: float, chip_s: float, settings: DecoderSettings):
         self.b = fit.baseline + fit.slope * (t_ref - fit.t_mid)
         self.g = fit.slope
         self.a = fit.a
         self.a_lo, self.a_hi = 0.2 * fit.a, 5.0 * fit.a
         self.t = t_ref
-        self.c = c
-        self.alpha, self.beta, self.gamma = st.track_gain, st.slope_gain, st.amplitude_gain
+        self.c = chip_s
+        self.alpha, self.beta, self.gamma = settings.track_gain, settings.slope_gain, settings.amplitude_gain
 
     def predict(self, t: float) -> float:
         return self.b + self.g * (t - self.t)
 
-    def update(self, t: float, m: float, level: int) -> None:
-        """A confident decision ``level`` (+1 high, -1 low) of a chip statistic ``m`` at ``t``."""
+    def update(self, t: float, stat: float, level: int) -> None:
+        """A confident decision ``level`` (+1 high, -1 low) of a chip statistic ``stat`` at ``t``."""
         bp = self.predict(t)
-        r = m - (bp + level * self.a)
+        r = stat - (bp + level * self.a)
         self.b = bp + self.alpha * r
         self.g += self.beta * r / self.c
         self.a = min(max(self.a + self.gamma * level * r, self.a_lo), self.a_hi)
@@ -557,12 +614,15 @@ class _Tracker:
         self.a = min(max(self.a + self.gamma * (half_swing - self.a), self.a_lo), self.a_hi)
 
 
-def _decide(m, centres, tracker, code, method, h) -> tuple[int, float, bool]:
-    """Decide one bit from its chips' statistics ``m`` (polarity-corrected) at the times ``centres``; returns
+def _decide(
+    stats: list[float], centres: list[float], tracker: _Tracker, code: str, method: str, hysteresis: float
+) -> tuple[int, float, bool]:
+    """Decide one bit from its chips' statistics ``stats`` (polarity-corrected) at the times ``centres``; returns
     (bit, margin, ambiguous)."""
+    h = hysteresis
     if code == "nrz" or method == "threshold":
         mus = []
-        for mk, tk in zip(m, centres, strict=True):
+        for mk, tk in zip(stats, centres, strict=True):
             mu = (mk - tracker.predict(tk)) / tracker.a
             if abs(mu) >= h:
                 tracker.update(tk, mk, 1 if mu > 0 else -1)
@@ -576,7 +636,7 @@ def _decide(m, centres, tracker, code, method, h) -> tuple[int, float, bool]:
         diff = 0.5 * (mus[1] - mus[0])  # a code violation: decided by the difference, flagged
         return int(diff > 0), diff, True
     # matched filter, Manchester: second half minus first half
-    d = m[1] - m[0]
+    d = stats[1] - stats[0]
     mu = 0.5 * d / tracker.a
     if abs(mu) >= h:
         tracker.update_swing(0.5 * abs(d))
@@ -601,39 +661,51 @@ class _Run:
     ends: list[float] = field(default_factory=list)
 
 
-def _run(sig, pol, onset, f, pre, protocol, method, st, t_hi, n_ref) -> _Run:
-    """Decide the frame (and up to ``n_ref`` bits) with the chip onset ``onset`` and windows of ``f`` chips."""
+def _run(
+    sig: _Signal,
+    polarity: int,
+    onset: float,
+    fraction: float,
+    preamble: np.ndarray,
+    protocol: Protocol,
+    method: str,
+    settings: DecoderSettings,
+    t_hi: float,
+    n_ref: int,
+) -> _Run:
+    """Decide the frame (and up to ``n_ref`` bits) with the chip onset ``onset`` and windows of ``fraction`` chips;
+    the length field (if the format has one) gives the bits to decide (module docstring, steps 5 and 6)."""
     c = protocol.chip_s
+    f = fraction
     cpb = protocol.chips_per_bit
     fmt = protocol.format
-    fit, _ = _preamble_fit(sig, onset, pre, c, f, pol)
+    fit, _ = _preamble_fit(sig, onset, preamble, c, f, polarity)
     run = _Run(onset, fit)
     if fit.a <= 0:  # the known preamble chips do not separate at this timing: nothing to decide with
         run.verdict = Verdict.WEAK_SIGNAL
         return run
-    tracker = _Tracker(fit, onset + (pre.size - 0.5 * f) * c, c, st)
+    tracker = _Tracker(fit, onset + (preamble.size - 0.5 * f) * c, c, settings)
     # every window that fits the record, up to the longest frame the format allows (or the reference)
-    n_fit = max(0, math.floor((t_hi + 1e-9 * c - onset) / c - pre.size) // cpb)
+    n_fit = max(0, math.floor((t_hi + 1e-9 * c - onset) / c - preamble.size) // cpb)
     n_max = min(n_fit, max(fmt.body_bits(fmt.payload_bytes or fmt.max_payload_bytes), n_ref))
-    chips = pre.size + np.arange(n_max * cpb)
+    chips = preamble.size + np.arange(n_max * cpb)
     a, b = _windows(onset, chips, c, f)
-    means = (pol * sig.mean(a, b)).reshape(n_max, cpb).tolist() if n_max else []
+    means = (polarity * sig.mean(a, b)).reshape(n_max, cpb).tolist() if n_max else []
     centres = (0.5 * (a + b)).reshape(n_max, cpb).tolist() if n_max else []
     counts = sig.count(a, b).reshape(n_max, cpb).sum(axis=1).tolist() if n_max else []
     ends = b[cpb - 1 :: cpb].tolist() if n_max else []
-    h = st.hysteresis
 
     def upto(n_bits: int) -> bool:
         while len(run.bits) < n_bits:
             j = len(run.bits)
             if j >= n_max:
                 return False
-            bit, mu, amb = _decide(means[j], centres[j], tracker, protocol.code, method, h)
+            bit, mu, amb = _decide(means[j], centres[j], tracker, protocol.code, method, settings.hysteresis)
             run.bits.append(bit)
             run.margins.append(mu)
             run.ambiguous.append(amb)
             run.counts.append(int(counts[j]))
-            run.mids.append(onset + (pre.size + (j + 0.5) * cpb) * c)
+            run.mids.append(onset + (preamble.size + (j + 0.5) * cpb) * c)
             run.ends.append(ends[j])
         return True
 
@@ -651,13 +723,232 @@ def _run(sig, pol, onset, f, pre, protocol, method, st, t_hi, n_ref) -> _Run:
     return run
 
 
-def _refine_timing(sig, pol, onset, chips, c, f, st, t_lo, t_hi) -> float:
+def _refine_timing(
+    sig: _Signal,
+    polarity: int,
+    onset: float,
+    chips: np.ndarray,
+    chip_s: float,
+    fraction: float,
+    settings: DecoderSettings,
+    t_lo: float,
+    t_hi: float,
+) -> float:
     """Decision-aided timing: the chip onset within half a chip of ``onset`` (in half cells) whose windows best
     separate every chip of the frame as decided, with a cubic baseline over the frame; ``onset`` if none fits."""
-    h = c / st.cells_per_chip / 2
+    c = chip_s
+    h = c / settings.cells_per_chip / 2
     cand = onset + np.arange(-0.5 * c, 0.5 * c + 0.5 * h, h)
-    best = _best_onset(sig, pol, cand, chips, c, f, 3, t_lo, t_hi)
+    best = _best_onset(sig, polarity, cand, chips, c, fraction, 3, t_lo, t_hi)
     return onset if best is None else best
+
+
+def _decide_frame(
+    sig: _Signal,
+    sync: _Sync,
+    t_lo: float,
+    t_hi: float,
+    preamble: np.ndarray,
+    protocol: Protocol,
+    method: str,
+    settings: DecoderSettings,
+    n_ref: int,
+) -> _Run:
+    """The decisions of the frame found at ``sync`` (module docstring, step 3): pass 1 at the timing from the
+    preamble, pass 2 at the timing refined with every chip pass 1 decided (when it moves, or when the reference
+    asks for more bits: the reference only makes pass 2 decide more bits for the error count, it never moves the
+    timing)."""
+    polarity = sync.polarity
+    c = protocol.chip_s
+    if method == "threshold":
+        onset1 = _settled_timing(sig, polarity, sync.t0, t_lo, t_hi, preamble, c, settings)
+        fraction = settings.settled_fraction
+    else:
+        onset1, fraction = sync.t0, 1.0
+    run = _run(sig, polarity, onset1, fraction, preamble, protocol, method, settings, t_hi, 0)
+    onset2 = onset1
+    if run.bits:
+        chips = np.concatenate([preamble, _chips(run.bits, protocol.code)])
+        onset2 = _refine_timing(sig, polarity, onset1, chips, c, fraction, settings, t_lo, t_hi)
+    if onset2 != onset1 or n_ref > len(run.bits):
+        run = _run(sig, polarity, onset2, fraction, preamble, protocol, method, settings, t_hi, n_ref)
+    return run
+
+
+# ---------------------------------------------------------------------------------------------------
+# levels, verdict and the result
+# ---------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Levels:
+    """What the settled windows of the preamble tell (whatever the method) and the SNRs."""
+
+    t_onset: float
+    low: float
+    high: float
+    noise_std: float
+    snr_db: float
+    snr_symbol_db: float
+
+
+def _levels(
+    sig: _Signal,
+    sync: _Sync,
+    run: _Run,
+    t_lo: float,
+    t_hi: float,
+    preamble: np.ndarray,
+    protocol: Protocol,
+    method: str,
+    settings: DecoderSettings,
+) -> _Levels:
+    """Low and high levels and sensor noise from the settled windows at the chip onset (the threshold method's
+    own, else found from the preamble), the per-sample SNR from them and the symbol SNR from the decision pass."""
+    polarity, c = sync.polarity, protocol.chip_s
+    if method == "threshold":
+        t_onset = run.onset
+    else:
+        t_onset = _settled_timing(sig, polarity, sync.t0, t_lo, t_hi, preamble, c, settings)
+    fit_settled, noise = _preamble_fit(sig, t_onset, preamble, c, settings.settled_fraction, polarity)
+    snr_sym, snr = _snr_db(run.fit.a, run.fit.sigma), _snr_db(fit_settled.a, noise)
+    b_s, a_s = fit_settled.baseline, fit_settled.a
+    low, high = polarity * (b_s - a_s), polarity * (b_s + a_s)
+    return _Levels(t_onset, float(low), float(high), noise, snr, snr_sym)
+
+
+@dataclass(frozen=True)
+class _Outcome:
+    """The verdict of a frame and what was read of it."""
+
+    verdict: Verdict
+    detail: str
+    payload: bytes | None = None
+    crc_received: int | None = None
+    crc_computed: int | None = None
+    t_last_bit_s: float = math.nan
+
+
+def _outcome(
+    run: _Run, fmt: FrameFormat, t_hi: float, slot_cut: bool, levels: _Levels, t0: float, settings: DecoderSettings
+) -> _Outcome:
+    """The frame's verdict (module docstring, last paragraph): from the decisions and the CRC, then weak signal
+    whatever was read if the symbol SNR is below ``min_snr_db``. ``slot_cut``: the time slot ends before the
+    record."""
+    bits, n_frame, n_pay = run.bits, run.n_frame, run.n_payload
+    snr_sym = levels.snr_symbol_db
+    out = _Outcome(run.verdict, "")  # WEAK_SIGNAL: the message is written below
+    if run.verdict is Verdict.BAD_LENGTH:
+        detail = f"bad length: the length field says {n_pay} bytes, the format allows at most {fmt.max_payload_bytes}"
+        out = _Outcome(run.verdict, detail)
+    elif run.verdict is Verdict.TRUNCATED:
+        where = "time slot" if slot_cut else "record"
+        need = f"the frame has {n_frame}" if n_frame else f"the length field needs {fmt.header_bits}"
+        detail = (
+            f"frame truncated: the {where} ends at {t_hi:g} s, after {min(len(bits), n_frame or len(bits))} decided "
+            f"bits following the preamble; {need}"
+        )
+        out = _Outcome(run.verdict, detail)
+    elif run.verdict is Verdict.OK:
+        payload, crc_rx, crc_calc = parse_body(bits[:n_frame], fmt)
+        t_last = run.ends[n_frame - 1]
+        if crc_rx != crc_calc:
+            w = (fmt.crc_spec.width + 3) // 4
+            detail = (
+                f"CRC mismatch ({fmt.crc_spec.name}): received {crc_rx:#0{w + 2}x}, computed {crc_calc:#0{w + 2}x} "
+                f"over the {n_pay} decoded payload bytes"
+            )
+            out = _Outcome(Verdict.CRC_MISMATCH, detail, payload, crc_rx, crc_calc, t_last)
+        else:
+            detail = (
+                f"ok: {len(payload)} bytes, CRC {fmt.crc_spec.name} ok, symbol SNR {snr_sym:.1f} dB, "
+                f"{t_last - t0:g} s from the first pulse"
+            )
+            out = _Outcome(Verdict.OK, detail, payload, crc_rx, crc_calc, t_last)
+    a = run.fit.a
+    if a <= 0 or snr_sym < settings.min_snr_db:
+        detail = (
+            f"signal too weak against the noise: symbol SNR {snr_sym:.1f} dB below min_snr_db = "
+            f"{settings.min_snr_db:g} dB (half-swing {abs(a):.4g} against the scatter of the preamble's chip "
+            f"statistics, noise and intersymbol interference; per-sample SNR {levels.snr_db:.1f} dB)"
+        )
+        out = dataclasses.replace(out, verdict=Verdict.WEAK_SIGNAL, detail=detail)
+    return out
+
+
+def _symbol_errors(bits: list[int], ref_bits: np.ndarray | None) -> int | None:
+    """Decided bits differing from the reference, undecided reference bits counted as errors."""
+    if ref_bits is None:
+        return None
+    got = np.asarray(bits[: ref_bits.size], dtype=np.int8)
+    return int((got != ref_bits[: got.size]).sum() + (ref_bits.size - got.size))
+
+
+def _decisions(run: _Run) -> SymbolDecisions:
+    margins = np.asarray(run.margins)
+    return SymbolDecisions(
+        t_s=np.asarray(run.mids),
+        margin=margins,
+        confidence=np.minimum(1.0, np.abs(margins)),
+        ambiguous=np.asarray(run.ambiguous, dtype=bool),
+        n_samples=np.asarray(run.counts, dtype=int),
+    )
+
+
+def _no_preamble(
+    sync: _Sync, method: str, protocol: Protocol, reference: Frame | None, ref_bits: np.ndarray | None
+) -> DecodeResult:
+    """The result of a decode that found no frame."""
+    nan = math.nan
+    empty = SymbolDecisions(
+        t_s=np.empty(0),
+        margin=np.empty(0),
+        confidence=np.empty(0),
+        ambiguous=np.empty(0, bool),
+        n_samples=np.empty(0, int),
+    )
+    return DecodeResult(
+        verdict=Verdict.NO_PREAMBLE,
+        detail=f"no preamble found: {sync.reason}",
+        method=method,
+        protocol=protocol,
+        bits=np.empty(0, np.int8),
+        payload=None,
+        crc_received=None,
+        crc_computed=None,
+        decisions=empty,
+        polarity=0,
+        correlation=sync.best_rho,
+        detection=0.0,
+        t_first_pulse_s=nan,
+        t_onset_s=nan,
+        t_last_bit_s=nan,
+        low=nan,
+        high=nan,
+        noise_std=nan,
+        snr_db=nan,
+        snr_symbol_db=nan,
+        n_frame_bits=0,
+        symbol_errors=None if ref_bits is None else int(ref_bits.size),
+        n_reference_bits=0 if ref_bits is None else int(ref_bits.size),
+        reference=reference,
+    )
+
+
+def _check_request(
+    protocol: Protocol, method: str, polarity: int | None, reference: Frame | None, settings: DecoderSettings | None
+) -> DecoderSettings:
+    """The decoder settings to use, after checking the arguments of :func:`decode` that are not the signal."""
+    st = settings or DecoderSettings()
+    if not isinstance(st, DecoderSettings):
+        raise WavecodeError(f"settings must be a DecoderSettings, got {type(st).__name__}")
+    if not isinstance(protocol, Protocol):
+        raise WavecodeError(f"protocol must be a Protocol, got {type(protocol).__name__}")
+    if method not in DECODE_METHODS:
+        raise WavecodeError(f"method must be one of {list(DECODE_METHODS)}, got {method!r}")
+    if polarity is not None and (isinstance(polarity, bool) or polarity not in (1, -1)):
+        raise WavecodeError(f"polarity must be +1, -1 or None, got {polarity!r}")
+    if reference is not None and (not isinstance(reference, Frame) or reference.format != protocol.format):
+        raise WavecodeError("reference must be a Frame in the protocol's format")
+    return st
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -707,163 +998,44 @@ def decode(
     WavecodeError
         Bad input: arrays of different length, non-increasing times, an unknown method, a bad polarity.
     """
-    st = settings or DecoderSettings()
-    if not isinstance(st, DecoderSettings):
-        raise WavecodeError(f"settings must be a DecoderSettings, got {type(st).__name__}")
-    if not isinstance(protocol, Protocol):
-        raise WavecodeError(f"protocol must be a Protocol, got {type(protocol).__name__}")
-    if method not in DECODE_METHODS:
-        raise WavecodeError(f"method must be one of {list(DECODE_METHODS)}, got {method!r}")
-    if polarity is not None and (isinstance(polarity, bool) or polarity not in (1, -1)):
-        raise WavecodeError(f"polarity must be +1, -1 or None, got {polarity!r}")
-    if reference is not None and (not isinstance(reference, Frame) or reference.format != protocol.format):
-        raise WavecodeError("reference must be a Frame in the protocol's format")
+    st = _check_request(protocol, method, polarity, reference, settings)
     tt, yy = _as_signal(t, y, valid)
     sig = _Signal(tt, yy)
-    t_lo, t_hi = float(tt[0]), float(tt[-1])
-    for name, v in (("t_start", t_start), ("t_end", t_end)):
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)):
-            raise WavecodeError(f"{name} must be a finite time in s or None, got {v!r}")
-    if t_start is not None:
-        t_lo = max(t_lo, float(t_start))
-    if t_end is not None:
-        t_hi = min(t_hi, float(t_end))
-    if not t_hi > t_lo:
-        raise WavecodeError(f"the time slot [{t_lo:g}, {t_hi:g}] s holds no part of the record")
-
-    fmt = protocol.format
-    c = protocol.chip_s
-    pre = line_encode(fmt.preamble_bits, protocol.code).astype(float) * 2 - 1
+    t_lo, t_hi = _time_slot(tt, t_start, t_end)
+    preamble = _chips(protocol.format.preamble_bits, protocol.code)
     ref_bits = np.asarray(reference.body, dtype=np.int8) if reference is not None else None
-    empty = SymbolDecisions(*(np.empty(0) for _ in range(3)), np.empty(0, bool), np.empty(0, int))
-
-    sync = _find_preamble(sig, t_lo, t_hi, protocol, polarity, st)
-    if not sync.found:
-        nan = math.nan
-        return DecodeResult(
-            verdict=Verdict.NO_PREAMBLE,
-            detail=f"no preamble found: {sync.reason}",
-            method=method,
-            protocol=protocol,
-            bits=np.empty(0, np.int8),
-            payload=None,
-            crc_received=None,
-            crc_computed=None,
-            decisions=empty,
-            polarity=0,
-            correlation=sync.best_rho,
-            detection=0.0,
-            t_first_pulse_s=nan,
-            t_onset_s=nan,
-            t_last_bit_s=nan,
-            low=nan,
-            high=nan,
-            noise_std=nan,
-            snr_db=nan,
-            snr_symbol_db=nan,
-            n_frame_bits=0,
-            symbol_errors=None if ref_bits is None else int(ref_bits.size),
-            n_reference_bits=0 if ref_bits is None else int(ref_bits.size),
-            reference=reference,
-        )
-    pol = sync.polarity
-    f_settled = st.settled_fraction
     n_ref = 0 if ref_bits is None else int(ref_bits.size)
-    # pass 1: timing from the preamble; pass 2: timing from every chip decided in pass 1
-    if method == "threshold":
-        onset1, f = _settled_timing(sig, pol, sync.t0, t_lo, t_hi, pre, c, st), f_settled
-    else:
-        onset1, f = sync.t0, 1.0
-    # (the reference only makes pass 2 decide more bits for the error count; it never moves the timing)
-    run = _run(sig, pol, onset1, f, pre, protocol, method, st, t_hi, 0)
-    onset2 = onset1
-    if run.bits:
-        chips = np.concatenate([pre, line_encode(run.bits, protocol.code).astype(float) * 2 - 1])
-        onset2 = _refine_timing(sig, pol, onset1, chips, c, f, st, t_lo, t_hi)
-    if onset2 != onset1 or n_ref > len(run.bits):
-        run = _run(sig, pol, onset2, f, pre, protocol, method, st, t_hi, n_ref)
-    fit = run.fit
-    a = fit.a
-    onset = run.onset
-    t_onset = onset if method == "threshold" else _settled_timing(sig, pol, sync.t0, t_lo, t_hi, pre, c, st)
-    fit_settled, noise = _preamble_fit(sig, t_onset, pre, c, f_settled, pol)
-    snr_sym, snr = _snr_db(a, fit.sigma), _snr_db(fit_settled.a, noise)
-    b_s, a_s = fit_settled.baseline, fit_settled.a
-    low, high = pol * (b_s - a_s), pol * (b_s + a_s)
-    bits = run.bits
-    n_frame = run.n_frame
-    payload = crc_rx = crc_calc = None
-    t_last = math.nan
-    verdict, detail = run.verdict, ""
-    n_pay = run.n_payload
-    if verdict is Verdict.WEAK_SIGNAL:
-        pass  # the message is written below
-    elif verdict is Verdict.BAD_LENGTH:
-        detail = f"bad length: the length field says {n_pay} bytes, the format allows at most {fmt.max_payload_bytes}"
-    elif verdict is Verdict.TRUNCATED:
-        where = "time slot" if t_end is not None and t_end < tt[-1] else "record"
-        need = f"the frame has {n_frame}" if n_frame else f"the length field needs {fmt.header_bits}"
-        detail = (
-            f"frame truncated: the {where} ends at {t_hi:g} s, after {min(len(bits), n_frame or len(bits))} decided "
-            f"bits following the preamble; {need}"
-        )
-    else:
-        payload, crc_rx, crc_calc = parse_body(bits[:n_frame], fmt)
-        t_last = run.ends[n_frame - 1]
-        if crc_rx != crc_calc:
-            verdict = Verdict.CRC_MISMATCH
-            w = (fmt.crc_spec.width + 3) // 4
-            detail = (
-                f"CRC mismatch ({fmt.crc_spec.name}): received {crc_rx:#0{w + 2}x}, computed {crc_calc:#0{w + 2}x} "
-                f"over the {n_pay} decoded payload bytes"
-            )
-    if a <= 0 or snr_sym < st.min_snr_db:
-        verdict = Verdict.WEAK_SIGNAL
-        detail = (
-            f"signal too weak against the noise: symbol SNR {snr_sym:.1f} dB below min_snr_db = {st.min_snr_db:g} dB "
-            f"(half-swing {abs(a):.4g} against the scatter of the preamble's chip statistics, noise and intersymbol "
-            f"interference; per-sample SNR {snr:.1f} dB)"
-        )
-    symbol_errors = None
-    if ref_bits is not None:
-        got = np.asarray(bits[: ref_bits.size], dtype=np.int8)
-        symbol_errors = int((got != ref_bits[: got.size]).sum() + (ref_bits.size - got.size))
-    if verdict is Verdict.OK:
-        detail = (
-            f"ok: {len(payload)} bytes, CRC {fmt.crc_spec.name} ok, symbol SNR {snr_sym:.1f} dB, "
-            f"{t_last - sync.t0:g} s from the first pulse"
-        )
-    margins = np.asarray(run.margins)
-    decisions = SymbolDecisions(
-        t_s=np.asarray(run.mids),
-        margin=margins,
-        confidence=np.minimum(1.0, np.abs(margins)),
-        ambiguous=np.asarray(run.ambiguous, dtype=bool),
-        n_samples=np.asarray(run.counts, dtype=int),
-    )
+
+    sync = _find_preamble(sig, t_lo, t_hi, protocol, polarity, st)  # step 2: the frame start
+    if not sync.found:
+        return _no_preamble(sync, method, protocol, reference, ref_bits)
+    run = _decide_frame(sig, sync, t_lo, t_hi, preamble, protocol, method, st, n_ref)  # steps 3 to 5
+    levels = _levels(sig, sync, run, t_lo, t_hi, preamble, protocol, method, st)  # step 4 (settled windows)
+    slot_cut = t_end is not None and t_end < tt[-1]
+    out = _outcome(run, protocol.format, t_hi, slot_cut, levels, sync.t0, st)  # step 6 and the verdict
     return DecodeResult(
-        verdict=verdict,
-        detail=detail,
+        verdict=out.verdict,
+        detail=out.detail,
         method=method,
         protocol=protocol,
-        bits=np.asarray(bits, dtype=np.int8),
-        payload=payload,
-        crc_received=crc_rx,
-        crc_computed=crc_calc,
-        decisions=decisions,
-        polarity=pol,
+        bits=np.asarray(run.bits, dtype=np.int8),
+        payload=out.payload,
+        crc_received=out.crc_received,
+        crc_computed=out.crc_computed,
+        decisions=_decisions(run),
+        polarity=sync.polarity,
         correlation=sync.rho,
         detection=sync.stat,
         t_first_pulse_s=sync.t0,
-        t_onset_s=t_onset,
-        t_last_bit_s=t_last,
-        low=float(low),
-        high=float(high),
-        noise_std=noise,
-        snr_db=snr,
-        snr_symbol_db=snr_sym,
-        n_frame_bits=n_frame,
-        symbol_errors=symbol_errors,
+        t_onset_s=levels.t_onset,
+        t_last_bit_s=out.t_last_bit_s,
+        low=levels.low,
+        high=levels.high,
+        noise_std=levels.noise_std,
+        snr_db=levels.snr_db,
+        snr_symbol_db=levels.snr_symbol_db,
+        n_frame_bits=run.n_frame,
+        symbol_errors=_symbol_errors(run.bits, ref_bits),
         n_reference_bits=n_ref,
         reference=reference,
     )
@@ -895,7 +1067,7 @@ def subtract_code(t, y, result: DecodeResult, tau_s: float | None = None) -> np.
         raise WavecodeError(f"tau_s must be a finite number >= 0 s or None, got {tau_s!r}")
     p = result.protocol
     bits = list(p.format.preamble_bits) + [int(b) for b in result.bits]
-    chips = line_encode(bits, p.code).astype(float) * 2 - 1
+    chips = _chips(bits, p.code)
     c = p.chip_s
     steps = np.diff(np.concatenate(([0.0], chips, [0.0])))
     span = (t >= result.t_first_pulse_s - c) & (t <= result.t_first_pulse_s + (chips.size + 2) * c)
@@ -966,7 +1138,8 @@ def decode_many(
     if n == 0:
         raise WavecodeError("protocols must hold at least one Protocol")
 
-    def per_code(name, v):
+    def per_code(name: str, v: Any) -> list[Any]:
+        """``v`` as one entry per code: a single value (None or a polarity) repeated, or its entries."""
         if v is None or isinstance(v, int | np.integer):
             return [v] * n
         v = list(v)
@@ -975,8 +1148,8 @@ def decode_many(
         return v
 
     pols = per_code("polarity", polarity)
-    sl = per_code("slots", slots) if slots is not None else [None] * n
-    refs = per_code("references", references) if references is not None else [None] * n
+    slot_of: list[Any] = per_code("slots", slots) if slots is not None else [None] * n
+    refs: list[Any] = per_code("references", references) if references is not None else [None] * n
     tt = np.asarray(t, dtype=float)
     residual = np.asarray(y, dtype=float).copy()
     done: dict[int, DecodeResult] = {}
@@ -985,7 +1158,7 @@ def decode_many(
         for i in range(n):
             if i in done:
                 continue
-            t0, t1 = sl[i] if sl[i] is not None else (None, None)
+            t0, t1 = slot_of[i] if slot_of[i] is not None else (None, None)
             trial[i] = decode(
                 tt,
                 residual,
