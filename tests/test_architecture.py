@@ -157,7 +157,8 @@ _ONE_WAY = [
     ("cosim.scenario", ("cosim.master", "cosim.plant", "cosim.cli", "cosim.engines", "cosim.wavecode.link")),
     ("cosim.master", ("cosim.wavecode.link", "cosim.wavecode.throughput", "cosim.engines", "cosim.cli", "cosim.sweep")),
     ("cosim.metrics", ("cosim.master", "cosim.plots", "cosim.cli")),
-    ("cosim.results", ("cosim.master", "cosim.cli")),
+    ("cosim.results", ("cosim.cli", "cosim.plots")),
+    ("cosim.columns", ("cosim.master", "cosim.results", "cosim.engines")),
     ("controllers.registry", ("controllers.fmu_slave", "controllers.fmu_build")),
 ]
 
