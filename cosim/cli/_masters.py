@@ -37,7 +37,7 @@ class OtherMasters:
             return f"plant {'in-process' if fmu is None else fmu}"
         from ..engines import ENGINES
 
-        return f"the exported FMU system in {self.engine} ({ENGINES[self.engine][0]})"
+        return f"the exported FMU system in {self.engine} ({ENGINES[self.engine].module})"
 
     def lines(self, sc: Scenario) -> list[str]:
         """The lines of the run's header about the controller FMU and the coupling."""

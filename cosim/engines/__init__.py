@@ -27,9 +27,9 @@ progress) -> (data, wall_s, internal)``. :data:`ENGINES` maps each name to an
    wall time and the controller's ``info`` keys. Import the engine's package inside that function only.
 2. Give the module one object ``ENGINE: Engine`` (a small class with ``name``, ``package``, ``extra``,
    ``version`` and ``run``, as in :mod:`cosim.engines.libcosim`).
-3. Add the module to :data:`_ENGINE_MODULES` below, the package as an optional extra in ``pyproject.toml``, and
-   the name to the command line's ``--engine`` choices; check the engine's coupling against our master's
-   (``tests/test_engines.py``).
+3. Add the module to :data:`_ENGINE_MODULES` below and the package as an optional extra in ``pyproject.toml``
+   (the command line's ``--engine`` choices are the names of :data:`ENGINES`); check the engine's coupling
+   against our master's (``tests/test_engines.py``).
 """
 
 from __future__ import annotations
