@@ -1,12 +1,12 @@
 """Build the controller FMUs (FMI 2.0 co-simulation): ``PIDController.fmu``, ``MPCController.fmu``,
 ``CascadeController.fmu`` and ``FusionController.fmu``.
 
-Each FMU ships a copy of :mod:`controllers` (the modules that run a controller; numpy, scipy and osqp only) and
-of the shared FMI boundary :mod:`fmu_plant.fmi_base` as its private package, under a name unique to its code
-and settings (:mod:`fmu_plant.fmi_build`), and one resource, ``controller.json``: the design model (a
-:class:`controllers.model.MatrixModel`, fixed at build time) and the start value of every parameter (the
-settings it was built with) and input. pythonfmu writes the archive; this module completes its
-``modelDescription.xml``:
+Each FMU ships a copy of the modules of :mod:`controllers` that its slave imports (what running a controller
+needs; numpy, scipy and osqp only) and of the shared FMI boundary :mod:`fmu_plant.fmi` as its private package,
+under a name unique to its code and settings (:func:`fmu_plant.fmi.build_python_fmu`), and one resource,
+``controller.json``: the design model (a :class:`controllers.model.MatrixModel`, fixed at build time) and the
+start value of every parameter (the settings it was built with) and input. pythonfmu writes the archive; this
+module completes its ``modelDescription.xml`` (:func:`fmu_plant.fmi.complete_model_description`):
 
 * the FMU's description: what it is, the design model in one line (loops, te, states, operating point, static
   gain), where the settings come from and, for the fusion, its weights and whether they are optimal;
@@ -25,16 +25,19 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
-from xml.dom.minidom import parseString
-from xml.etree import ElementTree as ET
 
 import numpy as np
 
+from fmu_plant.fmi import VariableMarkup, build_python_fmu, complete_model_description
+
+from .config import ControllerConfig
 from .exceptions import ControllerSettingsError
-from .factory import ControllerConfig, build_controller
+from .factory import build_controller
+from .fmu_slave import FMU_CLASSES, RESOURCE_FILE, resource_data
 from .fmu_variables import (
     FMU_KINDS,
     MODEL_IDENTIFIERS,
@@ -42,7 +45,7 @@ from .fmu_variables import (
     setting_values,
     variable_table,
 )
-from .model import DesignModel, matrix_model
+from .model import DesignModel, MatrixModel, matrix_model
 
 __all__ = [
     "FMU_KINDS",
@@ -53,26 +56,6 @@ __all__ = [
     "fmu_name",
     "start_values",
 ]
-
-_HERE = Path(__file__).resolve().parent
-#: modules of :mod:`controllers` that go into every controller FMU (what running a controller needs)
-_MODULES = (
-    "base.py",
-    "exceptions.py",
-    "paper.py",
-    "model.py",
-    "pid.py",
-    "mpc.py",
-    "decoupler.py",
-    "structures.py",
-    "cascade.py",
-    "fusion.py",
-    "config.py",
-    "registry.py",
-    "factory.py",
-    "fmu_variables.py",
-    "fmu_slave.py",
-)
 
 #: unit name -> SI base-unit exponents and factor
 UNITS: dict[str, dict[str, float] | None] = {
@@ -100,10 +83,10 @@ def _loop_values(name: str, value: Sequence[float] | None, default: np.ndarray, 
     return [float(x) for x in v]
 
 
-def _description(kind: str, model: Any, config: ControllerConfig, source: str, weights_source: str | None) -> str:
-    from .fmu_slave import CascadeController, FusionController, MPCController, PIDController
-
-    cls = {"pid": PIDController, "mpc": MPCController, "cascade": CascadeController, "fusion": FusionController}[kind]
+def _description(
+    kind: str, model: MatrixModel, config: ControllerConfig, source: str, weights_source: str | None
+) -> str:
+    cls = FMU_CLASSES[kind]
     text = f"{cls.description}. Design model (fixed at build time, resources/controller.json): {model.summary()}."
     if source:
         text += f" Parameter start values: the settings of {source}."
@@ -121,48 +104,19 @@ def _description(kind: str, model: Any, config: ControllerConfig, source: str, w
 def _complete_model_description(
     xml_bytes: bytes, kind: str, n: int, te: float, description: str, stop_time: float, start: Mapping[str, Any]
 ) -> bytes:
-    specs = {s.name: s for s in variable_table(kind, n)}
-    root = ET.fromstring(xml_bytes)
-    root.set("description", description)
-    from fmu_plant.fmi_build import fmi_double, unit_definitions
-
-    cs_index = list(root).index(root.find("CoSimulation"))
-    root.insert(cs_index + 1, unit_definitions(UNITS))
-    if root.find("DefaultExperiment") is None:
-        attrs = {"startTime": "0.0", "stopTime": repr(float(stop_time)), "stepSize": repr(te)}
-        de = ET.Element("DefaultExperiment", attrs)
-        root.insert(list(root).index(root.find("ModelVariables")), de)
-    outputs: list[int] = []
-    calculated: list[int] = []
-    for idx, sv in enumerate(root.find("ModelVariables").findall("ScalarVariable"), start=1):
-        spec = specs.get(sv.get("name"))
-        if spec is None:
-            raise RuntimeError(f"modelDescription variable {sv.get('name')!r} is not in the variable table")
-        el = sv.find(spec.type)
-        if el is None:
-            raise RuntimeError(f"modelDescription variable {spec.name!r} is not of type {spec.type}")
-        if spec.type == "Real":
-            el.set("unit", spec.unit)
-        if el.get("start") is not None:  # pythonfmu writes 16 digits: write the exact value
-            el.set("start", fmi_double(start[spec.name]) if spec.type == "Real" else str(int(start[spec.name])))
-        if spec.range is not None:
-            for attr, v in (("min", spec.range.lo), ("max", spec.range.hi)):
-                if math.isfinite(v):
-                    el.set(attr, fmi_double(v) if spec.type == "Real" else str(int(v)))
-        if spec.kind == "output":
-            outputs.append(idx)
-        elif spec.kind == "calculatedParameter":
-            calculated.append(idx)
-    ms = root.find("ModelStructure")
-    for child in list(ms):
-        ms.remove(child)
-    out_el = ET.SubElement(ms, "Outputs")
-    for idx in outputs:
-        ET.SubElement(out_el, "Unknown", {"index": str(idx), "dependencies": ""})
-    init_el = ET.SubElement(ms, "InitialUnknowns")
-    for idx in sorted(outputs + calculated):
-        ET.SubElement(init_el, "Unknown", {"index": str(idx)})
-    return parseString(ET.tostring(root, encoding="UTF-8")).toprettyxml(indent="  ", encoding="UTF-8")
+    markup = {
+        s.name: VariableMarkup(
+            type=s.type,
+            unit=s.unit if s.type == "Real" else None,
+            min=None if s.range is None else s.range.lo,
+            max=None if s.range is None else s.range.hi,
+            start=start.get(s.name),
+        )
+        for s in variable_table(kind, n)
+    }
+    return complete_model_description(
+        xml_bytes, variables=markup, units=UNITS, stop_time=stop_time, step_size=te, description=description
+    )
 
 
 def build_controller_fmu(
@@ -208,8 +162,6 @@ def build_controller_fmu(
     FMU whose start values cannot be built is never written. The FMU is written to a temporary name and
     renamed, so the destination is either complete or untouched.
     """
-    from fmu_plant.fmi_build import build_python_fmu, shipped_modules
-
     ident = MODEL_IDENTIFIERS.get(kind)
     if ident is None:
         raise ControllerSettingsError(f"controller kind must be one of {list(MODEL_IDENTIFIERS)}, got {kind!r}")
@@ -235,8 +187,6 @@ def build_controller_fmu(
     values["sample_tolerance"] = st
     # the FMU builds exactly this at initialisation: fail here, not in the user's tool
     build_controller(kind, mm, config_from_values(kind, values, n))
-    from .fmu_slave import RESOURCE_FILE, resource_data
-
     specs = variable_table(kind, n)
     start = {s.name: values[s.name] for s in specs if s.kind in ("input", "parameter")}
     info = {"source": source, "weights_source": weights_source}
@@ -245,12 +195,7 @@ def build_controller_fmu(
     return build_python_fmu(
         out_path=Path(out_dir) / fmu_name(kind),
         tag=kind,
-        class_name=ident,
-        class_module="fmu_slave",
-        package_files={
-            **shipped_modules(_HERE, _MODULES),
-            "fmi_base.py": Path(__file__).resolve().parents[1] / "fmu_plant" / "fmi_base.py",
-        },
+        slave=FMU_CLASSES[kind],
         resources={RESOURCE_FILE: resource},
         complete=lambda xml: _complete_model_description(xml, kind, n, mm.te, description, stop_time, start),
         package_doc=f"Private copy of the waterflood-cosim controllers: the {ident} FMU.",
@@ -274,9 +219,5 @@ def build_controller_fmus(
 
 def start_values(fmu: str | Path) -> Mapping[str, Any]:
     """The start values of the parameters and inputs of a built controller FMU (from its resource)."""
-    import zipfile
-
-    from .fmu_slave import RESOURCE_FILE
-
     with zipfile.ZipFile(fmu) as z:
         return json.loads(z.read(f"resources/{RESOURCE_FILE}"))["start"]

@@ -3,15 +3,15 @@
 :class:`ControllerFmu` is a thin mapping of :mod:`controllers` onto FMI; :class:`PIDController`,
 :class:`MPCController`, :class:`CascadeController` and :class:`FusionController` are the four FMUs
 (:mod:`controllers.fmu_build` builds them). This is the only module of :mod:`controllers` that imports
-pythonfmu. Inside an FMU it lives in the FMU's private package, a copy of :mod:`controllers` (and of
-:mod:`fmu_plant.fmi_base`) made at build time, under a name unique to the FMU's code and settings; the FMU's
+pythonfmu. Inside an FMU it lives in the FMU's private package, a copy of the modules of :mod:`controllers` it
+imports (and of :mod:`fmu_plant.fmi`) made at build time, under a name unique to the FMU's code and settings; the FMU's
 resources folder holds ``controller.json``: the kind, the design model (:class:`controllers.model.MatrixModel`)
 and the start values of every parameter and input. Numpy, scipy and osqp are all it needs.
 
 FMI boundary
 ------------
 The guard rules, the life cycle and the checksummed FMU state are those of the plant FMU
-(:class:`fmu_plant.fmi_base.GuardedSlave`, read its docstring): every entry point is total, a refused value or
+(:class:`fmu_plant.fmi.GuardedSlave`, read :mod:`fmu_plant.fmi.guarded`): every entry point is total, a refused value or
 call is logged at fmi2Error naming the variable and its range and answered with fmi2Discard at the next doStep,
 never fmi2Fatal; an OSQP failure is logged (at fmi2Warning) and survived with the MPC's safe move. Every
 parameter is *fixed*: it can be set until fmi2ExitInitializationMode, where the controller is built from the
@@ -57,15 +57,23 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
-from pythonfmu import Fmi2Causality, Fmi2Variability, Integer, Real
-from pythonfmu.enums import Fmi2Initial, Fmi2Status
+from pythonfmu.enums import Fmi2Status
+
+from fmu_plant.fmi import (
+    STEPPING,
+    TIME_TOL,
+    GuardedSlave,
+    StateCodec,
+    StateFormatError,
+    finite_number,
+    guard_exit,
+)
 
 from .base import Controller
 from .exceptions import ControllerError
 from .factory import build_controller
 from .fmu_variables import (
     MAX_SAMPLES_PER_STEP,
-    MODEL_IDENTIFIERS,
     VarSpec,
     config_from_values,
     output_values,
@@ -73,13 +81,10 @@ from .fmu_variables import (
 )
 from .model import MatrixModel
 from .mpc import MPC
-
-try:  # inside the FMU the private package holds a copy of the shared FMI boundary
-    from .fmi_base import STEPPING, GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
-except ImportError:  # in the project
-    from fmu_plant.fmi_base import STEPPING, GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
+from .registry import KINDS
 
 __all__ = [
+    "FMU_CLASSES",
     "RESOURCE_FILE",
     "STATE_MAGIC",
     "CascadeController",
@@ -103,7 +108,6 @@ _CODEC = StateCodec(STATE_MAGIC, 1)
 encode_state = _CODEC.encode
 #: The payload of serialised state bytes.
 decode_state = _CODEC.decode
-_TIME_TOL = 1e-9  # fraction of te: instants closer than this are the same instant
 
 
 def resource_data(kind: str, model: MatrixModel, start_values: Mapping[str, Any], info: Mapping[str, Any]) -> dict:
@@ -180,6 +184,7 @@ class ControllerFmu(GuardedSlave):
     version = "1"
     STATE_CODEC = _CODEC
     STATE_ERRORS = (StateFormatError, ControllerError)
+    OUTPUT_VARIABILITY = "discrete"
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -202,8 +207,7 @@ class ControllerFmu(GuardedSlave):
         self._samples = 0
         self._outputs: dict[str, float] = {}
         self._reset_outputs()
-        for s in self._specs:
-            self._register(s)
+        self._register_variables(self._specs)
         names = "\n".join(f"{s.name}:{s.type}" for s in self._specs).encode("utf-8")
         design = json.dumps(data["model"], sort_keys=True).encode("utf-8")
         self._signature = {
@@ -217,48 +221,7 @@ class ControllerFmu(GuardedSlave):
     # ------------------------------------------------------------------------------------------------
     # variables
     # ------------------------------------------------------------------------------------------------
-    def _register(self, s: VarSpec) -> None:
-        cls = Integer if s.type == "Integer" else Real
-        if s.kind == "output":
-            var = cls(
-                s.name,
-                causality=Fmi2Causality.output,
-                variability=Fmi2Variability.discrete,
-                initial=Fmi2Initial.calculated,
-                description=s.description,
-                getter=lambda s=s: self._outputs[s.name],
-            )
-        elif s.kind == "input":
-            var = cls(
-                s.name,
-                causality=Fmi2Causality.input,
-                variability=Fmi2Variability.continuous,
-                description=s.description,
-                getter=lambda s=s: self._values[s.name],
-                setter=lambda v, s=s: self._set_value(s, v),
-            )
-        elif s.kind == "calculatedParameter":
-            var = cls(
-                s.name,
-                causality=Fmi2Causality.calculatedParameter,
-                variability=Fmi2Variability.fixed,
-                initial=Fmi2Initial.calculated,
-                description=s.description,
-                getter=lambda: self._te,
-            )
-        else:
-            var = cls(
-                s.name,
-                causality=Fmi2Causality.parameter,
-                variability=Fmi2Variability.fixed,
-                initial=Fmi2Initial.exact,
-                description=s.description,
-                getter=lambda s=s: self._values[s.name],
-                setter=lambda v, s=s: self._set_value(s, v),
-            )
-        self._register_spec(s, var)
-
-    def _read_value(self, s: VarSpec, vr: int) -> Any:
+    def _read_value(self, s: VarSpec) -> Any:
         if s.kind == "output":
             return self._outputs[s.name]
         if s.kind == "calculatedParameter":
@@ -330,9 +293,9 @@ class ControllerFmu(GuardedSlave):
     def _vector(self, base: str) -> np.ndarray:
         return np.array([self._values[f"{base}[{i + 1}]"] for i in range(self._n)], dtype=float)
 
-    def _start(self) -> None:
-        """Reset the controller at ``u_start`` and the current measurements (bumpless start)."""
-        self._ctrl.reset(self._vector("u_start"), self._vector("y"))
+    def _start(self, ctrl: Controller) -> None:
+        """Reset the controller ``ctrl`` at ``u_start`` and the current measurements (bumpless start)."""
+        ctrl.reset(self._vector("u_start"), self._vector("y"))
         self._started = True
         self._reset_outputs()
 
@@ -350,21 +313,13 @@ class ControllerFmu(GuardedSlave):
             return
         self._started = False
         if not any(k.startswith(("y[", "u_start[")) for k in self._pending):
-            self._start()
+            self._start(self._ctrl)
         else:
             self._reset_outputs()
 
     def _step(self, call: str, t: float, h: float) -> bool:
-        te, tol = self._te, _TIME_TOL * self._te
-        if not (math.isfinite(h) and h > 0):
-            self.log(f"{call} rejected: step size must be a finite number > 0 s, got {h!r}", Fmi2Status.discard)
-            return False
-        if not math.isfinite(t) or not math.isclose(t, self._t_now, rel_tol=1e-12, abs_tol=tol):
-            self.log(
-                f"{call} rejected: communication point t = {t!r} s does not continue the previous step, which "
-                f"ended at {self._t_now!r} s (restore a saved state to go back in time)",
-                Fmi2Status.discard,
-            )
+        te, tol = self._te, TIME_TOL * self._te
+        if not self._continues(call, t, h, self._t_now, tol):
             return False
         if self._ctrl is None:  # cannot happen without a pending reason; kept total
             self.log(f"{call} rejected: the controller is not built", Fmi2Status.discard)
@@ -391,7 +346,7 @@ class ControllerFmu(GuardedSlave):
         saved = (self._started, self._outputs, self._samples)
         try:
             if not self._started:
-                self._start()
+                self._start(ctrl)
             y, r = self._vector("y"), self._vector("r")
             samples = self._samples
             for k in range(self._k_next, k_end):
@@ -449,11 +404,16 @@ class ControllerFmu(GuardedSlave):
             raise StateFormatError(f"values: {msg}")
         return x
 
-    def _restore_extra(self, p: dict[str, Any], values: dict[str, Any], t_start: float) -> Callable[[], None]:
+    def _restore_extra(
+        self,
+        p: dict[str, Any],
+        values: dict[str, Any],
+        t_start: float,  # noqa: ARG002 - GuardedSlave's hook; the start time is in the common part
+    ) -> Callable[[], None]:
         t_now = finite_number("t_now", p["t_now"])
-        for key in ("k_next", "samples"):
-            if isinstance(p[key], bool) or not isinstance(p[key], int) or p[key] < 0:
-                raise StateFormatError(f"{key} must be an integer >= 0, got {p[key]!r}")
+        for counter in ("k_next", "samples"):
+            if isinstance(p[counter], bool) or not isinstance(p[counter], int) or p[counter] < 0:
+                raise StateFormatError(f"{counter} must be an integer >= 0, got {p[counter]!r}")
         if not isinstance(p["started"], bool):
             raise StateFormatError(f"started must be true or false, got {p['started']!r}")
         outs = p["outputs"]
@@ -461,7 +421,8 @@ class ControllerFmu(GuardedSlave):
         if not isinstance(outs, dict) or set(outs) != names:
             raise StateFormatError("outputs must give every output of this FMU")
         outputs = {k: finite_number(f"outputs[{k!r}]", v) for k, v in outs.items()}
-        ctrl, key = None, None
+        ctrl: Controller | None = None
+        key: str | None = None
         if p["controller"] is not None:  # the last check: restoring it validates it completely
             ctrl = self._built(values)
             key = self._config_key(values)
@@ -507,7 +468,13 @@ class FusionController(ControllerFmu):
     description = "Output-weighted MPC-PID fusion (Eq. 21-28); sampled-data FMU"
 
 
-if {c.kind: c.__name__ for c in (PIDController, MPCController, CascadeController, FusionController)} != dict(
-    MODEL_IDENTIFIERS
-):  # pragma: no cover - the class names are the model identifiers
-    raise RuntimeError("controller FMU class names must be the model identifiers of controllers.fmu_variables")
+#: the FMU class of each controller kind; its name is the kind's model identifier (:data:`controllers.registry.KINDS`)
+FMU_CLASSES: dict[str, type[ControllerFmu]] = {
+    c.kind: c for c in (PIDController, MPCController, CascadeController, FusionController)
+}
+if {k: c.__name__ for k, c in FMU_CLASSES.items()} != {
+    k.name: k.model_identifier for k in KINDS.values()
+}:  # pragma: no cover - a new kind needs its FMU class, named by its model identifier
+    raise RuntimeError(
+        "controller FMU classes must be one per kind of controllers.registry.KINDS, named by its model identifier"
+    )

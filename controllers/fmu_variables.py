@@ -37,11 +37,12 @@ from typing import Any
 import numpy as np
 
 from .cascade import CASCADE_STRUCTURES, CascadeSettings
+from .config import ControllerConfig
 from .exceptions import ControllerSettingsError
-from .factory import CONTROLLER_KINDS, ControllerConfig
 from .fusion import FUSION_STRUCTURES, FusionSettings
 from .mpc import MPCSettings
 from .pid import ANTI_WINDUP_MODES, PIDSettings
+from .registry import KINDS
 from .structures import MODEL_FORMS, SETPOINT_MAPS
 
 __all__ = [
@@ -61,24 +62,13 @@ __all__ = [
     "variable_table",
 ]
 
-#: the controller kinds that are exported as FMUs, and each one's FMI model identifier (and FMU file stem)
-MODEL_IDENTIFIERS = {
-    "pid": "PIDController",
-    "mpc": "MPCController",
-    "cascade": "CascadeController",
-    "fusion": "FusionController",
-}
-FMU_KINDS = tuple(MODEL_IDENTIFIERS)
-if FMU_KINDS != CONTROLLER_KINDS:  # pragma: no cover - a new controller kind needs its FMU entry
-    raise RuntimeError(f"controller FMU kinds {FMU_KINDS} differ from the controller kinds {CONTROLLER_KINDS}")
+#: the controller kinds that are exported as FMUs, and each one's FMI model identifier (and FMU file stem):
+#: every kind of the registry (:data:`controllers.registry.KINDS`)
+MODEL_IDENTIFIERS: dict[str, str] = {k.name: k.model_identifier for k in KINDS.values()}
+FMU_KINDS: tuple[str, ...] = tuple(MODEL_IDENTIFIERS)
 
 #: which settings tables each controller uses (the cascade's and the fusion's PID and MPC are their branches)
-PARTS = {
-    "pid": ("pid",),
-    "mpc": ("mpc",),
-    "cascade": ("pid", "mpc", "cascade"),
-    "fusion": ("pid", "mpc", "cascade", "fusion"),
-}
+PARTS: dict[str, tuple[str, ...]] = {k.name: k.parts for k in KINDS.values()}
 
 #: The most control samples one fmi2DoStep runs (a longer step is answered with fmi2Discard naming the limit):
 #: at about 0.1-1 ms per MPC sample this keeps one call below about ten seconds.
@@ -198,7 +188,12 @@ SETTINGS: tuple[Setting, ...] = (
             "1 superposition (Eq. 23b)", _r(0, len(MODEL_FORMS) - 1), choices=MODEL_FORMS),
 )  # fmt: skip
 
-_SETTINGS_CLASSES = {"pid": PIDSettings, "mpc": MPCSettings, "cascade": CascadeSettings, "fusion": FusionSettings}
+_SETTINGS_CLASSES: dict[str, type[PIDSettings | MPCSettings | CascadeSettings | FusionSettings]] = {
+    "pid": PIDSettings,
+    "mpc": MPCSettings,
+    "cascade": CascadeSettings,
+    "fusion": FusionSettings,
+}
 _UNITS = {"1", "m3/h", "s", "%/(m3/h)", "1/(m3/h)2", ""}
 
 
@@ -397,7 +392,7 @@ def config_from_values(kind: str, values: Mapping[str, Any], n_loops: int) -> Co
         else:
             vals = [values[f"{s.part}.{s.field}"]]
         tables[s.part][s.field] = _decode(s, vals)
-    parts = {p: _SETTINGS_CLASSES[p].from_dict(t, where=p) for p, t in tables.items()}
+    parts: dict[str, Any] = {p: _SETTINGS_CLASSES[p].from_dict(t, where=p) for p, t in tables.items()}
     return ControllerConfig(**parts)
 
 

@@ -75,6 +75,8 @@ def scenario_fmu_spec(
     model = design_model(scenario)
     fw = fusion_weights(scenario, weights, model) if "fusion" in kinds else None
     cfg = controller_config(scenario, None if fw is None else fw.weights)
+    if scenario.plant is None:  # derived when the scenario is checked
+        raise ScenarioError(f"{scenario.source}: the scenario has no plant (scenario.plant is None)")
     op = operating_point(scenario.plant, list(scenario.initial_openings), scenario.ground_valve)
     return ControllerFmuSpec(
         model=model,

@@ -9,21 +9,26 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import tempfile
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from ctypes import byref
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from controllers.fmu_variables import MODEL_IDENTIFIERS
 from controllers.fmu_variables import variable_table as controller_variable_table
+from controllers.registry import KINDS
 from fmu_plant.params import WellParams
 from fmu_plant.variables import parameter_values, variable_table
 
 from .exceptions import MasterError
+
+if TYPE_CHECKING:
+    from fmu_plant.slave import LayeredInjectionWell
 
 __all__ = [
     "CONTROLLER_FMU_KINDS",
@@ -114,7 +119,7 @@ def _fmpy_callbacks(log: list[tuple[int, str]], instance_name: str):
 
     _FMU_LOGS[instance_name] = log
 
-    def logger(component, instance, status, category, message):
+    def logger(component, instance, status, category, message):  # noqa: ARG001 - the FMI logger's signature
         name = instance.decode("utf-8", "replace") if instance else ""
         target = _FMU_LOGS.get(name)
         if target is not None:
@@ -158,8 +163,8 @@ class FmuPlant(PlantBackend):
             raise MasterError(f"{path} is not a LayeredInjectionWell FMU (no q[i] outputs / beta0 input)")
         self.path = path
         self.instance_name = instance_name
-        self._unzip = extract(str(path))
-        self._fmu = None
+        self._unzip: str | None = extract(str(path))
+        self._fmu: Any = None  # fmpy's FMU2Slave (untyped) while an instance lives
         self.log: list[tuple[int, str]] = []
 
     def _callbacks(self):
@@ -243,18 +248,25 @@ class InProcessPlant(PlantBackend):
         # the slave reads its default well from its resources folder, as inside the FMU
         self._resources = tempfile.mkdtemp(prefix="wf_inproc_")
         Path(self._resources, DEFAULTS_FILE).write_text(json.dumps({"params": params.to_dict(), "micro_step": 0.1}))
-        self._slave = LayeredInjectionWell(instance_name=instance_name, resources=self._resources)
+        slave = LayeredInjectionWell(instance_name=instance_name, resources=self._resources)
+        self._slave: LayeredInjectionWell | None = slave
         self.n_layers = params.n_layers
-        self.vr = {v.name: vr for vr, v in self._slave.vars.items()}
+        self.vr = {v.name: vr for vr, v in slave.vars.items()}
         self._beta_vr = [self.vr[f"beta[{i + 1}]"] for i in range(self.n_layers)] + [self.vr["beta0"]]
 
+    def _live(self) -> LayeredInjectionWell:
+        if self._slave is None:
+            raise MasterError("the in-process plant is closed")
+        return self._slave
+
     def _errors(self) -> list[str]:
-        msgs = [m.msg for m in self._slave.log_queue if int(m.status) >= 2]
-        self._slave.log_queue.clear()
+        queue = self._live().log_queue
+        msgs = [m.msg for m in queue if int(m.status) >= 2]
+        queue.clear()
         return msgs
 
     def start(self, t0, parameters, inputs) -> None:
-        s = self._slave
+        s = self._live()
         s.setup_experiment(t0)
         s.enter_initialization_mode()
         values = {**parameters, **inputs}
@@ -265,19 +277,19 @@ class InProcessPlant(PlantBackend):
         s.exit_initialization_mode()
 
     def set_inputs(self, beta, beta0) -> None:
-        self._slave.set_real(self._beta_vr, [*map(float, beta), float(beta0)])
+        self._live().set_real(self._beta_vr, [*map(float, beta), float(beta0)])
 
     def set_parameter(self, name, value) -> None:
-        self._slave.set_real([self.vr[name]], [float(value)])
+        self._live().set_real([self.vr[name]], [float(value)])
         errors = self._errors()
         if errors:
             raise MasterError(f"the plant rejected {name} = {value!r}: {' | '.join(errors)}")
 
     def get_refs(self, refs: list[int]) -> np.ndarray:
-        return np.array(self._slave.get_real(refs))
+        return np.array(self._live().get_real(refs))
 
     def do_step(self, t, h) -> None:
-        if not self._slave.do_step(t, h):
+        if not self._live().do_step(t, h):
             raise MasterError(f"do_step(t={t!r}, h={h!r}) refused: {' | '.join(self._errors())}")
 
     def close(self) -> None:
@@ -285,8 +297,8 @@ class InProcessPlant(PlantBackend):
         shutil.rmtree(self._resources, ignore_errors=True)
 
 
-#: model identifier of each controller FMU -> the controller kind it implements
-CONTROLLER_FMU_KINDS = {ident: kind for kind, ident in MODEL_IDENTIFIERS.items()}
+#: model identifier of each controller FMU -> the controller kind it implements (:data:`controllers.registry.KINDS`)
+CONTROLLER_FMU_KINDS: dict[str, str] = {k.model_identifier: k.name for k in KINDS.values()}
 
 
 def controller_output_columns(kind: str, n_loops: int, output_names: list[str]) -> list[tuple[str, str]]:
@@ -333,7 +345,7 @@ class FmuController:
     instance_name : str
     """
 
-    def __init__(self, fmu_path: str | Path, instance_name: str = "controller") -> None:
+    def __init__(self, fmu_path: str | os.PathLike, instance_name: str = "controller") -> None:
         from fmpy import extract
 
         path = Path(fmu_path)
@@ -378,8 +390,8 @@ class FmuController:
         """(FMU output, ``info`` key) of every internal output."""
         self._int_refs = [self.vr[name] for name, _ in self.internal]
         self._int_keys = [key for _, key in self.internal]
-        self._unzip = extract(str(path))
-        self._fmu = None
+        self._unzip: str | None = extract(str(path))
+        self._fmu: Any = None  # fmpy's FMU2Slave (untyped) while an instance lives
         self._k = 0
         self._info: dict[str, float] = {}
         self.log: list[tuple[int, str]] = []
@@ -463,7 +475,7 @@ class FmuController:
         self._k = 0
         self._info = {}
 
-    def step(self, t: float, y, r) -> np.ndarray:
+    def step(self, t: float, y, r) -> np.ndarray:  # noqa: ARG002 - the controllers' interface; the FMU keeps its grid
         """One sample: inputs ``y``, ``r`` (m^3/h), one ``fmi2DoStep`` of te on the FMU's grid, the command ``u``."""
         from fmpy.fmi1 import FMICallException
 
@@ -516,7 +528,7 @@ def _is_indexed(name: str, base: str) -> bool:
 def _controller_period(md, path: Path) -> float:
     """The sampling period of a controller FMU: the step size of its DefaultExperiment (its ``te``), s."""
     de = md.defaultExperiment
-    step = None if de is None else de.stepSize
+    step: Any = None if de is None else de.stepSize
     try:
         te = float(step)
     except (TypeError, ValueError):

@@ -10,11 +10,11 @@ pythonfmu writes the archive; this module then completes its ``modelDescription.
   ``fmi2DoStep``) and the ``InitialUnknowns`` that pythonfmu leaves empty;
 * a ``DefaultExperiment`` (0 to 1200 s at the paper's te = 1 s).
 
-The physics ships in the FMU as a private package (numpy and scipy only; the slave and the shared FMI
-boundary :mod:`fmu_plant.fmi_base` with it) together with the default well as JSON, so the FMU runs wherever
-Python with numpy and scipy is available. The package and the pythonfmu slave module have names unique to the
-FMU's code and well (``_wf_plant_<hash>``, ``wf_plant_<hash>``: :mod:`fmu_plant.fmi_build`), so several FMUs
-load into one process without sharing modules.
+The physics ships in the FMU as a private package (numpy and scipy only: the slave, the modules it imports and
+the shared FMI boundary :mod:`fmu_plant.fmi`, :func:`fmu_plant.fmi.private_package`) together with the default
+well as JSON, so the FMU runs wherever Python with numpy and scipy is available. The package and the pythonfmu
+slave module have names unique to the FMU's code and well (``_wf_plant_<hash>``, ``wf_plant_<hash>``:
+:mod:`fmu_plant.fmi.build`), so several FMUs load into one process without sharing modules.
 """
 
 from __future__ import annotations
@@ -22,30 +22,16 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from xml.dom.minidom import parseString
-from xml.etree import ElementTree as ET
 
-from .fmi_build import build_python_fmu, shipped_modules, unit_definitions
+from .fmi import VariableMarkup, build_python_fmu, complete_model_description
 from .params import DEFAULT_WELL_FILE, WellParams, load_well, well_for_layers
+from .slave import DEFAULTS_FILE, LayeredInjectionWell
 from .variables import MICRO_STEP, parameter_values, variable_table
 
 __all__ = ["FMU_NAME", "MODEL_IDENTIFIER", "UNITS", "build_fmu"]
 
-MODEL_IDENTIFIER = "LayeredInjectionWell"
+MODEL_IDENTIFIER = LayeredInjectionWell.__name__
 FMU_NAME = f"{MODEL_IDENTIFIER}.fmu"
-
-_HERE = Path(__file__).resolve().parent
-#: modules of the plain-Python physics and the slave that go into the FMU (numpy/scipy only)
-_PHYSICS_MODULES = (
-    "_version.py",
-    "exceptions.py",
-    "params.py",
-    "hydraulics.py",
-    "dynamics.py",
-    "variables.py",
-    "fmi_base.py",
-    "slave.py",
-)
 
 #: unit name -> SI base-unit exponents and factor (None: no SI expression with integer exponents)
 UNITS: dict[str, dict[str, float] | None] = {
@@ -65,42 +51,17 @@ UNITS: dict[str, dict[str, float] | None] = {
 
 
 def _complete_model_description(xml_bytes: bytes, n_layers: int, start: dict[str, float]) -> bytes:
-    specs = {s.name: s for s in variable_table(n_layers)}
-    root = ET.fromstring(xml_bytes)
-    # --- units ---------------------------------------------------------------------------------------
-    units = unit_definitions(UNITS)
-    cs_index = list(root).index(root.find("CoSimulation"))
-    root.insert(cs_index + 1, units)
-    # --- default experiment -------------------------------------------------------------------------
-    if root.find("DefaultExperiment") is None:
-        de = ET.Element("DefaultExperiment", {"startTime": "0.0", "stopTime": "1200.0", "stepSize": "1.0"})
-        root.insert(list(root).index(root.find("ModelVariables")), de)
-    # --- variables -----------------------------------------------------------------------------------
-    outputs: list[int] = []
-    for idx, sv in enumerate(root.find("ModelVariables").findall("ScalarVariable"), start=1):
-        spec = specs.get(sv.get("name"))
-        if spec is None:
-            raise RuntimeError(f"modelDescription variable {sv.get('name')!r} has no unit specification")
-        real = sv.find("Real")
-        real.set("unit", spec.unit)
-        if spec.bound is not None:
-            real.set("min", repr(float(spec.bound.lo)))
-            real.set("max", repr(float(spec.bound.hi)))
-        if real.get("start") is not None:  # pythonfmu writes 16 digits: write the exact value
-            real.set("start", repr(float(start[spec.name])))
-        if spec.kind == "output":
-            outputs.append(idx)
-    # --- model structure --------------------------------------------------------------------------------
-    ms = root.find("ModelStructure")
-    for child in list(ms):
-        ms.remove(child)
-    out_el = ET.SubElement(ms, "Outputs")
-    for idx in outputs:
-        ET.SubElement(out_el, "Unknown", {"index": str(idx), "dependencies": ""})
-    init_el = ET.SubElement(ms, "InitialUnknowns")
-    for idx in outputs:
-        ET.SubElement(init_el, "Unknown", {"index": str(idx)})
-    return parseString(ET.tostring(root, encoding="UTF-8")).toprettyxml(indent="  ", encoding="UTF-8")
+    """Units, ranges, exact start values, ModelStructure and the DefaultExperiment (0 to 1200 s, te = 1 s)."""
+    markup = {
+        s.name: VariableMarkup(
+            unit=s.unit,
+            min=None if s.bound is None else float(s.bound.lo),
+            max=None if s.bound is None else float(s.bound.hi),
+            start=start.get(s.name),
+        )
+        for s in variable_table(n_layers)
+    }
+    return complete_model_description(xml_bytes, variables=markup, units=UNITS, stop_time=1200.0, step_size=1.0)
 
 
 def build_fmu(
@@ -137,10 +98,8 @@ def build_fmu(
     return build_python_fmu(
         out_path=Path(out_dir) / FMU_NAME,
         tag="plant",
-        class_name=MODEL_IDENTIFIER,
-        class_module="slave",
-        package_files=shipped_modules(_HERE, _PHYSICS_MODULES),
-        resources={"well_defaults.json": defaults.encode("utf-8")},
+        slave=LayeredInjectionWell,
+        resources={DEFAULTS_FILE: defaults.encode("utf-8")},
         complete=lambda xml: _complete_model_description(xml, params.n_layers, start),
         package_doc="Private copy of the waterflood-cosim plant physics and its FMI slave.",
     )

@@ -6,12 +6,12 @@ pythonfmu slave module is a one-line file importing :class:`LayeredInjectionWell
 
 The FMI boundary (the guard rules: every entry point total, refused values and calls logged at fmi2Error and
 answered by fmi2Discard at the next doStep; the life cycle; the checksummed state format; the exit work-around
-for pythonfmu) is :class:`fmu_plant.fmi_base.GuardedSlave`, shared with the controller FMUs; read its module
-docstring for what pythonfmu 0.7 makes of our answers. This class adds the plant's variables and ranges
-(:mod:`fmu_plant.variables`), the plant step (atomic: a failed or interrupted step leaves the state as it was;
-a communication point that does not continue the previous step, a non-positive or non-finite step and a step
-longer than :func:`max_step_s` are answered with fmi2Discard), and its part of the FMU state (the model's state,
-validated completely before anything changes).
+for pythonfmu; the registration of the variable table) is :class:`fmu_plant.fmi.GuardedSlave`, shared with the
+controller and set-point FMUs; read :mod:`fmu_plant.fmi.guarded` for what pythonfmu 0.7 makes of our answers.
+This class adds the plant's variables and ranges (:mod:`fmu_plant.variables`), the plant step (atomic: a failed
+or interrupted step leaves the state as it was; a communication point that does not continue the previous step,
+a non-positive or non-finite step and a step longer than :func:`max_step_s` are answered with fmi2Discard), and
+its part of the FMU state (the model's state, validated completely before anything changes).
 """
 
 from __future__ import annotations
@@ -24,21 +24,12 @@ import os
 from collections.abc import Callable
 from typing import Any
 
-from pythonfmu import Fmi2Causality, Fmi2Variability, Real
-from pythonfmu.enums import Fmi2Initial, Fmi2Status
+from pythonfmu.enums import Fmi2Status
 
 from ._version import __version__
 from .dynamics import TUNABLE_FIELDS, WellDynamics
 from .exceptions import PlantError
-from .fmi_base import (
-    EXIT_GUARDED,
-    STEPPING,
-    GuardedSlave,
-    StateCodec,
-    StateFormatError,
-    finite_number,
-    guard_exit,
-)
+from .fmi import EXIT_GUARDED, STEPPING, GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
 from .params import WellParams
 from .variables import MAX_STEP_MICRO_STEPS, MICRO_STEP, VarSpec, max_step_s, parameter_values, variable_table
 
@@ -102,6 +93,11 @@ def _read_defaults(resources: str | None) -> dict[str, Any]:
     return defaults
 
 
+def _violation(spec: VarSpec, what: str, x: float) -> str:
+    """'' if ``x`` is in the variable's range (or it has none), else the message naming ``what``."""
+    return spec.bound.violation(what, x) if spec.bound is not None else ""
+
+
 class LayeredInjectionWell(GuardedSlave):
     """Layered water-injection well: nozzle and ground-valve openings in, flows, pressures and pump state out."""
 
@@ -114,6 +110,7 @@ class LayeredInjectionWell(GuardedSlave):
     STATE_CODEC = _CODEC
     FMU_VERSION = __version__
     STATE_ERRORS = (StateFormatError, PlantError)
+    OUTPUT_VARIABILITY = "continuous"
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -125,13 +122,12 @@ class LayeredInjectionWell(GuardedSlave):
         self._values = parameter_values(params, params.beta_init, defaults.get("micro_step", 0.1))
         for s in self._specs:
             if s.kind == "input":
-                self._values[s.name] = float(params.beta_init[s.index] if s.key == "beta" else params.beta0_init)
+                self._values[s.name] = float(params.beta_init[s.index] if s.index is not None else params.beta0_init)
         self._base = params.to_dict()  # name / description / beta_init for rebuilding WellParams
         self._vector_names = {b: [f"{b}[{i + 1}]" for i in range(self._n)] for b in ("beta", "beta_act0")}
         self._model: WellDynamics | None = None
         self._changed: set[str] = set()  # tunable fields set since the model last saw them
-        for s in self._specs:
-            self._register(s)
+        self._register_variables(self._specs)
         names = "\n".join(s.name for s in self._specs).encode("utf-8")
         self._signature = {
             "model": type(self).__name__,
@@ -143,39 +139,7 @@ class LayeredInjectionWell(GuardedSlave):
     # ------------------------------------------------------------------------------------------------
     # variables
     # ------------------------------------------------------------------------------------------------
-    def _register(self, s: VarSpec) -> None:
-        if s.kind == "output":
-            var = Real(
-                s.name,
-                causality=Fmi2Causality.output,
-                variability=Fmi2Variability.continuous,
-                initial=Fmi2Initial.calculated,
-                description=s.description,
-                getter=lambda s=s: self._get_output(s),
-            )
-        elif s.kind == "input":
-            var = Real(
-                s.name,
-                causality=Fmi2Causality.input,
-                variability=Fmi2Variability.continuous,
-                description=s.description,
-                getter=lambda s=s: self._values[s.name],
-                setter=lambda v, s=s: self._set_value(s, v),
-            )
-        else:
-            var = Real(
-                s.name,
-                causality=Fmi2Causality.parameter,
-                variability=Fmi2Variability.tunable if s.tunable else Fmi2Variability.fixed,
-                initial=Fmi2Initial.exact,
-                description=s.description,
-                getter=lambda s=s: self._values[s.name],
-                setter=lambda v, s=s: self._set_value(s, v),
-            )
-        self._register_spec(s, var)
-
-    def _read_value(self, spec: VarSpec, vr: int) -> float:
-        """What the registered getter returns, without its two call layers (getReal reads every output)."""
+    def _read_value(self, spec: VarSpec) -> float:
         return self._get_output(spec) if spec.kind == "output" else self._values[spec.name]
 
     def _get_output(self, s: VarSpec) -> float:
@@ -195,7 +159,7 @@ class LayeredInjectionWell(GuardedSlave):
             self._reject(s.name, f"{s.name}: expected a finite value, got {v!r}; value not applied")
             return
         if s.kind == "input" or s.key == "beta_act0":
-            msg = s.bound.violation(f"{s.name}: opening", v)
+            msg = _violation(s, f"{s.name}: opening", v)
             if msg:
                 self._reject(s.name, f"{msg}; value not applied")
                 return
@@ -207,7 +171,7 @@ class LayeredInjectionWell(GuardedSlave):
             )
             return
         if s.key == "micro_step":
-            msg = s.bound.violation(f"{s.name}: internal step", v)
+            msg = _violation(s, f"{s.name}: internal step", v)
             if msg:
                 self._reject(s.name, f"{msg}; value not applied")
                 return
@@ -268,7 +232,7 @@ class LayeredInjectionWell(GuardedSlave):
     # ------------------------------------------------------------------------------------------------
     # FMI life cycle (the guards are GuardedSlave's)
     # ------------------------------------------------------------------------------------------------
-    def _on_setup(self, start: float) -> None:
+    def _on_setup(self, start: float) -> None:  # noqa: ARG002 - the model is rebuilt from the new start time
         self._model = None
 
     def _on_exit_initialization(self) -> None:
@@ -315,7 +279,7 @@ class LayeredInjectionWell(GuardedSlave):
     def _state_value(self, name: str, v: Any) -> float:
         x = finite_number(f"values[{name!r}]", v)
         spec = next(s for s in self._specs if s.name == name)
-        msg = spec.bound.violation(name, x)
+        msg = _violation(spec, name, x)
         if msg:
             raise StateFormatError(f"values: {msg}")
         return x

@@ -183,10 +183,10 @@ def parameter_values(params: WellParams, beta_act0, micro_step_s: float) -> dict
     return out
 
 
-def _layer_generic(spec: VarSpec) -> tuple[str, str]:
+def _layer_generic(spec: VarSpec, index: int) -> tuple[str, str]:
     """Name and description of a per-layer variable with the layer index written as ``i``."""
     base = spec.name.split("[")[0]
-    desc = spec.description.replace(f", layer {spec.index + 1}", "").replace(f" layer {spec.index + 1}", " layer i")
+    desc = spec.description.replace(f", layer {index + 1}", "").replace(f" layer {index + 1}", " layer i")
     return f"{base}[i]", desc
 
 
@@ -202,7 +202,7 @@ def markdown_table() -> str:
     ]
     seen: set[str] = set()
     for s in variable_table(1):
-        name, desc = _layer_generic(s) if s.index is not None else (s.name, s.description)
+        name, desc = _layer_generic(s, s.index) if s.index is not None else (s.name, s.description)
         if name in seen:
             continue
         seen.add(name)

@@ -551,7 +551,7 @@ def test_different_fmus_in_one_process_do_not_clash(scenario_fmus, built_fmu, tm
     """The plant FMU, a fusion FMU of one scenario and an MPC FMU of another (and two MPC FMUs of different
     scenarios) in one process: every FMU has its own slave module and package and reads its own resources
     (pythonfmu issue #228: resources folders on sys.path share same-named modules)."""
-    from fmu_plant.fmi_build import fmu_module_names
+    from fmu_plant.fmi import fmu_module_names
 
     fusion_a = scenario_fmus["paper_flow_control"]["fusion"]
     mpc_b = scenario_fmus["paper_model_mismatch"]["mpc"]

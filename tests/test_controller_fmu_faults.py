@@ -56,7 +56,7 @@ def _profile(kind: str, path: Path) -> FmuProfile:
         input_value=1.5,
         outputs=outputs,
         codec="controllers.fmu_slave:encode_state,decode_state",
-        exit_probe=f"{PACKAGE}.fmi_base:EXIT_GUARDED",
+        exit_probe=f"{PACKAGE}.fmi:EXIT_GUARDED",
         types=("Real", "Integer"),
         state_key="controller",
         state_key_message="saved controller state",

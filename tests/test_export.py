@@ -154,7 +154,7 @@ def test_setpoint_fmu_gives_the_scenario_s_setpoints(tmp_path, fmu_run):
     of two scenarios in one process (their own module names) keep their own values."""
     from fmpy.validation import validate_fmu
 
-    from fmu_plant.fmi_build import fmu_module_names
+    from fmu_plant.fmi import fmu_module_names
 
     mismatch = load_scenario("paper_model_mismatch")
     flow = load_scenario("paper_flow_control")

@@ -226,7 +226,7 @@ def test_fmu_is_self_contained(built_fmu, tmp_path, fmu_run):
         print(json.dumps({"out": out, "modules": mods}))
     """)
     )
-    from fmu_plant.fmi_build import fmu_module_names
+    from fmu_plant.fmi import fmu_module_names
 
     env = {"PYTHONPATH": str(_bare_python_path(tmp_path)), "PATH": os.environ.get("PATH", "")}
     proc = subprocess.run(

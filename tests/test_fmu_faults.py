@@ -43,7 +43,7 @@ def _profile(path: Path) -> FmuProfile:
         input_value=0.4,
         outputs=OUTPUTS,
         codec="fmu_plant.slave:encode_state,decode_state",
-        exit_probe=f"{PACKAGE}.fmi_base:EXIT_GUARDED",
+        exit_probe=f"{PACKAGE}.fmi:EXIT_GUARDED",
     )
 
 

@@ -141,27 +141,30 @@ def export_system(
                 raise CosimError(f"the controller FMU {name} is a {probe.kind} controller, not {kind}")
         finally:
             probe.close()
+    if scenario.plant is None:  # derived when the scenario is checked
+        raise CosimError(f"{scenario.source}: the scenario has no plant (scenario.plant is None)")
     with OutputStage(out, manifest=MANIFEST) as stage:
         plant = stage.path(FMU_NAME)
+        folder = plant.parent  # the stage's folder
         # the plant FMU's own defaults are the scenario's plant at rest at its initial openings, so that it starts
         # right in a tool that ignores the system's start values; the system files set them all the same
         at_rest = scenario.plant.replace(
             beta_init=tuple(scenario.initial_openings), beta0_init=float(scenario.ground_valve)
         )
-        build_fmu(stage.dir, at_rest, micro_step_s=scenario.te_s / 10.0)
+        build_fmu(folder, at_rest, micro_step_s=scenario.te_s / 10.0)
         ctrl = stage.path(controller_fmu_name(kind))
         if controller_fmu is not None:
             shutil.copyfile(controller_fmu, ctrl)
         else:
-            built = _build_controller_fmu(scenario, kind, stage.dir, weights)
+            built = _build_controller_fmu(scenario, kind, folder, weights)
             if built != ctrl:
                 os.replace(built, ctrl)
         setpoints = stage.path(SETPOINT_FMU_NAME)
-        build_setpoint_fmu(scenario, stage.dir)
+        build_setpoint_fmu(scenario, folder)
         spec = system_spec(scenario, kind, plant, ctrl, setpoints)
         stage.path(OSP_FILE).write_bytes(osp_document(spec))
         stage.path(EVENTS_FILE).write_bytes(events_document(spec))
-        write_ssp(spec, stage.dir, stage.path(f"{spec.name}.ssp"), _units())
+        write_ssp(spec, folder, stage.path(f"{spec.name}.ssp"), _units())
         manifest = {
             "format": "waterflood-cosim system 1",
             "scenario": scenario.name,

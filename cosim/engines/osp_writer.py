@@ -20,7 +20,7 @@ from pathlib import Path
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
-from fmu_plant.fmi_build import fmi_double
+from fmu_plant.fmi import fmi_double
 
 from ..exceptions import CosimError
 from .system import ParameterEvent, SystemSpec

@@ -1,9 +1,9 @@
 """FMI 2.0 co-simulation slave of a scenario's set-points: outputs ``r[i]`` (m^3/h), no inputs or parameters.
 
 Inside the built FMU (``WaterfloodSetpoints.fmu``, :func:`cosim.engines.source_fmu.build_setpoint_fmu`) this
-module lives in the FMU's private package next to a copy of the shared FMI boundary
-(:mod:`fmu_plant.fmi_base`), under names unique to the FMU's content (:mod:`fmu_plant.fmi_build`); it imports
-nothing else but the standard library and pythonfmu. The set-points come from ``setpoints.json`` in the FMU's
+module lives in the FMU's private package next to a copy of the shared FMI boundary (:mod:`fmu_plant.fmi`),
+under names unique to the FMU's content (:func:`fmu_plant.fmi.build_python_fmu`); it imports nothing else but
+the standard library and pythonfmu. The set-points come from ``setpoints.json`` in the FMU's
 own resources folder: the scenario's set-points at its sampling instants t0 + k te (t0 = 0), stored as the
 samples where they change.
 
@@ -14,7 +14,7 @@ Semantics
   first value, after the last sample the last one.
 * After initialisation the outputs are the set-points at the start time; after ``fmi2DoStep(t, h)`` those at
   t + h. So a fixed-step master hands the controller r(t_k) in its step from t_k.
-* The boundary is the project's (:class:`fmu_plant.fmi_base.GuardedSlave`): every entry point total, a refused
+* The boundary is the project's (:class:`fmu_plant.fmi.GuardedSlave`): every entry point total, a refused
   call logged and answered with fmi2Discard at the next doStep, never fmi2Fatal; setting an output is refused.
   A non-positive or non-finite step, or a communication point that does not continue the previous step, is
   discarded. The FMU state (the current time) can be saved, serialised and restored.
@@ -30,20 +30,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from pythonfmu import Fmi2Causality, Fmi2Variability, Real
-from pythonfmu.enums import Fmi2Initial, Fmi2Status
-
-try:  # inside the FMU the private package holds a copy of the shared FMI boundary
-    from .fmi_base import GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
-except ImportError:  # in the project
-    from fmu_plant.fmi_base import GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
+from fmu_plant.fmi import TIME_TOL, GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
 
 __all__ = ["DATA_FILE", "DATA_FORMAT", "STATE_MAGIC", "WaterfloodSetpoints", "check_table", "read_table"]
 
 DATA_FILE = "setpoints.json"
 DATA_FORMAT = "waterflood setpoints 1"
 STATE_MAGIC = b"WFSETPT\x00"
-_TIME_TOL = 1e-9  # fraction of te: instants closer than this are the same instant
 
 
 def check_table(table: Any) -> dict[str, Any]:
@@ -83,10 +76,12 @@ def read_table(resources: str | None) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class _Spec:
+    """One output ``r[i]`` (the only variables of this FMU)."""
+
     name: str
     index: int
+    description: str
     kind: str = "output"
-    type: str = "Real"
 
 
 class WaterfloodSetpoints(GuardedSlave):
@@ -97,37 +92,31 @@ class WaterfloodSetpoints(GuardedSlave):
     license = "MIT"
     version = "1"
     STATE_CODEC = StateCodec(STATE_MAGIC, 1)
+    OUTPUT_VARIABILITY = "discrete"
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._table = read_table(self.resources)
         self._time = self._table["t0"]
         self._r = list(self._table["values"][0])
-        for i in range(self._table["n"]):
-            spec = _Spec(f"r[{i + 1}]", i)
-            var = Real(
-                spec.name,
-                causality=Fmi2Causality.output,
-                variability=Fmi2Variability.discrete,
-                initial=Fmi2Initial.calculated,
-                description=f"flow set-point of layer {i + 1} (sampled at te, held between samples)",
-                getter=lambda i=i: self._r[i],
-            )
-            self._register_spec(spec, var)
+        self._register_variables(
+            _Spec(f"r[{i + 1}]", i, f"flow set-point of layer {i + 1} (sampled at te, held between samples)")
+            for i in range(self._table["n"])
+        )
         self._signature = {"model": type(self).__name__, "n_layers": self._table["n"], "te": self._table["te"]}
         guard_exit(self.resources, type(self).__name__)
 
     def _at(self, t: float) -> list[float]:
         """The set-points at time ``t``: those of the last sampling instant at or before it."""
         tab = self._table
-        k = math.floor((t - tab["t0"]) / tab["te"] + _TIME_TOL)
+        k = math.floor((t - tab["t0"]) / tab["te"] + TIME_TOL)
         j = bisect.bisect_right(tab["samples"], max(k, 0)) - 1
         return list(tab["values"][j])
 
-    def _read_value(self, spec: Any, vr: int) -> float:
+    def _read_value(self, spec: _Spec) -> float:
         return self._r[spec.index]
 
-    def _set_value(self, spec: Any, value: Any) -> None:  # only outputs exist: GuardedSlave refuses those
+    def _set_value(self, spec: _Spec, value: Any) -> None:  # noqa: ARG002 - only outputs exist: GuardedSlave refuses those
         self._refuse_call(f"set({spec.name}): {spec.name} is an output; value not applied")
 
     def _on_setup(self, start: float) -> None:
@@ -139,16 +128,7 @@ class WaterfloodSetpoints(GuardedSlave):
         self._r = self._at(self._time)
 
     def _step(self, call: str, t: float, h: float) -> bool:
-        tol = _TIME_TOL * self._table["te"]
-        if not (math.isfinite(h) and h > 0):
-            self.log(f"{call} rejected: step size must be a finite number > 0 s, got {h!r}", Fmi2Status.discard)
-            return False
-        if not math.isfinite(t) or not math.isclose(t, self._time, rel_tol=1e-12, abs_tol=tol):
-            self.log(
-                f"{call} rejected: communication point t = {t!r} s does not continue the previous step, which "
-                f"ended at {self._time!r} s (restore a saved state to go back in time)",
-                Fmi2Status.discard,
-            )
+        if not self._continues(call, t, h, self._time, TIME_TOL * self._table["te"]):
             return False
         self._time = t + h
         self._r = self._at(self._time)
@@ -161,10 +141,15 @@ class WaterfloodSetpoints(GuardedSlave):
     def _extra_state(self) -> dict[str, Any]:
         return {"time": self._time}
 
-    def _state_value(self, name: str, v: Any) -> Any:
+    def _state_value(self, name: str, v: Any) -> Any:  # noqa: ARG002 - GuardedSlave's hook; no value is valid
         raise StateFormatError(f"this FMU has no inputs or parameters, the state gives {name!r}")
 
-    def _restore_extra(self, p: dict[str, Any], values: dict[str, Any], t_start: float) -> Callable[[], None]:
+    def _restore_extra(
+        self,
+        p: dict[str, Any],
+        values: dict[str, Any],  # noqa: ARG002 - GuardedSlave's hook; this FMU has no values
+        t_start: float,  # noqa: ARG002 - the time is the FMU's own
+    ) -> Callable[[], None]:
         t = finite_number("time", p["time"])
 
         def apply() -> None:

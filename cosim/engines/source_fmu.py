@@ -7,9 +7,9 @@ the set-points at the scenario's sampling instants (what our master hands the co
 :meth:`cosim.scenario.Scenario.setpoints_at`, so ramps, square waves and wave codes come out exactly as in our
 master; its slave (:mod:`cosim.engines.setpoint_slave`) only looks them up.
 
-It is built like the plant and the controller FMUs (:func:`fmu_plant.fmi_build.build_python_fmu`): the slave and
-a copy of the shared FMI boundary (:mod:`fmu_plant.fmi_base`) ship as a private package under names unique to
-the FMU's content, the table as a resource, units and a complete ModelStructure in modelDescription.xml.
+It is built like the plant and the controller FMUs (:func:`fmu_plant.fmi.build_python_fmu`): the slave and a
+copy of the shared FMI boundary (:mod:`fmu_plant.fmi`) ship as a private package under names unique to the FMU's
+content, the table as a resource, units and a complete ModelStructure in modelDescription.xml.
 """
 
 from __future__ import annotations
@@ -17,21 +17,16 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from xml.dom.minidom import parseString
-from xml.etree import ElementTree as ET
 
-from fmu_plant import fmi_base
-from fmu_plant.fmi_build import build_python_fmu, fmi_double, unit_definitions
+from fmu_plant.fmi import VariableMarkup, build_python_fmu, complete_model_description
 
 from ..scenario import Scenario
-from .setpoint_slave import DATA_FILE, DATA_FORMAT, check_table
+from .setpoint_slave import DATA_FILE, DATA_FORMAT, WaterfloodSetpoints, check_table
 
 __all__ = ["SETPOINT_FMU_NAME", "SETPOINT_MODEL_IDENTIFIER", "build_setpoint_fmu", "markdown_table", "setpoint_table"]
 
-SETPOINT_MODEL_IDENTIFIER = "WaterfloodSetpoints"
+SETPOINT_MODEL_IDENTIFIER = WaterfloodSetpoints.__name__
 SETPOINT_FMU_NAME = f"{SETPOINT_MODEL_IDENTIFIER}.fmu"
-_SLAVE = Path(__file__).with_name("setpoint_slave.py")
-_FMI_BASE = Path(fmi_base.__file__)
 #: the unit of the outputs
 _UNITS = {"m3/h": {"m": 3, "s": -1, "factor": 1.0 / 3600.0}}
 
@@ -61,32 +56,19 @@ def setpoint_table(scenario: Scenario, t0: float = 0.0) -> dict:
 
 def _complete_model_description(xml_bytes: bytes, scenario: Scenario) -> bytes:
     """Units, a complete ModelStructure and a DefaultExperiment, which pythonfmu does not write."""
-    root = ET.fromstring(xml_bytes)
-    root.set(
-        "description",
+    description = (
         f"Set-points r[i] (m3/h) of the layers of scenario {scenario.name}, sampled every te = {scenario.te_s:g} s "
-        f"from t = 0 to {scenario.duration_s:g} s (held before and after)",
+        f"from t = 0 to {scenario.duration_s:g} s (held before and after)"
     )
-    root.insert(list(root).index(root.find("CoSimulation")) + 1, unit_definitions(_UNITS))
-    if root.find("DefaultExperiment") is None:
-        de = ET.Element(
-            "DefaultExperiment",
-            {"startTime": "0.0", "stopTime": fmi_double(scenario.duration_s), "stepSize": fmi_double(scenario.te_s)},
-        )
-        root.insert(list(root).index(root.find("ModelVariables")), de)
-    outputs = []
-    for idx, sv in enumerate(root.find("ModelVariables").findall("ScalarVariable"), start=1):
-        sv.find("Real").set("unit", "m3/h")
-        outputs.append(idx)
-    ms = root.find("ModelStructure")
-    for child in list(ms):
-        ms.remove(child)
-    out_el = ET.SubElement(ms, "Outputs")
-    init_el = ET.SubElement(ms, "InitialUnknowns")
-    for idx in outputs:
-        ET.SubElement(out_el, "Unknown", {"index": str(idx), "dependencies": ""})
-        ET.SubElement(init_el, "Unknown", {"index": str(idx)})
-    return parseString(ET.tostring(root, encoding="UTF-8")).toprettyxml(indent="  ", encoding="UTF-8")
+    markup = {f"r[{i + 1}]": VariableMarkup(unit="m3/h") for i in range(scenario.n_layers)}
+    return complete_model_description(
+        xml_bytes,
+        variables=markup,
+        units=_UNITS,
+        stop_time=scenario.duration_s,
+        step_size=scenario.te_s,
+        description=description,
+    )
 
 
 def build_setpoint_fmu(scenario: Scenario, out_dir: str | os.PathLike) -> Path:
@@ -99,9 +81,7 @@ def build_setpoint_fmu(scenario: Scenario, out_dir: str | os.PathLike) -> Path:
     return build_python_fmu(
         out_path=Path(out_dir) / SETPOINT_FMU_NAME,
         tag="setpoints",
-        class_name=SETPOINT_MODEL_IDENTIFIER,
-        class_module="setpoint_slave",
-        package_files={"setpoint_slave.py": _SLAVE, "fmi_base.py": _FMI_BASE},
+        slave=WaterfloodSetpoints,
         resources={DATA_FILE: (json.dumps(table, indent=1) + "\n").encode("utf-8")},
         complete=lambda xml: _complete_model_description(xml, scenario),
         package_doc=f"Private copy of the waterflood-cosim set-point source of scenario {scenario.name}.",

@@ -22,7 +22,7 @@ from pathlib import Path
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
-from fmu_plant.fmi_build import fmi_double
+from fmu_plant.fmi import fmi_double
 
 from .osp_writer import EVENTS_FILE, events_document
 from .system import SystemSpec
@@ -88,12 +88,12 @@ def ssd_document(spec: SystemSpec, units: dict[str, dict[str, float]] | None = N
                 else:
                     ET.SubElement(p, _q("ssv", "Real"), {"value": _num(value)})
     connections = ET.SubElement(system, _q("ssd", "Connections"))
-    for k in spec.connections:
+    for link in spec.connections:
         ET.SubElement(
             connections,
             _q("ssd", "Connection"),
-            {"startElement": k.start_component, "startConnector": k.start, "endElement": k.end_component,
-             "endConnector": k.end},
+            {"startElement": link.start_component, "startConnector": link.start, "endElement": link.end_component,
+             "endConnector": link.end},
         )  # fmt: skip
     annotations = ET.SubElement(system, _q("ssd", "Annotations"))
     osp = ET.SubElement(

@@ -150,6 +150,8 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
     plant_vars = {v.name: v for v in plant_md.modelVariables}
     ctrl_vars = {v.name: v for v in ctrl_md.modelVariables}
     # the plant: every parameter as our master sets it, the openings and the ground valve as start values
+    if scenario.plant is None:  # derived when the scenario is checked
+        raise CosimError(f"{scenario.source}: the scenario has no plant (scenario.plant is None)")
     params = plant_parameters(scenario.plant, scenario.initial_openings, te / 10.0)
     inputs = {f"beta[{i + 1}]": float(scenario.initial_openings[i]) for i in range(n)}
     inputs["beta0"] = float(scenario.ground_valve)

@@ -1,7 +1,8 @@
-"""The hardened FMI 2.0 co-simulation boundary shared by every FMU of this project (pythonfmu 0.7).
+"""The guarded FMI 2.0 co-simulation slave shared by every FMU of this project (pythonfmu 0.7).
 
-The plant slave (:mod:`fmu_plant.slave`) and the controller slave (:mod:`controllers.fmu_slave`) both derive
-from :class:`GuardedSlave`; each FMU ships a copy of this module in its private package.
+The plant slave (:mod:`fmu_plant.slave`), the controller slaves (:mod:`controllers.fmu_slave`) and the set-point
+source (:mod:`cosim.engines.setpoint_slave`) derive from :class:`GuardedSlave`; each FMU ships a copy of
+:mod:`fmu_plant.fmi` in its private package (:mod:`fmu_plant.fmi.bundle`).
 
 What pythonfmu 0.7 makes of our answers
 ---------------------------------------
@@ -43,166 +44,38 @@ enterInitializationMode -> ``initialization`` -> exitInitializationMode -> ``ste
 only in ``stepping``; values can be set in every phase but ``terminated``; getReal and the FMU-state calls work
 in every phase; fmi2Terminate twice is a no-op with a warning.
 
-The FMU state is a versioned, checksummed byte format (:class:`StateCodec`: magic, format version, payload
-length, SHA-256 of the payload, JSON payload), validated completely before anything changes. pythonfmu's
-exit-time heap corruption is worked around in :func:`guard_exit`.
+The FMU state is a versioned, checksummed byte format (:class:`fmu_plant.fmi.state.StateCodec`: magic, format
+version, payload length, SHA-256 of the payload, JSON payload), validated completely before anything changes.
+pythonfmu's exit-time heap corruption is worked around in :func:`fmu_plant.fmi.exit_guard.guard_exit`.
 """
 
 from __future__ import annotations
 
-import ctypes
 import functools
-import hashlib
-import json
 import math
-import os
-import struct
-import sys
-from collections.abc import Callable
-from pathlib import Path
-from typing import Any
+from collections.abc import Callable, Iterable
+from typing import Any, ClassVar
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
+from pythonfmu.variables import ScalarVariable
+
+from .registration import pythonfmu_variable, spec_type
+from .state import FmuState, RefusedState, StateCodec, StateFormatError, finite_number
+from .steps import step_refusal
 
 __all__ = [
-    "EXIT_GUARDED",
     "INITIALIZATION",
     "INSTANTIATED",
     "PHASES",
     "STEPPING",
     "TERMINATED",
-    "FmuState",
     "GuardedSlave",
-    "RefusedState",
-    "StateCodec",
-    "StateFormatError",
     "entry",
-    "finite_number",
-    "guard_exit",
 ]
 
 INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initialization", "stepping", "terminated"
 PHASES = (INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED)
-
-
-# ---------------------------------------------------------------------------------------------------
-# serialised FMU state: magic, format version, payload length, SHA-256 of the payload, payload (JSON)
-# ---------------------------------------------------------------------------------------------------
-_HEADER = struct.Struct("<8sHI32s")  # magic, version, payload length, sha256(payload)
-
-
-class StateFormatError(ValueError):
-    """Serialised bytes that are not a state of this FMU (the message says why)."""
-
-
-class StateCodec:
-    """The byte form of an FMU state of one FMU type: ``magic`` (8 bytes) and format ``version`` identify it."""
-
-    def __init__(self, magic: bytes, version: int) -> None:
-        if not isinstance(magic, bytes) or len(magic) != 8:
-            raise ValueError(f"magic must be 8 bytes, got {magic!r}")
-        self.magic = magic
-        self.version = int(version)
-
-    def encode(self, payload: dict[str, Any]) -> bytes:
-        """The serialised form of a state payload (plain JSON data): header with length and checksum, then JSON."""
-        body = json.dumps(payload, sort_keys=True, separators=(",", ":")).encode("utf-8")
-        return _HEADER.pack(self.magic, self.version, len(body), hashlib.sha256(body).digest()) + body
-
-    def decode(self, blob: bytes) -> dict[str, Any]:
-        """The payload of serialised state bytes; :class:`StateFormatError` if the bytes are not a whole state.
-
-        Checked in this order: length of the header, magic, format version, payload length, checksum, JSON object.
-        """
-        if not isinstance(blob, bytes | bytearray):
-            raise StateFormatError(f"expected bytes, got {type(blob).__name__}")
-        blob = bytes(blob)
-        if len(blob) < _HEADER.size:
-            raise StateFormatError(f"{len(blob)} bytes is shorter than the {_HEADER.size}-byte header of a state")
-        magic, version, length, digest = _HEADER.unpack_from(blob)
-        if magic != self.magic:
-            raise StateFormatError(f"the bytes do not start with {self.magic!r}: not a state of this FMU")
-        if version != self.version:
-            raise StateFormatError(f"unsupported state format version {version}, this FMU reads {self.version}")
-        body = blob[_HEADER.size :]
-        if len(body) != length:
-            raise StateFormatError(f"truncated or padded: the header announces {length} payload bytes, got {len(body)}")
-        if hashlib.sha256(body).digest() != digest:
-            raise StateFormatError("checksum mismatch: the state bytes are corrupted")
-        try:
-            payload = json.loads(body.decode("utf-8"))
-        except (UnicodeDecodeError, ValueError) as exc:
-            raise StateFormatError(f"the payload is not valid JSON: {exc}") from None
-        if not isinstance(payload, dict):
-            raise StateFormatError(f"the payload must be a JSON object, got {type(payload).__name__}")
-        return payload
-
-
-class FmuState:
-    """An FMU state handed to the host by fmi2GetFMUstate / fmi2DeSerializeFMUstate (plain JSON data)."""
-
-    __slots__ = ("payload",)
-
-    def __init__(self, payload: dict[str, Any]) -> None:
-        self.payload = payload
-
-
-class RefusedState:
-    """What fmi2DeSerializeFMUstate hands out for bytes that are not a state: restoring it is refused."""
-
-    __slots__ = ("reason",)
-
-    def __init__(self, reason: str) -> None:
-        self.reason = reason
-
-
-def finite_number(name: str, v: Any) -> float:
-    """A finite number of a saved state (:class:`StateFormatError` naming ``name`` otherwise)."""
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise StateFormatError(f"{name} must be a number, got {type(v).__name__}")
-    x = float(v)
-    if not math.isfinite(x):
-        raise StateFormatError(f"{name} is {x!r}, expected a finite number")
-    return x
-
-
-# ---------------------------------------------------------------------------------------------------
-# work-around for pythonfmu's exit-time use-after-free
-# ---------------------------------------------------------------------------------------------------
-# pythonfmu's library keeps its interpreter guard in a static std::shared_ptr (``pyState``) and resets it from
-# an ELF destructor (onLibraryUnload -> finalizePythonInterpreter). The library is never unloaded (its
-# GNU_UNIQUE symbols make glibc mark it NODELETE, so fmi2FreeInstance + dlclose do not help), so at exit() the
-# C++ static destructor of ``pyState`` runs first (an exit handler) and frees the guard, and the ELF destructor
-# then writes into the freed block: heap corruption ("corrupted double-linked list", "free(): corrupted unsorted
-# chunks") in some exits of a Python host and in every exit of a C host, where pythonfmu started the
-# interpreter. The work-around registers finalizePythonInterpreter itself (a ``void (void)`` C function) as an
-# exit handler: registered after the library's statics, it runs before them and empties ``pyState`` while it is
-# alive (in a C host this is also where pythonfmu finalises the interpreter, as it would have); the later
-# destructor and ELF destructor then find it empty. The library is pinned (RTLD_NODELETE) so that the handler
-# can never outlive it. Each FMU has its own copy of the library (binaries/<platform>/<modelIdentifier>.so) and
-# of this module, so each registers its own handler.
-EXIT_GUARDED: list[str] = []  # libraries whose guard release is registered (read by tests)
-
-
-def guard_exit(resources: str | None, model_identifier: str) -> None:
-    """Register pythonfmu's ``finalizePythonInterpreter`` as a C exit handler, once per FMU library."""
-    if sys.platform != "linux" or not resources:
-        return
-    lib_path = str(Path(resources).parent / "binaries" / "linux64" / f"{model_identifier}.so")
-    if lib_path in EXIT_GUARDED or not os.path.isfile(lib_path):
-        return
-    try:  # only the library already loaded by the host; pinned so that it is never unmapped before exit
-        lib = ctypes.CDLL(lib_path, mode=os.RTLD_NOW | os.RTLD_NOLOAD | os.RTLD_NODELETE)
-        release = ctypes.cast(lib.finalizePythonInterpreter, ctypes.c_void_p)
-        register = ctypes.CDLL(None)["__cxa_atexit"]
-    except (OSError, AttributeError):
-        return
-    register.argtypes, register.restype = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p], ctypes.c_int
-    # __cxa_atexit(f, arg, dso): f(arg) at exit. f takes no argument; the x86-64 and AArch64 calling conventions
-    # let a function ignore an argument passed in a register. dso NULL: run at exit, not at a dlclose.
-    if register(release, None, None) == 0:
-        EXIT_GUARDED.append(lib_path)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -252,12 +125,14 @@ _TYPE_DEFAULTS: dict[str, Any] = {"Real": math.nan, "Integer": 0, "Boolean": Fal
 class GuardedSlave(Fmi2Slave):
     """pythonfmu slave with the guard rules, the life cycle and the checksummed state of the module docstring.
 
-    A subclass registers its variables with :meth:`_register_spec` (a spec has ``name``, ``kind`` "input",
-    "output" or "parameter", and ``type`` "Real" or "Integer"; a spec without ``type`` is Real) and implements
+    A subclass registers its variable table with :meth:`_register_variables` (the specs of
+    :mod:`fmu_plant.fmi.registration`: ``name``, ``kind``, ``description``, optionally ``type`` "Real" or
+    "Integer" and ``tunable``), sets :attr:`OUTPUT_VARIABILITY`, and implements
 
-    * ``_read_value(spec, vr)`` and ``_set_value(spec, value)`` (the value checks; :meth:`_reject` refuses);
+    * ``_read_value(spec)`` and ``_set_value(spec, value)`` (the value checks; :meth:`_reject` refuses);
     * ``_on_setup(start)``, ``_on_exit_initialization()`` (build what the run needs; log why not);
-    * ``_step(call, t, h) -> bool``: an atomic step (only called in ``stepping`` with no refused call or value);
+    * ``_step(call, t, h) -> bool``: an atomic step (only called in ``stepping`` with no refused call or value;
+      :meth:`_continues` checks that a sampled FMU's step continues the previous one);
     * ``_extra_state() -> dict`` and ``_restore_extra(payload, values, t_start) -> apply`` for its part of the
       FMU state (validated completely before ``apply()`` changes anything), ``_state_value(name, v)`` for the
       check of one saved variable value;
@@ -270,6 +145,8 @@ class GuardedSlave(Fmi2Slave):
     STATE_CODEC: StateCodec = StateCodec(b"WFFMU\x00\x00\x00", 1)
     #: version written into every state (informative)
     FMU_VERSION = "0"
+    #: FMI variability of the outputs: "continuous" (the plant) or "discrete" (the sampled FMUs)
+    OUTPUT_VARIABILITY: ClassVar[str] = "continuous"
     #: exceptions whose message alone explains a refused state (others are logged with their repr)
     STATE_ERRORS: tuple[type[BaseException], ...] = (StateFormatError,)
 
@@ -289,7 +166,13 @@ class GuardedSlave(Fmi2Slave):
     # ------------------------------------------------------------------------------------------------
     # logging
     # ------------------------------------------------------------------------------------------------
-    def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: str | None = None, debug=None) -> None:
+    def log(
+        self,
+        msg: str,
+        status: Fmi2Status = Fmi2Status.ok,
+        category: str | None = None,
+        debug: bool | None = None,  # noqa: ARG002 - pythonfmu's signature (deprecated there, no effect)
+    ) -> None:
         """Queue a message for the host; always valid UTF-8 (pythonfmu's C++ side needs it)."""
         text = str(msg).encode("utf-8", "backslashreplace").decode("utf-8")
         super().log(text, status, category)
@@ -307,16 +190,27 @@ class GuardedSlave(Fmi2Slave):
     # ------------------------------------------------------------------------------------------------
     # variables
     # ------------------------------------------------------------------------------------------------
-    def _register_spec(self, spec: Any, var: Any) -> None:
+    def _register_variables(self, specs: Iterable[Any]) -> None:
+        """Register a variable table with pythonfmu, in value-reference order (:mod:`fmu_plant.fmi.registration`).
+
+        Every variable reads through :meth:`_read_value`; inputs and parameters are set through :meth:`_set_value`.
+        """
+        for s in specs:
+            settable = s.kind in ("input", "parameter")
+            var = pythonfmu_variable(
+                s,
+                getter=functools.partial(self._read_value, s),
+                setter=functools.partial(self._set_value, s) if settable else None,
+                output_variability=self.OUTPUT_VARIABILITY,
+            )
+            self._register_spec(s, var)
+
+    def _register_spec(self, spec: Any, var: ScalarVariable) -> None:
         """Register the pythonfmu variable ``var`` described by ``spec`` (value references in order)."""
         self.register_variable(var, nested=False)
         self._by_vr[var.value_reference] = spec
-        self._vr_type[var.value_reference] = self._spec_type(spec)
-        self._types_present.add(self._spec_type(spec))
-
-    @staticmethod
-    def _spec_type(spec: Any) -> str:
-        return getattr(spec, "type", "Real")
+        self._vr_type[var.value_reference] = spec_type(spec)
+        self._types_present.add(spec_type(spec))
 
     def _spec(self, call: str, vr: int) -> Any | None:
         s = self._by_vr.get(vr)
@@ -324,9 +218,9 @@ class GuardedSlave(Fmi2Slave):
             self._refuse_call(f"{call}: no variable has value reference {vr} (this FMU has 0..{len(self._by_vr) - 1})")
         return s
 
-    def _read_value(self, spec: Any, vr: int) -> Any:
-        """The current value of a variable (subclasses override; default: the registered getter)."""
-        return self.vars[vr].getter()
+    def _read_value(self, spec: Any) -> Any:  # pragma: no cover - every subclass overrides
+        """The current value of the variable ``spec``."""
+        raise NotImplementedError
 
     def _set_value(self, spec: Any, value: Any) -> None:  # pragma: no cover - every subclass overrides
         raise NotImplementedError
@@ -337,7 +231,7 @@ class GuardedSlave(Fmi2Slave):
 
         if kind not in self._types_present:
             what = (
-                f"{s.name} (value reference {vr}) is {a(self._spec_type(s))} variable"
+                f"{s.name} (value reference {vr}) is {a(spec_type(s))} variable"
                 if s
                 else (f"no variable has value reference {vr}")
             )
@@ -346,7 +240,7 @@ class GuardedSlave(Fmi2Slave):
             self._spec(call, vr)
         else:
             self._refuse_call(
-                f"{call}: {s.name} (value reference {vr}) is {a(self._spec_type(s))} variable, not {a(kind)} variable"
+                f"{call}: {s.name} (value reference {vr}) is {a(spec_type(s))} variable, not {a(kind)} variable"
             )
 
     def _get(self, call: str, kind: str, vrs: list[int]) -> list:
@@ -358,13 +252,13 @@ class GuardedSlave(Fmi2Slave):
                 self._wrong_type(call, kind, vr, by_vr.get(vr))
                 out.append(_TYPE_DEFAULTS[kind])
             else:
-                out.append(convert(read(by_vr[vr], vr)))
+                out.append(convert(read(by_vr[vr])))
         return out
 
     def _set(self, call: str, kind: str, vrs: list[int], values: list) -> None:
         for vr, value in zip(vrs, values, strict=False):
             s = self._by_vr.get(vr)
-            if self._vr_type.get(vr) != kind:
+            if s is None or self._vr_type.get(vr) != kind:
                 self._wrong_type(call, kind, vr, s)
                 continue
             if s.kind == "output":
@@ -422,8 +316,21 @@ class GuardedSlave(Fmi2Slave):
     def _step(self, call: str, t: float, h: float) -> bool:  # pragma: no cover - every subclass overrides
         raise NotImplementedError
 
+    def _continues(self, call: str, t: float, h: float, t_end: float, tol: float) -> bool:
+        """Whether the step ``(t, h)`` continues the previous one, which ended at ``t_end`` (within ``tol`` s);
+        if not, the reason is logged at fmi2Discard (:func:`fmu_plant.fmi.steps.step_refusal`)."""
+        why = step_refusal(t, h, t_end, tol)
+        if why:
+            self.log(f"{call} rejected: {why}", Fmi2Status.discard)
+        return not why
+
     @entry("setupExperiment", _none)
-    def setup_experiment(self, start_time: float, stop_time: float | None = None, tolerance: float | None = None):
+    def setup_experiment(
+        self,
+        start_time: float,
+        stop_time: float | None = None,
+        tolerance: float | None = None,  # noqa: ARG002 - the FMI call's signature; a fixed-step FMU has none
+    ) -> None:
         if self._phase != INSTANTIATED:
             self._refuse_call(
                 f"setupExperiment: not allowed in phase '{self._phase}' (only before "

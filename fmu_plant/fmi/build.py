@@ -1,7 +1,8 @@
-"""How this project's Python FMUs are built with pythonfmu (shared by the plant FMU and the controller FMUs).
+"""How this project's Python FMUs are built with pythonfmu (the plant, the controllers, the set-point source).
 
-Every FMU ships its Python code as a *private package* in its resources folder, together with its settings
-files, and a one-line slave module that imports the slave class from the package. pythonfmu runs every Python
+Every FMU ships its Python code as a *private package* in its resources folder (the slave's module and every
+project module it imports, :mod:`fmu_plant.fmi.bundle`), together with its settings files, and a one-line slave
+module that imports the slave class from the package. pythonfmu runs every Python
 FMU of a process in one interpreter and puts each FMU's resources folder on ``sys.path``, so modules of the same
 name are shared between FMUs (pythonfmu issue #228): the first FMU's ``slave`` module or ``_waterflood_plant``
 package would serve every later one. Both names are therefore unique to the FMU's content:
@@ -12,25 +13,25 @@ and two FMUs with the same names are identical. Each slave reads its settings fr
 harmless for FMUs built with the same pythonfmu.
 
 :func:`build_python_fmu` stages the package and the slave module, lets pythonfmu write the archive, and hands
-``modelDescription.xml`` to the caller's completion function (units, ranges, ModelStructure, ...). The FMU is
-written to a temporary name and renamed, so the destination is either complete or untouched.
-:func:`unit_definitions` and :func:`fmi_double` are the pieces of that completion both builders share;
-:func:`fmu_module_names` reads the unique names back from a built FMU.
+``modelDescription.xml`` to the caller's completion function (units, ranges, ModelStructure, ...:
+:func:`fmu_plant.fmi.model_description.complete_model_description`). The FMU is written to a temporary name and
+renamed, so the destination is either complete or untouched. :func:`fmu_module_names` reads the unique names back
+from a built FMU.
 """
 
 from __future__ import annotations
 
 import hashlib
-import math
 import os
 import sys
 import tempfile
 import zipfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from xml.etree import ElementTree as ET
 
-__all__ = ["build_python_fmu", "fmi_double", "fmu_module_names", "shipped_modules", "unique_names", "unit_definitions"]
+from .bundle import private_package
+
+__all__ = ["build_python_fmu", "fmu_module_names", "unique_names"]
 
 _HASH_CHARS = 12
 
@@ -64,24 +65,6 @@ def unique_names(tag: str, class_name: str, files: Mapping[str, bytes]) -> tuple
     return f"_wf_{tag}_{digest}", f"wf_{tag}_{digest}"
 
 
-def fmi_double(x: float) -> str:
-    """A real for modelDescription.xml: 17 significant digits (exact round trip), ``INF``/``-INF`` for infinity."""
-    x = float(x)
-    if math.isinf(x):
-        return "INF" if x > 0 else "-INF"
-    return repr(x)
-
-
-def unit_definitions(units: Mapping[str, Mapping[str, float] | None]) -> ET.Element:
-    """A ``UnitDefinitions`` element: unit name -> SI base-unit exponents and ``factor`` (None: no BaseUnit)."""
-    el = ET.Element("UnitDefinitions")
-    for name, base in units.items():
-        u = ET.SubElement(el, "Unit", {"name": name})
-        if base is not None:
-            ET.SubElement(u, "BaseUnit", {k: repr(float(v)) if k == "factor" else str(int(v)) for k, v in base.items()})
-    return el
-
-
 def fmu_module_names(fmu: str | os.PathLike) -> tuple[str, str]:
     """``(slave_module, package)`` of a built FMU of this project (from ``resources/slavemodule.txt``)."""
     with zipfile.ZipFile(fmu) as z:
@@ -95,9 +78,7 @@ def build_python_fmu(
     *,
     out_path: str | os.PathLike,
     tag: str,
-    class_name: str,
-    class_module: str,
-    package_files: Mapping[str, Path],
+    slave: type,
     resources: Mapping[str, bytes],
     complete: Callable[[bytes], bytes],
     package_doc: str,
@@ -110,12 +91,9 @@ def build_python_fmu(
         The ``.fmu`` file to write (its folder is created if needed).
     tag : str
         Short name in the unique module names ("plant", "pid", ...).
-    class_name : str
-        The slave class (the FMI model identifier).
-    class_module : str
-        Module of the private package that defines ``class_name`` (e.g. "slave").
-    package_files : mapping
-        Module file name inside the package -> source file (copied as it is).
+    slave : type
+        The slave class (a :class:`fmu_plant.fmi.guarded.GuardedSlave`); its name is the FMI model identifier;
+        its module and what that imports from the project ship in the FMU (:func:`~fmu_plant.fmi.private_package`).
     resources : mapping
         File name in the resources folder -> content (settings files).
     complete : callable
@@ -126,8 +104,10 @@ def build_python_fmu(
     from pythonfmu.builder import FmuBuilder
 
     out_path = Path(out_path)
+    class_name = slave.__name__
+    package_files = private_package(slave.__module__)
     init = f'"""{package_doc}"""\n'.encode()
-    shipped = {f"pkg/{name}": Path(src).read_bytes() for name, src in package_files.items()}
+    shipped = {f"pkg/{name}": data for name, data in package_files.files.items()}
     shipped["pkg/__init__.py"] = init
     shipped.update({f"res/{name}": data for name, data in resources.items()})
     package, slave_module = unique_names(tag, class_name, shipped)
@@ -138,13 +118,14 @@ def build_python_fmu(
         pkg.mkdir(parents=True)
         for name, data in shipped.items():
             if name.startswith("pkg/"):
+                (pkg / name[4:]).parent.mkdir(parents=True, exist_ok=True)
                 (pkg / name[4:]).write_bytes(data)
         resource_paths = []
         for name, data in resources.items():
             (stage / name).write_bytes(data)
             resource_paths.append(stage / name)
         script = stage / f"{slave_module}.py"
-        script.write_text(_SHIM.format(package=package, module=class_module, cls=class_name))
+        script.write_text(_SHIM.format(package=package, module=package_files.slave_module, cls=class_name))
         raw_dir = Path(tmp) / "raw"
         saved_path = list(sys.path)
         saved_modules = set(sys.modules)
@@ -174,14 +155,3 @@ def build_python_fmu(
             if tmp_fmu.exists():
                 tmp_fmu.unlink()
     return out_path
-
-
-def shipped_modules(src_dir: Path, names: tuple[str, ...]) -> dict[str, Path]:
-    """``{name: src_dir / name}`` for the modules a package ships (checked to exist)."""
-    out = {}
-    for name in names:
-        path = Path(src_dir) / name
-        if not path.is_file():
-            raise FileNotFoundError(f"module {path} to ship in the FMU is missing")
-        out[name] = path
-    return out
