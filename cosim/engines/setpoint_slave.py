@@ -116,7 +116,7 @@ class WaterfloodSetpoints(GuardedSlave):
     def _read_value(self, spec: _Spec) -> float:
         return self._r[spec.index]
 
-    def _set_value(self, spec: _Spec, value: Any) -> None:  # noqa: ARG002 - only outputs exist: GuardedSlave refuses those
+    def _set_value(self, spec: _Spec, value: Any) -> None:  # noqa: ARG002 - only outputs here: never called
         self._refuse_call(f"set({spec.name}): {spec.name} is an output; value not applied")
 
     def _on_setup(self, start: float) -> None:
