@@ -23,7 +23,7 @@ $(STAMP): pyproject.toml
 
 fmu: $(FMU)
 
-$(FMU): $(STAMP) build_fmu.py $(wildcard fmu_plant/*.py) $(wildcard fmu_plant/wells/*.toml)
+$(FMU): $(STAMP) build_fmu.py $(wildcard fmu_plant/*.py fmu_plant/fmi/*.py) $(wildcard fmu_plant/wells/*.toml)
 	$(BIN)/python build_fmu.py --out build
 
 demo: $(FMU)

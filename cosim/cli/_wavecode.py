@@ -119,7 +119,9 @@ def _print_limits(sc: Scenario, links: list[LinkResult]) -> None:
             continue
         tr = lr.transmission
         if tr.link == "uplink":
-            lims = ", ".join(f"layer {k}: dq {v.dq:.3f} m3/h (dQ {v.dQ:.3f})" for k, v in lr.limits.items())
+            lims = ", ".join(
+                f"layer {k}: dq {v.dq:.3f} m3/h (dQ {v.dQ:.3f})" for k, v in lr.limits.items() if v is not None
+            )
             print(f"limit amplitude (Fig. 5, whole stroke) at {tr.name}: {lims}; the code swings {tr.net_swing:+.3f}")
         else:
             print(
