@@ -9,6 +9,8 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 FMU    := build/LayeredInjectionWell.fmu
 PYTEST_WORKERS ?= auto
+# the tests start many Python processes (CLI runs, pool workers, FMU fault cases): let them cache bytecode
+unexport PYTHONDONTWRITEBYTECODE
 PYTEST := $(BIN)/python -m pytest -n $(PYTEST_WORKERS)
 
 .PHONY: demo test test-fast bench lint clean setup fmu

@@ -3,10 +3,25 @@
 from __future__ import annotations
 
 import os
+import signal
+import threading
 
 import pytest
 
 from fmu_plant.params import DEFAULT_WELL_FILE, load_well
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionstart(session):
+    """Python's own SIGINT handler in the test process, also when the suite starts with SIGINT ignored.
+
+    A background job of a shell (``make test &``) or ``nohup`` starts with SIGINT ignored, and an ignored signal
+    stays ignored in every child process; the interrupt tests send SIGINT to this process, to FMUs stepped in
+    it and to the command-line runs and sweep workers they start, and check what each does with it. Restoring the
+    default handler here (it is Ctrl-C's KeyboardInterrupt) makes them test what a user at a terminal gets.
+    """
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.hookimpl(trylast=True)

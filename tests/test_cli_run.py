@@ -279,6 +279,7 @@ def test_debug_shows_the_traceback_of_a_user_error(capsys):
     assert err.splitlines()[-1].startswith("waterflood: error: cannot read scenario file missing.toml")
 
 
+@pytest.mark.slow
 def test_a_run_without_plots_imports_neither_matplotlib_nor_python_control(tmp_path):
     """The run path stays light: matplotlib only when plots are written, python-control only for an ss view."""
     code = (

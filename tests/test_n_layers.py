@@ -267,6 +267,7 @@ def _ladder(case) -> dict:
     return responses
 
 
+@pytest.mark.slow
 def test_plots_are_written_and_readable(case, tmp_path):
     well = case.scenario.well
     responses = _ladder(case)

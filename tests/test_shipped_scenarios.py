@@ -1,16 +1,17 @@
-"""Every shipped scenario runs (shortened to 600 s) through the plant FMU with all four controllers."""
+"""Every shipped scenario runs (shortened to 600 s) through the plant FMU with every registered controller kind."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from controllers.registry import CONTROLLER_KINDS
 from controllers.weights import optimal_weights
 from cosim.master import design_model, metrics_spec, run_scenario
 from cosim.metrics import table3
 from cosim.scenario import load_scenario
 
-KINDS = ["pid", "mpc", "cascade", "fusion"]
+KINDS = list(CONTROLLER_KINDS)
 
 
 def _load(name):

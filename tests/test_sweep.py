@@ -128,6 +128,7 @@ def test_summary_rows_are_the_run_files_and_the_spread_their_percentiles(referen
     assert row["p10"] == pytest.approx(v[0] + 0.4 * (v[1] - v[0]), rel=1e-12)  # linear interpolation, 5 values
 
 
+@pytest.mark.slow
 def test_two_workers_and_a_local_cluster_give_the_same_summary(reference, sweep_file, tmp_path):
     pytest.importorskip("distributed")
     _, ref = reference
@@ -155,6 +156,7 @@ def test_a_running_scheduler_with_two_threads_per_worker_gives_the_same_summary(
     assert (tmp_path / "tcp" / "summary.csv").read_bytes() == ref
 
 
+@pytest.mark.slow
 def test_a_restart_skips_finished_runs_and_redoes_broken_ones(reference, sweep_file, tmp_path):
     out_ref, ref = reference
     sw = load_sweep(sweep_file)
@@ -200,6 +202,7 @@ def test_optimal_weights_are_computed_once_per_design_and_match_the_master(tmp_p
         assert execute_run(_task(sw, i)).meta["weights"] == list(expected)
 
 
+@pytest.mark.slow
 def test_cli_sweep_runs_and_continues(reference, sweep_file, tmp_path, capsys):
     _, ref = reference
     out = tmp_path / "cli"

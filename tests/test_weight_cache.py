@@ -19,6 +19,29 @@ def case():
     return design_model(sc), controller_config(sc)
 
 
+@pytest.fixture(scope="module")
+def seeded(case, tmp_path_factory):
+    """The optimal weights of the case and the cache file they were written to, computed once for the module."""
+    model, cfg = case
+    folder = tmp_path_factory.mktemp("seeded_cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(wmod.CACHE_DIR_ENV, str(folder))
+        wmod.clear_weight_cache()
+        good = wmod.optimal_weights(model, cfg)
+        wmod.clear_weight_cache()
+    (path,) = (folder / "weights").glob("*.json")
+    return good, path.name, path.read_bytes()
+
+
+def _seed(tmp_path, seeded):
+    """A cache folder holding the seeded file, as a first run leaves it; the path of that file."""
+    _, name, content = seeded
+    (tmp_path / "weights").mkdir()
+    path = tmp_path / "weights" / name
+    path.write_bytes(content)
+    return path
+
+
 def _same(a: wmod.WeightAnalysis, b: wmod.WeightAnalysis) -> None:
     np.testing.assert_array_equal(a.weights, b.weights)
     np.testing.assert_array_equal(a.sigma, b.sigma)
@@ -41,6 +64,7 @@ def test_stacked_closed_loops_equal_one_by_one(case):
     assert len(horizons) > 1  # the padding is exercised
 
 
+@pytest.mark.slow
 def test_cache_memory_and_disk(case, tmp_path, monkeypatch):
     model, cfg = case
     monkeypatch.setenv(wmod.CACHE_DIR_ENV, str(tmp_path))
@@ -65,24 +89,25 @@ def test_cache_memory_and_disk(case, tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("content", ["{not json", '{"format": "waterflood-cosim optimal weights 1"}', "[]", ""])
-def test_corrupt_cache_file_is_recomputed(case, tmp_path, monkeypatch, content):
+def test_corrupt_cache_file_is_recomputed(case, seeded, tmp_path, monkeypatch, content):
     model, cfg = case
+    good = seeded[0]
+    path = _seed(tmp_path, seeded)
     monkeypatch.setenv(wmod.CACHE_DIR_ENV, str(tmp_path))
     wmod.clear_weight_cache()
-    good = wmod.optimal_weights(model, cfg)
-    (path,) = (tmp_path / "weights").glob("*.json")
+    _same(wmod.optimal_weights(model, cfg), good)  # the seeded file is read back
     path.write_text(content)
     wmod.clear_weight_cache()
     _same(wmod.optimal_weights(model, cfg), good)
     assert json.loads(path.read_text())["weights"] == good.weights.tolist()  # rewritten whole
 
 
-def test_tampered_weights_are_not_trusted(case, tmp_path, monkeypatch):
+def test_tampered_weights_are_not_trusted(case, seeded, tmp_path, monkeypatch):
     model, cfg = case
+    good = seeded[0]
+    path = _seed(tmp_path, seeded)
     monkeypatch.setenv(wmod.CACHE_DIR_ENV, str(tmp_path))
     wmod.clear_weight_cache()
-    good = wmod.optimal_weights(model, cfg)
-    (path,) = (tmp_path / "weights").glob("*.json")
     data = json.loads(path.read_text())
     data["weights"] = [2.0, 0.5, 0.5]  # outside [0, 1]
     path.write_text(json.dumps(data))
@@ -90,6 +115,7 @@ def test_tampered_weights_are_not_trusted(case, tmp_path, monkeypatch):
     _same(wmod.optimal_weights(model, cfg), good)
 
 
+@pytest.mark.slow
 def test_unwritable_cache_folder_only_means_no_disk_cache(case, tmp_path, monkeypatch):
     model, cfg = case
     blocker = tmp_path / "file"
