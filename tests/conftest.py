@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
+import pickle
+import shutil
 import signal
 import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -41,11 +47,55 @@ def well():
 
 
 @pytest.fixture(scope="session")
-def built_fmu(tmp_path_factory):
-    """Path of a freshly built LayeredInjectionWell.fmu (3 layers)."""
+def shared_build(tmp_path_factory) -> Callable[[str, Callable[[Path], Any]], Any]:
+    """``build(key, make)``: ``make(folder)`` run once per test run for each key, its result shared.
+
+    FMU builds are the costly fixtures of the suite; with pytest-xdist every worker process would build each
+    one again. The folder lies in the run's temporary folder, shared by its workers (a lock file makes the
+    others wait for the first builder); in a run without workers it is the session's own temporary folder. A
+    build that fails leaves no result, and the next caller builds again.
+    """
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # the run's folder: each worker's basetemp is a folder inside it
+    root = root / "shared-builds"
+    root.mkdir(exist_ok=True)
+
+    def build(key: str, make: Callable[[Path], Any]) -> Any:
+        folder, result = root / key, root / f"{key}.result.pickle"
+        with open(root / f"{key}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file is closed
+            if not result.exists():
+                shutil.rmtree(folder, ignore_errors=True)
+                folder.mkdir()
+                tmp = result.with_suffix(".tmp")
+                tmp.write_bytes(pickle.dumps(make(folder)))
+                tmp.replace(result)
+            return pickle.loads(result.read_bytes())
+
+    return build
+
+
+@pytest.fixture(scope="session")
+def built_fmu(shared_build):
+    """Path of a freshly built LayeredInjectionWell.fmu (3 layers), built once per test run."""
     from fmu_plant.build import build_fmu
 
-    return build_fmu(tmp_path_factory.mktemp("fmu"))
+    return shared_build("plant-fmu", build_fmu)
+
+
+@pytest.fixture(scope="session")
+def controller_fmus_of(shared_build):
+    """``fmus(name)``: ``{kind: path}`` of the four controller FMUs of the shipped scenario ``name``, built once
+    per test run (:func:`cosim.controller_fmus.build_scenario_fmus` with the scenario's own settings)."""
+
+    def fmus(name: str) -> dict[str, Path]:
+        from cosim.controller_fmus import build_scenario_fmus
+        from cosim.scenario import load_scenario
+
+        return shared_build(f"controller-fmus-{name}", lambda folder: build_scenario_fmus(load_scenario(name), folder))
+
+    return fmus
 
 
 class FmuRun:

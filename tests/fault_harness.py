@@ -32,7 +32,7 @@ from typing import Any
 
 OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
 #: Placeholder for the FMU's private package in hooks and exit probes (its name is unique to the FMU's content,
-#: see fmu_plant.fmi_build); the child replaces it with the package of the FMU under test.
+#: see fmu_plant.fmi.build); the child replaces it with the package of the FMU under test.
 PACKAGE = "{package}"
 STATUS_NAMES = {OK: "fmi2OK", WARNING: "fmi2Warning", DISCARD: "fmi2Discard", ERROR: "fmi2Error", FATAL: "fmi2Fatal"}
 #: libcosim step outcomes recorded as statuses

@@ -119,15 +119,9 @@ class Ctrl:
 
 
 @pytest.fixture(scope="session")
-def scenario_fmus(tmp_path_factory):
+def scenario_fmus(controller_fmus_of):
     """{scenario name: {kind: FMU path}}: the four controller FMUs of every shipped scenario."""
-    from cosim.controller_fmus import build_scenario_fmus
-    from cosim.scenario import load_scenario
-
-    out = {}
-    for name in SCENARIOS:
-        out[name] = build_scenario_fmus(load_scenario(name), tmp_path_factory.mktemp(f"ctrl_{name}"))
-    return out
+    return {name: controller_fmus_of(name) for name in SCENARIOS}
 
 
 @pytest.fixture(scope="session")

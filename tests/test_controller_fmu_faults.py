@@ -301,11 +301,8 @@ def _cases() -> list[tuple[str, Case]]:
 
 
 @pytest.fixture(scope="module")
-def controller_fmus(tmp_path_factory):
-    from cosim.controller_fmus import build_scenario_fmus
-    from cosim.scenario import load_scenario
-
-    return build_scenario_fmus(load_scenario("paper_flow_control"), tmp_path_factory.mktemp("ctrl_faults"))
+def controller_fmus(controller_fmus_of):
+    return controller_fmus_of("paper_flow_control")
 
 
 @pytest.mark.parametrize(("kind", "case"), _cases(), ids=lambda x: x if isinstance(x, str) else f"{x.importer}-{x.id}")

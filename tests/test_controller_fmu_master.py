@@ -29,11 +29,10 @@ Q = ["q[1]", "q[2]", "q[3]"]
 
 
 @pytest.fixture(scope="module")
-def scenario_fmus(tmp_path_factory):
+def scenario_fmus(tmp_path_factory, controller_fmus_of):
     out = {}
     for name, duration in SHORT.items():
-        sc = load_scenario(name)
-        out[name] = (sc.replace(duration_s=duration), build_scenario_fmus(sc, tmp_path_factory.mktemp(name)))
+        out[name] = (load_scenario(name).replace(duration_s=duration), controller_fmus_of(name))
     sc = load_scenario("paper_flow_control").replace(te_s=2.0, duration_s=600.0)
     out["te2"] = build_scenario_fmus(sc, tmp_path_factory.mktemp("te2"), ["pid"])["pid"]
     return out
