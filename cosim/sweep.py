@@ -540,39 +540,8 @@ def run_sweep(
     state = state or SweepProgress(out=out, total=n_runs)
     state.out, state.total = out, n_runs
 
-    # every run's scenario is built and checked before any work
-    tasks = []
-    for i in range(n_runs):
-        r = sweep.run(i)
-        tasks.append(
-            RunTask(
-                index=i,
-                scenario=r.scenario,
-                controllers=sweep.controllers,
-                spec=sweep.metrics_spec(r.scenario),
-                values=r.values,
-                fingerprint=_fingerprint(r.fingerprint, digest),
-                fmu_digest=digest,
-            )
-        )
-    runs_dir = out / RUNS_DIR
-    runs_dir.mkdir(parents=True, exist_ok=True)
-    names = {run_file(out, t.index).name for t in tasks}
-    remove_stale_temporaries(runs_dir, names)
-    metas: dict[int, dict[str, Any]] = {}
-    todo = []
-    for t in tasks:
-        path = run_file(out, t.index)
-        meta = read_run_meta(path) if path.is_file() else None
-        if meta is None:
-            todo.append(t)
-            continue
-        if meta.get("fingerprint") != t.fingerprint or meta.get("index") != t.index:
-            raise SweepError(
-                f"{path} is run {meta.get('index')} of another sweep (fingerprint {meta.get('fingerprint')}, this "
-                f"sweep's run {t.index} has {t.fingerprint}): give another --out, or remove {runs_dir}"
-            )
-        metas[t.index] = meta
+    tasks = _tasks(sweep, n_runs, digest)  # every run's scenario is built and checked before any work
+    metas, todo = _finished_runs(tasks, out)
     state.skipped = state.done = len(metas)
     if progress is not None:
         progress(state.done, n_runs)
@@ -588,7 +557,64 @@ def run_sweep(
                 ok = True
             finally:
                 executor.close(abort=not ok)
-    summary = summary_table(sweep, [metas[i] for i in range(n_runs)])
+    _write_summary(sweep, [metas[i] for i in range(n_runs)], out, state, digest, plots)
+    state.finished = True
+    return state
+
+
+def _tasks(sweep: Sweep, n_runs: int, digest: str | None) -> list[RunTask]:
+    """The task of every run: its scenario (built and checked here), metrics and fingerprint."""
+    tasks = []
+    for i in range(n_runs):
+        r = sweep.run(i)
+        tasks.append(
+            RunTask(
+                index=i,
+                scenario=r.scenario,
+                controllers=sweep.controllers,
+                spec=sweep.metrics_spec(r.scenario),
+                values=r.values,
+                fingerprint=_fingerprint(r.fingerprint, digest),
+                fmu_digest=digest,
+            )
+        )
+    return tasks
+
+
+def _finished_runs(tasks: list[RunTask], out: Path) -> tuple[dict[int, dict[str, Any]], list[RunTask]]:
+    """(metadata of the runs already in ``out``, the tasks still to run); stale temporaries are removed.
+
+    Raises
+    ------
+    SweepError
+        A run file in ``out`` belongs to another sweep.
+    """
+    runs_dir = out / RUNS_DIR
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(runs_dir, {run_file(out, t.index).name for t in tasks})
+    metas: dict[int, dict[str, Any]] = {}
+    todo = []
+    for t in tasks:
+        path = run_file(out, t.index)
+        meta = read_run_meta(path) if path.is_file() else None
+        if meta is None:
+            todo.append(t)
+            continue
+        if meta.get("fingerprint") != t.fingerprint or meta.get("index") != t.index:
+            raise SweepError(
+                f"{path} is run {meta.get('index')} of another sweep (fingerprint {meta.get('fingerprint')}, this "
+                f"sweep's run {t.index} has {t.fingerprint}): give another --out, or remove {runs_dir}"
+            )
+        metas[t.index] = meta
+    return metas, todo
+
+
+def _write_summary(
+    sweep: Sweep, metas: list[dict[str, Any]], out: Path, state: SweepProgress, digest: str | None, plots: bool
+) -> None:
+    """``summary.csv``, ``summary.parquet``, ``spread.csv``, the box plots and ``sweep.json``, replaced together."""
+    n_runs = len(metas)
+    summary = summary_table(sweep, metas)
     with OutputStage(out, manifest="sweep.json") as stage:
         summary.to_csv(stage.path("summary.csv"), index=False)
         summary.to_parquet(stage.path("summary.parquet"), index=False)
@@ -613,8 +639,6 @@ def run_sweep(
         }
         Path(stage.path("sweep.json")).write_text(json.dumps(manifest, indent=2), encoding="utf-8")
         state.outputs = stage.commit()
-    state.finished = True
-    return state
 
 
 def _drive(executor, todo: list[RunTask], out: Path, metas: dict, state: SweepProgress, progress) -> None:

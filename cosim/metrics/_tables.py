@@ -382,25 +382,30 @@ def run_metrics(df: pd.DataFrame, spec: Table3Spec = Table3Spec(), initial_openi
         unknown initial openings while ``spec.count_first_move``.
     """
     run = _Run(df, spec, need_u=True)
-    n, t = run.n, run.t
-    loops = range(1, n + 1)
-    r, q = run.r, run.q
-    u = np.column_stack([_column(df, f"u[{i}]") for i in loops])
+    loops = range(1, run.n + 1)
+    u = np.column_stack([_column(df, f"u[{i}]") for i in loops])  # read (and checked) before H, as always
     H = _column(df, "H")
-    t_first = float(t[0])
-    td = spec.disturbance_time_s
-    events = run.events
-
     out: dict[str, float] = {}
     per: dict[str, float] = {}
+    _startup_overshoot(run, H, spec, out, per)
+    _disturbance_deviation(run, H, spec, out, per)
+    _settling_times(run, spec, out, per)
+    _valve_travel_and_iae(run, u, _initial_openings(df, run.n, initial_openings), spec, out, per)
+    for key in _PER_LOOP:
+        out.update({f"{key}[{i}]": per[f"{key}[{i}]"] for i in loops})
+    return out
 
-    # start-up overshoot: the paper's sigma_p, window per loop (module docstring)
+
+def _startup_overshoot(run: _Run, H: np.ndarray, spec: Table3Spec, out: dict, per: dict) -> None:
+    """The paper's sigma_p of the flows and the head: the start-up window of each loop (module docstring)."""
+    t, q, r, loops = run.t, run.q, run.r, range(1, run.n + 1)
+    t_first, td = float(t[0]), spec.disturbance_time_s
     startup_end = {}
     for i in loops:
         if spec.startup_end_s is not None:
             startup_end[i] = float(spec.startup_end_s)
         else:
-            first = events[i][0][0] if events[i] else math.inf
+            first = run.events[i][0][0] if run.events[i] else math.inf
             startup_end[i] = min(first, float(td) if td is not None and run.disturbed and td > t_first else math.inf)
         y0, yt = float(q[i][0]), float(r[i][0])
         per[f"sigma_p_q[{i}]"] = math.nan if y0 == yt else overshoot_pct(t, q[i], t_first, startup_end[i], y0, yt)
@@ -409,35 +414,47 @@ def run_metrics(df: pd.DataFrame, spec: Table3Spec = Table3Spec(), initial_openi
     out["sigma_p_q"] = _nanmax(per[f"sigma_p_q[{i}]"] for i in loops)
     out["sigma_p_H"] = math.nan if H0 == H_end else overshoot_pct(t, H, t_first, end_H, H0, H_end)
 
-    # deviation after the disturbance
-    if td is not None and run.disturbed:  # (disturbed: td is in the run)
-        if spec.disturbance_end_s is not None:
-            d_end = float(spec.disturbance_end_s)
-        else:
-            d_end = min((b for b in run.change_times if b > td), default=math.inf)
-        w = _window(t, td, d_end)
-        for i in loops:
-            zero = (r[i][w] == 0.0).any()
-            per[f"sigma_d_q[{i}]"] = math.nan if zero else deviation_pct(t, q[i], td, d_end, r[i])
-        H_ref = _last_in(t, H, td, d_end)
-        out["sigma_d_q"] = _nanmax(per[f"sigma_d_q[{i}]"] for i in loops)
-        out["sigma_d_H"] = math.nan if H_ref == 0.0 else deviation_pct(t, H, td, d_end, H_ref)
-    else:
+
+def _disturbance_deviation(run: _Run, H: np.ndarray, spec: Table3Spec, out: dict, per: dict) -> None:
+    """The paper's sigma_d of the flows and the head after the disturbance (NaN without one in the run)."""
+    t, q, r, loops = run.t, run.q, run.r, range(1, run.n + 1)
+    td = spec.disturbance_time_s
+    if td is None or not run.disturbed:  # (disturbed: td is in the run)
         per.update({f"sigma_d_q[{i}]": math.nan for i in loops})
         out["sigma_d_q"] = out["sigma_d_H"] = math.nan
+        return
+    if spec.disturbance_end_s is not None:
+        d_end = float(spec.disturbance_end_s)
+    else:
+        d_end = min((b for b in run.change_times if b > td), default=math.inf)
+    w = _window(t, td, d_end)
+    for i in loops:
+        zero = (r[i][w] == 0.0).any()
+        per[f"sigma_d_q[{i}]"] = math.nan if zero else deviation_pct(t, q[i], td, d_end, r[i])
+    H_ref = _last_in(t, H, td, d_end)
+    out["sigma_d_q"] = _nanmax(per[f"sigma_d_q[{i}]"] for i in loops)
+    out["sigma_d_H"] = math.nan if H_ref == 0.0 else deviation_pct(t, H, td, d_end, H_ref)
 
-    # settling time: the set-point rows of the per-step table
+
+def _settling_times(run: _Run, spec: Table3Spec, out: dict, per: dict) -> None:
+    """The paper's t_s: the set-point rows of the per-step table (mean, max, how many settled, per loop)."""
     steps = [row for row in _step_rows(run, spec) if row["kind"] == "set-point"]
     settled = [row["settling_time_s"] for row in steps if row["settled"]]
     out["t_s"] = float(np.mean(settled)) if settled else math.nan
     out["t_s_max"] = float(np.max(settled)) if settled else math.nan
     out["t_s_settled"] = float(len(settled))
     out["t_s_steps"] = float(len(steps))
-    for i in loops:
+    for i in range(1, run.n + 1):
         ts_i = [row["settling_time_s"] for row in steps if row["layer"] == i and row["settled"]]
         per[f"t_s[{i}]"] = float(np.mean(ts_i)) if ts_i else math.nan
 
-    u0 = _initial_openings(df, n, initial_openings)
+
+def _valve_travel_and_iae(
+    run: _Run, u: np.ndarray, u0: np.ndarray | None, spec: Table3Spec, out: dict, per: dict
+) -> None:
+    """The paper's sum L_u (with or without the first move), the first move, and the IAE per loop and in all;
+    ``u`` the openings (samples x loops), ``u0`` the openings before the first sample (None: unknown)."""
+    loops = range(1, run.n + 1)
     if spec.count_first_move and u0 is None:
         raise ValueError(
             f"the initial openings are unknown: the results table has no {[f'beta_act[{i}]' for i in loops]} "
@@ -446,12 +463,8 @@ def run_metrics(df: pd.DataFrame, spec: Table3Spec = Table3Spec(), initial_openi
     out["sum_Lu"] = cumulative_control_change(u, u0 if spec.count_first_move else None)
     out["Lu_first"] = math.nan if u0 is None else float(np.sum(np.abs(u[0] - u0)))
     for i in loops:
-        per[f"IAE[{i}]"] = iae(t, q[i], r[i])
+        per[f"IAE[{i}]"] = iae(run.t, run.q[i], run.r[i])
     out["IAE"] = float(sum(per[f"IAE[{i}]"] for i in loops))
-
-    for key in _PER_LOOP:
-        out.update({f"{key}[{i}]": per[f"{key}[{i}]"] for i in loops})
-    return out
 
 
 def table3(runs: Mapping[str, pd.DataFrame], spec: Table3Spec = Table3Spec(), initial_openings=None) -> pd.DataFrame:
