@@ -743,35 +743,44 @@ def _refine_timing(
     return onset if best is None else best
 
 
-def _decide_frame(
-    sig: _Signal,
-    sync: _Sync,
-    t_lo: float,
-    t_hi: float,
-    preamble: np.ndarray,
-    protocol: Protocol,
-    method: str,
-    settings: DecoderSettings,
-    n_ref: int,
-) -> _Run:
+@dataclass(frozen=True)
+class _Request:
+    """What one :func:`decode` call works on: the signal, its time slot, the frame's format and the method."""
+
+    sig: _Signal
+    t_lo: float
+    """Start of the time slot (s)."""
+    t_hi: float
+    """End of the time slot (s)."""
+    preamble: np.ndarray
+    """The preamble's chips (line-coded)."""
+    protocol: Protocol
+    method: str
+    settings: DecoderSettings
+
+
+def _decide_frame(req: _Request, sync: _Sync, n_ref: int) -> _Run:
     """The decisions of the frame found at ``sync`` (module docstring, step 3): pass 1 at the timing from the
     preamble, pass 2 at the timing refined with every chip pass 1 decided (when it moves, or when the reference
     asks for more bits: the reference only makes pass 2 decide more bits for the error count, it never moves the
     timing)."""
-    polarity = sync.polarity
-    c = protocol.chip_s
-    if method == "threshold":
-        onset1 = _settled_timing(sig, polarity, sync.t0, t_lo, t_hi, preamble, c, settings)
-        fraction = settings.settled_fraction
+    sig, polarity, c, st = req.sig, sync.polarity, req.protocol.chip_s, req.settings
+    if req.method == "threshold":
+        onset1 = _settled_timing(sig, polarity, sync.t0, req.t_lo, req.t_hi, req.preamble, c, st)
+        fraction = st.settled_fraction
     else:
         onset1, fraction = sync.t0, 1.0
-    run = _run(sig, polarity, onset1, fraction, preamble, protocol, method, settings, t_hi, 0)
+
+    def decide(onset: float, n_bits: int) -> _Run:
+        return _run(sig, polarity, onset, fraction, req.preamble, req.protocol, req.method, st, req.t_hi, n_bits)
+
+    run = decide(onset1, 0)
     onset2 = onset1
     if run.bits:
-        chips = np.concatenate([preamble, _chips(run.bits, protocol.code)])
-        onset2 = _refine_timing(sig, polarity, onset1, chips, c, fraction, settings, t_lo, t_hi)
+        chips = np.concatenate([req.preamble, _chips(run.bits, req.protocol.code)])
+        onset2 = _refine_timing(sig, polarity, onset1, chips, c, fraction, st, req.t_lo, req.t_hi)
     if onset2 != onset1 or n_ref > len(run.bits):
-        run = _run(sig, polarity, onset2, fraction, preamble, protocol, method, settings, t_hi, n_ref)
+        run = decide(onset2, n_ref)
     return run
 
 
@@ -790,24 +799,15 @@ class _Levels:
     snr_symbol_db: float
 
 
-def _levels(
-    sig: _Signal,
-    sync: _Sync,
-    run: _Run,
-    t_lo: float,
-    t_hi: float,
-    preamble: np.ndarray,
-    protocol: Protocol,
-    method: str,
-    settings: DecoderSettings,
-) -> _Levels:
+def _levels(req: _Request, sync: _Sync, run: _Run) -> _Levels:
     """Low and high levels and sensor noise from the settled windows at the chip onset (the threshold method's
     own, else found from the preamble), the per-sample SNR from them and the symbol SNR from the decision pass."""
-    polarity, c = sync.polarity, protocol.chip_s
-    if method == "threshold":
+    sig, preamble, settings = req.sig, req.preamble, req.settings
+    polarity, c = sync.polarity, req.protocol.chip_s
+    if req.method == "threshold":
         t_onset = run.onset
     else:
-        t_onset = _settled_timing(sig, polarity, sync.t0, t_lo, t_hi, preamble, c, settings)
+        t_onset = _settled_timing(sig, polarity, sync.t0, req.t_lo, req.t_hi, preamble, c, settings)
     fit_settled, noise = _preamble_fit(sig, t_onset, preamble, c, settings.settled_fraction, polarity)
     snr_sym, snr = _snr_db(run.fit.a, run.fit.sigma), _snr_db(fit_settled.a, noise)
     b_s, a_s = fit_settled.baseline, fit_settled.a
@@ -1009,8 +1009,9 @@ def decode(
     sync = _find_preamble(sig, t_lo, t_hi, protocol, polarity, st)  # step 2: the frame start
     if not sync.found:
         return _no_preamble(sync, method, protocol, reference, ref_bits)
-    run = _decide_frame(sig, sync, t_lo, t_hi, preamble, protocol, method, st, n_ref)  # steps 3 to 5
-    levels = _levels(sig, sync, run, t_lo, t_hi, preamble, protocol, method, st)  # step 4 (settled windows)
+    req = _Request(sig, t_lo, t_hi, preamble, protocol, method, st)
+    run = _decide_frame(req, sync, n_ref)  # steps 3 to 5
+    levels = _levels(req, sync, run)  # step 4 (settled windows)
     slot_cut = t_end is not None and t_end < tt[-1]
     out = _outcome(run, protocol.format, t_hi, slot_cut, levels, sync.t0, st)  # step 6 and the verdict
     return DecodeResult(
