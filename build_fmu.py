@@ -1,9 +1,13 @@
-"""Build the FMUs: ``python build_fmu.py [--layers N] [--well FILE] [--out DIR] [--controllers [--scenario S]]``.
+"""Build the FMUs: ``python build_fmu.py [--layers N] [--well FILE] [--out DIR] [--controllers [--scenario S]]
+[--native [--fmi 2|3|both] [--platforms linux64,win64,darwin64]]``.
 
 Writes ``DIR/LayeredInjectionWell.fmu`` (FMI 2.0 co-simulation; default DIR is ``build``); with
 ``--controllers`` also ``PIDController.fmu``, ``MPCController.fmu``, ``CascadeController.fmu`` and
 ``FusionController.fmu`` next to it, for the scenario's loops, te and settings (default scenario:
-``paper_flow_control``). The same is available as ``waterflood build-fmu``.
+``paper_flow_control``). With ``--native`` the plant is the Python-free C FMU instead:
+``DIR/LayeredInjectionWell-native-fmi2.fmu`` and/or ``-fmi3.fmu``, with binaries for the given platforms (win64 and
+darwin64 cross-compiled with the ``ziglang`` package) and the C sources. The same is available as
+``waterflood build-fmu``.
 """
 
 import sys

@@ -194,24 +194,42 @@ class FmuPlant(PlantBackend):
     def _initialise(self, t0, parameters, inputs) -> None:
         """Set up the experiment at ``t0``, the start values, and leave initialisation mode (an instance that
         is instantiated or reset)."""
+        from fmpy.fmi1 import FMICallException
+
         self._fmu.setupExperiment(startTime=t0)
         self._fmu.enterInitializationMode()
         values = {**parameters, **inputs}
         names = list(values)
-        self._fmu.setReal([self.vr[n] for n in names], [float(values[n]) for n in names])
+        try:  # the pythonfmu plant logs a refused value; the native plant also answers fmi2Error
+            self._fmu.setReal([self.vr[n] for n in names], [float(values[n]) for n in names])
+        except FMICallException:
+            pass
         errors = [m for s, m in self.log if s >= 3]
         if errors:
             raise MasterError(f"the FMU rejected start values: {' | '.join(errors)}")
-        self._fmu.exitInitializationMode()
+        try:
+            self._fmu.exitInitializationMode()
+        except FMICallException as exc:  # the native plant checks the parameters together here
+            raise MasterError(f"fmi2ExitInitializationMode returned status {exc.status}{self._last_messages()}") from None
 
     def set_inputs(self, beta, beta0) -> None:
-        self._fmu.setReal(self._beta_vr, [*map(float, beta), float(beta0)])
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            self._fmu.setReal(self._beta_vr, [*map(float, beta), float(beta0)])
+        except FMICallException as exc:  # the native plant refuses a bad opening at once
+            raise MasterError(f"fmi2SetReal of the openings returned status {exc.status}{self._last_messages()}") from None
 
     def set_parameter(self, name, value) -> None:
         if name not in self.vr:
             raise MasterError(f"the FMU has no parameter {name!r}")
+        from fmpy.fmi1 import FMICallException
+
         n_err = sum(1 for s, _ in self.log if s >= 3)
-        self._fmu.setReal([self.vr[name]], [float(value)])
+        try:
+            self._fmu.setReal([self.vr[name]], [float(value)])
+        except FMICallException:  # the native plant answers fmi2Error (and logs why)
+            pass
         if sum(1 for s, _ in self.log if s >= 3) > n_err:
             raise MasterError(f"the FMU rejected {name} = {value!r}{self._last_messages()}")
 

@@ -55,17 +55,56 @@ def _check_build_fmu(args: argparse.Namespace) -> tuple[Scenario | None, list[fl
     return sc, weights, n_layers, out
 
 
+def _check_native_options(args: argparse.Namespace) -> list[str]:
+    """The platforms of ``--native`` (``--fmi`` and ``--platforms`` need it)."""
+    from fmu_plant.native import PLATFORMS
+
+    if not args.native:
+        for option, given in (("--fmi", args.fmi), ("--platforms", args.platforms)):
+            if given is not None:
+                raise CliError(f"{option} chooses what the native plant FMUs are built for: add --native")
+        return []
+    names = [p.strip() for p in (args.platforms or "linux64").split(",")]
+    bad = [p for p in names if p not in PLATFORMS]
+    if bad or not names:
+        raise CliError(f"--platforms must be a comma-separated list of {', '.join(PLATFORMS)}, got {args.platforms!r}")
+    return list(dict.fromkeys(names))
+
+
+def _build_native(args: argparse.Namespace, params: WellParams, n_layers: int | None, out: Path, platforms: list[str]) -> None:
+    """The native plant FMUs (FMI 2.0 and/or 3.0) for the well ``params`` (resized to ``n_layers``)."""
+    from fmu_plant.native import NativeBuildError, build_native_fmus
+    from fmu_plant.scaling import well_for_layers
+
+    if n_layers is not None:
+        params = well_for_layers(n_layers, params)
+    try:
+        paths = build_native_fmus(out, params, args.fmi or "both", platforms, args.micro_step)
+    except (NativeBuildError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    for path in paths:
+        version = "3.0" if path.stem.endswith("fmi3") else "2.0"
+        print(
+            f"wrote {path} (native C, FMI {version} co-simulation, {params.n_layers} layers, "
+            f"binaries for {', '.join(platforms)}, sources included)"
+        )
+
+
 def cmd_build_fmu(args: argparse.Namespace, outcome: Outcome) -> int:
     """``waterflood build-fmu``: the plant FMU, and with ``--controllers`` the four controller FMUs."""
     from fmu_plant.build import build_fmu
     from fmu_plant.params import DEFAULT_WELL, load_well
 
     sc, weights, n_layers, out = _check_build_fmu(args)
+    platforms = _check_native_options(args)
     plant = None if sc is None else sc.plant  # the plant the scenario runs
     params = load_well(args.well or DEFAULT_WELL) if args.well is not None or plant is None else plant
     outcome.out = out
-    path = build_fmu(out, params, n_layers=n_layers, micro_step_s=args.micro_step)
-    print(f"wrote {path} (FMI 2.0 co-simulation, {n_layers or params.n_layers} layers)")
+    if args.native:
+        _build_native(args, params, n_layers, out, platforms)
+    else:
+        path = build_fmu(out, params, n_layers=n_layers, micro_step_s=args.micro_step)
+        print(f"wrote {path} (FMI 2.0 co-simulation, {n_layers or params.n_layers} layers)")
     if sc is not None:
         from ..controller_fmus import build_scenario_fmus
 

@@ -266,6 +266,19 @@ def _add_build_fmu_parser(sub: _Sub, debug: Parser, default_well: str) -> None:
         help="start value of the controllers' sample_tolerance, fraction of te in [0, 0.5] (default: 0.5 if "
         "the scenario jitters its sampling, else 0)",
     )
+    b.add_argument(
+        "--native",
+        action="store_true",
+        help="write the Python-free plant FMUs (C, LayeredInjectionWell-native-fmi2.fmu / -fmi3.fmu) instead of the "
+        "pythonfmu plant",
+    )
+    b.add_argument("--fmi", choices=("2", "3", "both"), default=None, help="with --native: FMI version(s) (default both)")
+    b.add_argument(
+        "--platforms",
+        default=None,
+        help="with --native: comma-separated among linux64, win64, darwin64 (default linux64; win64 and darwin64 are "
+        "cross-compiled with the ziglang package)",
+    )
     b.set_defaults(func=cmd_build_fmu)
 
 
