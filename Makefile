@@ -1,7 +1,8 @@
 # Quick start on a fresh machine with Python 3.11:
 #   make demo   - set up .venv, build the plant FMU, run the paper's comparison (all controllers), tables + plots
 #   make test   - set up .venv, build the plant FMU, run the test suite
-# Also: make test-fast (no FMU, no slow test), make lint (ruff, mypy), make bench.
+# Also: make test-fast (no FMU, no slow test), make lint (ruff, mypy), make bench,
+# make test-native-sanitize (the native plant's fault tables with its C built with -fsanitize=address,undefined).
 # The tests run on every core (pytest-xdist, -n auto); PYTEST_WORKERS=0 runs them in one process.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
@@ -13,7 +14,7 @@ PYTEST_WORKERS ?= auto
 unexport PYTHONDONTWRITEBYTECODE
 PYTEST := $(BIN)/python -m pytest -n $(PYTEST_WORKERS)
 
-.PHONY: demo test test-fast bench lint clean setup fmu
+.PHONY: demo test test-fast test-native-sanitize bench lint clean setup fmu
 
 setup: $(STAMP)
 
@@ -36,6 +37,10 @@ test: $(FMU)
 
 test-fast: $(STAMP)
 	$(PYTEST) -m "not fmu and not slow"
+
+test-native-sanitize: $(STAMP)
+	WATERFLOOD_NATIVE_SANITIZE=1 $(BIN)/python -m pytest -n 0 -p no:cacheprovider tests/test_native_faults.py \
+		tests/test_native_host.py -k "fault or abused or unpack"
 
 bench: $(FMU)
 	$(BIN)/python benchmarks/bench_plant_fmu.py --fmu $(FMU)

@@ -19,7 +19,7 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
-from native_support import Fmu3Run, native_fmus, sanitizer_env
+from native_support import SANITIZE, Fmu3Run, native_fmus, sanitizer_env
 
 from fmu_plant.variables import variable_table
 
@@ -219,6 +219,8 @@ def test_unpack_paths_with_space_umlaut_hash_percent(host, native_fmus, version,
     rows[:, 7:] = b
     lines = _host_run(host, lib, token, version, rows, tmp_path)
     assert "bad-steps 0" in lines
+    if SANITIZE:  # a sanitized library loads only where the sanitizer runtime came first (the C host above)
+        return
     if version == "2":
         run = fmu_run(native_fmus["2"], unzip_dir=str(folder))  # fmpy builds the resource URI from this folder
         run.set_inputs([0.6, 0.3, 0.5])
