@@ -199,7 +199,7 @@ static int run_openings(int v, void *lib, char **argv, int argc) {
     }
     fclose(f);
     size_t n_inputs = (size_t)(width - 2);
-    double *out = (double *)malloc(sizeof(double) * (n_values ? n_values : 1));
+    double *out = (double *)malloc(sizeof(double) * (n_values ? n_values : 1) * (size_t)(rows ? rows : 1));
     double total_ns = 0.0;
     int bad = 0;
     for (int r = 0; r < repeat; r++) {
@@ -210,17 +210,19 @@ static int run_openings(int v, void *lib, char **argv, int argc) {
             const double *row = data + (size_t)k * 64;
             int s1 = host_set(&h, in_vr, (size_t)n_in, row + 2, n_inputs);
             int s2 = host_step(&h, row[0], row[1]);
-            int s3 = host_get(&h, out_vr, (size_t)n_out, out, n_values);
+            int s3 = host_get(&h, out_vr, (size_t)n_out, out + (size_t)k * n_values, n_values);
             if (s1 || s2 || s3) { bad++; if (r == 0) printf("status %d %d %d at step %d\n", s1, s2, s3, k); }
-            if (r == 0) {
-                printf("out %.17g", row[0] + row[1]);
-                for (size_t q = 0; q < n_values; q++) printf(" %.17g", out[q]);
-                printf("\n");
-            }
         }
         total_ns += now_ns() - t0;
         quiet = 0;
         close_host(&h, lib);
+        if (r == 0) { /* printed outside the timed loop */
+            for (int k = 0; k < rows; k++) {
+                printf("out %.17g", data[(size_t)k * 64] + data[(size_t)k * 64 + 1]);
+                for (size_t q = 0; q < n_values; q++) printf(" %.17g", out[(size_t)k * n_values + q]);
+                printf("\n");
+            }
+        }
     }
     printf("python-in-process %s\n", python_in_process() ? "yes" : "no");
     printf("ns-per-step %.1f\n", total_ns / ((double)rows * repeat));

@@ -64,7 +64,7 @@ class Fmu3Run:
             guid=self.md.guid, unzipDirectory=self.dir, modelIdentifier=self.md.coSimulation.modelIdentifier
         )
 
-        def log(env: Any, status: int, category: bytes, message: bytes) -> None:  # noqa: ARG001
+        def log(env: Any, status: int, category: bytes, message: bytes) -> None:
             self.logs.append((int(status), message.decode("utf-8")))
 
         self._log = log

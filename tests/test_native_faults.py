@@ -22,7 +22,19 @@ import re
 from pathlib import Path
 
 import pytest
-from fault_harness import COSIM_FAILED, DISCARD, ERROR, OK, WARNING, Case, Expect, FmuProfile, Step, check_case, run_case
+from fault_harness import (
+    COSIM_FAILED,
+    DISCARD,
+    ERROR,
+    OK,
+    WARNING,
+    Case,
+    Expect,
+    FmuProfile,
+    Step,
+    check_case,
+    run_case,
+)
 from native_support import native_fmus, sanitizer_env
 
 from fmu_plant.variables import MAX_STEP_MICRO_STEPS, variable_table
@@ -70,7 +82,11 @@ def generic_cases() -> list[Case]:
                 Step("step", (after, H), Expect(DISCARD, ((DISCARD, "setFMUstate: state refused"),))),
                 Step("free_state", ("bad",)),
             ]
-        steps += [Step("deserialize", (("blob", "good"), "again")), Step("set_state", ("again",)), Step("step", (after, H))]
+        steps += [
+            Step("deserialize", (("blob", "good"), "again")),
+            Step("set_state", ("again",)),
+            Step("step", (after, H)),
+        ]
         return Case(case_id, "fmpy", tuple(steps), row="fmi2DeSerializeFMUstate with bad bytes")
 
     order = "out-of-order calls"
@@ -162,7 +178,9 @@ def generic_cases() -> list[Case]:
             "fmpy",
             (
                 Step("instantiate"),
-                Step("exit", (), Expect(ERROR, ((ERROR, "exitInitializationMode: not allowed in phase 'instantiated'"),))),
+                Step(
+                    "exit", (), Expect(ERROR, ((ERROR, "exitInitializationMode: not allowed in phase 'instantiated'"),))
+                ),
                 Step("setup", (0.0,)),
                 Step("enter"),
                 Step("enter", (), Expect(ERROR, ((ERROR, "enterInitializationMode: not allowed"),))),
@@ -345,7 +363,9 @@ def plant_cases() -> list[Case]:
             (
                 *init,
                 Step("set", ("Pm", 1.9)),
-                Step("exit", (), Expect(ERROR, ((ERROR, r"cannot be built: Pm_MPa \(safety pressure\) must be above"),))),
+                Step(
+                    "exit", (), Expect(ERROR, ((ERROR, r"cannot be built: Pm_MPa \(safety pressure\) must be above"),))
+                ),
                 Step("step", (0.0, 1.0), Expect(DISCARD, ((DISCARD, "Pm_MPa"),))),
                 Step("set", ("b[2]", 1.8)),  # a tunable fixes it while stepping
                 Step("step", (0.0, 1.0)),

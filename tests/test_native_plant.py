@@ -181,7 +181,7 @@ def test_shipped_scenarios_equal_the_in_process_plant(native_fmus):
 
 
 def _fmi2_state_round_trip(fmu_run, path):
-    from ctypes import byref, c_char, c_size_t, c_void_p, cast, POINTER
+    from ctypes import POINTER, byref, c_char, c_size_t, c_void_p, cast
 
     run = fmu_run(path)
     outputs = [s.name for s in variable_table(3) if s.kind == "output"]
@@ -272,5 +272,5 @@ def test_generated_c_follows_the_variable_table():
         assert f'"{s.name}"' in g.model_c
     assert "#define WF_N 3" in g.model_h
     assert '"k[1]: layer 1: flow resistance k"' in g.model_c
-    with pytest.raises(ValueError, match="1..64"):
+    with pytest.raises(ValueError, match=r"1\.\.64"):
         generate(resize_well(well, 65), 0.1)

@@ -94,12 +94,10 @@ def _compiler(target: str, sanitize: bool) -> list[str]:
         if sanitize:
             flags += ["-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-sanitize-recover=undefined"]
         return flags
-    try:
-        import ziglang  # noqa: F401
-    except ImportError:
-        raise NativeBuildError(
-            f"cross-compiling for {target} needs the ziglang package (pip install ziglang)"
-        ) from None
+    import importlib.util
+
+    if importlib.util.find_spec("ziglang") is None:
+        raise NativeBuildError(f"cross-compiling for {target} needs the ziglang package (pip install ziglang)")
     return [sys.executable, "-m", "ziglang", "cc", "-target", target, *CFLAGS]
 
 

@@ -124,7 +124,7 @@ def _label(s: VarSpec) -> str:
         return f"{s.name}: opening"
     if s.key == "micro_step":
         return f"{s.name}: internal step"
-    if s.key in PER_LAYER_FIELDS:
+    if s.key in PER_LAYER_FIELDS and s.index is not None:
         return f"{s.name}: layer {s.index + 1}: {_LAYER_LABELS[s.key]}"
     return f"{s.name}: {'Pm_MPa (safety pressure)' if s.key == 'Pm_MPa' else s.key}"
 
@@ -313,6 +313,8 @@ def model_description_fmi2(g: Generated, sources: list[str]) -> bytes:
 
 
 def _generic_description(s: VarSpec) -> str:
+    if s.index is None:
+        return s.description
     return s.description.replace(f", layer {s.index + 1}", "").replace(f" layer {s.index + 1}", " each layer")
 
 

@@ -33,7 +33,9 @@
 #define NN (WF_N * WF_N)
 #define SNAP 1e-9
 #define TAYLOR_DEGREE 12
-#define CACHE_SIZE 1024
+#define CACHE_SETS 512
+#define CACHE_WAYS 4
+#define CACHE_SIZE (CACHE_SETS * CACHE_WAYS)
 #define MAX_SQUARES 40
 #define MAX_QUEUE 65536
 #define MSG 512
@@ -52,6 +54,7 @@ typedef struct {
 
 typedef struct {
     int used, i;
+    unsigned fills; /* in the first entry of a set: misses filled in the set (the next way to replace) */
     double s;
     double T[12]; /* rows 0..2 of the augmented 4 x 4 transition (row 3 is [0 0 0 1]) */
 } cache_entry;
@@ -109,6 +112,11 @@ struct wf_plant {
     cache_entry cache[CACHE_SIZE];
     int n_squares[WF_N];
     double squares[WF_N][MAX_SQUARES][12];
+    /* per channel, the response to a unit switch of the last (theta, m) it saw: E(h)^m E((1 - theta) h)[:, 3]
+     * (a function of its key alone, like the table: recomputed when the key differs) */
+    double memo_theta[WF_N][WF_N];
+    int64_t memo_m[WF_N][WF_N];
+    double memo_r[WF_N][WF_N][3];
     /* scratch of a step */
     double xs[WF_N][WF_N][3], Us[WF_N][WF_N], xo[WF_N][WF_N][3];
     int hs[WF_N][WF_N];
@@ -391,12 +399,16 @@ static int power(wf_plant *p, int i, int64_t m, double *out) {
 static int transition(wf_plant *p, int i, double s, double *out) {
     uint64_t bits;
     memcpy(&bits, &s, sizeof bits);
-    uint64_t hash = (bits * 0x9E3779B97F4A7C15ull) ^ ((uint64_t)(i + 1) * 0xC2B2AE3D27D4EB4Full);
-    cache_entry *e = &p->cache[(hash >> 40) % CACHE_SIZE];
-    if (e->used && e->i == i && e->s == s) {
-        memcpy(out, e->T, sizeof e->T);
-        return 1;
+    uint64_t hash = (bits ^ (bits >> 29) ^ ((uint64_t)(i + 1) * 0xC2B2AE3D27D4EB4Full)) * 0x9E3779B97F4A7C15ull;
+    cache_entry *set = &p->cache[((hash >> 32) % CACHE_SETS) * CACHE_WAYS];
+    for (int w = 0; w < CACHE_WAYS; w++) {
+        if (set[w].used && set[w].i == i && set[w].s == s) {
+            memcpy(out, set[w].T, sizeof set[w].T);
+            return 1;
+        }
     }
+    /* a miss: the way after the one filled last in this set (the set's first entry counts the fills) */
+    cache_entry *e = &set[set[0].fills++ % CACHE_WAYS];
     double T[12];
     double m = floor(s);
     if (s == m) {
@@ -505,7 +517,9 @@ static void derived(wf_plant *p) {
         p->n_squares[i] = 0;
     }
     p->horizon = ceil(longest / h) + 2.0;
-    for (int k = 0; k < CACHE_SIZE; k++) p->cache[k].used = 0;
+    for (int i = 0; i < WF_N; i++)
+        for (int j = 0; j < WF_N; j++) p->memo_theta[i][j] = -1.0; /* no key yet (theta is in [0, 1)) */
+    for (int k = 0; k < CACHE_SIZE; k++) p->cache[k].used = 0, p->cache[k].fills = 0;
 }
 
 /* hydraulics._newton_total_flow; rows per layer: b, (C k)^2, C k, 2 C, C^2 k, C^2. */
@@ -958,13 +972,18 @@ static int advance(wf_plant *p, int64_t n_end, double frac_end) {
                 grid_position(s->queue[i][k].base + p->dsteps[i][j], &K, &theta);
                 if (K >= n_end) break;
                 double dv = s->queue[i][k].v - U;
-                double G[12], P[12];
-                if (!transition(p, i, 1.0 - theta, G)) return 0;   /* E((1 - theta) h)[:, 3] */
-                if (!transition(p, i, (double)(n_end - 1 - K), P)) return 0;
-                for (int r = 0; r < 3; r++) {
-                    double resp = P[r * 4] * G[3] + P[r * 4 + 1] * G[7] + P[r * 4 + 2] * G[11] + P[r * 4 + 3];
-                    x[r] += resp * dv;
+                int64_t m = n_end - 1 - K;
+                double *resp = p->memo_r[i][j];
+                if (!(p->memo_theta[i][j] == theta && p->memo_m[i][j] == m)) {
+                    double G[12], P[12];
+                    if (!transition(p, i, 1.0 - theta, G)) return 0; /* E((1 - theta) h)[:, 3] */
+                    if (!transition(p, i, (double)m, P)) return 0;
+                    for (int r = 0; r < 3; r++)
+                        resp[r] = P[r * 4] * G[3] + P[r * 4 + 1] * G[7] + P[r * 4 + 2] * G[11] + P[r * 4 + 3];
+                    p->memo_theta[i][j] = theta;
+                    p->memo_m[i][j] = m;
                 }
+                for (int r = 0; r < 3; r++) x[r] += resp[r] * dv;
                 U = s->queue[i][k].v;
             }
             memcpy(p->xs[i][j], x, sizeof x);
@@ -1083,18 +1102,20 @@ static int model_step(wf_plant *p, double t, double dt, char *why, size_t nwhy) 
 wf_status wf_do_step(wf_plant *p, double t, double h) {
     persist *s = &p->s;
     char call[128], r1[40], r2[40], why[MSG];
-    snprintf(call, sizeof call, "doStep(t=%s, h=%s)", repr(t, r1, sizeof r1), repr(h, r2, sizeof r2));
+    call[0] = 0; /* "doStep(t=..., h=...)", formatted only when a message needs it */
+#define CALL (call[0] ? call : (snprintf(call, sizeof call, "doStep(t=%s, h=%s)", repr(t, r1, sizeof r1), \
+                                         repr(h, r2, sizeof r2)), call))
     if (s->phase != STEPPING) {
         const char *when = s->phase == TERMINATED ? "after %sTerminate (call %sReset to start again)"
                                                   : "before %sExitInitializationMode";
         char w[160];
         snprintf(w, sizeof w, when, p->fmi, p->fmi);
-        wf_log(p, WF_ERROR, "%s: not allowed %s; the instance is in phase '%s'", call, w, PHASE_NAMES[s->phase]);
+        wf_log(p, WF_ERROR, "%s: not allowed %s; the instance is in phase '%s'", CALL, w, PHASE_NAMES[s->phase]);
         return WF_ERROR;
     }
     if (p->n_calls) {
         for (int k = 0; k < p->n_calls; k++)
-            wf_log(p, WF_DISCARD, "%s discarded: an earlier call was refused: %s", call, p->calls[k]);
+            wf_log(p, WF_DISCARD, "%s discarded: an earlier call was refused: %s", CALL, p->calls[k]);
         p->n_calls = 0;
         return WF_DISCARD;
     }
@@ -1106,11 +1127,11 @@ wf_status wf_do_step(wf_plant *p, double t, double h) {
     double h_max = WF_MAX_STEP_MICRO_STEPS * micro;
     if (isfinite(h) && h > h_max) {
         wf_log(p, WF_DISCARD, "%s rejected: the largest communication step is %g s (%d micro-steps of %g s); split the "
-               "step", call, h_max, WF_MAX_STEP_MICRO_STEPS, micro);
+               "step", CALL, h_max, WF_MAX_STEP_MICRO_STEPS, micro);
         return WF_DISCARD;
     }
     if (!s->model_ok && !build_model(p, why, sizeof why)) {
-        wf_log(p, WF_DISCARD, "%s rejected: %s", call, why);
+        wf_log(p, WF_DISCARD, "%s rejected: %s", CALL, why);
         return WF_DISCARD;
     }
     if (s->changed) { /* tunable parameters set since the last step (disturbances) */
@@ -1119,10 +1140,11 @@ wf_status wf_do_step(wf_plant *p, double t, double h) {
         s->changed = 0;
     }
     if (!model_step(p, t, h, why, sizeof why)) {
-        wf_log(p, WF_DISCARD, "%s rejected: %s", call, why);
+        wf_log(p, WF_DISCARD, "%s rejected: %s", CALL, why);
         return WF_DISCARD;
     }
     return WF_OK;
+#undef CALL
 }
 
 /* ------------------------------------------------------------------------------------------------------ */
