@@ -210,7 +210,9 @@ class FmuPlant(PlantBackend):
         try:
             self._fmu.exitInitializationMode()
         except FMICallException as exc:  # the native plant checks the parameters together here
-            raise MasterError(f"fmi2ExitInitializationMode returned status {exc.status}{self._last_messages()}") from None
+            raise MasterError(
+                f"fmi2ExitInitializationMode returned status {exc.status}{self._last_messages()}"
+            ) from None
 
     def set_inputs(self, beta, beta0) -> None:
         from fmpy.fmi1 import FMICallException
@@ -218,7 +220,9 @@ class FmuPlant(PlantBackend):
         try:
             self._fmu.setReal(self._beta_vr, [*map(float, beta), float(beta0)])
         except FMICallException as exc:  # the native plant refuses a bad opening at once
-            raise MasterError(f"fmi2SetReal of the openings returned status {exc.status}{self._last_messages()}") from None
+            raise MasterError(
+                f"fmi2SetReal of the openings returned status {exc.status}{self._last_messages()}"
+            ) from None
 
     def set_parameter(self, name, value) -> None:
         if name not in self.vr:

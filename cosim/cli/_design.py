@@ -71,7 +71,9 @@ def _check_native_options(args: argparse.Namespace) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def _build_native(args: argparse.Namespace, params: WellParams, n_layers: int | None, out: Path, platforms: list[str]) -> None:
+def _build_native(
+    args: argparse.Namespace, params: WellParams, n_layers: int | None, out: Path, platforms: list[str]
+) -> None:
     """The native plant FMUs (FMI 2.0 and/or 3.0) for the well ``params`` (resized to ``n_layers``)."""
     from fmu_plant.native import NativeBuildError, build_native_fmus
     from fmu_plant.scaling import well_for_layers

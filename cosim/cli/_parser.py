@@ -272,7 +272,9 @@ def _add_build_fmu_parser(sub: _Sub, debug: Parser, default_well: str) -> None:
         help="write the Python-free plant FMUs (C, LayeredInjectionWell-native-fmi2.fmu / -fmi3.fmu) instead of the "
         "pythonfmu plant",
     )
-    b.add_argument("--fmi", choices=("2", "3", "both"), default=None, help="with --native: FMI version(s) (default both)")
+    b.add_argument(
+        "--fmi", choices=("2", "3", "both"), default=None, help="with --native: FMI version(s) (default both)"
+    )
     b.add_argument(
         "--platforms",
         default=None,
