@@ -40,8 +40,10 @@ _TRIVIAL_MD = """<?xml version="1.0" encoding="UTF-8"?>
   variableNamingConvention="structured" numberOfEventIndicators="0">
   <CoSimulation modelIdentifier="Trivial" canHandleVariableCommunicationStepSize="true"/>
   <ModelVariables>
-    <ScalarVariable name="u" valueReference="0" causality="input" variability="continuous"><Real start="0"/></ScalarVariable>
-    <ScalarVariable name="x" valueReference="1" causality="output" variability="continuous" initial="calculated"><Real/></ScalarVariable>
+    <ScalarVariable name="u" valueReference="0" causality="input" variability="continuous">
+      <Real start="0"/></ScalarVariable>
+    <ScalarVariable name="x" valueReference="1" causality="output" variability="continuous" initial="calculated">
+      <Real/></ScalarVariable>
   </ModelVariables>
   <ModelStructure><Outputs><Unknown index="2" dependencies=""/></Outputs>
     <InitialUnknowns><Unknown index="2"/></InitialUnknowns></ModelStructure>
