@@ -71,11 +71,13 @@ def test_darwin_libraries_export_every_fmi_function(cross_fmus):
     for cpu, names in fat.items():
         missing = _declared("2") - set(names)
         assert not missing, (cpu, sorted(missing))
+        assert all(n.startswith("fmi2") for n in names), (cpu, sorted(n for n in names if not n.startswith("fmi2")))
     for folder, cpu in (("x86_64-darwin", _X86_64), ("aarch64-darwin", _ARM64)):
         thin = macho_exports(_binary(cross_fmus["3"], folder, ".dylib"))
         assert set(thin) == {cpu}
         missing = _declared("3") - set(thin[cpu])
         assert not missing, (folder, sorted(missing))
+        assert all(n.startswith("fmi3") for n in thin[cpu]), folder
 
 
 def test_readers_refuse_other_files():

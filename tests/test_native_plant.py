@@ -152,7 +152,7 @@ def test_random_openings_equal_the_pythonfmu_plant(fmu_run, native_fmus):
             assert err <= TOL, (k, t, step, dict(zip(outputs, np.abs(a - b), strict=True)))
     finally:
         nat3.close()
-    assert worst > 0.0 or worst == 0.0  # the figure is in the assertion message above when it fails
+    print(f"largest relative difference over {k + 1} steps: {worst:.3g}")  # shown with pytest -s
 
 
 def test_shipped_scenarios_equal_the_in_process_plant(native_fmus):
