@@ -22,6 +22,7 @@ pytestmark = [pytest.mark.fmu, pytest.mark.slow]
 
 _X86_64, _ARM64 = 0x01000007, 0x0100000C  # Mach-O CPU types
 _AMD64 = 0x8664  # PE machine
+_LINKER = {"__dso_handle", "_mh_dylib_header"}  # defined by the Mach-O linker in every dynamic library
 
 
 def _declared(version: str) -> set[str]:
@@ -71,13 +72,13 @@ def test_darwin_libraries_export_every_fmi_function(cross_fmus):
     for cpu, names in fat.items():
         missing = _declared("2") - set(names)
         assert not missing, (cpu, sorted(missing))
-        assert all(n.startswith("fmi2") for n in names), (cpu, sorted(n for n in names if not n.startswith("fmi2")))
+        assert {n for n in names if not n.startswith("fmi2")} <= _LINKER, cpu
     for folder, cpu in (("x86_64-darwin", _X86_64), ("aarch64-darwin", _ARM64)):
         thin = macho_exports(_binary(cross_fmus["3"], folder, ".dylib"))
         assert set(thin) == {cpu}
         missing = _declared("3") - set(thin[cpu])
         assert not missing, (folder, sorted(missing))
-        assert all(n.startswith("fmi3") for n in thin[cpu]), folder
+        assert {n for n in thin[cpu] if not n.startswith("fmi3")} <= _LINKER, folder
 
 
 def test_readers_refuse_other_files():
