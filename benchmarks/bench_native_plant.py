@@ -11,7 +11,9 @@ Figures printed, all in one run:
    passes of ``--steps`` steps; openings that change every step, so every delayed channel has switches).
    Target: native plant <= 2x the trivial FMU.
 2. the same step in the project's C host (tests/fmi_c_host.c, no Python in the process), nanoseconds per step,
-   for N = 3 and N = 12 layers. Target: <= 5 us for N = 3 and <= 4x that for N = 12.
+   for N = 3 and N = 12 layers, on the grid and with communication points jittered by +-0.3 s (every step then
+   ends between grid points and every switch needs fresh transitions). Target: <= 5 us for N = 3 and <= 4x that
+   for N = 12.
 3. the 1200 s paper scenario with the fusion controller (``run_scenario``) with the native plant, the pythonfmu
    plant and the in-process plant, wall seconds; and a ``--sweep-runs`` run sweep (the shipped
    mismatch_robustness sweep, ``--workers`` processes) with the native plant against the pythonfmu one.
@@ -112,8 +114,10 @@ def fmpy_step_us(path: Path, steps: int, repeat: int, trivial: bool = False, lik
     return statistics.median(times)
 
 
-def c_host_ns(host: Path, fmu: Path, n: int, steps: int, repeat: int, folder: Path) -> float:
-    """Nanoseconds per setReal + doStep + getReal of the native FMI 2.0 plant in the C host."""
+def c_host_ns(host: Path, fmu: Path, n: int, steps: int, repeat: int, folder: Path, jitter: float = 0.0) -> float:
+    """Nanoseconds per setReal + doStep + getReal of the native FMI 2.0 plant in the C host (``jitter``: the
+    communication points t_k = k + U(-jitter, jitter) s, so every step ends off the 0.1 s grid)."""
+    import random
     from fmu_plant.variables import variable_table
 
     specs = variable_table(n)
@@ -126,11 +130,13 @@ def c_host_ns(host: Path, fmu: Path, n: int, steps: int, repeat: int, folder: Pa
         import xml.etree.ElementTree as ET
 
         guid = ET.fromstring(z.read("modelDescription.xml")).get("guid")
-    rows = folder / f"openings-{n}.txt"
+    rows = folder / f"openings-{n}-{jitter:g}.txt"
+    rng = random.Random(5)
+    t = [0.0] + [k + rng.uniform(-jitter, jitter) for k in range(1, steps + 1)]
     with open(rows, "w") as f:
         for k in range(steps):
             s = _schedule(k)
-            f.write(f"{k} 1.0 " + " ".join(repr(s[i % 3]) for i in range(n)) + "\n")
+            f.write(f"{t[k]!r} {t[k + 1] - t[k]!r} " + " ".join(repr(s[i % 3]) for i in range(n)) + "\n")
     lib = unzip / "binaries" / "linux64" / "LayeredInjectionWell.so"
     cmd = [str(host), "--run", "2", str(lib), guid, ins, ",".join(outs), str(len(outs)), str(rows), str(repeat)]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.splitlines()
@@ -182,6 +188,9 @@ def main() -> None:
         ns12 = c_host_ns(host, native12, 12, args.steps, args.repeat, tmp)
         print(f"   N = 3:  {ns3:8.0f} ns per step (target <= 5000)")
         print(f"   N = 12: {ns12:8.0f} ns per step ({ns12 / ns3:.1f}x N = 3; target <= 4x)")
+        ns3j = c_host_ns(host, native, 3, args.steps, args.repeat, tmp, jitter=0.3)
+        ns12j = c_host_ns(host, native12, 12, args.steps, args.repeat, tmp, jitter=0.3)
+        print(f"   sampling jitter +-0.3 s: N = 3 {ns3j:8.0f} ns, N = 12 {ns12j:8.0f} ns per step")
 
         print("\n3. the 1200 s paper scenario, fusion controller (run_scenario), wall s:")
         from cosim.master import run_scenario

@@ -10,10 +10,11 @@
  *   flow, Eq. 6-7) once per distinct view, with the same floating-point operations, and Eq. 1, the pump curve.
  *
  * Where the arithmetic differs from the Python plant (rounding only, about 1e-15 relative): the matrix
- * exponentials are Taylor polynomials of degree 12 with scaling and squaring per nozzle and per duration
- * (dynamics.py scales every nozzle by the largest norm and composes fractions of a micro-step from a table),
- * in long double where the platform has it; the switch responses are composed per channel (dynamics.py groups
- * the switches of one command); matrix products are summed in index order (numpy may use FMA in BLAS). The
+ * exponentials are the same Taylor polynomials of degree 12 with scaling and squaring (in long double where
+ * squarings are needed and the platform has it) and fractions of a micro-step are composed from the same table
+ * of E(a h / B), but each nozzle is scaled by its own norm (dynamics.py scales every nozzle by the largest);
+ * the switch responses are composed per channel (dynamics.py groups the switches of one command); matrix
+ * products are summed in index order (numpy may use FMA in BLAS). The
  * hydraulics, the grid positions and the end-of-step times use the same operations in the same order, and the
  * whole-well flow is the correctly rounded sum (math.fsum). */
 #include "plant_core.h"
@@ -105,6 +106,7 @@ struct wf_plant {
     char calls[MAX_CALLS][MSG];
     /* derived from the fixed parameters when the model is built */
     double h, tau_w, tau_e, A[WF_N][12], dsteps[WF_N][WF_N], scale[WF_N], horizon;
+    double buckets[WF_N]; /* B = 2^min(s, 8) of nozzle i, s the squarings of E(h) */
     int out_idx[WF_N][WF_N];
     double a_P, Ps, b_min;
     outputs out;
@@ -332,17 +334,48 @@ static void ext_mul(const ext *A, const ext *B, ext *C) {
 
 /* expm(A t) of an augmented block A (3 x 4: rows 0..2 of [[A, B], [0, 0]]): Taylor polynomial of degree 12 in
  * Horner form for |A t| / 2^s <= 1/4 (truncation below 2.4e-18), then s squarings, in extended precision. */
-static void expm_aug(const double *A, double t, double *out) {
-    ext X[12], T[12];
+static void taylor_double(const double *A, double t, double *out) {
+    double X[12], T[12];
+    for (int k = 0; k < 12; k++) X[k] = A[k] * t;
+    for (int k = 0; k < 12; k++) T[k] = X[k] / TAYLOR_DEGREE;
+    T[0] += 1.0; T[5] += 1.0; T[10] += 1.0;
+    for (int k = TAYLOR_DEGREE - 1; k >= 1; k--) {
+        double XT[12];
+        for (int r = 0; r < 3; r++) {
+            for (int c = 0; c < 4; c++) {
+                double acc = X[r * 4 + 0] * T[0 * 4 + c] + X[r * 4 + 1] * T[1 * 4 + c] + X[r * 4 + 2] * T[2 * 4 + c];
+                if (c == 3) acc += X[r * 4 + 3];
+                XT[r * 4 + c] = acc / k;
+            }
+        }
+        memcpy(T, XT, sizeof T);
+        T[0] += 1.0; T[5] += 1.0; T[10] += 1.0;
+    }
+    memcpy(out, T, sizeof T);
+}
+
+static double aug_norm(const double *A, double t) {
     double norm = 0.0;
     for (int c = 0; c < 4; c++) {
         double col = 0.0;
         for (int r = 0; r < 3; r++) col += fabs(A[r * 4 + c] * t);
         if (col > norm) norm = col;
     }
-    int sq = 0;
-    if (norm > 0.25) sq = (int)ceil(log2(norm / 0.25));
-    if (sq > 200) sq = 200; /* unreachable within the parameter ranges */
+    return norm;
+}
+
+static int squarings_for(double norm) {
+    int sq = norm > 0.25 ? (int)ceil(log2(norm / 0.25)) : 0;
+    return sq > 200 ? 200 : sq; /* 200: unreachable within the parameter ranges */
+}
+
+static void expm_aug(const double *A, double t, double *out) {
+    ext X[12], T[12];
+    int sq = squarings_for(aug_norm(A, t));
+    if (sq == 0) { /* no squaring to amplify the rounding: double precision is enough (as dynamics.py) */
+        taylor_double(A, t, out);
+        return;
+    }
     for (int k = 0; k < 12; k++) X[k] = ldexpl((ext)A[k] * (ext)t, -sq);
     /* T = I + X / 12, then T = I + X T / k */
     for (int k = 0; k < 12; k++) T[k] = X[k] / TAYLOR_DEGREE;
@@ -395,7 +428,8 @@ static int power(wf_plant *p, int i, int64_t m, double *out) {
     return 1;
 }
 
-/* E_i(s h) for s >= 0 micro-steps (whole numbers by powers, fractions by expm), cached by (i, s). */
+/* E_i(s h) for s >= 0 micro-steps (whole numbers by binary powers, fractions from the table of E(a h / B) and a
+ * Taylor polynomial), cached by (i, s); a key s < 0 is the table's entry a = -s - 1. */
 static int transition(wf_plant *p, int i, double s, double *out) {
     uint64_t bits;
     memcpy(&bits, &s, sizeof bits);
@@ -411,10 +445,26 @@ static int transition(wf_plant *p, int i, double s, double *out) {
     cache_entry *e = &set[set[0].fills++ % CACHE_WAYS];
     double T[12];
     double m = floor(s);
-    if (s == m) {
+    if (s < 0.0) { /* the bucket E(a h / B), a = -s - 1 (see below) */
+        expm_aug(p->A[i], (-s - 1.0) * (p->h / p->buckets[i]), T);
+    } else if (s == m) {
         if (!power(p, i, (int64_t)m, T)) return 0;
     } else if (m == 0.0) {
-        expm_aug(p->A[i], (s * p->h), T);
+        /* E(f h) = E(a h / B) E(r h / B) with f B = a + r (dynamics._fraction): the first factor cached by the
+         * whole number a (jittered instants hit it), the second a Taylor polynomial without squarings when
+         * B = 2^s */
+        double B = p->buckets[i];
+        double fB = s * B;
+        double a = floor(fB);
+        if (a > B) a = B;
+        double r = fB - a, Ea[12], Tr[12];
+        if (a > 0.0) {
+            if (!transition(p, i, -(a + 1.0), Ea)) return 0;
+        } else {
+            memcpy(Ea, IDENTITY, sizeof Ea);
+        }
+        expm_aug(p->A[i], r * (p->h / B), Tr);
+        aug_mul(Ea, Tr, T);
     } else {
         double P[12], F[12];
         if (!power(p, i, (int64_t)m, P)) return 0;
@@ -511,6 +561,7 @@ static void derived(wf_plant *p) {
             p->out_idx[i][j] = (dist == 0 || p->tau_w <= 0) ? 0 : 2;
             if (D > longest) longest = D;
         }
+        p->buckets[i] = ldexp(1.0, squarings_for(aug_norm(A, h)) < 8 ? squarings_for(aug_norm(A, h)) : 8);
         double d = val(p, v, WK_d, i);
         double area = 3.14159265358979323846 * (d * d) / 4.0;
         p->scale[i] = Cm * area * sqrt(2.0 / rho) * (3600.0 * 1e3); /* hydraulics._nozzle_scale */
