@@ -118,6 +118,7 @@ def c_host_ns(host: Path, fmu: Path, n: int, steps: int, repeat: int, folder: Pa
     """Nanoseconds per setReal + doStep + getReal of the native FMI 2.0 plant in the C host (``jitter``: the
     communication points t_k = k + U(-jitter, jitter) s, so every step ends off the 0.1 s grid)."""
     import random
+
     from fmu_plant.variables import variable_table
 
     specs = variable_table(n)
