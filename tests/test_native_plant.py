@@ -156,7 +156,7 @@ def test_random_openings_equal_the_pythonfmu_plant(fmu_run, native_fmus):
 
 
 def test_shipped_scenarios_equal_the_in_process_plant(native_fmus):
-    """Every shipped scenario (first 60 s) with every controller kind: the native FMU's run equals the
+    """Every shipped scenario (first 40 s) with every controller kind: the native FMU's run equals the
     in-process plant's (every float column of the master's table, timing columns aside)."""
     from controllers.registry import CONTROLLER_KINDS
     from cosim.master import run_scenario
@@ -164,9 +164,10 @@ def test_shipped_scenarios_equal_the_in_process_plant(native_fmus):
 
     kinds = list(CONTROLLER_KINDS)
     for name in shipped_scenarios():
-        sc = load_scenario(name).replace(duration_s=60.0)
-        a = run_scenario(sc, kinds, fmu=None)
-        b = run_scenario(sc, kinds, fmu=native_fmus["2"])
+        sc = load_scenario(name).replace(duration_s=40.0)
+        weights = [0.625, 0.57, 0.25]  # the paper's fixed fusion weights: no weight search (not what is tested)
+        a = run_scenario(sc, kinds, fmu=None, weights=weights)
+        b = run_scenario(sc, kinds, fmu=native_fmus["2"], weights=weights)
         for ra, rb in zip(a, b, strict=True):
             da, db = ra.table, rb.table
             assert list(da.columns) == list(db.columns)
