@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import random
+import re
 import zipfile
 from xml.etree import ElementTree as ET
 
@@ -275,3 +276,56 @@ def test_generated_c_follows_the_variable_table():
     assert '"k[1]: layer 1: flow resistance k"' in g.model_c
     with pytest.raises(ValueError, match=r"1\.\.64"):
         generate(resize_well(well, 65), 0.1)
+
+
+def _crafted(blob: bytes, offset: int, fmt: str, value) -> bytes:
+    """``blob`` with the payload field at ``offset`` (from the payload's start) replaced, header and checksum
+    made valid again: a well-formed state whose content the FMU must check."""
+    import hashlib
+    import struct
+
+    payload = bytearray(blob[46:])
+    struct.pack_into(fmt, payload, offset, value)
+    head = bytearray(blob[:46])
+    head[14:46] = hashlib.sha256(bytes(payload)).digest()
+    return bytes(head) + bytes(payload)
+
+
+def test_crafted_states_are_refused(fmu_run, native_fmus):
+    """States with a valid checksum but an impossible content: refused with the reason, the instance unchanged."""
+    from ctypes import POINTER, byref, c_char, c_size_t, c_void_p, cast
+
+    n, nvars = 3, len(variable_table(3))
+    run = fmu_run(native_fmus["2"])
+    run.set_inputs([0.6, 0.3, 0.5])
+    assert run.step(0.0, 1.0) == 0
+    dll, c = run.fmu.dll, run.fmu.component
+    state, size = c_void_p(), c_size_t()
+    assert dll.fmi2GetFMUstate(c, byref(state)) == 0
+    assert dll.fmi2SerializedFMUstateSize(c, state, byref(size)) == 0
+    buf = (c_char * size.value)()
+    assert dll.fmi2SerializeFMUstate(c, state, buf, size) == 0
+    blob = bytes(buf.raw)
+    values_at = 4 + 4 + 8 + 4 + 8  # layers, variables, table hash, four flags, t_start
+    x_at = values_at + 8 * nvars + 4 + 8 * (2 * n + 6) + 8 + 8  # no pending message; tunables, t_now, n
+    vr = {s.name: k for k, s in enumerate(variable_table(3))}
+    cases = {
+        "another FMU": (_crafted(blob, 0, "<I", 7), "belongs to another FMU"),
+        "phase": (_crafted(blob, 16, "<B", 9), "unknown phase 9"),
+        "NaN value": (_crafted(blob, values_at + 8 * vr["beta[1]"], "<d", float("nan")), r"beta\[1\] is not a finite"),
+        "range": (_crafted(blob, values_at + 8 * vr["rho"], "<d", 5000.0), r"rho must be in \[800, 1300\]"),
+        "NaN state": (_crafted(blob, x_at, "<d", float("nan")), r"x\[0\]\[0\]\[0\] is nan"),
+        "huge state": (_crafted(blob, x_at + 8, "<d", 1e300), r"x\[0\]\[0\]\[1\] is 1e\+300"),
+        "extra bytes": (blob[:46] + blob[46:] + b"\0", "truncated or padded"),
+    }
+    before = run.get("Q", "q[1]")
+    for name, (bad, pattern) in cases.items():
+        run.logs.clear()
+        out = c_void_p()
+        data = (c_char * len(bad)).from_buffer_copy(bad)
+        assert dll.fmi2DeSerializeFMUstate(c, cast(data, POINTER(c_char)), len(bad), byref(out)) == 3, name
+        assert not out.value, name
+        assert any(re.search(pattern, m) for _, m in run.logs), (name, run.logs)
+        assert run.get("Q", "q[1]") == before, name
+    assert run.step(1.0, 1.0) == 0  # the refusals were deserialisation errors only: the instance goes on
+    assert dll.fmi2FreeFMUstate(c, byref(state)) == 0
