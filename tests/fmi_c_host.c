@@ -12,6 +12,10 @@
  *    after every step ("out t v1 v2 ..." with 17 digits), then "python-in-process yes|no" from /proc/self/maps,
  *    then "ns-per-step X" (the mean wall time of doStep with its setReal and getReal, over REPEAT passes).
  *
+ * 4. FMU states (FMI 2.0 or 3.0): fmi_c_host --save-state 2|3 LIBRARY TOKEN INPUT_VR FILE writes a state;
+ *    fmi_c_host --load-states 2|3 LIBRARY TOKEN INPUT_VR FILE restores each state of FILE (FMI 3.0: the value
+ *    reference of `time` in the environment variable WF_TIME_VR); see states() below.
+ *
  * 3. Abuse of every entry point (FMI 2.0 or 3.0): NULL pointers, unknown value references, wrong array lengths,
  *    NaN and infinity, calls out of order, bad state bytes:
  *      fmi_c_host --abuse 2|3 LIBRARY TOKEN INPUT_VR OUTPUT_VR
@@ -167,6 +171,23 @@ static void close_host(Host *h, void *lib) {
         printf("terminate %d\n", terminate(h->c));
         free_instance(h->c);
     }
+}
+
+/* The instance's current time: fmi2GetRealStatus(fmi2LastSuccessfulTime), or fmi3's `time` variable. */
+static double wf_time_of(Host *h, int v, void *lib) {
+    double t = 0.0;
+    if (v == 2) {
+        int (*status)(Component, int, double *) = (int (*)(Component, int, double *))symbol(lib, "fmi2GetRealStatus");
+        status(h->c, 2, &t);
+    } else {
+        static unsigned time_vr = 0;
+        if (!time_vr) {
+            const char *s = getenv("WF_TIME_VR");
+            time_vr = s ? (unsigned)strtoul(s, NULL, 10) : 0;
+        }
+        h->get3(h->c, &time_vr, 1, &t, 1);
+    }
+    return t;
 }
 
 /* --- mode 2: a run of recorded openings ------------------------------------------------------------------ */
@@ -330,7 +351,87 @@ static int abuse(int v, void *lib, char **argv) {
     return 0;
 }
 
+/* --- mode 4: FMU states from a file -------------------------------------------------------------------- */
+typedef struct {
+    int (*get)(Component, void **);
+    int (*set)(Component, void *);
+    int (*release)(Component, void **);
+    int (*size)(Component, void *, size_t *);
+    int (*ser)(Component, void *, char *, size_t);
+    int (*deser)(Component, const char *, size_t, void **);
+} StateCalls;
+
+static StateCalls state_calls(int v, void *lib) {
+    StateCalls s;
+    s.get = (int (*)(Component, void **))symbol(lib, v == 2 ? "fmi2GetFMUstate" : "fmi3GetFMUState");
+    s.set = (int (*)(Component, void *))symbol(lib, v == 2 ? "fmi2SetFMUstate" : "fmi3SetFMUState");
+    s.release = (int (*)(Component, void **))symbol(lib, v == 2 ? "fmi2FreeFMUstate" : "fmi3FreeFMUState");
+    s.size = (int (*)(Component, void *, size_t *))symbol(lib, v == 2 ? "fmi2SerializedFMUstateSize" : "fmi3SerializedFMUStateSize");
+    s.ser = (int (*)(Component, void *, char *, size_t))symbol(lib, v == 2 ? "fmi2SerializeFMUstate" : "fmi3SerializeFMUState");
+    s.deser = (int (*)(Component, const char *, size_t, void **))symbol(lib, v == 2 ? "fmi2DeSerializeFMUstate" : "fmi3DeserializeFMUState");
+    return s;
+}
+
+/* --save-state: a few steps with changing openings (commands waiting in their dead time), then the serialised
+ * state into FILE. --load-states: for each state in FILE (4-byte little-endian length, then the bytes):
+ * deserialise, and if accepted set it and step; prints "state K deserialize S set S step S", then "alive S"
+ * after stepping on. */
+static int states(int v, void *lib, char **argv, int save) {
+    unsigned in_vr = (unsigned)strtoul(argv[4], NULL, 10);
+    Host h = open_host(v, lib, argv[3], "states");
+    StateCalls sc = state_calls(v, lib);
+    quiet = 1;
+    double t = 0.0;
+    for (int k = 0; k < 5; k++, t += 0.7) {
+        double x = 0.2 + 0.15 * k;
+        host_set(&h, &in_vr, 1, &x, 1);
+        host_step(&h, t, 0.7);
+    }
+    if (save) {
+        void *st = NULL;
+        size_t size = 0;
+        if (sc.get(h.c, &st) || sc.size(h.c, st, &size)) return 6;
+        char *buf = (char *)malloc(size);
+        if (sc.ser(h.c, st, buf, size)) return 6;
+        FILE *f = fopen(argv[5], "wb");
+        if (!f || fwrite(buf, 1, size, f) != size) return 6;
+        fclose(f);
+        free(buf);
+        sc.release(h.c, &st);
+        printf("saved %zu\n", size);
+    } else {
+        FILE *f = fopen(argv[5], "rb");
+        if (!f) return 6;
+        unsigned char len[4];
+        int k = 0;
+        while (fread(len, 1, 4, f) == 4) {
+            size_t n = (size_t)len[0] | (size_t)len[1] << 8 | (size_t)len[2] << 16 | (size_t)len[3] << 24;
+            char *buf = (char *)malloc(n ? n : 1);
+            if (fread(buf, 1, n, f) != n) return 6;
+            void *st = NULL;
+            int sd = sc.deser(h.c, buf, n, &st), ss = -1, sp = -1;
+            free(buf); /* the FMU keeps its own copy */
+            if (sd == 0) {
+                ss = sc.set(h.c, st);
+                sp = host_step(&h, wf_time_of(&h, v, lib), 0.5);
+                sc.release(h.c, &st);
+            }
+            printf("state %d deserialize %d set %d step %d\n", k++, sd, ss, sp);
+        }
+        fclose(f);
+    }
+    printf("alive %d\n", host_step(&h, wf_time_of(&h, v, lib), 0.5));
+    quiet = 0;
+    close_host(&h, lib);
+    return 0;
+}
+
 int main(int argc, char **argv) {
+    if (argc == 7 && (strcmp(argv[1], "--save-state") == 0 || strcmp(argv[1], "--load-states") == 0)) {
+        void *lib = dlopen(argv[3], RTLD_NOW | RTLD_LOCAL);
+        if (!lib) { printf("dlopen: %s\n", dlerror()); return 3; }
+        return states(atoi(argv[2]), lib, argv + 1, strcmp(argv[1], "--save-state") == 0);
+    }
     if (argc >= 2 && (strcmp(argv[1], "--run") == 0 || strcmp(argv[1], "--abuse") == 0)) {
         int run = strcmp(argv[1], "--run") == 0;
         if ((run && argc < 9) || (!run && argc != 7)) {

@@ -377,6 +377,17 @@ def plant_cases() -> list[Case]:
             row="cross-parameter checks at exitInitializationMode",
         ),
         Case(
+            "wave-lag-too-short",
+            "fmpy",
+            (
+                *init,
+                Step("set", ("l_e", 1e-300)),  # inside its range [0, 100] m, but 1 / tau_w overflows the integration
+                Step("exit", (), Expect(ERROR, ((ERROR, r"unit_tube_length_m \(l_e\) = 1e-300 m .*too short"),))),
+                Step("step", (0.0, 1.0), Expect(DISCARD, ((DISCARD, "unit_tube_length_m"),))),
+            ),
+            row="cross-parameter checks at exitInitializationMode",
+        ),
+        Case(
             "cosim-long-step",
             "libcosim",
             (Step("step", (1,), Expect(COSIM_FAILED, ((0, "largest communication step"),))),),

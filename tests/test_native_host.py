@@ -230,3 +230,54 @@ def test_unpack_paths_with_space_umlaut_hash_percent(host, native_fmus, version,
         run3.set("beta", [0.6, 0.3, 0.5])
         assert run3.step(0.0, 1.0) == 0
         run3.close()
+
+
+def _mutations(blob: bytes, count: int, seed: int) -> list[bytes]:
+    """Well-formed states (valid header, length and checksum) with random payload bytes changed, or cut short:
+    what a corrupted or hostile state file looks like once it passes the checksum."""
+    import hashlib
+    import random
+
+    rng = random.Random(seed)
+    out = []
+    body = blob[46:]
+    for k in range(count):
+        p = bytearray(body)
+        if k % 5 == 4:  # cut at a random point (the length in the header follows)
+            p = p[: rng.randrange(len(p))]
+        else:
+            for _ in range(rng.choice((1, 1, 2, 4, 16))):
+                at = rng.randrange(len(p))
+                p[at] = rng.choice((0, 0xFF, 0x7F, 0x80, rng.randrange(256)))
+        head = bytearray(blob[:46])
+        head[10:14] = len(p).to_bytes(4, "little")
+        head[14:46] = hashlib.sha256(bytes(p)).digest()
+        out.append(bytes(head) + bytes(p))
+    return out
+
+
+@pytest.mark.parametrize("version", ["2", "3"])
+def test_mutated_states_never_crash(host, native_fmus, version, tmp_path):
+    """300 mutated states through deserialise, set and step: each answered with a status (no crash, no read out
+    of bounds under ``make test-native-sanitize``), and the instance steps on afterwards."""
+    lib, token = _unpack(native_fmus[version], tmp_path / "fmu")
+    vr = {s.name: k for k, s in enumerate(variable_table(N))}
+    env = {"PATH": "/usr/bin:/bin", "WF_TIME_VR": str(len(vr)), **sanitizer_env()}
+    good = tmp_path / "good.state"
+    args = [version, str(lib), token, str(vr["beta[1]"] if version == "2" else vr["beta0"])]
+    proc = subprocess.run([str(host), "--save-state", *args, str(good)], capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    blob = good.read_bytes()
+    states = [blob, *_mutations(blob, 300, 11 + int(version))]
+    table = tmp_path / "states.bin"
+    table.write_bytes(b"".join(len(s).to_bytes(4, "little") + s for s in states))
+    proc = subprocess.run([str(host), "--load-states", *args, str(table)], capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, f"the host died ({proc.returncode}): {proc.stdout[-2000:]} {proc.stderr[-3000:]}"
+    rows = [ln.split() for ln in proc.stdout.splitlines() if ln.startswith("state ")]
+    assert len(rows) == len(states)
+    assert rows[0][3] == "0" and rows[0][5] == "0" and rows[0][7] == "0"  # the good state restores and steps
+    for r in rows:
+        assert r[3] in ("0", "3"), r  # OK or Error, never a crash or Fatal
+        assert r[5] in ("-1", "0", "3") and r[7] in ("-1", "0", "1", "2", "3"), r
+    assert sum(r[3] == "3" for r in rows) > 100  # most mutations are refused by the content checks
+    assert "alive 0" in proc.stdout.splitlines()  # the instance steps on after them all

@@ -365,8 +365,10 @@ static double aug_norm(const double *A, double t) {
 }
 
 static int squarings_for(double norm) {
-    int sq = norm > 0.25 ? (int)ceil(log2(norm / 0.25)) : 0;
-    return sq > 200 ? 200 : sq; /* 200: unreachable within the parameter ranges */
+    /* the model refuses parameters whose rates reach 1e250 (cross_check), so at most ~830 squarings here; the
+     * bound only keeps the arithmetic defined for any input */
+    if (!(norm <= 1e300)) return 1000;
+    return norm > 0.25 ? (int)ceil(log2(norm / 0.25)) : 0;
 }
 
 static void expm_aug(const double *A, double t, double *out) {
@@ -506,6 +508,17 @@ static int cross_check(const wf_plant *p, const double *values, char *msg, size_
     for (int i = 0; i < WF_N; i++) {
         double b = val(p, values, WK_b, i);
         if (b > b_max) b_max = b;
+    }
+    /* the wave lag of Eq. 13 must have a rate 1 / tau_w = v / l_e the integration can represent (l_e = 0: no
+     * lag); the Python plant would need ~1000 squarings per transition there and lose the lag state to overflow */
+    double l_e = val(p, values, WK_l_e, -1), speed = val(p, values, WK_v, -1);
+    double h = val(p, values, WK_MICRO_STEP, -1);
+    double tau_w = l_e / speed;
+    if (tau_w > 0 && !(h / tau_w <= 1e250)) {
+        char r[40];
+        snprintf(msg, n, "unit_tube_length_m (l_e) = %s m makes the wave lag time constant l_e / v too short to "
+                 "integrate; use 0 (no lag) or at least 1e-240 m", repr(l_e, r, sizeof r));
+        return 0;
     }
     double Pm = val(p, values, WK_Pm, -1);
     if (!(Pm > b_max)) {
