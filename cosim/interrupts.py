@@ -10,7 +10,9 @@ decorates), a SIGINT handler that only records the signal. The block calls :func
 safe points (between two plant steps); that raises :class:`KeyboardInterrupt` there, and the end of the block
 raises it if a signal arrived after the last safe point. The previous handler is restored on the way out.
 Blocks nest (only the outermost one installs the handler), and nothing is installed outside the main thread
-or when the program has its own SIGINT handler (or ignores SIGINT): then the block changes nothing.
+or when the program has its own SIGINT handler (or ignores SIGINT): then the block changes nothing. The handler
+that a plant or controller FMU of this project installs over Python's default one (it defers a SIGINT that
+arrives inside an FMI call, :class:`fmu_plant.fmi.guarded.SigintGuard`) counts as the default here.
 """
 
 from __future__ import annotations
@@ -22,7 +24,16 @@ from collections.abc import Callable, Iterator
 from types import FrameType
 from typing import Any
 
-__all__ = ["Interrupts", "deferred_interrupts", "interrupt_point"]
+__all__ = ["Interrupts", "deferred_interrupts", "interrupt_point", "is_default_sigint_handler"]
+
+#: the attribute that marks the FMUs' SIGINT guard (fmu_plant.fmi.guarded.SIGINT_GUARD_MARK; a plain name here,
+#: so that this module does not import pythonfmu)
+_FMU_GUARD_MARK = "waterflood_fmi_sigint_guard"
+
+
+def is_default_sigint_handler(handler: Any) -> bool:
+    """Whether ``handler`` behaves as Python's default SIGINT handler (it is, or it is the FMUs' guard over it)."""
+    return handler is signal.default_int_handler or bool(getattr(handler, _FMU_GUARD_MARK, False))
 
 
 class Interrupts:
@@ -47,7 +58,7 @@ class Interrupts:
         if self._depth == 0:
             if threading.current_thread() is not threading.main_thread():
                 return
-            if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+            if not is_default_sigint_handler(signal.getsignal(signal.SIGINT)):
                 return  # the program handles (or ignores) SIGINT itself: leave it alone
             self.pending = False
             self._previous = signal.signal(signal.SIGINT, self._handler)

@@ -42,7 +42,6 @@ import multiprocessing
 import os
 import pickle
 import shutil
-import signal
 import socket
 import tempfile
 import threading
@@ -65,6 +64,7 @@ from .metrics import Table3Spec
 from .plant import FmuPlant
 from .scenario import Scenario
 from .sweep_config import Sweep, SweepError
+from .workers import pool_initializer
 
 __all__ = [
     "META_KEY",
@@ -228,22 +228,10 @@ class _WorkerState:
 _STATE = _WorkerState()
 
 
-def _watch_parent(sentinel) -> None:
-    """End this worker when the client is gone (killed): the runs queued for it would be lost anyway."""
-    from multiprocessing.connection import wait
-
-    wait([sentinel])  # readable once the parent process has ended
-    os._exit(1)
-
-
 def _init_pool_worker(blob: bytes | None) -> None:
-    """The pool's initializer: the FMU's bytes, SIGINT left to the client (it stops the pool), and a watch on
-    the client (a killed client leaves no worker running)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    """The pool's initializer (through :func:`cosim.workers.pool_initializer`: SIGINT left to the client, which
+    stops the pool, and a killed client leaves no worker running): the FMU's bytes."""
     _STATE.blob = blob
-    parent = multiprocessing.parent_process()
-    if parent is not None and parent.sentinel is not None:
-        threading.Thread(target=_watch_parent, args=(parent.sentinel,), daemon=True, name="watch-client").start()
 
 
 def _rss_bytes() -> int:
@@ -341,11 +329,12 @@ class _PoolExecutor:
 
     def __init__(self, workers: int, blob: bytes | None) -> None:
         self.workers = workers
+        initializer, initargs = pool_initializer(_init_pool_worker, blob, ignore_sigint=True)
         self.pool = cf.ProcessPoolExecutor(
             max_workers=workers,
             mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_pool_worker,
-            initargs=(blob,),
+            initializer=initializer,
+            initargs=initargs,
         )
 
     def submit(self, task: RunTask):

@@ -52,6 +52,8 @@ class Expect:
     """Index of an earlier ``get`` step whose values this ``get`` must repeat exactly."""
     finite: bool = False
     """Every value returned by this ``get`` is finite."""
+    values: tuple | None = None
+    """The values this step must return exactly (e.g. ``(1.0,)``: the host received the interrupt)."""
 
 
 @dataclass(frozen=True)
@@ -180,6 +182,8 @@ def check_case(res: CaseResult) -> None:
             ref = res.records[exp.same_values_as]["values"]
             if rec["values"] != ref:
                 raise AssertionError(f"{where}: values {rec['values']} differ from step {exp.same_values_as}: {ref}")
+        if exp.values is not None and tuple(rec["values"]) != tuple(exp.values):
+            raise AssertionError(f"{where}: values {rec['values']}, expected {list(exp.values)}")
         if exp.finite and not all(isinstance(v, float) and abs(v) < float("inf") for v in rec["values"]):
             raise AssertionError(f"{where}: non-finite values {rec['values']}")
 
@@ -614,8 +618,10 @@ def _interrupted_step(dll, c, t: float, h: float, hook: str, after: int) -> tupl
     try:
         try:
             status = dll.fmi2DoStep(c, t, h, 1)
-            for _ in range(1000):  # the interrupt is delivered at a later check of the interpreter loop
-                pass
+            import time
+
+            for _ in range(6000):  # the FMU passes the interrupt on after the call (its guard's helper thread)
+                time.sleep(0.01)
         except KeyboardInterrupt:
             got = 1.0
     finally:

@@ -241,15 +241,17 @@ def controller_cases(kind: str) -> list[Case]:
     # --- SIGINT inside a sample: the step is atomic --------------------------------------------------------------
     hook = f"{PACKAGE}.mpc:MPC._solve_qp" if has_mpc else f"{PACKAGE}.pid:PID.step"
     steps = [*_start(), Step("set", ("r[1]", 3.0)), Step("exit"), Step("step", (0.0, 1.0)), Step("get", U)]
-    before = len(steps) - 1
     steps += [Step("get_state", ("before",)), Step("step", (1.0, 3.0)), Step("get", U)]
     after = len(steps) - 1  # three samples later
     steps += [
         Step("set_state", ("before",)),
-        Step("interrupted_step", (1.0, 3.0, hook, 2), Expect(DISCARD, ((ERROR, "interrupted"),))),
-        Step("get", U, Expect(same_values_as=before)),  # the step did not happen
-        Step("step", (1.0, 3.0)),
-        Step("get", U, Expect(same_values_as=after)),  # and repeating it gives what it gave
+        Step(
+            "interrupted_step",
+            (1.0, 3.0, hook, 2),
+            Expect(OK, ((WARNING, r"doStep: SIGINT arrived during the call; the call was completed"),), values=(1.0,)),
+        ),
+        Step("get", U, Expect(same_values_as=after)),  # the step completed, as it did uninterrupted
+        Step("step", (4.0, 1.0)),  # and the instance goes on
     ]
     cases.append(Case("interrupt-inside-sample", "fmpy", tuple(steps), row="SIGINT during an FMU doStep (FMU side)"))
     # --- libcosim: initial values and overrides through its API -------------------------------------------------

@@ -18,7 +18,9 @@ from fault_harness import (
     COSIM_FAILED,
     DISCARD,
     ERROR,
+    OK,
     PACKAGE,
+    WARNING,
     Case,
     Expect,
     FmuProfile,
@@ -145,7 +147,8 @@ def plant_cases(p: FmuProfile) -> list[Case]:
             row="doStep of 1e6 s",
         )
     )
-    # a SIGINT that arrives inside the plant step: fmi2Discard (not fmi2Fatal), the step does not happen
+    # a SIGINT that arrives inside the plant step: the step completes (fmi2OK, a warning naming the call), and the
+    # host gets its KeyboardInterrupt after the call; the step is the one an uninterrupted instance makes
     hook = f"{PACKAGE}.dynamics:WellDynamics._advance_one"
     cases.append(
         Case(
@@ -155,10 +158,21 @@ def plant_cases(p: FmuProfile) -> list[Case]:
                 *_start(),
                 Step("exit"),
                 Step("step", (0.0, 1.0)),
+                Step("get_state", ("before",)),
+                Step(
+                    "interrupted_step",
+                    (1.0, 1.0, hook, 1),
+                    Expect(
+                        OK,
+                        ((WARNING, r"doStep: SIGINT arrived during the call; the call was completed"),),
+                        values=(1.0,),
+                    ),
+                ),
                 Step("get", OUTPUTS),
-                Step("interrupted_step", (1.0, 1.0, hook, 1), Expect(DISCARD, ((ERROR, "interrupted"),))),
-                Step("get", OUTPUTS, Expect(same_values_as=5)),  # the step did not happen
+                Step("set_state", ("before",)),
                 Step("step", (1.0, 1.0)),
+                Step("get", OUTPUTS, Expect(same_values_as=7)),  # the interrupted step is the normal step
+                Step("step", (2.0, 1.0)),
             ),
             row="SIGINT during an FMU doStep (FMU side)",
         )

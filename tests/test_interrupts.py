@@ -18,7 +18,7 @@ import threading
 import pytest
 
 from cosim.cli import main
-from cosim.interrupts import deferred_interrupts, interrupt_point
+from cosim.interrupts import deferred_interrupts, interrupt_point, is_default_sigint_handler
 from cosim.results import read_results
 
 RUN = ["run", "paper_flow_control", "--controller", "mpc", "--duration", "20", "--no-progress"]
@@ -185,9 +185,9 @@ def test_sigkill_while_plotting_leaves_nothing_after_the_next_run(tmp_path, prev
 
 
 def test_the_sigint_handler_is_restored(tmp_path):
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert is_default_sigint_handler(signal.getsignal(signal.SIGINT))
     assert main([*RUN, "--in-process", "--duration", "3", "--no-plots", "--out", str(tmp_path)]) == 0
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert is_default_sigint_handler(signal.getsignal(signal.SIGINT))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -205,7 +205,7 @@ def test_a_sigint_in_a_block_is_raised_at_the_next_safe_point():
         interrupt_point()
         done.append("after the safe point")
     assert done == ["after the signal"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert is_default_sigint_handler(signal.getsignal(signal.SIGINT))
 
 
 def test_a_sigint_after_the_last_safe_point_is_raised_at_the_end_of_the_block():
@@ -245,4 +245,4 @@ def test_nothing_is_installed_over_a_program_s_own_handler_or_off_the_main_threa
     t = threading.Thread(target=worker)
     t.start()
     t.join()
-    assert errors == [] and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert errors == [] and is_default_sigint_handler(signal.getsignal(signal.SIGINT))

@@ -20,6 +20,7 @@ from ..design import design_model
 from ..master import metrics_spec, run_scenario
 from ..metrics import run_metrics
 from ..scenario import Scenario
+from ..workers import pool_initializer
 from ._parameters import PARAM_NAMES, apply_parameters
 from ._row import _PENALTY, _RUN_ERRORS, pid_row, residuals
 
@@ -109,11 +110,12 @@ class _Evaluator:
     # the pool ------------------------------------------------------------------------------------
     def _submit(self, fn: Callable, *args: Any) -> Future:
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(
+            initializer, initargs = pool_initializer(_init_worker, self.scenario, self.model)
+            self._pool = ProcessPoolExecutor(  # workers that end with this process (cosim.workers)
                 max_workers=self.workers,
                 mp_context=_mp_context(),
-                initializer=_init_worker,
-                initargs=(self.scenario, self.model),
+                initializer=initializer,
+                initargs=initargs,
             )
         return self._pool.submit(fn, *args)
 

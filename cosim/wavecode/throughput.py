@@ -312,7 +312,12 @@ def search(
             if progress is not None:
                 progress(len(results), len(tasks))
     else:
-        with ProcessPoolExecutor(max_workers=min(workers, os.cpu_count() or 1, len(tasks))) as pool:
+        from ..workers import pool_initializer  # workers that end with this process
+
+        initializer, initargs = pool_initializer()
+        with ProcessPoolExecutor(
+            max_workers=min(workers, os.cpu_count() or 1, len(tasks)), initializer=initializer, initargs=initargs
+        ) as pool:
             for res in pool.map(_trial_task, tasks, chunksize=1):
                 results.append(res)
                 if progress is not None:

@@ -21,9 +21,15 @@ Its C++ wrapper (``PySlaveInstance.cpp``, ``fmi2.cpp``) calls one Python method 
 
 So every FMI entry point of :class:`GuardedSlave` is total (the guard rules):
 
-* an exception (a ``KeyboardInterrupt`` too) is caught at the entry point and logged at fmi2Error level naming
-  the call (:func:`entry`); the subclass's step must be atomic, so an interrupted or failed step leaves the
-  state as it was;
+* an exception is caught at the entry point and logged at fmi2Error level naming the call (:func:`entry`); the
+  subclass's step must be atomic, so a failed step leaves the state as it was;
+* a SIGINT that arrives while the FMU's Python code runs does not interrupt it (:class:`SigintGuard`, installed
+  by the first instance when the host uses Python's default SIGINT handler): the call completes and answers as
+  it would have (fmi2OK, or fmi2Discard for a refused step), a warning names the call, and the interrupt is
+  passed on to the host once the call has returned (its ``KeyboardInterrupt`` is raised in the host's own code,
+  between two FMI calls). A ``KeyboardInterrupt`` raised inside a call anyway (a host handler of its own that
+  raises it) is caught like any exception: the call answers fmi2Discard (doStep) or its default, and the
+  instance stays usable;
 * an invalid value (NaN, outside the variable's range, a fixed parameter changed after initialisation, an invalid
   parameter combination) is logged at fmi2Error level with the variable's name and range, is *not* applied
   (:meth:`GuardedSlave._reject`), and every following ``fmi2DoStep`` returns fmi2Discard (logging the reason
@@ -51,9 +57,16 @@ pythonfmu's exit-time heap corruption is worked around in :func:`fmu_plant.fmi.e
 
 from __future__ import annotations
 
+import _thread
 import functools
 import math
+import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Callable, Iterable
+from types import FrameType
 from typing import Any, ClassVar
 
 from pythonfmu import Fmi2Slave
@@ -68,10 +81,13 @@ __all__ = [
     "INITIALIZATION",
     "INSTANTIATED",
     "PHASES",
+    "SIGINT_GUARD_MARK",
     "STEPPING",
     "TERMINATED",
     "GuardedSlave",
+    "SigintGuard",
     "entry",
+    "install_sigint_guard",
 ]
 
 INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initialization", "stepping", "terminated"
@@ -85,15 +101,15 @@ def entry(call: str, default: Callable[..., Any]) -> Callable:
     """Make an FMI entry point total: nothing escapes to pythonfmu (which would answer fmi2Fatal).
 
     ``default(*args)`` is the answer after an unexpected exception, logged at fmi2Error level naming ``call``.
-    A ``KeyboardInterrupt`` raised inside the call (SIGINT while the FMU's Python code runs, the host using
-    Python's default handler) is answered the same way; it cannot be passed on to the host, because the
-    interpreter would deliver a re-raised interrupt inside this call again. A host that wants to stop on SIGINT
-    should install a handler that only sets a flag and check it between FMI calls.
+    A ``KeyboardInterrupt`` raised inside the call is answered the same way (the host's own handler raised it:
+    with Python's default handler, :class:`SigintGuard` defers the signal until the call has returned). A
+    ``KeyboardInterrupt`` cannot be passed on from here: pythonfmu would answer fmi2Fatal.
     """
 
     def wrap(method: Callable) -> Callable:
         @functools.wraps(method)
         def guarded(self, *args):
+            _fmi_call = call
             try:
                 return method(self, *args)
             except BaseException as exc:  # pythonfmu would answer fmi2Fatal and then use freed objects
@@ -109,6 +125,120 @@ def entry(call: str, default: Callable[..., Any]) -> Callable:
         return guarded
 
     return wrap
+
+
+# ---------------------------------------------------------------------------------------------------
+# SIGINT inside an FMI call
+# ---------------------------------------------------------------------------------------------------
+#: attribute set on the process's :class:`SigintGuard` (every FMU of the project ships its own copy of this
+#: module, so the copies recognise each other's guard by this name, not by class)
+SIGINT_GUARD_MARK = "waterflood_fmi_sigint_guard"
+
+
+class SigintGuard:
+    """The SIGINT handler of a host that uses Python's default one, while FMUs of this project are loaded.
+
+    Python raises ``KeyboardInterrupt`` at the next check of the interpreter loop after SIGINT, wherever that
+    is; inside an FMU's Python code that is between two lines of an FMI call (even before the guard of
+    :func:`entry` is entered, or in pythonfmu's ``_get_log_queue``, which the C++ side calls after every call),
+    and pythonfmu answers fmi2Fatal, then uses freed objects. This handler looks at the interrupted frame and
+    its callers: if one of them is code of a loaded FMU (a file under one of :attr:`roots`: the FMUs'
+    resources folders, pythonfmu's package), the signal is recorded, a warning is logged to the instance whose
+    call it interrupted, and the interrupt is passed on later: a helper thread waits until the main thread runs
+    none of that code and then raises the interrupt there again (``_thread.interrupt_main``), so the host gets
+    its ``KeyboardInterrupt`` in its own code, between two FMI calls. A SIGINT outside FMU code goes straight
+    to the previous handler (Python's default: ``KeyboardInterrupt``).
+
+    The guard is installed by the first instance created in the main thread while the SIGINT handler is
+    Python's default, and stays for the life of the process (an instance cannot tell when the host is done
+    with every FMU); a host with a SIGINT handler of its own (our master's deferred interrupts, a flag) or one
+    that ignores SIGINT is left alone.
+    """
+
+    def __init__(self, previous: Callable[[int, FrameType | None], Any]) -> None:
+        setattr(self, SIGINT_GUARD_MARK, True)
+        self.previous = previous
+        self.roots: tuple[str, ...] = ()
+        self.deferred = 0  # signals received inside FMU code (read by tests)
+        self._armed = False
+        self._lock = threading.Lock()
+
+    def add_root(self, folder: str) -> None:
+        root = os.path.join(os.path.abspath(folder), "")
+        if root not in self.roots:
+            self.roots = (*self.roots, root)
+
+    def inside(self, frame: FrameType | None) -> bool:
+        """Whether ``frame`` or one of its callers runs code of a loaded FMU."""
+        roots = self.roots
+        while frame is not None:
+            if frame.f_code.co_filename.startswith(roots):
+                return True
+            frame = frame.f_back
+        return False
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        if not self.inside(frame):
+            self.previous(signum, frame)  # the host's own code: Python's KeyboardInterrupt, now
+            return
+        self.deferred += 1
+        self._note(frame)
+        with self._lock:
+            if self._armed:
+                return
+            self._armed = True
+        threading.Thread(target=self._pass_on, daemon=True, name="fmu-sigint").start()
+
+    @staticmethod
+    def _note(frame: FrameType | None) -> None:
+        """Log a warning to the instance whose FMI call was interrupted (the innermost guarded entry point)."""
+        while frame is not None:
+            call = frame.f_code.co_name == "guarded" and frame.f_locals.get("_fmi_call")
+            if call:
+                slave: Any = frame.f_locals.get("self")
+                try:
+                    slave.log(
+                        f"{call}: SIGINT arrived during the call; the call was completed, and the interrupt is "
+                        "passed on to the host when it has returned",
+                        Fmi2Status.warning,
+                    )
+                except Exception:
+                    pass
+                return
+            frame = frame.f_back
+
+    def _pass_on(self) -> None:
+        main = threading.main_thread().ident
+        while True:
+            time.sleep(0.001)
+            frame = sys._current_frames().get(main) if main is not None else None
+            if frame is None or not self.inside(frame):
+                break
+        with self._lock:
+            self._armed = False
+        if main is not None and frame is not None:
+            _thread.interrupt_main()  # if it lands in FMU code again after all, it is deferred again
+
+
+def install_sigint_guard(root: str | None) -> SigintGuard | None:
+    """The process's :class:`SigintGuard`, installed if needed, with ``root`` (an FMU's resources folder) among
+    its roots; None where none can be installed (not the main thread, or the host handles SIGINT itself)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    current: Any = signal.getsignal(signal.SIGINT)
+    if getattr(current, SIGINT_GUARD_MARK, False):
+        guard = current
+    elif current is signal.default_int_handler:
+        guard = SigintGuard(current)
+        import pythonfmu
+
+        guard.add_root(os.path.dirname(os.path.abspath(pythonfmu.__file__)))
+        signal.signal(signal.SIGINT, guard)
+    else:
+        return None
+    if root:
+        guard.add_root(root)
+    return guard
 
 
 def _none(*_args):
@@ -151,6 +281,8 @@ class GuardedSlave(Fmi2Slave):
     STATE_ERRORS: tuple[type[BaseException], ...] = (StateFormatError,)
 
     def __init__(self, **kwargs: Any) -> None:
+        if kwargs.get("resources"):  # inside an FMU (a host loaded it): SIGINT while our code runs is deferred
+            install_sigint_guard(kwargs["resources"])
         super().__init__(**kwargs)
         self._by_vr: dict[int, Any] = {}
         self._vr_type: dict[int, str] = {}  # value reference -> FMI type (the hot path of get/set)
@@ -176,6 +308,13 @@ class GuardedSlave(Fmi2Slave):
         """Queue a message for the host; always valid UTF-8 (pythonfmu's C++ side needs it)."""
         text = str(msg).encode("utf-8", "backslashreplace").decode("utf-8")
         super().log(text, status, category)
+
+    def _get_log_queue(self) -> list:
+        """The queued messages (pythonfmu's C++ side calls this after every call; it must not raise)."""
+        try:
+            return self.log_queue
+        except BaseException:
+            return []
 
     def _refuse_call(self, msg: str) -> None:
         """A call that cannot be honoured: logged now, and the next doStep is discarded with the message."""
