@@ -26,6 +26,7 @@ from fmu_plant.params import WellParams
 from fmu_plant.variables import parameter_values, variable_table
 
 from .exceptions import MasterError
+from .unpack import unpack_fmu
 
 if TYPE_CHECKING:
     from fmu_plant.slave import LayeredInjectionWell
@@ -153,8 +154,6 @@ class FmuPlant(PlantBackend):
     """The plant FMU through fmpy's ``FMU2Slave`` (fmi2DoStep at every sample)."""
 
     def __init__(self, fmu_path: str | Path, instance_name: str = "well") -> None:
-        from fmpy import extract
-
         path = Path(fmu_path)
         self.md = _model_description(path, "plant FMU", "build it with: python build_fmu.py")
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
@@ -163,7 +162,7 @@ class FmuPlant(PlantBackend):
             raise MasterError(f"{path} is not a LayeredInjectionWell FMU (no q[i] outputs / beta0 input)")
         self.path = path
         self.instance_name = instance_name
-        self._unzip: str | None = extract(str(path))
+        self._unzip: str | None = unpack_fmu(path)  # a plain path, cleaned after a kill (cosim.unpack)
         self._fmu: Any = None  # fmpy's FMU2Slave (untyped) while an instance lives
         self.log: list[tuple[int, str]] = []
 
@@ -346,8 +345,6 @@ class FmuController:
     """
 
     def __init__(self, fmu_path: str | os.PathLike, instance_name: str = "controller") -> None:
-        from fmpy import extract
-
         path = Path(fmu_path)
         self.md = _model_description(path, "controller FMU", "build one with: waterflood build-fmu --controllers")
         ident = self.md.coSimulation.modelIdentifier
@@ -390,7 +387,7 @@ class FmuController:
         """(FMU output, ``info`` key) of every internal output."""
         self._int_refs = [self.vr[name] for name, _ in self.internal]
         self._int_keys = [key for _, key in self.internal]
-        self._unzip: str | None = extract(str(path))
+        self._unzip: str | None = unpack_fmu(path)  # a plain path, cleaned after a kill (cosim.unpack)
         self._fmu: Any = None  # fmpy's FMU2Slave (untyped) while an instance lives
         self._k = 0
         self._info: dict[str, float] = {}

@@ -44,6 +44,7 @@ from ..interrupts import deferred_interrupts
 from ..master import RunResult
 from ..plant import FmuController
 from ..scenario import Scenario
+from ..unpack import plain_tempdir
 from . import ecos, fmpy_ssp, libcosim
 from .engine import Engine, EngineEntry, EngineRun
 from .export import ExportedSystem, check_exportable, export_system
@@ -88,7 +89,8 @@ def run_exported(
     if why:
         raise CosimError(why)
     runner = ENGINES[engine].engine
-    data, wall, internal = runner.run(scenario, system, progress)
+    with plain_tempdir():  # the engine unpacks the FMUs under a path pythonfmu's FMUs can use (cosim.unpack)
+        data, wall, internal = runner.run(scenario, system, progress)
     table = engine_table(scenario, data, internal)
     ctrl = FmuController(system.fmu(CONTROLLER))
     try:
@@ -125,7 +127,8 @@ def run_engine(
         check_exportable(scenario, kind)
     results = []
     for kind in kinds:
-        with tempfile.TemporaryDirectory(prefix=f"wf_{engine}_{kind}_") as tmp:
+        # the exported system too lies under a plain path (the engines' system files refer to it by URI)
+        with plain_tempdir(), tempfile.TemporaryDirectory(prefix=f"wf_{engine}_{kind}_") as tmp:
             w = weights if kind == "fusion" else None
             system = export_system(scenario, kind, Path(tmp) / "system", controller_fmu, w)
             cb = (lambda k, kind=kind: progress(kind, k)) if progress else None
