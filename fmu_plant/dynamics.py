@@ -64,7 +64,7 @@ import numpy as np
 
 from .exceptions import PlantInputError
 from .hydraulics import _nozzle_scale, solve_view_flows
-from .params import WellParams
+from .params import WellParams, ground_valve_violation
 
 __all__ = ["TUNABLE_FIELDS", "WellDynamics"]
 
@@ -460,6 +460,10 @@ class WellDynamics:
             raise PlantInputError(f"{name} must be a finite opening in [0, 1], got {v!r}") from None
         if not (math.isfinite(x) and 0.0 <= x <= 1.0):
             raise PlantInputError(f"{name} must be a finite opening in [0, 1], got {v!r}")
+        if name == "beta0":
+            msg = ground_valve_violation(name, x)  # 0 (closed) or >= BETA0_MIN (fmu_plant.params)
+            if msg:
+                raise PlantInputError(msg)
         return x
 
     def set_parameters(self, **changes: Any) -> None:

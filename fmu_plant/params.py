@@ -26,14 +26,17 @@ from typing import Any
 from .exceptions import WellParameterError
 
 __all__ = [
+    "BETA0_MIN",
     "DEFAULT_WELL",
     "DEFAULT_WELL_FILE",
     "FIELD_BOUNDS",
+    "MAX_LAYERS",
     "OPENING",
     "PER_LAYER_FIELDS",
     "Bound",
     "WellParams",
     "find_well",
+    "ground_valve_violation",
     "load_well",
     "resize_well",
     "shipped_wells",
@@ -163,6 +166,35 @@ class Bound:
 
 #: An opening (nozzle, ground valve, stem position): a fraction of the full opening.
 OPENING = Bound(0.0, 1.0, "", "a fraction of the full opening")
+
+#: The most layers a well may have (well files, keywords, the FMUs, ``--layers``): the design model's matrices
+#: and the MPC's horizons grow with N^2 and more; 64 covers any real zonal injection completion (a handful to a
+#: few tens of zones). The native C plant FMU has the same cap.
+MAX_LAYERS = 64
+#: The largest well file read, bytes (64 layers take a few kB)
+MAX_WELL_FILE_BYTES = 1 << 20
+
+#: The smallest ground-valve opening other than exactly 0 (closed), a fraction of the full opening.
+#: Below it the wellhead resistance 1/C0^2 (Eq. 5) is so large that the pressure balance loses its digits in
+#: double precision (at 1e-13 the flow is already 0.05 % off the exact Q proportional to beta0, at 1e-100 it is
+#: meaningless, at 1e-200 a division by zero): a physical minimum as well, since no ground valve positions its
+#: stem to a millionth of its stroke. A closed valve, beta0 = 0, is exact (no flow through the wellhead). The
+#: FMUs (Python and native C), the well files and the plant model all refuse 0 < beta0 < BETA0_MIN by name.
+BETA0_MIN = 1e-6
+
+
+def ground_valve_violation(label: str, value: float) -> str:
+    """'' if ``value`` is a ground-valve opening the plant can compute (0, or in [BETA0_MIN, 1]), else the message."""
+    msg = OPENING.violation(label, value)
+    if msg:
+        return msg
+    if 0.0 < value < BETA0_MIN:
+        return (
+            f"{label} must be 0 (closed) or >= {BETA0_MIN:g} (the smallest opening the plant computes exactly), "
+            f"got {value!r}"
+        )
+    return ""
+
 
 #: The range of every numeric field of :class:`WellParams` (per-layer fields: of each layer's value).
 #: One source of truth: :class:`WellParams` checks it, the FMU enforces it and writes it into modelDescription.xml.
@@ -313,6 +345,8 @@ class WellParams:
         n = lengths["k_MPa_per_m3h"]
         if n < 1:
             raise WellParameterError(f"a well needs at least 1 layer, got {n}")
+        if n > MAX_LAYERS:
+            raise WellParameterError(f"a well has at most {MAX_LAYERS} layers (MAX_LAYERS), got {n}")
         for fname, ln in lengths.items():
             if ln != n:
                 raise WellParameterError(f"{fname} must have one value per layer ({n} layers), got {ln} values")
@@ -328,6 +362,9 @@ class WellParams:
         for fname in FIELD_BOUNDS:
             if fname not in PER_LAYER_FIELDS:
                 _in_bounds("Pm_MPa (safety pressure)" if fname == "Pm_MPa" else fname, fname, getattr(self, fname))
+        msg = ground_valve_violation("beta0_init (ground valve opening)", self.beta0_init)
+        if msg:
+            raise WellParameterError(msg)
         b_max = max(self.b_MPa)
         _check(
             "Pm_MPa (safety pressure)",
@@ -458,6 +495,8 @@ def well_from_dict(data: Mapping[str, Any], source: str = "well") -> WellParams:
     layers = data.get("layer")
     if not isinstance(layers, list) or not layers:
         raise WellParameterError(f"{source}: at least one [[layer]] table is required, got {layers!r}")
+    if len(layers) > MAX_LAYERS:
+        raise WellParameterError(f"{source}: [[layer]]: a well has at most {MAX_LAYERS} layers, got {len(layers)}")
     per: dict[str, list[Any]] = {f: [] for f in PER_LAYER_FIELDS}
     for i, lay in enumerate(layers):
         where = f"{source}: layer {i + 1}"
@@ -504,9 +543,19 @@ def load_well(path: str | os.PathLike = DEFAULT_WELL_FILE) -> WellParams:
     """
     path = find_well(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            raw = f.read(MAX_WELL_FILE_BYTES + 1)
     except OSError as exc:
         raise WellParameterError(f"cannot read well file {path}: {exc.strerror}") from None
+    if len(raw) > MAX_WELL_FILE_BYTES:
+        raise WellParameterError(
+            f"{path}: a well file may hold at most {MAX_WELL_FILE_BYTES} bytes (MAX_WELL_FILE_BYTES, 1 MiB); "
+            "this one is larger"
+        )
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise WellParameterError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -30,7 +30,7 @@ from ._version import __version__
 from .dynamics import TUNABLE_FIELDS, WellDynamics
 from .exceptions import PlantError
 from .fmi import EXIT_GUARDED, STEPPING, GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
-from .params import WellParams
+from .params import WellParams, ground_valve_violation
 from .variables import MAX_STEP_MICRO_STEPS, MICRO_STEP, VarSpec, max_step_s, parameter_values, variable_table
 
 __all__ = [
@@ -160,6 +160,8 @@ class LayeredInjectionWell(GuardedSlave):
             return
         if s.kind == "input" or s.key == "beta_act0":
             msg = _violation(s, f"{s.name}: opening", v)
+            if not msg and s.name == "beta0":
+                msg = ground_valve_violation(f"{s.name}: opening", v)  # 0 (closed) or >= BETA0_MIN
             if msg:
                 self._reject(s.name, f"{msg}; value not applied")
                 return
@@ -189,7 +191,18 @@ class LayeredInjectionWell(GuardedSlave):
             self._changed.add(s.key)  # handed to the model at the next doStep
 
     def _check_parameter(self, s: VarSpec, v: float) -> str:
-        """Validate one parameter value (its range, then all current values together); '' if fine."""
+        """Validate one parameter value; '' if fine.
+
+        Before the end of initialisation only its own range is checked: the checks that involve several
+        parameters (the safety pressure above every layer's opening pressure, ...) are made at
+        fmi2ExitInitializationMode, on the values as they are then, so that the order in which a host sets start
+        values does not matter (``Pm = 100`` and ``b[1] = 10`` in either order). A combination that is invalid
+        then is logged at fmi2Error by exitInitializationMode, and every doStep is discarded with the reason.
+        In ``stepping`` (tunable parameters), each new value is checked together with all current values.
+        """
+        if self._phase != STEPPING:
+            msg = _violation(s, f"{s.name}: {s.key}", v)
+            return f"{msg}; value not applied" if msg else ""
         values = dict(self._values)
         values[s.name] = v
         try:

@@ -180,14 +180,66 @@ def test_parameters_before_initialisation():
     s = LayeredInjectionWell(instance_name="pre")
     s.setup_experiment(0.0)
     s.enter_initialization_mode()
-    s.set_real([_vr(s, "Pm")], [1.0])
-    assert any("Pm_MPa (safety pressure) must be above" in m for m in _messages(s, Fmi2Status.error))
+    s.set_real([_vr(s, "Pm")], [1.0])  # below b[3]: checked with the others at the end of initialisation
+    assert not _messages(s, Fmi2Status.error)
     s.set_real([_vr(s, "Pm")], [6.5])
     s.set_real([_vr(s, "beta_act0[1]")], [0.1])
     s.set_real([_vr(s, "micro_step")], [0.05])
     s.exit_initialization_mode()
     assert _get(s, "Pm", "beta_act[1]") == [6.5, 0.1]
     assert s.do_step(0.0, 1.0) is True
+
+
+@pytest.mark.parametrize("order", [("Pm", "b[1]"), ("b[1]", "Pm")], ids=["Pm-first", "b-first"])
+def test_cross_parameter_checks_at_the_end_of_initialisation_in_any_order(order):
+    """Pm = 100 and b[1] = 10 are valid together; the order a tool sets them in does not matter (issue 20)."""
+    s = LayeredInjectionWell(instance_name="order")
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    for name in order:
+        s.set_real([_vr(s, name)], [{"Pm": 100.0, "b[1]": 10.0}[name]])
+    s.exit_initialization_mode()
+    assert not _messages(s, Fmi2Status.error)
+    assert _get(s, "Pm", "b[1]") == [100.0, 10.0]
+    assert s.do_step(0.0, 1.0) is True
+
+
+def test_an_invalid_combination_at_the_end_of_initialisation_is_refused_by_name():
+    s = LayeredInjectionWell(instance_name="combo")
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    s.set_real([_vr(s, "b[1]")], [10.0])  # above the safety pressure Pm, which stays at its start value
+    s.exit_initialization_mode()
+    errors = _messages(s, Fmi2Status.error)
+    assert any("exitInitializationMode" in m and "Pm_MPa (safety pressure) must be above" in m for m in errors)
+    assert s.do_step(0.0, 1.0) is False  # every step refused with the reason
+
+
+@pytest.mark.parametrize("value", [1e-200, 1e-7, 5e-7])
+def test_ground_valve_below_its_physical_minimum_is_refused(value):
+    s = LayeredInjectionWell(instance_name="beta0")
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()
+    q_before = _get(s, "Q")
+    s.set_real([_vr(s, "beta0")], [value])
+    assert any("beta0: opening must be 0 (closed) or >= 1e-06" in m for m in _messages(s, Fmi2Status.error))
+    assert s.do_step(0.0, 1.0) is False
+    assert _get(s, "Q") == q_before  # not applied
+
+
+def test_closed_ground_valve_is_exact():
+    s = LayeredInjectionWell(instance_name="closed")
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()
+    s.set_real([_vr(s, "beta0")], [0.0])
+    for k in range(5):
+        assert s.do_step(float(k), 1.0) is True
+    assert _get(s, "Q") == [0.0]  # nothing flows through a closed wellhead valve
+    s.set_real([_vr(s, "beta0")], [1e-6])  # the smallest opening: flow proportional to it
+    assert s.do_step(5.0, 1.0) is True
+    assert 0.0 < _get(s, "Q")[0] < 1e-3
 
 
 # ---------------------------------------------------------------------------------------------------

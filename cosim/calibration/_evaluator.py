@@ -17,6 +17,7 @@ from typing import Any
 from fmu_plant.linear import LinearModel
 
 from ..design import design_model
+from ..exceptions import CosimError
 from ..master import metrics_spec, run_scenario
 from ..metrics import run_metrics
 from ..scenario import Scenario
@@ -61,6 +62,10 @@ def _mp_context() -> BaseContext:
     return multiprocessing.get_context("fork" if "fork" in methods else "spawn")
 
 
+class WorkersSettingError(CosimError, ValueError):
+    """:data:`WORKERS_ENV` is not a whole number >= 1 (a user error: the command line exits with status 2)."""
+
+
 WORKERS_ENV = "WATERFLOOD_CALIBRATION_WORKERS"
 """Environment variable: the worker processes of :func:`~cosim.calibration.calibrate` when it is not given
 ``workers`` (e.g. 1 on a machine whose cores other jobs use: the runs are short, and speculative runs only pay with
@@ -75,9 +80,11 @@ def default_workers() -> int:
         try:
             n = int(v)
         except ValueError:
-            raise ValueError(f"{WORKERS_ENV} must be an integer >= 1: got {v!r}") from None
+            raise WorkersSettingError(
+                f"environment variable {WORKERS_ENV} must be an integer >= 1, got {v!r}"
+            ) from None
         if n < 1:
-            raise ValueError(f"{WORKERS_ENV} must be an integer >= 1: got {v!r}")
+            raise WorkersSettingError(f"environment variable {WORKERS_ENV} must be an integer >= 1, got {v!r}")
         return n
     try:
         return max(len(os.sched_getaffinity(0)), 1)

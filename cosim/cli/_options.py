@@ -42,9 +42,11 @@ def fractions(values: Sequence[float], n: int, option: str, what: str) -> list[f
 
 
 def check_layers(n: int | None, option: str = "--layers") -> int | None:
-    """A number of layers in 1..64 (or None: not given)."""
-    if n is not None and not 1 <= n <= 64:
-        raise CliError(f"{option} must be an integer in 1..64, got {n}")
+    """A number of layers in 1..MAX_LAYERS (64; or None: not given)."""
+    from fmu_plant.params import MAX_LAYERS
+
+    if n is not None and not 1 <= n <= MAX_LAYERS:
+        raise CliError(f"{option} must be an integer in 1..{MAX_LAYERS}, got {n}")
     return n
 
 

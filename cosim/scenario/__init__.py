@@ -4,7 +4,8 @@ A scenario is a TOML file (see the shipped ``cosim/scenarios/paper_flow_control.
 named instead of a path, :func:`find_scenario`). The well fixes the number of layers N (1 or more); every
 per-layer value below is one number (for every layer) or a list of N numbers::
 
-    name = "paper_flow_control"              # default: the file's name without .toml
+    name = "paper_flow_control"              # default: the file's name without .toml; a plain file name
+                                             # (no / \\ : * ? " < > |, not starting with ".")
     description = "..."                      # optional
     well = "paper_3layer"                    # a shipped well by name, or a path relative to the scenario file
     reference = "table3"                     # optional: the paper's table to print next to ours
@@ -91,7 +92,8 @@ per-layer value below is one number (for every layer) or a list of N numbers::
     # mpc.total_flow_min may be "Pm": the whole-well flow at the well's safety pressure (cosim.design).
 
     [outputs]
-    dir = "results/paper_flow_control"       # relative to the current directory (default results/<name>)
+    dir = "results/paper_flow_control"       # relative to the current directory (default results/<name>);
+                                             # the one key that says where results go (any path)
     csv = true
     parquet = true
     plots = true

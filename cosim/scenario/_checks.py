@@ -39,6 +39,19 @@ def check_names(name: Any, description: Any, reference: Any) -> None:
     """The scenario's name (non-empty), description and the paper's table it is compared with (or None)."""
     if not isinstance(name, str) or not name:
         raise Invalid("name", f"must be a non-empty string, got {name!r}")
+    # the name becomes a file and folder name (the run's results folder, the exported system): a plain name
+    if (
+        name in (".", "..")
+        or name.startswith(".")
+        or any(c in name for c in '/\\:*?"<>|')
+        or any(ord(c) < 32 or ord(c) == 127 for c in name)
+        or len(name.encode("utf-8")) > 128
+    ):
+        raise Invalid(
+            "name",
+            "must be a plain file name (no / \\ : * ? \" < > |, no control character, not starting with '.', "
+            f"at most 128 bytes; where results go is outputs.dir), got {name!r}",
+        )
     if not isinstance(description, str):
         raise Invalid("description", f"must be a string, got {description!r}")
     if reference is not None and (not isinstance(reference, str) or reference not in REFERENCE_TABLES):

@@ -13,16 +13,35 @@ from ..exceptions import CosimError, ScenarioError
 from ._parse import scenario_from_dict
 from ._scenario import Scenario
 
-__all__ = ["find_scenario", "find_shipped", "load_scenario", "read_toml", "shipped_files", "shipped_scenarios"]
+__all__ = [
+    "MAX_TOML_BYTES",
+    "find_scenario",
+    "find_shipped",
+    "load_scenario",
+    "read_toml",
+    "shipped_files",
+    "shipped_scenarios",
+]
+
+#: The largest scenario (or sweep, calibration) file read, bytes: the shipped ones are a few kB; a larger file
+#: (``/dev/zero``, a wrong file) is refused before it is read whole.
+MAX_TOML_BYTES = 1 << 20
 
 
 def read_toml(path: Path, error: type[CosimError] = ScenarioError, what: str = "scenario file") -> dict[str, Any]:
     """The TOML document at ``path``; an unreadable file, one that is not UTF-8 or not TOML raises ``error``
     naming ``what`` it is and the file."""
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            raw = f.read(MAX_TOML_BYTES + 1)
     except OSError as exc:
         raise error(f"cannot read {what} {path}: {exc.strerror}") from None
+    if len(raw) > MAX_TOML_BYTES:
+        raise error(
+            f"{path}: a {what} may hold at most {MAX_TOML_BYTES} bytes (MAX_TOML_BYTES, 1 MiB); this one is larger"
+        )
+    try:
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise error(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     try:

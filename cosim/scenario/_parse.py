@@ -93,6 +93,30 @@ def _top_level(top: Mapping[str, Any], source: str, base_dir: Path) -> dict[str,
     }
 
 
+def _refuse_converted_items(settings: Mapping[str, Any], where: str) -> None:
+    """Per-loop lists of the controller settings hold numbers: a boolean or a quoted number in one (``true``,
+    ``"2.75"``) would be converted silently further on, so it is refused here by name and index."""
+    for part, table in settings.items():
+        if not isinstance(table, Mapping):
+            continue
+        for key, value in table.items():
+            if not isinstance(value, list):
+                continue
+            for i, item in enumerate(value):
+                bad = isinstance(item, bool)
+                if isinstance(item, str):
+                    try:
+                        float(item)
+                        bad = True
+                    except ValueError:
+                        pass
+                if bad:
+                    raise ScenarioError(
+                        f"{where}.{part}.{key}[{i + 1}]: must be a number, got {item!r} "
+                        f"({'a boolean' if isinstance(item, bool) else 'a string'})"
+                    )
+
+
 def _controllers(data: Any, where: str, n_layers: int) -> dict[str, Any]:
     """``[controllers]``: which controllers run (default: every registered kind) and their settings tables
     (per-loop defaults for ``n_layers`` loops)."""
@@ -107,6 +131,7 @@ def _controllers(data: Any, where: str, n_layers: int) -> dict[str, Any]:
     if isinstance(settings.get("mpc"), dict) and settings["mpc"].get("total_flow_min") == "Pm":
         total_flow_min_at = "Pm"  # kept as the word: the flow is worked out where the model is built
         del settings["mpc"]["total_flow_min"]
+    _refuse_converted_items(settings, where)
     try:
         config = ControllerConfig.from_dict(settings, where=where, n_loops=n_layers)
     except ControllerSettingsError as exc:
