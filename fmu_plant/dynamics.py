@@ -780,6 +780,45 @@ def _state_array(name: str, v: Any, shape: tuple[int, ...], lo: float, hi: float
     return np.array(walk(v, 0, name), dtype=float).reshape(shape)
 
 
+def reachable_stem_range(params: WellParams, i: int) -> tuple[float, float, float]:
+    """``(lo, hi, v_max)``: the stem positions (fractions) and speeds (fractions per s) that nozzle ``i``'s
+    actuator (Eq. 10, ``m x'' + mu x' + eps x = eps u``) can reach from rest with commands in [0, 1].
+
+    The stem is the command filtered by the actuator's impulse response h. The extremes over every command
+    sequence in [0, 1] are the integrals of the positive and the negative part of h (bang-bang commands):
+    with the step response's overshoot ``M = exp(-pi zeta / sqrt(1 - zeta^2))`` (0 for zeta >= 1) the lobes of
+    h have the areas (1 + M), -M (1 + M), M^2 (1 + M), ..., so the position stays in [-M / (1 - M),
+    1 / (1 - M)]; the speed is at most the total variation of h, 2 omega_n / (1 - M). Eq. 13's wave-lag state
+    is a first-order filter of the position and stays in the same range.
+    """
+    m, mu, eps = params.act_m_s2[i], params.act_mu_s[i], params.act_eps[i]
+    wn = math.sqrt(eps / m)
+    zeta = mu / (2.0 * math.sqrt(eps * m))
+    M = math.exp(-math.pi * zeta / math.sqrt(1.0 - zeta * zeta)) if zeta < 1.0 else 0.0
+    return -M / (1.0 - M), 1.0 / (1.0 - M), 2.0 * wn / (1.0 - M)
+
+
+def _check_reachable(x: np.ndarray, params: WellParams) -> None:
+    """Every actuator state of a restored state within what the actuator can reach (:func:`reachable_stem_range`)."""
+    for i in range(params.n_layers):
+        lo, hi, v_max = reachable_stem_range(params, i)
+        tol = 1e-9 * max(1.0, hi - lo)
+        for j in range(params.n_layers):
+            for c, what in ((0, "stem position"), (2, "wave-lag state")):
+                v = float(x[i, j, c])
+                if not lo - tol <= v <= hi + tol:
+                    raise _state_error(
+                        f"x[{i}][{j}][{c}] ({what} of nozzle {i + 1}) = {v!r} is outside [{lo:.6g}, {hi:.6g}], the "
+                        "range its actuator reaches with openings in [0, 1] (Eq. 10)"
+                    )
+            v = float(x[i, j, 1])
+            if abs(v) > v_max * (1 + 1e-9) + 1e-12:
+                raise _state_error(
+                    f"x[{i}][{j}][1] (stem speed of nozzle {i + 1}) = {v!r} /s is beyond +-{v_max:.6g} /s, the "
+                    "fastest its actuator moves with openings in [0, 1] (Eq. 10)"
+                )
+
+
 def _validated_state(state: Any, n_layers: int) -> dict[str, Any]:
     """The entries of a saved state as model values, or :class:`PlantInputError` naming what is wrong."""
     if not isinstance(state, dict):
@@ -813,6 +852,7 @@ def _validated_state(state: Any, n_layers: int) -> dict[str, Any]:
     if grid != k:
         raise _state_error(f"n = {k} does not match t_now = {t_now!r} s (grid index {grid} from t_start and h)")
     x = _state_array("x", state["x"], (n, n, 3), -_X_MAX, _X_MAX)
+    _check_reachable(x, params)
     U = _state_array("U", state["U"], (n, n), 0.0, 1.0)
     cmd = _state_array("cmd", state["cmd"], (n,), 0.0, 1.0)
     beta0 = _state_number("beta0", state["beta0"])

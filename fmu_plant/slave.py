@@ -301,6 +301,13 @@ class LayeredInjectionWell(GuardedSlave):
         if not isinstance(p["changed"], list) or not set(p["changed"]) <= set(TUNABLE_FIELDS):
             raise StateFormatError(f"changed must list tunable fields, got {p['changed']!r}")
         changed = set(p["changed"])
+        if self._phase == STEPPING:  # this instance's fixed parameters are set: a state of another plant is refused
+            for spec in self._specs:
+                if spec.kind == "parameter" and not spec.tunable and values[spec.name] != self._values[spec.name]:
+                    raise StateFormatError(
+                        f"the state was made with {spec.name} = {values[spec.name]!r}, this plant has "
+                        f"{self._values[spec.name]!r} (a fixed parameter): a state of another plant"
+                    )
         params = self._params_from(values)  # every range and the cross checks (Pm above every b)
         model = None
         if p["model"] is not None:

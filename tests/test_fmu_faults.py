@@ -177,6 +177,42 @@ def plant_cases(p: FmuProfile) -> list[Case]:
             row="SIGINT during an FMU doStep (FMU side)",
         )
     )
+    # issue 20: the ground valve below its physical minimum is refused by name; closed (0) is exact
+    cases.append(
+        Case(
+            "beta0-below-its-minimum",
+            "fmpy",
+            (
+                *_start(),
+                Step("exit"),
+                Step("step", (0.0, 1.0)),
+                Step(
+                    "set", ("beta0", 1e-200), Expect(OK, ((ERROR, r"beta0: opening must be 0 \(closed\) or >= 1e-06"),))
+                ),
+                Step("step", (1.0, 1.0), Expect(DISCARD)),
+                Step("set", ("beta0", 0.0)),
+                Step("step", (1.0, 1.0)),
+                Step("get", ("Q",), Expect(values=(0.0,))),
+            ),
+            row="beta0 <= 1e-200",
+        )
+    )
+    # issue 20: cross-parameter checks at the end of initialisation, whatever the order of the start values
+    for order in (("Pm", "b[1]"), ("b[1]", "Pm")):
+        cases.append(
+            Case(
+                f"start-values-{'-then-'.join(order)}",
+                "fmpy",
+                (
+                    *_start(),
+                    *(Step("set", (name, {"Pm": 100.0, "b[1]": 10.0}[name])) for name in order),
+                    Step("exit"),
+                    Step("step", (0.0, 1.0)),
+                    Step("get", ("Pm", "b[1]"), Expect(values=(100.0, 10.0))),
+                ),
+                row="start values Pm = 100, b[1] = 10",
+            )
+        )
     # --- libcosim: initial values and overrides through its API ---------------------------------------
     cases += [
         Case(

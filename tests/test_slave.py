@@ -339,8 +339,12 @@ def _crafted(s, path, value):
         (("model", "params", "rho_kg_m3"), 5000.0, r"rho_kg_m3 must be in \[800, 1300\]"),
         (("values", "k[2]"), 1e300, r"k\[2\] must be in \[0.001, 1000\]"),
         (("values", "beta[1]"), math.nan, r"values\['beta\[1\]'\] is nan"),
-        (("values", "rho"), 1010.0, "the model's rho_kg_m3 disagrees"),
-        (("values", "Pm"), 1.5, "Pm_MPa .* must be above every layer opening pressure"),
+        (("values", "rho"), 1010.0, r"the state was made with rho = 1010\.0, this plant has 1000\.0"),
+        (("values", "Pm"), 1.5, r"the state was made with Pm = 1\.5, this plant has .* a state of another plant"),
+        # issue 20: a well-formed state with a stem far outside what the actuator reaches (Eq. 10)
+        (("model", "x", 0, 0, 0), 1e6, r"x\[0\]\[0\]\[0\] \(stem position of nozzle 1\) = 1000000\.0 is outside"),
+        (("model", "x", 1, 0, 2), -3.0, r"x\[1\]\[0\]\[2\] \(wave-lag state of nozzle 2\) = -3\.0 is outside"),
+        (("model", "x", 2, 2, 1), 1e5, r"x\[2\]\[2\]\[1\] \(stem speed of nozzle 3\) = 100000\.0 /s is beyond"),
         (("fmu", "n_layers"), 4, "belongs to another FMU"),
         (("phase",), "running", "unknown phase 'running'"),
         (("t_start",), "0", "t_start must be a number, got str"),
@@ -574,3 +578,64 @@ def test_invalid_defaults_fail_instantiation(tmp_path):
     (good / "well_defaults.json").write_text("{")  # unreadable later: a reset uses the values read first
     again = LayeredInjectionWell(instance_name="reset", resources=str(good))
     assert _get(again, "micro_step") == _get(s, "micro_step") == [0.2]
+
+
+def test_state_of_another_scenarios_plant_is_refused():
+    """A state of a plant with other fixed parameters (another scenario's well, same layer count; issue 20)."""
+    s = _stepped()
+    other = LayeredInjectionWell(instance_name="other")
+    other.setup_experiment(0.0)
+    other.enter_initialization_mode()
+    other.set_real([_vr(other, "rho")], [1010.0])  # another well: other water (a fixed parameter)
+    other.exit_initialization_mode()
+    assert other.do_step(0.0, 1.0)
+    state = other._get_fmu_state()
+    _restore_refused(s, state, r"the state was made with rho = 1010\.0, this plant has .* a state of another plant")
+    fresh = LayeredInjectionWell(instance_name="fresh")  # before initialisation a state sets every parameter
+    fresh._set_fmu_state(state)
+    assert _messages(fresh, Fmi2Status.error) == [] and _get(fresh, "rho") == [1010.0]
+
+
+def test_reachable_stem_range_matches_a_bang_bang_simulation(well):
+    """The envelope of reachable_stem_range against a brute-force simulation of Eq. 10 with bang-bang commands
+    switched at the stem's turning points (the worst case), for a lightly damped actuator."""
+    import dataclasses
+
+    from fmu_plant.dynamics import reachable_stem_range
+
+    p = dataclasses.replace(well, act_mu_s=(0.2,) * 3)  # zeta = 0.1 with the well's m and eps
+    lo, hi, v_max = reachable_stem_range(p, 0)
+    m, mu, eps = p.act_m_s2[0], p.act_mu_s[0], p.act_eps[0]
+    x, v, u, dt, top, bottom, vtop = 0.0, 0.0, 1.0, 1e-3 * math.sqrt(m / eps), 0.0, 0.0, 0.0
+    for _ in range(60_000):
+        a = (eps * (u - x) - mu * v) / m
+        v_new = v + a * dt
+        if v > 0 >= v_new:
+            u = 0.0  # at a top: command closed
+        elif v < 0 <= v_new:
+            u = 1.0  # at a bottom: command open
+        v = v_new
+        x += v * dt
+        top, bottom, vtop = max(top, x), min(bottom, x), max(vtop, abs(v))
+    assert top <= hi * (1 + 1e-3) and top > hi * 0.97  # the bound is reached, not exceeded
+    assert bottom >= lo * (1 + 1e-3) - 1e-9 and bottom < lo * 0.97
+    assert vtop <= v_max
+
+
+def test_refusals_between_two_steps_are_logged_a_bounded_number_of_times():
+    s = _stepped()
+    _messages(s, Fmi2Status.error)
+    for _ in range(20_000):
+        s.set_real([10_000], [1.0])  # no such variable: a refused call
+    logged = [m for m in s.log_queue if "no variable has value reference 10000" in m.msg]
+    assert len(logged) == s.MAX_LOGGED_REFUSALS
+    assert any("the rest are counted, not logged" in m.msg for m in s.log_queue)
+    s.log_queue.clear()
+    t = float(decode_state(_blob(s))["model"]["t_now"])
+    assert s.do_step(t, 1.0) is False
+    msgs = [m.msg for m in s.log_queue]
+    assert len(msgs) <= s.MAX_CALL_MESSAGES + 2
+    assert any("19000 refused calls or values since the last doStep were not logged" in m for m in msgs)
+    assert any("and 19980 more refused calls" in m for m in msgs)
+    s.log_queue.clear()
+    assert s.do_step(t, 1.0) is True  # and the instance goes on

@@ -277,6 +277,10 @@ class GuardedSlave(Fmi2Slave):
     FMU_VERSION = "0"
     #: FMI variability of the outputs: "continuous" (the plant) or "discrete" (the sampled FMUs)
     OUTPUT_VARIABILITY: ClassVar[str] = "continuous"
+    #: refused calls that the next doStep repeats in its fmi2Discard messages (the rest: a count)
+    MAX_CALL_MESSAGES: ClassVar[int] = 20
+    #: refusals (calls and values) logged between two doSteps; the rest are counted (bounded logging)
+    MAX_LOGGED_REFUSALS: ClassVar[int] = 1000
     #: exceptions whose message alone explains a refused state (others are logged with their repr)
     STATE_ERRORS: tuple[type[BaseException], ...] = (StateFormatError,)
 
@@ -290,6 +294,9 @@ class GuardedSlave(Fmi2Slave):
         self._values: dict[str, Any] = {}
         self._pending: dict[str, str] = {}  # variable name -> why its last value was rejected (persistent)
         self._call_errors: list[str] = []  # refused calls, reported by the next doStep (once)
+        self._call_errors_unlisted = 0  # refused calls beyond MAX_CALL_MESSAGES, reported by count
+        self._logged_since_step = 0  # refusals logged since the last doStep
+        self._unlogged = 0  # refusals not logged since the last doStep (beyond MAX_CALL_MESSAGES)
         self._phase = INSTANTIATED
         self._t_start = 0.0
         self._setup_done = False
@@ -316,15 +323,33 @@ class GuardedSlave(Fmi2Slave):
         except BaseException:
             return []
 
+    def _bounded_log(self, msg: str) -> None:
+        """An fmi2Error message of a refused call or value: the first :attr:`MAX_LOGGED_REFUSALS` since the last
+        doStep are logged, the rest counted (the doStep says how many; bounded logging)."""
+        if self._logged_since_step < self.MAX_LOGGED_REFUSALS:
+            self._logged_since_step += 1
+            self.log(msg, Fmi2Status.error)
+            return
+        if self._unlogged == 0:
+            self.log(
+                f"more than {self.MAX_LOGGED_REFUSALS} refused calls or values since the last doStep: the rest are "
+                "counted, not logged",
+                Fmi2Status.error,
+            )
+        self._unlogged += 1
+
     def _refuse_call(self, msg: str) -> None:
         """A call that cannot be honoured: logged now, and the next doStep is discarded with the message."""
-        self._call_errors.append(msg)
-        self.log(msg, Fmi2Status.error)
+        if len(self._call_errors) < self.MAX_CALL_MESSAGES:
+            self._call_errors.append(msg)
+        else:
+            self._call_errors_unlisted += 1
+        self._bounded_log(msg)
 
     def _reject(self, name: str, msg: str) -> None:
         """A value or state that is not applied: logged now, and every doStep is discarded until it is fixed."""
         self._pending[name] = msg
-        self.log(msg, Fmi2Status.error)
+        self._bounded_log(msg)
 
     # ------------------------------------------------------------------------------------------------
     # variables
@@ -530,10 +555,18 @@ class GuardedSlave(Fmi2Slave):
             }[self._phase]
             self.log(f"{call}: not allowed {when}; the instance is in phase '{self._phase}'", Fmi2Status.error)
             return False
+        unlogged, self._unlogged, self._logged_since_step = self._unlogged, 0, 0
+        if unlogged:
+            self.log(
+                f"{call}: {unlogged} refused calls or values since the last doStep were not logged", Fmi2Status.error
+            )
         if self._call_errors:
             for msg in self._call_errors:
                 self.log(f"{call} discarded: an earlier call was refused: {msg}", Fmi2Status.discard)
+            if self._call_errors_unlisted:
+                self.log(f"{call} discarded: and {self._call_errors_unlisted} more refused calls", Fmi2Status.discard)
             self._call_errors.clear()
+            self._call_errors_unlisted = 0
             return False
         if self._pending:
             for msg in self._pending.values():
@@ -590,6 +623,7 @@ class GuardedSlave(Fmi2Slave):
         )
         apply()
         self._call_errors.clear()
+        self._call_errors_unlisted = 0
 
     def _restored(self, p: dict[str, Any]) -> tuple:
         """Everything a payload restores, validated completely (nothing is changed here)."""
