@@ -251,6 +251,31 @@ _MPC_OUT = (
 )
 
 
+#: The MPC FMU's largest problem: at most MAX_PREDICTED_OUTPUTS predicted outputs (P x loops: the dynamic
+#: matrix's rows) and MAX_QP_MOVES moves (M x loops: the QP's variables). The cost of exitInitializationMode
+#: (the design) and of a doStep (one QP) grows with (M n)^2 (P n) and the memory with (P n) (M n); measured on
+#: this project's 3-loop MPC FMU (python benchmarks/bench_mpc_fmu_horizon.py --sizes 400,2000x200,500):
+#: P = M = 400: 1.3 s and 1.3 s, 203 MB; P = 2000, M = 200: 0.9 s and 0.3 s, 197 MB; P = M = 500: 2.9 s, 282 MB;
+#: the former declared maximum P = M = 2000 took 251 s and 3.4 GB. So the declared maxima of
+#: ``mpc.prediction_horizon`` and ``mpc.control_horizon`` are 6000 / n and 600 / n (at most 2000): 2000 and 200
+#: for 3 loops, 93 and 9 for 64; a design within them takes about a second and 200 MB.
+MAX_PREDICTED_OUTPUTS = 6000
+MAX_QP_MOVES = 600
+
+
+def max_horizons(n_loops: int) -> tuple[int, int]:
+    """The declared maxima ``(P, M)`` of the MPC's prediction and control horizons for ``n_loops`` loops."""
+    p_max = max(1, min(2000, MAX_PREDICTED_OUTPUTS // n_loops))
+    return p_max, max(1, min(p_max, MAX_QP_MOVES // n_loops))
+
+
+def _setting_range(s: Setting, n_loops: int) -> Range:
+    if s.part == "mpc" and s.field in ("prediction_horizon", "control_horizon"):
+        p_max, m_max = max_horizons(n_loops)
+        return _r(1, p_max if s.field == "prediction_horizon" else m_max)
+    return s.range
+
+
 def variable_table(kind: str, n_loops: int) -> list[VarSpec]:
     """All FMI variables of the ``kind`` controller FMU for ``n_loops`` loops, in value-reference order."""
     if kind not in MODEL_IDENTIFIERS:
@@ -295,7 +320,9 @@ def variable_table(kind: str, n_loops: int) -> list[VarSpec]:
                 for i in range(n)
             ]  # fmt: skip
         else:
-            specs.append(VarSpec(f"{s.part}.{s.field}", "parameter", s.type, unit, s.description, s.range, s))
+            specs.append(
+                VarSpec(f"{s.part}.{s.field}", "parameter", s.type, unit, s.description, _setting_range(s, n), s)
+            )
     specs += [
         VarSpec(f"u_start[{i + 1}]", "parameter", "Real", "1",
                 f"opening of layer {i + 1} the controller starts from (bumpless start at initialisation)",
@@ -347,7 +374,7 @@ def setting_values(kind: str, config: ControllerConfig, n_loops: int) -> dict[st
         vals = _encode(s, getattr(getattr(config, s.part), s.field), n_loops)
         names = [f"{s.part}.{s.field}[{i + 1}]" for i in range(n_loops)] if s.per_loop else [f"{s.part}.{s.field}"]
         for name, v in zip(names, vals, strict=True):
-            msg = s.range.violation(name, float(v), s.unit)
+            msg = _setting_range(s, n_loops).violation(name, float(v), s.unit)
             if msg:
                 raise ControllerSettingsError(f"controllers.{s.part}.{s.field}: {msg} (the FMU parameter's range)")
             out[name] = v
@@ -436,6 +463,10 @@ def markdown_table(kind: str) -> str:
         desc = s.description.replace(", loop 1", "").replace(" layer 1", " layer i").replace("layer 1 ", "layer i ")
         causality = "parameter, fixed" if s.kind == "parameter" else s.kind
         rng = s.range.interval if s.range is not None else ""
+        if name == "mpc.prediction_horizon":
+            rng = f"[1, min(2000, {MAX_PREDICTED_OUTPUTS} / N)]"
+        elif name == "mpc.control_horizon":
+            rng = f"[1, min(P max, {MAX_QP_MOVES} / N)]"
         rows.append(f"| `{name}` | {causality} | {s.type} | {s.unit} | {rng} | {desc} |")
     return "\n".join(rows) + "\n"
 
