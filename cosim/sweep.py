@@ -358,6 +358,56 @@ class _PoolExecutor:
             self.pool.shutdown(wait=True)
 
 
+#: how long :func:`probe_dask_scheduler` waits for the first bytes of the scheduler's handshake, s
+DASK_PROBE_TIMEOUT_S = 5.0
+# the largest first message (its length comes first) that a Dask handshake can be: a few hundred bytes in fact
+_DASK_HANDSHAKE_MAX = 1 << 20
+
+
+def probe_dask_scheduler(address: str, timeout_s: float | None = None) -> None:
+    """Check that a ``tcp://HOST:PORT`` peer speaks Dask's protocol before Dask reads from it.
+
+    A Dask scheduler writes its handshake as soon as a connection is made: an 8-byte little-endian length, then
+    that many bytes. Dask's client trusts that length and allocates it, so another kind of server (its first
+    bytes read as a length of exabytes) made it fail with a MemoryError. Here the first 8 bytes are read (with
+    a timeout) and must give a plausible length; otherwise :class:`SweepError` says what the peer sent.
+    Addresses of other schemes (tls://, ucx://, ...) are left to Dask.
+    """
+    import struct
+
+    scheme, sep, rest = address.partition("://")
+    if sep and scheme != "tcp":
+        return
+    hostport = rest if sep else address
+    host, _, port_text = hostport.rpartition(":")
+    host = host.strip("[]")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise SweepError(f"--dask {address}: expected 'local' or tcp://HOST:PORT") from None
+    wait = DASK_PROBE_TIMEOUT_S if timeout_s is None else timeout_s
+    try:
+        with socket.create_connection((host or "127.0.0.1", port), timeout=wait) as sock:
+            head = b""
+            while len(head) < 8:
+                chunk = sock.recv(8 - len(head))
+                if not chunk:
+                    break
+                head += chunk
+    except TimeoutError:
+        raise SweepError(f"--dask {address}: not a Dask scheduler: it sent no handshake within {wait:g} s") from None
+    except OSError as exc:
+        raise SweepError(f"--dask {address}: cannot reach the scheduler: {exc.strerror or exc}") from None
+    if len(head) < 8:
+        raise SweepError(f"--dask {address}: not a Dask scheduler: it closed the connection after {head!r}")
+    (length,) = struct.unpack("<Q", head)
+    if not 0 < length <= _DASK_HANDSHAKE_MAX:
+        raise SweepError(
+            f"--dask {address}: not a Dask scheduler: its first bytes {head!r} are no Dask handshake "
+            f"(they announce {length} bytes)"
+        )
+
+
 class _DaskExecutor:
     """Dask distributed: a LocalCluster of ``workers`` single-threaded processes, or a running scheduler."""
 
@@ -379,10 +429,15 @@ class _DaskExecutor:
             )
             self.client = Client(self.cluster)
         else:
+            probe_dask_scheduler(address)
             try:
                 self.client = Client(address, timeout=10)
             except (OSError, TimeoutError) as exc:
                 raise SweepError(f"--dask {address}: cannot reach the scheduler: {exc}") from None
+            except Exception as exc:  # a peer that is no Dask scheduler after all (the probe read its first bytes)
+                raise SweepError(
+                    f"--dask {address}: the peer does not speak Dask's protocol ({type(exc).__name__}: {exc})"
+                ) from None
         threads = sum(self.client.nthreads().values())
         if threads < 1:
             self.close(abort=True)
