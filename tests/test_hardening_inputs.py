@@ -137,3 +137,17 @@ def test_fusion_weights_list_with_a_boolean_is_refused(tmp_path):
     path = _scenario(tmp_path, lambda t: re.sub(r'weights = "optimal"', "weights = [0.5, true, 0.25]", t))
     with pytest.raises(ScenarioError, match=re.escape("controllers.fusion.weights[2]: must be a number")):
         load_scenario(path)
+
+
+def test_a_setpoint_beyond_what_the_layer_can_take_is_warned_with_the_range(tmp_path):
+    from cosim.scenario._checks import ScenarioWarning
+
+    path = _scenario(tmp_path, lambda t: t.replace("initial = 2.0\n", "initial = 300.0\n", 1))
+    with pytest.warns(ScenarioWarning, match=r"setpoints\[1\]: 300 m\^3/h is more than layer 1 can take .* 0 to 6\.75"):
+        load_scenario(path)
+
+
+def test_an_io_delay_longer_than_the_run_is_refused(tmp_path):
+    path = _scenario(tmp_path, lambda t: t.replace("seed = 1\n", "seed = 1\nio_delay_samples = 1000000\n", 1))
+    with pytest.raises(ScenarioError, match=r"io_delay_samples.*less than the run's 1200 samples.*got 1000000"):
+        load_scenario(path)

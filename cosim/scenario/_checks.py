@@ -5,8 +5,11 @@ naming the field (:class:`~cosim.scenario.Scenario` adds its source)."""
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Sequence
 from typing import Any
+
+import numpy as np
 
 from controllers.config import ControllerConfig
 from controllers.exceptions import ControllerSettingsError
@@ -21,18 +24,25 @@ from ._sections import MISMATCH_FIELDS, Anomalies, Disturbance, Mismatch, Output
 from ._values import Invalid, broadcast, number, per_layer
 
 __all__ = [
+    "ScenarioWarning",
     "check_anomalies",
     "check_controller_settings",
     "check_controllers",
     "check_disturbances",
     "check_initial",
+    "check_io_delay",
     "check_names",
     "check_outputs",
     "check_plant",
     "check_setpoints",
     "check_timing",
     "check_well",
+    "warn_unreachable_setpoints",
 ]
+
+
+class ScenarioWarning(UserWarning):
+    """A scenario that runs but asks for something the well cannot do (the message says what and the range)."""
 
 
 def check_names(name: Any, description: Any, reference: Any) -> None:
@@ -199,3 +209,45 @@ def check_outputs(outputs: Any) -> None:
     """The result files (their own values are checked by :class:`Outputs`)."""
     if not isinstance(outputs, Outputs):
         raise Invalid("outputs", f"must be an Outputs, got {outputs!r}")
+
+
+def check_io_delay(io_delay_samples: int, n_steps: int) -> int:
+    """The command's delay in samples: fewer than the run's samples (else no command would ever act)."""
+    if io_delay_samples >= n_steps:
+        raise Invalid(
+            "io_delay_samples",
+            f"must be less than the run's {n_steps} samples (duration_s / te_s): no command would reach the plant "
+            f"within the run, got {io_delay_samples}",
+        )
+    return io_delay_samples
+
+
+def _schedule_peak(s: SetpointSchedule) -> float:
+    values = [s.initial]
+    for ch in s.changes:
+        values += [float(getattr(ch, a)) for a in ("value", "high") if isinstance(getattr(ch, a, None), int | float)]
+    return max(values)
+
+
+def warn_unreachable_setpoints(setpoints: Sequence[SetpointSchedule], plant: WellParams, source: str = "") -> list[str]:
+    """Warn (:class:`ScenarioWarning`) for each layer whose set-point exceeds the most the plant's layer can take:
+    its nozzle fully open, every other nozzle at its smallest opening and the ground valve fully open (Eq. 1-9).
+    A run still goes (a disturbance may raise the pump's head); the messages are returned too."""
+    from fmu_plant.hydraulics import operating_point
+
+    n = plant.n_layers
+    beta = np.eye(n)  # row i: nozzle i fully open, the others at 0
+    q = np.asarray(operating_point(plant, beta=beta, beta0=np.ones(n)).q)
+    out = []
+    for i, s in enumerate(setpoints):
+        peak, q_max = _schedule_peak(s), float(q[i, i])
+        if peak > q_max:
+            where = f"{source}: " if source else ""
+            msg = (
+                f"{where}setpoints[{i + 1}]: {peak:g} m^3/h is more than layer {i + 1} can take (at most "
+                f"{q_max:.3g} m^3/h: its nozzle fully open, the others at their smallest opening); reachable: 0 to "
+                f"{q_max:.3g} m^3/h"
+            )
+            warnings.warn(msg, ScenarioWarning, stacklevel=2)
+            out.append(msg)
+    return out

@@ -20,12 +20,14 @@ from ._checks import (
     check_controllers,
     check_disturbances,
     check_initial,
+    check_io_delay,
     check_names,
     check_outputs,
     check_plant,
     check_setpoints,
     check_timing,
     check_well,
+    warn_unreachable_setpoints,
 )
 from ._link_checks import (
     check_codes_end_before_next_change,
@@ -111,6 +113,7 @@ class Scenario:
         with located(self.source, ": "):
             plant = self._check_sections()
             self._check_link(plant)
+        warn_unreachable_setpoints(self.setpoints, plant, self.source)  # a run that goes, but not as asked
 
     def _set(self, **values: Any) -> None:
         """Store checked (normalised) values on the frozen scenario."""
@@ -135,6 +138,7 @@ class Scenario:
         self._set(mismatch=mismatch, plant=plant)
         self._set(disturbances=check_disturbances(self.disturbances, plant))
         check_outputs(self.outputs)
+        self._set(io_delay_samples=check_io_delay(self.io_delay_samples, round(duration / te)))
         return plant
 
     def _check_link(self, plant: WellParams) -> None:
