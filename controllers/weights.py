@@ -431,7 +431,7 @@ CACHE_ENV = "WATERFLOOD_WEIGHT_CACHE"
 """Environment variable switching the cache: ``0``/``off``/``no``/``false`` none, ``memory`` in memory only."""
 CACHE_DIR_ENV = "WATERFLOOD_CACHE_DIR"
 """Environment variable naming the cache folder (the weights go into its ``weights`` subfolder)."""
-_CACHE_FORMAT = "waterflood-cosim optimal weights 1"
+_CACHE_FORMAT = "waterflood-cosim optimal weights 2"  # 2: the key and a checksum in every file
 _MEMO: dict[str, WeightAnalysis] = {}
 
 
@@ -523,22 +523,37 @@ def _copy(wa: WeightAnalysis) -> WeightAnalysis:
     )
 
 
+def _checksum(key: str, content: dict[str, Any]) -> str:
+    """SHA-256 of the cache key and the entry's content (canonical JSON, without the checksum itself)."""
+    body = json.dumps({k: v for k, v in content.items() if k != "checksum"}, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(f"{key}\n{body}".encode()).hexdigest()
+
+
 def _read_cached(path: Path, n: int) -> WeightAnalysis | None:
+    """The cached analysis of the entry ``path`` (named by its key), or None: unreadable, of another format,
+    another key (a file renamed or copied), or a content that does not match its checksum (a hand-edited file
+    is never taken as optimal); such an entry is recomputed and rewritten."""
     try:
         with open(path, encoding="utf-8") as f:
-            return _from_json(json.load(f), n)
+            d = json.load(f)
     except (OSError, ValueError, UnicodeDecodeError):
         return None  # unreadable or corrupt: recomputed (and rewritten)
+    if not isinstance(d, dict) or d.get("key") != path.stem or d.get("checksum") != _checksum(path.stem, d):
+        return None
+    return _from_json(d, n)
 
 
 def _write_cached(path: Path, wa: WeightAnalysis) -> None:
-    """Write the file whole or not at all (a temporary file in the same folder, renamed into place)."""
+    """Write the file whole or not at all (a temporary file in the same folder, renamed into place), with its
+    key (the file's name) and the checksum of key and content."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent)
         try:
+            content = {**_to_json(wa), "key": path.stem}
+            content["checksum"] = _checksum(path.stem, content)
             with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(_to_json(wa), f)
+                json.dump(content, f)
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)

@@ -141,3 +141,25 @@ def test_key_changes_with_model_and_settings(case):
     B = model.B.copy()
     B[0, 0] *= 1.0 + 1e-15
     assert wmod._cache_key(dataclasses.replace(model, B=B), cfg, {"xtol": 1e-4}) != base
+
+
+def test_a_plausible_hand_edit_is_not_taken_as_optimal(seeded, tmp_path):
+    """Weights edited to plausible values (inside [0, 1]) fail the checksum of key and content (issue 20)."""
+    good = seeded[0]
+    path = _seed(tmp_path, seeded)
+    _same(wmod._read_cached(path, 3), good)  # the file as written is read back
+    data = json.loads(path.read_text())
+    data["weights"] = [0.5, 0.5, 0.5]
+    path.write_text(json.dumps(data))
+    assert wmod._read_cached(path, 3) is None
+
+
+def test_an_entry_under_another_key_is_not_used(seeded, tmp_path):
+    path = _seed(tmp_path, seeded)
+    other = path.with_name("0" * 64 + ".json")  # copied under the name of another model's entry
+    other.write_bytes(path.read_bytes())
+    assert wmod._read_cached(other, 3) is None
+    data = json.loads(path.read_text())
+    data["key"] = "0" * 64  # and a key edited to match the name fails the checksum
+    other.write_text(json.dumps(data))
+    assert wmod._read_cached(other, 3) is None
