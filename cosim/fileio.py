@@ -2,26 +2,43 @@
 
 * :func:`atomic_path` / :func:`atomic_write`: one file, written to a temporary name in its folder and renamed.
 * :class:`OutputStage`: the files of one command (results, tables, sidecar, plots), written into a hidden
-  folder inside the output folder and moved into place together by :meth:`OutputStage.commit`. Until the
-  commit the output folder is untouched; SIGINT during the commit is held until every file is in place
-  (:mod:`cosim.interrupts`). A stage left behind by a killed process (SIGKILL, power loss) is removed by the
-  next commit into the same folder, as are the temporaries of :func:`atomic_path` of the files it writes.
+  stage folder and put in place together by :meth:`OutputStage.commit`. Until the commit the output folder is
+  untouched; SIGINT during the commit is held until every file is in place (:mod:`cosim.interrupts`).
 
-The stage lives *inside* the output folder, not beside it, so that every move is a rename within one folder
-(one file system) and only the output folder itself has to be writable (``--out .`` works in a folder whose
-parent is read-only).
+How the commit replaces the files (the output folder holds the old complete set or the new complete set):
+
+* **Folder exchange** (Linux, where the output folder's parent is writable and on the same file system): the
+  stage is a hidden folder *beside* the output folder (``.waterflood-tmp-<pid>-...``). At the commit it
+  receives a hard link of every other entry of the output folder (files and sub-folders a user or an earlier
+  sweep put there; a previous run's files that this run does not write are left out), and then the two
+  folders are swapped in one system call (``renameat2(RENAME_EXCHANGE)``). At every instant, also under
+  SIGKILL or a power loss, a reader of the output folder sees the old complete set or the new complete set;
+  the old folder (now the stage's name) is removed after the swap.
+* **File by file** where that cannot be done (another system, a read-only parent such as ``--out .`` in a
+  read-only folder, the output folder being this process's working folder or a mount point, hard links
+  refused): the stage lives inside the output folder and its files are renamed into place one by one, the
+  manifest last. Each file is whole, but SIGKILL in the middle of the renames leaves a mix of new and old
+  files (the manifest then still lists the old run).
+
+A stage left behind by a killed process is removed by the next commit into the same folder (and, beside it, by
+the next commit into any folder of the same parent), as are the temporaries of :func:`atomic_path` of the
+files it writes.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import json
 import os
 import re
 import shutil
+import sys
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 from .interrupts import deferred_interrupts
 
@@ -109,8 +126,58 @@ def remove_stale_temporaries(folder: str | os.PathLike, names: set[str] | frozen
     return removed
 
 
+_RENAME_EXCHANGE = 2  # linux/fs.h
+_AT_FDCWD = -100
+_renameat2: Any = None
+
+
+def _exchange(a: Path, b: Path) -> None:
+    """Swap the folders ``a`` and ``b`` atomically (Linux ``renameat2(RENAME_EXCHANGE)``); OSError if not."""
+    global _renameat2
+    if _renameat2 is None:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        fn = getattr(libc, "renameat2", None)
+        if fn is None:
+            raise OSError(38, "renameat2 is not available")  # ENOSYS
+        fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+        fn.restype = ctypes.c_int
+        _renameat2 = fn
+    if _renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) != 0:
+        err = ctypes.get_errno()
+        raise OSError(err, os.strerror(err), str(a), None, str(b))
+
+
+def _can_exchange(out: Path) -> bool:
+    """Whether the folder exchange can be used for ``out`` (see the module docstring)."""
+    if not sys.platform.startswith("linux") or out.is_symlink() or not out.is_dir():
+        return False
+    parent = out.resolve().parent
+    try:
+        cwd = Path.cwd().resolve()
+    except OSError:
+        return False
+    real = out.resolve()
+    if cwd == real or real in cwd.parents:  # this process works inside it: the swap would move it away
+        return False
+    try:
+        return os.access(parent, os.W_OK | os.X_OK) and os.stat(parent).st_dev == os.stat(real).st_dev
+    except OSError:
+        return False
+
+
+def _link_tree(src: Path, dst: Path) -> None:
+    """``dst`` as a copy of the entry ``src`` made of hard links (folders recreated, files linked)."""
+    if src.is_symlink() or not src.is_dir():
+        os.link(src, dst, follow_symlinks=False)
+        return
+    dst.mkdir()
+    shutil.copystat(src, dst)
+    for child in src.iterdir():
+        _link_tree(child, dst / child.name)
+
+
 class OutputStage:
-    """The files of one command, written into a hidden folder inside ``out`` and moved there together.
+    """The files of one command, written into a hidden stage folder and put into ``out`` together.
 
     Parameters
     ----------
@@ -129,6 +196,7 @@ class OutputStage:
             written = stage.commit()
 
     Leaving the block without :meth:`commit` (an error, Ctrl-C) removes the stage and leaves ``out`` as it was.
+    :attr:`exchange` tells how the commit replaces the files (the module docstring).
     """
 
     def __init__(self, out: str | os.PathLike, manifest: str | None = None) -> None:
@@ -137,10 +205,13 @@ class OutputStage:
         self.names: list[str] = []
         self.dir: Path | None = None
         self.committed = False
+        self.exchange = False
 
     def __enter__(self) -> OutputStage:
         self.out.mkdir(parents=True, exist_ok=True)
-        self.dir = Path(tempfile.mkdtemp(prefix=f"{STAGE_PREFIX}{os.getpid()}-", dir=self.out))
+        self.exchange = _can_exchange(self.out)
+        where = self.out.resolve().parent if self.exchange else self.out
+        self.dir = Path(tempfile.mkdtemp(prefix=f"{STAGE_PREFIX}{os.getpid()}-", dir=where))
         return self
 
     def __exit__(self, *exc) -> None:
@@ -174,7 +245,7 @@ class OutputStage:
         return {f for f in files if isinstance(f, str) and f and f == Path(f).name and not f.startswith(".")}
 
     def commit(self) -> list[Path]:
-        """Move every registered file into ``out`` (the manifest last) and remove the stage.
+        """Put every registered file into ``out`` (see the module docstring) and remove the stage.
 
         Raises
         ------
@@ -193,13 +264,57 @@ class OutputStage:
                 raise IsADirectoryError(f"cannot replace {self.out / n}: it is a folder")
         with deferred_interrupts():  # a Ctrl-C now is raised once every file is in place
             previous = self._previous_files()
-            for n in names:
-                os.replace(self.dir / n, self.out / n)
+            if not (self.exchange and self._commit_by_exchange(names, previous)):
+                self._commit_file_by_file(names, previous)
             self.committed = True
-            for n in sorted(previous - set(names)):
-                with contextlib.suppress(OSError):
-                    (self.out / n).unlink()
-            shutil.rmtree(self.dir, ignore_errors=True)
-            self.dir = None
             remove_stale_temporaries(self.out, set(names) | previous)
+            remove_stale_temporaries(self.out.resolve().parent)  # stages beside it (by name only)
         return self.targets()
+
+    def _commit_by_exchange(self, names: list[str], previous: set[str]) -> bool:
+        """The folder exchange; False (nothing changed in ``out``) where it cannot be done here."""
+        stage = self.dir
+        assert stage is not None
+        own = set(names)
+        try:
+            entries = list(self.out.iterdir())
+            for entry in entries:
+                m = _STAGE_RE.match(entry.name)
+                if m and _process_alive(int(m.group(1))):
+                    return False  # another command is writing into out: leave its stage where it is
+            for entry in entries:
+                n = entry.name
+                tmp = _ATOMIC_TMP_RE.match(n)
+                if n in own or n in previous or _STAGE_RE.match(n) or (tmp and tmp.group("name") in own | previous):
+                    continue  # replaced, no longer written (the previous run's), or an interrupted writer's
+                _link_tree(entry, stage / n)
+            shutil.copystat(self.out, stage)
+            _exchange(stage, self.out)
+        except OSError:
+            for entry in stage.iterdir():  # back to the stage as it was: the command's files only
+                if entry.name not in own:
+                    if entry.is_dir() and not entry.is_symlink():
+                        shutil.rmtree(entry, ignore_errors=True)
+                    else:
+                        entry.unlink(missing_ok=True)
+            return False
+        shutil.rmtree(stage, ignore_errors=True)  # the old folder, now under the stage's name
+        self.dir = None
+        return True
+
+    def _commit_file_by_file(self, names: list[str], previous: set[str]) -> None:
+        stage = self.dir
+        assert stage is not None
+        if stage.parent.resolve() != self.out.resolve():  # a stage beside out: first into out, then renamed
+            inside = Path(tempfile.mkdtemp(prefix=f"{STAGE_PREFIX}{os.getpid()}-", dir=self.out))
+            for n in names:
+                shutil.move(stage / n, inside / n)
+            shutil.rmtree(stage, ignore_errors=True)
+            stage = self.dir = inside
+        for n in names:
+            os.replace(stage / n, self.out / n)
+        for n in sorted(previous - set(names)):
+            with contextlib.suppress(OSError):
+                (self.out / n).unlink()
+        shutil.rmtree(stage, ignore_errors=True)
+        self.dir = None

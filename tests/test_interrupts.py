@@ -70,16 +70,40 @@ HOOKS = {
         plots.plot_equipment = plot_equipment
     """,
     "renaming": """
-        _replace = os.replace
+        import cosim.fileio as fileio
+        _replace, _exchange = os.replace, fileio._exchange
         moved = [0]
+        def count():
+            moved[0] += 1
+            if moved[0] == AT:
+                os.kill(os.getpid(), SIG)
         def replace(src, dst):
             _replace(src, dst)
             if os.path.basename(os.path.dirname(dst)).startswith(".waterflood-tmp-"):
                 return   # a rename inside the stage (a plot's own atomic write), not into --out
-            moved[0] += 1
-            if moved[0] == AT:
+            count()
+        def exchange(a, b):   # the swap of the stage and --out (cosim.fileio: the folder exchange)
+            _exchange(a, b)
+            count()
+        os.replace, fileio._exchange = replace, exchange
+    """,
+    "linking": """
+        _link = os.link
+        linked = [0]
+        def link(*a, **k):   # the hard links of the other entries of --out into the stage
+            _link(*a, **k)
+            linked[0] += 1
+            if linked[0] == AT:
                 os.kill(os.getpid(), SIG)
-        os.replace = replace
+        os.link = link
+    """,
+    "before_exchange": """
+        import cosim.fileio as fileio
+        _exchange = fileio._exchange
+        def exchange(a, b):
+            os.kill(os.getpid(), SIG)
+            _exchange(a, b)
+        fileio._exchange = exchange
     """,
 }
 
@@ -168,10 +192,9 @@ def test_sigkill_while_plotting_leaves_nothing_after_the_next_run(tmp_path, prev
     before = _snapshot(out)
     proc = _child(tmp_path, "plotting", "SIGKILL", 0, [*RUN, "--in-process", "--out", str(out)])
     assert proc.returncode == -signal.SIGKILL
-    visible = {n: b for n, b in _snapshot(out).items() if not n.startswith(".")}
-    assert visible == before  # the previous results are intact; only a hidden stage folder is left
-    stale = [p for p in out.iterdir() if p.name.startswith(".")]
-    assert len(stale) == 1 and stale[0].name.startswith(".waterflood-tmp-") and stale[0].is_dir()
+    assert _snapshot(out) == before  # the previous results are intact
+    stale = [p for p in out.parent.iterdir() if p.name.startswith(".waterflood-tmp-")]
+    assert len(stale) == 1 and stale[0].is_dir()  # the stage, beside --out (the folder exchange)
     # a file an old version left with its own atomic writer is cleaned as well
     (out / ".fig13_equipment.png.abcd1234.tmp").write_bytes(b"half a png")
     assert main([*RUN, "--in-process", "--duration", "12", "--no-plots", "--out", str(out)]) == 0
@@ -182,6 +205,41 @@ def test_sigkill_while_plotting_leaves_nothing_after_the_next_run(tmp_path, prev
         "steps.csv",
         "table3.csv",
     ]
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".waterflood-tmp-")]  # removed as well
+
+
+def _with_user_entries(out):
+    (out / "notes.txt").write_text("the user's own file")
+    (out / "extra").mkdir()
+    (out / "extra" / "data.csv").write_text("a,b\n1,2\n")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("hook", "at", "complete"),
+    [("linking", 1, "old"), ("before_exchange", 0, "old"), ("renaming", 1, "new")],
+    ids=["after-the-first-link", "before-the-exchange", "after-the-exchange"],
+)
+def test_sigkill_in_the_final_move_leaves_one_complete_set(tmp_path, previous, hook, at, complete):
+    """SIGKILL at each point of the final move (issue 20): the folder holds the old complete set or the new
+    complete set (the folder exchange of cosim.fileio), and the user's own entries in it stay."""
+    out = tmp_path / "out"
+    shutil.copytree(previous, out)
+    _with_user_entries(out)
+    before = _snapshot(out)
+    proc = _child(tmp_path, hook, "SIGKILL", at, [*RUN, "--in-process", "--duration", "15", "--out", str(out)])
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    after = _snapshot(out)
+    assert (out / "notes.txt").read_text() == "the user's own file"
+    assert (out / "extra" / "data.csv").read_text() == "a,b\n1,2\n"
+    if complete == "old":
+        assert after == before
+        return
+    assert sorted(after) == sorted(before)  # the same names, nothing hidden
+    ours = [n for n in after if n not in ("notes.txt", "extra")]
+    assert all(after[n] != before[n] for n in ours)  # every file of the run is the new run's
+    df, meta = read_results(out / "results.csv")
+    assert len(df) == 15 and sorted(meta["files"]) == sorted(ours)
 
 
 def test_the_sigint_handler_is_restored(tmp_path):
