@@ -43,7 +43,6 @@ import os
 import pickle
 import shutil
 import socket
-import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -64,6 +63,7 @@ from .metrics import Table3Spec
 from .plant import FmuPlant
 from .scenario import Scenario
 from .sweep_config import Sweep, SweepError
+from .unpack import new_unpack_folder
 from .workers import pool_initializer
 
 __all__ = [
@@ -185,7 +185,7 @@ class _WorkerState:
             blob = blob if blob is not None else self.blob
             if blob is None or hashlib.sha256(blob).hexdigest() != digest:
                 raise MasterError(f"this worker was not given the plant FMU {digest[:12]} of the task")
-            d = Path(tempfile.mkdtemp(prefix="wf_sweep_fmu_"))
+            d = Path(new_unpack_folder())  # removed after a kill too, by the next unpack (cosim.unpack)
             path = d / "plant.fmu"
             path.write_bytes(blob)
             plant = _ReusedFmuPlant(path, instance_name=f"sweep-well-{os.getpid()}-{threading.get_ident()}")

@@ -28,7 +28,15 @@ from pathlib import Path
 
 from .exceptions import CosimError
 
-__all__ = ["UNPACK_PREFIX", "is_plain_path", "plain_tempdir", "remove_stale_unpacked", "unpack_fmu", "unpack_root"]
+__all__ = [
+    "UNPACK_PREFIX",
+    "is_plain_path",
+    "new_unpack_folder",
+    "plain_tempdir",
+    "remove_stale_unpacked",
+    "unpack_fmu",
+    "unpack_root",
+]
 
 #: name prefix of the folders of unpacked FMUs (then the process id, its start time and random characters)
 UNPACK_PREFIX = "waterflood-fmu-"
@@ -106,6 +114,12 @@ def unpack_fmu(fmu: str | os.PathLike) -> str:
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)
         raise
+
+
+def new_unpack_folder() -> str:
+    """A new, empty folder of this process under :func:`unpack_root` (the caller removes it; after a kill, the
+    next unpack does)."""
+    return _new_folder(unpack_root())
 
 
 def _new_folder(root: str) -> str:

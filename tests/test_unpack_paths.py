@@ -99,3 +99,42 @@ def test_unpacked_fmu_of_a_killed_run_is_removed_by_the_next_run(built_fmu, tmp_
     assert again.returncode == 0, again.stderr[-2000:]
     assert not [p for p in left if p.exists()]
     assert not list(tmp.glob(f"{UNPACK_PREFIX}*"))  # and the second run removed its own
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_unpacked_fmus_of_a_killed_sweep_are_removed_by_the_next_run(built_fmu, tmp_path):
+    import signal
+    import time
+
+    from cosim.unpack import _running, _start_time
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = dict(os.environ, TMPDIR=str(tmp))
+    root = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = os.pathsep.join([root, *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
+    args = ["sweep", "sampling_robustness", "--runs", "4", "--workers", "1", "--fmu", str(built_fmu), "--no-plots",
+            "--no-progress", "--out", str(tmp_path / "sweep")]  # fmt: skip
+    code = "import sys\nfrom cosim.cli import main\nsys.exit(main(sys.argv[1:]))\n"
+    with (tmp_path / "stderr.txt").open("wb") as err:
+        proc = subprocess.Popen([sys.executable, "-c", code, *args], env=env, stdout=subprocess.DEVNULL, stderr=err)
+    try:
+        deadline = time.monotonic() + 300
+        while not list(tmp.glob(f"{UNPACK_PREFIX}*/modelDescription.xml")):  # a worker has unpacked the FMU
+            assert proc.poll() is None, (tmp_path / "stderr.txt").read_text()
+            assert time.monotonic() < deadline, "no FMU was unpacked"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    left = list(tmp.glob(f"{UNPACK_PREFIX}*"))
+    owners = {int(p.name.split("-")[2]) for p in left}
+    deadline = time.monotonic() + 60
+    while any(_running(pid, _start_time(pid)) for pid in owners) and time.monotonic() < deadline:
+        time.sleep(0.05)  # the workers end with their parent (cosim.workers)
+    again = _cli([*RUN, "--fmu", str(built_fmu), "--out", str(tmp_path / "b")], tmp, tmp_path)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert not [p for p in left if p.exists()]
