@@ -66,8 +66,8 @@ def test_an_http_server_is_not_a_dask_scheduler(server):
 
 def test_a_silent_peer_is_not_a_dask_scheduler(server):
     port = server(None)
-    with pytest.raises(SweepError, match=r"it sent no handshake within 0.2 s"):
-        probe_dask_scheduler(f"tcp://127.0.0.1:{port}", timeout_s=0.2)
+    with pytest.raises(SweepError, match=r"it sent no handshake within 0.1 s"):
+        probe_dask_scheduler(f"tcp://127.0.0.1:{port}", timeout_s=0.1)
 
 
 def test_a_peer_that_closes_at_once(server):

@@ -5,6 +5,7 @@ naming the field (:class:`~cosim.scenario.Scenario` adds its source)."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import warnings
 from collections.abc import Sequence
 from typing import Any
@@ -229,18 +230,24 @@ def _schedule_peak(s: SetpointSchedule) -> float:
     return max(values)
 
 
+@functools.lru_cache(maxsize=64)
+def _layer_maxima(plant: WellParams) -> tuple[float, ...]:
+    """The most each layer takes: its nozzle fully open, the others at 0, the ground valve open (Eq. 1-9), m^3/h."""
+    from fmu_plant.hydraulics import operating_point
+
+    n = plant.n_layers
+    q = np.asarray(operating_point(plant, beta=np.eye(n), beta0=np.ones(n)).q)  # row i: nozzle i open
+    return tuple(float(q[i, i]) for i in range(n))
+
+
 def warn_unreachable_setpoints(setpoints: Sequence[SetpointSchedule], plant: WellParams, source: str = "") -> list[str]:
     """Warn (:class:`ScenarioWarning`) for each layer whose set-point exceeds the most the plant's layer can take:
     its nozzle fully open, every other nozzle at its smallest opening and the ground valve fully open (Eq. 1-9).
     A run still goes (a disturbance may raise the pump's head); the messages are returned too."""
-    from fmu_plant.hydraulics import operating_point
-
-    n = plant.n_layers
-    beta = np.eye(n)  # row i: nozzle i fully open, the others at 0
-    q = np.asarray(operating_point(plant, beta=beta, beta0=np.ones(n)).q)
+    q = _layer_maxima(plant)
     out = []
     for i, s in enumerate(setpoints):
-        peak, q_max = _schedule_peak(s), float(q[i, i])
+        peak, q_max = _schedule_peak(s), q[i]
         if peak > q_max:
             where = f"{source}: " if source else ""
             msg = (
