@@ -690,6 +690,11 @@ def _resolve(ref: str, fmu_path: str) -> str:
 
 def _child(spec: dict) -> None:
     import atexit
+    import signal
+
+    # Python's SIGINT handler, as a host at a terminal has it, also when the tests were started with SIGINT
+    # ignored (nohup, a background job): the interrupt cases raise SIGINT inside the FMU
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
     profile, case = spec["profile"], spec["case"]
     if profile["exit_probe"]:  # registered first, so it runs after the FMU's own exit hooks

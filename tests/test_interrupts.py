@@ -108,10 +108,28 @@ HOOKS = {
 }
 
 
+@pytest.fixture(autouse=True)
+def terminal_sigint():
+    """Python's own SIGINT handler for each test, as a terminal gives it, also when the tests were started with
+    SIGINT ignored (nohup, a background job: an ignored signal stays ignored); restored afterwards. The child
+    processes set theirs themselves (the first line of each child script)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.getsignal(signal.SIGINT)
+    if before is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
 def _child(tmp_path, hook, sig, at, args):
     script = tmp_path / "child.py"
     script.write_text(
         "import os, signal, sys\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"  # a terminal's Ctrl-C, however started
         f"SIG, AT = signal.{sig}, {at}\n"
         + textwrap.dedent(HOOKS[hook])
         + "\nfrom cosim.cli import main\nsys.exit(main(sys.argv[1:]))\n"
