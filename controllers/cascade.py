@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .base import Controller, as_loop_vector, settings_from_dict, state_entries, state_info, state_vector
-from .decoupler import StaticDecoupler
+from .decoupler import DECOUPLERS, StateFeedbackDecoupler, StaticDecoupler
 from .exceptions import ControllerInputError, ControllerSettingsError, ControllerStateError
 from .mpc import MPC, MPCSettings
 from .pid import PID
@@ -55,7 +55,9 @@ class CascadeSettings:
     """"planned_output" only: which planned output is the inner set-point: "end" (y~(k+P), the planned flow at
     the end of the prediction horizon), "next" (y~(k+1)) or an integer n in 1..P (y~(k+n))."""
     decoupler: str = "static"
-    """Decoupler of the inner loops: "static" (Eq. 20 at steady state) or "none"."""
+    """Decoupler of the inner loops: "static" (Eq. 20 at steady state, the default), "state_feedback" (Eq. 20's
+    state feedback with placed poles, :class:`controllers.decoupler.StateFeedbackDecoupler`; "paper" structures
+    only) or "none"."""
     setpoint_map: str = "full"
     """"paper" structures only: how the MPC's output u_M (openings) becomes the inner set-points,
     ``r_c = q_bar + S (u_M - beta_bar)``: "full" (S = G, the flows u_M gives in the design model; the inner
@@ -69,8 +71,8 @@ class CascadeSettings:
         ref = self.inner_reference
         if isinstance(ref, bool) or not (ref in ("end", "next") or (isinstance(ref, int) and ref >= 1)):
             raise ControllerSettingsError(f"inner_reference must be 'end', 'next' or an integer >= 1, got {ref!r}")
-        if self.decoupler not in ("static", "none"):
-            raise ControllerSettingsError(f"decoupler must be 'static' or 'none', got {self.decoupler!r}")
+        if not isinstance(self.decoupler, str) or self.decoupler not in DECOUPLERS:
+            raise ControllerSettingsError(f"decoupler must be one of {list(DECOUPLERS)}, got {self.decoupler!r}")
         if not isinstance(self.setpoint_map, str) or self.setpoint_map not in SETPOINT_MAPS:
             raise ControllerSettingsError(
                 f"setpoint_map must be one of {list(SETPOINT_MAPS)}, got {self.setpoint_map!r}"
@@ -107,6 +109,11 @@ class PlannedOutputCascade(Controller):
     ) -> None:
         s = settings or CascadeSettings(structure="planned_output")
         _check_pair(mpc.n_loops, mpc.te, pid)
+        if isinstance(decoupler, StateFeedbackDecoupler):
+            raise ControllerSettingsError(
+                "decoupler 'state_feedback' needs a paper structure (cascade/fusion structure 'paper' or "
+                "'literal'); the planned-output cascade and the blend fusion take 'static' or 'none'"
+            )
         super().__init__(mpc.n_loops, mpc.te, mpc.u_min, mpc.u_max)
         ref = s.inner_reference
         self._ref_index = mpc.P - 1 if ref == "end" else 0 if ref == "next" else int(ref) - 1
@@ -241,7 +248,7 @@ class PaperCascade(Controller):
         self,
         model: Any,
         pid: PID,
-        decoupler: StaticDecoupler | None,
+        decoupler: StaticDecoupler | StateFeedbackDecoupler | None,
         mpc_settings: MPCSettings | None = None,
         settings: CascadeSettings | None = None,
     ) -> None:
@@ -288,7 +295,20 @@ class PaperCascade(Controller):
         self.mpc.reset(self._clip((1.0 - w) * u0 + w * m0), y0)
         v0 = u0 if self.decoupler is None else np.clip(self.decoupler.inverse(u0), self.pid.u_min, self.pid.u_max)
         self.pid.reset(v0, y0)
+        if isinstance(self.decoupler, StateFeedbackDecoupler):
+            self.decoupler.reset(u0)  # the model state of the openings u0 held (the plant at rest)
         self._info = {}
+
+    def _applied(self, u: np.ndarray) -> None:
+        """The openings of this sample: a state-feedback decoupler's model state moves on with them."""
+        if isinstance(self.decoupler, StateFeedbackDecoupler):
+            self.decoupler.advance(u)
+
+    def observe_applied(self, u) -> None:
+        """The MPC's model input is its own u_M (nothing to do); a state-feedback decoupler's model state is
+        driven by the openings ``u`` instead of the controller's own output."""
+        if isinstance(self.decoupler, StateFeedbackDecoupler):
+            self.decoupler.replace_last(self._clip(self._vector("u", u)))
 
     def reset(self, u0, y0) -> None:
         u0 = self._clip(self._vector("u0", u0))
@@ -315,27 +335,39 @@ class PaperCascade(Controller):
         yv = self._vector("y", y)
         rv = self._vector("r", r)
         u_m, r_c, u_c = self._branches(yv, rv)
+        self._applied(u_c)
         self._record(u_m, r_c, u_c)
         return u_c.copy()
 
     #: ``kind`` of this structure's saved states
     state_kind = "cascade/paper"
 
+    def _state_keys(self) -> tuple[str, ...]:
+        sf = isinstance(self.decoupler, StateFeedbackDecoupler)
+        return ("w", "mpc", "pid", "info", *(("decoupler",) if sf else ()))
+
     def get_state(self) -> dict[str, Any]:
-        """The design weights w (1 for the cascade), the MPC's and the PID's states and ``info``."""
-        return {
+        """The design weights w (1 for the cascade), the MPC's and the PID's states and ``info`` (and a
+        state-feedback decoupler's model state, ``decoupler``)."""
+        st = {
             "kind": self.state_kind,
             "w": self.w.tolist(),
             "mpc": self.mpc.get_state(),
             "pid": self.pid.get_state(),
             "info": dict(self._info),
         }
+        if isinstance(self.decoupler, StateFeedbackDecoupler):
+            st["decoupler"] = self.decoupler.get_state()
+        return st
 
     def set_state(self, state: Mapping[str, Any]) -> None:
         """Restore :meth:`get_state`. A state saved with other weights redesigns the MPC for them (the fusion's
         :meth:`set_weights`); validated completely first, nothing changes if it is invalid."""
-        st = state_entries(f"{self.kind} state", state, self.state_kind, ("w", "mpc", "pid", "info"))
+        st = state_entries(f"{self.kind} state", state, self.state_kind, self._state_keys())
         w = state_vector(f"{self.kind} state w", st["w"], self.n_loops)
+        x_dec = None
+        if isinstance(self.decoupler, StateFeedbackDecoupler):
+            x_dec = state_vector(f"{self.kind} state decoupler", st["decoupler"], self.decoupler.A.shape[0])
         if np.any((w < 0.0) | (w > 1.0)):
             raise ControllerStateError(f"{self.kind} state w must be in [0, 1], got {w.tolist()}")
         info = state_info(f"{self.kind} state info", st["info"])
@@ -343,6 +375,8 @@ class PaperCascade(Controller):
             _restore_parts(((self.mpc, st["mpc"]), (self.pid, st["pid"])))
         else:
             self._restore_redesigned(w, st["mpc"], st["pid"])
+        if x_dec is not None and isinstance(self.decoupler, StateFeedbackDecoupler):
+            self.decoupler.set_state(x_dec)
         self._info = info
 
     def _restore_redesigned(self, w: np.ndarray, mpc_state: Any, pid_state: Any) -> None:

@@ -13,7 +13,13 @@ from .fusion import FusionSettings
 from .mpc import MPCSettings
 from .pid import PIDSettings
 
-__all__ = ["SETTINGS_PARTS", "ControllerConfig", "settings_tables"]
+__all__ = ["SETTINGS_PARTS", "WEIGHT_RULES", "ControllerConfig", "settings_tables"]
+
+#: the words a scenario may give for ``[controllers.fusion] weights`` instead of numbers: the weights computed
+#: on the design model before the run, "optimal" (the exact evaluation of Sec. 3.3's criterion,
+#: :func:`controllers.weights.optimal_weights`) or "closed_form" (the paper's Eq. 35-38a,
+#: :func:`controllers.weights_closed_form.closed_form_weights`)
+WEIGHT_RULES = ("optimal", "closed_form")
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from .cascade import CASCADE_STRUCTURES, CascadeSettings
+from .decoupler import DECOUPLERS
 from .config import ControllerConfig
 from .exceptions import ControllerSettingsError
 from .fusion import FUSION_STRUCTURES, FusionSettings
@@ -175,17 +176,20 @@ SETTINGS: tuple[Setting, ...] = (
             _r(0, len(CASCADE_STRUCTURES) - 1), choices=CASCADE_STRUCTURES),
     Setting("cascade", "inner_reference", "Integer", "", "planned_output only: inner set-point y~(k+n), n >= 1 "
             "(0: the end of the horizon, n = P)", _r(0, 2000), off=0),
-    Setting("cascade", "decoupler", "Integer", "", "decoupler of the inner loops: 0 static (Eq. 20), 1 none",
-            _r(0, 1), choices=("static", "none")),
+    Setting("cascade", "decoupler", "Integer", "", "decoupler of the inner loops: 0 static (Eq. 20 at steady "
+            "state), 1 none, 2 state_feedback (Eq. 20, paper structures)", _r(0, len(DECOUPLERS) - 1),
+            choices=DECOUPLERS),
     Setting("cascade", "setpoint_map", "Integer", "", "paper structures: r_c = q_bar + S (u_M - beta_bar) with "
             "0 S = G (full), 1 S = diag(G)", _r(0, len(SETPOINT_MAPS) - 1), choices=SETPOINT_MAPS),
     # --- fusion (controllers.fusion.FusionSettings) ---------------------------------------------------
     Setting("fusion", "weights", "Real", "1", "cascade weight w_i of Eq. 22 (1 - w_i: the direct MPC branch)",
             _r(0, 1), True),
-    Setting("fusion", "structure", "Integer", "", "0 paper (one MPC on the generalized system), 1 blend",
-            _r(0, len(FUSION_STRUCTURES) - 1), choices=FUSION_STRUCTURES),
+    Setting("fusion", "structure", "Integer", "", "0 paper (one MPC on the generalized system), 1 blend, "
+            "2 literal (Eq. 23b as printed)", _r(0, len(FUSION_STRUCTURES) - 1), choices=FUSION_STRUCTURES),
     Setting("fusion", "generalized_model", "Integer", "", "paper structure: design model 0 closed-loop, "
             "1 superposition (Eq. 23b)", _r(0, len(MODEL_FORMS) - 1), choices=MODEL_FORMS),
+    Setting("fusion", "overshoot_tolerance", "Real", "1", "overshoot counted as none by the weight analysis "
+            "(fraction of the step; recorded, the FMU runs with the weights given)", _r(0, 1, hi_open=True)),
 )  # fmt: skip
 
 _SETTINGS_CLASSES: dict[str, type[PIDSettings | MPCSettings | CascadeSettings | FusionSettings]] = {

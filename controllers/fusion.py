@@ -51,10 +51,13 @@ from .structures import MODEL_FORMS
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
-__all__ = ["FUSION_STRUCTURES", "BlendFusion", "FusionSettings", "PaperFusion"]
+__all__ = ["FUSION_STRUCTURES", "OVERSHOOT_TOLERANCE", "BlendFusion", "FusionSettings", "LiteralFusion", "PaperFusion"]
 
 #: valid values of :attr:`FusionSettings.structure`
-FUSION_STRUCTURES = ("paper", "blend")
+FUSION_STRUCTURES = ("paper", "blend", "literal")
+
+#: the overshoot (fraction of the step) that counts as none in the weight analysis (Sec. 3.3), by default
+OVERSHOOT_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -65,17 +68,29 @@ class FusionSettings:
     """Cascade weight w_i of each loop, in [0, 1] (Eq. 22); the direct MPC branch gets 1 - w_i. Default: the
     paper's [0.625, 0.57, 0.25]; :func:`controllers.weights.optimal_weights` computes them for a given well."""
     structure: str = "paper"
-    """"paper" (one MPC on the generalized system, its output u_M driving both branches) or "blend" (the
-    planned-output cascade's and the plant MPC's outputs blended)."""
+    """"paper" (one MPC on the generalized system, its output u_M driving both branches), "blend" (the
+    planned-output cascade's and the plant MPC's outputs blended) or "literal" (Eq. 23b as printed: the
+    weighted feedback ``u - w C_m x_mo``, :class:`LiteralFusion`)."""
     generalized_model: str = "closed-loop"
     """"paper" structure only: the MPC's design model, "closed-loop" (the one plant with both branches, the
     loop that runs) or "superposition" (Eq. 23b's two plant copies, for comparison)."""
+    overshoot_tolerance: float = OVERSHOOT_TOLERANCE
+    """The first-peak overshoot, as a fraction of the set-point step, that the weight analysis (Sec. 3.3,
+    :func:`controllers.weights.optimal_weights`) counts as none: a weight with ``sigma(w) <= overshoot_tolerance``
+    is in W*. Default 1e-3 (0.1 % of the step). It decides w* on the paper's plant, whose sigma(w) rises from 0
+    at w = 0 without a critical peak. The controller itself does not use it."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "weights", per_loop(self.weights, "weights"))
         check_range("weights", self.weights, 0.0, 1.0)
         if not isinstance(self.structure, str) or self.structure not in FUSION_STRUCTURES:
             raise ControllerSettingsError(f"structure must be one of {list(FUSION_STRUCTURES)}, got {self.structure!r}")
+        tol = self.overshoot_tolerance
+        if isinstance(tol, bool) or not isinstance(tol, int | float) or not (0.0 <= float(tol) < 1.0):
+            raise ControllerSettingsError(
+                f"overshoot_tolerance must be a number in [0, 1) (a fraction of the step), got {tol!r}"
+            )
+        object.__setattr__(self, "overshoot_tolerance", float(tol))
         if not isinstance(self.generalized_model, str) or self.generalized_model not in MODEL_FORMS:
             raise ControllerSettingsError(
                 f"generalized_model must be one of {list(MODEL_FORMS)}, got {self.generalized_model!r}"
@@ -142,6 +157,51 @@ class PaperFusion(PaperCascade):
         rv = self._vector("r", r)
         u_m, r_c, u_c = self._branches(yv, rv)
         u = self._clip((1.0 - self.w) * u_m + self.w * u_c)  # Eq. 22: direct branch u_M, cascade branch u_c
+        self._applied(u)
+        self._record(u_m, r_c, u_c, self.w)
+        return u
+
+
+class LiteralFusion(PaperFusion):
+    """The fusion of Eq. 23b read as printed: both branches are driven by the *weighted feedback*
+    ``u_M - w C_m x_mo``.
+
+    The MPC is designed on Eq. 23b's system as printed (:meth:`controllers.structures._Parts.literal`: two plant
+    copies, the cascade copy's weighted output fed back to the PID and subtracted from the direct copy's
+    input). At run time the one flow measurement stands for ``C_m x_mo`` (the controller has no other), so per
+    loop::
+
+        v   = PID(r_c, q_bar + w (y - q_bar))                       (Eq. 23b's -B_p C_m w x_mo)
+        u_d = u_M - S^-1 w (y - q_bar)                               (Eq. 23b's -B_m C_m w x_mo)
+        u   = clip((1 - w) u_d + w clip(beta_bar + D (v - beta_bar)))  (Eq. 22)
+
+    ``w = 1`` is the paper cascade (the direct branch has weight 0); ``w = 0`` is the MPC alone (the PID sees
+    no feedback, integrates against its limits and is weighted 0). In between the PID's integral drives
+    ``w_i (y_i - q_bar_i)`` to ``[S (u_M - beta_bar)]_i`` while the MPC drives y to the set-point: the two
+    integrators agree only through u_M, so the loop is a different system from the design model (see
+    docs/REPRODUCTION.md for what it does on the paper's plant).
+    """
+
+    state_kind = "fusion/literal"
+
+    def _model_form(self) -> str:
+        return "literal"
+
+    def _design_weights(self, w: np.ndarray) -> None:
+        super()._design_weights(w)
+        self._S_inv_w = self._S_inv @ np.diag(self.w)
+
+    def step(self, t: float, y: ArrayLike, r: ArrayLike) -> np.ndarray:  # noqa: ARG002 - the Controller interface
+        yv = self._vector("y", y)
+        rv = self._vector("r", r)
+        dy = yv - self.model.q_bar
+        u_m = self.mpc._step(yv, rv)  # the MPC's correction uses the measured flows (Eq. 18)
+        r_c = self.model.q_bar + self.S @ (u_m - self.model.beta_bar)
+        v = self.pid._step(self.model.q_bar + self.w * dy, r_c)
+        u_c = self._clip(v if self.decoupler is None else self.decoupler.apply(v))
+        u_d = u_m - self._S_inv_w @ dy
+        u = self._clip((1.0 - self.w) * u_d + self.w * u_c)
+        self._applied(u)
         self._record(u_m, r_c, u_c, self.w)
         return u
 

@@ -16,9 +16,9 @@ from types import MappingProxyType
 from .base import Controller
 from .cascade import PaperCascade, PlannedOutputCascade
 from .config import SETTINGS_PARTS, ControllerConfig
-from .decoupler import StaticDecoupler
+from .decoupler import StateFeedbackDecoupler, StaticDecoupler
 from .exceptions import ControllerSettingsError
-from .fusion import BlendFusion, PaperFusion
+from .fusion import BlendFusion, LiteralFusion, PaperFusion
 from .model import DesignModel
 from .mpc import MPC
 from .pid import PID
@@ -49,7 +49,9 @@ class ControllerKind:
             raise ControllerSettingsError(f"controller kind {self.name!r}: unknown settings tables {unknown}")
 
 
-def _decoupler(model: DesignModel, cfg: ControllerConfig) -> StaticDecoupler | None:
+def _decoupler(model: DesignModel, cfg: ControllerConfig) -> StaticDecoupler | StateFeedbackDecoupler | None:
+    if cfg.cascade.decoupler == "state_feedback":
+        return StateFeedbackDecoupler.from_linear_model(model)
     return StaticDecoupler.from_linear_model(model) if cfg.cascade.decoupler == "static" else None
 
 
@@ -75,11 +77,13 @@ def _cascade(model: DesignModel, cfg: ControllerConfig) -> Controller:
 
 
 def _fusion(model: DesignModel, cfg: ControllerConfig) -> Controller:
-    """``fusion.structure``: "paper" (:class:`PaperFusion`) or "blend" (over the planned-output cascade)."""
-    if cfg.fusion.structure == "paper":
+    """``fusion.structure``: "paper" (:class:`PaperFusion`), "literal" (:class:`LiteralFusion`, Eq. 23b as
+    printed) or "blend" (over the planned-output cascade)."""
+    if cfg.fusion.structure in ("paper", "literal"):
         dec = _decoupler(model, cfg)
         pid = PID(cfg.pid, model.n_layers, model.te)
-        return PaperFusion(model, pid, dec, cfg.mpc, cfg.cascade, cfg.fusion)
+        cls = PaperFusion if cfg.fusion.structure == "paper" else LiteralFusion
+        return cls(model, pid, dec, cfg.mpc, cfg.cascade, cfg.fusion)
     return BlendFusion(_planned_output_cascade(model, cfg), cfg.fusion)
 
 

@@ -59,6 +59,7 @@ if TYPE_CHECKING:  # python-control only for the ``ss`` view of a structure mode
     import control
 
 __all__ = [
+    "GENERALIZED_FORMS",
     "MODEL_FORMS",
     "SETPOINT_MAPS",
     "StructureModel",
@@ -71,6 +72,9 @@ __all__ = [
 SETPOINT_MAPS = ("full", "diagonal")
 #: valid values of the fusion's ``generalized_model`` setting
 MODEL_FORMS = ("closed-loop", "superposition")
+#: every form :func:`generalized_model` builds: the settings' and "literal" (Eq. 23b as printed, the design model
+#: of the fusion structure "literal")
+GENERALIZED_FORMS = (*MODEL_FORMS, "literal")
 
 _SPARSE_FROM = 120  # state dimension from which the step response is simulated with sparse matrices
 _BLOCK = 50  # samples per block of the dense step-response simulation
@@ -100,19 +104,57 @@ class _Parts:
     Dd: np.ndarray
     S: np.ndarray
     w: np.ndarray
+    Kx: np.ndarray | None = None
+    """State feedback of the decoupler (Eq. 20, :class:`controllers.decoupler.StateFeedbackDecoupler`: its
+    ``u_c = Dd v - Kx x``); None: a static decoupler."""
 
     def closed(self, wv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One plant with both branches, states ``[x, s]``::
 
-        du = (1 - w) du_M + w Dd dv,   dv = Cp s + Dpr S du_M + Dpy C x,   s+ = Ap s + Bpr S du_M + Bpy C x
+        du = (1 - w) du_M + w (Dd dv - Kx x),   dv = Cp s + Dpr S du_M + Dpy C x,   s+ = Ap s + Bpr S du_M + Bpy C x
         """
         n, ns = self.C.shape[0], self.Ap.shape[0]
         W = np.diag(wv)
         BWD = self.B @ W @ self.Dd
-        Acl = np.block([[self.A + BWD @ self.Dpy @ self.C, BWD @ self.Cp], [self.Bpy @ self.C, self.Ap]])
+        Axx = self.A + BWD @ self.Dpy @ self.C
+        if self.Kx is not None:
+            Axx = Axx - self.B @ W @ self.Kx
+        Acl = np.block([[Axx, BWD @ self.Cp], [self.Bpy @ self.C, self.Ap]])
         Bcl = np.vstack([self.B @ (np.diag(1.0 - wv) + W @ self.Dd @ self.Dpr @ self.S), self.Bpr @ self.S])
         Ccl = np.hstack([self.C, np.zeros((n, ns))])
         return Acl, Bcl, Ccl
+
+    def literal(self, wv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Eq. 23b as printed, states ``[x_po, x_mo, x_co]`` (PID, cascade copy, direct copy)::
+
+            A = [[A_p, -B_p C_m w, 0], [B_m M C_p, A_m - B_m K - B_m M D_p C_m w, 0], [0, -B_m C_m w, A_m]]
+            B = [B_p; B_m M D_p; B_m],   C = [0, C_m w, C_m (1 - w)]
+
+        Both the PID and the direct copy are driven by the *weighted feedback* ``u - w C_m x_mo``; ``M``, ``K`` are
+        the decoupler's (``Dd``, ``Kx``; K = 0 for the static one). Two unit bridges, the only changes: the PID
+        gets that error in flows, ``S u - w C_m x_mo`` (u_M is an opening, the PID's error a flow: the set-point
+        map of every paper structure), the direct copy in openings, ``u - S^-1 w C_m x_mo``. The PID's law is
+        split by input, ``B_p e = Bpr r + Bpy y`` (with set-point weight 1, ``Bpy = -Bpr``: Eq. 23b's signs).
+        """
+        n, nx, ns = self.C.shape[0], self.A.shape[0], self.Ap.shape[0]
+        W = np.diag(wv)
+        WC = W @ self.C
+        S_inv_WC = np.linalg.solve(self.S, WC)
+        BD = self.B @ self.Dd
+        Amo = self.A + BD @ self.Dpy @ WC
+        if self.Kx is not None:
+            Amo = Amo - self.B @ self.Kx
+        Z = np.zeros
+        A = np.block(
+            [
+                [self.Ap, self.Bpy @ WC, Z((ns, nx))],
+                [BD @ self.Cp, Amo, Z((nx, nx))],
+                [Z((nx, ns)), -self.B @ S_inv_WC, self.A],
+            ]
+        )
+        B = np.vstack([self.Bpr @ self.S, BD @ self.Dpr @ self.S, self.B])
+        C = np.hstack([Z((n, ns)), WC, np.diag(1.0 - wv) @ self.C])
+        return A, B, C
 
     def step_closed(self, wv: np.ndarray, horizon: int, state=None):
         """Step response of :meth:`closed` computed branch by branch (sparse plant), for ``horizon`` more samples
@@ -157,7 +199,7 @@ class StructureModel:
     setpoint_gain: np.ndarray
     """``S`` of the cascade branch's set-point ``r_c = q_bar + S (u_M - beta_bar)``."""
     form: str
-    """"closed-loop" or "superposition" (see the module docstring)."""
+    """"closed-loop", "superposition" or "literal" (see the module docstring)."""
     _parts: _Parts = field(repr=False, compare=False)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -173,6 +215,8 @@ class StructureModel:
             p, n = self._parts, self.n_layers
             if self.form == "closed-loop":
                 Ag, Bg, Cg = p.closed(self.weights)
+            elif self.form == "literal":
+                Ag, Bg, Cg = p.literal(self.weights)
             else:  # Eq. 23b's superposition: y = W T_c du_M + (I - W) G du_M
                 Ac, Bc, Cc = p.closed(np.ones(n))
                 nx, nc = p.A.shape[0], Ac.shape[0]
@@ -237,7 +281,7 @@ class StructureModel:
 
     def _simulate(self, horizon: int, state):
         p = self._parts
-        if p.A.shape[0] < _SPARSE_FROM:
+        if p.A.shape[0] < _SPARSE_FROM or p.Kx is not None or self.form == "literal":
             return _simulate_step(*self._matrices(), horizon, state)
         if self.form == "closed-loop":
             return p.step_closed(self.weights, horizon, state)
@@ -311,7 +355,8 @@ def _pid_matrices(pid: Any, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     return Ap, Bp[:, :n], Bp[:, n:], Cp, Dp[:, :n], Dp[:, n:]
 
 
-def _check_parts(model: DesignModel, pid: Any, decoupler: Any) -> np.ndarray:
+def _check_parts(model: DesignModel, pid: Any, decoupler: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """The decoupler's matrices ``(Dd, Kx)`` of ``u_c = Dd v - Kx x`` (Kx None: no state feedback)."""
     n = model.n_layers
     if pid.n_loops != n or not np.isclose(pid.te, model.te):
         raise ControllerSettingsError(
@@ -321,11 +366,19 @@ def _check_parts(model: DesignModel, pid: Any, decoupler: Any) -> np.ndarray:
     if D is not None and np.asarray(D).any():
         raise ControllerSettingsError("the plant model must be strictly proper (y[k] measured before u[k])")
     if decoupler is None:
-        return np.eye(n)
+        return np.eye(n), None
     D = np.asarray(decoupler.D, dtype=float)
     if D.shape != (n, n):
         raise ControllerSettingsError(f"decoupler must be {n} x {n}, got {D.shape}")
-    return D
+    K = getattr(decoupler, "K", None)
+    if K is None:
+        return D, None
+    K = np.asarray(K, dtype=float)
+    if K.shape != (n, np.asarray(model.A).shape[0]):
+        raise ControllerSettingsError(
+            f"decoupler state feedback must be {n} x {np.asarray(model.A).shape[0]} (the model's states), got {K.shape}"
+        )
+    return D, K
 
 
 def _weights(weights: Any, n: int) -> np.ndarray:
@@ -352,27 +405,31 @@ def generalized_model(
         :class:`fmu_plant.linear.LinearModel` or a :class:`controllers.model.MatrixModel`.
     pid : controllers.pid.PID
         Inner loops (their linear law, :meth:`controllers.pid.PID.state_space`).
-    decoupler : controllers.decoupler.StaticDecoupler or None
-        Decoupler of the inner loops (None: none).
+    decoupler : controllers.decoupler.StaticDecoupler, StateFeedbackDecoupler or None
+        Decoupler of the inner loops (None: none); a state-feedback one adds ``-w B K x`` (Eq. 20c).
     weights : float or array_like
         Cascade weight w_i of each loop, in [0, 1]; 1 - w_i goes to the direct branch (Eq. 21-22).
     setpoint_map : str
         "full" or "diagonal": ``S`` of the cascade branch's set-point (:func:`setpoint_matrix`).
     form : str
-        "closed-loop" (one plant, the real loop) or "superposition" (Eq. 23b's two copies).
+        "closed-loop" (one plant, the real loop), "superposition" (Eq. 23b's two copies, each a complete
+        system) or "literal" (Eq. 23b as printed, :meth:`_Parts.literal`).
 
     Returns
     -------
     StructureModel
     """
-    if form not in MODEL_FORMS:
-        raise ControllerSettingsError(f"generalized_model must be one of {list(MODEL_FORMS)}, got {form!r}")
+    if form not in GENERALIZED_FORMS:
+        raise ControllerSettingsError(
+            f"generalized_model must be one of {list(MODEL_FORMS)}, got {form!r} (and form 'literal' builds Eq. 23b "
+            "as printed, the design model of the fusion structure 'literal')"
+        )
     n = model.n_layers
-    Dd = _check_parts(model, pid, decoupler)
+    Dd, Kx = _check_parts(model, pid, decoupler)
     w = _weights(weights, n)
     S = setpoint_matrix(model.gain, setpoint_map)
     A, B, C = (np.asarray(M, dtype=float) for M in (model.A, model.B, model.C))
-    parts = _Parts(A, B, C, *_pid_matrices(pid, n), Dd, S, w)
+    parts = _Parts(A, B, C, *_pid_matrices(pid, n), Dd, S, w, Kx)
     return StructureModel(
         te=float(model.te),
         beta_bar=np.asarray(model.beta_bar, dtype=float).copy(),

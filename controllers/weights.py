@@ -76,6 +76,7 @@ __all__ = [
     "fusion_step_response",
     "optimal_weights",
     "overshoot_curve",
+    "tolerance_curve",
     "weight_ladder",
 ]
 
@@ -127,6 +128,9 @@ class _Responses:
         self.n = model.n_layers
         cfg = _analysis_config(config, self.n)
         self.structure = cfg.fusion.structure
+        # the fast linear loop of the paper structure has the static decoupler's law; the literal structure and
+        # a state-feedback decoupler run the controller itself (as the blend does)
+        self._linear = self.structure == "paper" and cfg.cascade.decoupler != "state_feedback"
         ctrl = build_controller("fusion", model, cfg)
         if not isinstance(ctrl, PaperFusion | BlendFusion):
             raise ControllerSettingsError(f"the fusion kind must build a fusion controller, got {type(ctrl).__name__}")
@@ -135,7 +139,7 @@ class _Responses:
         self._A = sp.csr_matrix(A) if A.shape[0] >= 120 else A
         self._B, self._C = B, C
         self._memo: dict[tuple, np.ndarray] = {}
-        if self.structure == "paper":
+        if self._linear:
             pA, pB, pC, pD = (np.asarray(M, dtype=float) for M in self.ctrl.pid.state_matrices())
             n = self.n
             self._pid = (pA, pB[:, :n], pB[:, n:], pC, pD[:, :n], pD[:, n:])
@@ -167,7 +171,7 @@ class _Responses:
                 todo.append(w)
         if not todo:
             return
-        if self.structure != "paper" or len(todo) == 1:
+        if not self._linear or len(todo) == 1:
             for w in todo:
                 self.response(loop, w)
             return
@@ -179,7 +183,7 @@ class _Responses:
         return first_peak_overshoot((y[:, loop] - y[0, loop]) / self.step)
 
     def _simulate(self, loop: int) -> np.ndarray:
-        return self._simulate_paper(loop) if self.structure == "paper" else self._simulate_controller(loop)
+        return self._simulate_paper(loop) if self._linear else self._simulate_controller(loop)
 
     def _paper_fusion(self) -> PaperFusion:
         """The controller of the paper structure (its linear closed loop is simulated directly)."""
@@ -560,7 +564,7 @@ def optimal_weights(
     config: ControllerConfig | None = None,
     step: float = 0.1,
     n_steps: int = 150,
-    tol: float = 1e-3,
+    tol: float | None = None,
     coarse: int = 21,
     xtol: float = 1e-4,
     max_sweeps: int = 4,
@@ -577,8 +581,9 @@ def optimal_weights(
         Set-point step of the analysis, m^3/h.
     n_steps : int
         Samples per response (long enough to settle).
-    tol : float
-        Overshoot below ``tol`` (fraction of the step) counts as none.
+    tol : float, optional
+        Overshoot up to ``tol`` (fraction of the step; ``sigma <= tol``) counts as none. None (default): the
+        settings' ``fusion.overshoot_tolerance`` (1e-3 unless configured).
     coarse : int
         Points of the coarse grid on [0, 1].
     xtol : float
@@ -589,8 +594,11 @@ def optimal_weights(
     The result is cached (module docstring): a second call with the same model and settings returns a copy of
     the first result, from memory or from the on-disk cache.
     """
+    if tol is None:
+        tol = (config or ControllerConfig()).fusion.overshoot_tolerance
     if not (
-        step > 0
+        isinstance(tol, int | float)
+        and step > 0
         and isinstance(n_steps, int | np.integer)
         and n_steps >= 10
         and isinstance(coarse, int | np.integer)
@@ -716,3 +724,27 @@ def weight_ladder(
             y = ev.response(i, w)
             ladder[i][float(g)] = (t, (y[:, i] - y[0, i]) / float(step))
     return ladder
+
+
+def tolerance_curve(
+    model: Any, config: ControllerConfig | None, tolerances, step: float = 0.1, n_steps: int = 150, **kwargs: Any
+) -> tuple[np.ndarray, np.ndarray]:
+    """w*(tolerance): the optimal weights of :func:`optimal_weights` for each overshoot tolerance.
+
+    Parameters
+    ----------
+    tolerances : array_like
+        Overshoot tolerances, fractions of the step, each >= 0.
+    kwargs
+        Further arguments of :func:`optimal_weights` (``coarse``, ``xtol``, ``max_sweeps``).
+
+    Returns
+    -------
+    (tolerances, weights)
+        The tolerances as given (sorted ascending) and ``weights[k, i]``: w* of loop i at tolerance k.
+    """
+    tols = np.sort(np.asarray(tolerances, dtype=float).reshape(-1))
+    if tols.size == 0 or not np.all(np.isfinite(tols)) or np.any(tols < 0):
+        raise ControllerSettingsError(f"tolerances must be finite numbers >= 0, got {tols.tolist()}")
+    rows = [optimal_weights(model, config, step, n_steps, float(t), **kwargs).weights for t in tols]
+    return tols, np.array(rows)

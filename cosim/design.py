@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 from controllers.factory import ControllerConfig
 from controllers.weights import WeightAnalysis, optimal_weights
+from controllers.weights_closed_form import ClosedFormAnalysis, closed_form_weights
 from fmu_plant.hydraulics import flow_at_pressure
 from fmu_plant.linear import LinearModel, linearize
 
@@ -69,9 +70,12 @@ class FusionWeights:
     """Cascade weight w_i of each loop, in [0, 1]."""
     source: str
     """"given" (passed by the caller), "optimal" (the scenario's ``weights = "optimal"``, computed on the design
-    model for the configured fusion structure) or "configured" (the scenario's fixed weights)."""
+    model for the configured fusion structure, with its ``overshoot_tolerance``), "closed_form" (``weights =
+    "closed_form"``: the paper's Eq. 35-38a on the same model) or "configured" (the scenario's fixed weights)."""
     analysis: WeightAnalysis | None = None
     """The weight analysis (Eq. 34-39: rules, W* per loop) when the weights are the optimal ones."""
+    closed_form: ClosedFormAnalysis | None = None
+    """The closed-form analysis (Eq. 35-38a) when the weights are the closed-form ones."""
 
 
 def fusion_weights(
@@ -92,7 +96,8 @@ def fusion_weights(
     FusionWeights
         ``weights`` if given; else, if the scenario says ``weights = "optimal"``, the optimal weights of
         :func:`controllers.weights.optimal_weights` on the design model with the scenario's controller settings
-        (so for its fusion structure); else the scenario's configured weights.
+        (so for its fusion structure and overshoot tolerance); if it says ``weights = "closed_form"``, those of
+        :func:`controllers.weights_closed_form.closed_form_weights`; else the scenario's configured weights.
     """
     n = scenario.n_layers
     if weights is not None:
@@ -106,6 +111,9 @@ def fusion_weights(
     if scenario.fusion_weights == "optimal":
         wa = optimal_weights(model or design_model(scenario), controller_config(scenario))
         return FusionWeights(tuple(float(x) for x in wa.weights), "optimal", wa)
+    if scenario.fusion_weights == "closed_form":
+        cf = closed_form_weights(model or design_model(scenario), controller_config(scenario))
+        return FusionWeights(tuple(float(x) for x in cf.weights), "closed_form", closed_form=cf)
     configured = scenario.controller_config.fusion.weights
     w = tuple(configured) if isinstance(configured, tuple) else (float(configured),) * n
     return FusionWeights(w, "configured")

@@ -80,7 +80,12 @@ def _print_header(plan: _RunPlan) -> FusionWeights | None:
     fw = None
     if "fusion" in plan.kinds and plan.other.controller_fmu is None:  # the same resolution as the library's run
         fw = fusion_weights(sc, plan.weights)
-        label = {"given": "from --weights", "optimal": "optimal, Sec. 3.3", "configured": "fixed"}[fw.source]
+        label = {
+            "given": "from --weights",
+            "optimal": "optimal, Sec. 3.3",
+            "closed_form": "closed form, Eq. 35-38a",
+            "configured": "fixed",
+        }[fw.source]
         digits = ".3f" if fw.analysis else "g"
         lines.append(f"fusion weights ({label}): " + ", ".join(f"{w:{digits}}" for w in fw.weights))
     print("\n".join(lines), flush=True)

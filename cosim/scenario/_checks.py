@@ -8,7 +8,7 @@ import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
-from controllers.config import ControllerConfig
+from controllers.config import WEIGHT_RULES, ControllerConfig
 from controllers.exceptions import ControllerSettingsError
 from controllers.paper import REFERENCE_TABLES
 from controllers.registry import CONTROLLER_KINDS
@@ -90,8 +90,8 @@ def check_controller_settings(config: Any, fusion_weights: Any, total_flow_min_a
         config.check_loops(n_layers, "controllers")
     except ControllerSettingsError as exc:
         raise Invalid(None, str(exc)) from None
-    if fusion_weights not in ("fixed", "optimal"):
-        raise Invalid("fusion_weights", f"must be 'fixed' or 'optimal', got {fusion_weights!r}")
+    if fusion_weights not in ("fixed", *WEIGHT_RULES):
+        raise Invalid("fusion_weights", f"must be one of {['fixed', *WEIGHT_RULES]}, got {fusion_weights!r}")
     if total_flow_min_at not in (None, "Pm"):
         raise Invalid("controllers.mpc.total_flow_min", f'must be a number or "Pm", got {total_flow_min_at!r}')
     if total_flow_min_at is not None and config.mpc.total_flow_min is not None:

@@ -9,7 +9,7 @@ from collections.abc import Set as AbstractSet
 from pathlib import Path
 from typing import Any
 
-from controllers.config import SETTINGS_PARTS, ControllerConfig
+from controllers.config import SETTINGS_PARTS, WEIGHT_RULES, ControllerConfig
 from controllers.exceptions import ControllerSettingsError
 from controllers.registry import CONTROLLER_KINDS
 from fmu_plant.exceptions import WellParameterError
@@ -100,9 +100,8 @@ def _controllers(data: Any, where: str, n_layers: int) -> dict[str, Any]:
     kinds = _list(ctrl.pop("run", list(CONTROLLER_KINDS)))
     settings = {k: dict(v) if isinstance(v, Mapping) else v for k, v in ctrl.items()}
     fusion_weights = "fixed"
-    if isinstance(settings.get("fusion"), dict) and settings["fusion"].get("weights") == "optimal":
-        fusion_weights = "optimal"
-        del settings["fusion"]["weights"]
+    if isinstance(settings.get("fusion"), dict) and settings["fusion"].get("weights") in WEIGHT_RULES:
+        fusion_weights = settings["fusion"].pop("weights")
     total_flow_min_at = None
     if isinstance(settings.get("mpc"), dict) and settings["mpc"].get("total_flow_min") == "Pm":
         total_flow_min_at = "Pm"  # kept as the word: the flow is worked out where the model is built

@@ -77,7 +77,8 @@ class Scenario:
     """The controller settings as configured (per-loop settings: one value per layer, or a number).
     :func:`cosim.design.controller_config` gives the settings a run uses."""
     fusion_weights: str
-    """"fixed" (the configured weights) or "optimal" (computed on the design model before the run)."""
+    """"fixed" (the configured weights), "optimal" or "closed_form" (computed on the design model before the run by
+    the exact evaluation or the paper's closed form, :data:`controllers.config.WEIGHT_RULES`)."""
     outputs: Outputs
     description: str = ""
     reference: str | None = None
