@@ -36,12 +36,14 @@ off the reduced model in closed form (step 3, Eq. 38a-c). This module does the s
    38c evaluates sigma "at w = 1" (the cascade), which decides the branch (Eq. 39), and 38a uses sigma(w);
    both are used so.
 
-The rule (Eq. 38a with Eq. 39): w* is the argmin of J (the first peak and the settling coincide: the
-critical point of Eq. 34) over the grid weights whose reduced model does not overshoot by more than the
-tolerance (W*), ties broken by Eq. 39 (the largest when the reduced cascade, w = 1, overshoots, else the
-smallest); with no such weight, the argmin of J over all weights where it is defined; where J is defined
-nowhere (no weight gives an oscillating reduced model), the Eq. 39 end of the overshoot-free set. The loops
-are treated in turn from the cascade, as in :func:`controllers.weights.optimal_weights`.
+The rule (Eq. 38a with Eq. 39): w* is the argmin of J over the grid (the first peak and the settling
+coincide: the critical point of Eq. 34), ties broken by Eq. 39 (the largest weight when the reduced cascade,
+w = 1, overshoots by more than the tolerance, else the smallest). J is defined where the reduced model
+oscillates (complex poles); where it is defined nowhere, the Eq. 39 end of the set of weights whose reduced
+model does not overshoot. The tolerance enters only the branch: Eq. 38a's argmin does not test the overshoot
+at w* (the paper's W* constraint is "necessary and non-sufficient"); :attr:`ClosedFormAnalysis.exact_overshoot`
+shows what the exact response does there. The loops are treated in turn from the cascade, as in
+:func:`controllers.weights.optimal_weights`.
 
 **Its assumptions** are that each loop's response is close to second order (one dominant complex pair and
 one zero); where it holds the reduced model's first-peak overshoot (:meth:`SecondOrder.overshoot`) is the
@@ -234,9 +236,8 @@ class ClosedFormAnalysis:
     structure: str
 
 
-RULE_CF_FREE = "argmin of J over the weights whose reduced model does not overshoot (Eq. 38a)"
-RULE_CF_ANY = "no overshoot-free weight with J defined: argmin of J (Eq. 38a)"
-RULE_CF_UNDEFINED = "J undefined (no oscillatory reduction): the Eq. 39 end of the overshoot-free set"
+RULE_CF_ARGMIN = "argmin of J (Eq. 38a: the first peak at the settling time)"
+RULE_CF_UNDEFINED = "J undefined (no oscillating reduction): the Eq. 39 end of the reduced model's overshoot-free set"
 
 
 def _loop_curves(ev: _Responses, loop: int, weights: np.ndarray, grid: np.ndarray, te: float):
@@ -268,13 +269,11 @@ def _one_loop_cf(ev: _Responses, loop: int, weights: np.ndarray, grid: np.ndarra
     overshoots = bool(casc is not None and casc.stable and casc.overshoot() > tol)
     J = np.array([m.objective(overshoots) if m is not None else math.nan for m in models])
     finite = np.isfinite(J)
-    free = finite & (mo <= tol)
-    pool = free if free.any() else finite
-    if pool.any():
-        best = np.nanmin(np.where(pool, J, np.nan))
-        ties = np.nonzero(pool & (J <= best + 1e-12))[0]
+    if finite.any():
+        best = float(np.min(J[finite]))
+        ties = np.nonzero(finite & (J <= best + 1e-9))[0]
         k = int(ties.max() if overshoots else ties.min())  # Eq. 39: the largest when the cascade overshoots
-        rule = RULE_CF_FREE if free.any() else RULE_CF_ANY
+        rule = RULE_CF_ARGMIN
     else:
         ok = np.nonzero(np.nan_to_num(mo, nan=np.inf) <= tol)[0]
         k = (int(ok.max()) if overshoots else int(ok.min())) if ok.size else grid.size - 1

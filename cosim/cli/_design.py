@@ -163,41 +163,88 @@ def cmd_steady(args: argparse.Namespace, outcome: Outcome) -> int:
 # ---------------------------------------------------------------------------------------------------
 # weights, calibrate
 # ---------------------------------------------------------------------------------------------------
+DEFAULT_TOLERANCES = (0.0, 0.001, 0.005, 0.01, 0.02, 0.05)
+"""Tolerances of the w*(tolerance) curve of ``waterflood weights`` (fractions of the step)."""
+
+
+def _check_weights(args: argparse.Namespace) -> tuple[float | None, tuple[float, ...]]:
+    if not (math.isfinite(args.step) and args.step > 0):
+        raise CliError(f"--step must be > 0 m3/h, got {args.step:g}")
+    tol = args.tolerance
+    if tol is not None and not (math.isfinite(tol) and 0.0 <= tol < 1.0):
+        raise CliError(f"--tolerance must be in [0, 1) (a fraction of the step), got {tol:g}")
+    tols = DEFAULT_TOLERANCES if args.tolerances is None else tuple(args.tolerances)
+    if not tols or not all(math.isfinite(t) and 0.0 <= t < 1.0 for t in tols):
+        raise CliError(f"--tolerances must be fractions in [0, 1), got {list(tols)}")
+    return tol, tols
+
+
 def cmd_weights(args: argparse.Namespace, outcome: Outcome) -> int:
-    """``waterflood weights``: the optimal fusion weights (Sec. 3.3) and the Fig. 18 plot."""
+    """``waterflood weights``: the optimal fusion weights (Sec. 3.3) by the exact evaluation and by the paper's
+    closed form (Eq. 35-38a), w*(tolerance), the Fig. 18 plot and the two readings' plots."""
     from ..scenario import load_scenario
 
     sc = load_scenario(args.scenario)
-    if not (math.isfinite(args.step) and args.step > 0):
-        raise CliError(f"--step must be > 0 m3/h, got {args.step:g}")
+    tol_arg, tols = _check_weights(args)
     out = check_out_dir(Path(args.out) if args.out else Path(sc.outputs.dir), "--out")
     outcome.out = out
 
+    import numpy as np
+
     from controllers.paper import PAPER_WEIGHTS
-    from controllers.weights import optimal_weights, weight_ladder
+    from controllers.weights import optimal_weights, tolerance_curve, weight_ladder
+    from controllers.weights_closed_form import closed_form_weights, replace_tolerance
 
     from ..design import controller_config, design_model
     from ..fileio import OutputStage
     from ..plots import plot_weight_ladder
+    from ..plots_readings import plot_closed_form, plot_tolerance_curve
 
     model = design_model(sc)
     cfg = controller_config(sc)
+    if tol_arg is not None:
+        cfg = replace_tolerance(cfg, tol_arg)
+    tol = cfg.fusion.overshoot_tolerance
     wa = optimal_weights(model, cfg, step=args.step)  # what weights = "optimal" runs with
     print(
-        f"optimal fusion weights of {sc.name} ({wa.structure} fusion; Sec. 3.3, Eq. 34-39, on the nominal linear "
-        f"model; set-point steps of {args.step:g} m3/h):"
+        f"optimal fusion weights of {sc.name} ({wa.structure} fusion, decoupler {cfg.cascade.decoupler}; Sec. 3.3, "
+        f"Eq. 34-39, on the nominal linear model; set-point steps of {args.step:g} m3/h; overshoot tolerance "
+        f"{tol:g} of the step):"
     )
     print(f"{'loop':>4} {'w*':>7} {'cascade overshoot':>18}  overshoot-free weights W*  rule")
     for i, w in enumerate(wa.weights):
         free = " U ".join(f"[{lo:.3f}, {hi:.3f}]" for lo, hi in wa.free_sets[i]) or "none"
         print(f"{i + 1:>4} {w:>7.3f} {100 * wa.cascade_overshoot[i]:>17.2f}%  {free:<25}  {wa.rule[i]}")
-    if sc.n_layers == len(PAPER_WEIGHTS):
+    paper = PAPER_WEIGHTS if sc.n_layers == len(PAPER_WEIGHTS) else None
+    if paper is not None:
         print("paper's weights for its own well: " + ", ".join(f"{w:g}" for w in PAPER_WEIGHTS))
+
+    cf = closed_form_weights(model, cfg, step=args.step)  # what weights = "closed_form" runs with
+    print(
+        "\nclosed form (Eq. 35-38a: Tustin, order-2 reduction, the argmin of Eq. 38a; what weights = "
+        '"closed_form" runs with):'
+    )
+    print(f"{'loop':>4} {'exact w*':>9} {'closed w*':>10} {'difference':>11} {'reduced cascade':>16}  rule")
+    for i in range(sc.n_layers):
+        d = float(cf.weights[i] - wa.weights[i])
+        casc = "overshoots" if cf.cascade_overshoots[i] else "no overshoot"
+        print(f"{i + 1:>4} {wa.weights[i]:>9.3f} {cf.weights[i]:>10.3f} {d:>+11.3f} {casc:>16}  {cf.rule[i]}")
+
+    tol_grid, w_tol = tolerance_curve(model, cfg, tols, step=args.step)
+    print("\nw*(overshoot tolerance), exact evaluation:")
+    print(f"{'tolerance':>10}  " + "  ".join(f"{'loop ' + str(i + 1):>7}" for i in range(sc.n_layers)))
+    for t, row in zip(tol_grid, w_tol, strict=True):
+        print(f"{100 * t:>9.2f}%  " + "  ".join(f"{x:>7.3f}" for x in row))
+
     responses = weight_ladder(model, cfg, wa.weights, levels=11, step=args.step, n_steps=80)
     with OutputStage(out) as stage:
         outcome.stage = stage
         title = f"{sc.name}: fusion weights"
         plot_weight_ladder(responses, wa.weights, stage.path("fig18_weights.png"), args.step, title)
+        plot_tolerance_curve(
+            tol_grid, w_tol, stage.path("weights_tolerance.png"), paper, f"{sc.name}: w* against the tolerance"
+        )
+        plot_closed_form(cf, np.asarray(wa.weights), stage.path("weights_closed_form.png"), f"{sc.name}: Eq. 38a")
         written = stage.commit()
     print("\n".join(f"wrote {p}" for p in written))
     return 0

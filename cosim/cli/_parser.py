@@ -200,6 +200,19 @@ def _add_design_parsers(sub: _Sub, debug: Parser) -> None:
     w.add_argument("scenario", help="a shipped scenario's name or a scenario TOML file")
     w.add_argument("--out", default=None, help="folder for the Fig. 18 plot (default: the scenario's outputs.dir)")
     w.add_argument("--step", type=float, default=0.1, help="set-point step of the analysis, m3/h (default 0.1)")
+    w.add_argument(
+        "--tolerance",
+        type=float,
+        default=None,
+        help="overshoot counted as none, fraction of the step (default: the scenario's "
+        "controllers.fusion.overshoot_tolerance, 0.001)",
+    )
+    w.add_argument(
+        "--tolerances",
+        type=float_list,
+        default=None,
+        help="tolerances of the w*(tolerance) curve, comma-separated fractions (default 0,0.001,0.005,0.01,0.02,0.05)",
+    )
     w.set_defaults(func=cmd_weights)
 
     s = sub.add_parser("steady", parents=[debug], help="operating point, limits (Eq. 2-8) and Fig. 4/5 plots of a well")
