@@ -105,7 +105,11 @@ class PlannedOutputCascade(Controller):
     kind = "cascade"
 
     def __init__(
-        self, mpc: MPC, pid: PID, decoupler: StaticDecoupler | None, settings: CascadeSettings | None = None
+        self,
+        mpc: MPC,
+        pid: PID,
+        decoupler: StaticDecoupler | StateFeedbackDecoupler | None,
+        settings: CascadeSettings | None = None,
     ) -> None:
         s = settings or CascadeSettings(structure="planned_output")
         _check_pair(mpc.n_loops, mpc.te, pid)
@@ -238,8 +242,9 @@ class PaperCascade(Controller):
 
     Notes
     -----
-    :meth:`observe_applied` is a no-op: the MPC's model input is its own u_M, which it applied; an input
-    that reached the plant differently shows in the measured flows and is corrected through Eq. 18.
+    :meth:`observe_applied` leaves the MPC alone: its model input is its own u_M, which it applied; an input
+    that reached the plant differently shows in the measured flows and is corrected through Eq. 18. (A
+    state-feedback decoupler's model state follows the observed openings.)
     """
 
     kind = "cascade"

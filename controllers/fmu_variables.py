@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from .cascade import CASCADE_STRUCTURES, CascadeSettings
-from .decoupler import DECOUPLERS
 from .config import ControllerConfig
+from .decoupler import DECOUPLERS
 from .exceptions import ControllerSettingsError
 from .fusion import FUSION_STRUCTURES, FusionSettings
 from .mpc import MPCSettings

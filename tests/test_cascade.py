@@ -126,7 +126,10 @@ def test_planned_output_cascade_feeds_the_mpc_plan_to_the_pid(well, lin):
             r"setpoint_map must be one of \['full', 'diagonal'\], got 'inverse'",
         ),
         (lambda: CascadeSettings(inner_reference="later"), r"inner_reference must be 'end', 'next' or an integer >= 1"),
-        (lambda: CascadeSettings(decoupler="dynamic"), r"decoupler must be one of \['static', 'none', 'state_feedback'\], got 'dynamic'"),
+        (
+            lambda: CascadeSettings(decoupler="dynamic"),
+            r"decoupler must be one of \['static', 'none', 'state_feedback'\], got 'dynamic'",
+        ),
         (
             lambda: ControllerConfig.from_dict({"cascade": {"structure": "mine"}}),
             r"controllers.cascade: structure must be one of \['paper', 'planned_output'\], got 'mine'",

@@ -200,7 +200,10 @@ def test_blend_fusion_blends_per_loop_and_corrects_the_mpc_with_the_fused_input(
     [
         (lambda: FusionSettings(weights=(0.5, 1.2, 0.1)), r"weights must be in \[0, 1\]"),
         (lambda: FusionSettings(weights=-0.1), r"weights must be in \[0, 1\]"),
-        (lambda: FusionSettings(structure="sum"), r"structure must be one of \['paper', 'blend', 'literal'\], got 'sum'"),
+        (
+            lambda: FusionSettings(structure="sum"),
+            r"structure must be one of \['paper', 'blend', 'literal'\], got 'sum'",
+        ),
         (
             lambda: FusionSettings(generalized_model="two"),
             r"generalized_model must be one of \['closed-loop', 'superposition'\], got 'two'",

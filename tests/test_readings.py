@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from types import SimpleNamespace
 
 import numpy as np
@@ -80,6 +81,7 @@ def test_state_feedback_one_layer_is_the_hand_law():
         y = y_next
 
 
+@pytest.mark.slow  # python-control's import
 def test_state_feedback_decouples_a_coupled_plant_with_dead_time():
     """2 layers, a coupled static gain, first-order nozzles, layer 2's flow measured one sample late: python-control's
     frequency response of (A - B K, B M, C) is diag(g_i (1 - p_i) z^-(d_i - 1) / (z - p_i))."""
@@ -215,7 +217,9 @@ def test_limits_of_the_new_structures(lin, structure, decoupler):
     assert type(fus0) is cls
     mpc = MPC.from_linear_model(lin, ms)
     np.testing.assert_allclose(_run(fus0, lin), _run(mpc, lin), atol=1e-9)
-    fus1 = build_controller("fusion", lin, dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, weights=1.0)))
+    fus1 = build_controller(
+        "fusion", lin, dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, weights=1.0))
+    )
     casc = build_controller("cascade", lin, cfg)
     assert isinstance(casc, PaperCascade)
     np.testing.assert_allclose(_run(fus1, lin), _run(casc, lin), atol=1e-9)
@@ -320,6 +324,7 @@ def test_closed_form_bad_arguments(lin1):
 # ---------------------------------------------------------------------------------------------------
 # the overshoot tolerance
 # ---------------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_tolerance_boundary_is_inclusive(lin1):
     """A weight whose sigma equals the tolerance is overshoot-free (``sigma <= tol``); one ulp below, not."""
     cfg = CFG1
@@ -332,6 +337,7 @@ def test_tolerance_boundary_is_inclusive(lin1):
     assert below.weights[0] < 0.5
 
 
+@pytest.mark.slow
 def test_tolerance_comes_from_the_settings(lin1):
     cfg = dataclasses.replace(CFG1, fusion=dataclasses.replace(CFG1.fusion, overshoot_tolerance=0.01))
     assert optimal_weights(lin1, cfg, coarse=5).tol == 0.01
@@ -343,3 +349,18 @@ def test_tolerance_comes_from_the_settings(lin1):
         FusionSettings(overshoot_tolerance=-0.1)
     with pytest.raises(ControllerSettingsError, match="tolerances"):
         tolerance_curve(lin1, CFG1, [-1.0])
+
+
+@pytest.mark.parametrize(
+    "argv,match",
+    [
+        (["--tolerance", "-0.1"], r"--tolerance must be in \[0, 1\)"),
+        (["--tolerances", "0.01,2"], r"--tolerances must be fractions in \[0, 1\)"),
+    ],
+)
+def test_weights_command_refuses_bad_tolerances(argv, match, tmp_path, capsys):
+    from cosim.cli import main
+
+    assert main(["weights", "paper_flow_control", "--out", str(tmp_path / "w"), *argv]) != 0
+    assert re.search(match, capsys.readouterr().err)
+    assert not (tmp_path / "w").exists()

@@ -1145,7 +1145,11 @@ BAD_REPLACES = [
     ("name", {"name": ""}, r"name must be a non-empty string, got ''$"),
     ("reference", {"reference": "table9"}, r"reference must be one of \['table3'\]"),
     ("run", {"controllers": ("pid", "lqr")}, r"controllers\.run must be a non-empty list .*got \['pid', 'lqr'\]$"),
-    ("fusion-mode", {"fusion_weights": "best"}, r"fusion_weights must be one of \['fixed', 'optimal', 'closed_form'\], got 'best'$"),
+    (
+        "fusion-mode",
+        {"fusion_weights": "best"},
+        r"fusion_weights must be one of \['fixed', 'optimal', 'closed_form'\], got 'best'$",
+    ),
     ("pm-word", {"total_flow_min_at": "P0"}, r'controllers\.mpc\.total_flow_min must be a number or "Pm", got \'P0\'$'),
     ("ground-valve", {"ground_valve": 1.5}, r"initial\.ground_valve must be <= 1, got 1\.5$"),
     (
