@@ -53,14 +53,18 @@ exact one (tests check both the reduction and this limit).
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import os
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .exceptions import ControllerSettingsError
-from .weights import _Responses, first_peak_overshoot
+from .weights import _cache_key, _cache_mode, _Responses, cache_dir, first_peak_overshoot
 
 __all__ = [
     "ClosedFormAnalysis",
@@ -68,6 +72,7 @@ __all__ = [
     "closed_form_weights",
     "pade_second_order",
     "reduce_response",
+    "replace_tolerance",
     "tustin_taylor",
 ]
 
@@ -228,8 +233,8 @@ class ClosedFormAnalysis:
     """First-peak overshoot of the reduced model on the grid, shape (N, len(grid)), fraction."""
     exact_overshoot: np.ndarray
     """First-peak overshoot of the exact response on the grid, shape (N, len(grid)), fraction."""
-    reduced: tuple[SecondOrder, ...]
-    """The reduced model of each loop at its w*."""
+    reduced: tuple[SecondOrder | None, ...]
+    """The reduced model of each loop at its w* (None: the moments were degenerate)."""
     sweeps: int
     tol: float
     """Overshoot counted as none, fraction of the step."""
@@ -309,6 +314,8 @@ def closed_form_weights(
         Points of the weight grid on [0, 1] (the minima of J are located on it: resolution 1/(points - 1)).
     max_sweeps : int
         Sweeps over the loops at most (until no weight moves by more than 0.001).
+
+    The result is cached like :func:`controllers.weights.optimal_weights`'s (same switches, same folder).
     """
     from .config import ControllerConfig
 
@@ -329,6 +336,46 @@ def closed_form_weights(
             f"closed-form weights need step > 0, n_steps >= 50, points >= 5, max_sweeps >= 1, 0 <= tol < 1; got "
             f"step={step!r}, n_steps={n_steps!r}, points={points!r}, max_sweeps={max_sweeps!r}, tol={tol_v!r}"
         )
+    settings = {
+        "rule": "closed_form",
+        "format": _CF_FORMAT,
+        "step": float(step),
+        "n_steps": int(n_steps),
+        "tol": float(tol_v),
+        "points": int(points),
+        "max_sweeps": int(max_sweeps),
+    }
+    mode = _cache_mode()
+    key = _cache_key(model, cfg, settings) if mode != "off" else ""
+    if key and key in _CF_MEMO:
+        return _cf_copy(_CF_MEMO[key])
+    path = cache_dir() / f"closed-form-{key}.json"
+    cf = _read_cf(path, model.n_layers) if key and mode == "disk" else None
+    if cf is None:
+        cf = _closed_form(model, cfg, float(step), int(n_steps), float(tol_v), int(points), int(max_sweeps))
+        if key and mode == "disk":
+            _write_cf(path, cf)
+    if key:
+        _CF_MEMO[key] = cf
+    return _cf_copy(cf)
+
+
+def _cf_copy(cf: ClosedFormAnalysis) -> ClosedFormAnalysis:
+    """A copy whose arrays the caller may change without changing the cached result."""
+    return dataclasses.replace(
+        cf,
+        weights=cf.weights.copy(),
+        grid=cf.grid.copy(),
+        objective=cf.objective.copy(),
+        model_overshoot=cf.model_overshoot.copy(),
+        exact_overshoot=cf.exact_overshoot.copy(),
+    )
+
+
+def _closed_form(
+    model: Any, cfg: Any, step: float, n_steps: int, tol_v: float, points: int, max_sweeps: int
+) -> ClosedFormAnalysis:
+    """The analysis of :func:`closed_form_weights` (settings checked), without the cache."""
     n = model.n_layers
     te = float(model.te)
     ev = _Responses(model, cfg, step, int(n_steps))
@@ -359,6 +406,79 @@ def closed_form_weights(
         tol=float(tol_v),
         structure=ev.structure,
     )
+
+
+# the cache (as :func:`controllers.weights.optimal_weights`'s: in memory, and one JSON file per result in
+# :func:`controllers.weights.cache_dir`, keyed by the same hash of the model and the settings)
+_CF_FORMAT = "waterflood-cosim closed-form weights 1"
+_CF_MEMO: dict[str, ClosedFormAnalysis] = {}
+
+
+def _cf_to_json(cf: ClosedFormAnalysis) -> dict[str, Any]:
+    return {
+        "format": _CF_FORMAT,
+        "weights": cf.weights.tolist(),
+        "rule": list(cf.rule),
+        "cascade_overshoots": list(cf.cascade_overshoots),
+        "grid": cf.grid.tolist(),
+        "objective": np.where(np.isfinite(cf.objective), cf.objective, -1.0).tolist(),
+        "model_overshoot": np.where(np.isfinite(cf.model_overshoot), cf.model_overshoot, -1e300).tolist(),
+        "exact_overshoot": cf.exact_overshoot.tolist(),
+        "reduced": [None if m is None else [m.alpha1, m.alpha2, m.beta1, m.beta2] for m in cf.reduced],
+        "sweeps": cf.sweeps,
+        "tol": cf.tol,
+        "structure": cf.structure,
+    }
+
+
+def _read_cf(path: Path, n: int) -> ClosedFormAnalysis | None:
+    """The analysis of a cache file, or None if it cannot be read or is not a valid one for n loops."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            d = json.load(f)
+        if d["format"] != _CF_FORMAT:
+            return None
+        J = np.array(d["objective"], dtype=float)
+        mo = np.array(d["model_overshoot"], dtype=float)
+        cf = ClosedFormAnalysis(
+            weights=np.array(d["weights"], dtype=float),
+            rule=tuple(str(r) for r in d["rule"]),
+            cascade_overshoots=tuple(bool(b) for b in d["cascade_overshoots"]),
+            grid=np.array(d["grid"], dtype=float),
+            objective=np.where(J < 0, np.nan, J),
+            model_overshoot=np.where(mo <= -1e299, np.nan, mo),
+            exact_overshoot=np.array(d["exact_overshoot"], dtype=float),
+            reduced=tuple(None if m is None else SecondOrder(*(float(x) for x in m)) for m in d["reduced"]),
+            sweeps=int(d["sweeps"]),
+            tol=float(d["tol"]),
+            structure=str(d["structure"]),
+        )
+    except (OSError, ValueError, UnicodeDecodeError, KeyError, TypeError, IndexError):
+        return None
+    ok = (
+        cf.weights.shape == (n,)
+        and len(cf.rule) == n
+        and len(cf.reduced) == n
+        and cf.objective.shape == (n, cf.grid.size)
+        and bool(np.all((cf.weights >= 0) & (cf.weights <= 1)))
+    )
+    return cf if ok else None
+
+
+def _write_cf(path: Path, cf: ClosedFormAnalysis) -> None:
+    """Write the file whole or not at all; a folder that cannot be written only means no disk cache."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                json.dump(_cf_to_json(cf), f)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError:
+        pass
 
 
 def replace_tolerance(config: Any, tol: float) -> Any:

@@ -262,13 +262,16 @@ def test_weight_search_runs_the_controller_for_state_feedback(lin):
 # ---------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("te", [1.0, 0.25])
 def test_tustin_and_reduction_recover_a_second_order_system(te):
-    from scipy.signal import cont2discrete, dlsim, tf2ss
-
     a1, a2, b1, b2 = 0.6, 0.5, 0.2, 0.5
-    sysd = cont2discrete(tf2ss([b1, b2], [1, a1, a2]), te, method="bilinear")
-    u = np.zeros(int(300 / te))
-    u[0] = 1.0
-    h = dlsim((*sysd[:4], te), u)[1].ravel()
+    # Tustin by hand: s = c (z - 1)/(z + 1), numerator and denominator times (z + 1)^2
+    c = 2.0 / te
+    zm, zp = np.array([1.0, -1.0]), np.array([1.0, 1.0])
+    num = b1 * c * np.polymul(zm, zp) + b2 * np.polymul(zp, zp)
+    den = c * c * np.polymul(zm, zm) + a1 * c * np.polymul(zm, zp) + a2 * np.polymul(zp, zp)
+    num, den = num / den[0], den / den[0]
+    h = np.zeros(int(300 / te))  # impulse response of num(z)/den(z) (z^-1 form: a difference equation)
+    for k in range(h.size):
+        h[k] = (num[k] if k < 3 else 0.0) - sum(den[j] * h[k - j] for j in (1, 2) if k - j >= 0)
     so = pade_second_order(tustin_taylor(h, te))
     np.testing.assert_allclose([so.alpha1, so.alpha2, so.beta1, so.beta2], [a1, a2, b1, b2], rtol=1e-9)
     # through a step response (reduce_response: Markov parameters = differences, no feed-through)
@@ -312,6 +315,27 @@ def test_closed_form_matches_the_exact_overshoot_where_the_loop_is_second_order(
     assert cf.model_overshoot[0, -1] == pytest.approx(cf.exact_overshoot[0, -1], abs=1e-3)
     assert cf.exact_overshoot[0, -1] > 0.02  # a case with a real first peak
     assert 0.0 <= cf.weights[0] <= 1.0 and cf.cascade_overshoots == (True,)
+
+
+def test_closed_form_cache_round_trip(lin1, tmp_path, monkeypatch):
+    import controllers.weights_closed_form as wcf
+
+    monkeypatch.setenv("WATERFLOOD_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(wcf, "_CF_MEMO", {})
+    first = closed_form_weights(lin1, CFG1, points=6)
+    files = list((tmp_path / "weights").glob("closed-form-*.json"))
+    assert len(files) == 1
+    monkeypatch.setattr(wcf, "_CF_MEMO", {})
+    again = closed_form_weights(lin1, CFG1, points=6)  # from the file
+    np.testing.assert_array_equal(again.weights, first.weights)
+    np.testing.assert_array_equal(np.isnan(again.objective), np.isnan(first.objective))
+    np.testing.assert_allclose(
+        again.objective[np.isfinite(first.objective)], first.objective[np.isfinite(first.objective)]
+    )
+    assert again.reduced == first.reduced and again.rule == first.rule
+    files[0].write_text("{ not json", encoding="utf-8")  # a corrupt file is recomputed
+    monkeypatch.setattr(wcf, "_CF_MEMO", {})
+    np.testing.assert_array_equal(closed_form_weights(lin1, CFG1, points=6).weights, first.weights)
 
 
 def test_closed_form_bad_arguments(lin1):
