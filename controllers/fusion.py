@@ -1,4 +1,4 @@
-"""Output-weighted MPC-PID fusion (paper Sec. 3.2, Eq. 21-28, Figs. 6-7). Two structures
+"""Output-weighted MPC-PID fusion (paper Sec. 3.2, Eq. 21-28, Figs. 6-7). Three structures
 (``FusionSettings.structure``):
 
 ``"paper"`` (default, :class:`PaperFusion`)
@@ -27,6 +27,12 @@
     back-calculation act on its own output ``v``, as in the cascade (it is not told the blended input, so the
     cascade branch stays the controller it is at w = 1); the decoupled and the blended openings are clipped to
     the MPC's opening limits, so the applied openings stay in [0, 1].
+
+``"literal"`` (:class:`LiteralFusion`)
+    Eq. 23b as printed: the MPC designed on the printed generalized system, and at run time the weighted
+    feedback ``u_M - w (y - q_bar)`` driving the PID (in flows) and the direct branch (in openings, through
+    ``S^-1``). ``w = 0`` is the MPC, ``w = 1`` the paper cascade, exactly; docs/REPRODUCTION.md shows what it
+    does in between on the paper's plant (stable, but every PID weight overshoots).
 
 ``"blend"`` (:class:`BlendFusion`)
     This project's earlier structure: ``u = w u_c + (1 - w) u_m`` with ``u_c`` the output of the

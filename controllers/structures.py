@@ -33,6 +33,11 @@ the exact nominal closed loop of both branches on one linear plant, per loop ``i
     du_i = (1 - w_i) du_M,i + w_i [D dv]_i                  (Eq. 22, 27b with the PID's feedback)
     dv   = PID(r_c = S du_M, y),   y = plant(du)            (decoupler D, PID state space, plant model)
 
+``form = "literal"`` is Eq. 23b as printed (:meth:`_Parts.literal`, the design model of the fusion structure
+"literal"): the two copies with the weighted feedback ``u - w C_m x_mo`` driving both the PID and the direct
+copy. A state-feedback decoupler (Eq. 20, :class:`controllers.decoupler.StateFeedbackDecoupler`) adds its
+``-K x`` to the cascade branch in every form (``u_c = M v - K x``: ``-w B K x`` in the closed loop).
+
 ``form = "superposition"`` is the clean two-copy reading of Eq. 23b for comparison:
 ``y = W T_c(z) du_M + (I - W) G(z) du_M`` with ``T_c`` the closed inner loop (each copy a complete
 system, the PID fed back with its own copy's unweighted output). Both forms agree at ``w = 0`` and ``w = 1``.

@@ -388,3 +388,22 @@ def test_weights_command_refuses_bad_tolerances(argv, match, tmp_path, capsys):
     assert main(["weights", "paper_flow_control", "--out", str(tmp_path / "w"), *argv]) != 0
     assert re.search(match, capsys.readouterr().err)
     assert not (tmp_path / "w").exists()
+
+
+def test_new_settings_survive_the_controller_fmu_parameters():
+    """decoupler "state_feedback", structure "literal" and the tolerance as FMU parameter values and back."""
+    from controllers.fmu_variables import config_from_values, setting_values
+
+    cfg = ControllerConfig(
+        cascade=CascadeSettings(decoupler="state_feedback"),
+        fusion=FusionSettings(structure="literal", overshoot_tolerance=0.02, weights=(0.1, 0.2, 0.3)),
+    )
+    values = setting_values("fusion", cfg, 3)
+    assert values["cascade.decoupler"] == 2 and values["fusion.structure"] == 2
+    assert values["fusion.overshoot_tolerance"] == 0.02
+    back = config_from_values("fusion", values, 3)
+    assert back.cascade == cfg.cascade and back.fusion == cfg.fusion
+    # the earlier encodings are unchanged: 0 static, 1 none; 0 paper, 1 blend
+    none = dataclasses.replace(cfg, cascade=CascadeSettings(decoupler="none"), fusion=FusionSettings(structure="blend"))
+    v = setting_values("fusion", none, 3)
+    assert v["cascade.decoupler"] == 1 and v["fusion.structure"] == 1
