@@ -273,18 +273,32 @@ def _one_loop_cf(ev: _Responses, loop: int, weights: np.ndarray, grid: np.ndarra
     casc = models[-1]
     overshoots = bool(casc is not None and casc.stable and casc.overshoot() > tol)
     J = np.array([m.objective(overshoots) if m is not None else math.nan for m in models])
-    finite = np.isfinite(J)
-    if finite.any():
-        best = float(np.min(J[finite]))
-        ties = np.nonzero(finite & (J <= best + 1e-9))[0]
-        k = int(ties.max() if overshoots else ties.min())  # Eq. 39: the largest when the cascade overshoots
-        rule = RULE_CF_ARGMIN
-    else:
+    k = _argmin(J, overshoots)
+    if k is None:
         ok = np.nonzero(np.nan_to_num(mo, nan=np.inf) <= tol)[0]
         k = (int(ok.max()) if overshoots else int(ok.min())) if ok.size else grid.size - 1
-        rule = RULE_CF_UNDEFINED
-    m = models[k]
-    return float(grid[k]), rule, overshoots, J, mo, exact, m
+        return float(grid[k]), RULE_CF_UNDEFINED, overshoots, J, mo, exact, models[k]
+    # refine: the argmin again on a grid 10 times finer between the coarse neighbours
+    fine = np.linspace(grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)], _REFINE)
+    f_models, _ = _loop_curves(ev, loop, weights, fine, te)
+    fJ = np.array([m.objective(overshoots) if m is not None else math.nan for m in f_models])
+    kf = _argmin(fJ, overshoots)
+    if kf is None or fJ[kf] > J[k]:
+        return float(grid[k]), RULE_CF_ARGMIN, overshoots, J, mo, exact, models[k]
+    return float(fine[kf]), RULE_CF_ARGMIN, overshoots, J, mo, exact, f_models[kf]
+
+
+_REFINE = 21  # points of the refinement between the coarse neighbours of the argmin
+
+
+def _argmin(J: np.ndarray, overshoots: bool) -> int | None:
+    """Index of the smallest finite J, ties broken by Eq. 39 (the largest weight when the cascade overshoots)."""
+    finite = np.isfinite(J)
+    if not finite.any():
+        return None
+    best = float(np.min(J[finite]))
+    ties = np.nonzero(finite & (J <= best + 1e-9))[0]
+    return int(ties.max() if overshoots else ties.min())
 
 
 def closed_form_weights(
@@ -293,7 +307,7 @@ def closed_form_weights(
     step: float = 0.1,
     n_steps: int = 400,
     tol: float | None = None,
-    points: int = 101,
+    points: int = 21,
     max_sweeps: int = 4,
 ) -> ClosedFormAnalysis:
     """Optimal fusion weights by the paper's closed form (Eq. 35-38a, module docstring), loop by loop.
@@ -311,7 +325,8 @@ def closed_form_weights(
     tol : float, optional
         Overshoot counted as none, fraction of the step; None: ``config.fusion.overshoot_tolerance``.
     points : int
-        Points of the weight grid on [0, 1] (the minima of J are located on it: resolution 1/(points - 1)).
+        Points of the coarse weight grid on [0, 1]; J's argmin on it is refined on a grid ten times finer
+        between its neighbours (resolution ``1 / (10 (points - 1))``, 0.005 by default).
     max_sweeps : int
         Sweeps over the loops at most (until no weight moves by more than 0.001).
 
@@ -410,7 +425,7 @@ def _closed_form(
 
 # the cache (as :func:`controllers.weights.optimal_weights`'s: in memory, and one JSON file per result in
 # :func:`controllers.weights.cache_dir`, keyed by the same hash of the model and the settings)
-_CF_FORMAT = "waterflood-cosim closed-form weights 1"
+_CF_FORMAT = "waterflood-cosim closed-form weights 2"
 _CF_MEMO: dict[str, ClosedFormAnalysis] = {}
 
 

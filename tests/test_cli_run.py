@@ -82,8 +82,9 @@ def test_a_run_without_plots_removes_the_plots_of_the_previous_run(tmp_path, cap
 
 @pytest.mark.slow
 def test_weights_command(tmp_path, capsys):
-    assert main(["weights", FLOW, "--out", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
+    # one tolerance (the analysis' own) and no closed form: the exact evaluation only (both: tests/test_readings.py)
+    assert main(["weights", FLOW, "--out", str(tmp_path), "--tolerances", "0.001", "--no-closed-form"]) == 0
+    out = capsys.readouterr().out.split("\n\n")[0]  # the first table: the exact w*
     lines = [line.split() for line in out.splitlines() if line[:4].strip() in ("1", "2", "3")]
     assert len(lines) == 3 and all(0.0 <= float(r[1]) <= 1.0 for r in lines)
     assert "paper's weights for its own well: 0.625, 0.57, 0.25" in out

@@ -407,3 +407,17 @@ def test_new_settings_survive_the_controller_fmu_parameters():
     none = dataclasses.replace(cfg, cascade=CascadeSettings(decoupler="none"), fusion=FusionSettings(structure="blend"))
     v = setting_values("fusion", none, 3)
     assert v["cascade.decoupler"] == 1 and v["fusion.structure"] == 1
+
+
+@pytest.mark.slow
+def test_weights_command_prints_both_rules_and_the_tolerance_curve(tmp_path, capsys):
+    from cosim.cli import main
+
+    assert main(["weights", "paper_flow_control", "--out", str(tmp_path), "--tolerances", "0.001,0.01"]) == 0
+    out = capsys.readouterr().out
+    assert "closed form (Eq. 35-38a" in out and "difference" in out and "w*(overshoot tolerance)" in out
+    rows = [line.split() for line in out.split("closed form (Eq. 35-38a")[1].splitlines()[2:5]]
+    for r in rows:  # loop, exact w*, closed-form w*, their difference
+        assert float(r[3]) == pytest.approx(float(r[2]) - float(r[1]), abs=1.5e-3)
+    for name in ("fig18_weights.png", "weights_tolerance.png", "weights_closed_form.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -219,16 +219,17 @@ def cmd_weights(args: argparse.Namespace, outcome: Outcome) -> int:
     if paper is not None:
         print("paper's weights for its own well: " + ", ".join(f"{w:g}" for w in PAPER_WEIGHTS))
 
-    cf = closed_form_weights(model, cfg, step=args.step)  # what weights = "closed_form" runs with
-    print(
-        "\nclosed form (Eq. 35-38a: Tustin, order-2 reduction, the argmin of Eq. 38a; what weights = "
-        '"closed_form" runs with):'
-    )
-    print(f"{'loop':>4} {'exact w*':>9} {'closed w*':>10} {'difference':>11} {'reduced cascade':>16}  rule")
-    for i in range(sc.n_layers):
-        d = float(cf.weights[i] - wa.weights[i])
-        casc = "overshoots" if cf.cascade_overshoots[i] else "no overshoot"
-        print(f"{i + 1:>4} {wa.weights[i]:>9.3f} {cf.weights[i]:>10.3f} {d:>+11.3f} {casc:>16}  {cf.rule[i]}")
+    cf = None if args.no_closed_form else closed_form_weights(model, cfg, step=args.step)
+    if cf is not None:  # what weights = "closed_form" runs with
+        print(
+            "\nclosed form (Eq. 35-38a: Tustin, order-2 reduction, the argmin of Eq. 38a; what weights = "
+            '"closed_form" runs with):'
+        )
+        print(f"{'loop':>4} {'exact w*':>9} {'closed w*':>10} {'difference':>11} {'reduced cascade':>16}  rule")
+        for i in range(sc.n_layers):
+            d = float(cf.weights[i] - wa.weights[i])
+            casc = "overshoots" if cf.cascade_overshoots[i] else "no overshoot"
+            print(f"{i + 1:>4} {wa.weights[i]:>9.3f} {cf.weights[i]:>10.3f} {d:>+11.3f} {casc:>16}  {cf.rule[i]}")
 
     tol_grid, w_tol = tolerance_curve(model, cfg, tols, step=args.step)
     print("\nw*(overshoot tolerance), exact evaluation:")
@@ -241,10 +242,12 @@ def cmd_weights(args: argparse.Namespace, outcome: Outcome) -> int:
         outcome.stage = stage
         title = f"{sc.name}: fusion weights"
         plot_weight_ladder(responses, wa.weights, stage.path("fig18_weights.png"), args.step, title)
-        plot_tolerance_curve(
-            tol_grid, w_tol, stage.path("weights_tolerance.png"), paper, f"{sc.name}: w* against the tolerance"
-        )
-        plot_closed_form(cf, np.asarray(wa.weights), stage.path("weights_closed_form.png"), f"{sc.name}: Eq. 38a")
+        if tol_grid.size > 1:  # a curve needs two tolerances
+            plot_tolerance_curve(
+                tol_grid, w_tol, stage.path("weights_tolerance.png"), paper, f"{sc.name}: w* against the tolerance"
+            )
+        if cf is not None:
+            plot_closed_form(cf, np.asarray(wa.weights), stage.path("weights_closed_form.png"), f"{sc.name}: Eq. 38a")
         written = stage.commit()
     print("\n".join(f"wrote {p}" for p in written))
     return 0

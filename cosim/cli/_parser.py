@@ -213,6 +213,11 @@ def _add_design_parsers(sub: _Sub, debug: Parser) -> None:
         default=None,
         help="tolerances of the w*(tolerance) curve, comma-separated fractions (default 0,0.001,0.005,0.01,0.02,0.05)",
     )
+    w.add_argument(
+        "--no-closed-form",
+        action="store_true",
+        help="leave out the closed form of Eq. 35-38a (and its plot): the exact evaluation only",
+    )
     w.set_defaults(func=cmd_weights)
 
     s = sub.add_parser("steady", parents=[debug], help="operating point, limits (Eq. 2-8) and Fig. 4/5 plots of a well")
