@@ -5,8 +5,12 @@ naming the field (:class:`~cosim.scenario.Scenario` adds its source)."""
 from __future__ import annotations
 
 import dataclasses
+import functools
+import warnings
 from collections.abc import Sequence
 from typing import Any
+
+import numpy as np
 
 from controllers.config import WEIGHT_RULES, ControllerConfig
 from controllers.exceptions import ControllerSettingsError
@@ -21,24 +25,44 @@ from ._sections import MISMATCH_FIELDS, Anomalies, Disturbance, Mismatch, Output
 from ._values import Invalid, broadcast, number, per_layer
 
 __all__ = [
+    "ScenarioWarning",
     "check_anomalies",
     "check_controller_settings",
     "check_controllers",
     "check_disturbances",
     "check_initial",
+    "check_io_delay",
     "check_names",
     "check_outputs",
     "check_plant",
     "check_setpoints",
     "check_timing",
     "check_well",
+    "warn_unreachable_setpoints",
 ]
+
+
+class ScenarioWarning(UserWarning):
+    """A scenario that runs but asks for something the well cannot do (the message says what and the range)."""
 
 
 def check_names(name: Any, description: Any, reference: Any) -> None:
     """The scenario's name (non-empty), description and the paper's table it is compared with (or None)."""
     if not isinstance(name, str) or not name:
         raise Invalid("name", f"must be a non-empty string, got {name!r}")
+    # the name becomes a file and folder name (the run's results folder, the exported system): a plain name
+    if (
+        name in (".", "..")
+        or name.startswith(".")
+        or any(c in name for c in '/\\:*?"<>|')
+        or any(ord(c) < 32 or ord(c) == 127 for c in name)
+        or len(name.encode("utf-8")) > 128
+    ):
+        raise Invalid(
+            "name",
+            "must be a plain file name (no / \\ : * ? \" < > |, no control character, not starting with '.', "
+            f"at most 128 bytes; where results go is outputs.dir), got {name!r}",
+        )
     if not isinstance(description, str):
         raise Invalid("description", f"must be a string, got {description!r}")
     if reference is not None and (not isinstance(reference, str) or reference not in REFERENCE_TABLES):
@@ -186,3 +210,51 @@ def check_outputs(outputs: Any) -> None:
     """The result files (their own values are checked by :class:`Outputs`)."""
     if not isinstance(outputs, Outputs):
         raise Invalid("outputs", f"must be an Outputs, got {outputs!r}")
+
+
+def check_io_delay(io_delay_samples: int, n_steps: int) -> int:
+    """The command's delay in samples: fewer than the run's samples (else no command would ever act)."""
+    if io_delay_samples >= n_steps:
+        raise Invalid(
+            "io_delay_samples",
+            f"must be less than the run's {n_steps} samples (duration_s / te_s): no command would reach the plant "
+            f"within the run, got {io_delay_samples}",
+        )
+    return io_delay_samples
+
+
+def _schedule_peak(s: SetpointSchedule) -> float:
+    values = [s.initial]
+    for ch in s.changes:
+        values += [float(getattr(ch, a)) for a in ("value", "high") if isinstance(getattr(ch, a, None), int | float)]
+    return max(values)
+
+
+@functools.lru_cache(maxsize=64)
+def _layer_maxima(plant: WellParams) -> tuple[float, ...]:
+    """The most each layer takes: its nozzle fully open, the others at 0, the ground valve open (Eq. 1-9), m^3/h."""
+    from fmu_plant.hydraulics import operating_point
+
+    n = plant.n_layers
+    q = np.asarray(operating_point(plant, beta=np.eye(n), beta0=np.ones(n)).q)  # row i: nozzle i open
+    return tuple(float(q[i, i]) for i in range(n))
+
+
+def warn_unreachable_setpoints(setpoints: Sequence[SetpointSchedule], plant: WellParams, source: str = "") -> list[str]:
+    """Warn (:class:`ScenarioWarning`) for each layer whose set-point exceeds the most the plant's layer can take:
+    its nozzle fully open, every other nozzle at its smallest opening and the ground valve fully open (Eq. 1-9).
+    A run still goes (a disturbance may raise the pump's head); the messages are returned too."""
+    q = _layer_maxima(plant)
+    out = []
+    for i, s in enumerate(setpoints):
+        peak, q_max = _schedule_peak(s), q[i]
+        if peak > q_max:
+            where = f"{source}: " if source else ""
+            msg = (
+                f"{where}setpoints[{i + 1}]: {peak:g} m^3/h is more than layer {i + 1} can take (at most "
+                f"{q_max:.3g} m^3/h: its nozzle fully open, the others at their smallest opening); reachable: 0 to "
+                f"{q_max:.3g} m^3/h"
+            )
+            warnings.warn(msg, ScenarioWarning, stacklevel=2)
+            out.append(msg)
+    return out
