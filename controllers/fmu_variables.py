@@ -38,6 +38,7 @@ import numpy as np
 
 from .cascade import CASCADE_STRUCTURES, CascadeSettings
 from .config import ControllerConfig
+from .decoupler import DECOUPLERS
 from .exceptions import ControllerSettingsError
 from .fusion import FUSION_STRUCTURES, FusionSettings
 from .mpc import MPCSettings
@@ -175,17 +176,20 @@ SETTINGS: tuple[Setting, ...] = (
             _r(0, len(CASCADE_STRUCTURES) - 1), choices=CASCADE_STRUCTURES),
     Setting("cascade", "inner_reference", "Integer", "", "planned_output only: inner set-point y~(k+n), n >= 1 "
             "(0: the end of the horizon, n = P)", _r(0, 2000), off=0),
-    Setting("cascade", "decoupler", "Integer", "", "decoupler of the inner loops: 0 static (Eq. 20), 1 none",
-            _r(0, 1), choices=("static", "none")),
+    Setting("cascade", "decoupler", "Integer", "", "decoupler of the inner loops: 0 static (Eq. 20 at steady "
+            "state), 1 none, 2 state_feedback (Eq. 20, paper structures)", _r(0, len(DECOUPLERS) - 1),
+            choices=DECOUPLERS),
     Setting("cascade", "setpoint_map", "Integer", "", "paper structures: r_c = q_bar + S (u_M - beta_bar) with "
             "0 S = G (full), 1 S = diag(G)", _r(0, len(SETPOINT_MAPS) - 1), choices=SETPOINT_MAPS),
     # --- fusion (controllers.fusion.FusionSettings) ---------------------------------------------------
     Setting("fusion", "weights", "Real", "1", "cascade weight w_i of Eq. 22 (1 - w_i: the direct MPC branch)",
             _r(0, 1), True),
-    Setting("fusion", "structure", "Integer", "", "0 paper (one MPC on the generalized system), 1 blend",
-            _r(0, len(FUSION_STRUCTURES) - 1), choices=FUSION_STRUCTURES),
+    Setting("fusion", "structure", "Integer", "", "0 paper (one MPC on the generalized system), 1 blend, "
+            "2 literal (Eq. 23b as printed)", _r(0, len(FUSION_STRUCTURES) - 1), choices=FUSION_STRUCTURES),
     Setting("fusion", "generalized_model", "Integer", "", "paper structure: design model 0 closed-loop, "
             "1 superposition (Eq. 23b)", _r(0, len(MODEL_FORMS) - 1), choices=MODEL_FORMS),
+    Setting("fusion", "overshoot_tolerance", "Real", "1", "overshoot counted as none by the weight analysis "
+            "(fraction of the step; recorded, the FMU runs with the weights given)", _r(0, 1, hi_open=True)),
 )  # fmt: skip
 
 _SETTINGS_CLASSES: dict[str, type[PIDSettings | MPCSettings | CascadeSettings | FusionSettings]] = {
@@ -251,6 +255,31 @@ _MPC_OUT = (
 )
 
 
+#: The MPC FMU's largest problem: at most MAX_PREDICTED_OUTPUTS predicted outputs (P x loops: the dynamic
+#: matrix's rows) and MAX_QP_MOVES moves (M x loops: the QP's variables). The cost of exitInitializationMode
+#: (the design) and of a doStep (one QP) grows with (M n)^2 (P n) and the memory with (P n) (M n); measured on
+#: this project's 3-loop MPC FMU (python benchmarks/bench_mpc_fmu_horizon.py --sizes 400,2000x200,500):
+#: P = M = 400: 1.3 s and 1.3 s, 203 MB; P = 2000, M = 200: 0.9 s and 0.3 s, 197 MB; P = M = 500: 2.9 s, 282 MB;
+#: the former declared maximum P = M = 2000 took 251 s and 3.4 GB. So the declared maxima of
+#: ``mpc.prediction_horizon`` and ``mpc.control_horizon`` are 6000 / n and 600 / n (at most 2000): 2000 and 200
+#: for 3 loops, 93 and 9 for 64; a design within them takes about a second and 200 MB.
+MAX_PREDICTED_OUTPUTS = 6000
+MAX_QP_MOVES = 600
+
+
+def max_horizons(n_loops: int) -> tuple[int, int]:
+    """The declared maxima ``(P, M)`` of the MPC's prediction and control horizons for ``n_loops`` loops."""
+    p_max = max(1, min(2000, MAX_PREDICTED_OUTPUTS // n_loops))
+    return p_max, max(1, min(p_max, MAX_QP_MOVES // n_loops))
+
+
+def _setting_range(s: Setting, n_loops: int) -> Range:
+    if s.part == "mpc" and s.field in ("prediction_horizon", "control_horizon"):
+        p_max, m_max = max_horizons(n_loops)
+        return _r(1, p_max if s.field == "prediction_horizon" else m_max)
+    return s.range
+
+
 def variable_table(kind: str, n_loops: int) -> list[VarSpec]:
     """All FMI variables of the ``kind`` controller FMU for ``n_loops`` loops, in value-reference order."""
     if kind not in MODEL_IDENTIFIERS:
@@ -295,7 +324,9 @@ def variable_table(kind: str, n_loops: int) -> list[VarSpec]:
                 for i in range(n)
             ]  # fmt: skip
         else:
-            specs.append(VarSpec(f"{s.part}.{s.field}", "parameter", s.type, unit, s.description, s.range, s))
+            specs.append(
+                VarSpec(f"{s.part}.{s.field}", "parameter", s.type, unit, s.description, _setting_range(s, n), s)
+            )
     specs += [
         VarSpec(f"u_start[{i + 1}]", "parameter", "Real", "1",
                 f"opening of layer {i + 1} the controller starts from (bumpless start at initialisation)",
@@ -347,7 +378,7 @@ def setting_values(kind: str, config: ControllerConfig, n_loops: int) -> dict[st
         vals = _encode(s, getattr(getattr(config, s.part), s.field), n_loops)
         names = [f"{s.part}.{s.field}[{i + 1}]" for i in range(n_loops)] if s.per_loop else [f"{s.part}.{s.field}"]
         for name, v in zip(names, vals, strict=True):
-            msg = s.range.violation(name, float(v), s.unit)
+            msg = _setting_range(s, n_loops).violation(name, float(v), s.unit)
             if msg:
                 raise ControllerSettingsError(f"controllers.{s.part}.{s.field}: {msg} (the FMU parameter's range)")
             out[name] = v
@@ -436,6 +467,10 @@ def markdown_table(kind: str) -> str:
         desc = s.description.replace(", loop 1", "").replace(" layer 1", " layer i").replace("layer 1 ", "layer i ")
         causality = "parameter, fixed" if s.kind == "parameter" else s.kind
         rng = s.range.interval if s.range is not None else ""
+        if name == "mpc.prediction_horizon":
+            rng = f"[1, min(2000, {MAX_PREDICTED_OUTPUTS} / N)]"
+        elif name == "mpc.control_horizon":
+            rng = f"[1, min(P max, {MAX_QP_MOVES} / N)]"
         rows.append(f"| `{name}` | {causality} | {s.type} | {s.unit} | {rng} | {desc} |")
     return "\n".join(rows) + "\n"
 

@@ -76,6 +76,7 @@ __all__ = [
     "fusion_step_response",
     "optimal_weights",
     "overshoot_curve",
+    "tolerance_curve",
     "weight_ladder",
 ]
 
@@ -127,6 +128,9 @@ class _Responses:
         self.n = model.n_layers
         cfg = _analysis_config(config, self.n)
         self.structure = cfg.fusion.structure
+        # the fast linear loop of the paper structure has the static decoupler's law; the literal structure and
+        # a state-feedback decoupler run the controller itself (as the blend does)
+        self._linear = self.structure == "paper" and cfg.cascade.decoupler != "state_feedback"
         ctrl = build_controller("fusion", model, cfg)
         if not isinstance(ctrl, PaperFusion | BlendFusion):
             raise ControllerSettingsError(f"the fusion kind must build a fusion controller, got {type(ctrl).__name__}")
@@ -135,7 +139,7 @@ class _Responses:
         self._A = sp.csr_matrix(A) if A.shape[0] >= 120 else A
         self._B, self._C = B, C
         self._memo: dict[tuple, np.ndarray] = {}
-        if self.structure == "paper":
+        if self._linear:
             pA, pB, pC, pD = (np.asarray(M, dtype=float) for M in self.ctrl.pid.state_matrices())
             n = self.n
             self._pid = (pA, pB[:, :n], pB[:, n:], pC, pD[:, :n], pD[:, n:])
@@ -167,7 +171,7 @@ class _Responses:
                 todo.append(w)
         if not todo:
             return
-        if self.structure != "paper" or len(todo) == 1:
+        if not self._linear or len(todo) == 1:
             for w in todo:
                 self.response(loop, w)
             return
@@ -179,7 +183,7 @@ class _Responses:
         return first_peak_overshoot((y[:, loop] - y[0, loop]) / self.step)
 
     def _simulate(self, loop: int) -> np.ndarray:
-        return self._simulate_paper(loop) if self.structure == "paper" else self._simulate_controller(loop)
+        return self._simulate_paper(loop) if self._linear else self._simulate_controller(loop)
 
     def _paper_fusion(self) -> PaperFusion:
         """The controller of the paper structure (its linear closed loop is simulated directly)."""
@@ -431,7 +435,7 @@ CACHE_ENV = "WATERFLOOD_WEIGHT_CACHE"
 """Environment variable switching the cache: ``0``/``off``/``no``/``false`` none, ``memory`` in memory only."""
 CACHE_DIR_ENV = "WATERFLOOD_CACHE_DIR"
 """Environment variable naming the cache folder (the weights go into its ``weights`` subfolder)."""
-_CACHE_FORMAT = "waterflood-cosim optimal weights 1"
+_CACHE_FORMAT = "waterflood-cosim optimal weights 2"  # 2: the key and a checksum in every file
 _MEMO: dict[str, WeightAnalysis] = {}
 
 
@@ -523,22 +527,37 @@ def _copy(wa: WeightAnalysis) -> WeightAnalysis:
     )
 
 
+def _checksum(key: str, content: dict[str, Any]) -> str:
+    """SHA-256 of the cache key and the entry's content (canonical JSON, without the checksum itself)."""
+    body = json.dumps({k: v for k, v in content.items() if k != "checksum"}, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(f"{key}\n{body}".encode()).hexdigest()
+
+
 def _read_cached(path: Path, n: int) -> WeightAnalysis | None:
+    """The cached analysis of the entry ``path`` (named by its key), or None: unreadable, of another format,
+    another key (a file renamed or copied), or a content that does not match its checksum (a hand-edited file
+    is never taken as optimal); such an entry is recomputed and rewritten."""
     try:
         with open(path, encoding="utf-8") as f:
-            return _from_json(json.load(f), n)
+            d = json.load(f)
     except (OSError, ValueError, UnicodeDecodeError):
         return None  # unreadable or corrupt: recomputed (and rewritten)
+    if not isinstance(d, dict) or d.get("key") != path.stem or d.get("checksum") != _checksum(path.stem, d):
+        return None
+    return _from_json(d, n)
 
 
 def _write_cached(path: Path, wa: WeightAnalysis) -> None:
-    """Write the file whole or not at all (a temporary file in the same folder, renamed into place)."""
+    """Write the file whole or not at all (a temporary file in the same folder, renamed into place), with its
+    key (the file's name) and the checksum of key and content."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent)
         try:
+            content = {**_to_json(wa), "key": path.stem}
+            content["checksum"] = _checksum(path.stem, content)
             with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(_to_json(wa), f)
+                json.dump(content, f)
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
@@ -560,7 +579,7 @@ def optimal_weights(
     config: ControllerConfig | None = None,
     step: float = 0.1,
     n_steps: int = 150,
-    tol: float = 1e-3,
+    tol: float | None = None,
     coarse: int = 21,
     xtol: float = 1e-4,
     max_sweeps: int = 4,
@@ -577,8 +596,9 @@ def optimal_weights(
         Set-point step of the analysis, m^3/h.
     n_steps : int
         Samples per response (long enough to settle).
-    tol : float
-        Overshoot below ``tol`` (fraction of the step) counts as none.
+    tol : float, optional
+        Overshoot up to ``tol`` (fraction of the step; ``sigma <= tol``) counts as none. None (default): the
+        settings' ``fusion.overshoot_tolerance`` (1e-3 unless configured).
     coarse : int
         Points of the coarse grid on [0, 1].
     xtol : float
@@ -589,8 +609,11 @@ def optimal_weights(
     The result is cached (module docstring): a second call with the same model and settings returns a copy of
     the first result, from memory or from the on-disk cache.
     """
+    if tol is None:
+        tol = (config or ControllerConfig()).fusion.overshoot_tolerance
     if not (
-        step > 0
+        isinstance(tol, int | float)
+        and step > 0
         and isinstance(n_steps, int | np.integer)
         and n_steps >= 10
         and isinstance(coarse, int | np.integer)
@@ -716,3 +739,27 @@ def weight_ladder(
             y = ev.response(i, w)
             ladder[i][float(g)] = (t, (y[:, i] - y[0, i]) / float(step))
     return ladder
+
+
+def tolerance_curve(
+    model: Any, config: ControllerConfig | None, tolerances, step: float = 0.1, n_steps: int = 150, **kwargs: Any
+) -> tuple[np.ndarray, np.ndarray]:
+    """w*(tolerance): the optimal weights of :func:`optimal_weights` for each overshoot tolerance.
+
+    Parameters
+    ----------
+    tolerances : array_like
+        Overshoot tolerances, fractions of the step, each >= 0.
+    kwargs
+        Further arguments of :func:`optimal_weights` (``coarse``, ``xtol``, ``max_sweeps``).
+
+    Returns
+    -------
+    (tolerances, weights)
+        The tolerances as given (sorted ascending) and ``weights[k, i]``: w* of loop i at tolerance k.
+    """
+    tols = np.sort(np.asarray(tolerances, dtype=float).reshape(-1))
+    if tols.size == 0 or not np.all(np.isfinite(tols)) or np.any(tols < 0):
+        raise ControllerSettingsError(f"tolerances must be finite numbers >= 0, got {tols.tolist()}")
+    rows = [optimal_weights(model, config, step, n_steps, float(t), **kwargs).weights for t in tols]
+    return tols, np.array(rows)

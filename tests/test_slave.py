@@ -180,14 +180,66 @@ def test_parameters_before_initialisation():
     s = LayeredInjectionWell(instance_name="pre")
     s.setup_experiment(0.0)
     s.enter_initialization_mode()
-    s.set_real([_vr(s, "Pm")], [1.0])
-    assert any("Pm_MPa (safety pressure) must be above" in m for m in _messages(s, Fmi2Status.error))
+    s.set_real([_vr(s, "Pm")], [1.0])  # below b[3]: checked with the others at the end of initialisation
+    assert not _messages(s, Fmi2Status.error)
     s.set_real([_vr(s, "Pm")], [6.5])
     s.set_real([_vr(s, "beta_act0[1]")], [0.1])
     s.set_real([_vr(s, "micro_step")], [0.05])
     s.exit_initialization_mode()
     assert _get(s, "Pm", "beta_act[1]") == [6.5, 0.1]
     assert s.do_step(0.0, 1.0) is True
+
+
+@pytest.mark.parametrize("order", [("Pm", "b[1]"), ("b[1]", "Pm")], ids=["Pm-first", "b-first"])
+def test_cross_parameter_checks_at_the_end_of_initialisation_in_any_order(order):
+    """Pm = 100 and b[1] = 10 are valid together; the order a tool sets them in does not matter (issue 20)."""
+    s = LayeredInjectionWell(instance_name="order")
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    for name in order:
+        s.set_real([_vr(s, name)], [{"Pm": 100.0, "b[1]": 10.0}[name]])
+    s.exit_initialization_mode()
+    assert not _messages(s, Fmi2Status.error)
+    assert _get(s, "Pm", "b[1]") == [100.0, 10.0]
+    assert s.do_step(0.0, 1.0) is True
+
+
+def test_an_invalid_combination_at_the_end_of_initialisation_is_refused_by_name():
+    s = LayeredInjectionWell(instance_name="combo")
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    s.set_real([_vr(s, "b[1]")], [10.0])  # above the safety pressure Pm, which stays at its start value
+    s.exit_initialization_mode()
+    errors = _messages(s, Fmi2Status.error)
+    assert any("exitInitializationMode" in m and "Pm_MPa (safety pressure) must be above" in m for m in errors)
+    assert s.do_step(0.0, 1.0) is False  # every step refused with the reason
+
+
+@pytest.mark.parametrize("value", [1e-200, 1e-7, 5e-7])
+def test_ground_valve_below_its_physical_minimum_is_refused(value):
+    s = LayeredInjectionWell(instance_name="beta0")
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()
+    q_before = _get(s, "Q")
+    s.set_real([_vr(s, "beta0")], [value])
+    assert any("beta0: opening must be 0 (closed) or >= 1e-06" in m for m in _messages(s, Fmi2Status.error))
+    assert s.do_step(0.0, 1.0) is False
+    assert _get(s, "Q") == q_before  # not applied
+
+
+def test_closed_ground_valve_is_exact():
+    s = LayeredInjectionWell(instance_name="closed")
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()
+    s.set_real([_vr(s, "beta0")], [0.0])
+    for k in range(5):
+        assert s.do_step(float(k), 1.0) is True
+    assert _get(s, "Q") == [0.0]  # nothing flows through a closed wellhead valve
+    s.set_real([_vr(s, "beta0")], [1e-6])  # the smallest opening: flow proportional to it
+    assert s.do_step(5.0, 1.0) is True
+    assert 0.0 < _get(s, "Q")[0] < 1e-3
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -287,8 +339,12 @@ def _crafted(s, path, value):
         (("model", "params", "rho_kg_m3"), 5000.0, r"rho_kg_m3 must be in \[800, 1300\]"),
         (("values", "k[2]"), 1e300, r"k\[2\] must be in \[0.001, 1000\]"),
         (("values", "beta[1]"), math.nan, r"values\['beta\[1\]'\] is nan"),
-        (("values", "rho"), 1010.0, "the model's rho_kg_m3 disagrees"),
-        (("values", "Pm"), 1.5, "Pm_MPa .* must be above every layer opening pressure"),
+        (("values", "rho"), 1010.0, r"the state was made with rho = 1010\.0, this plant has 1000\.0"),
+        (("values", "Pm"), 1.5, r"the state was made with Pm = 1\.5, this plant has .* a state of another plant"),
+        # issue 20: a well-formed state with a stem far outside what the actuator reaches (Eq. 10)
+        (("model", "x", 0, 0, 0), 1e6, r"x\[0\]\[0\]\[0\] \(stem position of nozzle 1\) = 1000000\.0 is outside"),
+        (("model", "x", 1, 0, 2), -3.0, r"x\[1\]\[0\]\[2\] \(wave-lag state of nozzle 2\) = -3\.0 is outside"),
+        (("model", "x", 2, 2, 1), 1e5, r"x\[2\]\[2\]\[1\] \(stem speed of nozzle 3\) = 100000\.0 /s is beyond"),
         (("fmu", "n_layers"), 4, "belongs to another FMU"),
         (("phase",), "running", "unknown phase 'running'"),
         (("t_start",), "0", "t_start must be a number, got str"),
@@ -522,3 +578,64 @@ def test_invalid_defaults_fail_instantiation(tmp_path):
     (good / "well_defaults.json").write_text("{")  # unreadable later: a reset uses the values read first
     again = LayeredInjectionWell(instance_name="reset", resources=str(good))
     assert _get(again, "micro_step") == _get(s, "micro_step") == [0.2]
+
+
+def test_state_of_another_scenarios_plant_is_refused():
+    """A state of a plant with other fixed parameters (another scenario's well, same layer count; issue 20)."""
+    s = _stepped()
+    other = LayeredInjectionWell(instance_name="other")
+    other.setup_experiment(0.0)
+    other.enter_initialization_mode()
+    other.set_real([_vr(other, "rho")], [1010.0])  # another well: other water (a fixed parameter)
+    other.exit_initialization_mode()
+    assert other.do_step(0.0, 1.0)
+    state = other._get_fmu_state()
+    _restore_refused(s, state, r"the state was made with rho = 1010\.0, this plant has .* a state of another plant")
+    fresh = LayeredInjectionWell(instance_name="fresh")  # before initialisation a state sets every parameter
+    fresh._set_fmu_state(state)
+    assert _messages(fresh, Fmi2Status.error) == [] and _get(fresh, "rho") == [1010.0]
+
+
+def test_reachable_stem_range_matches_a_bang_bang_simulation(well):
+    """The envelope of reachable_stem_range against a brute-force simulation of Eq. 10 with bang-bang commands
+    switched at the stem's turning points (the worst case), for a lightly damped actuator."""
+    import dataclasses
+
+    from fmu_plant.dynamics import reachable_stem_range
+
+    p = dataclasses.replace(well, act_mu_s=(0.2,) * 3)  # zeta = 0.1 with the well's m and eps
+    lo, hi, v_max = reachable_stem_range(p, 0)
+    m, mu, eps = p.act_m_s2[0], p.act_mu_s[0], p.act_eps[0]
+    x, v, u, dt, top, bottom, vtop = 0.0, 0.0, 1.0, 1e-3 * math.sqrt(m / eps), 0.0, 0.0, 0.0
+    for _ in range(60_000):
+        a = (eps * (u - x) - mu * v) / m
+        v_new = v + a * dt
+        if v > 0 >= v_new:
+            u = 0.0  # at a top: command closed
+        elif v < 0 <= v_new:
+            u = 1.0  # at a bottom: command open
+        v = v_new
+        x += v * dt
+        top, bottom, vtop = max(top, x), min(bottom, x), max(vtop, abs(v))
+    assert top <= hi * (1 + 1e-3) and top > hi * 0.97  # the bound is reached, not exceeded
+    assert bottom >= lo * (1 + 1e-3) - 1e-9 and bottom < lo * 0.97
+    assert vtop <= v_max
+
+
+def test_refusals_between_two_steps_are_logged_a_bounded_number_of_times():
+    s = _stepped()
+    _messages(s, Fmi2Status.error)
+    for _ in range(20_000):
+        s.set_real([10_000], [1.0])  # no such variable: a refused call
+    logged = [m for m in s.log_queue if "no variable has value reference 10000" in m.msg]
+    assert len(logged) == s.MAX_LOGGED_REFUSALS
+    assert any("the rest are counted, not logged" in m.msg for m in s.log_queue)
+    s.log_queue.clear()
+    t = float(decode_state(_blob(s))["model"]["t_now"])
+    assert s.do_step(t, 1.0) is False
+    msgs = [m.msg for m in s.log_queue]
+    assert len(msgs) <= s.MAX_CALL_MESSAGES + 2
+    assert any("19000 refused calls or values since the last doStep were not logged" in m for m in msgs)
+    assert any("and 19980 more refused calls" in m for m in msgs)
+    s.log_queue.clear()
+    assert s.do_step(t, 1.0) is True  # and the instance goes on

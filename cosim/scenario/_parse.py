@@ -9,7 +9,7 @@ from collections.abc import Set as AbstractSet
 from pathlib import Path
 from typing import Any
 
-from controllers.config import SETTINGS_PARTS, ControllerConfig
+from controllers.config import SETTINGS_PARTS, WEIGHT_RULES, ControllerConfig
 from controllers.exceptions import ControllerSettingsError
 from controllers.registry import CONTROLLER_KINDS
 from fmu_plant.exceptions import WellParameterError
@@ -93,6 +93,30 @@ def _top_level(top: Mapping[str, Any], source: str, base_dir: Path) -> dict[str,
     }
 
 
+def _refuse_converted_items(settings: Mapping[str, Any], where: str) -> None:
+    """Per-loop lists of the controller settings hold numbers: a boolean or a quoted number in one (``true``,
+    ``"2.75"``) would be converted silently further on, so it is refused here by name and index."""
+    for part, table in settings.items():
+        if not isinstance(table, Mapping):
+            continue
+        for key, value in table.items():
+            if not isinstance(value, list):
+                continue
+            for i, item in enumerate(value):
+                bad = isinstance(item, bool)
+                if isinstance(item, str):
+                    try:
+                        float(item)
+                        bad = True
+                    except ValueError:
+                        pass
+                if bad:
+                    raise ScenarioError(
+                        f"{where}.{part}.{key}[{i + 1}]: must be a number, got {item!r} "
+                        f"({'a boolean' if isinstance(item, bool) else 'a string'})"
+                    )
+
+
 def _controllers(data: Any, where: str, n_layers: int) -> dict[str, Any]:
     """``[controllers]``: which controllers run (default: every registered kind) and their settings tables
     (per-loop defaults for ``n_layers`` loops)."""
@@ -100,13 +124,13 @@ def _controllers(data: Any, where: str, n_layers: int) -> dict[str, Any]:
     kinds = _list(ctrl.pop("run", list(CONTROLLER_KINDS)))
     settings = {k: dict(v) if isinstance(v, Mapping) else v for k, v in ctrl.items()}
     fusion_weights = "fixed"
-    if isinstance(settings.get("fusion"), dict) and settings["fusion"].get("weights") == "optimal":
-        fusion_weights = "optimal"
-        del settings["fusion"]["weights"]
+    if isinstance(settings.get("fusion"), dict) and settings["fusion"].get("weights") in WEIGHT_RULES:
+        fusion_weights = settings["fusion"].pop("weights")
     total_flow_min_at = None
     if isinstance(settings.get("mpc"), dict) and settings["mpc"].get("total_flow_min") == "Pm":
         total_flow_min_at = "Pm"  # kept as the word: the flow is worked out where the model is built
         del settings["mpc"]["total_flow_min"]
+    _refuse_converted_items(settings, where)
     try:
         config = ControllerConfig.from_dict(settings, where=where, n_loops=n_layers)
     except ControllerSettingsError as exc:
