@@ -377,6 +377,39 @@ def plant_cases() -> list[Case]:
             row="cross-parameter checks at exitInitializationMode",
         ),
         Case(
+            "beta0-below-its-minimum",
+            "fmpy",
+            (
+                *_start(),
+                Step("step", (0.0, 1.0)),
+                Step(
+                    "set",
+                    ("beta0", 1e-200),
+                    Expect(ERROR, ((ERROR, r"beta0: opening must be 0 \(closed\) or >= 1e-06"),)),
+                ),
+                Step("step", (1.0, 1.0), Expect(DISCARD)),
+                Step("set", ("beta0", 0.0)),  # closed is exact: no flow
+                Step("step", (1.0, 1.0)),
+                Step("get", ("Q",), Expect(values=(0.0,))),
+            ),
+            row="beta0 <= 1e-200",
+        ),
+        *(
+            Case(
+                f"start-values-{'-then-'.join(order)}",
+                "fmpy",
+                (
+                    *init,
+                    *(Step("set", (name, {"Pm": 100.0, "b[1]": 10.0}[name])) for name in order),
+                    Step("exit"),
+                    Step("step", (0.0, 1.0)),
+                    Step("get", ("Pm", "b[1]"), Expect(values=(100.0, 10.0))),
+                ),
+                row="start values Pm = 100, b[1] = 10",
+            )
+            for order in (("Pm", "b[1]"), ("b[1]", "Pm"))
+        ),
+        Case(
             "wave-lag-too-short",
             "fmpy",
             (

@@ -268,14 +268,15 @@ def test_mutated_states_never_crash(host, native_fmus, version, tmp_path):
     proc = subprocess.run([str(host), "--save-state", *args, str(good)], capture_output=True, text=True, env=env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     blob = good.read_bytes()
-    states = [blob, *_mutations(blob, 300, 11 + int(version))]
+    states = [blob, *_mutations(blob, 300, 11 + int(version)), blob]  # the good state last: the instance goes on
     table = tmp_path / "states.bin"
     table.write_bytes(b"".join(len(s).to_bytes(4, "little") + s for s in states))
     proc = subprocess.run([str(host), "--load-states", *args, str(table)], capture_output=True, text=True, env=env)
     assert proc.returncode == 0, f"the host died ({proc.returncode}): {proc.stdout[-2000:]} {proc.stderr[-3000:]}"
     rows = [ln.split() for ln in proc.stdout.splitlines() if ln.startswith("state ")]
     assert len(rows) == len(states)
-    assert rows[0][3] == "0" and rows[0][5] == "0" and rows[0][7] == "0"  # the good state restores and steps
+    for good_row in (rows[0], rows[-1]):  # the good state restores and steps, also after all the others
+        assert good_row[3] == "0" and good_row[5] == "0" and good_row[7] == "0", good_row
     for r in rows:
         assert r[3] in ("0", "3"), r  # OK or Error, never a crash or Fatal
         assert r[5] in ("-1", "0", "3") and r[7] in ("-1", "0", "1", "2", "3"), r

@@ -274,8 +274,12 @@ def test_generated_c_follows_the_variable_table():
         assert f'"{s.name}"' in g.model_c
     assert "#define WF_N 3" in g.model_h
     assert '"k[1]: layer 1: flow resistance k"' in g.model_c
-    with pytest.raises(ValueError, match=r"1\.\.64"):
-        generate(resize_well(well, 65), 0.1)
+    from fmu_plant.native.build import source_dir
+    from fmu_plant.params import MAX_LAYERS
+
+    assert MAX_LAYERS == 64 and "#if WF_N < 1 || WF_N > 64" in (source_dir() / "plant_core.c").read_text()
+    g64 = generate(resize_well(well, 64), 0.1)
+    assert "#define WF_N 64" in g64.model_h and "#define WF_BETA0_MIN 1e-06" in g64.model_h
 
 
 def _crafted(blob: bytes, offset: int, fmt: str, value) -> bytes:

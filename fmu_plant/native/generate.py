@@ -21,7 +21,7 @@ from xml.etree import ElementTree as ET
 
 from .._version import __version__
 from ..fmi.model_description import fmi_double, unit_definitions
-from ..params import _LAYER_LABELS, PER_LAYER_FIELDS, WellParams
+from ..params import _LAYER_LABELS, BETA0_MIN, MAX_LAYERS, PER_LAYER_FIELDS, WellParams
 from ..variables import MAX_STEP_MICRO_STEPS, VarSpec, parameter_values, variable_table
 
 __all__ = [
@@ -37,8 +37,6 @@ __all__ = [
 
 #: The model identifier: the same as the pythonfmu plant's, so every command that takes ``--fmu`` accepts it.
 MODEL_IDENTIFIER = "LayeredInjectionWell"
-#: The largest number of layers of the C core (its fixed-size arrays).
-MAX_LAYERS = 64
 
 #: ``VarSpec.key`` -> the C core's ``enum wf_key``. A key the core does not know fails the build.
 C_KEYS = {
@@ -118,8 +116,15 @@ def _c_double(x: float) -> str:
     return r if any(c in r for c in ".en") else r + ".0"
 
 
+def _init_label(s: VarSpec) -> str:
+    """What the range message of a parameter set before initialisation ends names (the pythonfmu plant's)."""
+    if s.kind == "input" or s.key in ("beta_act0", "micro_step"):
+        return _label(s)
+    return f"{s.name}: {s.key}"
+
+
 def _label(s: VarSpec) -> str:
-    """What the range message of a settable variable names (the pythonfmu plant's messages)."""
+    """What the range message of a settable variable names while stepping (the pythonfmu plant's messages)."""
     if s.kind == "input" or s.key == "beta_act0":
         return f"{s.name}: opening"
     if s.key == "micro_step":
@@ -138,7 +143,7 @@ def _start_values(params: WellParams, micro_step_s: float) -> dict[str, float]:
 def generate(params: WellParams, micro_step_s: float) -> Generated:
     """The generated C of the FMU for the well ``params`` (its values are the start values)."""
     n = params.n_layers
-    if not 1 <= n <= MAX_LAYERS:
+    if not 1 <= n <= MAX_LAYERS:  # the C core's arrays (and fmu_plant.params.MAX_LAYERS)
         raise ValueError(f"n_layers must be in 1..{MAX_LAYERS} for the native plant, got {n}")
     specs = tuple(variable_table(n))
     start = _start_values(params, micro_step_s)
@@ -167,6 +172,7 @@ def generate(params: WellParams, micro_step_s: float) -> Generated:
                     str(int(bool(b and b.hi_open))),
                     _c_string(b.unit if b is not None else ""),
                     _c_string(_label(s)),
+                    _c_string(_init_label(s)),
                     _c_double(start.get(s.name, 0.0)),
                 ]
             )
@@ -189,6 +195,8 @@ def generate(params: WellParams, micro_step_s: float) -> Generated:
 #define WF_GUID "{guid}"
 #define WF_VARS_HASH 0x{var_hash:016x}ull
 #define WF_MAX_STEP_MICRO_STEPS {MAX_STEP_MICRO_STEPS}
+/* the smallest ground-valve opening other than 0 (fmu_plant.params.BETA0_MIN) */
+#define WF_BETA0_MIN {_c_double(BETA0_MIN)}
 /* FMI 3.0: the value reference of the independent variable `time` */
 #define WF_TIME_VR {len(specs)}
 

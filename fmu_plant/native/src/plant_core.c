@@ -930,9 +930,16 @@ static wf_status set_value(wf_plant *p, int vr, double x) {
                  "applied", v->name, repr(s->values[vr], r1, sizeof r1), repr(x, r2, sizeof r2));
         return reject(p, vr, msg);
     }
-    snprintf(label, sizeof label, "%s", v->label);
+    /* before initialisation ends a parameter's own range only (its label names the field); while stepping the
+     * message is WellParams' (the checks across parameters follow below) */
+    snprintf(label, sizeof label, "%s", s->phase == STEPPING ? v->label : v->init_label);
     if (violation(v, label, x, why, sizeof why)) {
         snprintf(msg, sizeof msg, "%s; value not applied", why);
+        return reject(p, vr, msg);
+    }
+    if (v->key == WK_BETA0 && x > 0.0 && x < WF_BETA0_MIN) { /* fmu_plant.params.ground_valve_violation */
+        snprintf(msg, sizeof msg, "%s must be 0 (closed) or >= %g (the smallest opening the plant computes exactly), "
+                 "got %s; value not applied", label, WF_BETA0_MIN, repr(x, r1, sizeof r1));
         return reject(p, vr, msg);
     }
     if (v->kind == WF_PARAMETER && s->phase == STEPPING && v->tunable) { /* no exitInitializationMode to come */
@@ -1450,6 +1457,8 @@ static int read_payload(wf_plant *p, const unsigned char *b, size_t n, persist *
         if (v->kind == WF_OUTPUT) { d->values[k] = 0.0; continue; }
         if (!isfinite(x)) return fail(why, nw, "values: %s is not a finite number", v->name);
         if (violation(v, v->name, x, msg, sizeof msg)) return fail(why, nw, "values: %s", msg);
+        if (v->key == WK_BETA0 && x > 0.0 && x < WF_BETA0_MIN)
+            return fail(why, nw, "values: beta0 must be 0 (closed) or >= %g, got %s", WF_BETA0_MIN, repr(x, msg, sizeof msg));
         d->values[k] = x;
     }
     uint32_t np = get_u32(&r);
@@ -1528,6 +1537,31 @@ static int read_payload(wf_plant *p, const unsigned char *b, size_t n, persist *
         }
         d->beta0 = get_f64(&r);
         if (!finite_in(d->beta0, 0.0, 1.0)) return fail(why, nw, "beta0 is outside [0, 1]");
+        if (d->beta0 > 0.0 && d->beta0 < WF_BETA0_MIN)
+            return fail(why, nw, "beta0 must be 0 (closed) or >= %g", WF_BETA0_MIN);
+        /* every actuator state within what the actuator reaches from rest with openings in [0, 1]
+         * (dynamics.reachable_stem_range: the lobes of Eq. 10's impulse response) */
+        for (int i = 0; i < WF_N; i++) {
+            double m = d->values[p->vr_of[WK_m][i]], mu = d->values[p->vr_of[WK_mu][i]];
+            double eps = d->values[p->vr_of[WK_eps][i]];
+            double wn = sqrt(eps / m), zeta = mu / (2.0 * sqrt(eps * m));
+            double M = zeta < 1.0 ? exp(-3.14159265358979323846 * zeta / sqrt(1.0 - zeta * zeta)) : 0.0;
+            double lo = M < 1.0 ? -M / (1.0 - M) : -INFINITY, hi = M < 1.0 ? 1.0 / (1.0 - M) : INFINITY;
+            double v_max = M < 1.0 ? 2.0 * wn / (1.0 - M) : INFINITY;
+            double tol = 1e-9 * (hi - lo > 1.0 ? hi - lo : 1.0);
+            for (int j = 0; j < WF_N; j++) {
+                for (int c = 0; c < 3; c += 2)
+                    if (!(d->x[i][j][c] >= lo - tol && d->x[i][j][c] <= hi + tol))
+                        return fail(why, nw, "x[%d][%d][%d] (%s of nozzle %d) = %s is outside [%.6g, %.6g], the range its "
+                                    "actuator reaches with openings in [0, 1] (Eq. 10)", i, j, c,
+                                    c ? "wave-lag state" : "stem position", i + 1,
+                                    repr(d->x[i][j][c], msg, sizeof msg), lo, hi);
+                if (!(fabs(d->x[i][j][1]) <= v_max * (1 + 1e-9) + 1e-12))
+                    return fail(why, nw, "x[%d][%d][1] (stem speed of nozzle %d) = %s /s is beyond +-%.6g /s, the fastest "
+                                "its actuator moves with openings in [0, 1] (Eq. 10)", i, j, i + 1,
+                                repr(d->x[i][j][1], msg, sizeof msg), v_max);
+            }
+        }
         if (r.short_read) return fail(why, nw, "the payload ends early");
         /* the delay table of this state's parameters (the fixed ones are the instance's values) */
         double speed = d->values[p->vr_of[WK_v][0]];
@@ -1640,6 +1674,18 @@ wf_status wf_set_state(wf_plant *p, const char *call, const wf_state *state) {
     d = (persist *)p->alloc(p->env, 1, sizeof(persist));
     if (!d) { snprintf(why, sizeof why, "out of memory"); goto refused; }
     if (!read_payload(p, state->bytes + HEADER, state->size - HEADER, d, why, sizeof why)) goto refused;
+    if (p->s.phase == STEPPING) { /* this instance's fixed parameters are set: a state of another plant is refused */
+        for (int k = 0; k < WF_NVARS; k++) {
+            const wf_var *v = &WF_VARS[k];
+            if (v->kind == WF_PARAMETER && !v->tunable && d->values[k] != p->s.values[k]) {
+                char r1[40], r2[40];
+                snprintf(why, sizeof why, "the state was made with %s = %s, this plant has %s (a fixed parameter): a "
+                         "state of another plant", v->name, repr(d->values[k], r1, sizeof r1),
+                         repr(p->s.values[k], r2, sizeof r2));
+                goto refused;
+            }
+        }
+    }
     {
         /* apply: the state's variables and model; the derived data and caches from its parameters */
         persist *old = (persist *)p->alloc(p->env, 1, sizeof(persist));

@@ -43,7 +43,8 @@ typedef struct {
     double lo, hi;
     int lo_open, hi_open;
     const char *unit;   /* unit as written in messages ("" for none) */
-    const char *label;  /* what a range message names, e.g. "k[1]: layer 1: flow resistance k" */
+    const char *label;  /* what a range message names while stepping, e.g. "k[1]: layer 1: flow resistance k" */
+    const char *init_label; /* ... before initialisation ends, e.g. "k[1]: k_MPa_per_m3h" */
     double start;       /* start value (inputs and parameters) */
 } wf_var;
 
