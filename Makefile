@@ -2,7 +2,9 @@
 #   make demo   - set up .venv, build the plant FMU, run the paper's comparison (all controllers), tables + plots
 #   make test   - set up .venv, build the plant FMU, run the test suite
 # Also: make test-fast (no FMU, no slow test), make lint (ruff, mypy), make bench,
-# make test-native-sanitize (the native plant's fault tables with its C built with -fsanitize=address,undefined).
+# make test-native-sanitize (the native plant's fault tables with its C built with -fsanitize=address,undefined),
+# make test-native-cross (the Windows and macOS binaries cross-compiled with ziglang, their export tables read;
+# the first build on a machine compiles zig's C runtimes, about 90 s, so it is not part of make test).
 # The tests run on every core (pytest-xdist, -n auto); PYTEST_WORKERS=0 runs them in one process.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
@@ -14,7 +16,7 @@ PYTEST_WORKERS ?= auto
 unexport PYTHONDONTWRITEBYTECODE
 PYTEST := $(BIN)/python -m pytest -n $(PYTEST_WORKERS)
 
-.PHONY: demo test test-fast test-native-sanitize bench lint clean setup fmu
+.PHONY: demo test test-fast test-native-sanitize test-native-cross bench lint clean setup fmu
 
 setup: $(STAMP)
 
@@ -33,7 +35,7 @@ demo: $(FMU)
 	$(BIN)/waterflood run paper_flow_control --controller all --fmu $(FMU) --out results/paper_flow_control
 
 test: $(FMU)
-	$(PYTEST)
+	$(PYTEST) -m "not cross"
 
 test-fast: $(STAMP)
 	$(PYTEST) -m "not fmu and not slow"
@@ -41,6 +43,9 @@ test-fast: $(STAMP)
 test-native-sanitize: $(STAMP)
 	WATERFLOOD_NATIVE_SANITIZE=1 $(BIN)/python -m pytest -n 0 -p no:cacheprovider tests/test_native_faults.py \
 		tests/test_native_host.py -k "fault or abused or unpack or mutated"
+
+test-native-cross: $(STAMP)
+	$(PYTEST) -m cross
 
 bench: $(FMU)
 	$(BIN)/python benchmarks/bench_plant_fmu.py --fmu $(FMU)

@@ -18,7 +18,7 @@ from binary_exports import macho_exports, pe_exports
 
 from fmu_plant.native.build import source_dir
 
-pytestmark = [pytest.mark.fmu, pytest.mark.slow]
+pytestmark = [pytest.mark.fmu, pytest.mark.slow, pytest.mark.cross]
 
 _X86_64, _ARM64 = 0x01000007, 0x0100000C  # Mach-O CPU types
 _AMD64 = 0x8664  # PE machine
