@@ -98,15 +98,22 @@ def test_a_bad_scenario_and_a_message_that_cuts_a_square_wave(tmp_path, capsys):
     _one_error_line(capsys, "ground_valve.changes[1].message must be a text string, got 5")
     cut = TINY.replace("[[setpoints]]\ninitial = 1.5", '[[setpoints]]\ninitial = 1.5\nchanges = [{ type = "square", '
                        't_s = 30.0, end_s = 150.0, period_s = 40.0, low = 1.4, high = 1.6 }]')  # fmt: skip
-    assert main(["wavecode", _write(tmp_path, cut, "cut.toml"), "--in-process", "--message", "longer text"]) == 2
+    args = ["wavecode", _write(tmp_path, cut, "cut.toml"), "--in-process", "--message", "longer text"]
+    assert main([*args, "--direction", "down"]) == 2
     _one_error_line(capsys, "--message: the square wave of layer 2 from 30 to 150 s runs across the end")
 
 
 def test_a_message_is_sent_decoded_and_written(tmp_path, capsys):
     out = tmp_path / "out"
     args = ["wavecode", _write(tmp_path), "--in-process", "--out", str(out), "--message", "Hi"]
-    assert main(args) == 0
+    assert main(args) == 2  # the message rides the upload by default, and this scenario has none
+    _one_error_line(capsys, "has no upload frame meant to be decoded")
+    assert not out.exists()
+    assert main([*args, "--direction", "down"]) == 0
     text = capsys.readouterr().out
+    # per controller: the text, delivered, its frames and bit errors
+    assert "message (download, read downhole):" in text
+    assert "pid      'Hi': delivered; 1/1 frames, 0 bit error(s)" in text, text
     # one row per controller: the decoded message, frame ok
     rows = [line for line in text.splitlines() if line.startswith(("pid ", "fusion "))]
     assert len(rows) == 2 and all("'Hi'" in r and " yes " in r for r in rows), text
@@ -122,8 +129,9 @@ def test_a_message_is_sent_decoded_and_written(tmp_path, capsys):
     wc = pd.read_csv(out / "wavecode.csv")
     assert list(wc["controller"]) == ["pid", "fusion"] and wc["frame_ok"].all()
     assert (wc["decoded"] == "'Hi'").all() and (wc["symbol_errors"] == 0).all()
-    # the run was extended to fit the longer frame: 7 + 8 + 16 + 8 bits of 4 s from 20 s, 8 more than for "x"
+    # the run was extended to fit the longer frame: 7 + 24 + 8 bits of 4 s ("Hi" and a NUL in the command's
+    # layout) from 20 s, 8 more than the 7 + 8 + 8 + 8 of "x"
     df, meta = read_results(out)
     assert df["time"].max() == pytest.approx(200 + (39 - 31) * 4 - 1)
-    assert meta["message"] == "Hi"
+    assert meta["message"] == "Hi" and meta["direction"] == "down"
     assert {"beta0", "dh.P", "dh.held"} <= set(df.columns)

@@ -14,7 +14,8 @@ from cosim.exceptions import ScenarioError
 from cosim.scenario import Ramp, SetpointSchedule, Square, Step, find_scenario, scenario_from_dict
 from cosim.wavecode import WaveCode, WavecodeError, command_frame
 from cosim.wavecode.config import DecoderConfig, DownholeSensor, ThroughputSpec, WellheadSensors
-from cosim.wavecode.link import transmissions, with_message
+from cosim.wavecode.link import send_message, transmissions, with_message
+from cosim.wavecode.protocol import COMMAND_FORMAT
 from fmu_plant.hydraulics import operating_point, wave_code_amplitude
 
 SCENARIO_DIR = find_scenario("paper_flow_control").parent
@@ -390,32 +391,65 @@ def test_a_replace_is_checked_like_the_file(sc):
 # ---------------------------------------------------------------------------------------------------
 # --message: the first frame's payload, and everything after it moved
 # ---------------------------------------------------------------------------------------------------
-def test_with_message_replaces_the_first_frame_and_moves_what_follows(sc):
-    new = with_message(sc, "Hello, well 7!")
-    [code] = [c for c in new.ground_valve_changes if isinstance(c, WaveCode)]
-    old = sc.ground_valve_changes[0]
-    assert code.frame.payload == b"Hello, well 7!"
-    assert (code.t_s, code.Ts_s, code.protocol.code, code.levels(1.0)) == (180.0, 4.0, "nrz", (0.8, 1.0))
-    assert code.frame.format.crc == "crc8"  # the command's CRC-8, now with a length field
-    delta = code.end_s - old.end_s
-    assert delta == (13 + 8 + 14 * 8 + 8 - 45) * 4.0
-    assert [c.t_s for c in new.setpoints[0].changes] == [400.0 + delta, 760.0 + delta, 800.0 + delta]
+def test_a_message_rides_the_first_upload_in_frames_of_three_bytes_and_moves_what_follows(sc):
+    plan = send_message(sc, "Hello, well 7!")  # 14 bytes: 5 frames, the last padded with one NUL
+    new = plan.scenario
+    assert plan.chunks == (b"Hel", b"lo,", b" we", b"ll ", b"7!\0")
+    for layer, (lo, hi) in ((1, (1.0, 2.0)), (3, (3.0, 3.7))):
+        codes = [c for c in new.setpoints[layer - 1].changes if isinstance(c, WaveCode)][:5]
+        assert [c.frame.payload for c in codes] == list(plan.chunks)
+        assert all(c.frame.format == COMMAND_FORMAT and c.Ts_s == 8.0 and c.levels(0.0) == (lo, hi) for c in codes)
+        # one after another, a slot guard (max(2 Ts, 30 s) = 30 s) apart, from the old frame's start
+        assert [c.t_s for c in codes] == [400.0 + k * (45 * 8.0 + 30.0) for k in range(5)]
+    assert plan.starts == tuple(400.0 + k * 390.0 for k in range(5))
+    # the download is left as it was; what came after the old frame (760 s) moves by the difference
+    assert new.ground_valve_changes == sc.ground_valve_changes
+    delta = (400.0 + 4 * 390.0 + 360.0) - 760.0
+    assert [c.t_s for c in new.setpoints[0].changes][5:] == [760.0 + delta, 800.0 + delta]
     assert new.duration_s == 1200.0 + delta
-    assert new.setpoints[0].changes[0].frame == sc.setpoints[0].changes[0].frame  # later frames keep theirs
+    # the demonstration frame (layers in opposite directions) keeps its payload and is not a message frame
+    trs = transmissions(new)
+    assert [tr.demonstration for tr in trs] == [False] * 6 + [True]
+    assert trs[-1].code.frame.payload == b"ok"
 
 
-def test_with_message_that_is_shorter_moves_nothing(sc):
-    new = with_message(sc, "A")
-    assert new.setpoints == sc.setpoints and new.duration_s == sc.duration_s
+def test_a_message_down_rides_the_ground_valve(sc):
+    plan = send_message(sc, "A", direction="down")
+    [code] = [c for c in plan.scenario.ground_valve_changes if isinstance(c, WaveCode)]
+    assert code.frame.payload == b"A\0\0" and (code.t_s, code.Ts_s, code.levels(1.0)) == (180.0, 4.0, (0.8, 1.0))
+    assert plan.scenario.setpoints == sc.setpoints and plan.scenario.duration_s == sc.duration_s  # no longer
+
+
+@pytest.mark.parametrize(
+    ("message", "direction", "match"),
+    [
+        ("", "up", r"message must be a non-empty text, got ''"),
+        ("a\0b", "up", r"message must not hold a NUL character"),
+        ("\ud800", "up", r"message must be text that can be sent as UTF-8"),
+        ("a", "sideways", r"direction must be one of \['up', 'down'\], got 'sideways'"),
+    ],
+)
+def test_bad_messages(sc, message, direction, match):
+    with pytest.raises(WavecodeError, match=match):
+        send_message(sc, message, direction)
+
+
+def test_a_message_needs_a_frame_to_ride(sc):
+    only_demo = sc.replace(setpoints=(sc.setpoints[0].__class__(1.0, ()), *sc.setpoints[1:]))
+    only_demo = only_demo.replace(setpoints=tuple(s.__class__(s.initial, ()) for s in sc.setpoints))
+    with pytest.raises(WavecodeError, match=r"has no upload frame meant to be decoded"):
+        send_message(only_demo.replace(ground_valve_changes=()), "x")
+    with pytest.raises(WavecodeError, match=r"has no download \(a ground-valve code\)"):
+        send_message(sc.replace(ground_valve_changes=()), "x", direction="down")
 
 
 def test_with_message_refuses_to_cut_a_square_wave(sc):
     data = copy.deepcopy(_raw())
     data["setpoints"][1]["changes"] = [
-        {"type": "square", "t_s": 300.0, "end_s": 390.0, "period_s": 20.0, "low": 1.4, "high": 1.6}
+        {"type": "square", "t_s": 300.0, "end_s": 790.0, "period_s": 20.0, "low": 1.4, "high": 1.6}
     ]
     s = _build(data)
-    with pytest.raises(WavecodeError, match=r"the square wave of layer 2 from 300 to 390 s runs across the end"):
+    with pytest.raises(WavecodeError, match=r"the square wave of layer 2 from 300 to 790 s runs across the end"):
         with_message(s, "a much longer message")
 
 

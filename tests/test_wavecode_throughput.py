@@ -54,6 +54,7 @@ frames = 2
 t_s = 10.0
 amplitude_Ts_s = 14.0
 swings = [0.7, 0.05]
+worst_case = false
 
 [controllers]
 run = ["pid"]

@@ -290,7 +290,18 @@ def _add_wavecode_parser(sub: _Sub, debug: Parser) -> None:
         help="send a scenario's wave codes, decode them from the sensors, quality figures and throughput search",
     )
     wc.add_argument("scenario", help="a shipped scenario's name or a scenario TOML file with wave codes")
-    wc.add_argument("--message", default=None, help="text (1-64 bytes, UTF-8) to send in the first frame instead")
+    wc.add_argument(
+        "--message",
+        default=None,
+        help="text (1-64 bytes, UTF-8) to send instead of the first upload frame (3 bytes a frame, in order)",
+    )
+    wc.add_argument(
+        "--direction",
+        choices=["up", "down"],
+        default="up",
+        help="where --message rides: up (the distributor's codes, read at the wellhead; default) or down "
+        "(the ground valve, read downhole)",
+    )
     wc.add_argument("--search", action="store_true", help="run the throughput search of the [throughput] table")
     wc.add_argument("--out", default=None, help="output folder (default: the scenario's outputs.dir)")
     _add_choice(wc, "--controller", _controller_kinds_or_all, default="all")

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from ..master import RunResult
     from ..scenario import Scenario
     from ..wavecode.config import ThroughputSpec
-    from ..wavecode.link import LinkResult, Transmission
+    from ..wavecode.link import LinkResult, MessagePlan, MessageReading, Transmission
     from ..wavecode.throughput import ThroughputResult
 
 __all__ = ["cmd_wavecode"]
@@ -37,6 +37,7 @@ class _Plan:
     kinds: list[str]
     out: Path
     fmu: Path | None
+    message: MessagePlan | None
 
 
 @dataclass
@@ -50,10 +51,10 @@ class _Search:
     amp: pd.DataFrame
 
 
-def _with_message(sc: Scenario, message: str) -> Scenario:
-    """The scenario with ``--message`` as the payload of its first frame."""
+def _with_message(sc: Scenario, message: str, direction: str) -> MessagePlan:
+    """The scenario with ``--message`` in the frames of its first upload meant to be decoded (or download)."""
     from ..wavecode.exceptions import WavecodeError
-    from ..wavecode.link import with_message
+    from ..wavecode.link import send_message
 
     try:
         n_bytes = len(message.encode("utf-8"))
@@ -62,7 +63,7 @@ def _with_message(sc: Scenario, message: str) -> Scenario:
     if not message or n_bytes > 64:
         raise CliError(f"--message must be 1 to 64 bytes of text (UTF-8), got {n_bytes}")
     try:
-        return with_message(sc, message)
+        return send_message(sc, message, direction)
     except WavecodeError as exc:
         raise CliError(f"--message: {exc}") from None
 
@@ -73,8 +74,10 @@ def _check_wavecode(args: argparse.Namespace, outcome: Outcome) -> _Plan:
     from ..wavecode.link import transmissions
 
     sc = load_scenario(args.scenario)
+    message = None
     if args.message is not None:
-        sc = _with_message(sc, args.message)
+        message = _with_message(sc, args.message, args.direction)
+        sc = message.scenario
     trs = transmissions(sc)
     if not trs:
         raise CliError(
@@ -95,7 +98,7 @@ def _check_wavecode(args: argparse.Namespace, outcome: Outcome) -> _Plan:
         fmu = check_fmu(Path(args.fmu), sc.n_layers, "--fmu")
     else:
         fmu = default_fmu(sc.n_layers)
-    return _Plan(sc, trs, kinds, out, fmu)
+    return _Plan(sc, trs, kinds, out, fmu, message)
 
 
 def _print_plan(plan: _Plan) -> None:
@@ -106,10 +109,14 @@ def _print_plan(plan: _Plan) -> None:
         f"{sc.duration_s:g} s, plant {'in-process' if plan.fmu is None else plan.fmu}",
         flush=True,
     )
+    starts = set(plan.message.starts) if plan.message is not None else set()
     for tr in plan.trs:
         c = tr.code
         what = f"{c.n_bits} bits ({len(c.frame.payload)} payload bytes) of {c.Ts_s:g} s, {c.protocol.code}"
-        print(f"  {tr.name} to {c.end_s:g} s: {what}, slot {tr.t_start:g}-{tr.t_end:g} s", flush=True)
+        why = " (the message)" if c.t_s in starts and plan.message and tr.link == plan.message.link else ""
+        if tr.demonstration:
+            why = " (demonstration: sent against each other to hold the whole-well flow, not read)"
+        print(f"  {tr.name} to {c.end_s:g} s: {what}, slot {tr.t_start:g}-{tr.t_end:g} s{why}", flush=True)
 
 
 def _print_limits(sc: Scenario, links: list[LinkResult]) -> None:
@@ -131,48 +138,80 @@ def _print_limits(sc: Scenario, links: list[LinkResult]) -> None:
 
 
 def _decode(
-    sc: Scenario, results: list[RunResult], kinds: list[str]
+    sc: Scenario, results: list[RunResult], kinds: list[str], message: MessagePlan | None = None
 ) -> tuple[pd.DataFrame, dict[str, list[LinkResult]]]:
     """Decode every run's frames and print them; returns the link table and each run's frames on its primary
     signal (the uplink signal, or P for a download)."""
-    from ..report import format_link_table
     from ..wavecode.link import decode_run, link_table
+    from ..wavecode.report import format_frames
 
     signals = ["Q", "P0"]
     links = {r.controller: decode_run(sc, r.table, r.controller, signals) for r in results}
-    table = link_table([lr for ls in links.values() for lr in ls])
+    every = [lr for ls in links.values() for lr in ls]
+    table = link_table(every)
+    if message is not None:  # a message's frames show their text, not an address and a value
+        starts = {round(t, 6) for t in message.starts}
+        for k, lr in enumerate(every):
+            if lr.transmission.link == message.link and round(lr.transmission.code.t_s, 6) in starts:
+                p = lr.result.payload
+                table.loc[k, "decoded"] = repr(p.rstrip(b"\0").decode("utf-8", "replace")) if p else "-"
     primary = {k: [lr for lr in ls if lr.signal in (sc.decoder.uplink_signal, "P")] for k, ls in links.items()}
     shown = table[table["signal"].isin([sc.decoder.uplink_signal, "P"])]
-    print("\n" + format_link_table(shown), flush=True)
+    print("\n" + format_frames(shown), flush=True)
     print(
         "\nSER: symbol errors / bits after the preamble; tx time: first pulse to last decided bit; travel/bit: "
         "sum |delta opening| of the nozzle commands (upload) or the ground valve (download) per bit; NRMSE: "
-        "the layer flows (upload) or the downhole pressure (download) against the ideal square wave.",
+        "the layer flows (upload) or the downhole pressure (download) against the ideal square wave; Q spread: "
+        "the true whole-well flow's 5-95 % spread over the frame, m3/h (what a demonstration frame shows: codes "
+        "sent against each other hold the whole-well flow, so the wellhead cannot read them by construction, and "
+        "the wellhead pressure and the downhole gauge, which follow Q, cannot either).",
         flush=True,
     )
     _print_limits(sc, links[kinds[0]])
     return table, primary
 
 
+def _print_message(message: MessagePlan, primary: dict[str, list[LinkResult]]) -> list[MessageReading]:
+    """The message as each controller's run delivered it, printed."""
+    from ..wavecode.link import read_message
+    from ..wavecode.report import format_message
+
+    readings = [read_message(message, links, kind) for kind, links in primary.items()]
+    print("\n" + format_message(readings, message.direction), flush=True)
+    return readings
+
+
 def _search(
     sc: Scenario, spec: ThroughputSpec, kinds: list[str], args: argparse.Namespace, fw: FusionWeights | None
 ) -> _Search:
     """The throughput search of the scenario's [throughput] table ``spec``, printed."""
-    from ..report import format_throughput
-    from ..wavecode.throughput import amplitude_table, ladder_table, search, summary_table
+    from ..wavecode.report import format_ladder, format_search
+    from ..wavecode.throughput import (
+        WORST_CASE,
+        amplitude_table,
+        configurations,
+        ladder_table,
+        plan_tasks,
+        search,
+        summary_table,
+    )
 
-    n = len(kinds) * (len(spec.Ts_s) + len(spec.swings)) * spec.frames
-    print(f"\nthroughput search: {n} trials (in-process plant, {args.workers} worker(s))", flush=True)
+    n = len(plan_tasks(sc, kinds, None)[0])
+    names = ", ".join(c.name for c in configurations(sc))
+    print(f"\nthroughput search of {names}: {n} trials (in-process plant, {args.workers} worker(s))", flush=True)
     progress = search_progress(n, enabled=not args.no_progress and sys.stderr.isatty())
     found = search(sc, kinds, workers=args.workers, weights=None if fw is None else fw.weights, progress=progress)
     summary, ladder, amp = summary_table(found), ladder_table(found), amplitude_table(found)
-    print(format_throughput(summary, spec.frames, spec.amplitude_Ts_s), flush=True)
+    n_worst = len(WORST_CASE) if spec.worst_case else 0
+    print("\n" + format_ladder(ladder), flush=True)
+    print("\n" + format_search(summary, spec.frames, n_worst, spec.amplitude_Ts_s), flush=True)
     return _Search(spec, found, summary, ladder, amp)
 
 
 def _stage_search(stage: OutputStage, sc: Scenario, s: _Search, plots: bool) -> None:
     """The throughput search's tables (and its plot) into ``stage``."""
     from ..plots import plot_throughput
+    from ..wavecode.plots import plot_waterfall
 
     s.summary.to_csv(stage.path("throughput.csv"), index=False, float_format="%.6g")
     s.ladder.to_csv(stage.path("throughput_ladder.csv"), index=False, float_format="%.6g")
@@ -187,6 +226,13 @@ def _stage_search(stage: OutputStage, sc: Scenario, s: _Search, plots: bool) -> 
             s.spec.amplitude_Ts_s,
             f"{sc.name}: throughput search ({s.spec.frames} frames per point)",
         )
+        for j, cfg in enumerate(s.found.configurations):
+            plot_waterfall(
+                {sc.name: s.ladder},
+                stage.path(f"throughput_waterfall_{j + 1}.png"),
+                cfg.name,
+                f"{sc.name}: {cfg.name}, bit and frame error rates",
+            )
 
 
 def _write(
@@ -222,7 +268,11 @@ def _write(
             None,
             csv=sc.outputs.csv,
             parquet=sc.outputs.parquet,
-            extra_meta={"fmu": None if fmu is None else str(fmu), "message": args.message},
+            extra_meta={
+                "fmu": None if fmu is None else str(fmu),
+                "message": args.message,
+                "direction": args.direction if args.message is not None else None,
+            },
         )
         return stage.commit()
 
@@ -239,7 +289,9 @@ def cmd_wavecode(args: argparse.Namespace, outcome: Outcome) -> int:
     fw = fusion_weights(sc) if "fusion" in kinds else None
     _print_plan(plan)
     results = run_scenario(sc, kinds, fmu=plan.fmu, weights=fw)
-    table, primary = _decode(sc, results, kinds)
+    table, primary = _decode(sc, results, kinds, plan.message)
+    if plan.message is not None:
+        _print_message(plan.message, primary)
     search = None
     if args.search and sc.throughput is not None:  # (checked: --search has its table)
         search = _search(sc, sc.throughput, kinds, args, fw)

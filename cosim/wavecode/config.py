@@ -40,6 +40,9 @@ measurements (the scenario's ``[anomalies]``). The tables, every key optional::
     t_s = 20.0                             # start of each trial's frame, s
     amplitude_Ts_s = 12.0                  # the bit period of the amplitude search, s (default: none)
     swings = [0.7, 0.5, 0.35, 0.25, 0.18]  # its ladder of peak-to-peak swings, m^3/h (high = low + swing)
+    worst_case = true                      # add the worst-case payloads to each rung (runs, alternating bits)
+    uploads = true                         # search every upload frame of the scenario meant to be decoded too
+                                           # (its layers, levels, line code; its own bit period on its ladder)
 
 Every value is checked here; the relations with the rest of the scenario (sampling periods that are whole
 multiples of ``te_s``, the layer number, the levels) are checked by :class:`cosim.scenario.Scenario`.
@@ -311,6 +314,10 @@ class ThroughputSpec:
     """Bit period of the smallest-amplitude search, s (None: no amplitude search)."""
     swings: tuple[float, ...] = ()
     """Ladder of peak-to-peak swings of that search, m^3/h (> 0, distinct; held largest first)."""
+    worst_case: bool = True
+    """Send the worst-case payloads (:data:`cosim.wavecode.throughput.WORST_CASE`) at every rung too."""
+    uploads: bool = True
+    """Search every upload frame of the scenario meant to be decoded too (not only ``layer``)."""
 
     def __post_init__(self) -> None:
         _count("layer", self.layer, 1)
@@ -332,6 +339,8 @@ class ThroughputSpec:
         if (self.amplitude_Ts_s is None) != (swings == ()):
             raise _Field("swings", "and amplitude_Ts_s go together: give both or neither")
         _put(self, "swings", swings)
+        _flag("worst_case", self.worst_case)
+        _flag("uploads", self.uploads)
 
 
 _THROUGHPUT_KEYS = {f for f in ThroughputSpec.__dataclass_fields__}

@@ -44,17 +44,24 @@ from ..scenario import Scenario, SetpointSchedule, Square, WaveCodeSite
 from .decoder import DecodeResult, DecoderSettings, decode, decode_many
 from .exceptions import WavecodeError
 from .limits import LimitAmplitude, ground_valve_limit, layer_limit_amplitude
-from .protocol import COMMAND_FORMAT, parse_command
+from .protocol import COMMAND_FORMAT, Frame, FrameFormat, Protocol, parse_command
 from .quality import Fidelity, bits_per_minute, command_delivery_time_s, square_wave_fidelity, valve_travel_per_bit
 from .schedule import WaveCode
 
 __all__ = [
+    "DIRECTIONS",
+    "MESSAGE_CHUNK_BYTES",
     "LinkResult",
+    "MessagePlan",
+    "MessageReading",
     "Transmission",
     "decode_run",
     "describe_payload",
     "ideal_post_valve_pressure",
     "link_table",
+    "message_chunks",
+    "read_message",
+    "send_message",
     "slot_guard_s",
     "transmissions",
     "with_message",
@@ -89,6 +96,19 @@ class Transmission:
         return tuple(s.layer for s in self.sites if s.layer is not None)
 
     @property
+    def demonstration(self) -> bool:
+        """True for an upload whose layers send the same frame in opposite directions (some inverted, some
+        not): meant to hold the whole-well flow, so that the wellhead cannot read it by construction (the
+        paper's 800-1200 s codes, Figs. 15-17). Such a frame demonstrates the whole-well flow spread
+        (:attr:`LinkResult.Q_range`); its decoding is reported but is no decoding failure."""
+        return self.link == "uplink" and len({s.code.invert for s in self.sites}) > 1
+
+    @property
+    def purpose(self) -> str:
+        """"message" (a frame meant to be decoded where it is read) or "demonstration"."""
+        return "demonstration" if self.demonstration else "message"
+
+    @property
     def name(self) -> str:
         """``"layers 1+3 at 400 s"``, ``"layer 3 at 400 s"`` or ``"ground valve at 100 s"``."""
         if self.link == "downlink":
@@ -104,9 +124,11 @@ def _plant(scenario: Scenario) -> WellParams:
     return scenario.plant
 
 
-def slot_guard_s(code: WaveCode) -> float:
-    """Time after a frame's last chip that its slot keeps, s: the lag of the channel and the last decision."""
-    return max(2.0 * code.Ts_s, 30.0)
+def slot_guard_s(code: WaveCode | float) -> float:
+    """Time after a frame's last chip that its slot keeps, s: the lag of the channel and the last decision
+    (``code``: the frame, or its bit period in s)."""
+    Ts = code.Ts_s if isinstance(code, WaveCode) else float(code)
+    return max(2.0 * Ts, 30.0)
 
 
 def transmissions(scenario: Scenario) -> tuple[Transmission, ...]:
@@ -235,6 +257,7 @@ class LinkResult:
             "code": code.protocol.code,
             "bits": code.n_bits,
             "signal": self.signal,
+            "purpose": tr.purpose,
             "verdict": r.verdict.value,
             "frame_ok": r.ok,
             "decoded": describe_payload(r),
@@ -432,50 +455,125 @@ def _shifted(ch, delta: float):
     return dataclasses.replace(ch, t_s=ch.t_s + delta)
 
 
-def with_message(scenario: Scenario, message: str) -> Scenario:
-    """The scenario with ``message`` (text, sent as UTF-8) as the payload of its first frame, every code of
-    that frame keeping its start, bit period, line code, CRC (a command's CRC-8), preamble, levels and
-    direction. When the new frame is longer, everything after the old frame's end (set-point changes, codes,
-    ground-valve changes, disturbances, outages) moves later by the difference and the run is extended by it.
+MESSAGE_CHUNK_BYTES = 3
+"""Text bytes per frame of a message. A frame of a message is laid out as the 32-bit command (Barker-13, 24
+payload bits, CRC-8: 45 bits), so that the throughput search of a frame's configuration, which sends random
+24-bit payloads and the worst-case patterns in that layout, vouches for every frame of any message. The last
+frame is padded with NUL bytes (a message holds none)."""
+
+DIRECTIONS = ("up", "down")
+"""Where ``--message`` rides: "up" (the distributor's codes, read at the wellhead) or "down" (the ground valve,
+read downhole)."""
+
+
+def message_chunks(message: str) -> tuple[bytes, ...]:
+    """``message`` as UTF-8 in frames of :data:`MESSAGE_CHUNK_BYTES` bytes, the last one padded with NUL."""
+    if not isinstance(message, str) or not message:
+        raise WavecodeError(f"message must be a non-empty text, got {message!r}")
+    if "\0" in message:
+        raise WavecodeError("message must not hold a NUL character (it pads the last frame)")
+    try:
+        data = message.encode("utf-8")
+    except UnicodeEncodeError:
+        raise WavecodeError("message must be text that can be sent as UTF-8") from None
+    n = MESSAGE_CHUNK_BYTES
+    data += bytes(-len(data) % n)
+    return tuple(data[k : k + n] for k in range(0, len(data), n))
+
+
+@dataclass(frozen=True)
+class MessagePlan:
+    """A scenario with a message in it (:func:`send_message`)."""
+
+    scenario: Scenario
+    message: str
+    direction: str
+    """"up" or "down"."""
+    chunks: tuple[bytes, ...]
+    """The payload of each frame, in order."""
+    starts: tuple[float, ...]
+    """Start of each frame, s (in the same order)."""
+
+    @property
+    def link(self) -> str:
+        return "uplink" if self.direction == "up" else "downlink"
+
+
+@dataclass(frozen=True)
+class MessageReading:
+    """A message as one controller's run delivered it (:func:`read_message`)."""
+
+    controller: str
+    text: str
+    """The decoded text; a frame not decoded gives three U+FFFD characters in its place."""
+    frames_ok: int
+    frames: int
+    symbol_errors: int
+    """Over every frame of the message (undecided bits counted as errors)."""
+    verdicts: tuple[str, ...]
+    """Each frame's verdict, in order."""
+    delivery_s: float
+    """First pulse of the first frame to the last decided bit of the last one, s (NaN if a frame failed)."""
+
+    @property
+    def ok(self) -> bool:
+        return self.frames_ok == self.frames
+
+
+def _first_frame(scenario: Scenario, link: str) -> Transmission:
+    trs = [tr for tr in transmissions(scenario) if tr.link == link and not tr.demonstration]
+    if not trs:
+        what = "upload frame meant to be decoded (a layer's code not sent against another)" if link == "uplink" else (
+            "download (a ground-valve code)"
+        )
+        raise WavecodeError(f"{scenario.source}: the scenario has no {what} to carry the message")
+    return trs[0]
+
+
+def send_message(scenario: Scenario, message: str, direction: str = "up") -> MessagePlan:
+    """The scenario with ``message`` (text, sent as UTF-8) in the frames of its first upload meant to be
+    decoded (``direction="up"``; the first frame that no layer sends against another) or of its first download
+    (``"down"``), in frames of :data:`MESSAGE_CHUNK_BYTES` bytes sent one after another, each by every code of
+    that frame with its bit period, line code, preamble, levels and direction, a slot guard
+    (:func:`slot_guard_s`) apart. When the frames take longer than the old one, everything after the old frame's
+    end (set-point changes, codes, ground-valve changes, disturbances, outages) moves later by the difference
+    and the run is extended by it.
 
     Raises
     ------
     WavecodeError
-        The scenario has no wave code, the message is not text or longer than 64 bytes, or a square wave runs
-        across the old frame's end (it cannot be moved in part).
+        The direction is not "up" or "down", the scenario has no frame to carry the message, the message is not
+        text, or a square wave runs across the old frame's end (it cannot be moved in part).
     """
-    if not isinstance(message, str) or not message:
-        raise WavecodeError(f"message must be a non-empty text, got {message!r}")
-    trs = transmissions(scenario)
-    if not trs:
-        raise WavecodeError(f"{scenario.source}: the scenario has no wave code to carry the message")
-    first = trs[0]
+    if direction not in DIRECTIONS:
+        raise WavecodeError(f"direction must be one of {list(DIRECTIONS)}, got {direction!r}")
+    chunks = message_chunks(message)
+    link = "uplink" if direction == "up" else "downlink"
+    first = _first_frame(scenario, link)
     old_end = first.code.end_s
-    new = {}
-    for site in first.sites:
-        c = site.code
-        fmt = c.protocol.format
-        crc = "crc8" if fmt.payload_bytes is not None else fmt.crc
-        new[(site.link, site.layer, site.index)] = WaveCode.from_message(
-            message,
-            c.t_s,
-            c.Ts_s,
-            code=c.protocol.code,
-            crc=crc,
-            preamble=fmt.preamble,  # type: ignore[arg-type]  # from_message takes a preamble's bits too
-            low=c.low,
-            high=c.high,
-            amplitude=c.amplitude,
-            invert=c.invert,
-        )
-    delta = max(0.0, next(iter(new.values())).end_s - old_end)
+    code0 = first.code
+    starts: list[float] = []
+    new: dict[tuple[str, int | None, int], list[WaveCode]] = {}
+    t = code0.t_s
+    for chunk in chunks:
+        starts.append(t)
+        for site in first.sites:
+            c = site.code
+            fmt = FrameFormat(preamble=c.protocol.format.preamble, crc="crc8", payload_bytes=MESSAGE_CHUNK_BYTES)
+            frame = Frame(chunk, fmt)  # the command's layout (COMMAND_FORMAT with a Barker-13 preamble)
+            protocol = Protocol(c.Ts_s, c.protocol.code, frame.format)
+            wc = WaveCode(t, protocol, frame, c.low, c.high, c.amplitude, c.invert)
+            new.setdefault((site.link, site.layer, site.index), []).append(wc)
+        t = wc.end_s + slot_guard_s(wc)
+    last_end = max(c.end_s for cs in new.values() for c in cs)
+    delta = max(0.0, last_end - old_end)
 
     def moved(changes, link: str, layer: int | None):
-        out = []
+        out: list[Any] = []
         for j, ch in enumerate(changes):
             key = (link, layer, j)
             if key in new:
-                out.append(new[key])
+                out.extend(new[key])
             elif delta and ch.t_s >= old_end - 1e-9:
                 out.append(_shifted(ch, delta))
             elif delta and isinstance(ch, Square) and ch.end_s > old_end + 1e-9:
@@ -497,12 +595,48 @@ def with_message(scenario: Scenario, message: str) -> Scenario:
     outages = tuple(_shifted(o, delta) if delta and o.t_s >= old_end - 1e-9 else o for o in an.outages)
     te = scenario.te_s
     duration = math.ceil((scenario.duration_s + delta) / te - 1e-9) * te
-    last = max([c.end_s for c in new.values()] + [0.0])
-    duration = max(duration, math.ceil(last / te - 1e-9) * te)
-    return scenario.replace(
+    duration = max(duration, math.ceil((last_end + slot_guard_s(code0)) / te - 1e-9) * te)
+    sc = scenario.replace(
         setpoints=setpoints,
         ground_valve_changes=gv,
         disturbances=dist,
         anomalies=dataclasses.replace(an, outages=outages),
         duration_s=float(duration),
     )
+    return MessagePlan(sc, message, direction, chunks, tuple(starts))
+
+
+def with_message(scenario: Scenario, message: str, direction: str = "up") -> Scenario:
+    """:func:`send_message`'s scenario."""
+    return send_message(scenario, message, direction).scenario
+
+
+def read_message(plan: MessagePlan, links: Sequence[LinkResult], controller: str = "") -> MessageReading:
+    """The message of ``plan`` as one run's decoded frames ``links`` (:func:`decode_run` of
+    ``plan.scenario``, on the signal the link is read from) delivered it."""
+    by_start = {
+        round(lr.transmission.code.t_s, 6): lr
+        for lr in links
+        if lr.transmission.link == plan.link and (not controller or lr.controller == controller)
+    }
+    data = b""
+    verdicts, ok, errors = [], 0, 0
+    first_t, last_t = math.nan, math.nan
+    for k, t0 in enumerate(plan.starts):
+        lr = by_start.get(round(t0, 6))
+        if lr is None:
+            raise WavecodeError(f"no decoded frame at {t0:g} s (frame {k + 1} of the message) among the links")
+        r = lr.result
+        verdicts.append(r.verdict.value)
+        errors += int(r.symbol_errors)
+        if r.ok and r.payload is not None:
+            ok += 1
+            data += r.payload
+        else:
+            data += b"\xff" * MESSAGE_CHUNK_BYTES
+        if k == 0:
+            first_t = t0
+        last_t = r.t_last_bit_s
+    text = data.rstrip(b"\0").decode("utf-8", errors="replace")
+    delivery = last_t - first_t if ok == len(plan.starts) else math.nan
+    return MessageReading(controller, text, ok, len(plan.starts), errors, tuple(verdicts), float(delivery))

@@ -19,6 +19,19 @@ one does too (a user picking it can rely on the longer ones), the payload bits p
 the K frames of payload bits over transmission time) and the line rate ``60 / Ts``; the symbol error rate and
 the frame success at every rung (:func:`ladder_table`); and the smallest swing at which all K frames decode at
 ``amplitude_Ts_s`` (with every larger swing decoding too).
+
+*What is searched* (:func:`configurations`): the table's own sender (``layer`` between ``low`` and ``high``,
+every other layer at its initial set-point) and, with ``uploads = true`` (the default), every upload frame of
+the scenario meant to be decoded (:attr:`cosim.wavecode.link.Transmission.demonstration` is false): its
+layers, their levels and directions, the line code, the preamble and the frame layout, every other layer held
+at its set-point at the frame's start. A frame's own bit period is added to its ladder, so that the search says
+whether the frame as shipped is reliable (:func:`summary_table`, ``vouched``).
+
+*What is sent* per rung: K random payloads (seeds ``seed .. seed + K - 1``) and, with ``worst_case = true``
+(the default), the worst-case bit patterns of :data:`WORST_CASE` (long runs of equal bits for NRZ's drifting
+threshold, alternating bits for the channel's lag), each with its own noise seed. A rung's frame error rate
+comes with its two-sided 95 % Clopper-Pearson interval (:func:`clopper_pearson`); with no failure in ``n``
+frames the upper bound is ``1 - 0.025^(1/n)`` (0.31 for 10 frames, 0.21 for 16).
 """
 
 from __future__ import annotations
@@ -42,18 +55,27 @@ from ..scenario import Scenario, SetpointSchedule
 from .config import ThroughputSpec
 from .exceptions import WavecodeError
 from .limits import steady_openings
-from .link import decode_run, slot_guard_s
+from .link import MESSAGE_CHUNK_BYTES, Transmission, decode_run, slot_guard_s, transmissions
+from .protocol import COMMAND_FORMAT, bits_to_bytes
 from .schedule import WaveCode
 
 __all__ = [
+    "WORST_CASE",
+    "Configuration",
+    "Sender",
     "ThroughputResult",
     "TrialResult",
     "amplitude_table",
+    "clopper_pearson",
+    "configurations",
+    "group_delivery_time_s",
     "ladder_table",
+    "plan_tasks",
     "run_trial",
     "search",
     "summary_table",
     "trial_code",
+    "trial_codes",
     "trial_scenario",
 ]
 
@@ -75,7 +97,124 @@ def _plant(scenario: Scenario) -> WellParams:
     return scenario.plant
 
 
-def _check_trial_args(Ts_s: float, seed: int, swing: float | None) -> None:
+def _pattern_bits(name: str, n_bits: int) -> tuple[int, ...]:
+    half = n_bits // 2
+    return {
+        "zeros": (0,) * n_bits,
+        "ones": (1,) * n_bits,
+        "alternating": (1, 0) * half + (1,) * (n_bits % 2),
+        "alternating_inverse": (0, 1) * half + (0,) * (n_bits % 2),
+        "run_zeros_ones": (0,) * half + (1,) * (n_bits - half),
+        "run_ones_zeros": (1,) * half + (0,) * (n_bits - half),
+    }[name]
+
+
+WORST_CASE = ("zeros", "ones", "alternating", "alternating_inverse", "run_zeros_ones", "run_ones_zeros")
+"""The worst-case payload patterns of a search: every payload bit 0, every bit 1, alternating from 1 and from
+0, and half the bits 0 then the other half 1 and the reverse (the longest runs a payload can hold). The CRC
+that follows is the frame's own."""
+
+
+@dataclass(frozen=True)
+class Sender:
+    """One layer of a searched configuration: it codes between ``low`` and ``high`` (m^3/h), inverted or not."""
+
+    layer: int
+    low: float
+    high: float
+    invert: bool = False
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """What one search sends (see the module docstring): the coding layers, the held set-points, the frame."""
+
+    name: str
+    """``"[throughput] layer 3"`` or the scenario frame's name (``"layers 1+3 at 400 s"``)."""
+    senders: tuple[Sender, ...]
+    setpoints: tuple[float, ...]
+    """Every layer's set-point outside the code (held), m^3/h."""
+    ground_valve: float
+    code: str
+    """Line code."""
+    preamble: str | tuple[int, ...]
+    payload_bytes: int
+    """0: a 32-bit command's layout (24 payload bits, CRC-8); n: an n-byte message frame with ``crc``."""
+    crc: str
+    Ts_s: tuple[float, ...]
+    """The ladder of bit periods, longest first."""
+    frame_Ts_s: float | None = None
+    """The bit period the scenario's frame runs at (None: the table's own configuration)."""
+
+    @property
+    def swing(self) -> float:
+        """Peak-to-peak swing of the first sender, m^3/h."""
+        return self.senders[0].high - self.senders[0].low
+
+
+def _table_configuration(scenario: Scenario, tp: ThroughputSpec) -> Configuration:
+    r = tuple(float(s.initial) for s in scenario.setpoints)
+    return Configuration(
+        f"[throughput] layer {tp.layer}",
+        (Sender(tp.layer, tp.low, tp.high),),
+        r,
+        scenario.ground_valve,
+        tp.code,
+        tp.preamble,
+        tp.payload_bytes,
+        tp.crc,
+        tp.Ts_s,
+    )
+
+
+def _frame_configuration(scenario: Scenario, tr: Transmission, ladder: tuple[float, ...]) -> Configuration:
+    code = tr.code
+    r, beta0 = scenario.operating_point(code.t_s, tr.sites)
+    senders = []
+    for site in tr.sites:
+        layer = site.layer
+        if layer is None:  # an upload's sites are layers
+            continue
+        lo, hi = site.code.levels(float(r[layer - 1]))
+        senders.append(Sender(layer, lo, hi, site.code.invert))
+    fmt = code.protocol.format
+    command = fmt.payload_bytes == COMMAND_FORMAT.payload_bytes and fmt.crc == COMMAND_FORMAT.crc
+    n = 0 if command else len(code.frame.payload)
+    crc = "crc8" if command else fmt.crc
+    return Configuration(
+        tr.name,
+        tuple(senders),
+        tuple(float(x) for x in r),
+        float(beta0),
+        code.protocol.code,
+        fmt.preamble,
+        n,
+        crc,
+        tuple(sorted({*ladder, code.Ts_s}, reverse=True)),
+        code.Ts_s,
+    )
+
+
+def configurations(scenario: Scenario) -> tuple[Configuration, ...]:
+    """The configurations the search of ``scenario`` covers (see the module docstring): the table's own, then
+    each upload frame meant to be decoded, in time order (a frame equal to one before it in everything but its
+    start is searched once, under the first one's name)."""
+    tp = _spec(scenario)
+    out = [_table_configuration(scenario, tp)]
+    if tp.uploads:
+        seen = set()
+        for tr in transmissions(scenario):
+            if tr.link != "uplink" or tr.demonstration:
+                continue
+            c = _frame_configuration(scenario, tr, tp.Ts_s)
+            key = (c.senders, c.setpoints, c.ground_valve, c.code, c.preamble, c.payload_bytes, c.crc, c.Ts_s)
+            if key not in seen:
+                seen.add(key)
+                out.append(c)
+    return tuple(out)
+
+
+def _check_trial_args(Ts_s: float, seed: int, swing: float | None, pattern: str | None = None) -> None:
     if isinstance(Ts_s, bool) or not isinstance(Ts_s, int | float) or not (math.isfinite(Ts_s) and Ts_s > 0):
         raise WavecodeError(f"Ts_s must be a finite number > 0 s, got {Ts_s!r}")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
@@ -84,40 +223,88 @@ def _check_trial_args(Ts_s: float, seed: int, swing: float | None) -> None:
         isinstance(swing, bool) or not isinstance(swing, int | float) or not (math.isfinite(swing) and swing > 0)
     ):
         raise WavecodeError(f"swing must be a finite number > 0 m3/h or None, got {swing!r}")
+    if pattern is not None and pattern not in WORST_CASE:
+        raise WavecodeError(f"pattern must be None (a random payload) or one of {list(WORST_CASE)}, got {pattern!r}")
 
 
-def trial_code(scenario: Scenario, Ts_s: float, seed: int, swing: float | None = None) -> WaveCode:
-    """The frame of the trial ``seed``: a random command (or message) of the ``[throughput]`` table at ``Ts_s``,
-    between ``low`` and ``high`` (or ``low + swing``)."""
-    tp = _spec(scenario)
-    _check_trial_args(Ts_s, seed, swing)
+def _payload(config: Configuration, seed: int, pattern: str | None) -> bytes:
+    n = config.payload_bytes or COMMAND_FORMAT.payload_bytes or 3
+    if pattern is not None:
+        return bits_to_bytes(_pattern_bits(pattern, 8 * n))
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), _MESSAGE_TAG]))
-    high = tp.high if swing is None else tp.low + float(swing)
-    if tp.payload_bytes == 0:
+    if config.payload_bytes == 0:
         address, value = int(rng.integers(0, 256)), int(rng.integers(0, 65536))
-        return WaveCode.from_command(
-            address, value, tp.t_s, float(Ts_s), code=tp.code, preamble=tp.preamble, low=tp.low, high=high
-        )
-    payload = bytes(rng.integers(0, 256, tp.payload_bytes, dtype=np.uint8).tolist())
-    return WaveCode.from_message(
-        payload, tp.t_s, float(Ts_s), crc=tp.crc, code=tp.code, preamble=tp.preamble, low=tp.low, high=high
-    )
+        return bytes([address]) + value.to_bytes(2, "big")
+    return bytes(rng.integers(0, 256, n, dtype=np.uint8).tolist())
 
 
-def trial_scenario(scenario: Scenario, Ts_s: float, seed: int, swing: float | None = None) -> Scenario:
+def trial_codes(
+    scenario: Scenario,
+    Ts_s: float,
+    seed: int,
+    swing: float | None = None,
+    config: Configuration | None = None,
+    pattern: str | None = None,
+) -> dict[int, WaveCode]:
+    """The codes of one trial by layer: the payload of ``pattern`` (a name of :data:`WORST_CASE`) or, without
+    one, a random command (or message) drawn from ``seed``, at ``Ts_s``, in the frame of ``config`` (default:
+    the ``[throughput]`` table's own), sent by each of its senders; ``swing`` moves the first sender's high
+    level to ``low + swing``."""
+    tp = _spec(scenario)
+    _check_trial_args(Ts_s, seed, swing, pattern)
+    cfg = config if config is not None else _table_configuration(scenario, tp)
+    payload = _payload(cfg, seed, pattern)
+    out = {}
+    for k, snd in enumerate(cfg.senders):
+        high = snd.low + float(swing) if (swing is not None and k == 0) else snd.high
+        kw = {"code": cfg.code, "low": snd.low, "high": high, "invert": snd.invert}
+        if cfg.payload_bytes == 0:
+            out[snd.layer] = WaveCode.from_command(
+                payload[0], int.from_bytes(payload[1:], "big"), tp.t_s, float(Ts_s), preamble=cfg.preamble, **kw
+            )
+        else:
+            out[snd.layer] = WaveCode.from_message(
+                payload, tp.t_s, float(Ts_s), crc=cfg.crc, preamble=cfg.preamble, **kw  # type: ignore[arg-type]
+            )
+    return out
+
+
+def trial_code(
+    scenario: Scenario,
+    Ts_s: float,
+    seed: int,
+    swing: float | None = None,
+    config: Configuration | None = None,
+    pattern: str | None = None,
+) -> WaveCode:
+    """The frame of the trial ``seed`` as its first sender sends it (:func:`trial_codes`)."""
+    return next(iter(trial_codes(scenario, Ts_s, seed, swing, config, pattern).values()))
+
+
+def trial_scenario(
+    scenario: Scenario,
+    Ts_s: float,
+    seed: int,
+    swing: float | None = None,
+    config: Configuration | None = None,
+    pattern: str | None = None,
+) -> Scenario:
     """The scenario of one trial (see the module docstring); checked like any scenario (the code's limits)."""
     tp = _spec(scenario)
-    code = trial_code(scenario, Ts_s, seed, swing)
+    cfg = config if config is not None else _table_configuration(scenario, tp)
+    codes = trial_codes(scenario, Ts_s, seed, swing, cfg, pattern)
     setpoints = tuple(
-        SetpointSchedule(s.initial, (code,) if i + 1 == tp.layer else ()) for i, s in enumerate(scenario.setpoints)
+        SetpointSchedule(cfg.setpoints[i], (codes[i + 1],) if i + 1 in codes else ()) for i in range(len(cfg.setpoints))
     )
-    r = np.array([s.initial for s in scenario.setpoints])
-    st = steady_openings(_plant(scenario), r, scenario.ground_valve)
+    r = np.array(cfg.setpoints)
+    st = steady_openings(_plant(scenario), r, cfg.ground_valve)
     openings = tuple(float(b) for b in np.clip(st.beta, 0.0, 1.0)) if st.reachable else scenario.initial_openings
     te = scenario.te_s
-    duration = math.ceil((code.end_s + slot_guard_s(code)) / te - 1e-9) * te
+    end = max(c.end_s + slot_guard_s(c) for c in codes.values())
+    duration = math.ceil(end / te - 1e-9) * te
     return scenario.replace(
         setpoints=setpoints,
+        ground_valve=cfg.ground_valve,
         ground_valve_changes=(),
         disturbances=(),
         duration_s=duration,
@@ -147,8 +334,12 @@ class TrialResult:
     """Payload bits per minute of the decoded frame (0 if not decoded)."""
     valve_travel_per_bit: float
     nrmse: float
-    """Square-wave fidelity of the coding layer's flow (normalised RMS error)."""
+    """Square-wave fidelity of the coding layers' flows (the largest normalised RMS error)."""
     overshoot_pct: float
+    config: str = ""
+    """Name of the searched configuration (:class:`Configuration`)."""
+    payload: str = "random"
+    """"random" (drawn from the seed) or the name of a worst-case pattern (:data:`WORST_CASE`)."""
 
 
 def run_trial(
@@ -159,6 +350,8 @@ def run_trial(
     swing: float | None = None,
     weights: Sequence[float] | None = None,
     fmu=None,
+    config: Configuration | None = None,
+    pattern: str | None = None,
 ) -> TrialResult:
     """Run and decode one trial (see the module docstring).
 
@@ -179,9 +372,14 @@ def run_trial(
         many trials).
     fmu : path, optional
         The plant FMU (default: the plant in-process).
+    config : Configuration, optional
+        What is sent (default: the ``[throughput]`` table's own configuration).
+    pattern : str, optional
+        A worst-case payload (:data:`WORST_CASE`) instead of the random one of ``seed``.
     """
     tp = _spec(scenario)
-    sc = trial_scenario(scenario, Ts_s, seed, swing)
+    cfg = config if config is not None else _table_configuration(scenario, tp)
+    sc = trial_scenario(scenario, Ts_s, seed, swing, cfg, pattern)
     plant = make_plant(sc, fmu)
     try:
         model = _design_model(sc)
@@ -193,7 +391,7 @@ def run_trial(
     return TrialResult(
         controller=controller,
         Ts_s=float(Ts_s),
-        swing=float(swing) if swing is not None else tp.high - tp.low,
+        swing=float(swing) if swing is not None else cfg.swing,
         seed=int(seed),
         verdict=str(row["verdict"]),
         ok=bool(row["frame_ok"]),
@@ -206,6 +404,8 @@ def run_trial(
         valve_travel_per_bit=float(row["valve_travel_per_bit"]),
         nrmse=float(row["nrmse"]),
         overshoot_pct=float(row["overshoot_pct"]),
+        config=cfg.name,
+        payload=pattern or "random",
     )
 
 
@@ -224,13 +424,46 @@ def _design_model(scenario: Scenario) -> LinearModel:
     return _MODELS[key]
 
 
-#: One trial as a picklable task: (scenario, controller, Ts_s, seed, swing, fusion weights).
-_Task = tuple[Scenario, str, float, int, float | None, Sequence[float] | None]
+#: One trial as a picklable task: (scenario, controller, Ts_s, seed, swing, fusion weights, configuration,
+#: worst-case pattern).
+_Task = tuple[Scenario, str, float, int, float | None, Sequence[float] | None, Configuration, str | None]
 
 
 def _trial_task(args: _Task) -> TrialResult:
-    scenario, controller, Ts_s, seed, swing, weights = args
-    return run_trial(scenario, controller, Ts_s, seed, swing, weights)
+    scenario, controller, Ts_s, seed, swing, weights, config, pattern = args
+    return run_trial(scenario, controller, Ts_s, seed, swing, weights, config=config, pattern=pattern)
+
+
+def _payloads(scenario: Scenario, tp: ThroughputSpec) -> list[tuple[int, str | None]]:
+    """(seed, pattern) of every frame of a rung: K random payloads, then the worst-case patterns (each with a
+    noise seed of its own, after the random ones)."""
+    out: list[tuple[int, str | None]] = [(scenario.seed + k, None) for k in range(tp.frames)]
+    if tp.worst_case:
+        out += [(scenario.seed + tp.frames + j, name) for j, name in enumerate(WORST_CASE)]
+    return out
+
+
+def plan_tasks(scenario: Scenario, kinds: Sequence[str], w, amplitude: bool = True) -> tuple[list[_Task], int]:
+    """Every trial of a search, and how many of them belong to the bit-period ladders."""
+    tp = _spec(scenario)
+    payloads = _payloads(scenario, tp)
+    configs = configurations(scenario)
+    tasks: list[_Task] = [
+        (scenario, kind, Ts, s, None, w if kind == "fusion" else None, cfg, pat)
+        for cfg in configs
+        for kind in kinds
+        for Ts in cfg.Ts_s
+        for s, pat in payloads
+    ]
+    n_ladder = len(tasks)
+    if amplitude and tp.amplitude_Ts_s is not None:
+        tasks += [
+            (scenario, kind, tp.amplitude_Ts_s, s, sw, w if kind == "fusion" else None, configs[0], pat)
+            for kind in kinds
+            for sw in tp.swings
+            for s, pat in payloads
+        ]
+    return tasks, n_ladder
 
 
 @dataclass(frozen=True)
@@ -244,8 +477,11 @@ class ThroughputResult:
     amplitude_trials: tuple[TrialResult, ...]
     """The swing ladder's trials at ``amplitude_Ts_s`` (empty without an amplitude search)."""
     frames: int
+    """K: random payloads per rung (the worst-case patterns come on top)."""
     weights: tuple[float, ...] | None
     """Fusion weights used (None without a fusion)."""
+    configurations: tuple[Configuration, ...] = ()
+    """What was searched (:func:`configurations`), the table's own first."""
 
     def trials_frame(self) -> pd.DataFrame:
         """All trials as a table (``search`` = "Ts" or "swing")."""
@@ -290,21 +526,7 @@ def search(
     w = None
     if "fusion" in kinds:
         w = fusion_weights(scenario, weights).weights
-    seeds = [scenario.seed + k for k in range(tp.frames)]
-    tasks: list[_Task] = [
-        (scenario, kind, Ts, s, None, w if kind == "fusion" else None)
-        for kind in kinds
-        for Ts in tp.Ts_s
-        for s in seeds
-    ]
-    n_ladder = len(tasks)
-    if amplitude and tp.amplitude_Ts_s is not None:
-        tasks += [
-            (scenario, kind, tp.amplitude_Ts_s, s, sw, w if kind == "fusion" else None)
-            for kind in kinds
-            for sw in tp.swings
-            for s in seeds
-        ]
+    tasks, n_ladder = plan_tasks(scenario, kinds, w, amplitude)
     results: list[TrialResult] = []
     if workers == 1:
         for task in tasks:
@@ -324,29 +546,69 @@ def search(
         amplitude_trials=tuple(results[n_ladder:]),
         frames=tp.frames,
         weights=None if w is None else tuple(float(x) for x in w),
+        configurations=configurations(scenario),
     )
 
 
-def ladder_table(result: ThroughputResult, key: str = "Ts_s") -> pd.DataFrame:
-    """Per controller and rung (``key`` "Ts_s" or "swing"): frames decoded, frame success, symbol error rate
-    (over all K frames, undecided bits counted as errors) and the mean payload bits per minute."""
+def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The exact (Clopper-Pearson) two-sided interval of a proportion with ``k`` events in ``n`` trials."""
+    from scipy.stats import binomtest
+
+    if n < 1 or not 0 <= k <= n:
+        raise WavecodeError(f"need 0 <= k <= n and n >= 1, got k = {k!r}, n = {n!r}")
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="exact")
+    return float(ci.low), float(ci.high)
+
+
+def _trials_df(result: ThroughputResult, key: str) -> pd.DataFrame:
     trials = result.trials if key == "Ts_s" else result.amplitude_trials
-    df = pd.DataFrame([asdict(t) for t in trials])
+    return pd.DataFrame([asdict(t) for t in trials])
+
+
+def ladder_table(result: ThroughputResult, key: str = "Ts_s") -> pd.DataFrame:
+    """Per configuration, controller and rung (``key`` "Ts_s" or "swing"): frames sent (random and worst-case),
+    frames decoded, frame success, the frame error rate ``fer`` with its 95 % Clopper-Pearson bounds, the
+    worst-case frames decoded, the bit error rate ``ber`` (bit errors over all bits after the preamble of every
+    frame, undecided bits counted as errors) and the mean payload bits per minute."""
+    df = _trials_df(result, key)
     if df.empty:
         return df
-    g = df.groupby(["controller", key], sort=False)
+    g = df.groupby(["config", "controller", key], sort=False)
     out = pd.DataFrame(
         {
             "frames": g.size(),
             "frames_ok": g["ok"].sum(),
             "frame_success": g["ok"].mean(),
+            "worst_case": g["payload"].agg(lambda p: int((p != "random").sum())),
+            "worst_case_ok": g.apply(lambda d: int(d.loc[d["payload"] != "random", "ok"].sum()), include_groups=False),
+            "ber": g["symbol_errors"].sum() / g["n_bits"].sum(),
             "ser": g["symbol_errors"].sum() / g["n_bits"].sum(),
             "bits_per_min": g["bits_per_min"].mean(),
             "valve_travel_per_bit": g["valve_travel_per_bit"].mean(),
             "nrmse": g["nrmse"].mean(),
         }
     ).reset_index()
+    bounds = [clopper_pearson(int(n - k), int(n)) for n, k in zip(out["frames"], out["frames_ok"], strict=True)]
+    out.insert(6, "fer", 1.0 - out["frame_success"])
+    out.insert(7, "fer_low95", [b[0] for b in bounds])
+    out.insert(8, "fer_high95", [b[1] for b in bounds])
     return out
+
+
+GROUP_BYTES = 3 * 2 * 2
+"""One "group of layer data" of the field: 3 layers x (flow, pressure), 16-bit values, 12 bytes."""
+
+
+def group_delivery_time_s(Ts_s: float, tx_time_s: float, n_bytes: int = GROUP_BYTES) -> float:
+    """Time to deliver ``n_bytes`` of data in message frames (:data:`cosim.wavecode.link.MESSAGE_CHUNK_BYTES`
+    per frame, the command's 45-bit layout) at the bit period ``Ts_s``, s: the frames sent one after another a
+    slot guard apart, the last one done ``tx_time_s`` (first pulse to last decided bit, measured) after it
+    starts. 12 bytes in 4 frames at 8 s: 3 (360 + 30) + 361 s = 0.43 h."""
+    if not (math.isfinite(Ts_s) and Ts_s > 0 and math.isfinite(tx_time_s) and tx_time_s > 0):
+        return math.nan
+    n_frames = math.ceil(n_bytes / MESSAGE_CHUNK_BYTES)
+    duration = COMMAND_FORMAT.n_bits(MESSAGE_CHUNK_BYTES) * Ts_s
+    return (n_frames - 1) * (duration + slot_guard_s(Ts_s)) + tx_time_s
 
 
 def _smallest_reliable(rungs: pd.DataFrame, key: str) -> float:
@@ -361,28 +623,47 @@ def _smallest_reliable(rungs: pd.DataFrame, key: str) -> float:
 
 
 def summary_table(result: ThroughputResult) -> pd.DataFrame:
-    """One row per controller: the shortest reliable bit period, its payload bits per minute and line rate, the
-    symbol error rate and valve travel per bit there, and the smallest reliable swing at ``amplitude_Ts_s``."""
+    """One row per configuration and controller: the shortest reliable bit period (every frame, random and
+    worst-case, decoded there and at every longer rung), its payload bits per minute and line rate, the frame
+    error rate's 95 % upper bound and the bit error rate there, the valve travel per bit; for a scenario's
+    frame its bit period and ``vouched`` (it is at or above the shortest reliable one); for the table's own
+    configuration the smallest reliable swing at ``amplitude_Ts_s``."""
     ladder = ladder_table(result, "Ts_s")
     amp = ladder_table(result, "swing")
+    frame_Ts = {c.name: c.frame_Ts_s for c in result.configurations}
+    trials = _trials_df(result, "Ts_s")
     rows = []
-    for kind in result.controllers:
-        rungs = ladder[ladder["controller"] == kind]
-        ts = _smallest_reliable(rungs, "Ts_s")
-        at = rungs[rungs["Ts_s"] == ts]
-        row = {
-            "controller": kind,
-            "Ts_min_s": ts,
-            "bits_per_min": float(at["bits_per_min"].iloc[0]) if len(at) else 0.0,
-            "line_rate_bits_per_min": 60.0 / ts if math.isfinite(ts) else 0.0,
-            "ser_at_Ts_min": float(at["ser"].iloc[0]) if len(at) else math.nan,
-            "valve_travel_per_bit": float(at["valve_travel_per_bit"].iloc[0]) if len(at) else math.nan,
-            "frames_ok": int(rungs["frames_ok"].sum()),
-            "frames": int(rungs["frames"].sum()),
-        }
-        if not amp.empty:
-            row["swing_min_m3h"] = _smallest_reliable(amp[amp["controller"] == kind], "swing")
-        rows.append(row)
+    names = list(dict.fromkeys(ladder["config"])) if len(ladder) else []
+    for name in names:
+        for kind in result.controllers:
+            rungs = ladder[(ladder["config"] == name) & (ladder["controller"] == kind)]
+            ts = _smallest_reliable(rungs, "Ts_s")
+            at = rungs[rungs["Ts_s"] == ts]
+            fts = frame_Ts.get(name)
+            row = {
+                "config": name,
+                "controller": kind,
+                "Ts_min_s": ts,
+                "bits_per_min": float(at["bits_per_min"].iloc[0]) if len(at) else 0.0,
+                "line_rate_bits_per_min": 60.0 / ts if math.isfinite(ts) else 0.0,
+                "frames_at_Ts_min": int(at["frames"].iloc[0]) if len(at) else 0,
+                "fer_high95_at_Ts_min": float(at["fer_high95"].iloc[0]) if len(at) else math.nan,
+                "ser_at_Ts_min": float(at["ser"].iloc[0]) if len(at) else math.nan,
+                "valve_travel_per_bit": float(at["valve_travel_per_bit"].iloc[0]) if len(at) else math.nan,
+                "frames_ok": int(rungs["frames_ok"].sum()),
+                "frames": int(rungs["frames"].sum()),
+                "frame_Ts_s": math.nan if fts is None else float(fts),
+                "vouched": bool(fts is not None and math.isfinite(ts) and fts >= ts - 1e-9),
+            }
+            done = trials[
+                (trials["config"] == name) & (trials["controller"] == kind) & (trials["Ts_s"] == ts) & trials["ok"]
+            ]
+            tx = float(done["transmission_time_s"].mean()) if len(done) else math.nan
+            row["group_time_h"] = group_delivery_time_s(ts, tx) / 3600.0
+            if not amp.empty:
+                sub = amp[(amp["config"] == name) & (amp["controller"] == kind)]
+                row["swing_min_m3h"] = _smallest_reliable(sub, "swing") if len(sub) else math.nan
+            rows.append(row)
     return pd.DataFrame(rows)
 
 
