@@ -83,7 +83,7 @@ def paper(built_fmu):
 @pytest.mark.slow
 def test_paper_wavecode(paper):
     t = paper["paper_wavecode"][2]
-    frames = ["ground valve at 180 s", "layers 1+3 at 400 s", "layers 1+3 at 800 s"]
+    frames = ["ground valve at 180 s", "layers 1+3 at 400 s", "layers 1+3 at 900 s"]
     assert sorted(set(t.index.get_level_values(1))) == frames
     for kind in ("pid", "mpc", "cascade", "fusion"):
         # the download decodes whatever controller holds the layer flows
@@ -92,7 +92,10 @@ def test_paper_wavecode(paper):
         # opposite-direction window by far less (the paper's "constant whole-well flow")
         same, opposite = t.loc[(kind, frames[1]), "Q_range"], t.loc[(kind, frames[2]), "Q_range"]
         assert 1.5 < same < 2.1 and opposite < 0.2 * same, (kind, same, opposite)
-    # 8 s bits: the fusion and the MPC decode the same-direction frame, the PID and the cascade do not
+    # 10 s bits (the search's choice for this frame): the fusion and the MPC decode it, the PID and the cascade
+    # do not; the opposite-direction frame is a demonstration, read by no one
+    assert (t.xs(frames[2], level=1)["purpose"] == "demonstration").all()
+    assert (t.xs(frames[1], level=1)["purpose"] == "message").all()
     for kind in ("mpc", "fusion"):
         assert t.loc[(kind, frames[1]), "decoded"] == "address 3, value 3000"
         assert t.loc[(kind, frames[1]), "symbol_errors"] == 0
@@ -109,15 +112,13 @@ def test_paper_wavecode(paper):
 def test_paper_wavecode_mismatch(paper):
     sc, _, t = paper["paper_wavecode_mismatch"]
     assert sc.mismatch.any
-    frames = ["ground valve at 180 s", "layers 1+3 at 400 s", "layers 1+3 at 800 s"]
-    nominal = paper["paper_wavecode"][2]
+    frames = ["ground valve at 180 s", "layers 1+3 at 400 s", "layers 1+3 at 1170 s"]
     kinds = ("pid", "mpc", "cascade", "fusion")
     for kind in kinds:
         assert t.loc[(kind, frames[0]), "decoded"] == "address 2, value 1500", kind  # the download still works
-        # the 8 s bits chosen on the nominal plant carry no upload under the mismatch (12 s are needed)
-        assert not t.loc[(kind, frames[1]), "frame_ok"] and not t.loc[(kind, frames[2]), "frame_ok"], kind
-        # and every layer code is farther from the square wave than on the nominal plant
-        assert t.loc[(kind, frames[1]), "nrmse"] > nominal.loc[(kind, frames[1]), "nrmse"], kind
+        # at the 16 s bits of this plant's own search the same-direction frame decodes
+        assert t.loc[(kind, frames[1]), "decoded"] == "address 3, value 3000", kind
+        assert t.loc[(kind, frames[2]), "purpose"] == "demonstration", kind
     same = t.xs(frames[1], level=1)
     opposite = t.xs(frames[2], level=1)
     assert same["nrmse"]["fusion"] < min(same["nrmse"]["pid"], same["nrmse"]["cascade"])

@@ -105,7 +105,7 @@ class Transmission:
 
     @property
     def purpose(self) -> str:
-        """"message" (a frame meant to be decoded where it is read) or "demonstration"."""
+        """ "message" (a frame meant to be decoded where it is read) or "demonstration"."""
         return "demonstration" if self.demonstration else "message"
 
     @property
@@ -523,8 +523,10 @@ class MessageReading:
 def _first_frame(scenario: Scenario, link: str) -> Transmission:
     trs = [tr for tr in transmissions(scenario) if tr.link == link and not tr.demonstration]
     if not trs:
-        what = "upload frame meant to be decoded (a layer's code not sent against another)" if link == "uplink" else (
-            "download (a ground-valve code)"
+        what = (
+            "upload frame meant to be decoded (a layer's code not sent against another)"
+            if link == "uplink"
+            else ("download (a ground-valve code)")
         )
         raise WavecodeError(f"{scenario.source}: the scenario has no {what} to carry the message")
     return trs[0]
@@ -628,7 +630,7 @@ def read_message(plan: MessagePlan, links: Sequence[LinkResult], controller: str
             raise WavecodeError(f"no decoded frame at {t0:g} s (frame {k + 1} of the message) among the links")
         r = lr.result
         verdicts.append(r.verdict.value)
-        errors += int(r.symbol_errors)
+        errors += int(r.symbol_errors or 0)  # (counted: decode_run gives the references)
         if r.ok and r.payload is not None:
             ok += 1
             data += r.payload

@@ -56,7 +56,7 @@ from .config import ThroughputSpec
 from .exceptions import WavecodeError
 from .limits import steady_openings
 from .link import MESSAGE_CHUNK_BYTES, Transmission, decode_run, slot_guard_s, transmissions
-from .protocol import COMMAND_FORMAT, bits_to_bytes
+from .protocol import COMMAND_FORMAT, FrameFormat, Protocol, bits_to_bytes, build_frame, command_frame
 from .schedule import WaveCode
 
 __all__ = [
@@ -254,18 +254,15 @@ def trial_codes(
     _check_trial_args(Ts_s, seed, swing, pattern)
     cfg = config if config is not None else _table_configuration(scenario, tp)
     payload = _payload(cfg, seed, pattern)
+    if cfg.payload_bytes == 0:
+        frame = command_frame(payload[0], int.from_bytes(payload[1:], "big"), cfg.preamble)
+    else:
+        frame = build_frame(payload, FrameFormat(preamble=cfg.preamble, crc=cfg.crc))
+    protocol = Protocol(float(Ts_s), cfg.code, frame.format)
     out = {}
     for k, snd in enumerate(cfg.senders):
         high = snd.low + float(swing) if (swing is not None and k == 0) else snd.high
-        kw = {"code": cfg.code, "low": snd.low, "high": high, "invert": snd.invert}
-        if cfg.payload_bytes == 0:
-            out[snd.layer] = WaveCode.from_command(
-                payload[0], int.from_bytes(payload[1:], "big"), tp.t_s, float(Ts_s), preamble=cfg.preamble, **kw
-            )
-        else:
-            out[snd.layer] = WaveCode.from_message(
-                payload, tp.t_s, float(Ts_s), crc=cfg.crc, preamble=cfg.preamble, **kw  # type: ignore[arg-type]
-            )
+        out[snd.layer] = WaveCode(tp.t_s, protocol, frame, snd.low, high, None, snd.invert)
     return out
 
 
@@ -551,13 +548,20 @@ def search(
 
 
 def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
-    """The exact (Clopper-Pearson) two-sided interval of a proportion with ``k`` events in ``n`` trials."""
-    from scipy.stats import binomtest
+    """The exact (Clopper-Pearson) two-sided interval of a proportion with ``k`` events in ``n`` trials: the
+    quantiles ``B(a/2; k, n - k + 1)`` and ``B(1 - a/2; k + 1, n - k)`` of the beta distribution, ``a = 1 -
+    confidence`` (what ``scipy.stats.binomtest(k, n).proportion_ci(method="exact")`` gives, from the lighter
+    ``scipy.special``)."""
+    from scipy.special import betaincinv
 
-    if n < 1 or not 0 <= k <= n:
+    if isinstance(k, bool) or isinstance(n, bool) or n < 1 or not 0 <= k <= n:
         raise WavecodeError(f"need 0 <= k <= n and n >= 1, got k = {k!r}, n = {n!r}")
-    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="exact")
-    return float(ci.low), float(ci.high)
+    if not 0.0 < confidence < 1.0:
+        raise WavecodeError(f"confidence must be in (0, 1), got {confidence!r}")
+    a = 1.0 - confidence
+    lo = 0.0 if k == 0 else float(betaincinv(k, n - k + 1, a / 2))
+    hi = 1.0 if k == n else float(betaincinv(k + 1, n - k, 1 - a / 2))
+    return lo, hi
 
 
 def _trials_df(result: ThroughputResult, key: str) -> pd.DataFrame:
