@@ -135,3 +135,52 @@ def test_a_message_is_sent_decoded_and_written(tmp_path, capsys):
     assert df["time"].max() == pytest.approx(200 + (39 - 31) * 4 - 1)
     assert meta["message"] == "Hi" and meta["direction"] == "down"
     assert {"beta0", "dh.P", "dh.held"} <= set(df.columns)
+
+
+SEARCHED = """
+name = "searched"
+well = "paper_3layer"
+te_s = 1.0
+duration_s = 800.0
+seed = 3
+
+[[setpoints]]
+initial = 1.0
+[[setpoints]]
+initial = 1.5
+[[setpoints]]
+initial = 3.0
+changes = [{ type = "wavecode", t_s = 50.0, Ts_s = 14.0, command = { address = 1, value = 2 }, low = 3.0, high = 3.7, code = "nrz" }]
+
+[wellhead]
+noise_std = { Q = 0.03 }
+
+[throughput]
+layer = 3
+low = 3.0
+high = 3.5
+code = "nrz"
+Ts_s = [16.0]
+frames = 1
+worst_case = false
+
+[controllers]
+run = ["mpc"]
+"""
+
+
+@pytest.mark.slow
+def test_the_search_covers_the_scenario_s_frame_and_says_whether_it_is_vouched_for(tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["wavecode", _write(tmp_path, SEARCHED, "searched.toml"), "--in-process", "--out", str(out)]
+    assert main([*args, "--search", "--workers", "1", "--no-progress", "--no-plots"]) == 0
+    text = capsys.readouterr().out
+    assert "throughput search of [throughput] layer 3, layer 3 at 50 s: 3 trials" in text, text
+    summary = pd.read_csv(out / "throughput.csv")
+    assert list(summary["config"]) == ["[throughput] layer 3", "layer 3 at 50 s"]
+    frame = summary.set_index("config").loc["layer 3 at 50 s"]
+    assert frame["frame_Ts_s"] == 14.0 and {"fer_high95_at_Ts_min", "group_time_h", "vouched"} <= set(summary)
+    ladder = pd.read_csv(out / "throughput_ladder.csv")
+    # the frame's own bit period joins its ladder
+    assert sorted(ladder.loc[ladder["config"] == "layer 3 at 50 s", "Ts_s"]) == [14.0, 16.0]
+    assert {"fer", "fer_low95", "fer_high95", "ber"} <= set(ladder)

@@ -173,3 +173,17 @@ def test_a_demonstration_frame_is_no_decoding_failure_in_the_table():
     demo, failed = text.splitlines()[2:]
     assert "demo (not read)" in demo and "no:" not in demo and demo.rstrip().endswith("0.220")
     assert "no: weak_signal" in failed
+
+
+@pytest.mark.slow
+def test_the_waterfall_plot_of_two_searches(tmp_path):
+    from cosim.wavecode.plots import plot_waterfall
+
+    lad = ladder_table(_ladder_result())
+    path = plot_waterfall({"nominal": lad, "mismatch": lad.assign(ber=lad["ber"] * 2)}, tmp_path / "w.png", "f")
+    assert path.stat().st_size > 10_000 and path.read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(WavecodeError, match=r"ladders\['nominal'\] has no configuration 'other'"):
+        plot_waterfall({"nominal": lad}, tmp_path / "x.png", "other")
+    with pytest.raises(WavecodeError, match=r"ladders\['bad'\] has no column 'fer'"):
+        plot_waterfall({"bad": lad.drop(columns="fer")}, tmp_path / "x.png")
+    assert not (tmp_path / "x.png").exists()

@@ -219,8 +219,9 @@ def _stage_search(stage: OutputStage, sc: Scenario, s: _Search, plots: bool) -> 
         s.amp.to_csv(stage.path("throughput_amplitude.csv"), index=False, float_format="%.6g")
     s.found.trials_frame().to_csv(stage.path("throughput_trials.csv"), index=False, float_format="%.6g")
     if plots:
+        own = s.found.configurations[0].name if s.found.configurations else None
         plot_throughput(
-            s.ladder,
+            s.ladder[s.ladder["config"] == own] if own is not None else s.ladder,  # the table's own sender
             stage.path("throughput_ser.png"),
             s.amp,
             s.spec.amplitude_Ts_s,

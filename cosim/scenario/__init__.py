@@ -54,7 +54,8 @@ per-layer value below is one number (for every layer) or a list of N numbers::
     separation = "slots"                     # or "cancellation" (codes of several layers at once)
 
     [throughput]                             # the throughput search: layer, low, high, Ts_s ladder, frames (K),
-    layer = 3                                # t_s, code, preamble, payload_bytes, crc, amplitude_Ts_s, swings
+    layer = 3                                # t_s, code, preamble, payload_bytes, crc, amplitude_Ts_s, swings,
+                                             # worst_case, uploads (cosim.wavecode.config)
     low = 3.0
     high = 3.7
     Ts_s = [30.0, 20.0, 12.0, 8.0]
