@@ -58,6 +58,8 @@ def _one_error_line(capsys, *needles):
     ("extra", "message"),
     [
         (["--message", "x" * 65], "--message must be 1 to 64 bytes of text (UTF-8), got 65"),
+        (["--direction", "down"], "--direction down needs --message TEXT"),
+        (["--message", "a\0b", "--direction", "down"], "--message: message must not hold a NUL character"),
         (["--message", ""], "--message must be 1 to 64 bytes of text (UTF-8), got 0"),
         (["--message", "bad \udcff byte"], "--message must be text that can be sent as UTF-8"),
         (["--search"], "--search needs a [throughput] table in"),

@@ -298,7 +298,7 @@ def _add_wavecode_parser(sub: _Sub, debug: Parser) -> None:
     wc.add_argument(
         "--direction",
         choices=["up", "down"],
-        default="up",
+        default=None,
         help="where --message rides: up (the distributor's codes, read at the wellhead; default) or down "
         "(the ground valve, read downhole)",
     )

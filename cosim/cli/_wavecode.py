@@ -75,8 +75,10 @@ def _check_wavecode(args: argparse.Namespace, outcome: Outcome) -> _Plan:
 
     sc = load_scenario(args.scenario)
     message = None
+    if args.direction is not None and args.message is None:
+        raise CliError(f"--direction {args.direction} needs --message TEXT (it says where the message rides)")
     if args.message is not None:
-        message = _with_message(sc, args.message, args.direction)
+        message = _with_message(sc, args.message, args.direction or "up")
         sc = message.scenario
     trs = transmissions(sc)
     if not trs:
@@ -272,7 +274,7 @@ def _write(
             extra_meta={
                 "fmu": None if fmu is None else str(fmu),
                 "message": args.message,
-                "direction": args.direction if args.message is not None else None,
+                "direction": None if plan.message is None else plan.message.direction,
             },
         )
         return stage.commit()
