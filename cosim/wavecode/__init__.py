@@ -15,8 +15,12 @@ The closed loop (imported by name, not from this package, since they build on :m
 * :mod:`~cosim.wavecode.config` - the scenario tables ``[wellhead]``, ``[downhole]``, ``[decoder]``, ``[throughput]``.
 * :mod:`~cosim.wavecode.limits` - the Fig. 5 limit amplitude at an operating point, the openings of given flows.
 * :mod:`~cosim.wavecode.sensors` - the wellhead recorder and the downhole gauge the master records.
-* :mod:`~cosim.wavecode.link` - a run's frames decoded from the sensors, and their quality figures.
-* :mod:`~cosim.wavecode.throughput` - the throughput search (trials as plain functions, a local process pool).
+* :mod:`~cosim.wavecode.link` - a run's frames decoded from the sensors, their quality figures, what each frame
+  is for (a message or a demonstration), and a user's message sent in frames and read back.
+* :mod:`~cosim.wavecode.throughput` - the throughput search of the frames a scenario sends (trials as plain
+  functions, a local process pool; worst-case payloads, Clopper-Pearson bounds, a group of layer data).
+* :mod:`~cosim.wavecode.multiplex` - two layers uploading at once: Walsh-Hadamard spreading against time slots.
+* :mod:`~cosim.wavecode.report` and :mod:`~cosim.wavecode.plots` - the text tables and the waterfall plot.
 """
 
 from .crc import CRC_ALIASES, CRC_CATALOGUE, CrcSpec, crc_spec
