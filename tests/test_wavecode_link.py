@@ -222,3 +222,15 @@ def test_cancellation_decodes_two_codes_at_once_from_one_signal():
 
     alone = decode(t, Q, c3.protocol, polarity=1, t_start=links[1].transmission.t_start, reference=c3.frame)
     assert not alone.ok
+
+
+def test_uploads_are_read_from_the_wellhead_or_the_downhole_gauge_only():
+    import pandas as pd
+
+    sc = _scenario(wavecode=UPLINK)
+    with pytest.raises(WavecodeError, match=r"signals must be 'Q', 'P0' or 'P', got \['X'\]"):
+        decode_run(sc, pd.DataFrame({"time": [0.0, 1.0]}), "pid", signals=["Q", "X"])
+    # a run without a downhole gauge has nothing to read an upload from there
+    df = pd.DataFrame({"time": [0.0, 1.0], "wh.Q": [1.0, 1.0], "wh.held": [0.0, 0.0]})
+    with pytest.raises(WavecodeError, match=r"the run has no column 'dh\.P'"):
+        decode_run(sc, df, "pid", signals=["P"])

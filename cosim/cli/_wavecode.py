@@ -124,9 +124,9 @@ def _print_plan(plan: _Plan) -> None:
 def _print_limits(sc: Scenario, links: list[LinkResult]) -> None:
     """The limit amplitude (upload) or the ground valve limit (download) at each frame of one run."""
     for lr in links:
-        if lr.signal not in (sc.decoder.uplink_signal, "P"):
-            continue
         tr = lr.transmission
+        if lr.signal != (sc.decoder.uplink_signal if tr.link == "uplink" else "P"):
+            continue
         if tr.link == "uplink":
             lims = ", ".join(
                 f"layer {k}: dq {v.dq:.3f} m3/h (dQ {v.dQ:.3f})" for k, v in lr.limits.items() if v is not None
@@ -147,7 +147,8 @@ def _decode(
     from ..wavecode.link import decode_run, link_table
     from ..wavecode.report import format_frames
 
-    signals = ["Q", "P0"]
+    # the downhole gauge too, when the run recorded it: a demonstration frame is tried there as well
+    signals = ["Q", "P0", "P"] if results and "dh.P" in results[0].table else ["Q", "P0"]
     links = {r.controller: decode_run(sc, r.table, r.controller, signals) for r in results}
     every = [lr for ls in links.values() for lr in ls]
     table = link_table(every)
@@ -157,8 +158,12 @@ def _decode(
             if lr.transmission.link == message.link and round(lr.transmission.code.t_s, 6) in starts:
                 p = lr.result.payload
                 table.loc[k, "decoded"] = repr(p.rstrip(b"\0").decode("utf-8", "replace")) if p else "-"
-    primary = {k: [lr for lr in ls if lr.signal in (sc.decoder.uplink_signal, "P")] for k, ls in links.items()}
-    shown = table[table["signal"].isin([sc.decoder.uplink_signal, "P"])]
+
+    def is_primary(lr: LinkResult) -> bool:
+        return lr.signal == (sc.decoder.uplink_signal if lr.transmission.link == "uplink" else "P")
+
+    primary = {k: [lr for lr in ls if is_primary(lr)] for k, ls in links.items()}
+    shown = table[[is_primary(lr) or lr.transmission.demonstration for lr in every]]
     print("\n" + format_frames(shown), flush=True)
     print(
         "\nSER: symbol errors / bits after the preamble; tx time: first pulse to last decided bit; travel/bit: "

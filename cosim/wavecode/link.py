@@ -309,7 +309,8 @@ def _signal(table: pd.DataFrame, column: str) -> tuple[np.ndarray, np.ndarray, n
 
 def _uplink_polarity(signal: str, net: float) -> int:
     s = 1 if net > 0 else -1
-    return s if signal == "Q" else -s  # P0 falls when Q rises (the pump curve)
+    # P0 falls when Q rises (the pump curve), and P = P0 - Q^2 / C0^2 falls further (the ground valve's drop)
+    return s if signal == "Q" else -s
 
 
 def decode_run(
@@ -327,8 +328,9 @@ def decode_run(
     controller : str
         Name of the run's controller, for the rows.
     signals : sequence of str, optional
-        Wellhead signals to decode uploads from (default: the scenario's ``uplink_signal`` only); one
-        :class:`LinkResult` per transmission and signal.
+        Signals to decode uploads from (default: the scenario's ``uplink_signal`` only): "Q", "P0" (the
+        wellhead recorder) and "P" (the downhole gauge, which a download is read from; an upload's row from it
+        says whether the frame could be read downhole); one :class:`LinkResult` per transmission and signal.
 
     Raises
     ------
@@ -339,9 +341,9 @@ def decode_run(
     dec = scenario.decoder
     st = DecoderSettings(min_snr_db=dec.min_snr_db)
     up_signals = list(signals) if signals is not None else [dec.uplink_signal]
-    bad = sorted(set(up_signals) - {"Q", "P0"})
+    bad = sorted(set(up_signals) - {"Q", "P0", "P"})
     if bad:
-        raise WavecodeError(f"signals must be 'Q' or 'P0', got {bad}")
+        raise WavecodeError(f"signals must be 'Q', 'P0' or 'P', got {bad}")
     decoded: dict[tuple[int, str], DecodeResult] = {}
     for signal in up_signals:
         ups = [i for i, tr in enumerate(trs) if tr.link == "uplink"]

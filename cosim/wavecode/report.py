@@ -36,7 +36,7 @@ def format_frames(df: pd.DataFrame) -> str:
     lines = [head, "-" * len(head)]
     for _, r in df.iterrows():
         if r.get("purpose") == "demonstration":
-            ok = "demo (not read)"
+            ok = "demo: decoded" if r["frame_ok"] else "demo (not read)"
         else:
             ok = "yes" if r["frame_ok"] else f"no: {r['verdict']}"
         nrmse = r["nrmse"] if r["link"] == "uplink" else r["nrmse_signal"]
