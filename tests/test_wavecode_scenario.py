@@ -413,6 +413,14 @@ def test_a_message_rides_the_first_upload_in_frames_of_three_bytes_and_moves_wha
     assert trs[-1].code.frame.payload == b"ok"
 
 
+def test_a_message_s_bytes_go_in_frames_whole_even_across_a_character():
+    from cosim.wavecode.link import message_chunks
+
+    chunks = message_chunks("Grüße")  # 7 bytes of UTF-8: a two-byte character split across the first frames
+    assert chunks == (b"Gr\xc3", b"\xbc\xc3\x9f", b"e\0\0")
+    assert b"".join(chunks).rstrip(b"\0").decode("utf-8") == "Grüße"
+
+
 def test_a_message_down_rides_the_ground_valve(sc):
     plan = send_message(sc, "A", direction="down")
     [code] = [c for c in plan.scenario.ground_valve_changes if isinstance(c, WaveCode)]

@@ -160,3 +160,18 @@ def test_the_shortest_reliable_bit_period_needs_every_longer_one_to_decode():
     assert ladder_table(res).set_index("Ts_s").loc[10.0, "ser"] == pytest.approx(1 / 40)
     none = summary_table(_result({20.0: [False, True]})).iloc[0]
     assert np.isnan(none["Ts_min_s"]) and none["bits_per_min"] == 0.0
+
+
+@pytest.mark.slow
+def test_the_waterfall_falls_with_the_bit_period(coarse):
+    """Longer bits are easier for the closed loop: on a ladder from below the stem's 7 s lag to twice it, the
+    bit error rate and the frame error rate do not rise with the bit period (PID, 2 random and 6 worst-case
+    payloads per rung)."""
+    import dataclasses
+
+    tp = dataclasses.replace(coarse.throughput, Ts_s=(14.0, 9.0, 5.0), worst_case=True, amplitude_Ts_s=None, swings=())
+    res = search(coarse.replace(throughput=tp), ["pid"], amplitude=False)
+    lad = ladder_table(res).sort_values("Ts_s")
+    assert list(lad["frames"]) == [8, 8, 8]
+    assert lad["ber"].is_monotonic_decreasing and lad["fer"].is_monotonic_decreasing, lad
+    assert lad["ber"].iloc[0] > lad["ber"].iloc[-1] == 0.0
