@@ -66,7 +66,9 @@ def main(argv=None) -> int:
     sc = load_scenario(args.scenario)
     # the table's own sender and random payloads only (what this benchmark has always timed); the full search
     # adds every upload frame of the scenario and the worst-case payloads
-    sc = sc.replace(throughput=dataclasses.replace(sc.throughput, frames=args.frames, uploads=False, worst_case=False))
+    sc = sc.replace(
+        throughput=dataclasses.replace(sc.throughput, frames=args.frames, scenario_frames=False, worst_case=False)
+    )
     tp = sc.throughput
     kinds = list(sc.controllers)
     t0 = time.perf_counter()

@@ -178,6 +178,7 @@ def test_the_search_covers_the_scenario_s_frame_and_says_whether_it_is_vouched_f
     assert main([*args, "--search", "--workers", "1", "--no-progress", "--no-plots"]) == 0
     text = capsys.readouterr().out
     assert "throughput search of [throughput] layer 3, layer 3 at 50 s: 3 trials" in text, text
+    assert "vouched" in text and "FER 95 % CI" in text
     summary = pd.read_csv(out / "throughput.csv")
     assert list(summary["config"]) == ["[throughput] layer 3", "layer 3 at 50 s"]
     frame = summary.set_index("config").loc["layer 3 at 50 s"]

@@ -62,7 +62,7 @@ def test_the_search_s_claim_at_the_shipped_bit_period_holds_for_fresh_payloads(s
     decoded there and at every longer rung, docs/REPRODUCTION.md); payloads and noise it never drew decode
     too."""
     sc, fw = shipped
-    [cfg] = [c for c in configurations(sc) if c.frame_Ts_s is not None]
+    [cfg] = [c for c in configurations(sc) if c.name.startswith("layers")]
     assert cfg.name == "layers 1+3 at 400 s" and cfg.frame_Ts_s == 10.0
     for kind in ("mpc", "fusion"):
         for seed in (9001, 9002, 9003):  # the search draws from seed 21 on

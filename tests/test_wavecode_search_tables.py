@@ -35,25 +35,34 @@ def shipped():
 
 
 def test_the_search_covers_the_table_and_every_upload_frame_meant_to_be_decoded(shipped):
-    table, frame = configurations(shipped)  # the 900 s frame (layers against each other) is not searched
+    table, down, frame = configurations(shipped)  # the 900 s frame (layers against each other) is not searched
     assert table.name == "[throughput] layer 3" and table.frame_Ts_s is None
+    assert down.name == "ground valve at 180 s" and down.code == "manchester" and down.frame_Ts_s == 4.0
+    assert [(s.layer, s.low, s.high) for s in down.senders] == [(None, 0.8, 1.0)] and down.Ts_s[-1] == 4.0
     assert [(s.layer, s.low, s.high, s.invert) for s in table.senders] == [(3, 3.0, 3.7, False)]
     assert frame.name == "layers 1+3 at 400 s" and frame.frame_Ts_s == 10.0
     assert [(s.layer, s.low, s.high, s.invert) for s in frame.senders] == [(1, 1.0, 2.0, False), (3, 3.0, 3.7, False)]
     assert frame.code == "nrz" and frame.payload_bytes == 0 and frame.setpoints == (1.0, 1.5, 3.0)
     assert 10.0 in frame.Ts_s and frame.Ts_s == tuple(sorted(frame.Ts_s, reverse=True))
-    off = shipped.replace(throughput=shipped.throughput.__class__(**{**shipped.throughput.__dict__, "uploads": False}))
+    off = shipped.replace(
+        throughput=shipped.throughput.__class__(**{**shipped.throughput.__dict__, "scenario_frames": False})
+    )
     assert [c.name for c in configurations(off)] == ["[throughput] layer 3"]
 
 
 def test_a_trial_of_a_frame_sends_the_same_payload_from_every_layer_of_it(shipped):
-    frame = configurations(shipped)[1]
+    down, frame = configurations(shipped)[1:]
     codes = trial_codes(shipped, 10.0, 5, config=frame)
     assert sorted(codes) == [1, 3] and codes[1].frame == codes[3].frame
     assert codes[1].frame.format == COMMAND_FORMAT and codes[1].levels(0) == (1.0, 2.0)
     sc = trial_scenario(shipped, 10.0, 5, config=frame, pattern="zeros")
     assert [len(s.changes) for s in sc.setpoints] == [1, 0, 1]
-    assert sc.setpoints[0].changes[0].frame.payload == b"\0\0\0"
+    assert sc.setpoints[0].changes[0].frame.payload == b"\0\0\0" and sc.ground_valve_changes == ()
+    # a download's trial pulses the ground valve and holds every layer
+    sc = trial_scenario(shipped, 4.0, 5, config=down, pattern="ones")
+    [gv] = sc.ground_valve_changes
+    assert gv.frame.payload == b"\xff\xff\xff" and gv.levels(1.0) == (0.8, 1.0) and gv.protocol.code == "manchester"
+    assert all(s.changes == () for s in sc.setpoints)
 
 
 @pytest.mark.parametrize(

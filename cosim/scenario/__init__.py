@@ -55,7 +55,7 @@ per-layer value below is one number (for every layer) or a list of N numbers::
 
     [throughput]                             # the throughput search: layer, low, high, Ts_s ladder, frames (K),
     layer = 3                                # t_s, code, preamble, payload_bytes, crc, amplitude_Ts_s, swings,
-                                             # worst_case, uploads (cosim.wavecode.config)
+                                             # worst_case, scenario_frames (cosim.wavecode.config)
     low = 3.0
     high = 3.7
     Ts_s = [30.0, 20.0, 12.0, 8.0]

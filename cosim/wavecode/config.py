@@ -41,8 +41,9 @@ measurements (the scenario's ``[anomalies]``). The tables, every key optional::
     amplitude_Ts_s = 12.0                  # the bit period of the amplitude search, s (default: none)
     swings = [0.7, 0.5, 0.35, 0.25, 0.18]  # its ladder of peak-to-peak swings, m^3/h (high = low + swing)
     worst_case = true                      # add the worst-case payloads to each rung (runs, alternating bits)
-    uploads = true                         # search every upload frame of the scenario meant to be decoded too
-                                           # (its layers, levels, line code; its own bit period on its ladder)
+    scenario_frames = true                 # search every frame of the scenario meant to be decoded too: each
+                                           # upload (its layers, levels, line code) and download (the ground
+                                           # valve's levels); its own bit period joins its ladder
 
 Every value is checked here; the relations with the rest of the scenario (sampling periods that are whole
 multiples of ``te_s``, the layer number, the levels) are checked by :class:`cosim.scenario.Scenario`.
@@ -316,8 +317,8 @@ class ThroughputSpec:
     """Ladder of peak-to-peak swings of that search, m^3/h (> 0, distinct; held largest first)."""
     worst_case: bool = True
     """Send the worst-case payloads (:data:`cosim.wavecode.throughput.WORST_CASE`) at every rung too."""
-    uploads: bool = True
-    """Search every upload frame of the scenario meant to be decoded too (not only ``layer``)."""
+    scenario_frames: bool = True
+    """Search every frame of the scenario meant to be decoded too (uploads and downloads, not only ``layer``)."""
 
     def __post_init__(self) -> None:
         _count("layer", self.layer, 1)
@@ -340,7 +341,7 @@ class ThroughputSpec:
             raise _Field("swings", "and amplitude_Ts_s go together: give both or neither")
         _put(self, "swings", swings)
         _flag("worst_case", self.worst_case)
-        _flag("uploads", self.uploads)
+        _flag("scenario_frames", self.scenario_frames)
 
 
 _THROUGHPUT_KEYS = {f for f in ThroughputSpec.__dataclass_fields__}

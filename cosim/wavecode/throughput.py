@@ -21,10 +21,11 @@ the frame success at every rung (:func:`ladder_table`); and the smallest swing a
 ``amplitude_Ts_s`` (with every larger swing decoding too).
 
 *What is searched* (:func:`configurations`): the table's own sender (``layer`` between ``low`` and ``high``,
-every other layer at its initial set-point) and, with ``uploads = true`` (the default), every upload frame of
-the scenario meant to be decoded (:attr:`cosim.wavecode.link.Transmission.demonstration` is false): its
-layers, their levels and directions, the line code, the preamble and the frame layout, every other layer held
-at its set-point at the frame's start. A frame's own bit period is added to its ladder, so that the search says
+every other layer at its initial set-point) and, with ``scenario_frames = true`` (the default), every frame of
+the scenario meant to be decoded (:attr:`cosim.wavecode.link.Transmission.demonstration` is false): for an
+upload its layers, their levels and directions, for a download the ground valve's levels (decoded downhole from
+the gauge's pressure), the line code, the preamble and the frame layout, every layer held at its set-point at
+the frame's start. A frame's own bit period is added to its ladder, so that the search says
 whether the frame as shipped is reliable (:func:`summary_table`, ``vouched``).
 
 *What is sent* per rung: K random payloads (seeds ``seed .. seed + K - 1``) and, with ``worst_case = true``
@@ -117,9 +118,10 @@ that follows is the frame's own."""
 
 @dataclass(frozen=True)
 class Sender:
-    """One layer of a searched configuration: it codes between ``low`` and ``high`` (m^3/h), inverted or not."""
+    """One sender of a searched configuration: a layer coding between ``low`` and ``high`` (m^3/h), or the
+    ground valve (``layer`` None, openings), inverted or not."""
 
-    layer: int
+    layer: int | None
     low: float
     high: float
     invert: bool = False
@@ -173,9 +175,8 @@ def _frame_configuration(scenario: Scenario, tr: Transmission, ladder: tuple[flo
     senders = []
     for site in tr.sites:
         layer = site.layer
-        if layer is None:  # an upload's sites are layers
-            continue
-        lo, hi = site.code.levels(float(r[layer - 1]))
+        before = float(beta0) if layer is None else float(r[layer - 1])
+        lo, hi = site.code.levels(before)
         senders.append(Sender(layer, lo, hi, site.code.invert))
     fmt = code.protocol.format
     command = fmt.payload_bytes == COMMAND_FORMAT.payload_bytes and fmt.crc == COMMAND_FORMAT.crc
@@ -197,14 +198,14 @@ def _frame_configuration(scenario: Scenario, tr: Transmission, ladder: tuple[flo
 
 def configurations(scenario: Scenario) -> tuple[Configuration, ...]:
     """The configurations the search of ``scenario`` covers (see the module docstring): the table's own, then
-    each upload frame meant to be decoded, in time order (a frame equal to one before it in everything but its
-    start is searched once, under the first one's name)."""
+    each frame meant to be decoded (uploads and downloads), in time order (a frame equal to one before it in
+    everything but its start is searched once, under the first one's name)."""
     tp = _spec(scenario)
     out = [_table_configuration(scenario, tp)]
-    if tp.uploads:
+    if tp.scenario_frames:
         seen = set()
         for tr in transmissions(scenario):
-            if tr.link != "uplink" or tr.demonstration:
+            if tr.demonstration:
                 continue
             c = _frame_configuration(scenario, tr, tp.Ts_s)
             key = (c.senders, c.setpoints, c.ground_valve, c.code, c.preamble, c.payload_bytes, c.crc, c.Ts_s)
@@ -245,11 +246,11 @@ def trial_codes(
     swing: float | None = None,
     config: Configuration | None = None,
     pattern: str | None = None,
-) -> dict[int, WaveCode]:
-    """The codes of one trial by layer: the payload of ``pattern`` (a name of :data:`WORST_CASE`) or, without
-    one, a random command (or message) drawn from ``seed``, at ``Ts_s``, in the frame of ``config`` (default:
-    the ``[throughput]`` table's own), sent by each of its senders; ``swing`` moves the first sender's high
-    level to ``low + swing``."""
+) -> dict[int | None, WaveCode]:
+    """The codes of one trial by layer (None: the ground valve): the payload of ``pattern`` (a name of
+    :data:`WORST_CASE`) or, without one, a random command (or message) drawn from ``seed``, at ``Ts_s``, in the
+    frame of ``config`` (default: the ``[throughput]`` table's own), sent by each of its senders; ``swing`` moves
+    the first sender's high level to ``low + swing``."""
     tp = _spec(scenario)
     _check_trial_args(Ts_s, seed, swing, pattern)
     cfg = config if config is not None else _table_configuration(scenario, tp)
@@ -293,6 +294,7 @@ def trial_scenario(
     setpoints = tuple(
         SetpointSchedule(cfg.setpoints[i], (codes[i + 1],) if i + 1 in codes else ()) for i in range(len(cfg.setpoints))
     )
+    gv_changes = (codes[None],) if None in codes else ()
     r = np.array(cfg.setpoints)
     st = steady_openings(_plant(scenario), r, cfg.ground_valve)
     openings = tuple(float(b) for b in np.clip(st.beta, 0.0, 1.0)) if st.reachable else scenario.initial_openings
@@ -302,7 +304,7 @@ def trial_scenario(
     return scenario.replace(
         setpoints=setpoints,
         ground_valve=cfg.ground_valve,
-        ground_valve_changes=(),
+        ground_valve_changes=gv_changes,
         disturbances=(),
         duration_s=duration,
         seed=int(seed),
