@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="paper_wavecode")
     ap.add_argument("--controllers", nargs="+", default=["mpc", "fusion"])
-    ap.add_argument("--Ts", nargs="+", type=float, default=[48.0, 32.0, 24.0, 16.0, 12.0, 8.0])
+    ap.add_argument("--Ts", nargs="+", type=float, default=[48.0, 32.0, 24.0, 16.0, 12.0, 8.0, 6.0])
     ap.add_argument("--frames", type=int, default=5, help="pairs per bit period (seeds seed .. seed + n - 1)")
     ap.add_argument("--csv", default=None, help="write every pair's result here")
     a = ap.parse_args(argv)

@@ -9,7 +9,7 @@ import pytest
 
 from cosim.scenario import load_scenario
 from cosim.wavecode import WavecodeError
-from cosim.wavecode.multiplex import WALSH_2, despread, pair_codes, run_pair
+from cosim.wavecode.multiplex import WALSH_2, _lagged, despread, despread_joint, pair_codes, run_pair
 
 SENDERS = ((1, 1.0, 2.0), (3, 3.0, 3.7))
 
@@ -46,8 +46,32 @@ def test_the_despreader_separates_two_square_waves_sent_at_once():
         assert not despread(t, alone, b, 1).ok
 
 
+@pytest.mark.slow
+def test_lagged_chips_leak_into_the_correlator_and_the_joint_receiver_undoes_it():
+    """Both layers' flows through first-order lags (8 s and 4 s after a 2 s dead time) at 8 s bits: the rows stop
+    being orthogonal for the per-bit correlator, the joint receiver (the lags fitted on the preambles, decision
+    feedback) decides every bit."""
+    rng = np.random.default_rng(5)
+    lost = 0
+    for seed in range(3):
+        codes = pair_codes(20.0, 8.0, seed, "walsh", SENDERS)
+        a, b = codes[1], codes[3]
+        t = np.arange(0.0, a.end_s + 30.0, 1.0)
+        q = 4.0 + 1.0 * _lagged(t, a, 8.0, 2.0) + 0.7 * _lagged(t, b, 4.0, 2.0) + rng.normal(0.0, 0.03, t.size)
+        ja, jb = despread_joint(t, q, a, b)
+        assert ja.ok and jb.ok and ja.errors == jb.errors == 0, seed
+        assert (ja.payload, jb.payload) == (a.frame.payload, b.frame.payload)
+        lost += (not despread(t, q, a, 0).ok) + (not despread(t, q, b, 1).ok)
+    assert lost >= 3
+    # the first-order lag itself: 63.2 % of a step one time constant after the dead time
+    step = pair_codes(0.0, 100.0, 0, "walsh", SENDERS)[1]
+    first_one = step.t_s + step.chips.index(1) * step.chip_s
+    x = _lagged(np.array([first_one + 2.0 + 8.0]), step, 8.0, 2.0)
+    assert x[0] == pytest.approx(1 - np.exp(-1), abs=0.02)
+
+
 def test_bad_pair_arguments():
-    with pytest.raises(WavecodeError, match=r"method must be one of \['walsh', 'slots'\], got 'cdma'"):
+    with pytest.raises(WavecodeError, match=r"method must be one of \['walsh', 'walsh_joint', 'slots'\], got 'cdma'"):
         pair_codes(0.0, 10.0, 1, "cdma", SENDERS)
     with pytest.raises(WavecodeError, match=r"senders must be two different layers"):
         pair_codes(0.0, 10.0, 1, "walsh", (SENDERS[0], SENDERS[0]))
@@ -64,3 +88,5 @@ def test_one_closed_loop_pair_of_each_method():
     assert slots.delivery_s == pytest.approx(2 * 45 * 12.0 + 30.0, abs=12.0)
     walsh = run_pair(sc, "mpc", 12.0, 21, "walsh")
     assert walsh.delivery_s < 0.6 * slots.delivery_s  # both frames at once (whether they decode: the benchmark)
+    joint = run_pair(sc, "mpc", 12.0, 21, "walsh_joint")
+    assert joint.both and joint.errors == (0, 0), joint

@@ -37,12 +37,23 @@ from .link import _signal, decode_run, slot_guard_s
 from .protocol import COMMAND_FORMAT, parse_body
 from .schedule import WaveCode
 
-__all__ = ["METHODS", "WALSH_2", "DespreadResult", "PairResult", "despread", "pair_codes", "run_pair"]
+__all__ = [
+    "METHODS",
+    "WALSH_2",
+    "DespreadResult",
+    "PairResult",
+    "despread",
+    "despread_joint",
+    "pair_codes",
+    "run_pair",
+]
 
 WALSH_2 = ((1, 1), (1, -1))
 """The rows of the 2 x 2 Hadamard matrix: layer A's chips per bit, layer B's."""
 
-METHODS = ("walsh", "slots")
+METHODS = ("walsh", "walsh_joint", "slots")
+"""The Walsh pair decided by per-bit correlation (:func:`despread`), the same pair decided jointly against a model
+of the layers' lags (:func:`despread_joint`), and time slots."""
 
 _TAG = 0x5748  # "WH": the stream of the pair's payloads
 
@@ -117,6 +128,93 @@ def despread(t, y, code: WaveCode, row: int, delays: Sequence[float] | None = No
     return DespreadResult(bits, payload if ok else None, d, errors)
 
 
+def _lagged(t, code: WaveCode, tau: float, d: float) -> np.ndarray:
+    """The chips of ``code`` (0/1, before ``invert``; 0 outside the frame) through a first-order lag ``tau`` (s)
+    after a dead time ``d`` (s), at the times ``t`` (simulated on a 0.5 s grid)."""
+    dt = 0.5
+    grid = np.arange(code.t_s - dt, float(t[-1]) + dt, dt)
+    k = np.floor((grid - d - code.t_s) / code.chip_s + 1e-9).astype(np.int64)
+    chips = np.asarray(code.chips, dtype=float)
+    u = np.where((k >= 0) & (k < chips.size), chips[np.clip(k, 0, chips.size - 1)], 0.0)
+    a = math.exp(-dt / tau)
+    from scipy.signal import lfilter
+
+    y = lfilter([0.0, 1.0 - a], [1.0, -a], u)  # exact for chips held over each step (zero-order hold)
+    return np.interp(t, grid, y, left=0.0)
+
+
+def despread_joint(
+    t, y, a: WaveCode, b: WaveCode, taus: Sequence[float] = (2.0, 4.0, 6.0, 8.0, 11.0, 15.0)
+) -> tuple[DespreadResult, DespreadResult]:
+    """Decide the Walsh pair ``a`` (row ``(+, +)``) and ``b`` (row ``(+, -)``), sent at once from the same
+    instant, jointly: each layer's flow is modelled as its chips through a first-order lag after a dead time
+    (``Q = c + g_a lag_a(chips_a) + g_b lag_b(chips_b)``, the lags, the dead time and the gains fitted by least
+    squares on the two preambles, which the receiver knows), then bit by bit the four hypotheses for the pair's
+    next bits are compared against the samples of that bit, the earlier bits as decided (decision feedback)."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    if a.t_s != b.t_s or a.Ts_s != b.Ts_s or a.n_bits != b.n_bits:
+        raise WavecodeError("a and b must start together with the same bit period and length")
+    Ts, n, t0 = a.Ts_s, a.n_bits, a.t_s
+    npre = len(a.frame.format.preamble_bits)
+
+    def model(bits_a, bits_b, tau_a, tau_b, d, at=t):
+        ca = _with_bits(a, bits_a)
+        cb = _with_bits(b, bits_b)
+        return _lagged(at, ca, tau_a, d), _lagged(at, cb, tau_b, d)
+
+    pre_a, pre_b = a.bits[:npre], b.bits[:npre]
+    zeros = (0,) * (n - npre)
+    win = (t >= t0) & (t < t0 + npre * Ts)
+    best = None
+    for d in np.arange(0.0, 0.5 * Ts + 1e-9, 1.0):
+        xs_a = {ta: model(pre_a + zeros, pre_b + zeros, ta, ta, float(d))[0][win] for ta in taus}
+        xs_b = {tb: model(pre_a + zeros, pre_b + zeros, tb, tb, float(d))[1][win] for tb in taus}
+        for ta in taus:
+            for tb in taus:
+                X = np.column_stack([np.ones(win.sum()), xs_a[ta], xs_b[tb]])
+                coef, *_ = np.linalg.lstsq(X, y[win], rcond=None)
+                sse = float(((X @ coef - y[win]) ** 2).sum())
+                if best is None or sse < best[0]:
+                    best = (sse, ta, tb, float(d), coef)
+    if best is None:
+        raise WavecodeError("no samples over the preambles")
+    _, ta, tb, d, (c, ga, gb) = best
+    bits_a, bits_b = list(pre_a), list(pre_b)
+    for k in range(npre, n):
+        w = (t >= t0 + k * Ts + d) & (t < t0 + (k + 1) * Ts + d)
+        if not w.any():  # no sample of this bit (lost): left undecided, as 0
+            bits_a.append(0)
+            bits_b.append(0)
+            continue
+        scores = []
+        for ha in (0, 1):
+            for hb in (0, 1):
+                fa = tuple(bits_a) + (ha,) + (0,) * (n - k - 1)
+                fb = tuple(bits_b) + (hb,) + (0,) * (n - k - 1)
+                xa, xb = model(fa, fb, ta, tb, d, t[w])
+                scores.append((float(((c + ga * xa + gb * xb - y[w]) ** 2).sum()), ha, hb))
+        _, ha, hb = min(scores)
+        bits_a.append(ha)
+        bits_b.append(hb)
+    out = []
+    for code, bits in ((a, bits_a), (b, bits_b)):
+        body = tuple(bits[npre:])
+        errors = sum(int(x != z) for x, z in zip(body, code.bits[npre:], strict=True))
+        payload, received, computed = parse_body(body, code.frame.format)
+        out.append(DespreadResult(tuple(bits), payload if received == computed else None, d, errors))
+    return out[0], out[1]
+
+
+def _with_bits(code: WaveCode, bits: Sequence[int]) -> WaveCode:
+    """``code`` with its chips made of ``bits`` (the line code of ``code``; no CRC check: a hypothesis)."""
+    from .protocol import line_encode
+
+    chips = tuple(int(c) for c in line_encode(bits, code.protocol.code))
+    out = dataclasses.replace(code)
+    object.__setattr__(out, "_chips", chips)
+    return out
+
+
 def pair_codes(
     t0: float, Ts: float, seed: int, method: str, senders: Sequence[tuple[int, float, float]]
 ) -> dict[int, WaveCode]:
@@ -132,7 +230,7 @@ def pair_codes(
     start = t0
     for j, (layer, low, high) in enumerate(senders):
         a, v = int(rng.integers(0, 256)), int(rng.integers(0, 65536))
-        line = "manchester" if (method == "walsh" and j == 1) else "nrz"
+        line = "manchester" if (method != "slots" and j == 1) else "nrz"
         code = WaveCode.from_command(a, v, start, Ts, code=line, low=low, high=high)
         out[layer] = code
         if method == "slots":
@@ -201,7 +299,7 @@ def run_pair(
         initial_openings=openings,
         throughput=None,
         # codes at once need "cancellation" to pass the scenario's checks (the walsh pair is despread here)
-        decoder=dataclasses.replace(scenario.decoder, separation="cancellation" if method == "walsh" else "slots"),
+        decoder=dataclasses.replace(scenario.decoder, separation="slots" if method == "slots" else "cancellation"),
     )
     plant = make_plant(sc, None)
     try:
@@ -219,7 +317,10 @@ def run_pair(
         delivery = lb.result.t_last_bit_s - a.t_s
     else:
         t, y, valid = _signal(run.table, "wh.Q")
-        ra, rb = despread(t[valid], y[valid], a, 0), despread(t[valid], y[valid], b, 1)
+        if method == "walsh":
+            ra, rb = despread(t[valid], y[valid], a, 0), despread(t[valid], y[valid], b, 1)
+        else:
+            ra, rb = despread_joint(t[valid], y[valid], a, b)
         ok, errors = (ra.ok, rb.ok), (ra.errors, rb.errors)
         delivery = max(a.end_s + ra.delay_s, b.end_s + rb.delay_s) - a.t_s
     return PairResult(method, controller, float(Ts_s), int(seed), ok, errors, float(delivery))
