@@ -1,11 +1,13 @@
-"""Two layers uploading different 32-bit commands: Walsh-Hadamard spreading (both at once, separated by
-correlation at the wellhead) against time slots (one after the other), closed loop on a scenario's plant,
-controllers and sensors (cosim.wavecode.multiplex). Prints, per method, controller and bit period, the pairs
-whose two frames both decoded, the bit errors, and the time and payload rate of a pair; then per method and
-controller the shortest bit period at which every pair decoded (and at every longer one).
+"""Two layers uploading different 32-bit commands: Walsh-Hadamard spreading (both at once) against time slots
+(one after the other), closed loop on a scenario's plant, controllers and sensors (cosim.wavecode.multiplex);
+each decided two ways: the Walsh pair by per-bit correlation ("walsh") or by the joint receiver
+("walsh_joint"), the slots by the scenario's decoder ("slots") or by the joint receiver ("slots_joint").
+Prints, per method, controller and bit period, the pairs whose two frames both decoded, the bit errors, and the
+time and payload rate of a pair; then per method and controller the shortest bit period at which every pair
+decoded (and at every longer one).
 
     python benchmarks/wavecode_two_layers.py [--scenario paper_wavecode] [--controllers mpc fusion]
-        [--Ts 48 32 24 16 12 8] [--frames 5] [--csv FILE]
+        [--Ts 48 32 24 16 12 8 6 4] [--frames 5] [--csv FILE]
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="paper_wavecode")
     ap.add_argument("--controllers", nargs="+", default=["mpc", "fusion"])
-    ap.add_argument("--Ts", nargs="+", type=float, default=[48.0, 32.0, 24.0, 16.0, 12.0, 8.0, 6.0])
+    ap.add_argument("--Ts", nargs="+", type=float, default=[48.0, 32.0, 24.0, 16.0, 12.0, 8.0, 6.0, 4.0])
     ap.add_argument("--frames", type=int, default=5, help="pairs per bit period (seeds seed .. seed + n - 1)")
     ap.add_argument("--csv", default=None, help="write every pair's result here")
     a = ap.parse_args(argv)

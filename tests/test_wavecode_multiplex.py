@@ -9,7 +9,7 @@ import pytest
 
 from cosim.scenario import load_scenario
 from cosim.wavecode import WavecodeError
-from cosim.wavecode.multiplex import WALSH_2, _lagged, despread, despread_joint, pair_codes, run_pair
+from cosim.wavecode.multiplex import WALSH_2, _lagged, decide_joint, despread, despread_joint, pair_codes, run_pair
 
 SENDERS = ((1, 1.0, 2.0), (3, 3.0, 3.7))
 
@@ -71,13 +71,20 @@ def test_lagged_chips_leak_into_the_correlator_and_the_joint_receiver_undoes_it(
 
 
 def test_bad_pair_arguments():
-    with pytest.raises(WavecodeError, match=r"method must be one of \['walsh', 'walsh_joint', 'slots'\], got 'cdma'"):
+    with pytest.raises(
+        WavecodeError, match=r"method must be one of \['walsh', 'walsh_joint', 'slots', 'slots_j.*got 'cdma'"
+    ):
         pair_codes(0.0, 10.0, 1, "cdma", SENDERS)
     with pytest.raises(WavecodeError, match=r"senders must be two different layers"):
         pair_codes(0.0, 10.0, 1, "walsh", (SENDERS[0], SENDERS[0]))
     code = pair_codes(0.0, 10.0, 1, "walsh", SENDERS)[1]
     with pytest.raises(WavecodeError, match=r"row must be 0 or 1, got 2"):
         despread(np.arange(10.0), np.zeros(10), code, 2)
+    with pytest.raises(WavecodeError, match=r"codes must hold one or two codes, got 3"):
+        decide_joint(np.arange(10.0), np.zeros(10), [code] * 3)
+    later = pair_codes(5.0, 10.0, 1, "walsh", SENDERS)[3]
+    with pytest.raises(WavecodeError, match=r"must start together with the same bit period and length"):
+        decide_joint(np.arange(10.0), np.zeros(10), [code, later])
 
 
 @pytest.mark.slow
@@ -88,5 +95,6 @@ def test_one_closed_loop_pair_of_each_method():
     assert slots.delivery_s == pytest.approx(2 * 45 * 12.0 + 30.0, abs=12.0)
     walsh = run_pair(sc, "mpc", 12.0, 21, "walsh")
     assert walsh.delivery_s < 0.6 * slots.delivery_s  # both frames at once (whether they decode: the benchmark)
-    joint = run_pair(sc, "mpc", 12.0, 21, "walsh_joint")
-    assert joint.both and joint.errors == (0, 0), joint
+    for method in ("walsh_joint", "slots_joint"):
+        joint = run_pair(sc, "mpc", 8.0, 21, method)
+        assert joint.both and joint.errors == (0, 0), joint

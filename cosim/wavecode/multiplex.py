@@ -12,9 +12,15 @@ samples with each row: the mean over the whole bit is A's chip (B spends half of
 contribution is the same for every bit), the difference of the bit's two halves is B's (A holds its level over
 the bit). Two commands take ``45 Ts``, half the time of the slots at the same ``Ts``; the price is B's chip of
 ``Ts / 2`` against a channel whose stem alone lags 7 s, and any lag of A's steps leaking into B's halves (the
-rows are orthogonal only for square chips). The despreader (:func:`despread`) takes the frames' start from the
+rows are orthogonal only for square chips). The correlator (:func:`despread`) takes the frames' start from the
 schedule, finds each stream's channel delay from its preamble and decides each bit against the levels the
 preamble shows.
+
+The *joint receiver* (:func:`decide_joint`) undoes the lag instead of suffering it: it models each layer's
+level as its chips through a first-order lag after a dead time, fits the lags, the dead time and the gains on
+the preambles (which the receiver knows) and then decides bit by bit among the hypotheses for the next bits,
+the earlier ones as decided (decision feedback). It decides a Walsh pair (``"walsh_joint"``) or each frame of
+the time slots (``"slots_joint"``), so that the two schemes are compared with the same receiver too.
 
 :func:`run_pair` is one closed-loop trial of either method, deterministic in ``(scenario, controller, Ts,
 seed)``; ``benchmarks/wavecode_two_layers.py`` runs the comparison and prints it.
@@ -23,6 +29,7 @@ seed)``; ``benchmarks/wavecode_two_layers.py`` runs the comparison and prints it
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -42,6 +49,7 @@ __all__ = [
     "WALSH_2",
     "DespreadResult",
     "PairResult",
+    "decide_joint",
     "despread",
     "despread_joint",
     "pair_codes",
@@ -51,9 +59,10 @@ __all__ = [
 WALSH_2 = ((1, 1), (1, -1))
 """The rows of the 2 x 2 Hadamard matrix: layer A's chips per bit, layer B's."""
 
-METHODS = ("walsh", "walsh_joint", "slots")
+METHODS = ("walsh", "walsh_joint", "slots", "slots_joint")
 """The Walsh pair decided by per-bit correlation (:func:`despread`), the same pair decided jointly against a model
-of the layers' lags (:func:`despread_joint`), and time slots."""
+of the layers' lags (:func:`despread_joint`); time slots decided by the scenario's decoder, and each slot's frame
+decided against the same model (:func:`decide_joint` with one code)."""
 
 _TAG = 0x5748  # "WH": the stream of the pair's payloads
 
@@ -143,66 +152,77 @@ def _lagged(t, code: WaveCode, tau: float, d: float) -> np.ndarray:
     return np.interp(t, grid, y, left=0.0)
 
 
-def despread_joint(
-    t, y, a: WaveCode, b: WaveCode, taus: Sequence[float] = (2.0, 4.0, 6.0, 8.0, 11.0, 15.0)
-) -> tuple[DespreadResult, DespreadResult]:
-    """Decide the Walsh pair ``a`` (row ``(+, +)``) and ``b`` (row ``(+, -)``), sent at once from the same
-    instant, jointly: each layer's flow is modelled as its chips through a first-order lag after a dead time
-    (``Q = c + g_a lag_a(chips_a) + g_b lag_b(chips_b)``, the lags, the dead time and the gains fitted by least
-    squares on the two preambles, which the receiver knows), then bit by bit the four hypotheses for the pair's
-    next bits are compared against the samples of that bit, the earlier bits as decided (decision feedback)."""
+_TAUS = (2.0, 4.0, 6.0, 8.0, 11.0, 15.0)
+"""Time constants the joint receiver tries for each layer's lag, s."""
+
+
+def decide_joint(t, y, codes: Sequence[WaveCode], taus: Sequence[float] = _TAUS) -> tuple[DespreadResult, ...]:
+    """Decide one frame, or two sent at once from the same instant, jointly against a model of the channel:
+    each code's level is modelled as its chips through a first-order lag after a dead time (``y = c + sum_j g_j
+    lag_j(chips_j)``; the lags, the common dead time and the gains fitted by least squares on the preambles,
+    which the receiver knows), then bit by bit the hypotheses for the next bits (2 for one frame, 4 for a pair)
+    are compared against the samples of that bit, the earlier bits as decided (decision feedback)."""
     t, y = np.asarray(t, float), np.asarray(y, float)
-    if a.t_s != b.t_s or a.Ts_s != b.Ts_s or a.n_bits != b.n_bits:
-        raise WavecodeError("a and b must start together with the same bit period and length")
-    Ts, n, t0 = a.Ts_s, a.n_bits, a.t_s
-    npre = len(a.frame.format.preamble_bits)
+    codes = list(codes)
+    if not 1 <= len(codes) <= 2:
+        raise WavecodeError(f"codes must hold one or two codes, got {len(codes)}")
+    c0 = codes[0]
+    if any(c.t_s != c0.t_s or c.Ts_s != c0.Ts_s or c.n_bits != c0.n_bits for c in codes):
+        raise WavecodeError("codes decided together must start together with the same bit period and length")
+    Ts, n, t0 = c0.Ts_s, c0.n_bits, c0.t_s
+    npre = len(c0.frame.format.preamble_bits)
+    m = len(codes)
 
-    def model(bits_a, bits_b, tau_a, tau_b, d, at=t):
-        ca = _with_bits(a, bits_a)
-        cb = _with_bits(b, bits_b)
-        return _lagged(at, ca, tau_a, d), _lagged(at, cb, tau_b, d)
+    def lags(bits, tau_d, at):
+        return [_lagged(at, _with_bits(c, b), tau, d) for c, b, (tau, d) in zip(codes, bits, tau_d, strict=True)]
 
-    pre_a, pre_b = a.bits[:npre], b.bits[:npre]
-    zeros = (0,) * (n - npre)
+    pres = [c.bits[:npre] + (0,) * (n - npre) for c in codes]
     win = (t >= t0) & (t < t0 + npre * Ts)
+    if not win.any():
+        raise WavecodeError("no samples over the preambles")
     best = None
     for d in np.arange(0.0, 0.5 * Ts + 1e-9, 1.0):
-        xs_a = {ta: model(pre_a + zeros, pre_b + zeros, ta, ta, float(d))[0][win] for ta in taus}
-        xs_b = {tb: model(pre_a + zeros, pre_b + zeros, tb, tb, float(d))[1][win] for tb in taus}
-        for ta in taus:
-            for tb in taus:
-                X = np.column_stack([np.ones(win.sum()), xs_a[ta], xs_b[tb]])
-                coef, *_ = np.linalg.lstsq(X, y[win], rcond=None)
-                sse = float(((X @ coef - y[win]) ** 2).sum())
-                if best is None or sse < best[0]:
-                    best = (sse, ta, tb, float(d), coef)
-    if best is None:
-        raise WavecodeError("no samples over the preambles")
-    _, ta, tb, d, (c, ga, gb) = best
-    bits_a, bits_b = list(pre_a), list(pre_b)
+        xs = [
+            {tau: _lagged(t[win], _with_bits(c, p), tau, float(d)) for tau in taus}
+            for c, p in zip(codes, pres, strict=True)
+        ]
+        for combo in itertools.product(taus, repeat=m):
+            X = np.column_stack([np.ones(win.sum()), *(xs[j][combo[j]] for j in range(m))])
+            coef, *_ = np.linalg.lstsq(X, y[win], rcond=None)
+            sse = float(((X @ coef - y[win]) ** 2).sum())
+            if best is None or sse < best[0]:
+                best = (sse, combo, float(d), coef)
+    assert best is not None  # the grid is never empty
+    _, combo, d, coef = best
+    tau_d = [(tau, d) for tau in combo]
+    decided = [list(c.bits[:npre]) for c in codes]
     for k in range(npre, n):
         w = (t >= t0 + k * Ts + d) & (t < t0 + (k + 1) * Ts + d)
         if not w.any():  # no sample of this bit (lost): left undecided, as 0
-            bits_a.append(0)
-            bits_b.append(0)
+            for bits in decided:
+                bits.append(0)
             continue
         scores = []
-        for ha in (0, 1):
-            for hb in (0, 1):
-                fa = tuple(bits_a) + (ha,) + (0,) * (n - k - 1)
-                fb = tuple(bits_b) + (hb,) + (0,) * (n - k - 1)
-                xa, xb = model(fa, fb, ta, tb, d, t[w])
-                scores.append((float(((c + ga * xa + gb * xb - y[w]) ** 2).sum()), ha, hb))
-        _, ha, hb = min(scores)
-        bits_a.append(ha)
-        bits_b.append(hb)
+        for hyp in itertools.product((0, 1), repeat=m):
+            trial = [tuple(bits) + (h,) + (0,) * (n - k - 1) for bits, h in zip(decided, hyp, strict=True)]
+            model = coef[0] + sum(g * x for g, x in zip(coef[1:], lags(trial, tau_d, t[w]), strict=True))
+            scores.append((float(((model - y[w]) ** 2).sum()), hyp))
+        _, hyp = min(scores)
+        for bits, h in zip(decided, hyp, strict=True):
+            bits.append(h)
     out = []
-    for code, bits in ((a, bits_a), (b, bits_b)):
+    for code, bits in zip(codes, decided, strict=True):
         body = tuple(bits[npre:])
         errors = sum(int(x != z) for x, z in zip(body, code.bits[npre:], strict=True))
         payload, received, computed = parse_body(body, code.frame.format)
         out.append(DespreadResult(tuple(bits), payload if received == computed else None, d, errors))
-    return out[0], out[1]
+    return tuple(out)
+
+
+def despread_joint(t, y, a: WaveCode, b: WaveCode) -> tuple[DespreadResult, DespreadResult]:
+    """The Walsh pair ``a`` (row ``(+, +)``) and ``b`` (row ``(+, -)``) decided jointly (:func:`decide_joint`)."""
+    ra, rb = decide_joint(t, y, [a, b])
+    return ra, rb
 
 
 def _with_bits(code: WaveCode, bits: Sequence[int]) -> WaveCode:
@@ -233,7 +253,7 @@ def pair_codes(
         line = "manchester" if (method != "slots" and j == 1) else "nrz"
         code = WaveCode.from_command(a, v, start, Ts, code=line, low=low, high=high)
         out[layer] = code
-        if method == "slots":
+        if method.startswith("slots"):
             start = code.end_s + slot_guard_s(code)
     return out
 
@@ -299,7 +319,9 @@ def run_pair(
         initial_openings=openings,
         throughput=None,
         # codes at once need "cancellation" to pass the scenario's checks (the walsh pair is despread here)
-        decoder=dataclasses.replace(scenario.decoder, separation="slots" if method == "slots" else "cancellation"),
+        decoder=dataclasses.replace(
+            scenario.decoder, separation="slots" if method.startswith("slots") else "cancellation"
+        ),
     )
     plant = make_plant(sc, None)
     try:
@@ -309,7 +331,12 @@ def run_pair(
     finally:
         plant.close()
     a, b = (codes[s[0]] for s in senders)
-    if method == "slots":
+    if method == "slots_joint":
+        t, y, valid = _signal(run.table, "wh.Q")
+        ra, rb = decide_joint(t[valid], y[valid], [a])[0], decide_joint(t[valid], y[valid], [b])[0]
+        ok, errors = (ra.ok, rb.ok), (ra.errors, rb.errors)
+        delivery = b.end_s + rb.delay_s - a.t_s
+    elif method == "slots":
         links = {lr.transmission.layers: lr for lr in decode_run(sc, run.table, controller)}
         la, lb = links[(senders[0][0],)], links[(senders[1][0],)]
         ok = (la.ok, lb.ok)
