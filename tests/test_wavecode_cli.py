@@ -58,6 +58,8 @@ def _one_error_line(capsys, *needles):
     ("extra", "message"),
     [
         (["--message", "x" * 65], "--message must be 1 to 64 bytes of text (UTF-8), got 65"),
+        (["--direction", "down"], "--direction down needs --message TEXT"),
+        (["--message", "a\0b", "--direction", "down"], "--message: message must not hold a NUL character"),
         (["--message", ""], "--message must be 1 to 64 bytes of text (UTF-8), got 0"),
         (["--message", "bad \udcff byte"], "--message must be text that can be sent as UTF-8"),
         (["--search"], "--search needs a [throughput] table in"),
@@ -98,15 +100,22 @@ def test_a_bad_scenario_and_a_message_that_cuts_a_square_wave(tmp_path, capsys):
     _one_error_line(capsys, "ground_valve.changes[1].message must be a text string, got 5")
     cut = TINY.replace("[[setpoints]]\ninitial = 1.5", '[[setpoints]]\ninitial = 1.5\nchanges = [{ type = "square", '
                        't_s = 30.0, end_s = 150.0, period_s = 40.0, low = 1.4, high = 1.6 }]')  # fmt: skip
-    assert main(["wavecode", _write(tmp_path, cut, "cut.toml"), "--in-process", "--message", "longer text"]) == 2
+    args = ["wavecode", _write(tmp_path, cut, "cut.toml"), "--in-process", "--message", "longer text"]
+    assert main([*args, "--direction", "down"]) == 2
     _one_error_line(capsys, "--message: the square wave of layer 2 from 30 to 150 s runs across the end")
 
 
 def test_a_message_is_sent_decoded_and_written(tmp_path, capsys):
     out = tmp_path / "out"
     args = ["wavecode", _write(tmp_path), "--in-process", "--out", str(out), "--message", "Hi"]
-    assert main(args) == 0
+    assert main(args) == 2  # the message rides the upload by default, and this scenario has none
+    _one_error_line(capsys, "has no upload frame meant to be decoded")
+    assert not out.exists()
+    assert main([*args, "--direction", "down"]) == 0
     text = capsys.readouterr().out
+    # per controller: the text, delivered, its frames and bit errors
+    assert "message (download, read downhole):" in text
+    assert "pid      'Hi': delivered; 1/1 frames, 0 bit error(s)" in text, text
     # one row per controller: the decoded message, frame ok
     rows = [line for line in text.splitlines() if line.startswith(("pid ", "fusion "))]
     assert len(rows) == 2 and all("'Hi'" in r and " yes " in r for r in rows), text
@@ -122,8 +131,59 @@ def test_a_message_is_sent_decoded_and_written(tmp_path, capsys):
     wc = pd.read_csv(out / "wavecode.csv")
     assert list(wc["controller"]) == ["pid", "fusion"] and wc["frame_ok"].all()
     assert (wc["decoded"] == "'Hi'").all() and (wc["symbol_errors"] == 0).all()
-    # the run was extended to fit the longer frame: 7 + 8 + 16 + 8 bits of 4 s from 20 s, 8 more than for "x"
+    # the run was extended to fit the longer frame: 7 + 24 + 8 bits of 4 s ("Hi" and a NUL in the command's
+    # layout) from 20 s, 8 more than the 7 + 8 + 8 + 8 of "x"
     df, meta = read_results(out)
     assert df["time"].max() == pytest.approx(200 + (39 - 31) * 4 - 1)
-    assert meta["message"] == "Hi"
+    assert meta["message"] == "Hi" and meta["direction"] == "down"
     assert {"beta0", "dh.P", "dh.held"} <= set(df.columns)
+
+
+SEARCHED = """
+name = "searched"
+well = "paper_3layer"
+te_s = 1.0
+duration_s = 800.0
+seed = 3
+
+[[setpoints]]
+initial = 1.0
+[[setpoints]]
+initial = 1.5
+[[setpoints]]
+initial = 3.0
+changes = [{ type = "wavecode", t_s = 50.0, Ts_s = 14.0, command = { address = 1, value = 2 }, low = 3.0, high = 3.7, code = "nrz" }]
+
+[wellhead]
+noise_std = { Q = 0.03 }
+
+[throughput]
+layer = 3
+low = 3.0
+high = 3.5
+code = "nrz"
+Ts_s = [16.0]
+frames = 1
+worst_case = false
+
+[controllers]
+run = ["mpc"]
+"""
+
+
+@pytest.mark.slow
+def test_the_search_covers_the_scenario_s_frame_and_says_whether_it_is_vouched_for(tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["wavecode", _write(tmp_path, SEARCHED, "searched.toml"), "--in-process", "--out", str(out)]
+    assert main([*args, "--search", "--workers", "1", "--no-progress", "--no-plots"]) == 0
+    text = capsys.readouterr().out
+    assert "throughput search of [throughput] layer 3, layer 3 at 50 s: 3 trials" in text, text
+    assert "vouched" in text and "FER 95 % CI" in text
+    summary = pd.read_csv(out / "throughput.csv")
+    assert list(summary["config"]) == ["[throughput] layer 3", "layer 3 at 50 s"]
+    frame = summary.set_index("config").loc["layer 3 at 50 s"]
+    assert frame["frame_Ts_s"] == 14.0 and {"fer_high95_at_Ts_min", "group_time_h", "vouched"} <= set(summary)
+    ladder = pd.read_csv(out / "throughput_ladder.csv")
+    # the frame's own bit period joins its ladder
+    assert sorted(ladder.loc[ladder["config"] == "layer 3 at 50 s", "Ts_s"]) == [14.0, 16.0]
+    assert {"fer", "fer_low95", "fer_high95", "ber"} <= set(ladder)
