@@ -397,7 +397,8 @@ def _frames_shaded(ax, links) -> None:
 
 def _decoded_bits(ax, links_by_ctrl: dict) -> None:
     """One row per controller: a tick at every decided bit after the preamble (its controller's colour when
-    right, a red cross when wrong), and the frame's verdict after its last bit."""
+    right, a red cross when wrong), and the frame's verdict after its last bit ("demo (not read)" for a frame that
+    cannot be read where it is read, by construction)."""
     names = list(links_by_ctrl)
     for row, name in enumerate(names):
         st = _style(name)
@@ -405,8 +406,10 @@ def _decoded_bits(ax, links_by_ctrl: dict) -> None:
             res = lr.result
             ref = np.asarray(lr.transmission.code.frame.body, dtype=int)
             t = res.decisions.t_s
+            demo = lr.transmission.demonstration  # not readable where it is read, by construction: no failure
             if t.size == 0:
-                ax.text(lr.transmission.code.t_s, row, f" {res.verdict.value}", va="center", fontsize=7, color="r")
+                label, colour = ("demo (not read)", "0.4") if demo else (res.verdict.value, "r")
+                ax.text(lr.transmission.code.t_s, row, f" {label}", va="center", fontsize=7, color=colour)
                 continue
             bits = np.asarray(res.bits[: t.size], dtype=int)
             m = min(bits.size, ref.size)
@@ -415,8 +418,9 @@ def _decoded_bits(ax, links_by_ctrl: dict) -> None:
             y = row + 0.25 * (2 * bits - 1)
             ax.plot(t[right], y[right], "|", color=st["color"], ms=6, mew=1.2)
             ax.plot(t[~right], y[~right], "x", color="r", ms=5, mew=1.2)
-            label = "ok" if res.ok else res.verdict.value
-            ax.text(t[-1], row, f"  {label}", va="center", fontsize=7, color="k" if res.ok else "r")
+            label = "ok" if res.ok else ("demo (not read)" if demo else res.verdict.value)
+            colour = "k" if res.ok else ("0.4" if demo else "r")
+            ax.text(t[-1], row, f"  {label}", va="center", fontsize=7, color=colour)
     ax.set_yticks(range(len(names)), names)
     ax.set_ylim(-0.7, len(names) - 0.3)
     ax.set_ylabel("decoded bits\n(up 1, down 0;\nx: wrong)")

@@ -14,11 +14,9 @@ import pandas as pd
 
 __all__ = [
     "format_calibration",
-    "format_link_table",
     "format_spread",
     "format_step_table",
     "format_table3",
-    "format_throughput",
 ]
 
 _T3_HEADER = (
@@ -273,90 +271,6 @@ def _calibration_profiles(res) -> list[str]:
         )
         lines.append(f"  on the slice each actuator target alone is met at a lag of: {alone}")
     return lines
-
-
-def _fmt(x, spec: str, none: str = "-") -> str:
-    """``x`` formatted with ``spec``, or ``none`` for a missing or non-finite value."""
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return none
-    return format(v, spec) if math.isfinite(v) else none
-
-
-def format_link_table(df: pd.DataFrame) -> str:
-    """The decoded wave-code frames, one row per controller and frame.
-
-    Parameters
-    ----------
-    df : pandas.DataFrame
-        :func:`cosim.wavecode.link.link_table` (the rows to show).
-
-    Returns
-    -------
-    str
-        Per frame: what was decoded, the symbol error rate, the verdict, the payload rate (bits/min), the
-        transmission time (s), the valve travel per bit (fraction of full opening), the NRMSE against the ideal
-        square wave and the overshoot (%); "-" where a figure does not exist.
-    """
-    head = (
-        f"{'controller':<10} {'frame':<26} {'decoded':<26} {'SER':>7} {'frame ok':<16} {'bits/min':>8} "
-        f"{'tx time s':>9} {'travel/bit':>10} {'NRMSE':>6} {'overshoot':>9}"
-    )
-    lines = [head, "-" * len(head)]
-    for _, r in df.iterrows():
-        ok = "yes" if r["frame_ok"] else f"no: {r['verdict']}"
-        over = _fmt(r["overshoot_pct"], ".1f")
-        lines.append(
-            f"{r['controller']:<10} {r['frame'] + ' (' + r['signal'] + ')':<26} {str(r['decoded'])[:26]:<26} "
-            f"{_fmt(r['ser'], '.4f'):>7} {ok:<16} {_fmt(r['bits_per_min'], '.2f'):>8} "
-            f"{_fmt(r['transmission_time_s'], '.1f'):>9} {_fmt(r['valve_travel_per_bit'], '.4f'):>10} "
-            f"{_fmt(r['nrmse'] if r['link'] == 'uplink' else r['nrmse_signal'], '.3f'):>6} "
-            f"{over + ('%' if over != '-' else ''):>9}"
-        )
-    return "\n".join(lines)
-
-
-def format_throughput(summary: pd.DataFrame, frames: int, amplitude_Ts: float | None) -> str:
-    """The result of the wave-code throughput search, one row per controller, and a note on the columns.
-
-    Parameters
-    ----------
-    summary : pandas.DataFrame
-        :func:`cosim.wavecode.throughput.summary_table`.
-    frames : int
-        Frames sent per trial point.
-    amplitude_Ts : float or None
-        Bit period of the swing search, s (None: no swing search, no swing column).
-
-    Returns
-    -------
-    str
-        The shortest bit period at which every frame decoded (s), the payload and line rates there (bits/min),
-        the symbol error rate there, the valve travel per bit and, with ``amplitude_Ts``, the smallest swing
-        (m3/h); "none" where no bit period (or swing) decoded every frame.
-    """
-    head = (
-        f"{'controller':<10} {'Ts min s':>8} {'bits/min':>8} {'line bits/min':>13} {'SER at Ts min':>13} "
-        f"{'travel/bit':>10}" + (f" {'swing min m3/h':>14}" if amplitude_Ts is not None else "")
-    )
-    lines = [head, "-" * len(head)]
-    for _, r in summary.iterrows():
-        line = (
-            f"{r['controller']:<10} {_fmt(r['Ts_min_s'], 'g', 'none'):>8} {_fmt(r['bits_per_min'], '.2f'):>8} "
-            f"{_fmt(r['line_rate_bits_per_min'], '.2f'):>13} {_fmt(r['ser_at_Ts_min'], '.4f'):>13} "
-            f"{_fmt(r['valve_travel_per_bit'], '.4f'):>10}"
-        )
-        if amplitude_Ts is not None:
-            line += f" {_fmt(r['swing_min_m3h'], 'g', 'none'):>14}"
-        lines.append(line)
-    note = (
-        f"Ts min: the shortest bit period at which all {frames} frames decoded, and at every longer one; bits/min: "
-        "payload bits per minute there (transmission time from the first pulse to the last decided bit)"
-    )
-    if amplitude_Ts is not None:
-        note += f"; swing min: the smallest swing at which all {frames} frames decoded at Ts = {amplitude_Ts:g} s"
-    return "\n".join(lines) + "\n" + note
 
 
 def format_spread(spread: pd.DataFrame, runs: int) -> str:
