@@ -11,7 +11,9 @@ Each sample k (Eq. 16-19):
    dynamic matrix A of Eq. 16a, subject to opening bounds, opening-rate bounds and optional soft limits on
    the layer flows and on the whole-well flow (the safety pressure Pm becomes a lower bound on the whole-well
    flow through the wellhead curve). Without active constraints the solution is Eq. 16b,
-   ``du* = L^T (A^T Q A + R)^-1 A^T Q (R_w - y~_P0)``;
+   ``du* = L^T (A^T Q A + R)^-1 A^T Q (R_w - y~_P0)``: when that move satisfies every bound (checked
+   exactly, every row of the QP with the slacks at zero) it is applied as it is and OSQP is not called
+   (``qp_iter`` 0); otherwise the QP is solved;
 4. **prediction update**: ``y~_N1(k) = y~_N0(k) + a_N du(k)`` with the move *actually applied*
    (:meth:`MPC.observe_applied`), which is what the fusion controller needs (Sec. 3.2).
 
@@ -42,8 +44,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
 from .base import (
     Controller,
@@ -66,8 +66,6 @@ if TYPE_CHECKING:
 __all__ = ["MPC", "MPCSettings", "dynamic_matrix"]
 
 _INF = 1e30  # OSQP's infinity
-_SOLVED = {int(osqp.SolverStatus.OSQP_SOLVED)}
-_SOLVED_INACCURATE = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 
 
 @dataclass(frozen=True)
@@ -228,6 +226,9 @@ class MPC(Controller):
     """
 
     kind = "mpc"
+    #: apply the closed form without calling OSQP when it satisfies every bound (False: OSQP solves every sample,
+    #: as before that shortcut; the golden tests compare that path with the reference of the earlier code)
+    _closed_form_when_inactive = True
 
     def __init__(self, step_coefficients: np.ndarray, te: float, settings: MPCSettings | None = None) -> None:
         s = settings or MPCSettings()
@@ -296,6 +297,15 @@ class MPC(Controller):
         ``G du + s >= b`` (lower) or ``G du - s <= b`` (upper), and ``s >= 0``. One slack per row (rather than
         one per output) keeps the rows independent, which ADMM needs to converge quickly.
         """
+        # osqp and scipy.sparse are imported with the first QP, not with the settings: a scenario's checks import
+        # the settings classes and must not wait for the solver
+        import osqp
+        import scipy.sparse as sp
+
+        self._solved_codes = (
+            int(osqp.SolverStatus.OSQP_SOLVED),
+            int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE),
+        )
         n, P = self.n_loops, self.P
         nu = n * self.M
         s = self.settings
@@ -497,7 +507,11 @@ class MPC(Controller):
         return u_m.copy()
 
     def _solve_qp(self, dev: np.ndarray, du_cf: np.ndarray, free: np.ndarray):
-        """Update and solve the QP; returns (du, status, iterations, solve time us, solved?, limit active?)."""
+        """Update and solve the QP; returns (du, status, iterations, solve time us, solved?, limit active?).
+
+        When the unconstrained optimum satisfies every bound, it is returned without calling OSQP
+        (:meth:`_closed_form_solution`)."""
+        t0 = time.perf_counter()
         nu = self._nu
         qvec = self._qvec
         np.multiply(self._AtQ @ dev, -2.0, out=qvec[:nu])
@@ -519,14 +533,16 @@ class MPC(Controller):
                 u_vec[rows] = b
         np.maximum(l_vec, -_INF, out=l_vec)
         np.minimum(u_vec, _INF, out=u_vec)
-        # Does the unconstrained optimum (Eq. 16b) violate a limit? Then the optimum has an active set and
-        # OSQP's polishing step (exact solution of the active set's KKT system) is switched on; otherwise
-        # plain ADMM converges in a few warm-started iterations.
-        if self._n_con == nu:  # the rows are the moves themselves
-            active = bool((du_cf < l_vec - 1e-12).any() or (du_cf > u_vec + 1e-12).any())
-        else:
-            Ax = self._Acon_du @ du_cf
-            active = bool((Ax < l_vec - 1e-12).any() or (Ax > u_vec + 1e-12).any())
+        # The unconstrained optimum (Eq. 16b) with every slack at zero: if it satisfies every row exactly (no
+        # tolerance), it is the QP's solution (the QP's cost is the unconstrained one plus the slacks' penalty,
+        # zero there), so OSQP is not called.
+        Ax = du_cf if self._n_con == nu else self._Acon_du @ du_cf  # the rows are the moves themselves, or not
+        if self._closed_form_when_inactive and bool((Ax >= l_vec).all() and (Ax <= u_vec).all()):  # NaN: False
+            return self._closed_form_solution(du_cf, t0)
+        # Does the unconstrained optimum violate a limit by more than rounding? Then the optimum has an active
+        # set and OSQP's polishing step (exact solution of the active set's KKT system) is switched on;
+        # otherwise plain ADMM converges in a few warm-started iterations.
+        active = bool((Ax < l_vec - 1e-12).any() or (Ax > u_vec + 1e-12).any())
         if active != self._polishing:
             self._set_polishing(active)
         solver = self._osqp_solver
@@ -563,7 +579,7 @@ class MPC(Controller):
         x = None if x_all is None else x_all[:nu]
         if x is not None and not (finite_all or _finite(x)):
             x = None  # not finite: no usable iterate
-        solved = status in _SOLVED or status == _SOLVED_INACCURATE
+        solved = status in self._solved_codes
         ok = x is not None and solved
         self._status_text = str(info.status)
         if x is not None and solved:
@@ -571,6 +587,20 @@ class MPC(Controller):
         else:  # safe move: the last iterate (or the closed form) clipped into the bounds of every move
             du = np.clip(du_cf if x is None else x, du_lo, du_hi)
         return du, status, int(info.iter), solve_us, ok, active
+
+    def _closed_form_solution(self, du_cf: np.ndarray, t0: float):
+        """The QP's solution when no bound is active: the closed form (Eq. 16b) itself, exact.
+
+        OSQP would return it to its tolerance (``eps_abs``, ``eps_rel``) after some iterations; here it is
+        taken as it is, reported as solved with 0 iterations, and kept as the next solve's warm start with
+        zero multipliers (the KKT point of a problem without active rows). ``qp_solve_us`` is the time from the
+        start of the QP update to here.
+        """
+        self._ws_x = np.zeros(self._nx)
+        self._ws_x[: self._nu] = du_cf
+        self._ws_y = np.zeros(self._n_con)
+        self._status_text = "solved"
+        return du_cf, self._solved_codes[0], 0, (time.perf_counter() - t0) * 1e6, True, False
 
     def _set_polishing(self, on: bool) -> None:
         """Polishing (and the tolerances that go with it) on when a limit is active, off otherwise."""

@@ -49,7 +49,6 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from .base import as_loop_vector, check_range
 from .exceptions import ControllerSettingsError
@@ -117,6 +116,8 @@ class _Parts:
     def step_closed(self, wv: np.ndarray, horizon: int, state=None):
         """Step response of :meth:`closed` computed branch by branch (sparse plant), for ``horizon`` more samples
         from ``state`` (None: at rest). Returns (response, state)."""
+        import scipy.sparse as sp  # large models only (start-up imports stay light)
+
         n = self.C.shape[0]
         A, C = sp.csr_matrix(self.A), sp.csr_matrix(self.C)
         B = self.B
@@ -281,6 +282,8 @@ def _simulate_step(A: np.ndarray, B: np.ndarray, C: np.ndarray, horizon: int, x0
     x = np.zeros((nx, nu)) if x0 is None else np.asarray(x0, dtype=float)
     out = np.empty((C.shape[0], nu, horizon))
     if nx >= _SPARSE_FROM:
+        import scipy.sparse as sp  # large models only (start-up imports stay light)
+
         As, Cs = sp.csr_matrix(A), sp.csr_matrix(C)
         for k in range(horizon):
             x = As @ x + B

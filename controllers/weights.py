@@ -54,7 +54,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from fmu_plant._version import __version__
 
@@ -132,7 +131,12 @@ class _Responses:
             raise ControllerSettingsError(f"the fusion kind must build a fusion controller, got {type(ctrl).__name__}")
         self.ctrl = ctrl
         A, B, C = (np.asarray(M, dtype=float) for M in (model.A, model.B, model.C))
-        self._A = sp.csr_matrix(A) if A.shape[0] >= 120 else A
+        if A.shape[0] >= 120:
+            import scipy.sparse as sp  # only for large models (start-up imports stay light)
+
+            self._A = sp.csr_matrix(A)
+        else:
+            self._A = A
         self._B, self._C = B, C
         self._memo: dict[tuple, np.ndarray] = {}
         if self.structure == "paper":

@@ -29,16 +29,20 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import metadata as importlib_metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from fmu_plant.variables import variable_table
 
 from .fileio import OutputStage
-from .master import RunResult
-from .scenario import Scenario
+
+if TYPE_CHECKING:  # pandas (and the master, which imports it) only where a table is made or read: the size
+    # check of a run (estimated_run_memory) runs before any work and must not wait for them
+    import pandas as pd
+
+    from .master import RunResult
+    from .scenario import Scenario
 
 __all__ = [
     "COLUMNS",
@@ -408,6 +412,8 @@ def combine(results: Sequence[RunResult]) -> pd.DataFrame:
 
     Wall-clock columns are left out (they are summarised in the metadata).
     """
+    import pandas as pd
+
     frames = [
         r.table.drop(columns=_wall_clock_columns(r.table.columns)).assign(controller=r.controller) for r in results
     ]
@@ -490,6 +496,8 @@ def read_results(path: str | Path) -> tuple[pd.DataFrame, dict]:
         table = pq.read_table(path)
         raw = (table.schema.metadata or {}).get(b"waterflood")
         return table.to_pandas(), json.loads(raw.decode()) if raw else {}
+    import pandas as pd
+
     sidecar = path.with_name("results.json")
     meta = json.loads(sidecar.read_text(encoding="utf-8")) if sidecar.is_file() else {}
     return pd.read_csv(path), meta

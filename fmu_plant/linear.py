@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.linalg import expm
 
+from ._blas import single_blas_thread
 from .hydraulics import flow_sensitivity, operating_point
 from .params import WellParams
 
@@ -134,7 +135,17 @@ def linearize(params: WellParams, beta=None, beta0=None, te: float = 1.0) -> Lin
         Ground valve opening (default: the well's initial opening).
     te : float
         Sampling period, s.
+
+    The matrix exponentials of the channels (4 x 4 at most) run with one BLAS thread
+    (:func:`fmu_plant._blas.single_blas_thread`): the numbers are the same, without the thread wake-ups that
+    made each one cost milliseconds.
     """
+    with single_blas_thread():
+        return _linearize(params, beta, beta0, te)
+
+
+def _linearize(params: WellParams, beta, beta0, te: float) -> LinearModel:
+    """:func:`linearize` with the BLAS threads as they are."""
     te = float(te)
     if not (math.isfinite(te) and te > 0):
         raise ValueError(f"te must be a finite number > 0 s, got {te!r}")

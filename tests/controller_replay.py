@@ -8,7 +8,8 @@ controller's own). The plant stand-in depends on nothing but numpy and the desig
 closed loop tests the controllers alone.
 
 ``python tests/controller_replay.py OUT.npz`` writes the reference data that ``tests/test_controller_golden.py``
-compares against (generated with the code before the controller step was made faster).
+compares against (generated with the code before the controller step was made faster, and before the MPC
+applied its closed form without OSQP when no bound is active: the reference is replayed with ``qp_always``).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from controllers.factory import CONTROLLER_KINDS, build_controller
+from controllers.mpc import MPC
 from controllers.paper import PAPER_WEIGHTS
 from cosim.design import controller_config, design_model, fusion_weights
 from cosim.scenario import load_scenario
@@ -84,9 +86,12 @@ VARIANTS = {
 }
 
 
-def closed_loop(path: Path, kind: str, variant: str | None = None) -> dict[str, object]:
+def closed_loop(path: Path, kind: str, variant: str | None = None, qp_always: bool = False) -> dict[str, object]:
     """Run ``kind`` on the stand-in plant of scenario ``path`` (with the settings of ``VARIANTS[variant]`` and
-    the paper's weights, if given); returns the figures that are compared."""
+    the paper's weights, if given); returns the figures that are compared.
+
+    ``qp_always``: the MPC calls OSQP in every sample, also when the closed form satisfies every bound (the
+    code path of the reference data, written before that shortcut existed)."""
     sc = load_scenario(path)
     model = design_model(sc)
     if variant is None:
@@ -95,6 +100,9 @@ def closed_loop(path: Path, kind: str, variant: str | None = None) -> dict[str, 
     else:
         cfg = VARIANTS[variant](controller_config(sc, PAPER_WEIGHTS))
     ctrl = build_controller(kind, model, cfg)
+    mpc = ctrl if isinstance(ctrl, MPC) else getattr(ctrl, "mpc", None)
+    if qp_always and mpc is not None:
+        mpc._closed_form_when_inactive = False
     n = sc.n_layers
     A, B, C = (np.asarray(M, dtype=float) for M in (model.A, model.B, model.C))
     beta_bar, q_bar = np.asarray(model.beta_bar, float), np.asarray(model.q_bar, float)
@@ -139,7 +147,7 @@ def main(out: str) -> None:
     cases += [(SCENARIO_DIR / "paper_flow_control.toml", f"variant-{v}", v) for v in VARIANTS]
     for path, name, variant in cases:
         for kind in CONTROLLER_KINDS:
-            res = closed_loop(path, kind, variant)
+            res = closed_loop(path, kind, variant, qp_always=True)
             for field, value in res.items():
                 data[f"{name}/{kind}/{field}"] = value
             print(name, kind, "done", flush=True)

@@ -50,10 +50,12 @@ def test_dynamic_matrix_structure(lin):
     assert A[0, 3 + 1] == 0.0
 
 
+@pytest.mark.parametrize("qp_always", [False, True], ids=["shortcut", "osqp"])
 @pytest.mark.parametrize("M", [1, 5])
-def test_unconstrained_move_equals_closed_form_eq16b(lin, M):
-    """With no active constraint the OSQP move equals Eq. 16b to 1e-6."""
+def test_unconstrained_move_equals_closed_form_eq16b(lin, M, qp_always):
+    """With no active constraint the move equals Eq. 16b: exactly (OSQP not called), or to 1e-6 through OSQP."""
     mpc = MPC.from_linear_model(lin, MPCSettings(control_horizon=M, model_horizon=100))
+    mpc._closed_form_when_inactive = not qp_always
     rng = np.random.default_rng(M)
     worst = 0.0
     for _ in range(40):
@@ -67,8 +69,69 @@ def test_unconstrained_move_equals_closed_form_eq16b(lin, M):
         full = np.linalg.solve(mpc.A.T @ Q @ mpc.A + R, mpc.A.T @ Q @ (np.repeat(r, mpc.P) - free))
         assert np.allclose(du_cf, full.reshape(3, M)[:, 0], rtol=1e-12, atol=1e-14)
         assert mpc.info["qp_fallback"] == 0.0
+        assert (mpc.info["qp_iter"] > 0) == qp_always and mpc.info["qp_active"] == 0.0
         worst = max(worst, float(np.max(np.abs(du_qp - du_cf))))
-    assert worst <= 1e-6, worst
+    assert worst <= (1e-6 if qp_always else 1e-15), worst
+
+
+def test_closed_form_only_when_every_bound_holds_exactly(lin):
+    """An opening bound one rounding step below the closed-form move sends the sample to OSQP; one that the move
+    just meets does not (no tolerance either way)."""
+    u_prev = np.array([0.35, 0.5, 0.5])
+    free, r = _free_and_r(MPC.from_linear_model(lin, MPCSettings(model_horizon=100)), np.random.default_rng(3))
+    probe = MPC.from_linear_model(lin, MPCSettings(model_horizon=100))
+    du_cf = probe.closed_form_move(free, r)
+    i = int(np.argmax(du_cf))
+    assert du_cf[i] > 0
+    hi = u_prev[i] + du_cf[i]
+    while hi - u_prev[i] < du_cf[i]:  # the largest u_max the move still meets, as the QP's bound computes it
+        hi = np.nextafter(hi, 2.0)
+    while np.nextafter(hi, 0.0) - u_prev[i] >= du_cf[i]:
+        hi = np.nextafter(hi, 0.0)
+    lo = np.nextafter(hi, 0.0)  # one step lower: (lo - u_prev) < du_cf, by far less than 1e-12
+    assert lo - u_prev[i] < du_cf[i] < lo - u_prev[i] + 1e-12
+    for u_max, called in ((hi, False), (lo, True)):
+        bounds = tuple(u_max if j == i else 1.0 for j in range(3))
+        mpc = MPC.from_linear_model(lin, MPCSettings(model_horizon=100, u_max=bounds))
+        _solve_with(mpc, free, r, u_prev)
+        assert (mpc.info["qp_iter"] > 0) == called, (u_max, mpc.info["qp_iter"])
+        assert mpc.info["qp_fallback"] == 0.0 and mpc.info["qp_status"] == 1.0
+
+
+def test_closed_form_shortcut_matches_osqp_sample_by_sample(lin):
+    """The MPC with the shortcut and one that calls OSQP in every sample, fed the same flows, set-points and
+    applied openings (so their predictions stay identical), give the same moves: to 1e-7 where no bound is
+    active (OSQP's tolerance 1e-8 through the Hessian), to 1e-5 where one is (eps_active; both solve)."""
+    s = MPCSettings(model_horizon=120, du_max=0.01, y_max=(2.6, 2.6, 3.6))
+    on, off = MPC.from_linear_model(lin, s), MPC.from_linear_model(lin, s)
+    off._closed_form_when_inactive = False
+    A, B, C = lin.A, lin.B, lin.C
+    rng = np.random.default_rng(11)
+    x = np.zeros(A.shape[0])
+    y = lin.q_bar.copy()
+    for m in (on, off):
+        m.reset(lin.beta_bar, y)
+    r = lin.q_bar.copy()
+    shortcut = both = 0
+    worst_cf = worst_qp = 0.0
+    for k in range(600):
+        if k % 60 == 0:
+            r = lin.q_bar + rng.uniform(-0.4, 0.4, 3)
+        u_on, u_off = on.step(0.0, y, r), off.step(0.0, y, r)
+        diff = float(np.max(np.abs(u_on - u_off)))
+        if on.info["qp_iter"] == 0:
+            shortcut += 1
+            assert off.info["qp_active"] == 0.0
+            worst_cf = max(worst_cf, diff)
+        else:
+            both += 1
+            worst_qp = max(worst_qp, diff)
+        for m in (on, off):
+            m.observe_applied(u_on)
+        x = A @ x + B @ (u_on - lin.beta_bar)
+        y = lin.q_bar + C @ x
+    assert shortcut > 100 and both > 20, (shortcut, both)
+    assert worst_cf <= 1e-7 and worst_qp <= 1e-5, (worst_cf, worst_qp)
 
 
 @pytest.mark.parametrize("M", [1, 3])

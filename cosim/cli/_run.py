@@ -123,8 +123,14 @@ def cmd_run(args: argparse.Namespace, outcome: Outcome) -> int:
     ``args.progress_bars`` makes the progress callback (:func:`cosim.cli._progress.run_progress`'s signature).
     """
     plan = _check_run(args, outcome)
+    from fmu_plant._blas import single_blas_thread
 
-    # --- the work ------------------------------------------------------------------------------------
+    with single_blas_thread():  # every matrix of a run is small: BLAS threads only cost (docs/PERFORMANCE.md)
+        return _run_work(args, outcome, plan)
+
+
+def _run_work(args: argparse.Namespace, outcome: Outcome, plan: _RunPlan) -> int:
+    """The work of ``run`` once its options are checked: the runs, the tables, the files."""
     from ..fileio import OutputStage
     from ..master import run_scenario
     from ..results import write_results
