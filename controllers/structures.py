@@ -391,3 +391,119 @@ def inner_loop_model(model: Any, pid: Any, decoupler: Any, setpoint_map: str = "
     """The paper cascade's design model: ``du_M -> dy`` through the set-point map, the decoupled PID loops and
     the plant (the generalized system with every w = 1)."""
     return generalized_model(model, pid, decoupler, 1.0, setpoint_map, "closed-loop")
+
+
+# ---------------------------------------------------------------------------------------------------
+# the weight search's designs: one simulation per loop and set of other weights, every weight of the loop by
+# superposition
+# ---------------------------------------------------------------------------------------------------
+def _weight_basis(parts: _Parts, loop: int, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What the "closed-loop" step response for *any* weight of ``loop`` follows from (the other weights those of
+    ``parts.w``, the base): the base's simulation with one more input, a pulse at the plant input ``loop``.
+
+    A weight ``w_loop = parts.w[loop] + d`` adds ``d q(k)`` to the plant input ``loop`` (Eq. 22), with
+    ``q = [Dd v]_loop - du_M,loop``: a scalar feedback around the base loop. Returns, for ``horizon`` samples,
+    ``a_b`` (n, n, K) the base's step responses (as :meth:`_Parts.step_closed`), ``q_b`` (n, K) the signal q of
+    each step, ``y_z`` (n, K) the outputs after a unit pulse of the extra input at sample 0 and ``q_z`` (K) its
+    signal q (``q_z[0] = 0``: the plant has no feed-through). See :func:`_steps_for_weights`.
+    """
+    n = parts.C.shape[0]
+    A_mul, C_mul = parts.A.__matmul__, parts.C.__matmul__
+    if parts.A.shape[0] >= _SPARSE_FROM:
+        import scipy.sparse as sp  # large models only (start-up imports stay light)
+
+        A_mul, C_mul = _csr_product(sp.csr_matrix(parts.A)), _csr_product(sp.csr_matrix(parts.C))
+    um = np.zeros((n, n + 1))
+    um[:, :n] = np.eye(n)  # unit steps of u_M, and no u_M in the pulse column
+    rc = parts.S @ um
+    prs, brs = parts.Dpr @ rc, parts.Bpr @ rc
+    w0 = parts.w
+    direct = (1.0 - w0)[:, None] * um
+    WDd = w0[:, None] * parts.Dd
+    dd_row = parts.Dd[loop]
+    x = np.zeros((parts.A.shape[0], n + 1))
+    s = np.zeros((parts.Ap.shape[0], n + 1))
+    y = np.zeros((n, n + 1))
+    out = np.empty((n, n + 1, horizon))
+    q = np.empty((n + 1, horizon))
+    for k in range(horizon):
+        v = parts.Cp @ s + prs + parts.Dpy @ y
+        q[:, k] = dd_row @ v - um[loop]
+        s = parts.Ap @ s + brs + parts.Bpy @ y
+        u = direct + WDd @ v
+        if k == 0:
+            u[loop, n] += 1.0  # the pulse
+        x = A_mul(x) + parts.B @ u
+        y = C_mul(x)
+        out[:, :, k] = y
+    return out[:, :n, :], q[:n], out[:, n, :], q[n]
+
+
+def _csr_product(M: Any) -> Any:
+    """``X -> M @ X`` for a scipy CSR matrix ``M`` and a float array ``X`` (a vector or one column per signal):
+    scipy's own CSR kernel called without the operator's per-call dispatch (half the cost of a small product,
+    the same numbers). Falls back to the operator where the kernel is not found."""
+    try:
+        from scipy.sparse import _sparsetools
+    except ImportError:  # pragma: no cover - another scipy layout
+        return M.__matmul__
+    kernel_vec, kernel_vecs = getattr(_sparsetools, "csr_matvec", None), getattr(_sparsetools, "csr_matvecs", None)
+    if kernel_vec is None or kernel_vecs is None or M.dtype != np.float64:  # pragma: no cover
+        return M.__matmul__
+    rows, cols = M.shape
+    indptr, indices, data = M.indptr, M.indices, M.data
+
+    def product(X: np.ndarray) -> np.ndarray:
+        X = np.ascontiguousarray(X, dtype=float)
+        if X.ndim == 1:
+            y = np.zeros(rows)
+            kernel_vec(rows, cols, indptr, indices, data, X, y)
+            return y
+        Y = np.zeros((rows, X.shape[1]))
+        kernel_vecs(rows, cols, X.shape[1], indptr, indices, data, X.ravel(), Y.ravel())
+        return Y
+
+    return product
+
+
+def _fft_size(length: int) -> int:
+    return 1 << max(int(length) - 1, 1).bit_length()
+
+
+def _series_inverse(f: np.ndarray) -> np.ndarray:
+    """``1 / f`` of power series (rows of ``f``, ``f[:, 0] = 1``) to ``f.shape[1]`` terms, by Newton's iteration
+    ``r <- r (2 - f r)`` (doubling the terms each time) with products by FFT."""
+    c, K = f.shape
+    r = np.ones((c, 1))
+    L = 1
+    while L < K:
+        L2 = min(2 * L, K)
+        F = _fft_size(L2 + L)
+        fr = np.fft.irfft(np.fft.rfft(f[:, :L2], F) * np.fft.rfft(r, F), F)[:, :L2]
+        e = -fr
+        e[:, 0] += 2.0
+        r = np.fft.irfft(np.fft.rfft(e, F) * np.fft.rfft(r, F), F)[:, :L2]
+        L = L2
+    return r
+
+
+def _steps_for_weights(basis: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], d: np.ndarray) -> np.ndarray:
+    """Step responses ``a`` (c, n, n, K) of the closed loop for the weight changes ``d`` (c) of the loop of
+    :func:`_weight_basis` (the same response as :meth:`_Parts.step_closed` for those weights, to rounding).
+
+    The extra input is ``z = d q`` with ``q = q_b + q_z * z`` (``*``: the causal convolution), so
+    ``z = d q_b / (1 - d Q)`` with ``Q`` the power series of ``q_z``, and ``a = a_b + y_z * z``: one series
+    inverse and two convolutions (by FFT) per weight instead of a simulation.
+    """
+    a_b, q_b, y_z, q_z = basis
+    n, K = y_z.shape
+    d = np.asarray(d, dtype=float).reshape(-1)
+    r = _series_inverse(np.concatenate([np.ones((d.size, 1)), -d[:, None] * q_z[None, 1:]], axis=1))  # 1/(1 - dQ)
+    F = _fft_size(2 * K)
+    g = np.fft.irfft(np.fft.rfft(y_z, F)[None] * np.fft.rfft(r, F)[:, None, :], F)[:, :, :K]  # y_z * r, (c, n, K)
+    Qb = np.fft.rfft(q_b, F)  # (n, F'), one row per step
+    out = np.empty((d.size, n, n, K))
+    for k in range(d.size):
+        G = np.fft.rfft(g[k], F)  # (n, F'), one row per output
+        out[k] = a_b + d[k] * np.fft.irfft(G[:, None, :] * Qb[None, :, :], F)[:, :, :K]
+    return out

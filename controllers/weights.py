@@ -26,10 +26,16 @@ cascade (all 1) and sweeping the loops in turn until no weight moves by more tha
 The configured weights are not used (only their structure), so the analysis works for any number of loops.
 
 **Speed.** The paper structure's closed loop is linear, so the candidates of the coarse grid are simulated
-together (one stacked closed loop, :meth:`_Responses.prefetch`). The bisection's midpoints are simulated one
-by one: simulating the midpoints a few steps ahead together as well was measured to cost more than it saves,
-because every candidate needs its own MPC design (its generalized system's step response), which dominates
-for many loops.
+together (one stacked closed loop, :meth:`_Responses.prefetch`). Every candidate needs its own MPC, designed on
+its generalized system's step response (2,000 samples for the settling check). For a large model (a sparse
+plant, e.g. 12 layers) the candidates of one loop, the other weights fixed, differ in one scalar feedback
+around the same closed loop, so their step responses follow by superposition from one simulation of that loop
+with an extra input (:func:`controllers.structures._weight_basis`) and one series inverse and two FFT
+convolutions each (:func:`controllers.structures._steps_for_weights`), equal to the simulated ones to
+rounding (1e-15 relative); the MPC is then designed from them as :meth:`PaperFusion.set_weights` designs it.
+A candidate whose response does not pass the settling check, or a basis whose loop does not settle, is
+designed the usual way. Small models simulate every design (the dense block simulation is as fast as the
+superposition there). The bisection's midpoints are simulated one by one.
 
 **Cache.** :func:`optimal_weights` keeps its result per design model and settings: in memory for the process,
 and on disk as one JSON file per result, under ``$WATERFLOOD_CACHE_DIR/weights`` (default: the user cache
@@ -60,6 +66,20 @@ from fmu_plant._version import __version__
 from .exceptions import ControllerSettingsError
 from .factory import ControllerConfig, build_controller
 from .fusion import BlendFusion, PaperFusion
+from .mpc import MPC
+from .structures import _SPARSE_FROM, _csr_product, _steps_for_weights, _weight_basis, generalized_model
+
+_SETTLING = 2000  #: samples of the design's settling check (StructureModel.check_settling)
+
+
+def _grows(rows: np.ndarray) -> bool:
+    """The settling test of :meth:`StructureModel.check_settling` on rows of responses: the largest change per
+    sample of the last quarter above that of the quarter before."""
+    d = np.abs(np.diff(rows, axis=-1))
+    q = max(rows.shape[-1] // 4, 1)
+    early, late = float(d[:, -2 * q : -q].max(initial=0.0)), float(d[:, -q:].max(initial=0.0))
+    return late > early + 1e-12 * max(float(np.max(np.abs(rows))), 1e-300)
+
 
 __all__ = [
     "CACHE_DIR_ENV",
@@ -135,10 +155,13 @@ class _Responses:
             import scipy.sparse as sp  # only for large models (start-up imports stay light)
 
             self._A = sp.csr_matrix(A)
+            self._A_mul = _csr_product(self._A)  # the same product without the operator's dispatch
         else:
             self._A = A
+            self._A_mul = A.__matmul__
         self._B, self._C = B, C
         self._memo: dict[tuple, np.ndarray] = {}
+        self._bases: dict[tuple, Any] = {}  # (loop, the other weights) -> the superposition basis, or None
         if self.structure == "paper":
             pA, pB, pC, pD = (np.asarray(M, dtype=float) for M in self.ctrl.pid.state_matrices())
             n = self.n
@@ -154,8 +177,12 @@ class _Responses:
         key = (int(loop), w.tobytes())
         y_all = self._memo.get(key)
         if y_all is None:
-            self.ctrl.set_weights(w)
-            y_all = self._simulate(int(loop))
+            if self.structure == "paper" and self._superposed(int(loop), w, build=False):
+                mpc, wv = self._designs(int(loop), [w])[0]
+                y_all = self._simulate_paper(int(loop), mpc, wv)
+            else:
+                self.ctrl.set_weights(w)
+                y_all = self._simulate(int(loop))
             self._memo[key] = y_all
         return y_all.copy()
 
@@ -193,18 +220,81 @@ class _Responses:
             )
         return self.ctrl
 
-    def _simulate_paper(self, loop: int) -> np.ndarray:
+    def _superposed(self, loop: int, w: np.ndarray, build: bool = True) -> bool:
+        """Whether the designs for weights like ``w`` (any w[loop], the others as they are) come from one
+        superposition basis (:func:`controllers.structures._weight_basis`) instead of one simulation each: for a
+        large paper-structure model ("closed-loop" form, sparse plant) whose MPC needs at most the 2,000
+        samples the settling check simulates anyway. ``build``: make the basis if there is none yet (worth it
+        for several weights of the loop; a single one is simulated)."""
+        ctrl = self._paper_fusion()
+        if (
+            ctrl._model_form() != "closed-loop"
+            or self._B.shape[0] < _SPARSE_FROM
+            or (ctrl.mpc_settings.model_horizon or _SETTLING) > _SETTLING
+        ):
+            return False
+        if not build and self._basis_key(loop, w) not in self._bases:
+            return False
+        return self._basis(loop, w) is not None
+
+    @staticmethod
+    def _basis_key(loop: int, w: np.ndarray) -> tuple:
+        others = np.array(w, dtype=float)
+        others[loop] = np.nan
+        return (loop, others.tobytes())
+
+    def _basis(self, loop: int, w: np.ndarray):
+        """The superposition basis of ``loop`` with the other weights of ``w`` (built on first use, with
+        w[loop] of that first use as the base); None if the base loop's responses grow (then every design is
+        simulated)."""
+        key = self._basis_key(loop, w)
+        if key not in self._bases:
+            ctrl = self._paper_fusion()
+            base = generalized_model(ctrl.model, ctrl.pid, ctrl.decoupler, w, ctrl.settings.setpoint_map, "closed-loop")
+            basis = _weight_basis(base._parts, loop, _SETTLING)
+            ok = all(np.all(np.isfinite(b)) and not _grows(np.atleast_2d(b).reshape(-1, b.shape[-1])) for b in basis)
+            self._bases[key] = (basis, float(base.weights[loop])) if ok else None
+        return self._bases[key]
+
+    def _designs(self, loop: int, candidates: list[np.ndarray]) -> list[tuple[MPC, np.ndarray]]:
+        """The MPC of each weight vector (all alike but in w[loop]) and its checked weights, designed as
+        :meth:`PaperFusion.set_weights` does (the generalized system, the settling check, the MPC on its step
+        response), the step responses from the loop's superposition basis (to rounding the simulated ones). A
+        candidate whose response does not pass is designed the usual way (which raises what it raises)."""
+        ctrl = self._paper_fusion()
+        basis, w0 = self._basis(loop, np.array(candidates[0], dtype=float))
+        models = [
+            generalized_model(ctrl.model, ctrl.pid, ctrl.decoupler, w, ctrl.settings.setpoint_map, "closed-loop")
+            for w in candidates
+        ]
+        steps = _steps_for_weights(basis, np.array([float(m.weights[loop]) - w0 for m in models]))
+        out = []
+        for m, a in zip(models, steps, strict=True):
+            try:
+                if not np.all(np.isfinite(a)):
+                    raise ControllerSettingsError("not finite")
+                m._cache["step"] = (a, None)  # the MPC never asks for more than these samples (_superposed)
+                m.check_settling(ctrl.kind)
+                out.append((MPC.from_linear_model(m, ctrl.mpc_settings), m.weights))
+            except ControllerSettingsError:
+                ctrl.set_weights(m.weights)
+                out.append((ctrl.mpc, ctrl.w.copy()))
+        return out
+
+    def _simulate_paper(self, loop: int, mpc: MPC | None = None, w: np.ndarray | None = None) -> np.ndarray:
         """The paper fusion's linear closed loop (Eq. 18-19, 22, 27b with feedback; the closed loop of Eq. 29-32),
         sample by sample in deviations from the operating point, from the designed MPC's closed-form move, the
         PID's state space, the decoupler and the plant model: the same law as :meth:`PaperFusion.step` without
-        its (here inactive) limits and bookkeeping, several times faster (tests compare the two)."""
+        its (here inactive) limits and bookkeeping, several times faster (tests compare the two). ``mpc`` and
+        ``w``: a design of :meth:`_designs` (default: the controller's own)."""
         ctrl, n = self._paper_fusion(), self.n
-        mpc = ctrl.mpc
+        if mpc is None or w is None:
+            mpc, w = ctrl.mpc, ctrl.w
         P, Nm, h = mpc.P, mpc.Nm, mpc.h
         aN = mpc.a.transpose(0, 2, 1).reshape(n * Nm, n)  # Eq. 19's a_N
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
-        S, Dd, w = ctrl.S, self._Dd, ctrl.w
-        A, B, C = self._A, self._B, self._C
+        S, Dd = ctrl.S, self._Dd
+        A_mul, B, C = self._A_mul, self._B, self._C
         dr = np.zeros(n)
         dr[loop] = self.step
         pred = np.zeros((n, Nm))  # prediction of the flow deviations
@@ -226,7 +316,7 @@ class _Responses:
             v = Cp @ s + Dpr @ r_c + Dpy @ dy
             s = Ap @ s + Bpr @ r_c + Bpy @ dy
             u = (1.0 - w) * u_m + w * (Dd @ v)  # Eq. 22
-            x = A @ x + B @ u
+            x = A_mul(x) + B @ u
             dy = C @ x
             out[k + 1] = dy
         return out + np.asarray(self.model.q_bar, dtype=float)
@@ -240,13 +330,18 @@ class _Responses:
         prediction stays equal to the last real one)."""
         ctrl, n = self._paper_fusion(), self.n
         K1s, a_all, Nms, ws = [], [], [], []
-        for w in candidates:
-            ctrl.set_weights(w)
-            mpc = ctrl.mpc
+        if self._superposed(loop, np.array(candidates[0], dtype=float)):
+            designs = self._designs(loop, candidates)
+        else:
+            designs = []
+            for w in candidates:
+                ctrl.set_weights(w)
+                designs.append((ctrl.mpc, ctrl.w.copy()))
+        for mpc, wv in designs:
             K1s.append(mpc._K[:: mpc.M])  # Eq. 16b's first move of every input
             a_all.append(mpc.a)
             Nms.append(mpc.Nm)
-            ws.append(ctrl.w.copy())
+            ws.append(wv)
         P, h = mpc.P, mpc.h
         c, Nmax = len(candidates), max(Nms)
         a_pad = np.empty((c, n, n, Nmax))  # a[c, i, j, t]: output i, input j, t + 1 samples after the step
@@ -258,7 +353,7 @@ class _Responses:
         w = np.array(ws)  # (c, n)
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
         S, Dd = ctrl.S, self._Dd
-        A, B, C = self._A, self._B, self._C
+        A_mul, B, C = self._A_mul, self._B, self._C
         Rw = np.zeros(n * P)
         Rw[loop * P : (loop + 1) * P] = self.step
         pred = np.zeros((c, n, Nmax))
@@ -282,7 +377,7 @@ class _Responses:
             v = st @ Cp.T + r_c @ Dpr.T + dy @ Dpy.T
             st = st @ Ap.T + r_c @ Bpr.T + dy @ Bpy.T
             u = (1.0 - w) * u_m + w * (v @ Dd.T)  # Eq. 22
-            x = (A @ x.T).T + u @ B.T
+            x = A_mul(x.T).T + u @ B.T
             dy = x @ C.T
             out[k + 1] = dy
         q_bar = np.asarray(self.model.q_bar, dtype=float)

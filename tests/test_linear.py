@@ -61,3 +61,21 @@ def test_bad_arguments(well, lin):
         linearize(well, te=0.0)
     with pytest.raises(ValueError, match="horizon must be an integer >= 1"):
         lin.step_coefficients(0)
+
+
+def test_design_model_same_with_one_blas_thread(well):
+    """linearize runs its exponentials with one BLAS thread; the numbers are those of the default thread count,
+    and the thread counts are restored afterwards."""
+    from threadpoolctl import threadpool_info
+
+    from fmu_plant._blas import single_blas_thread
+    from fmu_plant.linear import _linearize
+
+    before = [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+    limited = linearize(well, te=1.0)
+    free = _linearize(well, None, None, 1.0)  # the BLAS threads as they are
+    for name in ("A", "B", "C", "gain", "q_bar", "beta_bar"):
+        assert np.array_equal(getattr(limited, name), getattr(free, name)), name
+    with single_blas_thread(), single_blas_thread():
+        assert all(lib["num_threads"] == 1 for lib in threadpool_info() if lib["user_api"] == "blas")
+    assert [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"] == before
