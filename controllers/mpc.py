@@ -274,6 +274,7 @@ class MPC(Controller):
         # cumulative-sum matrix: u(k + l) = u(k - 1) + sum_{m <= l} du(k + m)
         self._T = np.kron(np.eye(n), np.tril(np.ones((M, M))))
         self._closed_form = s.solver == "closed-form"
+        self._per_loop = np.empty((n, 5))  # the per-loop info entries of a sample
         if not self._closed_form:
             self._build_qp()
             self._step_buffers()
@@ -425,6 +426,7 @@ class MPC(Controller):
             keep = self._keep[name]
             self._soft_rows.append((name, rows, slice(None) if keep.all() else np.nonzero(keep)[0], sign))
             start += k
+        self._zero_y = np.zeros(self._n_con)  # the multipliers of a solution without active rows
         self._l_vec[start:] = 0.0  # s >= 0
         self._u_vec[start:] = _INF
         # the constraint rows applied to the moves alone (the slacks at zero): the active-set check
@@ -495,7 +497,7 @@ class MPC(Controller):
         self._planned = planned
         # 4. prediction update, assuming u_m is applied (observe_applied corrects it)
         self._commit(u_m)
-        per_loop = np.empty((n, 5))
+        per_loop = self._per_loop  # read out by tolist() below: reused every sample
         per_loop[:, 0] = u_m
         per_loop[:, 1] = du_cf_first
         per_loop[:, 2] = e
@@ -513,8 +515,6 @@ class MPC(Controller):
         (:meth:`_closed_form_solution`)."""
         t0 = time.perf_counter()
         nu = self._nu
-        qvec = self._qvec
-        np.multiply(self._AtQ @ dev, -2.0, out=qvec[:nu])
         l_vec, u_vec = self._l_vec, self._u_vec
         if self.M == 1:  # every move is a first move: its rate bound and its opening bound, in place
             du_lo, du_hi = l_vec[:nu], u_vec[:nu]
@@ -531,14 +531,20 @@ class MPC(Controller):
                 l_vec[rows] = b
             else:
                 u_vec[rows] = b
-        np.maximum(l_vec, -_INF, out=l_vec)
-        np.minimum(u_vec, _INF, out=u_vec)
+        if self._soft_rows:  # the hard rows' bounds are within +-_INF already (du_max is capped at _INF)
+            np.maximum(l_vec, -_INF, out=l_vec)
+            np.minimum(u_vec, _INF, out=u_vec)
         # The unconstrained optimum (Eq. 16b) with every slack at zero: if it satisfies every row exactly (no
         # tolerance), it is the QP's solution (the QP's cost is the unconstrained one plus the slacks' penalty,
         # zero there), so OSQP is not called.
         Ax = du_cf if self._n_con == nu else self._Acon_du @ du_cf  # the rows are the moves themselves, or not
-        if self._closed_form_when_inactive and bool((Ax >= l_vec).all() and (Ax <= u_vec).all()):  # NaN: False
+        if self._closed_form_when_inactive and (Ax >= l_vec).all() and (Ax <= u_vec).all():  # NaN: False
             return self._closed_form_solution(du_cf, t0)
+        if not self._soft_rows:
+            np.maximum(l_vec, -_INF, out=l_vec)
+            np.minimum(u_vec, _INF, out=u_vec)
+        qvec = self._qvec
+        np.multiply(self._AtQ @ dev, -2.0, out=qvec[:nu])
         # Does the unconstrained optimum violate a limit by more than rounding? Then the optimum has an active
         # set and OSQP's polishing step (exact solution of the active set's KKT system) is switched on;
         # otherwise plain ADMM converges in a few warm-started iterations.
@@ -596,9 +602,12 @@ class MPC(Controller):
         zero multipliers (the KKT point of a problem without active rows). ``qp_solve_us`` is the time from the
         start of the QP update to here.
         """
-        self._ws_x = np.zeros(self._nx)
-        self._ws_x[: self._nu] = du_cf
-        self._ws_y = np.zeros(self._n_con)
+        if self._nx == self._nu:  # no slacks: the moves are the QP's variables (du_cf is not changed later)
+            self._ws_x = du_cf
+        else:
+            self._ws_x = np.zeros(self._nx)
+            self._ws_x[: self._nu] = du_cf
+        self._ws_y = self._zero_y  # never changed in place: every solve replaces it
         self._status_text = "solved"
         return du_cf, self._solved_codes[0], 0, (time.perf_counter() - t0) * 1e6, True, False
 
