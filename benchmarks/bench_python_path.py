@@ -124,7 +124,8 @@ def bench_run(repeat: int, before: Path | None) -> None:
         if k.startswith("run"):
             r1 = [a / b for a, b in zip(v, floor, strict=True)]
             r2 = [a / b for a, b in zip(v, small, strict=True)]
-            line += f"   {min(r1):.2f} - {max(r1):.2f}x the floor (goal <= 1.6), {min(r2):.2f} - {max(r2):.2f}x numpy..fmpy"
+            line += f"   {min(r1):.2f} - {max(r1):.2f}x the floor (goal <= 1.6)"
+            line += f", {min(r2):.2f} - {max(r2):.2f}x numpy..fmpy"
         print(line)
 
 
@@ -220,7 +221,8 @@ def bench_mpc(repeat: int, samples: int = 1200) -> None:
     print(f"MPC step of paper_flow_control ({samples} samples, median per loop, us, median (range) over loops):")
     for k, v in fig.items():
         print(f"  {k:<40} {_span(v, '.1f')}")
-    ratio = [a / b for a, b in zip(fig["shortcut, bound active"], fig["osqp python solve(), bound active"], strict=True)]
+    floor = fig["osqp python solve(), bound active"]
+    ratio = [a / b for a, b in zip(fig["shortcut, bound active"], floor, strict=True)]
     print(f"  step with a bound active / OSQP's Python solve(): {min(ratio):.2f} - {max(ratio):.2f} (goal <= 1.5)")
     gain = [a / b for a, b in zip(fig["osqp always, no bound active"], fig["shortcut, no bound active"], strict=True)]
     print(f"  no bound active: OSQP every sample / shortcut: {min(gain):.1f} - {max(gain):.1f}x (goal: <= 15 us)")

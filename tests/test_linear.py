@@ -63,6 +63,7 @@ def test_bad_arguments(well, lin):
         lin.step_coefficients(0)
 
 
+@pytest.mark.slow  # the default thread count is the slow part (its wake-ups)
 def test_design_model_same_with_one_blas_thread(well):
     """linearize runs its exponentials with one BLAS thread; the numbers are those of the default thread count,
     and the thread counts are restored afterwards."""

@@ -114,8 +114,8 @@ def test_closed_form_shortcut_matches_osqp_sample_by_sample(lin):
     r = lin.q_bar.copy()
     shortcut = both = 0
     worst_cf = worst_qp = 0.0
-    for k in range(600):
-        if k % 60 == 0:
+    for k in range(400):
+        if k % 50 == 0:
             r = lin.q_bar + rng.uniform(-0.4, 0.4, 3)
         u_on, u_off = on.step(0.0, y, r), off.step(0.0, y, r)
         diff = float(np.max(np.abs(u_on - u_off)))

@@ -175,6 +175,7 @@ def cmd_weights(args: argparse.Namespace, outcome: Outcome) -> int:
 
     from controllers.paper import PAPER_WEIGHTS
     from controllers.weights import optimal_weights, weight_ladder
+    from fmu_plant._blas import single_blas_thread
 
     from ..design import controller_config, design_model
     from ..fileio import OutputStage
@@ -182,7 +183,8 @@ def cmd_weights(args: argparse.Namespace, outcome: Outcome) -> int:
 
     model = design_model(sc)
     cfg = controller_config(sc)
-    wa = optimal_weights(model, cfg, step=args.step)  # what weights = "optimal" runs with
+    with single_blas_thread():  # small matrices only: BLAS threads only cost (docs/PERFORMANCE.md)
+        wa = optimal_weights(model, cfg, step=args.step)  # what weights = "optimal" runs with
     print(
         f"optimal fusion weights of {sc.name} ({wa.structure} fusion; Sec. 3.3, Eq. 34-39, on the nominal linear "
         f"model; set-point steps of {args.step:g} m3/h):"
