@@ -72,6 +72,19 @@ from .structures import _SPARSE_FROM, _csr_product, _steps_for_weights, _weight_
 _SETTLING = 2000  #: samples of the design's settling check (StructureModel.check_settling)
 
 
+def _needed_lengths(Nm: int, P: int, n_steps: int) -> list[int]:
+    """How many leading elements of the prediction (model horizon Nm) matter at each of ``n_steps`` samples.
+
+    The shift of Eq. 19 moves every element one place forward per sample and a move reads the first P
+    (Eq. 16b), so at sample k only the first ``min(Nm, P + n_steps - k)`` can still reach them: the rest is
+    left out (the result is the same; the last element is repeated only while the prediction is whole)."""
+    need = [0] * (n_steps + 1)
+    need[n_steps] = min(Nm, P)
+    for k in range(n_steps - 1, -1, -1):
+        need[k] = min(Nm, need[k + 1] + 1)
+    return need
+
+
 def _grows(rows: np.ndarray) -> bool:
     """The settling test of :meth:`StructureModel.check_settling` on rows of responses: the largest change per
     sample of the last quarter above that of the quarter before."""
@@ -291,7 +304,8 @@ class _Responses:
         if mpc is None or w is None:
             mpc, w = ctrl.mpc, ctrl.w
         P, Nm, h = mpc.P, mpc.Nm, mpc.h
-        aN = mpc.a.transpose(0, 2, 1).reshape(n * Nm, n)  # Eq. 19's a_N
+        a3 = np.ascontiguousarray(mpc.a.transpose(0, 2, 1))  # Eq. 19's a_N, (output, sample, input)
+        need = _needed_lengths(Nm, P, self.n_steps)
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
         S, Dd = ctrl.S, self._Dd
         A_mul, B, C = self._A_mul, self._B, self._C
@@ -305,13 +319,15 @@ class _Responses:
         out = np.empty((self.n_steps + 1, n))
         out[0] = 0.0
         for k in range(self.n_steps):
+            L, Lf = need[k], need[k + 1]
             e = dy - pred[:, 0]  # Eq. 18
-            cor = pred + h[:, None] * e[:, None]
+            cor = pred[:, :L] + h[:, None] * e[:, None]
             cor[:, 0] = pred[:, 0] + e
-            free = np.concatenate([cor[:, 1:], cor[:, -1:]], axis=1)  # Eq. 19's shift
+            # Eq. 19's shift (the last element repeated while the prediction is whole)
+            free = np.concatenate([cor[:, 1:], cor[:, -1:]], axis=1) if Lf == L else cor[:, 1:]
             du = mpc.closed_form_move(free[:, :P].reshape(-1), dr)  # Eq. 16b
             u_m = u_m + du
-            pred = free + (aN @ du).reshape(n, Nm)
+            pred = free + np.matmul(a3[:, :Lf, :], du)
             r_c = S @ u_m
             v = Cp @ s + Dpr @ r_c + Dpy @ dy
             s = Ap @ s + Bpr @ r_c + Bpy @ dy
@@ -349,7 +365,8 @@ class _Responses:
             a_pad[k, :, :, : a.shape[2]] = a
             a_pad[k, :, :, a.shape[2] :] = a[:, :, -1:]
         K1 = np.array(K1s)  # (c, n, n P)
-        aT = np.ascontiguousarray(a_pad.transpose(0, 1, 3, 2)).reshape(c, n * Nmax, n)  # Eq. 19's a_N per candidate
+        a4 = np.ascontiguousarray(a_pad.transpose(0, 1, 3, 2))  # Eq. 19's a_N per candidate: (c, output, t, input)
+        need = _needed_lengths(Nmax, P, self.n_steps)
         w = np.array(ws)  # (c, n)
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
         S, Dd = ctrl.S, self._Dd
@@ -365,14 +382,16 @@ class _Responses:
         out[0] = 0.0
         hc = h[None, :, None]
         for k in range(self.n_steps):
+            L, Lf = need[k], need[k + 1]
             e = dy - pred[:, :, 0]  # Eq. 18
-            cor = pred + hc * e[:, :, None]
+            cor = pred[:, :, :L] + hc * e[:, :, None]
             cor[:, :, 0] = pred[:, :, 0] + e
-            free = np.concatenate([cor[:, :, 1:], cor[:, :, -1:]], axis=2)  # Eq. 19's shift
+            # Eq. 19's shift (the last element repeated while the prediction is whole)
+            free = np.concatenate([cor[:, :, 1:], cor[:, :, -1:]], axis=2) if Lf == L else cor[:, :, 1:]
             dev = Rw - free[:, :, :P].reshape(c, n * P)
             du = np.matmul(K1, dev[:, :, None])[:, :, 0]  # Eq. 16b
             u_m = u_m + du
-            pred = free + np.matmul(aT, du[:, :, None]).reshape(c, n, Nmax)
+            pred = free + np.matmul(a4[:, :, :Lf, :], du[:, None, :, None])[..., 0]
             r_c = u_m @ S.T
             v = st @ Cp.T + r_c @ Dpr.T + dy @ Dpy.T
             st = st @ Ap.T + r_c @ Bpr.T + dy @ Bpy.T
