@@ -507,3 +507,37 @@ def _steps_for_weights(basis: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
         G = np.fft.rfft(g[k], F)  # (n, F'), one row per output
         out[k] = a_b + d[k] * np.fft.irfft(G[:, None, :] * Qb[None, :, :], F)[:, :, :K]
     return out
+
+
+def _step_outputs(A: np.ndarray, B: np.ndarray, C: np.ndarray, horizon: int) -> np.ndarray:
+    """Unit-step responses from rest of a small strictly proper system, outputs only: ``a`` (ny, nu, horizon).
+
+    By blocks of ``m`` samples, ``y(n + j) = C A^j x(n) + C S_j B`` for j = 1..m with the ``C A^j`` stacked (one
+    product per block) and ``x(n + m) = A^m x(n) + S_m B``: the states inside a block are never formed, a tenth
+    of the products of :func:`_simulate_step` when the outputs are few. The same response to rounding (the
+    products are grouped differently), so the weight search uses it and the designs of a run do not.
+    """
+    A, B, C = (np.asarray(M, dtype=float) for M in (A, B, C))
+    nx, nu = B.shape
+    ny = C.shape[0]
+    m = min(_BLOCK, horizon)
+    CA = np.empty((m, ny, nx))  # C A^j, j = 1..m
+    F = np.empty((m, ny, nu))  # C S_j B: the outputs of a block from rest
+    Mj, z = C, np.zeros((nx, nu))
+    for j in range(m):
+        Mj = Mj @ A
+        z = A @ z + B
+        CA[j] = Mj
+        F[j] = C @ z
+    CA2 = CA.reshape(m * ny, nx)
+    Am = np.linalg.matrix_power(A, m)
+    out = np.empty((ny, nu, horizon))
+    x = np.zeros((nx, nu))
+    done = 0
+    while done < horizon:
+        n_here = min(m, horizon - done)
+        Y = (CA2 @ x).reshape(m, ny, nu) + F
+        out[:, :, done : done + n_here] = Y[:n_here].transpose(1, 2, 0)
+        x = Am @ x + z  # z = S_m B
+        done += n_here
+    return out

@@ -67,7 +67,14 @@ from .exceptions import ControllerSettingsError
 from .factory import ControllerConfig, build_controller
 from .fusion import BlendFusion, PaperFusion
 from .mpc import MPC
-from .structures import _SPARSE_FROM, _csr_product, _steps_for_weights, _weight_basis, generalized_model
+from .structures import (
+    _SPARSE_FROM,
+    _csr_product,
+    _step_outputs,
+    _steps_for_weights,
+    _weight_basis,
+    generalized_model,
+)
 
 _SETTLING = 2000  #: samples of the design's settling check (StructureModel.check_settling)
 
@@ -218,6 +225,17 @@ class _Responses:
         for w, y in zip(todo, self._simulate_paper_many(int(loop), todo), strict=True):
             self._memo[(int(loop), w.tobytes())] = y
 
+    def known(self, loop: int, weights: Any) -> bool:
+        """Whether the response of ``loop`` for ``weights`` is simulated already."""
+        return (int(loop), np.array(weights, dtype=float).reshape(-1).tobytes()) in self._memo
+
+    @property
+    def speculates(self) -> bool:
+        """Whether the bisection should simulate a midpoint together with both possible next ones: for a small
+        model of the paper structure, where three stacked closed loops cost about one (the overhead of the
+        per-sample calls dominates; for a large one the products do, and the designs cost more than a step)."""
+        return self.structure == "paper" and self._B.shape[0] < _SPARSE_FROM
+
     def sigma(self, loop: int, weights: Any) -> float:
         y = self.response(loop, weights)
         return first_peak_overshoot((y[:, loop] - y[0, loop]) / self.step)
@@ -240,12 +258,10 @@ class _Responses:
         samples the settling check simulates anyway. ``build``: make the basis if there is none yet (worth it
         for several weights of the loop; a single one is simulated)."""
         ctrl = self._paper_fusion()
-        if (
-            ctrl._model_form() != "closed-loop"
-            or self._B.shape[0] < _SPARSE_FROM
-            or (ctrl.mpc_settings.model_horizon or _SETTLING) > _SETTLING
-        ):
+        if ctrl._model_form() != "closed-loop" or (ctrl.mpc_settings.model_horizon or _SETTLING) > _SETTLING:
             return False
+        if self._B.shape[0] < _SPARSE_FROM:
+            return True  # small: every design's outputs alone (_step_outputs), no basis
         if not build and self._basis_key(loop, w) not in self._bases:
             return False
         return self._basis(loop, w) is not None
@@ -275,12 +291,15 @@ class _Responses:
         response), the step responses from the loop's superposition basis (to rounding the simulated ones). A
         candidate whose response does not pass is designed the usual way (which raises what it raises)."""
         ctrl = self._paper_fusion()
-        basis, w0 = self._basis(loop, np.array(candidates[0], dtype=float))
         models = [
             generalized_model(ctrl.model, ctrl.pid, ctrl.decoupler, w, ctrl.settings.setpoint_map, "closed-loop")
             for w in candidates
         ]
-        steps = _steps_for_weights(basis, np.array([float(m.weights[loop]) - w0 for m in models]))
+        if self._B.shape[0] < _SPARSE_FROM:  # small: the closed loop's outputs by blocks, one design at a time
+            steps = [_step_outputs(*m._parts.closed(m.weights), _SETTLING) for m in models]
+        else:
+            basis, w0 = self._basis(loop, np.array(candidates[0], dtype=float))
+            steps = list(_steps_for_weights(basis, np.array([float(m.weights[loop]) - w0 for m in models])))
         out = []
         for m, a in zip(models, steps, strict=True):
             try:
@@ -371,6 +390,10 @@ class _Responses:
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
         S, Dd = ctrl.S, self._Dd
         A_mul, B, C = self._A_mul, self._B, self._C
+        # the PID's law on the rows [s, u_M, y] at once (r_c = S u_M folded in), transposed for row vectors
+        pid = np.block([[Cp.T, Ap.T], [S.T @ Dpr.T, S.T @ Bpr.T], [Dpy.T, Bpy.T]])
+        one_minus_w, DdT, BT, CT = 1.0 - w, np.ascontiguousarray(Dd.T), np.ascontiguousarray(B.T), C.T.copy()
+        AT = None if self._B.shape[0] >= _SPARSE_FROM else np.ascontiguousarray(np.asarray(self._A).T)
         Rw = np.zeros(n * P)
         Rw[loop * P : (loop + 1) * P] = self.step
         pred = np.zeros((c, n, Nmax))
@@ -392,12 +415,11 @@ class _Responses:
             du = np.matmul(K1, dev[:, :, None])[:, :, 0]  # Eq. 16b
             u_m = u_m + du
             pred = free + np.matmul(a4[:, :, :Lf, :], du[:, None, :, None])[..., 0]
-            r_c = u_m @ S.T
-            v = st @ Cp.T + r_c @ Dpr.T + dy @ Dpy.T
-            st = st @ Ap.T + r_c @ Bpr.T + dy @ Bpy.T
-            u = (1.0 - w) * u_m + w * (v @ Dd.T)  # Eq. 22
-            x = A_mul(x.T).T + u @ B.T
-            dy = x @ C.T
+            vs = np.concatenate([st, u_m, dy], axis=1) @ pid  # the PID (r_c = S u_m): [v, next state]
+            v, st = vs[:, :n], vs[:, n:]
+            u = one_minus_w * u_m + w * (v @ DdT)  # Eq. 22
+            x = (x @ AT if AT is not None else A_mul(x.T).T) + u @ BT
+            dy = x @ CT
             out[k + 1] = dy
         q_bar = np.asarray(self.model.q_bar, dtype=float)
         return [out[:, k, :] + q_bar for k in range(c)]
@@ -499,6 +521,13 @@ class WeightAnalysis:
     """Distinct closed-loop responses simulated (the analysis' cost)."""
 
 
+def _with(w: np.ndarray, loop: int, x: float) -> np.ndarray:
+    """``w`` with ``w[loop] = x`` (a copy)."""
+    v = w.copy()
+    v[loop] = x
+    return v
+
+
 def _one_loop(ev: _Responses, loop: int, weights, grid: np.ndarray, tol: float, xtol: float):
     """(w*, rule, sigma on the grid, W* intervals) of one loop, the others at ``weights``."""
     sig = _curve(ev, loop, grid, weights)
@@ -513,6 +542,9 @@ def _one_loop(ev: _Responses, loop: int, weights, grid: np.ndarray, tol: float, 
         """The overshoot-free end (within xtol) of the boundary between a (free) and b (overshooting)."""
         while abs(b - a) > xtol:
             m = 0.5 * (a + b)
+            if ev.speculates and abs(b - a) * 0.5 > xtol and not ev.known(loop, _with(w, loop, m)):
+                # the next midpoint is one of two: simulate the three together (the same points as one by one)
+                ev.prefetch(loop, [_with(w, loop, x) for x in (m, 0.5 * (m + b), 0.5 * (a + m))])
             if is_free(m):
                 a = m
             else:
