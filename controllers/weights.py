@@ -295,15 +295,20 @@ class _Responses:
             generalized_model(ctrl.model, ctrl.pid, ctrl.decoupler, w, ctrl.settings.setpoint_map, "closed-loop")
             for w in candidates
         ]
+        steps: list[np.ndarray | None]
         if self._B.shape[0] < _SPARSE_FROM:  # small: the closed loop's outputs by blocks, one design at a time
             steps = [_step_outputs(*m._parts.closed(m.weights), _SETTLING) for m in models]
         else:
+            key = self._basis_key(loop, np.array(candidates[0], dtype=float))
             basis, w0 = self._basis(loop, np.array(candidates[0], dtype=float))
-            steps = list(_steps_for_weights(basis, np.array([float(m.weights[loop]) - w0 for m in models])))
+            same = [self._basis_key(loop, m.weights) == key for m in models]  # the basis is for these others
+            d = np.array([float(m.weights[loop]) - w0 for m, ok in zip(models, same, strict=True) if ok])
+            fast = iter(_steps_for_weights(basis, d)) if d.size else iter(())
+            steps = [next(fast) if ok else None for ok in same]
         out = []
         for m, a in zip(models, steps, strict=True):
             try:
-                if not np.all(np.isfinite(a)):
+                if a is None or not np.all(np.isfinite(a)):
                     raise ControllerSettingsError("not finite")
                 m._cache["step"] = (a, None)  # the MPC never asks for more than these samples (_superposed)
                 m.check_settling(ctrl.kind)

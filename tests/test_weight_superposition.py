@@ -81,6 +81,9 @@ def test_superposed_designs_equal_the_designed_controller():
     for g in (0.0, 0.35, 1.0):
         w[4] = g
         cands.append(w.copy())
+    other = cands[1].copy()
+    other[0] = 0.55  # another loop's weight differs: not from this basis, designed the usual way
+    cands.append(other)
     assert ev._superposed(4, cands[0])
     for (mpc, wv), cand in zip(ev._designs(4, cands), cands, strict=True):
         ev.ctrl.set_weights(cand)
