@@ -92,13 +92,17 @@ def _needed_lengths(Nm: int, P: int, n_steps: int) -> list[int]:
     return need
 
 
-def _grows(rows: np.ndarray) -> bool:
-    """The settling test of :meth:`StructureModel.check_settling` on rows of responses: the largest change per
-    sample of the last quarter above that of the quarter before."""
-    d = np.abs(np.diff(rows, axis=-1))
-    q = max(rows.shape[-1] // 4, 1)
-    early, late = float(d[:, -2 * q : -q].max(initial=0.0)), float(d[:, -q:].max(initial=0.0))
-    return late > early + 1e-12 * max(float(np.max(np.abs(rows))), 1e-300)
+def _grows(a: np.ndarray) -> bool:
+    """The settling test of :meth:`StructureModel.check_settling` on responses along the last axis (a test
+    holds the two equal): the largest change per sample of the last quarter above that of the quarter before
+    (plus 1e-12 of the largest value). Only the last half is differenced."""
+    K = a.shape[-1]
+    q = max(K // 4, 1)
+    d = np.abs(np.diff(a[..., -(2 * q + 1) :], axis=-1)) if K > 1 else np.zeros((*a.shape[:-1], 0))
+    early = float(d[..., -2 * q : -q].max(initial=0.0))
+    late = float(d[..., -q:].max(initial=0.0))
+    scale = max(float(a.max(initial=-np.inf)), -float(a.min(initial=np.inf)))
+    return late > early + 1e-12 * max(scale, 1e-300)
 
 
 __all__ = [
@@ -281,7 +285,7 @@ class _Responses:
             ctrl = self._paper_fusion()
             base = generalized_model(ctrl.model, ctrl.pid, ctrl.decoupler, w, ctrl.settings.setpoint_map, "closed-loop")
             basis = _weight_basis(base._parts, loop, _SETTLING)
-            ok = all(np.all(np.isfinite(b)) and not _grows(np.atleast_2d(b).reshape(-1, b.shape[-1])) for b in basis)
+            ok = all(np.all(np.isfinite(b)) and not _grows(b) for b in basis)
             self._bases[key] = (basis, float(base.weights[loop])) if ok else None
         return self._bases[key]
 
@@ -308,11 +312,14 @@ class _Responses:
         out = []
         for m, a in zip(models, steps, strict=True):
             try:
-                if a is None or not np.all(np.isfinite(a)):
-                    raise ControllerSettingsError("not finite")
-                m._cache["step"] = (a, None)  # the MPC never asks for more than these samples (_superposed)
-                m.check_settling(ctrl.kind)
-                out.append((MPC.from_linear_model(m, ctrl.mpc_settings), m.weights))
+                if a is None:
+                    raise ControllerSettingsError("not from this basis")
+                if _grows(a):  # StructureModel.check_settling's test, on the last half only: the usual design
+                    raise ControllerSettingsError("grows")  # decides (and raises what it raises)
+                # MPC.from_linear_model(m, settings) without the copy of the step response (the MPC raises on a
+                # response that is not finite, which check_settling lets pass)
+                s = ctrl.mpc_settings
+                out.append((MPC(a[:, :, : s.model_horizon or _SETTLING], m.te, s), m.weights))
             except ControllerSettingsError:
                 ctrl.set_weights(m.weights)
                 out.append((ctrl.mpc, ctrl.w.copy()))

@@ -109,3 +109,30 @@ def test_weights_as_before_twelve_layers(monkeypatch):
     model = linearize(well_for_layers(12), te=1.0)
     wa = optimal_weights(model, GENERIC, coarse=6, max_sweeps=1, n_steps=100)
     np.testing.assert_allclose(wa.weights, BEFORE["12-layer, coarse 6, 1 sweep, 100 samples"], rtol=0, atol=XTOL)
+
+
+def test_settling_test_is_check_settling(well):
+    """The search's own settling test (on the last half) decides as StructureModel.check_settling does."""
+    from controllers.exceptions import ControllerSettingsError
+    from controllers.structures import generalized_model
+    from controllers.weights import _grows
+
+    model = linearize(well, te=1.0)
+    ctrl = _Responses(model, _analysis_config(GENERIC, 3), 0.1, 150).ctrl
+    a = ctrl.design.step_coefficients(2000)
+    k = np.arange(2000)
+    for label, resp in (
+        ("settles", a),
+        ("grows late", a + 1e-9 * np.maximum(k - 1600, 0) ** 2),
+        ("decays slowly", a + 1e-3 * 0.999**k),
+        ("constant rate", a + 1e-9 * k),
+    ):
+        m = generalized_model(model, ctrl.pid, ctrl.decoupler, ctrl.w, "full", "closed-loop")
+        m._cache["step"] = (resp, None)
+        try:
+            m.check_settling("fusion")
+            official = False
+        except ControllerSettingsError:
+            official = True
+        assert _grows(resp) == official, label
+    assert _grows(a + 1e-9 * np.maximum(k - 1600, 0) ** 2)  # the growing case is one
