@@ -34,8 +34,12 @@ with an extra input (:func:`controllers.structures._weight_basis`) and one serie
 convolutions each (:func:`controllers.structures._steps_for_weights`), equal to the simulated ones to
 rounding (1e-15 relative); the MPC is then designed from them as :meth:`PaperFusion.set_weights` designs it.
 A candidate whose response does not pass the settling check, or a basis whose loop does not settle, is
-designed the usual way. Small models simulate every design (the dense block simulation is as fast as the
-superposition there). The bisection's midpoints are simulated one by one.
+designed the usual way. For a small model each design's outputs are computed alone, by blocks
+(:func:`controllers.structures._step_outputs`), and the bisection simulates a midpoint together with both
+midpoints that can follow it (the same points as one by one; three stacked closed loops cost about one there).
+The closed loops carry only the prediction elements that can still reach a move (:func:`_needed_lengths`).
+The designs of a run (:class:`PaperFusion` itself) are computed as before; the search's weights are those of
+the one-design-per-simulation search (tests hold them to it).
 
 **Cache.** :func:`optimal_weights` keeps its result per design model and settings: in memory for the process,
 and on disk as one JSON file per result, under ``$WATERFLOOD_CACHE_DIR/weights`` (default: the user cache
@@ -256,11 +260,11 @@ class _Responses:
         return self.ctrl
 
     def _superposed(self, loop: int, w: np.ndarray, build: bool = True) -> bool:
-        """Whether the designs for weights like ``w`` (any w[loop], the others as they are) come from one
-        superposition basis (:func:`controllers.structures._weight_basis`) instead of one simulation each: for a
-        large paper-structure model ("closed-loop" form, sparse plant) whose MPC needs at most the 2,000
-        samples the settling check simulates anyway. ``build``: make the basis if there is none yet (worth it
-        for several weights of the loop; a single one is simulated)."""
+        """Whether the designs for weights like ``w`` come from :meth:`_designs` (the paper structure's
+        "closed-loop" form, an MPC that needs at most the 2,000 samples the settling check simulates anyway):
+        for a small model always, for a large one (sparse plant) from one superposition basis of the loop
+        (:func:`controllers.structures._weight_basis`, any w[loop], the others as in ``w``). ``build``: make
+        the basis if there is none yet (worth it for several weights of the loop; a single one is simulated)."""
         ctrl = self._paper_fusion()
         if ctrl._model_form() != "closed-loop" or (ctrl.mpc_settings.model_horizon or _SETTLING) > _SETTLING:
             return False
@@ -290,10 +294,12 @@ class _Responses:
         return self._bases[key]
 
     def _designs(self, loop: int, candidates: list[np.ndarray]) -> list[tuple[MPC, np.ndarray]]:
-        """The MPC of each weight vector (all alike but in w[loop]) and its checked weights, designed as
-        :meth:`PaperFusion.set_weights` does (the generalized system, the settling check, the MPC on its step
-        response), the step responses from the loop's superposition basis (to rounding the simulated ones). A
-        candidate whose response does not pass is designed the usual way (which raises what it raises)."""
+        """The MPC of each weight vector and its checked weights, designed as :meth:`PaperFusion.set_weights`
+        does (the generalized system, the settling check, the MPC on its step response), the step responses
+        from the loop's superposition basis (large models; a candidate whose other weights differ from the
+        first's is designed the usual way) or by output-only blocks (small ones), to rounding the simulated
+        ones. A candidate whose response does not pass is designed the usual way (which raises what it
+        raises)."""
         ctrl = self._paper_fusion()
         models = [
             generalized_model(ctrl.model, ctrl.pid, ctrl.decoupler, w, ctrl.settings.setpoint_map, "closed-loop")
