@@ -408,11 +408,12 @@ def _weight_basis(parts: _Parts, loop: int, horizon: int) -> tuple[np.ndarray, n
     signal q (``q_z[0] = 0``: the plant has no feed-through). See :func:`_steps_for_weights`.
     """
     n = parts.C.shape[0]
-    A_mul, C_mul = parts.A.__matmul__, parts.C.__matmul__
+    A_mul, B_mul, C_mul = parts.A.__matmul__, parts.B.__matmul__, parts.C.__matmul__
     if parts.A.shape[0] >= _SPARSE_FROM:
         import scipy.sparse as sp  # large models only (start-up imports stay light)
 
         A_mul, C_mul = _csr_product(sp.csr_matrix(parts.A)), _csr_product(sp.csr_matrix(parts.C))
+        B_mul = _csr_product(sp.csr_matrix(parts.B))  # one entry per row (each state fed by one input)
     um = np.zeros((n, n + 1))
     um[:, :n] = np.eye(n)  # unit steps of u_M, and no u_M in the pulse column
     rc = parts.S @ um
@@ -433,7 +434,7 @@ def _weight_basis(parts: _Parts, loop: int, horizon: int) -> tuple[np.ndarray, n
         u = direct + WDd @ v
         if k == 0:
             u[loop, n] += 1.0  # the pulse
-        x = A_mul(x) + parts.B @ u
+        x = A_mul(x) + B_mul(u)
         y = C_mul(x)
         out[:, :, k] = y
     return out[:, :n, :], q[:n], out[:, n, :], q[n]

@@ -184,9 +184,11 @@ class _Responses:
 
             self._A = sp.csr_matrix(A)
             self._A_mul = _csr_product(self._A)  # the same product without the operator's dispatch
+            self._B_mul = _csr_product(sp.csr_matrix(B))  # sparse too: the plant model feeds each state from one input
         else:
             self._A = A
             self._A_mul = A.__matmul__
+            self._B_mul = B.__matmul__
         self._B, self._C = B, C
         self._memo: dict[tuple, np.ndarray] = {}
         self._bases: dict[tuple, Any] = {}  # (loop, the other weights) -> the superposition basis, or None
@@ -345,7 +347,7 @@ class _Responses:
         need = _needed_lengths(Nm, P, self.n_steps)
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
         S, Dd = ctrl.S, self._Dd
-        A_mul, B, C = self._A_mul, self._B, self._C
+        A_mul, B, B_mul, C = self._A_mul, self._B, self._B_mul, self._C
         dr = np.zeros(n)
         dr[loop] = self.step
         pred = np.zeros((n, Nm))  # prediction of the flow deviations
@@ -369,7 +371,7 @@ class _Responses:
             v = Cp @ s + Dpr @ r_c + Dpy @ dy
             s = Ap @ s + Bpr @ r_c + Bpy @ dy
             u = (1.0 - w) * u_m + w * (Dd @ v)  # Eq. 22
-            x = A_mul(x) + B @ u
+            x = A_mul(x) + B_mul(u)
             dy = C @ x
             out[k + 1] = dy
         return out + np.asarray(self.model.q_bar, dtype=float)
@@ -407,7 +409,7 @@ class _Responses:
         w = np.array(ws)  # (c, n)
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
         S, Dd = ctrl.S, self._Dd
-        A_mul, B, C = self._A_mul, self._B, self._C
+        A_mul, B, B_mul, C = self._A_mul, self._B, self._B_mul, self._C
         # the PID's law on the rows [s, u_M, y] at once (r_c = S u_M folded in), transposed for row vectors
         pid = np.block([[Cp.T, Ap.T], [S.T @ Dpr.T, S.T @ Bpr.T], [Dpy.T, Bpy.T]])
         one_minus_w, DdT, BT, CT = 1.0 - w, np.ascontiguousarray(Dd.T), np.ascontiguousarray(B.T), C.T.copy()
@@ -436,7 +438,7 @@ class _Responses:
             vs = np.concatenate([st, u_m, dy], axis=1) @ pid  # the PID (r_c = S u_m): [v, next state]
             v, st = vs[:, :n], vs[:, n:]
             u = one_minus_w * u_m + w * (v @ DdT)  # Eq. 22
-            x = (x @ AT if AT is not None else A_mul(x.T).T) + u @ BT
+            x = x @ AT + u @ BT if AT is not None else (A_mul(x.T) + B_mul(u.T)).T
             dy = x @ CT
             out[k + 1] = dy
         q_bar = np.asarray(self.model.q_bar, dtype=float)
