@@ -204,11 +204,17 @@ def dynamic_matrix(a: np.ndarray, P: int, M: int) -> np.ndarray:
 
 def _auto_model_horizon(a: np.ndarray, P: int, cap: int = 2000) -> int:
     """Smallest horizon >= P after which every step response stays within 1e-5 of its final value."""
-    final = a[:, :, -1]
-    scale = np.maximum(np.abs(final), 1e-12)
-    off = np.abs(a - final[:, :, None]) > 1e-5 * scale[:, :, None]
-    last = np.nonzero(off.any(axis=(0, 1)))[0]
-    n = int(last[-1]) + 2 if last.size else 1
+    final = a[:, :, -1:]
+    limit = 1e-5 * np.maximum(np.abs(final), 1e-12)
+    n = 1
+    end = a.shape[2]
+    while end > 0:  # from the end, in chunks (small temporaries): the last sample that is off
+        start = max(end - 128, 0)
+        off = np.nonzero((np.abs(a[:, :, start:end] - final) > limit).any(axis=(0, 1)))[0]
+        if off.size:
+            n = start + int(off[-1]) + 2
+            break
+        end = start
     return int(min(max(n, P), cap, a.shape[2]))
 
 
