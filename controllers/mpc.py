@@ -241,7 +241,7 @@ class MPC(Controller):
         a = np.asarray(step_coefficients, dtype=float)
         if a.ndim != 3 or a.shape[0] != a.shape[1]:
             raise ControllerSettingsError(f"step_coefficients must have shape (N, N, n), got {a.shape}")
-        if not np.all(np.isfinite(a)):
+        if not _finite(a.reshape(-1)):
             raise ControllerSettingsError("step_coefficients must be finite")
         n = a.shape[0]
         super().__init__(n, te, as_loop_vector("u_min", s.u_min, n), as_loop_vector("u_max", s.u_max, n))

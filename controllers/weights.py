@@ -412,14 +412,13 @@ class _Responses:
         A_mul, B, B_mul, C = self._A_mul, self._B, self._B_mul, self._C
         # the PID's law on the rows [s, u_M, y] at once (r_c = S u_M folded in), transposed for row vectors
         pid = np.block([[Cp.T, Ap.T], [S.T @ Dpr.T, S.T @ Bpr.T], [Dpy.T, Bpy.T]])
-        one_minus_w, DdT, BT, CT = 1.0 - w, np.ascontiguousarray(Dd.T), np.ascontiguousarray(B.T), C.T.copy()
-        AT = None if self._B.shape[0] >= _SPARSE_FROM else np.ascontiguousarray(np.asarray(self._A).T)
+        one_minus_w, DdT = 1.0 - w, np.ascontiguousarray(Dd.T)
         Rw = np.zeros(n * P)
         Rw[loop * P : (loop + 1) * P] = self.step
         pred = np.zeros((c, n, Nmax))
         u_m = np.zeros((c, n))
         st = np.zeros((c, Ap.shape[0]))
-        x = np.zeros((c, B.shape[0]))
+        x = np.zeros((B.shape[0], c))  # the plants' states, one column per candidate
         dy = np.zeros((c, n))
         out = np.empty((self.n_steps + 1, c, n))
         out[0] = 0.0
@@ -438,8 +437,8 @@ class _Responses:
             vs = np.concatenate([st, u_m, dy], axis=1) @ pid  # the PID (r_c = S u_m): [v, next state]
             v, st = vs[:, :n], vs[:, n:]
             u = one_minus_w * u_m + w * (v @ DdT)  # Eq. 22
-            x = x @ AT + u @ BT if AT is not None else (A_mul(x.T) + B_mul(u.T)).T
-            dy = x @ CT
+            x = A_mul(x) + B_mul(u.T)
+            dy = (C @ x).T
             out[k + 1] = dy
         q_bar = np.asarray(self.model.q_bar, dtype=float)
         return [out[:, k, :] + q_bar for k in range(c)]
