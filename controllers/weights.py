@@ -413,6 +413,7 @@ class _Responses:
         # the PID's law on the rows [s, u_M, y] at once (r_c = S u_M folded in), transposed for row vectors
         pid = np.block([[Cp.T, Ap.T], [S.T @ Dpr.T, S.T @ Bpr.T], [Dpy.T, Bpy.T]])
         one_minus_w, DdT = 1.0 - w, np.ascontiguousarray(Dd.T)
+        AB = None if self._B.shape[0] >= _SPARSE_FROM else np.hstack([np.asarray(self._A), B])  # small: one product
         Rw = np.zeros(n * P)
         Rw[loop * P : (loop + 1) * P] = self.step
         pred = np.zeros((c, n, Nmax))
@@ -427,7 +428,8 @@ class _Responses:
             L, Lf = need[k], need[k + 1]
             e = dy - pred[:, :, 0]  # Eq. 18
             cor = pred[:, :, :L] + hc * e[:, :, None]
-            cor[:, :, 0] = pred[:, :, 0] + e
+            if L == 1:  # the corrected first element (h_t = 1) is dropped by the shift unless it is the only one
+                cor[:, :, 0] = pred[:, :, 0] + e
             # Eq. 19's shift (the last element repeated while the prediction is whole)
             free = np.concatenate([cor[:, :, 1:], cor[:, :, -1:]], axis=2) if Lf == L else cor[:, :, 1:]
             dev = Rw - free[:, :, :P].reshape(c, n * P)
@@ -437,7 +439,7 @@ class _Responses:
             vs = np.concatenate([st, u_m, dy], axis=1) @ pid  # the PID (r_c = S u_m): [v, next state]
             v, st = vs[:, :n], vs[:, n:]
             u = one_minus_w * u_m + w * (v @ DdT)  # Eq. 22
-            x = A_mul(x) + B_mul(u.T)
+            x = A_mul(x) + B_mul(u.T) if AB is None else AB @ np.concatenate([x, u.T])
             dy = (C @ x).T
             out[k + 1] = dy
         q_bar = np.asarray(self.model.q_bar, dtype=float)
