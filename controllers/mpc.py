@@ -11,7 +11,9 @@ Each sample k (Eq. 16-19):
    dynamic matrix A of Eq. 16a, subject to opening bounds, opening-rate bounds and optional soft limits on
    the layer flows and on the whole-well flow (the safety pressure Pm becomes a lower bound on the whole-well
    flow through the wellhead curve). Without active constraints the solution is Eq. 16b,
-   ``du* = L^T (A^T Q A + R)^-1 A^T Q (R_w - y~_P0)``;
+   ``du* = L^T (A^T Q A + R)^-1 A^T Q (R_w - y~_P0)``: when that move satisfies every bound (checked
+   exactly, every row of the QP with the slacks at zero) it is applied as it is and OSQP is not called
+   (``qp_iter`` 0); otherwise the QP is solved;
 4. **prediction update**: ``y~_N1(k) = y~_N0(k) + a_N du(k)`` with the move *actually applied*
    (:meth:`MPC.observe_applied`), which is what the fusion controller needs (Sec. 3.2).
 
@@ -42,8 +44,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
 from .base import (
     Controller,
@@ -66,8 +66,6 @@ if TYPE_CHECKING:
 __all__ = ["MPC", "MPCSettings", "dynamic_matrix"]
 
 _INF = 1e30  # OSQP's infinity
-_SOLVED = {int(osqp.SolverStatus.OSQP_SOLVED)}
-_SOLVED_INACCURATE = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 
 
 @dataclass(frozen=True)
@@ -206,11 +204,17 @@ def dynamic_matrix(a: np.ndarray, P: int, M: int) -> np.ndarray:
 
 def _auto_model_horizon(a: np.ndarray, P: int, cap: int = 2000) -> int:
     """Smallest horizon >= P after which every step response stays within 1e-5 of its final value."""
-    final = a[:, :, -1]
-    scale = np.maximum(np.abs(final), 1e-12)
-    off = np.abs(a - final[:, :, None]) > 1e-5 * scale[:, :, None]
-    last = np.nonzero(off.any(axis=(0, 1)))[0]
-    n = int(last[-1]) + 2 if last.size else 1
+    final = a[:, :, -1:]
+    limit = 1e-5 * np.maximum(np.abs(final), 1e-12)
+    n = 1
+    end = a.shape[2]
+    while end > 0:  # from the end, in chunks (small temporaries): the last sample that is off
+        start = max(end - 128, 0)
+        off = np.nonzero((np.abs(a[:, :, start:end] - final) > limit).any(axis=(0, 1)))[0]
+        if off.size:
+            n = start + int(off[-1]) + 2
+            break
+        end = start
     return int(min(max(n, P), cap, a.shape[2]))
 
 
@@ -228,13 +232,16 @@ class MPC(Controller):
     """
 
     kind = "mpc"
+    #: apply the closed form without calling OSQP when it satisfies every bound (False: OSQP solves every sample,
+    #: as before that shortcut; the golden tests compare that path with the reference of the earlier code)
+    _closed_form_when_inactive = True
 
     def __init__(self, step_coefficients: np.ndarray, te: float, settings: MPCSettings | None = None) -> None:
         s = settings or MPCSettings()
         a = np.asarray(step_coefficients, dtype=float)
         if a.ndim != 3 or a.shape[0] != a.shape[1]:
             raise ControllerSettingsError(f"step_coefficients must have shape (N, N, n), got {a.shape}")
-        if not np.all(np.isfinite(a)):
+        if not _finite(a.reshape(-1)):
             raise ControllerSettingsError("step_coefficients must be finite")
         n = a.shape[0]
         super().__init__(n, te, as_loop_vector("u_min", s.u_min, n), as_loop_vector("u_max", s.u_max, n))
@@ -273,6 +280,7 @@ class MPC(Controller):
         # cumulative-sum matrix: u(k + l) = u(k - 1) + sum_{m <= l} du(k + m)
         self._T = np.kron(np.eye(n), np.tril(np.ones((M, M))))
         self._closed_form = s.solver == "closed-form"
+        self._per_loop = np.empty((n, 5))  # the per-loop info entries of a sample
         if not self._closed_form:
             self._build_qp()
             self._step_buffers()
@@ -296,6 +304,15 @@ class MPC(Controller):
         ``G du + s >= b`` (lower) or ``G du - s <= b`` (upper), and ``s >= 0``. One slack per row (rather than
         one per output) keeps the rows independent, which ADMM needs to converge quickly.
         """
+        # osqp and scipy.sparse are imported with the first QP, not with the settings: a scenario's checks import
+        # the settings classes and must not wait for the solver
+        import osqp
+        import scipy.sparse as sp
+
+        self._solved_codes = (
+            int(osqp.SolverStatus.OSQP_SOLVED),
+            int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE),
+        )
         n, P = self.n_loops, self.P
         nu = n * self.M
         s = self.settings
@@ -415,6 +432,7 @@ class MPC(Controller):
             keep = self._keep[name]
             self._soft_rows.append((name, rows, slice(None) if keep.all() else np.nonzero(keep)[0], sign))
             start += k
+        self._zero_y = np.zeros(self._n_con)  # the multipliers of a solution without active rows
         self._l_vec[start:] = 0.0  # s >= 0
         self._u_vec[start:] = _INF
         # the constraint rows applied to the moves alone (the slacks at zero): the active-set check
@@ -485,7 +503,7 @@ class MPC(Controller):
         self._planned = planned
         # 4. prediction update, assuming u_m is applied (observe_applied corrects it)
         self._commit(u_m)
-        per_loop = np.empty((n, 5))
+        per_loop = self._per_loop  # read out by tolist() below: reused every sample
         per_loop[:, 0] = u_m
         per_loop[:, 1] = du_cf_first
         per_loop[:, 2] = e
@@ -497,10 +515,12 @@ class MPC(Controller):
         return u_m.copy()
 
     def _solve_qp(self, dev: np.ndarray, du_cf: np.ndarray, free: np.ndarray):
-        """Update and solve the QP; returns (du, status, iterations, solve time us, solved?, limit active?)."""
+        """Update and solve the QP; returns (du, status, iterations, solve time us, solved?, limit active?).
+
+        When the unconstrained optimum satisfies every bound, it is returned without calling OSQP
+        (:meth:`_closed_form_solution`)."""
+        t0 = time.perf_counter()
         nu = self._nu
-        qvec = self._qvec
-        np.multiply(self._AtQ @ dev, -2.0, out=qvec[:nu])
         l_vec, u_vec = self._l_vec, self._u_vec
         if self.M == 1:  # every move is a first move: its rate bound and its opening bound, in place
             du_lo, du_hi = l_vec[:nu], u_vec[:nu]
@@ -517,16 +537,24 @@ class MPC(Controller):
                 l_vec[rows] = b
             else:
                 u_vec[rows] = b
-        np.maximum(l_vec, -_INF, out=l_vec)
-        np.minimum(u_vec, _INF, out=u_vec)
-        # Does the unconstrained optimum (Eq. 16b) violate a limit? Then the optimum has an active set and
-        # OSQP's polishing step (exact solution of the active set's KKT system) is switched on; otherwise
-        # plain ADMM converges in a few warm-started iterations.
-        if self._n_con == nu:  # the rows are the moves themselves
-            active = bool((du_cf < l_vec - 1e-12).any() or (du_cf > u_vec + 1e-12).any())
-        else:
-            Ax = self._Acon_du @ du_cf
-            active = bool((Ax < l_vec - 1e-12).any() or (Ax > u_vec + 1e-12).any())
+        if self._soft_rows:  # the hard rows' bounds are within +-_INF already (du_max is capped at _INF)
+            np.maximum(l_vec, -_INF, out=l_vec)
+            np.minimum(u_vec, _INF, out=u_vec)
+        # The unconstrained optimum (Eq. 16b) with every slack at zero: if it satisfies every row exactly (no
+        # tolerance), it is the QP's solution (the QP's cost is the unconstrained one plus the slacks' penalty,
+        # zero there), so OSQP is not called.
+        Ax = du_cf if self._n_con == nu else self._Acon_du @ du_cf  # the rows are the moves themselves, or not
+        if self._closed_form_when_inactive and (Ax >= l_vec).all() and (Ax <= u_vec).all():  # NaN: False
+            return self._closed_form_solution(du_cf, t0)
+        if not self._soft_rows:
+            np.maximum(l_vec, -_INF, out=l_vec)
+            np.minimum(u_vec, _INF, out=u_vec)
+        qvec = self._qvec
+        np.multiply(self._AtQ @ dev, -2.0, out=qvec[:nu])
+        # Does the unconstrained optimum violate a limit by more than rounding? Then the optimum has an active
+        # set and OSQP's polishing step (exact solution of the active set's KKT system) is switched on;
+        # otherwise plain ADMM converges in a few warm-started iterations.
+        active = bool((Ax < l_vec - 1e-12).any() or (Ax > u_vec + 1e-12).any())
         if active != self._polishing:
             self._set_polishing(active)
         solver = self._osqp_solver
@@ -563,7 +591,7 @@ class MPC(Controller):
         x = None if x_all is None else x_all[:nu]
         if x is not None and not (finite_all or _finite(x)):
             x = None  # not finite: no usable iterate
-        solved = status in _SOLVED or status == _SOLVED_INACCURATE
+        solved = status in self._solved_codes
         ok = x is not None and solved
         self._status_text = str(info.status)
         if x is not None and solved:
@@ -571,6 +599,23 @@ class MPC(Controller):
         else:  # safe move: the last iterate (or the closed form) clipped into the bounds of every move
             du = np.clip(du_cf if x is None else x, du_lo, du_hi)
         return du, status, int(info.iter), solve_us, ok, active
+
+    def _closed_form_solution(self, du_cf: np.ndarray, t0: float):
+        """The QP's solution when no bound is active: the closed form (Eq. 16b) itself, exact.
+
+        OSQP would return it to its tolerance (``eps_abs``, ``eps_rel``) after some iterations; here it is
+        taken as it is, reported as solved with 0 iterations, and kept as the next solve's warm start with
+        zero multipliers (the KKT point of a problem without active rows). ``qp_solve_us`` is the time from the
+        start of the QP update to here.
+        """
+        if self._nx == self._nu:  # no slacks: the moves are the QP's variables (du_cf is not changed later)
+            self._ws_x = du_cf
+        else:
+            self._ws_x = np.zeros(self._nx)
+            self._ws_x[: self._nu] = du_cf
+        self._ws_y = self._zero_y  # never changed in place: every solve replaces it
+        self._status_text = "solved"
+        return du_cf, self._solved_codes[0], 0, (time.perf_counter() - t0) * 1e6, True, False
 
     def _set_polishing(self, on: bool) -> None:
         """Polishing (and the tolerances that go with it) on when a limit is active, off otherwise."""

@@ -26,10 +26,20 @@ cascade (all 1) and sweeping the loops in turn until no weight moves by more tha
 The configured weights are not used (only their structure), so the analysis works for any number of loops.
 
 **Speed.** The paper structure's closed loop is linear, so the candidates of the coarse grid are simulated
-together (one stacked closed loop, :meth:`_Responses.prefetch`). The bisection's midpoints are simulated one
-by one: simulating the midpoints a few steps ahead together as well was measured to cost more than it saves,
-because every candidate needs its own MPC design (its generalized system's step response), which dominates
-for many loops.
+together (one stacked closed loop, :meth:`_Responses.prefetch`). Every candidate needs its own MPC, designed on
+its generalized system's step response (2,000 samples for the settling check). For a large model (a sparse
+plant, e.g. 12 layers) the candidates of one loop, the other weights fixed, differ in one scalar feedback
+around the same closed loop, so their step responses follow by superposition from one simulation of that loop
+with an extra input (:func:`controllers.structures._weight_basis`) and one series inverse and two FFT
+convolutions each (:func:`controllers.structures._steps_for_weights`), equal to the simulated ones to
+rounding (1e-15 relative); the MPC is then designed from them as :meth:`PaperFusion.set_weights` designs it.
+A candidate whose response does not pass the settling check, or a basis whose loop does not settle, is
+designed the usual way. For a small model each design's outputs are computed alone, by blocks
+(:func:`controllers.structures._step_outputs`), and the bisection simulates a midpoint together with both
+midpoints that can follow it (the same points as one by one; three stacked closed loops cost about one there).
+The closed loops carry only the prediction elements that can still reach a move (:func:`_needed_lengths`).
+The designs of a run (:class:`PaperFusion` itself) are computed as before; the search's weights are those of
+the one-design-per-simulation search (tests hold them to it).
 
 **Cache.** :func:`optimal_weights` keeps its result per design model and settings: in memory for the process,
 and on disk as one JSON file per result, under ``$WATERFLOOD_CACHE_DIR/weights`` (default: the user cache
@@ -54,13 +64,50 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from fmu_plant._version import __version__
 
 from .exceptions import ControllerSettingsError
 from .factory import ControllerConfig, build_controller
 from .fusion import BlendFusion, PaperFusion
+from .mpc import MPC
+from .structures import (
+    _SPARSE_FROM,
+    _csr_product,
+    _step_outputs,
+    _steps_for_weights,
+    _weight_basis,
+    generalized_model,
+)
+
+_SETTLING = 2000  #: samples of the design's settling check (StructureModel.check_settling)
+
+
+def _needed_lengths(Nm: int, P: int, n_steps: int) -> list[int]:
+    """How many leading elements of the prediction (model horizon Nm) matter at each of ``n_steps`` samples.
+
+    The shift of Eq. 19 moves every element one place forward per sample and a move reads the first P
+    (Eq. 16b), so at sample k only the first ``min(Nm, P + n_steps - k)`` can still reach them: the rest is
+    left out (the result is the same; the last element is repeated only while the prediction is whole)."""
+    need = [0] * (n_steps + 1)
+    need[n_steps] = min(Nm, P)
+    for k in range(n_steps - 1, -1, -1):
+        need[k] = min(Nm, need[k + 1] + 1)
+    return need
+
+
+def _grows(a: np.ndarray) -> bool:
+    """The settling test of :meth:`StructureModel.check_settling` on responses along the last axis (a test
+    holds the two equal): the largest change per sample of the last quarter above that of the quarter before
+    (plus 1e-12 of the largest value). Only the last half is differenced."""
+    K = a.shape[-1]
+    q = max(K // 4, 1)
+    d = np.abs(np.diff(a[..., -(2 * q + 1) :], axis=-1)) if K > 1 else np.zeros((*a.shape[:-1], 0))
+    early = float(d[..., -2 * q : -q].max(initial=0.0))
+    late = float(d[..., -q:].max(initial=0.0))
+    scale = max(float(a.max(initial=-np.inf)), -float(a.min(initial=np.inf)))
+    return late > early + 1e-12 * max(scale, 1e-300)
+
 
 __all__ = [
     "CACHE_DIR_ENV",
@@ -136,9 +183,19 @@ class _Responses:
             raise ControllerSettingsError(f"the fusion kind must build a fusion controller, got {type(ctrl).__name__}")
         self.ctrl = ctrl
         A, B, C = (np.asarray(M, dtype=float) for M in (model.A, model.B, model.C))
-        self._A = sp.csr_matrix(A) if A.shape[0] >= 120 else A
+        if A.shape[0] >= 120:
+            import scipy.sparse as sp  # only for large models (start-up imports stay light)
+
+            self._A = sp.csr_matrix(A)
+            self._A_mul = _csr_product(self._A)  # the same product without the operator's dispatch
+            self._B_mul = _csr_product(sp.csr_matrix(B))  # sparse too: the plant model feeds each state from one input
+        else:
+            self._A = A
+            self._A_mul = A.__matmul__
+            self._B_mul = B.__matmul__
         self._B, self._C = B, C
         self._memo: dict[tuple, np.ndarray] = {}
+        self._bases: dict[tuple, Any] = {}  # (loop, the other weights) -> the superposition basis, or None
         if self._linear:
             pA, pB, pC, pD = (np.asarray(M, dtype=float) for M in self.ctrl.pid.state_matrices())
             n = self.n
@@ -154,8 +211,12 @@ class _Responses:
         key = (int(loop), w.tobytes())
         y_all = self._memo.get(key)
         if y_all is None:
-            self.ctrl.set_weights(w)
-            y_all = self._simulate(int(loop))
+            if self._linear and self._superposed(int(loop), w, build=False):
+                mpc, wv = self._designs(int(loop), [w])[0]
+                y_all = self._simulate_paper(int(loop), mpc, wv)
+            else:
+                self.ctrl.set_weights(w)
+                y_all = self._simulate(int(loop))
             self._memo[key] = y_all
         return y_all.copy()
 
@@ -178,6 +239,17 @@ class _Responses:
         for w, y in zip(todo, self._simulate_paper_many(int(loop), todo), strict=True):
             self._memo[(int(loop), w.tobytes())] = y
 
+    def known(self, loop: int, weights: Any) -> bool:
+        """Whether the response of ``loop`` for ``weights`` is simulated already."""
+        return (int(loop), np.array(weights, dtype=float).reshape(-1).tobytes()) in self._memo
+
+    @property
+    def speculates(self) -> bool:
+        """Whether the bisection should simulate a midpoint together with both possible next ones: for a small
+        model of the paper structure, where three stacked closed loops cost about one (the overhead of the
+        per-sample calls dominates; for a large one the products do, and the designs cost more than a step)."""
+        return self._linear and self._B.shape[0] < _SPARSE_FROM
+
     def sigma(self, loop: int, weights: Any) -> float:
         y = self.response(loop, weights)
         return first_peak_overshoot((y[:, loop] - y[0, loop]) / self.step)
@@ -193,18 +265,93 @@ class _Responses:
             )
         return self.ctrl
 
-    def _simulate_paper(self, loop: int) -> np.ndarray:
+    def _superposed(self, loop: int, w: np.ndarray, build: bool = True) -> bool:
+        """Whether the designs for weights like ``w`` come from :meth:`_designs` (the paper structure's
+        "closed-loop" form, an MPC that needs at most the 2,000 samples the settling check simulates anyway):
+        for a small model always, for a large one (sparse plant) from one superposition basis of the loop
+        (:func:`controllers.structures._weight_basis`, any w[loop], the others as in ``w``). ``build``: make
+        the basis if there is none yet (worth it for several weights of the loop; a single one is simulated)."""
+        ctrl = self._paper_fusion()
+        if ctrl._model_form() != "closed-loop" or (ctrl.mpc_settings.model_horizon or _SETTLING) > _SETTLING:
+            return False
+        if self._B.shape[0] < _SPARSE_FROM:
+            return True  # small: every design's outputs alone (_step_outputs), no basis
+        if not build and self._basis_key(loop, w) not in self._bases:
+            return False
+        return self._basis(loop, w) is not None
+
+    @staticmethod
+    def _basis_key(loop: int, w: np.ndarray) -> tuple:
+        others = np.array(w, dtype=float)
+        others[loop] = np.nan
+        return (loop, others.tobytes())
+
+    def _basis(self, loop: int, w: np.ndarray):
+        """The superposition basis of ``loop`` with the other weights of ``w`` (built on first use, with
+        w[loop] of that first use as the base); None if the base loop's responses grow (then every design is
+        simulated)."""
+        key = self._basis_key(loop, w)
+        if key not in self._bases:
+            ctrl = self._paper_fusion()
+            base = generalized_model(ctrl.model, ctrl.pid, ctrl.decoupler, w, ctrl.settings.setpoint_map, "closed-loop")
+            basis = _weight_basis(base._parts, loop, _SETTLING)
+            ok = all(np.all(np.isfinite(b)) and not _grows(b) for b in basis)
+            self._bases[key] = (basis, float(base.weights[loop])) if ok else None
+        return self._bases[key]
+
+    def _designs(self, loop: int, candidates: list[np.ndarray]) -> list[tuple[MPC, np.ndarray]]:
+        """The MPC of each weight vector and its checked weights, designed as :meth:`PaperFusion.set_weights`
+        does (the generalized system, the settling check, the MPC on its step response), the step responses
+        from the loop's superposition basis (large models; a candidate whose other weights differ from the
+        first's is designed the usual way) or by output-only blocks (small ones), to rounding the simulated
+        ones. A candidate whose response does not pass is designed the usual way (which raises what it
+        raises)."""
+        ctrl = self._paper_fusion()
+        models = [
+            generalized_model(ctrl.model, ctrl.pid, ctrl.decoupler, w, ctrl.settings.setpoint_map, "closed-loop")
+            for w in candidates
+        ]
+        steps: list[np.ndarray | None]
+        if self._B.shape[0] < _SPARSE_FROM:  # small: the closed loop's outputs by blocks, one design at a time
+            steps = [_step_outputs(*m._parts.closed(m.weights), _SETTLING) for m in models]
+        else:
+            key = self._basis_key(loop, np.array(candidates[0], dtype=float))
+            basis, w0 = self._basis(loop, np.array(candidates[0], dtype=float))
+            same = [self._basis_key(loop, m.weights) == key for m in models]  # the basis is for these others
+            d = np.array([float(m.weights[loop]) - w0 for m, ok in zip(models, same, strict=True) if ok])
+            fast = iter(_steps_for_weights(basis, d)) if d.size else iter(())
+            steps = [next(fast) if ok else None for ok in same]
+        out = []
+        for m, a in zip(models, steps, strict=True):
+            try:
+                if a is None:
+                    raise ControllerSettingsError("not from this basis")
+                if _grows(a):  # StructureModel.check_settling's test, on the last half only: the usual design
+                    raise ControllerSettingsError("grows")  # decides (and raises what it raises)
+                # MPC.from_linear_model(m, settings) without the copy of the step response (the MPC raises on a
+                # response that is not finite, which check_settling lets pass)
+                s = ctrl.mpc_settings
+                out.append((MPC(a[:, :, : s.model_horizon or _SETTLING], m.te, s), m.weights))
+            except ControllerSettingsError:
+                ctrl.set_weights(m.weights)
+                out.append((ctrl.mpc, ctrl.w.copy()))
+        return out
+
+    def _simulate_paper(self, loop: int, mpc: MPC | None = None, w: np.ndarray | None = None) -> np.ndarray:
         """The paper fusion's linear closed loop (Eq. 18-19, 22, 27b with feedback; the closed loop of Eq. 29-32),
         sample by sample in deviations from the operating point, from the designed MPC's closed-form move, the
         PID's state space, the decoupler and the plant model: the same law as :meth:`PaperFusion.step` without
-        its (here inactive) limits and bookkeeping, several times faster (tests compare the two)."""
+        its (here inactive) limits and bookkeeping, several times faster (tests compare the two). ``mpc`` and
+        ``w``: a design of :meth:`_designs` (default: the controller's own)."""
         ctrl, n = self._paper_fusion(), self.n
-        mpc = ctrl.mpc
+        if mpc is None or w is None:
+            mpc, w = ctrl.mpc, ctrl.w
         P, Nm, h = mpc.P, mpc.Nm, mpc.h
-        aN = mpc.a.transpose(0, 2, 1).reshape(n * Nm, n)  # Eq. 19's a_N
+        a3 = np.ascontiguousarray(mpc.a.transpose(0, 2, 1))  # Eq. 19's a_N, (output, sample, input)
+        need = _needed_lengths(Nm, P, self.n_steps)
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
-        S, Dd, w = ctrl.S, self._Dd, ctrl.w
-        A, B, C = self._A, self._B, self._C
+        S, Dd = ctrl.S, self._Dd
+        A_mul, B, B_mul, C = self._A_mul, self._B, self._B_mul, self._C
         dr = np.zeros(n)
         dr[loop] = self.step
         pred = np.zeros((n, Nm))  # prediction of the flow deviations
@@ -215,18 +362,20 @@ class _Responses:
         out = np.empty((self.n_steps + 1, n))
         out[0] = 0.0
         for k in range(self.n_steps):
+            L, Lf = need[k], need[k + 1]
             e = dy - pred[:, 0]  # Eq. 18
-            cor = pred + h[:, None] * e[:, None]
+            cor = pred[:, :L] + h[:, None] * e[:, None]
             cor[:, 0] = pred[:, 0] + e
-            free = np.concatenate([cor[:, 1:], cor[:, -1:]], axis=1)  # Eq. 19's shift
+            # Eq. 19's shift (the last element repeated while the prediction is whole)
+            free = np.concatenate([cor[:, 1:], cor[:, -1:]], axis=1) if Lf == L else cor[:, 1:]
             du = mpc.closed_form_move(free[:, :P].reshape(-1), dr)  # Eq. 16b
             u_m = u_m + du
-            pred = free + (aN @ du).reshape(n, Nm)
+            pred = free + np.matmul(a3[:, :Lf, :], du)
             r_c = S @ u_m
             v = Cp @ s + Dpr @ r_c + Dpy @ dy
             s = Ap @ s + Bpr @ r_c + Bpy @ dy
             u = (1.0 - w) * u_m + w * (Dd @ v)  # Eq. 22
-            x = A @ x + B @ u
+            x = A_mul(x) + B_mul(u)
             dy = C @ x
             out[k + 1] = dy
         return out + np.asarray(self.model.q_bar, dtype=float)
@@ -240,13 +389,18 @@ class _Responses:
         prediction stays equal to the last real one)."""
         ctrl, n = self._paper_fusion(), self.n
         K1s, a_all, Nms, ws = [], [], [], []
-        for w in candidates:
-            ctrl.set_weights(w)
-            mpc = ctrl.mpc
+        if self._superposed(loop, np.array(candidates[0], dtype=float)):
+            designs = self._designs(loop, candidates)
+        else:
+            designs = []
+            for w in candidates:
+                ctrl.set_weights(w)
+                designs.append((ctrl.mpc, ctrl.w.copy()))
+        for mpc, wv in designs:
             K1s.append(mpc._K[:: mpc.M])  # Eq. 16b's first move of every input
             a_all.append(mpc.a)
             Nms.append(mpc.Nm)
-            ws.append(ctrl.w.copy())
+            ws.append(wv)
         P, h = mpc.P, mpc.h
         c, Nmax = len(candidates), max(Nms)
         a_pad = np.empty((c, n, n, Nmax))  # a[c, i, j, t]: output i, input j, t + 1 samples after the step
@@ -254,36 +408,43 @@ class _Responses:
             a_pad[k, :, :, : a.shape[2]] = a
             a_pad[k, :, :, a.shape[2] :] = a[:, :, -1:]
         K1 = np.array(K1s)  # (c, n, n P)
-        aT = np.ascontiguousarray(a_pad.transpose(0, 1, 3, 2)).reshape(c, n * Nmax, n)  # Eq. 19's a_N per candidate
+        a4 = np.ascontiguousarray(a_pad.transpose(0, 1, 3, 2))  # Eq. 19's a_N per candidate: (c, output, t, input)
+        need = _needed_lengths(Nmax, P, self.n_steps)
         w = np.array(ws)  # (c, n)
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
         S, Dd = ctrl.S, self._Dd
-        A, B, C = self._A, self._B, self._C
+        A_mul, B, B_mul, C = self._A_mul, self._B, self._B_mul, self._C
+        # the PID's law on the rows [s, u_M, y] at once (r_c = S u_M folded in), transposed for row vectors
+        pid = np.block([[Cp.T, Ap.T], [S.T @ Dpr.T, S.T @ Bpr.T], [Dpy.T, Bpy.T]])
+        one_minus_w, DdT = 1.0 - w, np.ascontiguousarray(Dd.T)
+        AB = None if self._B.shape[0] >= _SPARSE_FROM else np.hstack([np.asarray(self._A), B])  # small: one product
         Rw = np.zeros(n * P)
         Rw[loop * P : (loop + 1) * P] = self.step
         pred = np.zeros((c, n, Nmax))
         u_m = np.zeros((c, n))
         st = np.zeros((c, Ap.shape[0]))
-        x = np.zeros((c, B.shape[0]))
+        x = np.zeros((B.shape[0], c))  # the plants' states, one column per candidate
         dy = np.zeros((c, n))
         out = np.empty((self.n_steps + 1, c, n))
         out[0] = 0.0
         hc = h[None, :, None]
         for k in range(self.n_steps):
+            L, Lf = need[k], need[k + 1]
             e = dy - pred[:, :, 0]  # Eq. 18
-            cor = pred + hc * e[:, :, None]
-            cor[:, :, 0] = pred[:, :, 0] + e
-            free = np.concatenate([cor[:, :, 1:], cor[:, :, -1:]], axis=2)  # Eq. 19's shift
+            cor = pred[:, :, :L] + hc * e[:, :, None]
+            if L == 1:  # the corrected first element (h_t = 1) is dropped by the shift unless it is the only one
+                cor[:, :, 0] = pred[:, :, 0] + e
+            # Eq. 19's shift (the last element repeated while the prediction is whole)
+            free = np.concatenate([cor[:, :, 1:], cor[:, :, -1:]], axis=2) if Lf == L else cor[:, :, 1:]
             dev = Rw - free[:, :, :P].reshape(c, n * P)
             du = np.matmul(K1, dev[:, :, None])[:, :, 0]  # Eq. 16b
             u_m = u_m + du
-            pred = free + np.matmul(aT, du[:, :, None]).reshape(c, n, Nmax)
-            r_c = u_m @ S.T
-            v = st @ Cp.T + r_c @ Dpr.T + dy @ Dpy.T
-            st = st @ Ap.T + r_c @ Bpr.T + dy @ Bpy.T
-            u = (1.0 - w) * u_m + w * (v @ Dd.T)  # Eq. 22
-            x = (A @ x.T).T + u @ B.T
-            dy = x @ C.T
+            pred = free + np.matmul(a4[:, :, :Lf, :], du[:, None, :, None])[..., 0]
+            vs = np.concatenate([st, u_m, dy], axis=1) @ pid  # the PID (r_c = S u_m): [v, next state]
+            v, st = vs[:, :n], vs[:, n:]
+            u = one_minus_w * u_m + w * (v @ DdT)  # Eq. 22
+            x = A_mul(x) + B_mul(u.T) if AB is None else AB @ np.concatenate([x, u.T])
+            dy = (C @ x).T
             out[k + 1] = dy
         q_bar = np.asarray(self.model.q_bar, dtype=float)
         return [out[:, k, :] + q_bar for k in range(c)]
@@ -385,6 +546,13 @@ class WeightAnalysis:
     """Distinct closed-loop responses simulated (the analysis' cost)."""
 
 
+def _with(w: np.ndarray, loop: int, x: float) -> np.ndarray:
+    """``w`` with ``w[loop] = x`` (a copy)."""
+    v = w.copy()
+    v[loop] = x
+    return v
+
+
 def _one_loop(ev: _Responses, loop: int, weights, grid: np.ndarray, tol: float, xtol: float):
     """(w*, rule, sigma on the grid, W* intervals) of one loop, the others at ``weights``."""
     sig = _curve(ev, loop, grid, weights)
@@ -399,6 +567,9 @@ def _one_loop(ev: _Responses, loop: int, weights, grid: np.ndarray, tol: float, 
         """The overshoot-free end (within xtol) of the boundary between a (free) and b (overshooting)."""
         while abs(b - a) > xtol:
             m = 0.5 * (a + b)
+            if ev.speculates and abs(b - a) * 0.5 > xtol and not ev.known(loop, _with(w, loop, m)):
+                # the next midpoint is one of two: simulate the three together (the same points as one by one)
+                ev.prefetch(loop, [_with(w, loop, x) for x in (m, 0.5 * (m + b), 0.5 * (a + m))])
             if is_free(m):
                 a = m
             else:
