@@ -119,7 +119,7 @@ def controller_cases(kind: str) -> list[Case]:
         params += [
             ("set", "fusion.weights[1]", 1.5, r"must be in \[0, 1\], got 1.5"),
             ("set", "fusion.weights[3]", -0.1, r"must be in \[0, 1\], got -0.1"),
-            ("set_int", "fusion.structure", 2, r"must be in \[0, 1\], got 2"),
+            ("set_int", "fusion.structure", 3, r"must be in \[0, 2\], got 3"),
         ]
     steps = _start()
     for op, name, value, pattern in params:
@@ -211,6 +211,9 @@ def controller_cases(kind: str) -> list[Case]:
                 (
                     *_start(),
                     Step("set_int", ("mpc.max_iter", 1)),  # never converged: OSQP_MAX_ITER_REACHED every sample
+                    # a rate bound the unconstrained move breaks, so that OSQP is called (without an active bound
+                    # the MPC applies its closed form and never calls it)
+                    Step("set", ("mpc.du_max[1]", 1e-3)),
                     Step("set", ("r[1]", 3.5)),
                     Step("exit"),
                     Step("step", (0.0, 1.0), Expect(OK, ((WARNING, r"QP was not solved .*safe move"),))),
