@@ -1,0 +1,170 @@
+"""Build the native (Python-free) controller FMUs: FMI 2.0 co-simulation, the runtime in C, the design from Python.
+
+:func:`build_native_controller_fmu` generates ``ctrl_model.h``/``.c`` and modelDescription.xml
+(:mod:`controllers.native.generate`), compiles the runtime (``src/ctrl_core.c``), the FMI 2.0 wrapper and the DAQP
+QP solver (``src/daqp``, MIT licence) with the native plant's compiler functions
+(:func:`fmu_plant.native.build.compile_library`: the system ``cc`` for linux64, ``ziglang`` for the others), and
+zips binaries, sources and the model description into one FMU (written to a temporary name and renamed).
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import math
+import os
+import shutil
+import tempfile
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fmu_plant.native.build import PLATFORMS, NativeBuildError, compile_library, fat_macho
+
+from ..config import ControllerConfig
+from ..exceptions import ControllerSettingsError
+from ..fmu_variables import MODEL_IDENTIFIERS, setting_values, variable_table
+from ..model import DesignModel, matrix_model
+from .generate import NATIVE_KINDS, generate, model_description_fmi2
+
+__all__ = ["NativeBuildError", "build_native_controller_fmu", "native_controller_fmu_name", "native_start_values"]
+
+_CORE = ("ctrl_core.h", "ctrl_core.c", "fmi2_wrapper.c")
+_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+_EXT = {"linux": ".so", "windows": ".dll", "macos": ".dylib", "host": ".so"}
+_DESCRIPTION = {
+    "pid": "N discrete PID loops (opening per layer flow) with anti-windup; sampled-data FMU, native C",
+    "mpc": "MIMO dynamic matrix control (Eq. 16-19) with the DAQP QP solver; sampled-data FMU, native C",
+}
+
+
+def _src() -> Path:
+    return Path(str(importlib.resources.files(__package__ or "controllers.native") / "src"))
+
+
+def native_controller_fmu_name(kind: str, fmi: str = "2") -> str:
+    """File name of the native ``kind`` controller FMU (``PIDController-native-fmi2.fmu``, ...)."""
+    return f"{MODEL_IDENTIFIERS[kind]}-native-fmi{fmi}.fmu"
+
+
+def native_start_values(
+    kind: str,
+    model: Any,
+    config: ControllerConfig,
+    u_start: Sequence[float] | None = None,
+    y_start: Sequence[float] | None = None,
+    r_start: Sequence[float] | None = None,
+    sample_tolerance: float = 0.0,
+) -> dict[str, float | int]:
+    """The start value of every input and parameter (as :func:`controllers.fmu_build.build_controller_fmu`)."""
+    from ..fmu_build import _loop_values
+
+    mm = matrix_model(model)
+    n = mm.n_layers
+    st = float(sample_tolerance)
+    if not (math.isfinite(st) and 0.0 <= st <= 0.5):
+        raise ControllerSettingsError(f"sample_tolerance must be in [0, 0.5] (fraction of te), got {sample_tolerance!r}")
+    values: dict[str, float | int] = setting_values(kind, config, n)
+    for base, given, default, hi in (
+        ("u_start", u_start, mm.beta_bar, 1.0),
+        ("y", y_start, mm.q_bar, 1.0e4),
+        ("r", r_start, mm.q_bar, 1.0e4),
+    ):
+        for i, v in enumerate(_loop_values(base, given, np.asarray(default), 0.0, hi)):
+            values[f"{base}[{i + 1}]"] = v
+    values["sample_tolerance"] = st
+    return {s.name: values[s.name] for s in variable_table(kind, n) if s.kind in ("input", "parameter")}
+
+
+def build_native_controller_fmu(
+    kind: str,
+    model: DesignModel,
+    config: ControllerConfig,
+    out_dir: str | os.PathLike = "build",
+    *,
+    u_start: Sequence[float] | None = None,
+    y_start: Sequence[float] | None = None,
+    r_start: Sequence[float] | None = None,
+    sample_tolerance: float = 0.0,
+    source: str = "",
+    stop_time: float = 1200.0,
+    platforms: Sequence[str] = ("linux64",),
+    sanitize: bool = False,
+    name: str | None = None,
+) -> Path:
+    """Build the native FMI 2.0 ``kind`` controller FMU ("pid" or "mpc") and return its path.
+
+    The arguments are those of :func:`controllers.fmu_build.build_controller_fmu`; ``platforms`` as the native
+    plant's (``linux64``, ``win64``, ``darwin64``), ``sanitize`` builds linux64 with ``-fsanitize=address,undefined``.
+    """
+    if kind not in NATIVE_KINDS:
+        raise ControllerSettingsError(f"a native controller FMU is one of {list(NATIVE_KINDS)}, got {kind!r}")
+    if not isinstance(config, ControllerConfig):
+        raise ControllerSettingsError(f"config must be a ControllerConfig, got {type(config).__name__}")
+    unknown = [p for p in platforms if p not in PLATFORMS]
+    if unknown or not platforms:
+        raise ValueError(f"platforms must be among {sorted(PLATFORMS)}, got {list(platforms)}")
+    if not (math.isfinite(float(stop_time)) and float(stop_time) > 0):
+        raise ControllerSettingsError(f"stop_time must be a finite number > 0 s, got {stop_time!r}")
+    mm = matrix_model(model)
+    start = native_start_values(kind, mm, config, u_start, y_start, r_start, sample_tolerance)
+    g = generate(kind, mm, start)
+    description = f"{_DESCRIPTION[kind]}. Design model (fixed at build time): {mm.summary()}."
+    if g.fixed:
+        description += (
+            " The MPC's design (dynamic matrix, Hessian, gain, constraint rows) is computed at build time: the mpc.* "
+            "parameters are fixed at their start values (rebuild to change them)."
+        )
+    if source:
+        description += f" Parameter start values: the settings of {source}."
+    out_path = Path(out_dir) / (name or native_controller_fmu_name(kind))
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    ident = MODEL_IDENTIFIERS[kind]
+    with tempfile.TemporaryDirectory(prefix="wf_native_ctrl_") as tmp:
+        stage = Path(tmp) / "sources"
+        stage.mkdir()
+        src = _src()
+        for f in _CORE:
+            shutil.copyfile(src / f, stage / f)
+        plant_include = Path(str(importlib.resources.files("fmu_plant.native") / "src" / "include"))
+        for f in _HEADERS:
+            shutil.copyfile(plant_include / f, stage / f)
+        daqp: list[str] = []
+        if g.kind == "mpc":
+            for f in sorted((src / "daqp").iterdir()):
+                if f.suffix in (".c", ".h"):
+                    shutil.copyfile(f, stage / f.name)
+                    if f.suffix == ".c":
+                        daqp.append(f.name)
+            shutil.copyfile(src / "daqp" / "LICENSE", stage / "DAQP_LICENSE.txt")
+        (stage / "ctrl_model.h").write_text(g.model_h, encoding="utf-8")
+        (stage / "ctrl_model.c").write_text(g.model_c, encoding="utf-8")
+        sources = ["ctrl_model.c", "ctrl_core.c", "fmi2_wrapper.c", *daqp]
+        binaries: dict[str, Path] = {}
+        for plat in dict.fromkeys(platforms):
+            folder, targets = PLATFORMS[plat]["2"]
+            ext = _EXT[targets[0].split("-")[1] if "-" in targets[0] else targets[0]]
+            parts = []
+            for k, target in enumerate(targets):
+                lib = Path(tmp) / f"{folder}-{k}{ext}"
+                compile_library(stage, sources, target, lib, sanitize=sanitize and target == "host")
+                parts.append(lib)
+            if len(parts) > 1:
+                parts = [fat_macho(parts, Path(tmp) / f"{folder}-fat{ext}")]
+            binaries[f"binaries/{folder}/{ident}{ext}"] = parts[0]
+        md = model_description_fmi2(g, sources, description, float(stop_time))
+        tmp_fmu = out_path.parent / f".{out_path.name}.tmp"
+        try:
+            with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
+                z.writestr("modelDescription.xml", md)
+                for arc, path in binaries.items():
+                    z.write(path, arc)
+                for f in sorted(stage.iterdir()):
+                    z.write(f, f"sources/{f.name}")
+            os.replace(tmp_fmu, out_path)
+        finally:
+            if tmp_fmu.exists():
+                tmp_fmu.unlink()
+    return out_path
