@@ -116,7 +116,9 @@ class Ctrl:
 
     def get(self, *names: str) -> list[float]:
         return [
-            (self.fmu.getInteger if self.vars[n].type == "Integer" else self.fmu.getReal)([self.vars[n].valueReference])[0]
+            (self.fmu.getInteger if self.vars[n].type == "Integer" else self.fmu.getReal)(
+                [self.vars[n].valueReference]
+            )[0]
             for n in names
         ]
 

@@ -65,7 +65,9 @@ def native_start_values(
     n = mm.n_layers
     st = float(sample_tolerance)
     if not (math.isfinite(st) and 0.0 <= st <= 0.5):
-        raise ControllerSettingsError(f"sample_tolerance must be in [0, 0.5] (fraction of te), got {sample_tolerance!r}")
+        raise ControllerSettingsError(
+            f"sample_tolerance must be in [0, 0.5] (fraction of te), got {sample_tolerance!r}"
+        )
     values: dict[str, float | int] = setting_values(kind, config, n)
     for base, given, default, hi in (
         ("u_start", u_start, mm.beta_bar, 1.0),
@@ -126,11 +128,11 @@ def build_native_controller_fmu(
         stage = Path(tmp) / "sources"
         stage.mkdir()
         src = _src()
-        for f in _CORE:
-            shutil.copyfile(src / f, stage / f)
+        for name_ in _CORE:
+            shutil.copyfile(src / name_, stage / name_)
         plant_include = Path(str(importlib.resources.files("fmu_plant.native") / "src" / "include"))
-        for f in _HEADERS:
-            shutil.copyfile(plant_include / f, stage / f)
+        for name_ in _HEADERS:
+            shutil.copyfile(plant_include / name_, stage / name_)
         daqp: list[str] = []
         if g.kind == "mpc":
             for f in sorted((src / "daqp").iterdir()):

@@ -27,8 +27,8 @@ from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
 import numpy as np
-
 from fmu_plant._version import __version__
+
 from fmu_plant.fmi.model_description import fmi_double, unit_definitions
 
 from ..factory import build_controller
@@ -50,7 +50,12 @@ _LOG_CATEGORIES = {
     "logStatusFatal": "Log messages with status Fatal.",
     "logAll": "Every message.",
 }
-_CAUSALITY = {"input": "WC_INPUT", "output": "WC_OUTPUT", "parameter": "WC_PARAMETER", "calculatedParameter": "WC_CALCULATED"}
+_CAUSALITY = {
+    "input": "WC_INPUT",
+    "output": "WC_OUTPUT",
+    "parameter": "WC_PARAMETER",
+    "calculatedParameter": "WC_CALCULATED",
+}
 #: the C runtime's names of the first value reference of each variable group it reads or writes
 _GROUPS = {
     "y": "VR_Y",
@@ -104,7 +109,7 @@ class Generated:
 
 def _c_string(s: str) -> str:
     out = s.replace("\\", "\\\\").replace('"', '\\"')
-    out = "".join(ch if 32 <= ord(ch) <= 126 else "".join("\\%03o" % b for b in ch.encode()) for ch in out)
+    out = "".join(ch if 32 <= ord(ch) <= 126 else "".join(f"\\{b:03o}" for b in ch.encode()) for ch in out)
     return '"' + out + '"'
 
 
@@ -157,7 +162,13 @@ def _mpc_design(mpc: MPC) -> tuple[list[str], list[str]]:
     defines.append(f"#define WC_MPC_CLOSED {int(closed)}")
     defines.append(f"#define WC_MAX_ITER {int(s.max_iter)}")
     if closed:
-        defines += ["#define WC_NX 1", "#define WC_NCON 1", "#define WC_NSLACK 0", "#define WC_NLATER 0", "#define WC_NSOFT 0"]
+        defines += [
+            "#define WC_NX 1",
+            "#define WC_NCON 1",
+            "#define WC_NSLACK 0",
+            "#define WC_NLATER 0",
+            "#define WC_NSOFT 0",
+        ]
         arrays += [
             _array("double", "wc_H", [0.0]),
             _array("double", "wc_Ag", [0.0]),
@@ -214,7 +225,9 @@ def generate(kind: str, model: MatrixModel, start: Mapping[str, float | int]) ->
     if missing:
         raise ValueError(f"start values missing for {missing}")
     ctrl = build_controller(kind, model, config_from_values(kind, start, n))
-    fixed = frozenset(s.name for s in specs if s.kind == "parameter" and s.setting is not None and s.setting.part == "mpc")
+    fixed = frozenset(
+        s.name for s in specs if s.kind == "parameter" and s.setting is not None and s.setting.part == "mpc"
+    )
     rows = []
     for vr, s in enumerate(specs):
         rng = s.range

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from ._errors import CliError
 from ._options import check_layers, check_out_dir, check_out_file, fractions
@@ -113,7 +113,29 @@ def cmd_build_fmu(args: argparse.Namespace, outcome: Outcome) -> int:
         paths = build_scenario_fmus(sc, out, weights=weights, sample_tolerance=args.sample_tolerance)
         for kind, p in paths.items():
             print(f"wrote {p} ({kind} controller of scenario {sc.name}: {sc.n_layers} loops, te = {sc.te_s:g} s)")
+        if args.native:
+            _build_native_controllers(args, sc, out, platforms)
     return 0
+
+
+def _build_native_controllers(args: argparse.Namespace, sc: Any, out: Path, platforms: list[str]) -> None:
+    """The native (C) controller FMUs of the scenario ``sc``: PID and MPC, FMI 2.0 (cascade and fusion: none yet)."""
+    from controllers.native import NATIVE_KINDS, NativeBuildError, build_native_controller_fmu
+
+    from ..controller_fmus import scenario_fmu_spec
+
+    spec = scenario_fmu_spec(sc, NATIVE_KINDS)
+    tol = spec.sample_tolerance if args.sample_tolerance is None else args.sample_tolerance
+    for kind in NATIVE_KINDS:
+        try:
+            p = build_native_controller_fmu(
+                kind, spec.model, spec.config, out, u_start=spec.u_start, y_start=spec.y_start, r_start=spec.r_start,
+                sample_tolerance=tol, source=spec.source, stop_time=spec.stop_time, platforms=platforms,
+            )  # fmt: skip
+        except (NativeBuildError, ValueError) as exc:
+            raise CliError(str(exc)) from None
+        print(f"wrote {p} ({kind} controller of scenario {sc.name}, native C, FMI 2.0, {', '.join(platforms)})")
+    print("the cascade and the fusion have no native runtime yet: their FMUs above are the pythonfmu ones")
 
 
 # ---------------------------------------------------------------------------------------------------
