@@ -125,7 +125,7 @@ def test_c_host_run_equals_fmpy_without_python(host, fmus, kind, tmp_path):
     lib, guid, vr = _unpack(fmus[kind], tmp_path)
     rng = np.random.default_rng(7)
     steps = 200
-    y = np.clip(np.cumsum(rng.normal(0.0, 0.02, (steps, N)), axis=0) + [1.0, 1.2, 2.5], 0.0, None)
+    y = np.clip(np.cumsum(rng.normal(0.0, 0.02, (steps, N)), axis=0) + np.array([1.0, 1.2, 2.5]), 0.0, None)
     r = np.tile([2.0, 1.5, 3.0], (steps, 1))
     rows = np.column_stack([np.arange(steps), np.ones(steps), y, r])
     table = tmp_path / "inputs.txt"
