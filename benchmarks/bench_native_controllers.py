@@ -1,0 +1,151 @@
+"""Per-sample cost of the native (C) controller FMUs against the in-process Python controllers.
+
+    python benchmarks/bench_native_controllers.py [--scenario paper_flow_control] [--kinds pid,mpc] [--repeat 5]
+                                                  [--pythonfmu] [--limits]
+
+The inputs are the measured flows and set-points of an in-process closed-loop run of the scenario (our master, 1200
+samples for paper_flow_control). Each native FMU is built for linux64 and driven by a small C timing host
+(benchmarks/native_controller_host.c, compiled here with the system cc, no Python in its process): one fmi2SetReal
+of the inputs, one fmi2DoStep of te and one fmi2GetReal of the outputs per sample, timed with clock_gettime. The
+in-process controller is timed on the same inputs (``step`` + ``observe_applied``), and with ``--pythonfmu`` the
+pythonfmu controller FMU through fmpy. Printed per controller: mean, p99 and max microseconds per sample (over
+``--repeat`` passes) and the QP iterations per sample (MPC: DAQP's in the C FMU, OSQP's in Python; the C FMU solves
+only where a limit is active).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+HOST_C = Path(__file__).with_name("native_controller_host.c")
+
+
+def _stats(us: np.ndarray) -> tuple[float, float, float]:
+    return float(us.mean()), float(np.percentile(us, 99)), float(us.max())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="paper_flow_control")
+    ap.add_argument("--kinds", default="pid,mpc")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--pythonfmu", action="store_true", help="also time the pythonfmu controller FMU through fmpy")
+    ap.add_argument(
+        "--limits",
+        action="store_true",
+        help="MPC with a rate bound of 0.02 per sample and soft upper flow limits 2.1, 2.6, 3.8 m3/h (the QP path: a "
+        "limit is active in about 40 %% of the samples)",
+    )
+    args = ap.parse_args(argv)
+
+    from controllers.factory import build_controller
+    from controllers.native import NATIVE_KINDS, build_native_controller_fmu
+    from cosim.controller_fmus import scenario_fmu_spec
+    from cosim.master import make_plant, run_controller
+    from cosim.scenario import load_scenario
+
+    kinds = [k.strip() for k in args.kinds.split(",")]
+    bad = [k for k in kinds if k not in NATIVE_KINDS]
+    if bad:
+        ap.error(f"--kinds must be among {list(NATIVE_KINDS)}, got {bad}")
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        ap.error("needs a C compiler (cc or gcc)")
+    sc = load_scenario(args.scenario)
+    spec = scenario_fmu_spec(sc, kinds)
+    n = sc.n_layers
+    config = spec.config
+    if args.limits:
+        import dataclasses
+
+        mpc = dataclasses.replace(config.mpc, du_max=0.02, y_max=(2.1, 2.6, 3.8)[:n] + (3.8,) * max(0, n - 3))
+        config = dataclasses.replace(config, mpc=mpc)
+    print(
+        f"scenario {sc.name}: {n} loops, te = {sc.te_s:g} s; {args.repeat} passes per controller"
+        + ("; MPC with rate and soft flow limits" if args.limits else "")
+    )
+    print(f"{'controller':<22} {'mean us':>9} {'p99 us':>9} {'max us':>9} {'QP iter mean':>13} {'max':>5}")
+    with tempfile.TemporaryDirectory(prefix="bench_native_ctrl_") as tmp:
+        host = Path(tmp) / "host"
+        subprocess.run([cc, "-std=c99", "-O2", "-o", str(host), str(HOST_C), "-ldl"], check=True)
+        for kind in kinds:
+            plant = make_plant(sc, None)
+            try:
+                tab = run_controller(sc, kind, plant, spec.model, spec.weights).table
+            finally:
+                plant.close()
+            y = tab[[f"y_meas[{i + 1}]" for i in range(n)]].to_numpy()
+            r = tab[[f"r[{i + 1}]" for i in range(n)]].to_numpy()
+            steps = len(tab)
+            # in-process Python
+            us = []
+            iters = []
+            for _ in range(args.repeat):
+                ctrl = build_controller(kind, spec.model, config)
+                ctrl.reset(spec.u_start, spec.y_start)
+                for k in range(steps):
+                    t0 = time.perf_counter()
+                    u = ctrl.step(float(k), y[k], r[k])
+                    ctrl.observe_applied(u)
+                    us.append((time.perf_counter() - t0) * 1e6)
+                    if kind == "mpc" and len(iters) < steps:
+                        iters.append(ctrl.info["qp_iter"])
+            m, p99, mx = _stats(np.array(us))
+            it = f"{np.mean(iters):>13.1f} {max(iters):>5.0f}" if iters else f"{'':>13} {'':>5}"
+            print(f"{kind + ' in-process':<22} {m:>9.2f} {p99:>9.2f} {mx:>9.2f} {it}")
+            # native FMU in the C host
+            fmu = build_native_controller_fmu(
+                kind, spec.model, config, tmp, u_start=spec.u_start, y_start=spec.y_start, r_start=spec.r_start
+            )
+            unz = Path(tmp) / f"unz-{kind}"
+            with zipfile.ZipFile(fmu) as z:
+                z.extractall(unz)
+            from fmpy import read_model_description
+
+            md = read_model_description(str(fmu))
+            vr = {v.name: v.valueReference for v in md.modelVariables}
+            if [vr[f"u[{i + 1}]"] for i in range(n)] != list(range(2 * n, 3 * n)):  # the host reads u after y, r
+                raise RuntimeError("unexpected value references of u[i]")
+            inputs = Path(tmp) / f"in-{kind}.txt"
+            np.savetxt(inputs, np.column_stack([y, r]), fmt="%.17g")
+            lib = unz / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+            iter_vr = vr.get("mpc.qp_iter", -1)
+            out = subprocess.run(
+                [str(host), str(lib), md.guid, str(2 * n), str(steps), str(inputs), str(iter_vr), str(args.repeat)],
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stdout.split()
+            m, p99, mx, itm, itx = (float(x) for x in out)
+            it = f"{itm:>13.1f} {itx:>5.0f}" if kind == "mpc" else f"{'':>13} {'':>5}"
+            print(f"{kind + ' native C host':<22} {m:>9.2f} {p99:>9.2f} {mx:>9.2f} {it}")
+            if args.pythonfmu and not args.limits:
+                from cosim.controller_fmus import build_scenario_fmus
+                from cosim.plant import FmuController
+
+                path = build_scenario_fmus(sc, tmp, [kind])[kind]
+                us = []
+                for _ in range(args.repeat):
+                    fc = FmuController(path)
+                    fc.reset(spec.u_start, spec.y_start)
+                    for k in range(steps):
+                        t0 = time.perf_counter()
+                        fc.step(float(k), y[k], r[k])
+                        us.append((time.perf_counter() - t0) * 1e6)
+                    fc.close()
+                m, p99, mx = _stats(np.array(us))
+                print(f"{kind + ' pythonfmu (fmpy)':<22} {m:>9.2f} {p99:>9.2f} {mx:>9.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
