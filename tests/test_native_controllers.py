@@ -26,13 +26,15 @@ pytestmark = pytest.mark.fmu
 
 N = 3
 SCENARIO = "paper_flow_control"
+KINDS = ("pid", "mpc", "cascade", "fusion")
+IDENT = {"pid": "PIDController", "mpc": "MPCController", "cascade": "CascadeController", "fusion": "FusionController"}
 
 
 def _spec():
     from cosim.controller_fmus import scenario_fmu_spec
     from cosim.scenario import load_scenario
 
-    return scenario_fmu_spec(load_scenario(SCENARIO), ["pid", "mpc"])
+    return scenario_fmu_spec(load_scenario(SCENARIO), KINDS)
 
 
 def _constrained(config):
@@ -46,7 +48,7 @@ def _build(folder: Path) -> dict[str, Path]:
 
     spec = _spec()
     kw = dict(u_start=spec.u_start, y_start=spec.y_start, r_start=spec.r_start, source=f"scenario {SCENARIO}")
-    out = {k: build_native_controller_fmu(k, spec.model, spec.config, folder, **kw) for k in ("pid", "mpc")}
+    out = {k: build_native_controller_fmu(k, spec.model, spec.config, folder, **kw) for k in KINDS}
     out["mpc-limits"] = build_native_controller_fmu(
         "mpc", spec.model, _constrained(spec.config), folder, name="MPCController-limits.fmu", **kw
     )
@@ -136,7 +138,7 @@ class Ctrl:
         self.fmu.freeInstance()
 
 
-@pytest.mark.parametrize("kind", ["pid", "mpc"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_validates_and_has_the_pythonfmu_variables(fmus, kind):
     from fmpy import read_model_description
     from fmpy.validation import validate_fmu
@@ -146,7 +148,7 @@ def test_validates_and_has_the_pythonfmu_variables(fmus, kind):
     got = [(v.name, v.causality, v.type, v.unit or "") for v in md.modelVariables]
     want = [(s.name, s.kind, s.type, s.unit if s.type == "Real" else "") for s in variable_table(kind, N)]
     assert got == want
-    assert md.coSimulation.modelIdentifier == {"pid": "PIDController", "mpc": "MPCController"}[kind]
+    assert md.coSimulation.modelIdentifier == IDENT[kind]
     with zipfile.ZipFile(fmus[kind]) as z:  # no Python inside: a shared library and C sources
         names = z.namelist()
     assert not any(n.endswith(".py") for n in names), names
@@ -167,11 +169,12 @@ def _master(fmu: Path | None, kind: str):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", ["pid", "mpc"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_master_run_equals_in_process(fmus, kind):
     """``waterflood run paper_flow_control --controller-fmu`` with the native FMU: the PID's openings and internals
-    bit for bit; the MPC's openings to 1e-6 everywhere and, where no limit is active, to the tolerance of the
-    Python path's unconstrained solve (1e-9 when it applies the closed form, OSQP's eps_abs 1e-8 otherwise)."""
+    bit for bit; the MPC's, the cascade's and the fusion's openings to 1e-6 everywhere and, where no limit is
+    active, to the tolerance of the Python path's unconstrained solve (1e-9 when it applies the closed form,
+    OSQP's eps_abs 1e-8 otherwise)."""
     ref, nat = _master(None, kind), _master(fmus[kind], kind)
     cols = [f"u[{i + 1}]" for i in range(N)]
     diff = np.abs(ref[cols].to_numpy() - nat[cols].to_numpy())
@@ -180,11 +183,12 @@ def test_master_run_equals_in_process(fmus, kind):
         assert diff.max() == 0.0
         assert (ref[internals].to_numpy() == nat[internals].to_numpy()).all()
         return
+    qp = "ctrl.qp_" if kind == "mpc" else "ctrl.mpc.qp_"
     assert diff.max() <= 1e-6
-    inactive = ref["ctrl.qp_active"].to_numpy() == 0
-    closed_form = bool((ref["ctrl.qp_iter"].to_numpy()[inactive] == 0).all())
+    inactive = ref[qp + "active"].to_numpy() == 0
+    closed_form = bool((ref[qp + "iter"].to_numpy()[inactive] == 0).all())
     assert diff[inactive].max() <= (1e-9 if closed_form else 1e-8), diff[inactive].max()
-    assert (nat["ctrl.qp_fallback"] == 0).all()
+    assert (nat[qp + "fallback"] == 0).all()
 
 
 @pytest.mark.slow
@@ -231,7 +235,7 @@ def _start(path: Path) -> dict:
     }
 
 
-@pytest.mark.parametrize("kind", ["pid", "mpc-limits"])
+@pytest.mark.parametrize("kind", ["pid", "mpc-limits", "fusion"])
 def test_state_restore_repeats_the_run_bit_for_bit(fmus, kind):
     """save -> 30 samples -> restore -> the same 30 samples, bit-identical; the serialised state into another
     instance gives the same again."""
@@ -319,3 +323,20 @@ def test_builds_from_its_shipped_sources(fmus, tmp_path):
         text=True,
     )
     assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("part", "field", "value", "message"),
+    [
+        ("fusion", "structure", "literal", "structure 'paper' only"),
+        ("cascade", "decoupler", "state_feedback", "decoupler 'static' or 'none'"),
+    ],
+)
+def test_structures_without_a_native_runtime_are_refused(tmp_path, part, field, value, message):
+    from controllers.native import build_native_controller_fmu
+
+    spec = _spec()
+    cfg = dataclasses.replace(spec.config, **{part: dataclasses.replace(getattr(spec.config, part), **{field: value})})
+    with pytest.raises(ValueError, match=message):
+        build_native_controller_fmu("fusion", spec.model, cfg, tmp_path)
+    assert list(tmp_path.iterdir()) == []

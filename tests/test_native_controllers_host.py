@@ -21,6 +21,7 @@ from native_support import SANITIZE, sanitizer_env
 pytestmark = pytest.mark.fmu
 
 N = 3
+KINDS = ("pid", "mpc", "fusion")
 
 
 def _build(folder: Path) -> dict[str, Path]:
@@ -28,9 +29,9 @@ def _build(folder: Path) -> dict[str, Path]:
     from cosim.controller_fmus import scenario_fmu_spec
     from cosim.scenario import load_scenario
 
-    spec = scenario_fmu_spec(load_scenario("paper_flow_control"), ["pid", "mpc"])
+    spec = scenario_fmu_spec(load_scenario("paper_flow_control"), KINDS)
     kw = dict(u_start=spec.u_start, y_start=spec.y_start, r_start=spec.r_start, sanitize=SANITIZE)
-    return {k: build_native_controller_fmu(k, spec.model, spec.config, folder, **kw) for k in ("pid", "mpc")}
+    return {k: build_native_controller_fmu(k, spec.model, spec.config, folder, **kw) for k in KINDS}
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +104,7 @@ EXPECTED = {
 }
 
 
-@pytest.mark.parametrize("kind", ["pid", "mpc"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_every_entry_point_abused_from_c(host, fmus, kind, tmp_path):
     lib, guid, vr = _unpack(fmus[kind], tmp_path)
     proc = subprocess.run(
@@ -119,7 +120,7 @@ def test_every_entry_point_abused_from_c(host, fmus, kind, tmp_path):
     assert "stepping" in proc.stdout or "not allowed" in proc.stdout  # the refused calls say why
 
 
-@pytest.mark.parametrize("kind", ["pid", "mpc"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_c_host_run_equals_fmpy_without_python(host, fmus, kind, tmp_path):
     """The same inputs through the C host and through fmpy: every output bit for bit; no Python in the host."""
     lib, guid, vr = _unpack(fmus[kind], tmp_path)
@@ -131,7 +132,11 @@ def test_c_host_run_equals_fmpy_without_python(host, fmus, kind, tmp_path):
     table = tmp_path / "inputs.txt"
     np.savetxt(table, rows, fmt="%.17g")
     ins = ",".join(str(vr[f"{b}[{i + 1}]"]) for b in ("y", "r") for i in range(N))
-    out_names = [f"u[{i + 1}]" for i in range(N)] + (["mpc.qp_iter", "mpc.y_end[3]"] if kind == "mpc" else ["pid.i[2]"])
+    out_names = [f"u[{i + 1}]" for i in range(N)] + {
+        "pid": ["pid.i[2]"],
+        "mpc": ["mpc.qp_iter", "mpc.y_end[3]"],
+        "fusion": ["r_c[1]", "mpc.u_m[2]", "pid.i[3]"],
+    }[kind]
     outs = ",".join(str(vr[n]) for n in out_names)
     proc = subprocess.run(
         [str(host), "--run", "2", str(lib), guid, ins, outs, str(len(out_names)), str(table)],

@@ -37,6 +37,10 @@ _EXT = {"linux": ".so", "windows": ".dll", "macos": ".dylib", "host": ".so"}
 _DESCRIPTION = {
     "pid": "N discrete PID loops (opening per layer flow) with anti-windup; sampled-data FMU, native C",
     "mpc": "MIMO dynamic matrix control (Eq. 16-19) with the DAQP QP solver; sampled-data FMU, native C",
+    "cascade": "MPC-PID cascade (Fig. 6, the paper structure) with decoupled inner PID loops and the DAQP QP solver; "
+    "sampled-data FMU, native C",
+    "fusion": "Output-weighted MPC-PID fusion (Eq. 21-28, the paper structure) with the DAQP QP solver; sampled-data "
+    "FMU, native C",
 }
 
 
@@ -96,7 +100,8 @@ def build_native_controller_fmu(
     sanitize: bool = False,
     name: str | None = None,
 ) -> Path:
-    """Build the native FMI 2.0 ``kind`` controller FMU ("pid" or "mpc") and return its path.
+    """Build the native FMI 2.0 ``kind`` controller FMU and return its path ("pid", "mpc", or "cascade" /
+    "fusion" with the structure "paper" and the decoupler "static" or "none").
 
     The arguments are those of :func:`controllers.fmu_build.build_controller_fmu`; ``platforms`` as the native
     plant's (``linux64``, ``win64``, ``darwin64``), ``sanitize`` builds linux64 with ``-fsanitize=address,undefined``.
@@ -114,10 +119,16 @@ def build_native_controller_fmu(
     start = native_start_values(kind, mm, config, u_start, y_start, r_start, sample_tolerance)
     g = generate(kind, mm, start)
     description = f"{_DESCRIPTION[kind]}. Design model (fixed at build time): {mm.summary()}."
-    if g.fixed:
+    if g.kind == "mpc":
         description += (
             " The MPC's design (dynamic matrix, Hessian, gain, constraint rows) is computed at build time: the mpc.* "
             "parameters are fixed at their start values (rebuild to change them)."
+        )
+    elif g.fixed:
+        description += (
+            " The design (the MPC on the closed inner loop / generalized system, its QP, the decoupler, the "
+            "set-point map, the weights) is computed at build time: every controller parameter is fixed at its "
+            "start value (rebuild to change it)."
         )
     if source:
         description += f" Parameter start values: the settings of {source}."
@@ -134,7 +145,7 @@ def build_native_controller_fmu(
         for name_ in _HEADERS:
             shutil.copyfile(plant_include / name_, stage / name_)
         daqp: list[str] = []
-        if g.kind == "mpc":
+        if g.kind != "pid":
             for f in sorted((src / "daqp").iterdir()):
                 if f.suffix in (".c", ".h"):
                     shutil.copyfile(f, stage / f.name)

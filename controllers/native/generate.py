@@ -35,12 +35,11 @@ from ..factory import build_controller
 from ..fmu_variables import MODEL_IDENTIFIERS, PARTS, VarSpec, config_from_values, variable_table
 from ..model import MatrixModel
 from ..mpc import MPC
-from ..pid import PID
 
 __all__ = ["NATIVE_KINDS", "Generated", "generate", "model_description_fmi2"]
 
-#: the controller kinds with a native runtime
-NATIVE_KINDS = ("pid", "mpc")
+#: the controller kinds with a native runtime (the cascade and the fusion: structure "paper", static or no decoupler)
+NATIVE_KINDS = ("pid", "mpc", "cascade", "fusion")
 _QP_INF = 1e30
 
 _LOG_CATEGORIES = {
@@ -79,6 +78,9 @@ _GROUPS = {
     "pid.d": "VR_O_PID_D",
     "pid.v": "VR_O_PID_V",
     "pid.sat": "VR_O_PID_SAT",
+    "u_m": "VR_O_UM",
+    "r_c": "VR_O_RC",
+    "u_c": "VR_O_UC",
     "mpc.u_m": "VR_O_MPC_UM",
     "mpc.err": "VR_O_MPC_ERR",
     "mpc.y_next": "VR_O_MPC_YNEXT",
@@ -214,6 +216,37 @@ def _mpc_design(mpc: MPC) -> tuple[list[str], list[str]]:
     return defines, arrays
 
 
+def _composite_design(kind: str, ctrl: Any) -> tuple[list[str], list[str]]:
+    """The paper cascade's and fusion's parts besides the MPC (controllers.cascade.PaperCascade): operating point,
+    set-point map S and its inverse, the static decoupler D and its inverse, the weights w, the opening limits."""
+    from ..cascade import PaperCascade
+    from ..decoupler import StaticDecoupler
+    from ..fusion import LiteralFusion
+
+    if not isinstance(ctrl, PaperCascade) or isinstance(ctrl, LiteralFusion):
+        raise ValueError(
+            f"a native {kind} FMU has the structure 'paper' only (controllers.{kind}.structure), got "
+            f"{type(ctrl).__name__}"
+        )
+    dec = ctrl.decoupler
+    if dec is not None and not isinstance(dec, StaticDecoupler):
+        raise ValueError(f"a native {kind} FMU has the decoupler 'static' or 'none', got {type(dec).__name__}")
+    n = ctrl.n_loops
+    eye = np.eye(n)
+    arrays = [
+        _array("double", "wc_q_bar", ctrl.model.q_bar),
+        _array("double", "wc_beta_bar", ctrl.model.beta_bar),
+        _array("double", "wc_S", ctrl.S),
+        _array("double", "wc_S_inv", ctrl._S_inv),
+        _array("double", "wc_D", eye if dec is None else dec.D),
+        _array("double", "wc_D_inv", eye if dec is None else dec._D_inv),
+        _array("double", "wc_w", ctrl.w),
+        _array("double", "wc_umin", ctrl.u_min),
+        _array("double", "wc_umax", ctrl.u_max),
+    ]
+    return [f"#define WC_DECOUPLER {int(dec is not None)}"], arrays
+
+
 def generate(kind: str, model: MatrixModel, start: Mapping[str, float | int]) -> Generated:
     """The generated C of the ``kind`` FMU for the design model ``model`` with the parameter start values
     ``start`` (every input and parameter by FMI name)."""
@@ -225,8 +258,11 @@ def generate(kind: str, model: MatrixModel, start: Mapping[str, float | int]) ->
     if missing:
         raise ValueError(f"start values missing for {missing}")
     ctrl = build_controller(kind, model, config_from_values(kind, start, n))
+    composite = kind in ("cascade", "fusion")
     fixed = frozenset(
-        s.name for s in specs if s.kind == "parameter" and s.setting is not None and s.setting.part == "mpc"
+        s.name
+        for s in specs
+        if s.kind == "parameter" and s.setting is not None and (composite or s.setting.part == "mpc")
     )
     rows = []
     for vr, s in enumerate(specs):
@@ -255,13 +291,16 @@ def generate(kind: str, model: MatrixModel, start: Mapping[str, float | int]) ->
     for vr, s in enumerate(specs):
         first.setdefault(_group(s.name), vr)
     defines = [f"#define {c} {first[g]}" for g, c in _GROUPS.items() if g in first]
-    mpc = _mpc_of(ctrl)
+    mpc = _mpc_of(ctrl) if not composite else _mpc_of(getattr(ctrl, "mpc", None))
     arrays: list[str] = []
     if mpc is not None:
         d, arrays = _mpc_design(mpc)
         defines += d
-    if kind == "pid" and not isinstance(ctrl, PID):  # pragma: no cover - the factory's contract
-        raise RuntimeError("internal: the pid kind did not build a PID")
+    defines.append(f"#define WC_COMPOSITE {int(composite)}")
+    if composite:
+        d, a = _composite_design(kind, ctrl)
+        defines += d
+        arrays += a
     names = "\n".join(f"{s.name}:{s.type}" for s in specs).encode()
     var_hash = int.from_bytes(hashlib.sha256(names).digest()[:8], "little")
     content = hashlib.sha256(

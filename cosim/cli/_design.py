@@ -114,19 +114,24 @@ def cmd_build_fmu(args: argparse.Namespace, outcome: Outcome) -> int:
         for kind, p in paths.items():
             print(f"wrote {p} ({kind} controller of scenario {sc.name}: {sc.n_layers} loops, te = {sc.te_s:g} s)")
         if args.native:
-            _build_native_controllers(args, sc, out, platforms)
+            _build_native_controllers(args, sc, out, platforms, weights)
     return 0
 
 
-def _build_native_controllers(args: argparse.Namespace, sc: Any, out: Path, platforms: list[str]) -> None:
-    """The native (C) controller FMUs of the scenario ``sc``: PID and MPC, FMI 2.0 (cascade and fusion: none yet)."""
+def _build_native_controllers(args: argparse.Namespace, sc: Any, out: Path, platforms: list[str], weights: Any) -> None:
+    """The native (C) controller FMUs of the scenario ``sc``, FMI 2.0: PID, MPC, and the cascade and the fusion
+    where their structure is the paper's (another structure has no native runtime: a note, not an error)."""
     from controllers.native import NATIVE_KINDS, NativeBuildError, build_native_controller_fmu
 
     from ..controller_fmus import scenario_fmu_spec
 
-    spec = scenario_fmu_spec(sc, NATIVE_KINDS)
+    spec = scenario_fmu_spec(sc, NATIVE_KINDS, weights)
     tol = spec.sample_tolerance if args.sample_tolerance is None else args.sample_tolerance
     for kind in NATIVE_KINDS:
+        structure = getattr(spec.config, kind).structure if kind in ("cascade", "fusion") else "paper"
+        if structure != "paper" or (kind != "pid" and spec.config.cascade.decoupler == "state_feedback"):
+            print(f"no native {kind} FMU: the native runtime has the paper structure with a static decoupler only")
+            continue
         try:
             p = build_native_controller_fmu(
                 kind, spec.model, spec.config, out, u_start=spec.u_start, y_start=spec.y_start, r_start=spec.r_start,
@@ -135,7 +140,6 @@ def _build_native_controllers(args: argparse.Namespace, sc: Any, out: Path, plat
         except (NativeBuildError, ValueError) as exc:
             raise CliError(str(exc)) from None
         print(f"wrote {p} ({kind} controller of scenario {sc.name}, native C, FMI 2.0, {', '.join(platforms)})")
-    print("the cascade and the fusion have no native runtime yet: their FMUs above are the pythonfmu ones")
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -62,6 +62,9 @@ typedef struct {
 #if WC_HAS_MPC
     mpc_run mpc;
 #endif
+#if WC_COMPOSITE
+    double u_m[N], r_c[N], u_c[N];
+#endif
 } persist;
 
 struct wc_state {
@@ -448,7 +451,9 @@ static void reset_outputs(wc_ctrl *c) {
         if (wc_vars[k].causality == WC_OUTPUT) s->values[k] = 0.0;
     for (int i = 0; i < N; i++) {
         double u = s->values[VR_U_START + i];
-#if WC_HAS_PID
+#if WC_COMPOSITE
+        if (s->built) u = clip(u, wc_umin[i], wc_umax[i]);
+#elif WC_HAS_PID
         if (s->built) u = clip(u, s->pid.umin[i], s->pid.umax[i]);
 #elif WC_HAS_MPC
         if (s->built) u = clip(u, wc_mpc_umin[i], wc_mpc_umax[i]);
@@ -461,6 +466,11 @@ static void write_outputs(persist *s, const double *u) {
     double *v = s->values;
     for (int i = 0; i < N; i++) {
         v[VR_U + i] = u[i];
+#if WC_COMPOSITE
+        v[VR_O_UM + i] = s->u_m[i];
+        v[VR_O_RC + i] = s->r_c[i];
+        v[VR_O_UC + i] = s->u_c[i];
+#endif
 #if WC_HAS_PID
         v[VR_O_PID_P + i] = s->pid.o_p[i];
         v[VR_O_PID_I + i] = s->pid.o_i[i];
@@ -485,13 +495,61 @@ static void write_outputs(persist *s, const double *u) {
     v[VR_SAMPLES] = (double)s->samples;
 }
 
+#if WC_COMPOSITE
+/* out = a + M (x - b), M an N x N matrix (row major), summed in index order */
+static void affine(double *out, const double *a, const double *M, const double *x, const double *b) {
+    double d[N];
+    for (int j = 0; j < N; j++) d[j] = x[j] - b[j];
+    for (int i = 0; i < N; i++) {
+        double sum = 0.0;
+        for (int j = 0; j < N; j++) sum += M[i * N + j] * d[j];
+        out[i] = a[i] + sum;
+    }
+}
+
+/* PaperCascade._start: the MPC at u_M0 = clip((1 - w) u0 + w m0) (m0 the virtual opening of y0), the PID
+ * bumplessly at the applied openings (through the decoupler's inverse) */
+static void composite_reset(persist *s, const double *u0_in, const double *y0) {
+    double u0[N], m0[N], um0[N], v0[N];
+    for (int i = 0; i < N; i++) u0[i] = clip(u0_in[i], wc_umin[i], wc_umax[i]);
+    affine(m0, wc_beta_bar, wc_S_inv, y0, wc_q_bar);
+    for (int i = 0; i < N; i++) {
+        m0[i] = clip(m0[i], wc_umin[i], wc_umax[i]);
+        um0[i] = clip((1.0 - wc_w[i]) * u0[i] + wc_w[i] * m0[i], wc_umin[i], wc_umax[i]);
+    }
+    mpc_reset(&s->mpc, um0, y0);
+    if (WC_DECOUPLER) {
+        affine(v0, wc_beta_bar, wc_D_inv, u0, wc_beta_bar);
+        for (int i = 0; i < N; i++) v0[i] = clip(v0[i], s->pid.umin[i], s->pid.umax[i]);
+    } else {
+        memcpy(v0, u0, sizeof v0);
+    }
+    pid_reset(&s->pid, v0, y0);
+}
+
+/* PaperCascade._branches and PaperFusion.step (Eq. 22): MPC -> u_M -> r_c -> PID -> decoupler -> blend */
+static void composite_sample(wc_ctrl *c, persist *s, const double *y, const double *r, double *u) {
+    double v[N];
+    mpc_sample(c, &s->mpc, y, r, s->u_m);
+    affine(s->r_c, wc_q_bar, wc_S, s->u_m, wc_beta_bar);
+    pid_sample(&s->pid, y, s->r_c, v);
+    if (WC_DECOUPLER) affine(s->u_c, wc_beta_bar, wc_D, v, wc_beta_bar);
+    else memcpy(s->u_c, v, sizeof v);
+    for (int i = 0; i < N; i++) {
+        s->u_c[i] = clip(s->u_c[i], wc_umin[i], wc_umax[i]);
+        u[i] = clip((1.0 - wc_w[i]) * s->u_m[i] + wc_w[i] * s->u_c[i], wc_umin[i], wc_umax[i]);
+    }
+}
+#endif
+
 static void start_controller(wc_ctrl *c) {
     persist *s = &c->s;
     const double *u0 = s->values + VR_U_START, *y0 = s->values + VR_Y;
-#if WC_HAS_PID
+#if WC_COMPOSITE
+    composite_reset(s, u0, y0);
+#elif WC_HAS_PID
     pid_reset(&s->pid, u0, y0);
-#endif
-#if WC_HAS_MPC
+#elif WC_HAS_MPC
     mpc_reset(&s->mpc, u0, y0);
 #endif
     s->started = 1;
@@ -564,10 +622,11 @@ wc_status wc_do_step(wc_ctrl *c, double t, double h) {
     memcpy(y, s->values + VR_Y, sizeof y);
     memcpy(r, s->values + VR_R, sizeof r);
     for (long long k = s->k_next; k < k_end; k++) {
-#if WC_HAS_PID
+#if WC_COMPOSITE
+        composite_sample(c, s, y, r, u);
+#elif WC_HAS_PID
         pid_sample(&s->pid, y, r, u);
-#endif
-#if WC_HAS_MPC
+#elif WC_HAS_MPC
         mpc_sample(c, &s->mpc, y, r, u);
 #endif
         s->samples++;
