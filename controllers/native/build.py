@@ -27,12 +27,17 @@ from ..config import ControllerConfig
 from ..exceptions import ControllerSettingsError
 from ..fmu_variables import MODEL_IDENTIFIERS, setting_values, variable_table
 from ..model import DesignModel, matrix_model
-from .generate import NATIVE_KINDS, generate, model_description_fmi2
+from .generate import NATIVE_KINDS, build_description, generate, model_description_fmi2, model_description_fmi3
 
 __all__ = ["NativeBuildError", "build_native_controller_fmu", "native_controller_fmu_name", "native_start_values"]
 
-_CORE = ("ctrl_core.h", "ctrl_core.c", "fmi2_wrapper.c")
-_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+_CORE = ("ctrl_core.h", "ctrl_core.c")
+_HEADERS = {
+    "2": ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
+    "3": ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h"),
+}
+#: FMI 3.0 has a folder per architecture: darwin64 gives two
+_EXTRA_FMI3 = {"darwin64": (("aarch64-darwin", ("aarch64-macos",)),)}
 _EXT = {"linux": ".so", "windows": ".dll", "macos": ".dylib", "host": ".so"}
 _DESCRIPTION = {
     "pid": "N discrete PID loops (opening per layer flow) with anti-windup; sampled-data FMU, native C",
@@ -48,9 +53,10 @@ def _src() -> Path:
     return Path(str(importlib.resources.files(__package__ or "controllers.native") / "src"))
 
 
-def native_controller_fmu_name(kind: str, fmi: str = "2") -> str:
-    """File name of the native ``kind`` controller FMU (``PIDController-native-fmi2.fmu``, ...)."""
-    return f"{MODEL_IDENTIFIERS[kind]}-native-fmi{fmi}.fmu"
+def native_controller_fmu_name(kind: str, fmi: str = "2", scheduled: bool = False) -> str:
+    """File name of the native ``kind`` controller FMU (``PIDController-native-fmi2.fmu``, ...; the FMI 3.0
+    Scheduled Execution variant ``...-native-fmi3-clocked.fmu``)."""
+    return f"{MODEL_IDENTIFIERS[kind]}-native-fmi{fmi}{'-clocked' if scheduled else ''}.fmu"
 
 
 def native_start_values(
@@ -99,13 +105,20 @@ def build_native_controller_fmu(
     platforms: Sequence[str] = ("linux64",),
     sanitize: bool = False,
     name: str | None = None,
+    fmi: str = "2",
+    scheduled: bool = False,
 ) -> Path:
     """Build the native FMI 2.0 ``kind`` controller FMU and return its path ("pid", "mpc", or "cascade" /
     "fusion" with the structure "paper" and the decoupler "static" or "none").
 
     The arguments are those of :func:`controllers.fmu_build.build_controller_fmu`; ``platforms`` as the native
-    plant's (``linux64``, ``win64``, ``darwin64``), ``sanitize`` builds linux64 with ``-fsanitize=address,undefined``.
+    plant's (``linux64``, ``win64``, ``darwin64``), ``sanitize`` builds linux64 with ``-fsanitize=address,undefined``;
+    ``fmi`` "2" or "3" (co-simulation), ``scheduled`` (FMI 3.0 only) the clocked Scheduled Execution variant.
     """
+    if fmi not in ("2", "3"):
+        raise ValueError(f"fmi must be '2' or '3', got {fmi!r}")
+    if scheduled and fmi != "3":
+        raise ValueError("the clocked (Scheduled Execution) variant is an FMI 3.0 FMU: give fmi='3'")
     if kind not in NATIVE_KINDS:
         raise ControllerSettingsError(f"a native controller FMU is one of {list(NATIVE_KINDS)}, got {kind!r}")
     if not isinstance(config, ControllerConfig):
@@ -117,7 +130,7 @@ def build_native_controller_fmu(
         raise ControllerSettingsError(f"stop_time must be a finite number > 0 s, got {stop_time!r}")
     mm = matrix_model(model)
     start = native_start_values(kind, mm, config, u_start, y_start, r_start, sample_tolerance)
-    g = generate(kind, mm, start)
+    g = generate(kind, mm, start, scheduled)
     description = f"{_DESCRIPTION[kind]}. Design model (fixed at build time): {mm.summary()}."
     if g.kind == "mpc":
         description += (
@@ -132,17 +145,17 @@ def build_native_controller_fmu(
         )
     if source:
         description += f" Parameter start values: the settings of {source}."
-    out_path = Path(out_dir) / (name or native_controller_fmu_name(kind))
+    out_path = Path(out_dir) / (name or native_controller_fmu_name(kind, fmi, scheduled))
     out_path.parent.mkdir(parents=True, exist_ok=True)
     ident = MODEL_IDENTIFIERS[kind]
     with tempfile.TemporaryDirectory(prefix="wf_native_ctrl_") as tmp:
         stage = Path(tmp) / "sources"
         stage.mkdir()
         src = _src()
-        for name_ in _CORE:
+        for name_ in (*_CORE, f"fmi{fmi}_wrapper.c"):
             shutil.copyfile(src / name_, stage / name_)
         plant_include = Path(str(importlib.resources.files("fmu_plant.native") / "src" / "include"))
-        for name_ in _HEADERS:
+        for name_ in _HEADERS[fmi]:
             shutil.copyfile(plant_include / name_, stage / name_)
         daqp: list[str] = []
         if g.kind != "pid":
@@ -154,20 +167,29 @@ def build_native_controller_fmu(
             shutil.copyfile(src / "daqp" / "LICENSE", stage / "DAQP_LICENSE.txt")
         (stage / "ctrl_model.h").write_text(g.model_h, encoding="utf-8")
         (stage / "ctrl_model.c").write_text(g.model_c, encoding="utf-8")
-        sources = ["ctrl_model.c", "ctrl_core.c", "fmi2_wrapper.c", *daqp]
+        sources = ["ctrl_model.c", "ctrl_core.c", f"fmi{fmi}_wrapper.c", *daqp]
         binaries: dict[str, Path] = {}
         for plat in dict.fromkeys(platforms):
-            folder, targets = PLATFORMS[plat]["2"]
-            ext = _EXT[targets[0].split("-")[1] if "-" in targets[0] else targets[0]]
-            parts = []
-            for k, target in enumerate(targets):
-                lib = Path(tmp) / f"{folder}-{k}{ext}"
-                compile_library(stage, sources, target, lib, sanitize=sanitize and target == "host")
-                parts.append(lib)
-            if len(parts) > 1:
-                parts = [fat_macho(parts, Path(tmp) / f"{folder}-fat{ext}")]
-            binaries[f"binaries/{folder}/{ident}{ext}"] = parts[0]
-        md = model_description_fmi2(g, sources, description, float(stop_time))
+            jobs = [PLATFORMS[plat][fmi], *(_EXTRA_FMI3.get(plat, ()) if fmi == "3" else ())]
+            for folder, targets in jobs:
+                ext = _EXT[targets[0].split("-")[1] if "-" in targets[0] else targets[0]]
+                parts = []
+                for k, target in enumerate(targets):
+                    lib = Path(tmp) / f"{folder}-{k}{ext}"
+                    compile_library(stage, sources, target, lib, sanitize=sanitize and target == "host")
+                    parts.append(lib)
+                if len(parts) > 1:
+                    parts = [fat_macho(parts, Path(tmp) / f"{folder}-fat{ext}")]
+                binaries[f"binaries/{folder}/{ident}{ext}"] = parts[0]
+        if fmi == "2":
+            md = model_description_fmi2(g, sources, description, float(stop_time))
+        else:
+            if scheduled:
+                description += (
+                    " FMI 3.0 Scheduled Execution: the input clock `sample` (interval te) runs the control law."
+                )
+            md = model_description_fmi3(g, description, float(stop_time), scheduled)
+            (stage / "buildDescription.xml").write_bytes(build_description(kind, sources))
         tmp_fmu = out_path.parent / f".{out_path.name}.tmp"
         try:
             with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:

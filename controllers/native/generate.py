@@ -36,7 +36,14 @@ from ..fmu_variables import MODEL_IDENTIFIERS, PARTS, VarSpec, config_from_value
 from ..model import MatrixModel
 from ..mpc import MPC
 
-__all__ = ["NATIVE_KINDS", "Generated", "generate", "model_description_fmi2"]
+__all__ = [
+    "NATIVE_KINDS",
+    "Generated",
+    "build_description",
+    "generate",
+    "model_description_fmi2",
+    "model_description_fmi3",
+]
 
 #: the controller kinds with a native runtime (the cascade and the fusion: structure "paper", static or no decoupler)
 NATIVE_KINDS = ("pid", "mpc", "cascade", "fusion")
@@ -247,9 +254,9 @@ def _composite_design(kind: str, ctrl: Any) -> tuple[list[str], list[str]]:
     return [f"#define WC_DECOUPLER {int(dec is not None)}"], arrays
 
 
-def generate(kind: str, model: MatrixModel, start: Mapping[str, float | int]) -> Generated:
+def generate(kind: str, model: MatrixModel, start: Mapping[str, float | int], scheduled: bool = False) -> Generated:
     """The generated C of the ``kind`` FMU for the design model ``model`` with the parameter start values
-    ``start`` (every input and parameter by FMI name)."""
+    ``start`` (every input and parameter by FMI name); ``scheduled``: the FMI 3.0 Scheduled Execution variant."""
     if kind not in NATIVE_KINDS:
         raise ValueError(f"a native controller FMU is one of {list(NATIVE_KINDS)}, got {kind!r}")
     n = model.n_layers
@@ -304,7 +311,11 @@ def generate(kind: str, model: MatrixModel, start: Mapping[str, float | int]) ->
     names = "\n".join(f"{s.name}:{s.type}" for s in specs).encode()
     var_hash = int.from_bytes(hashlib.sha256(names).digest()[:8], "little")
     content = hashlib.sha256(
-        names + repr(sorted(start.items())).encode() + "".join(arrays).encode() + __version__.encode()
+        names
+        + repr(sorted(start.items())).encode()
+        + "".join(arrays).encode()
+        + __version__.encode()
+        + (b"scheduled" if scheduled else b"")
     ).hexdigest()
     guid = "{" + str(uuid.UUID(content[:32])) + "}"
     parts = PARTS[kind]
@@ -326,6 +337,7 @@ def generate(kind: str, model: MatrixModel, start: Mapping[str, float | int]) ->
 #define WC_VARS_HASH 0x{var_hash:016x}ull
 #define WC_HAS_PID {int("pid" in parts)}
 #define WC_HAS_MPC {int("mpc" in parts)}
+#define WC_SCHEDULED {int(scheduled)}
 {chr(10).join(defines)}
 
 extern const wc_var wc_vars[WC_NVARS];
@@ -433,4 +445,115 @@ def model_description_fmi2(g: Generated, sources: Sequence[str], description: st
     init = ET.SubElement(ms, "InitialUnknowns")
     for idx in sorted(outputs + calculated):
         ET.SubElement(init, "Unknown", {"index": str(idx)})
+    return _pretty(root)
+
+
+def _fmi3_variability(s: VarSpec, scheduled: bool) -> str:
+    if s.kind == "input":
+        return "discrete" if scheduled else "continuous"
+    return _variability(s)
+
+
+def model_description_fmi3(g: Generated, description: str, stop_time: float, scheduled: bool) -> bytes:
+    """FMI 3.0 modelDescription.xml: every variable a scalar with its FMI 2.0 name and value reference (flat naming),
+    the independent variable ``time`` next; ``scheduled``: Scheduled Execution with the input clock ``sample``
+    (interval te) that activates the control law, the inputs and outputs clocked by it."""
+    from ..fmu_build import UNITS
+
+    ident = MODEL_IDENTIFIERS[g.kind]
+    root = ET.Element(
+        "fmiModelDescription",
+        {
+            "fmiVersion": "3.0",
+            "modelName": ident,
+            "instantiationToken": g.guid,
+            "description": description,
+            "author": "waterflood-cosim",
+            "version": __version__,
+            "license": "MIT",
+            "generationTool": f"waterflood-cosim {__version__} (controllers.native)",
+            "variableNamingConvention": "flat",
+        },
+    )
+    state = {"canGetAndSetFMUState": "true", "canSerializeFMUState": "true"}
+    if scheduled:
+        ET.SubElement(root, "ScheduledExecution", {"modelIdentifier": ident, **state})
+    else:
+        cs = {
+            "modelIdentifier": ident,
+            "canHandleVariableCommunicationStepSize": "true",
+            **state,
+            "hasEventMode": "false",
+        }
+        ET.SubElement(root, "CoSimulation", cs)
+    root.append(unit_definitions({u: UNITS[u] for u in sorted({s.unit for s in g.specs if s.unit})}))
+    cats = ET.SubElement(root, "LogCategories")
+    for name, desc in _LOG_CATEGORIES.items():
+        ET.SubElement(cats, "Category", {"name": name, "description": desc})
+    ET.SubElement(
+        root, "DefaultExperiment", {"startTime": "0.0", "stopTime": fmi_double(stop_time), "stepSize": fmi_double(g.te)}
+    )
+    mv = ET.SubElement(root, "ModelVariables")
+    n_vars = len(g.specs)
+    clock_vr = str(n_vars + 1)
+    outputs, initial = [], []
+    for vr, s in enumerate(g.specs):
+        desc = s.description + (" (fixed at build time of this native FMU)" if s.name in g.fixed else "")
+        attrs = {
+            "name": s.name,
+            "valueReference": str(vr),
+            "description": desc,
+            "causality": s.kind,
+            "variability": _fmi3_variability(s, scheduled),
+        }
+        if s.kind in ("output", "calculatedParameter"):
+            attrs["initial"] = "calculated"
+            if not (scheduled and s.kind == "output"):  # a clocked output is no initial unknown
+                initial.append(vr)
+            if s.kind == "output":
+                outputs.append(vr)
+        elif s.kind == "parameter":
+            attrs["initial"] = "exact"
+        if scheduled and s.kind in ("input", "output"):
+            attrs["clocks"] = clock_vr
+        if s.kind in ("input", "parameter"):
+            v = g.start[s.name]
+            attrs["start"] = str(int(v)) if s.type == "Integer" else fmi_double(float(v))
+        if s.type == "Real" and s.unit:
+            attrs["unit"] = s.unit
+        if s.range is not None:
+            for key, bound in (("min", s.range.lo), ("max", s.range.hi)):
+                if np.isfinite(bound):
+                    attrs[key] = str(int(bound)) if s.type == "Integer" else fmi_double(bound)
+        ET.SubElement(mv, "Int32" if s.type == "Integer" else "Float64", attrs)
+    ET.SubElement(
+        mv,
+        "Float64",
+        {"name": "time", "valueReference": str(n_vars), "causality": "independent", "variability": "continuous",
+         "description": "simulation time"},
+    )  # fmt: skip
+    if scheduled:
+        ET.SubElement(
+            mv,
+            "Clock",
+            {"name": "sample", "valueReference": clock_vr, "causality": "input", "variability": "discrete",
+             "intervalVariability": "constant", "intervalDecimal": fmi_double(g.te),
+             "description": "the sampling instants t0 + k te: each tick runs one control sample"},
+        )  # fmt: skip
+    ms = ET.SubElement(root, "ModelStructure")
+    for vr in outputs:
+        ET.SubElement(ms, "Output", {"valueReference": str(vr), "dependencies": ""})
+    for vr in initial:
+        ET.SubElement(ms, "InitialUnknown", {"valueReference": str(vr)})
+    return _pretty(root)
+
+
+def build_description(kind: str, sources: Sequence[str]) -> bytes:
+    """``sources/buildDescription.xml`` of an FMI 3.0 FMU: the C99 sources and the maths library."""
+    root = ET.Element("fmiBuildDescription", {"fmiVersion": "3.0"})
+    bc = ET.SubElement(root, "BuildConfiguration", {"modelIdentifier": MODEL_IDENTIFIERS[kind]})
+    fs = ET.SubElement(bc, "SourceFileSet", {"language": "C99"})
+    for name in sources:
+        ET.SubElement(fs, "SourceFile", {"name": name})
+    ET.SubElement(bc, "Library", {"name": "m", "description": "the C maths library (not needed on Windows)"})
     return _pretty(root)

@@ -637,6 +637,36 @@ wc_status wc_do_step(wc_ctrl *c, double t, double h) {
     return WC_OK;
 }
 
+int wc_is_stepping(const wc_ctrl *c) { return c->s.phase == STEPPING; }
+
+/* Scheduled Execution: one control sample at the clock tick t, with the inputs present now */
+wc_status wc_activate(wc_ctrl *c, double t) {
+    persist *s = &c->s;
+    char r1[32], r2[32];
+    if (s->phase != STEPPING)
+        return wc_refuse(c, "activateModelPartition: not allowed in phase '%s' (only after exitInitializationMode)", PHASE_NAMES[s->phase]);
+    if (!isfinite(t) || (s->samples > 0 && !(t > s->t_now - TIME_TOL * WC_TE)) || t < s->t_start - TIME_TOL * WC_TE)
+        return wc_refuse(c, "activateModelPartition: activation time %s s does not follow the last one, %s s", repr(t, r1, sizeof r1),
+                         repr(s->t_now, r2, sizeof r2));
+    if (!s->built) return wc_refuse(c, "activateModelPartition: the controller is not built (see the exitInitializationMode message)");
+    if (!s->started) start_controller(c);
+    double y[N], r[N], u[N];
+    memcpy(y, s->values + VR_Y, sizeof y);
+    memcpy(r, s->values + VR_R, sizeof r);
+#if WC_COMPOSITE
+    composite_sample(c, s, y, r, u);
+#elif WC_HAS_PID
+    pid_sample(&s->pid, y, r, u);
+#elif WC_HAS_MPC
+    mpc_sample(c, &s->mpc, y, r, u);
+#endif
+    s->samples++;
+    s->k_next++;
+    s->t_now = t;
+    write_outputs(s, u);
+    return WC_OK;
+}
+
 /* ------------------------------------------------------------------------------------------------ */
 /* variables                                                                                        */
 /* ------------------------------------------------------------------------------------------------ */

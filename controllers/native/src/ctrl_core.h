@@ -61,6 +61,9 @@ wc_status wc_wrong_type(wc_ctrl *c, const char *call, const char *type, const ui
 
 wc_status wc_do_step(wc_ctrl *c, double t, double h);
 double wc_time(const wc_ctrl *c);
+int wc_is_stepping(const wc_ctrl *c);
+/* Scheduled Execution: one control sample at the activation time t */
+wc_status wc_activate(wc_ctrl *c, double t);
 /* the control samples taken so far and the QP iterations of the last one (the C host's benchmark) */
 long long wc_samples(const wc_ctrl *c);
 
