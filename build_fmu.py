@@ -7,9 +7,9 @@ Writes ``DIR/LayeredInjectionWell.fmu`` (FMI 2.0 co-simulation; default DIR is `
 ``paper_flow_control``). With ``--native`` the plant is the Python-free C FMU instead:
 ``DIR/LayeredInjectionWell-native-fmi2.fmu`` and/or ``-fmi3.fmu``, with binaries for the given platforms (win64 and
 darwin64 cross-compiled with the ``ziglang`` package) and the C sources; ``--native --controllers`` also writes the
-Python-free PID and MPC controller FMUs (``PIDController-native-fmi2.fmu``, ``MPCController-native-fmi2.fmu``, C
-runtime with the design emitted by the build; FMI 2.0). The same is available as
-``waterflood build-fmu``.
+Python-free PID, MPC, cascade and fusion controller FMUs (``PIDController-native-fmi2.fmu``, ``-fmi3.fmu`` and the
+clocked ``-fmi3-clocked.fmu`` (Scheduled Execution), ...: a C runtime with the design emitted by the build). The same
+is available as ``waterflood build-fmu``.
 """
 
 import sys

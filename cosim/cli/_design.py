@@ -119,27 +119,33 @@ def cmd_build_fmu(args: argparse.Namespace, outcome: Outcome) -> int:
 
 
 def _build_native_controllers(args: argparse.Namespace, sc: Any, out: Path, platforms: list[str], weights: Any) -> None:
-    """The native (C) controller FMUs of the scenario ``sc``, FMI 2.0: PID, MPC, and the cascade and the fusion
-    where their structure is the paper's (another structure has no native runtime: a note, not an error)."""
+    """The native (C) controller FMUs of the scenario ``sc`` for ``--fmi`` (FMI 2.0, FMI 3.0 co-simulation and the
+    FMI 3.0 clocked variant): PID, MPC, and the cascade and the fusion where their structure is the paper's
+    (another structure has no native runtime: a note, not an error)."""
     from controllers.native import NATIVE_KINDS, NativeBuildError, build_native_controller_fmu
 
     from ..controller_fmus import scenario_fmu_spec
 
     spec = scenario_fmu_spec(sc, NATIVE_KINDS, weights)
     tol = spec.sample_tolerance if args.sample_tolerance is None else args.sample_tolerance
+    versions = ("2", "3") if args.fmi in (None, "both") else (args.fmi,)
     for kind in NATIVE_KINDS:
         structure = getattr(spec.config, kind).structure if kind in ("cascade", "fusion") else "paper"
         if structure != "paper" or (kind != "pid" and spec.config.cascade.decoupler == "state_feedback"):
             print(f"no native {kind} FMU: the native runtime has the paper structure with a static decoupler only")
             continue
-        try:
-            p = build_native_controller_fmu(
-                kind, spec.model, spec.config, out, u_start=spec.u_start, y_start=spec.y_start, r_start=spec.r_start,
-                sample_tolerance=tol, source=spec.source, stop_time=spec.stop_time, platforms=platforms,
-            )  # fmt: skip
-        except (NativeBuildError, ValueError) as exc:
-            raise CliError(str(exc)) from None
-        print(f"wrote {p} ({kind} controller of scenario {sc.name}, native C, FMI 2.0, {', '.join(platforms)})")
+        variants = [(v, False) for v in versions] + ([("3", True)] if "3" in versions else [])
+        for fmi, clocked in variants:
+            try:
+                p = build_native_controller_fmu(
+                    kind, spec.model, spec.config, out, u_start=spec.u_start, y_start=spec.y_start,
+                    r_start=spec.r_start, sample_tolerance=tol, source=spec.source, stop_time=spec.stop_time,
+                    platforms=platforms, fmi=fmi, scheduled=clocked,
+                )  # fmt: skip
+            except (NativeBuildError, ValueError) as exc:
+                raise CliError(str(exc)) from None
+            what = "FMI 3.0 Scheduled Execution, clock te" if clocked else f"FMI {fmi}.0 co-simulation"
+            print(f"wrote {p} ({kind} controller of scenario {sc.name}, native C, {what}, {', '.join(platforms)})")
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -289,7 +289,7 @@ def _add_build_fmu_parser(sub: _Sub, debug: Parser, default_well: str) -> None:
         action="store_true",
         help="write the Python-free plant FMUs (C, LayeredInjectionWell-native-fmi2.fmu / -fmi3.fmu) instead of the "
         "pythonfmu plant; with --controllers also the Python-free controller FMUs (PIDController-native-fmi2.fmu, "
-        "MPCController-, CascadeController-, FusionController-native-fmi2.fmu)",
+        "-fmi3.fmu, -fmi3-clocked.fmu; the same for MPCController, CascadeController, FusionController)",
     )
     b.add_argument(
         "--fmi", choices=("2", "3", "both"), default=None, help="with --native: FMI version(s) (default both)"
