@@ -1,6 +1,7 @@
 """Per-sample cost of the native (C) controller FMUs against the in-process Python controllers.
 
-    python benchmarks/bench_native_controllers.py [--scenario paper_flow_control] [--kinds pid,mpc] [--repeat 5]
+    python benchmarks/bench_native_controllers.py [--scenario paper_flow_control] [--kinds pid,mpc,cascade,fusion]
+                                                  [--repeat 5]
                                                   [--pythonfmu] [--limits]
 
 The inputs are the measured flows and set-points of an in-process closed-loop run of the scenario (our master, 1200
@@ -36,7 +37,7 @@ def _stats(us: np.ndarray) -> tuple[float, float, float]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="paper_flow_control")
-    ap.add_argument("--kinds", default="pid,mpc")
+    ap.add_argument("--kinds", default="pid,mpc,cascade,fusion")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--pythonfmu", action="store_true", help="also time the pythonfmu controller FMU through fmpy")
     ap.add_argument(
@@ -97,8 +98,8 @@ def main(argv: list[str] | None = None) -> int:
                     u = ctrl.step(float(k), y[k], r[k])
                     ctrl.observe_applied(u)
                     us.append((time.perf_counter() - t0) * 1e6)
-                    if kind == "mpc" and len(iters) < steps:
-                        iters.append(ctrl.info["qp_iter"])
+                    if kind != "pid" and len(iters) < steps:
+                        iters.append(ctrl.info["qp_iter" if kind == "mpc" else "mpc.qp_iter"])
             m, p99, mx = _stats(np.array(us))
             it = f"{np.mean(iters):>13.1f} {max(iters):>5.0f}" if iters else f"{'':>13} {'':>5}"
             print(f"{kind + ' in-process':<22} {m:>9.2f} {p99:>9.2f} {mx:>9.2f} {it}")
@@ -118,15 +119,29 @@ def main(argv: list[str] | None = None) -> int:
             inputs = Path(tmp) / f"in-{kind}.txt"
             np.savetxt(inputs, np.column_stack([y, r]), fmt="%.17g")
             lib = unz / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
-            iter_vr = vr.get("mpc.qp_iter", -1)
-            out = subprocess.run(
-                [str(host), str(lib), md.guid, str(2 * n), str(steps), str(inputs), str(iter_vr), str(args.repeat)],
-                capture_output=True,
-                text=True,
-                check=True,
-            ).stdout.split()
+            iter_vr = vr.get("mpc.qp_iter", -1)  # the MPC, the cascade's and the fusion's MPC
+            out = (
+                subprocess.run(
+                    [
+                        str(host),
+                        "fmi2",
+                        str(lib),
+                        md.guid,
+                        str(2 * n),
+                        str(steps),
+                        str(inputs),
+                        str(iter_vr),
+                        str(args.repeat),
+                    ],
+                    capture_output=True,
+                    text=True,
+                    check=True,
+                )
+                .stdout.splitlines()[-1]
+                .split()
+            )
             m, p99, mx, itm, itx = (float(x) for x in out)
-            it = f"{itm:>13.1f} {itx:>5.0f}" if kind == "mpc" else f"{'':>13} {'':>5}"
+            it = f"{itm:>13.1f} {itx:>5.0f}" if kind != "pid" else f"{'':>13} {'':>5}"
             print(f"{kind + ' native C host':<22} {m:>9.2f} {p99:>9.2f} {mx:>9.2f} {it}")
             if args.pythonfmu and not args.limits:
                 from cosim.controller_fmus import build_scenario_fmus

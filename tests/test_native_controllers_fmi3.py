@@ -157,3 +157,42 @@ def test_clocked_refusals_and_state(fmus):
     assert [c.sample(k, rows[k]) for k in range(10, 25)] == first
     c.f.freeFMUState(state)
     c.close()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_clocked_fmu_in_the_c_host_equals_fmi2_without_python(fmus, kind, tmp_path):
+    """The clocked FMU driven by a C host (benchmarks/native_controller_host.c: fmi3ActivateModelPartition per
+    tick, no Python in the process): the openings equal the FMI 2.0 FMU's in fmpy bit for bit."""
+    import shutil
+    import subprocess
+    import zipfile
+
+    from fmpy import read_model_description
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("needs a C compiler")
+    src = Path(__file__).resolve().parent.parent / "benchmarks" / "native_controller_host.c"
+    host = tmp_path / "host"
+    subprocess.run(
+        [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-o", str(host), str(src), "-ldl"], check=True
+    )
+    path = fmus[(kind, "3-clocked")]
+    with zipfile.ZipFile(path) as z:
+        z.extractall(tmp_path / "fmu")
+    md = read_model_description(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    assert [vr[f"{b}[{i + 1}]"] for b in ("y", "r", "u") for i in range(N)] == list(range(3 * N))
+    rows = _inputs()
+    table = tmp_path / "inputs.txt"
+    np.savetxt(table, rows, fmt="%.17g")
+    lib = tmp_path / "fmu" / "binaries" / "x86_64-linux" / f"{md.scheduledExecution.modelIdentifier}.so"
+    args = ["fmi3se", str(lib), md.guid, str(2 * N), str(len(rows)), str(table), "-1", "1", str(vr["sample"]), "print"]
+    proc = subprocess.run([str(host), *args], capture_output=True, text=True, env={"PATH": "/usr/bin:/bin"})
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    lines = proc.stdout.splitlines()
+    assert "python-in-process no" in lines
+    got = np.array([[float(x) for x in ln.split()[2:]] for ln in lines if ln.startswith("out ")])
+    names = _outputs(read_model_description(str(fmus[(kind, "2")])))
+    ref = _run2(fmus[(kind, "2")], rows)[:, [names.index(f"u[{i + 1}]") for i in range(N)]]
+    assert np.array_equal(got, ref)
