@@ -18,6 +18,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from native_controller_support import KINDS, SCENARIO, native_controller_fmus  # noqa: F401 - the fixture
+from native_controller_support import constrained as _constrained
+from native_controller_support import scenario_spec as _spec
 
 from controllers.factory import build_controller
 from controllers.fmu_variables import config_from_values, variable_table
@@ -25,39 +28,12 @@ from controllers.fmu_variables import config_from_values, variable_table
 pytestmark = pytest.mark.fmu
 
 N = 3
-SCENARIO = "paper_flow_control"
-KINDS = ("pid", "mpc", "cascade", "fusion")
 IDENT = {"pid": "PIDController", "mpc": "MPCController", "cascade": "CascadeController", "fusion": "FusionController"}
 
 
-def _spec():
-    from cosim.controller_fmus import scenario_fmu_spec
-    from cosim.scenario import load_scenario
-
-    return scenario_fmu_spec(load_scenario(SCENARIO), KINDS)
-
-
-def _constrained(config):
-    """The scenario's MPC with a binding rate bound and soft upper flow limits (the QP path)."""
-    mpc = dataclasses.replace(config.mpc, du_max=0.02, y_max=(2.1, 2.6, 3.8))
-    return dataclasses.replace(config, mpc=mpc)
-
-
-def _build(folder: Path) -> dict[str, Path]:
-    from controllers.native import build_native_controller_fmu
-
-    spec = _spec()
-    kw = dict(u_start=spec.u_start, y_start=spec.y_start, r_start=spec.r_start, source=f"scenario {SCENARIO}")
-    out = {k: build_native_controller_fmu(k, spec.model, spec.config, folder, **kw) for k in KINDS}
-    out["mpc-limits"] = build_native_controller_fmu(
-        "mpc", spec.model, _constrained(spec.config), folder, name="MPCController-limits.fmu", **kw
-    )
-    return out
-
-
-@pytest.fixture(scope="session")
-def fmus(shared_build) -> dict[str, Path]:
-    return shared_build("native-controller-fmus", _build)
+@pytest.fixture(scope="module")
+def fmus(native_controller_fmus) -> dict[str, Path]:  # noqa: F811 - the fixture
+    return {k: native_controller_fmus[(k, "2")] for k in (*KINDS, "mpc-limits")}
 
 
 class Ctrl:

@@ -12,32 +12,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from native_controller_support import FMI3_KINDS, native_controller_fmus  # noqa: F401 - the fixture
+from native_support import SANITIZE
 
 pytestmark = pytest.mark.fmu
 
 N = 3
-KINDS = ("pid", "fusion")
-
-
-def _build(folder: Path) -> dict[tuple[str, str], Path]:
-    from controllers.native import build_native_controller_fmu
-    from cosim.controller_fmus import scenario_fmu_spec
-    from cosim.scenario import load_scenario
-
-    spec = scenario_fmu_spec(load_scenario("paper_flow_control"), KINDS)
-    kw = dict(u_start=spec.u_start, y_start=spec.y_start, r_start=spec.r_start)
-    out = {}
-    for kind in KINDS:
-        for variant, fmi, scheduled in (("2", "2", False), ("3", "3", False), ("3-clocked", "3", True)):
-            out[(kind, variant)] = build_native_controller_fmu(
-                kind, spec.model, spec.config, folder, fmi=fmi, scheduled=scheduled, **kw
-            )
-    return out
+KINDS = FMI3_KINDS
 
 
 @pytest.fixture(scope="module")
-def fmus(shared_build) -> dict[tuple[str, str], Path]:
-    return shared_build("native-controller-fmus-fmi3", _build)
+def fmus(native_controller_fmus) -> dict[tuple[str, str], Path]:  # noqa: F811 - the fixture
+    if SANITIZE:
+        pytest.skip("the FMI 3.0 tests load the FMUs into this process (not with the sanitizers)")
+    return native_controller_fmus
 
 
 def _inputs(steps: int = 120) -> np.ndarray:
@@ -160,7 +148,7 @@ def test_clocked_refusals_and_state(fmus):
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_clocked_fmu_in_the_c_host_equals_fmi2_without_python(fmus, kind, tmp_path):
+def test_clocked_fmu_runs_without_python_equal_to_fmi2(fmus, kind, tmp_path):
     """The clocked FMU driven by a C host (benchmarks/native_controller_host.c: fmi3ActivateModelPartition per
     tick, no Python in the process): the openings equal the FMI 2.0 FMU's in fmpy bit for bit."""
     import shutil

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from native_controller_support import native_controller_fmus  # noqa: F401 - the fixture
 from native_support import SANITIZE, sanitizer_env
 
 pytestmark = pytest.mark.fmu
@@ -24,19 +25,9 @@ N = 3
 KINDS = ("pid", "mpc", "fusion")
 
 
-def _build(folder: Path) -> dict[str, Path]:
-    from controllers.native import build_native_controller_fmu
-    from cosim.controller_fmus import scenario_fmu_spec
-    from cosim.scenario import load_scenario
-
-    spec = scenario_fmu_spec(load_scenario("paper_flow_control"), KINDS)
-    kw = dict(u_start=spec.u_start, y_start=spec.y_start, r_start=spec.r_start, sanitize=SANITIZE)
-    return {k: build_native_controller_fmu(k, spec.model, spec.config, folder, **kw) for k in KINDS}
-
-
 @pytest.fixture(scope="module")
-def fmus(shared_build) -> dict[str, Path]:
-    return shared_build("native-controller-fmus-asan" if SANITIZE else "native-controller-fmus-host", _build)
+def fmus(native_controller_fmus) -> dict[str, Path]:  # noqa: F811 - the fixture
+    return {k: native_controller_fmus[(k, "2")] for k in KINDS}
 
 
 @pytest.fixture(scope="module")
