@@ -72,6 +72,15 @@ struct wc_state {
     persist s;
 };
 
+#if WC_HAS_MPC
+/* work space of one sample (not part of the FMU state): on the heap with the instance, not on the stack */
+typedef struct {
+    double dev[N * WC_P], du_cf[WC_NU], du[WC_NU], l[WC_NCON], u[WC_NCON], f[WC_NX], x[WC_NX];
+    double H[WC_NX * WC_NX], A[(WC_NCON > WC_NX ? WC_NCON - WC_NX : 1) * WC_NX], bl[WC_NCON], bu[WC_NCON], lam[WC_NCON];
+    int sense[WC_NCON];
+} scratch;
+#endif
+
 struct wc_ctrl {
     const char *fmi;
     wc_log_fn log;
@@ -80,6 +89,9 @@ struct wc_ctrl {
     void *env;
     int logging;
     persist s;
+#if WC_HAS_MPC
+    scratch w;
+#endif
 };
 
 /* ------------------------------------------------------------------------------------------------ */
@@ -295,52 +307,48 @@ static void mpc_reset(mpc_run *m, const double *u0, const double *y0) {
     m->status = m->iters = m->fallback = m->active = 0.0;
 }
 
-/* DAQP on the QP of this sample: 1 and x if solved, else 0 (exitflag in *flag) */
-static int qp_solve(const double *f, const double *l, const double *u, double *x, int *flag, int *iters) {
+/* DAQP on the QP of this sample (f, l, u in w): 1 and w->x if solved, else 0 (exit flag in *flag) */
+static int qp_solve(scratch *w, int *flag, int *iters) {
     enum { NG = WC_NCON - WC_NX };
     static const int offset_slack = WC_NCON - WC_NSLACK;
-    double bl[WC_NCON], bu[WC_NCON];
-    int sense[WC_NCON];
     /* DAQP: the simple bounds of x first (the moves' rows, then the slacks' rows), then the general rows */
-    for (int k = 0; k < WC_NU; k++) bl[k] = l[k], bu[k] = u[k];
-    for (int k = 0; k < WC_NSLACK; k++) bl[WC_NU + k] = l[offset_slack + k], bu[WC_NU + k] = u[offset_slack + k];
-    for (int k = 0; k < NG; k++) bl[WC_NX + k] = l[WC_NU + k], bu[WC_NX + k] = u[WC_NU + k];
-    memset(sense, 0, sizeof sense);
-    double H[WC_NX * WC_NX], fv[WC_NX], A[(NG > 0 ? NG : 1) * WC_NX];
-    memcpy(H, wc_H, sizeof H);
-    memcpy(fv, f, sizeof fv);
-    if (NG > 0) memcpy(A, wc_Ag, sizeof(double) * NG * WC_NX);
-    double lam[WC_NCON];
+    for (int k = 0; k < WC_NU; k++) w->bl[k] = w->l[k], w->bu[k] = w->u[k];
+    for (int k = 0; k < WC_NSLACK; k++) w->bl[WC_NU + k] = w->l[offset_slack + k], w->bu[WC_NU + k] = w->u[offset_slack + k];
+    for (int k = 0; k < NG; k++) w->bl[WC_NX + k] = w->l[WC_NU + k], w->bu[WC_NX + k] = w->u[WC_NU + k];
+    memset(w->sense, 0, sizeof w->sense);
+    memcpy(w->H, wc_H, sizeof w->H); /* DAQP factorises in place */
+    if (NG > 0) memcpy(w->A, wc_Ag, sizeof(double) * NG * WC_NX);
     DAQPProblem qp;
     memset(&qp, 0, sizeof qp);
     qp.n = WC_NX;
     qp.m = WC_NCON;
     qp.ms = WC_NX;
-    qp.H = H;
-    qp.f = fv;
-    qp.A = A;
-    qp.bupper = bu;
-    qp.blower = bl;
-    qp.sense = sense;
+    qp.H = w->H;
+    qp.f = w->f;
+    qp.A = w->A;
+    qp.bupper = w->bu;
+    qp.blower = w->bl;
+    qp.sense = w->sense;
     DAQPSettings settings;
     daqp_default_settings(&settings);
     settings.iter_limit = WC_MAX_ITER;
     DAQPResult res;
     memset(&res, 0, sizeof res);
-    res.x = x;
-    res.lam = lam;
+    res.x = w->x;
+    res.lam = w->lam;
     daqp_quadprog(&res, &qp, &settings);
     *flag = res.exitflag;
     *iters = res.iter;
     if (res.exitflag < 0) return 0;
     for (int k = 0; k < WC_NX; k++)
-        if (!isfinite(x[k])) return 0;
+        if (!isfinite(w->x[k])) return 0;
     return 1;
 }
 
 static void mpc_sample(wc_ctrl *c, mpc_run *m, const double *y, const double *r, double *u_out) {
     enum { NP = N * WC_P, NNM = N * WC_NM };
-    double e[N], dev[NP], du_cf[WC_NU], du[WC_NU];
+    scratch *w = &c->w;
+    double e[N], *dev = w->dev, *du_cf = w->du_cf, *du = w->du;
     /* 1-2. error feedback (Eq. 18) and shift (Eq. 19) */
     for (int i = 0; i < N; i++) {
         double *pred = m->pred + i * WC_NM, *fr = m->free_ + i * WC_NM;
@@ -361,9 +369,9 @@ static void mpc_sample(wc_ctrl *c, mpc_run *m, const double *y, const double *r,
     }
     int status = 0, iters = 0, ok = 1, active = 0;
     if (WC_MPC_CLOSED) {
-        memcpy(du, du_cf, sizeof du);
+        memcpy(du, du_cf, sizeof w->du);
     } else {
-        double l[WC_NCON], u[WC_NCON], lo_u[N], hi_u[N];
+        double *l = w->l, *u = w->u, lo_u[N], hi_u[N];
         for (int i = 0; i < N; i++) lo_u[i] = wc_mpc_umin[i] - m->u_applied[i], hi_u[i] = wc_mpc_umax[i] - m->u_applied[i];
         for (int a = 0; a < WC_NU; a++) {
             double lo = -wc_du_rep[a], hi = wc_du_rep[a];
@@ -394,10 +402,10 @@ static void mpc_sample(wc_ctrl *c, mpc_run *m, const double *y, const double *r,
             active = ax < l[k] - 1e-12 || ax > u[k] + 1e-12;
         }
         if (!active) { /* the unconstrained optimum satisfies every row: it is the QP's solution */
-            memcpy(du, du_cf, sizeof du);
+            memcpy(du, du_cf, sizeof w->du);
             status = 1;
         } else {
-            double f[WC_NX], x[WC_NX];
+            double *f = w->f, *x = w->x;
             for (int a = 0; a < WC_NX; a++) {
                 double s = 0.0;
                 if (a < WC_NU)
@@ -405,10 +413,10 @@ static void mpc_sample(wc_ctrl *c, mpc_run *m, const double *y, const double *r,
                 f[a] = -2.0 * s;
             }
             int flag = 0;
-            ok = qp_solve(f, l, u, x, &flag, &iters);
+            ok = qp_solve(w, &flag, &iters);
             status = ok ? 1 : flag;
             if (ok) {
-                memcpy(du, x, sizeof du);
+                memcpy(du, x, sizeof w->du);
             } else { /* the safe move: the closed form clipped into the bounds of every move */
                 for (int a = 0; a < WC_NU; a++) du[a] = clip(du_cf[a], l[a], u[a]);
                 wc_log(c, WC_WARNING, "doStep: sample %lld: the QP was not solved (DAQP exit flag %d); the safe move was applied",
@@ -875,13 +883,14 @@ wc_status wc_deserialize(wc_ctrl *c, const char *call, const unsigned char *byte
     if (!bytes || !state) return wc_refuse(c, "%s: NULL %s", call, bytes ? "state pointer" : "bytes");
     if (size != sizeof(wc_state))
         return wc_refuse(c, "%s: a state of this FMU has %zu bytes, got %zu", call, sizeof(wc_state), size);
-    wc_state tmp;
-    memcpy(&tmp, bytes, sizeof tmp);
-    const char *why = invalid(&tmp);
-    if (why) return wc_refuse(c, "%s: %s; nothing changed", call, why);
-    wc_state *st = (wc_state *)c->alloc(c->env, 1, sizeof(wc_state));
+    wc_state *st = (wc_state *)c->alloc(c->env, 1, sizeof(wc_state)); /* not on the stack: it may be large */
     if (!st) return wc_refuse(c, "%s: out of memory", call);
-    memcpy(st, &tmp, sizeof tmp);
+    memcpy(st, bytes, sizeof(wc_state));
+    const char *why = invalid(st);
+    if (why) {
+        c->release(c->env, st);
+        return wc_refuse(c, "%s: %s; nothing changed", call, why);
+    }
     *state = st;
     return WC_OK;
 }
