@@ -39,7 +39,9 @@ def fmus(native_controller_fmus) -> dict[str, Path]:  # noqa: F811 - the fixture
 class Ctrl:
     """A native controller FMU through fmpy's FMU2Slave, variables by name, log collected."""
 
-    def __init__(self, path: Path, name: str = "ctrl", parameters: dict | None = None) -> None:
+    def __init__(
+        self, path: Path, name: str = "ctrl", parameters: dict | None = None, unzip: str | None = None
+    ) -> None:
         from ctypes import byref
 
         from fmpy import calloc, extract, free, read_model_description
@@ -57,7 +59,7 @@ class Ctrl:
         self.logs: list[tuple[int, str]] = []
         self.fmu = FMU2Slave(
             guid=self.md.guid,
-            unzipDirectory=extract(str(path)),
+            unzipDirectory=unzip or extract(str(path)),
             modelIdentifier=self.md.coSimulation.modelIdentifier,
             instanceName=name,
         )
@@ -316,3 +318,31 @@ def test_structures_without_a_native_runtime_are_refused(tmp_path, part, field, 
     with pytest.raises(ValueError, match=message):
         build_native_controller_fmu("fusion", spec.model, cfg, tmp_path)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_instances_independent_in_an_odd_unpack_path(fmus, tmp_path):
+    """Two fusion instances from one unpack folder whose path has a space, an umlaut, '#' and '%', stepped
+    interleaved with different inputs: each equals its own in-process controller (no shared state)."""
+    from fmpy import extract
+
+    unzip = extract(str(fmus["fusion"]), str(tmp_path / "a b ü#%"))
+    spec = _spec()
+    pairs = []
+    for j, name in enumerate(("one", "two")):
+        ref = build_controller("fusion", spec.model, spec.config)
+        ref.reset(spec.u_start, spec.y_start)
+        pairs.append((Ctrl(fmus["fusion"], name=name, unzip=unzip), ref, 0.3 * j))
+    worst = 0.0
+    for k in range(40):
+        for c, ref, off in pairs:
+            y = np.array(spec.y_start) + off + 0.01 * k
+            r = [2.0, 1.5 + off, 3.0]
+            u = ref.step(float(k), y, r)
+            ref.observe_applied(u)
+            c.set_loops("y", y)
+            c.set_loops("r", r)
+            assert c.step(float(k), 1.0) == 0
+            worst = max(worst, float(np.abs(np.array(c.get(*(f"u[{i + 1}]" for i in range(N)))) - u).max()))
+    assert worst <= 1e-8, worst
+    for c, _, _ in pairs:
+        c.close()
