@@ -2,7 +2,7 @@
 #   make demo   - set up .venv, build the plant FMU, run the paper's comparison (all controllers), tables + plots
 #   make test   - set up .venv, build the plant FMU, run the test suite
 # Also: make test-fast (no FMU, no slow test), make lint (ruff, mypy), make bench,
-# make test-native-sanitize (the native plant's and controllers' fault tables with the C built with -fsanitize=address,undefined).
+# make test-native-sanitize (the native plant's fault tables with its C built with -fsanitize=address,undefined).
 # The tests run on every core (pytest-xdist, -n auto); PYTEST_WORKERS=0 runs them in one process.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
