@@ -40,7 +40,7 @@ test-fast: $(STAMP)
 
 test-native-sanitize: $(STAMP)
 	WATERFLOOD_NATIVE_SANITIZE=1 $(BIN)/python -m pytest -n 0 -p no:cacheprovider tests/test_native_faults.py \
-		tests/test_native_host.py tests/test_native_controllers_host.py -k "fault or abused or unpack or mutated or c_host"
+		tests/test_native_host.py tests/test_native_controllers_host.py -k "fault or abused or unpack or mutated or run_equals_fmpy"
 
 bench: $(FMU)
 	$(BIN)/python benchmarks/bench_plant_fmu.py --fmu $(FMU)
