@@ -12,6 +12,13 @@ in-process controller is timed on the same inputs (``step`` + ``observe_applied`
 pythonfmu controller FMU through fmpy. Printed per controller: mean, p99 and max microseconds per sample (over
 ``--repeat`` passes) and the QP iterations per sample (MPC: DAQP's in the C FMU, OSQP's in Python; the C FMU solves
 only where a limit is active).
+
+Then the whole closed loop (``--no-loop`` skips it): the native plant FMU and each native controller FMU in the
+fixed-step C master tests/fmi_c_loop.c (no Python in its process; io delay of one sample, the FMI coupling), the
+whole run from instantiation to free, best and mean of ``--repeat`` passes, against our in-process master at
+``io_delay_samples = 1`` (``run_controller`` with the in-process plant and controller: the loop's wall time and
+the whole call with the plant's start), and the largest difference of the openings, flows and pump head of the two
+(relative to max(1, |value|)).
 """
 
 from __future__ import annotations
@@ -46,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         help="MPC with a rate bound of 0.02 per sample and soft upper flow limits 2.1, 2.6, 3.8 m3/h (the QP path: a "
         "limit is active in about 40 %% of the samples)",
     )
+    ap.add_argument("--no-loop", action="store_true", help="skip the closed loop in the C master")
     args = ap.parse_args(argv)
 
     from controllers.factory import build_controller
@@ -159,7 +167,72 @@ def main(argv: list[str] | None = None) -> int:
                     fc.close()
                 m, p99, mx = _stats(np.array(us))
                 print(f"{kind + ' pythonfmu (fmpy)':<22} {m:>9.2f} {p99:>9.2f} {mx:>9.2f}")
+        if not args.no_loop:
+            _closed_loop(sc, kinds, spec, config, Path(tmp), args.repeat)
     return 0
+
+
+def _closed_loop(sc, kinds, spec, config, tmp: Path, repeat: int) -> None:
+    """The closed loop of the native plant and each native controller in the C master against our master."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    from native_loop_support import build_loop_host, loop_schedule, run_loop, unpack
+
+    from controllers.factory import build_controller
+    from controllers.native import build_native_controller_fmu
+    from cosim.master import make_plant, run_controller
+    from fmu_plant.native import build_native_fmu
+
+    n = sc.n_layers
+    record = [f"q[{i + 1}]" for i in range(n)] + ["H"]
+    cols = ["time"] + [f"u[{i + 1}]" for i in range(n)] + record
+    host = build_loop_host(tmp / "fmi_c_loop")
+    plant = unpack(build_native_fmu(tmp / "plant-fmu", sc.well, "2", ("linux64",)), tmp / "plant")
+    print(
+        f"\nclosed loop, {sc.duration_s:g} s ({sc.n_steps} samples), io delay 1 sample; C master: native plant + "
+        f"native controller, no Python in the process; {repeat} passes"
+    )
+    print(
+        f"{'controller':<12} {'C best ms':>10} {'C mean ms':>10} {'master loop ms':>15} {'master call ms':>15} "
+        f"{'x (loop)':>9} {'x (call)':>9} {'max diff':>9}"
+    )
+    for kind in kinds:
+        fmu = build_native_controller_fmu(
+            kind,
+            spec.model,
+            config,
+            tmp / f"loop-{kind}",
+            u_start=spec.u_start,
+            y_start=spec.y_start,
+            r_start=spec.r_start,
+        )
+        ctrl = unpack(fmu, tmp / f"loop-{kind}" / "unz")
+        schedule = tmp / f"loop-{kind}.txt"
+        schedule.write_text(loop_schedule(sc, plant, ctrl, record), encoding="utf-8")
+        rows, python, _, _ = run_loop(host, plant, ctrl, schedule)
+        if python:
+            raise RuntimeError("libpython is mapped into the C master")
+        _, _, c_mean, c_best = run_loop(host, plant, ctrl, schedule, repeat=repeat, rows=False)
+        loops, calls = [], []
+        ref = None
+        for _ in range(repeat):
+            p = make_plant(sc, None)
+            try:
+                t0 = time.perf_counter()
+                res = run_controller(
+                    sc, kind, p, io_delay_samples=1, controller=build_controller(kind, spec.model, config)
+                )
+                calls.append(time.perf_counter() - t0)
+            finally:
+                p.close()
+            loops.append(res.wall_s)
+            ref = res.table[cols].to_numpy()
+        assert ref is not None
+        diff = float((np.abs(rows[:, 1:] - ref[:, 1:]) / np.maximum(1.0, np.abs(ref[:, 1:]))).max())
+        ml, mc = min(loops), min(calls)
+        print(
+            f"{kind:<12} {c_best * 1e3:>10.2f} {c_mean * 1e3:>10.2f} {ml * 1e3:>15.1f} {mc * 1e3:>15.1f} "
+            f"{ml / c_best:>9.1f} {mc / c_best:>9.1f} {diff:>9.1e}"
+        )
 
 
 if __name__ == "__main__":
