@@ -11,6 +11,7 @@ hold no libpython. With ``io_delay_samples = 0`` our master is another loop, and
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -148,6 +149,13 @@ def test_c_master_refuses_a_bad_schedule(host, plant, native_controller_fmus, tm
         assert message in str(err.value), (case, str(err.value))
     with pytest.raises(RuntimeError, match="exited 2"):
         run_loop(host, plant, ctrl, tmp_path / "missing.txt")
+    # a library that is not there, a GUID that is not the FMU's
+    schedule = tmp_path / "good.txt"
+    schedule.write_text(good, encoding="utf-8")
+    with pytest.raises(RuntimeError, match=r"(?s)exited 3: cannot load"):
+        run_loop(host, plant, dataclasses.replace(ctrl, lib=tmp_path / "none.so"), schedule)
+    with pytest.raises(RuntimeError, match=r"(?s)exited 5: .*fmi2Instantiate of the controller returned NULL"):
+        run_loop(host, plant, dataclasses.replace(ctrl, guid="{not-the-guid}"), schedule)
     # a controller refuses a set-point outside its range: the call and the sample are named
     path = tmp_path / "range.txt"
     path.write_text(good.replace("\nend", "").replace("r 0 2.0", "r 0 -5.0") + "\nend\n", encoding="utf-8")
