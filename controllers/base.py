@@ -100,7 +100,8 @@ class Controller(ABC):
         if v.size != self.n_loops:
             raise ControllerInputError(f"{name} must have {self.n_loops} values (one per loop), got {v.size}")
         # a finite sum means every value is finite (NaN and inf propagate); an overflowing sum is checked in full
-        if not (math.isfinite(np.add.reduce(v)) or np.isfinite(v).all()):
+        # (the sum of the N Python floats: cheaper than a NumPy reduction on a few values)
+        if not (math.isfinite(sum(v.tolist())) or np.isfinite(v).all()):
             raise ControllerInputError(f"{name} must be finite, got {v.tolist()}")
         return v
 

@@ -181,8 +181,11 @@ def _rate_bound(v: Any) -> tuple[float, ...] | float:
 
 
 def _finite(v: np.ndarray) -> bool:
-    """Every entry of ``v`` finite (a finite sum means that; an overflowing sum is checked entry by entry)."""
-    return math.isfinite(np.add.reduce(v)) or bool(np.isfinite(v).all())
+    """Every entry of ``v`` finite (a finite sum means that; an overflowing sum is checked entry by entry).
+
+    A few values (a sample's) are summed as Python floats, which costs less than a NumPy reduction."""
+    total = sum(v.tolist()) if v.size <= 64 else np.add.reduce(v)
+    return math.isfinite(total) or bool(np.isfinite(v).all())
 
 
 def dynamic_matrix(a: np.ndarray, P: int, M: int) -> np.ndarray:
@@ -281,6 +284,9 @@ class MPC(Controller):
         self._T = np.kron(np.eye(n), np.tril(np.ones((M, M))))
         self._closed_form = s.solver == "closed-form"
         self._per_loop = np.empty((n, 5))  # the per-loop info entries of a sample
+        # S of Eq. 19 as indices into the stored prediction: y~(k + 1 .. k + Nm - 1), then y~(k + Nm - 1) again
+        self._shift = (np.arange(n)[:, None] * Nm + np.minimum(np.arange(1, Nm + 1), Nm - 1)[None, :]).reshape(-1)
+        self._scalar_rows = False  # set by _step_buffers when every QP row is one move (see _finish_scalar)
         if not self._closed_form:
             self._build_qp()
             self._step_buffers()
@@ -441,6 +447,12 @@ class MPC(Controller):
         ok = all(callable(getattr(solver, m, None)) for m in ("update_data_vec", "warm_start", "solve"))
         self._osqp_solver = solver if ok and hasattr(solver, "info") and hasattr(solver, "solution") else None
         self._rho_synced = False
+        # every row one move (M = 1, no soft limit): the per-sample bounds on Python floats (_finish_scalar)
+        self._scalar_rows = M == 1 and not self._soft_rows and self._n_con == nu == self._nx
+        self._row_limits = tuple(
+            v.tolist() for v in (self._du_rep, self._neg_du_rep, np.asarray(self.u_min), np.asarray(self.u_max))
+        )
+        self._last_planned = max(self.P - 1, 1)  # planned[:, ::this]: the first and the last planned output
 
     # ------------------------------------------------------------------------------------------------
     def reset(self, u0, y0) -> None:
@@ -477,19 +489,19 @@ class MPC(Controller):
             raise ControllerInputError("MPC.step called before reset(u0, y0)")
         n, P, Nm, M = self.n_loops, self.P, self.Nm, self.M
         # 1-2. error feedback (Eq. 18) and shift (Eq. 19): y~_N0 = S [y~_N1 + H e], h_t = [1, h, ..., h]
-        pred = self._pred.reshape(n, Nm)
-        e = y - pred[:, 0]
-        free = np.empty((n, Nm))
-        if Nm > 1:  # the corrected first element is the one S drops
-            np.add(pred[:, 1:], (self.h * e)[:, None], out=free[:, :-1])
-            free[:, -1] = free[:, -2]  # S: repeat the last
-        else:
-            free[:, 0] = pred[:, 0] + e
+        pred = self._pred
+        e = y - pred[::Nm]
+        # the shift S as one gather (every element one place on, the last repeated; Nm = 1: the element itself),
+        # then the correction: the corrected first element is the one S drops
+        free = pred[self._shift].reshape(n, Nm)
+        np.add(free, (self.h * e if Nm > 1 else e)[:, None], out=free)
         self._free = free.reshape(-1)
         free_P = free[:, :P]
         # 3. optimisation: closed form (Eq. 16b) and the constrained QP
         dev = (r[:, None] - free_P).reshape(-1)  # R_w - y~_P0
         du_cf = self._K @ dev
+        if self._scalar_rows:  # one move per input, no soft limit: the bounds and the check on Python floats
+            return self._finish_scalar(free_P, e, dev, du_cf)
         if self._closed_form:
             du, status, iters, solve_us, ok, active = du_cf, 0, 0, 0.0, True, False
             self._status_text = "closed form"
@@ -513,6 +525,70 @@ class MPC(Controller):
         values += per_loop.reshape(-1).tolist()
         self._info = dict(zip(self._info_keys, values, strict=True))
         return u_m.copy()
+
+    def _finish_scalar(self, free_P: np.ndarray, e: np.ndarray, dev: np.ndarray, du_cf: np.ndarray) -> np.ndarray:
+        """Steps 3-4 of :meth:`_step` when every QP row is one move (M = 1, no soft limit; the usual case).
+
+        The same numbers as the array code (every bound, the check and the clipped opening are the same IEEE
+        operations, element by element), on the N Python floats of each vector: for a few loops a NumPy call
+        costs more than the arithmetic.
+        """
+        t0 = time.perf_counter()
+        ua = self._u_applied.tolist()
+        d = du_cf.tolist()
+        lo, hi = [], []
+        inside = True
+        for a, x, dm, ndm, umn, umx in zip(ua, d, *self._row_limits, strict=True):
+            h = umx - a
+            h = dm if dm < h else h  # np.minimum(du_max, u_max - u)
+            lo_j = umn - a
+            lo_j = ndm if ndm > lo_j else lo_j  # np.maximum(-du_max, u_min - u)
+            lo_j = h if h < lo_j else lo_j  # an input applied outside its limits: move back as far as allowed
+            lo.append(lo_j)
+            hi.append(h)
+            if not (lo_j <= x <= h):  # NaN: outside
+                inside = False
+        if inside and self._closed_form_when_inactive:  # the closed form is the QP's solution (see _solve_qp)
+            status, iters, solve_us, ok, active = self._closed_form_solution(du_cf, t0)[1:]
+            du, du_l = du_cf, d
+        else:
+            du, status, iters, solve_us, ok, active = self._solve_scalar(dev, du_cf, d, lo, hi)
+            du_l = du.tolist()
+        # the opening (clipped into its limits), the prediction update assuming it is applied (step 4)
+        u_l = []
+        for a, x, umn, umx in zip(ua, du_l, self._row_limits[2], self._row_limits[3], strict=True):
+            v = a + x
+            v = umn if umn > v else v
+            u_l.append(umx if umx < v else v)
+        u_m = np.array(u_l)
+        self._u_m = u_m  # never changed in place (every sample replaces it): shared with _u_applied
+        planned = free_P + (self.A @ du).reshape(self.n_loops, self.P)
+        self._planned = planned
+        self._pred = self._free + self._aN @ np.array([v - a for v, a in zip(u_l, ua, strict=True)])
+        self._u_applied_before = self._u_applied
+        self._u_applied = u_m
+        if self.P > 1:  # y_next, y_end of every loop
+            ends = planned[:, :: self._last_planned].tolist()
+        else:
+            ends = [[v, v] for v in planned[:, 0].tolist()]
+        values = [float(status), float(iters), solve_us, 0.0 if ok else 1.0, 1.0 if active else 0.0]
+        for row in zip(u_l, d, e.tolist(), ends, strict=True):
+            values += row[:3]
+            values += row[3]
+        self._info = dict(zip(self._info_keys, values))  # the keys follow the values (built together)
+        return u_m.copy()
+
+    def _solve_scalar(self, dev: np.ndarray, du_cf: np.ndarray, d: list, lo: list, hi: list):
+        """:meth:`_solve_qp` for the rows of :meth:`_finish_scalar` (bounds as lists): OSQP, as there."""
+        nu = self._nu
+        l_vec, u_vec = self._l_vec, self._u_vec
+        l_vec[:] = lo  # within +-_INF (du_max is capped at _INF)
+        u_vec[:] = hi
+        active = any(x < lj - 1e-12 or x > hj + 1e-12 for x, lj, hj in zip(d, lo, hi, strict=True))
+        np.multiply(self._AtQ @ dev, -2.0, out=self._qvec)
+        if active != self._polishing:
+            self._set_polishing(active)
+        return self._run_osqp(du_cf, l_vec[:nu], u_vec[:nu], active)
 
     def _solve_qp(self, dev: np.ndarray, du_cf: np.ndarray, free: np.ndarray):
         """Update and solve the QP; returns (du, status, iterations, solve time us, solved?, limit active?).
@@ -557,6 +633,11 @@ class MPC(Controller):
         active = bool((Ax < l_vec - 1e-12).any() or (Ax > u_vec + 1e-12).any())
         if active != self._polishing:
             self._set_polishing(active)
+        return self._run_osqp(du_cf, du_lo, du_hi, active)
+
+    def _run_osqp(self, du_cf: np.ndarray, du_lo: np.ndarray, du_hi: np.ndarray, active: bool):
+        """Hand the updated vectors and the MPC's warm start to OSQP, solve, keep what the next solve starts from."""
+        qvec, l_vec, u_vec, nu = self._qvec, self._l_vec, self._u_vec, self._nu
         solver = self._osqp_solver
         if solver is None:  # not OSQP 1.x's extension: its Python interface
             self._qp.update(q=qvec, l=l_vec, u=u_vec)
@@ -585,9 +666,12 @@ class MPC(Controller):
         else:  # nothing usable to start from: the next solve starts cold
             finite_all = False
             self._ws_x, self._ws_y = np.zeros(self._nx), np.zeros(self._n_con)
-        rho = self._solver_rho()
-        self._rho = self._rho if rho is None else rho
-        self._rho_synced = rho is not None
+        if self._rho_synced and getattr(info, "rho_updates", None) == 0:
+            pass  # rho was the MPC's before the solve and did not change during it
+        else:
+            rho = self._solver_rho()
+            self._rho = self._rho if rho is None else rho
+            self._rho_synced = rho is not None
         x = None if x_all is None else x_all[:nu]
         if x is not None and not (finite_all or _finite(x)):
             x = None  # not finite: no usable iterate
