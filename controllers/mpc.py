@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 import time
+from itertools import chain
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, cast
@@ -188,6 +189,13 @@ def _finite(v: np.ndarray) -> bool:
     return math.isfinite(total) or bool(np.isfinite(v).all())
 
 
+def _finite_both(x: np.ndarray, y: np.ndarray) -> bool:
+    """:func:`_finite` of both (one sum of the two when they are short)."""
+    if x.size + y.size <= 64 and math.isfinite(sum(x.tolist()) + sum(y.tolist())):
+        return True
+    return _finite(x) and _finite(y)
+
+
 def dynamic_matrix(a: np.ndarray, P: int, M: int) -> np.ndarray:
     """Dynamic matrix of Eq. 16a, shape (N_out P, N_in M).
 
@@ -272,6 +280,7 @@ class MPC(Controller):
         AtQ = self.A.T * self._Qdiag
         self._Hess = AtQ @ self.A + np.diag(self._Rdiag)
         self._AtQ = AtQ
+        self._AtQm2 = -2.0 * AtQ  # the QP's linear term -2 A^T Q dev in one product (x -2 is exact)
         try:
             self._K = np.linalg.solve(self._Hess, AtQ)  # (A^T Q A + R)^-1 A^T Q, Eq. 16b
         except np.linalg.LinAlgError:
@@ -446,6 +455,7 @@ class MPC(Controller):
         solver = getattr(self._qp, "_solver", None)
         ok = all(callable(getattr(solver, m, None)) for m in ("update_data_vec", "warm_start", "solve"))
         self._osqp_solver = solver if ok and hasattr(solver, "info") and hasattr(solver, "solution") else None
+        self._solved_float = float(self._solved_codes[0])
         self._rho_synced = False
         # every row one move (M = 1, no soft limit): the per-sample bounds on Python floats (_finish_scalar)
         self._scalar_rows = M == 1 and not self._soft_rows and self._n_con == nu == self._nx
@@ -548,12 +558,16 @@ class MPC(Controller):
             hi.append(h)
             if not (lo_j <= x <= h):  # NaN: outside
                 inside = False
-        if inside and self._closed_form_when_inactive:  # the closed form is the QP's solution (see _solve_qp)
-            status, iters, solve_us, ok, active = self._closed_form_solution(du_cf, t0)[1:]
+        if inside and self._closed_form_when_inactive:  # the closed form is the QP's solution (_closed_form_solution)
+            self._ws_x = du_cf  # no slacks: the moves are the QP's variables (du_cf is not changed later)
+            self._ws_y = self._zero_y  # never changed in place: every solve replaces it
+            self._status_text = "solved"
             du, du_l = du_cf, d
+            head = [self._solved_float, 0.0, (time.perf_counter() - t0) * 1e6, 0.0, 0.0]
         else:
             du, status, iters, solve_us, ok, active = self._solve_scalar(dev, du_cf, d, lo, hi)
             du_l = du.tolist()
+            head = [float(status), float(iters), solve_us, 0.0 if ok else 1.0, 1.0 if active else 0.0]
         # the opening (clipped into its limits), the prediction update assuming it is applied (step 4)
         u_l = []
         for a, x, umn, umx in zip(ua, du_l, self._row_limits[2], self._row_limits[3], strict=True):
@@ -562,33 +576,32 @@ class MPC(Controller):
             u_l.append(umx if umx < v else v)
         u_m = np.array(u_l)
         self._u_m = u_m  # never changed in place (every sample replaces it): shared with _u_applied
-        planned = free_P + (self.A @ du).reshape(self.n_loops, self.P)
+        planned = (self.A @ du).reshape(self.n_loops, self.P)
+        planned += free_P  # free_P + A du (the sum in either order: the same numbers)
         self._planned = planned
-        self._pred = self._free + self._aN @ np.array([v - a for v, a in zip(u_l, ua, strict=True)])
+        pred = self._aN @ np.array([v - a for v, a in zip(u_l, ua, strict=True)])
+        pred += self._free
+        self._pred = pred
         self._u_applied_before = self._u_applied
         self._u_applied = u_m
         if self.P > 1:  # y_next, y_end of every loop
-            ends = planned[:, :: self._last_planned].tolist()
+            y_next, y_end = planned[:, :: self._last_planned].T.tolist()
         else:
-            ends = [[v, v] for v in planned[:, 0].tolist()]
-        values = [float(status), float(iters), solve_us, 0.0 if ok else 1.0, 1.0 if active else 0.0]
-        for row in zip(u_l, d, e.tolist(), ends, strict=True):
-            values += row[:3]
-            values += row[3]
-        self._info = dict(zip(self._info_keys, values))  # the keys follow the values (built together)
+            y_next = y_end = planned[:, 0].tolist()
+        head += chain.from_iterable(zip(u_l, d, e.tolist(), y_next, y_end, strict=True))
+        self._info = dict(zip(self._info_keys, head))  # the keys follow the values (built together)
         return u_m.copy()
 
     def _solve_scalar(self, dev: np.ndarray, du_cf: np.ndarray, d: list, lo: list, hi: list):
         """:meth:`_solve_qp` for the rows of :meth:`_finish_scalar` (bounds as lists): OSQP, as there."""
-        nu = self._nu
         l_vec, u_vec = self._l_vec, self._u_vec
         l_vec[:] = lo  # within +-_INF (du_max is capped at _INF)
         u_vec[:] = hi
         active = any(x < lj - 1e-12 or x > hj + 1e-12 for x, lj, hj in zip(d, lo, hi, strict=True))
-        np.multiply(self._AtQ @ dev, -2.0, out=self._qvec)
+        np.dot(self._AtQm2, dev, out=self._qvec)  # -2 A^T Q dev (the factor exact: a power of two)
         if active != self._polishing:
             self._set_polishing(active)
-        return self._run_osqp(du_cf, l_vec[:nu], u_vec[:nu], active)
+        return self._run_osqp(du_cf, l_vec, u_vec, active)
 
     def _solve_qp(self, dev: np.ndarray, du_cf: np.ndarray, free: np.ndarray):
         """Update and solve the QP; returns (du, status, iterations, solve time us, solved?, limit active?).
@@ -660,7 +673,7 @@ class MPC(Controller):
         status = int(info.status_val)
         x_all = None if sol_x is None else np.array(sol_x, dtype=float)
         y_all = None if sol_y is None else np.array(sol_y, dtype=float)
-        if x_all is not None and y_all is not None and _finite(x_all) and _finite(y_all):
+        if x_all is not None and y_all is not None and _finite_both(x_all, y_all):
             finite_all = True
             self._ws_x, self._ws_y = x_all, y_all
         else:  # nothing usable to start from: the next solve starts cold

@@ -134,6 +134,62 @@ def test_closed_form_shortcut_matches_osqp_sample_by_sample(lin):
     assert worst_cf <= 1e-7 and worst_qp <= 1e-5, (worst_cf, worst_qp)
 
 
+@pytest.mark.parametrize(
+    ("settings", "shortcuts"),
+    [
+        (MPCSettings(model_horizon=120, du_max=0.01), True),  # bounds active in some samples, shortcut in others
+        (MPCSettings(model_horizon=60, prediction_horizon=1, u_max=0.62), True),  # P = 1, an opening bound
+        (MPCSettings(model_horizon=120, du_max=(0.02, math.inf, 0.005), u_min=(0.3, 0.0, 0.0)), False),  # binding
+    ],
+    ids=["rate-bound", "P1-opening-bound", "mixed-bounds"],
+)
+@pytest.mark.parametrize("qp_always", [False, True])
+def test_scalar_rows_equal_the_array_code(lin, settings, shortcuts, qp_always):
+    """With one move per input and no soft limit the MPC computes the bounds, the check and the opening on Python
+    floats; an MPC made to take the array code for the same rows gives the same numbers, bit for bit: openings,
+    every info entry but the wall-clock solve time, prediction, planned outputs and the solver's warm start.
+    The loop applies the MPC's openings with a disturbance now and then (observe_applied), and now and then
+    openings outside the limits (further than a rate bound allows back in one move)."""
+    fast, ref = MPC.from_linear_model(lin, settings), MPC.from_linear_model(lin, settings)
+    assert fast._scalar_rows
+    ref._scalar_rows = False
+    for m in (fast, ref):
+        m._closed_form_when_inactive = not qp_always
+    A, B, C = lin.A, lin.B, lin.C
+    rng = np.random.default_rng(5)
+    x = np.zeros(A.shape[0])
+    y = lin.q_bar.copy()
+    u0 = np.array([0.2, 0.7, 0.95])
+    for m in (fast, ref):
+        m.reset(u0, y)
+    r = lin.q_bar.copy()
+    solved = shortcut = 0
+    for k in range(240):
+        if k % 40 == 0:
+            r = lin.q_bar + rng.uniform(-0.5, 0.5, 3)
+        u_f, u_r = fast.step(0.0, y, r), ref.step(0.0, y, r)
+        np.testing.assert_array_equal(u_f, u_r)
+        i_f, i_r = fast.info, ref.info
+        assert list(i_f) == list(i_r)
+        i_f.pop("qp_solve_us"), i_r.pop("qp_solve_us")
+        assert i_f == i_r, k
+        np.testing.assert_array_equal(fast.prediction, ref.prediction)
+        np.testing.assert_array_equal(fast.planned_outputs, ref.planned_outputs)
+        np.testing.assert_array_equal(fast._ws_x, ref._ws_x)
+        np.testing.assert_array_equal(fast._ws_y, ref._ws_y)
+        assert fast._rho == ref._rho and fast.qp_status == ref.qp_status
+        solved += i_f["qp_iter"] > 0
+        shortcut += i_f["qp_iter"] == 0
+        u = u_f + (rng.uniform(-0.02, 0.02, 3) if k % 7 == 3 else 0.0)
+        if k % 60 == 30:  # an opening applied outside the limits: the next move goes back as far as allowed
+            u = np.array([0.1, u[1], 0.99])
+        for m in (fast, ref):
+            m.observe_applied(u)
+        x = A @ x + B @ (u - lin.beta_bar)
+        y = lin.q_bar + C @ x
+    assert solved > 10 and (shortcut > 10) == (shortcuts and not qp_always), (solved, shortcut)
+
+
 @pytest.mark.parametrize("M", [1, 3])
 def test_bounded_move_matches_independent_solver(lin, M):
     """Opening and rate bounds active: the QP equals scipy's bounded least squares (M = 1) / is feasible."""
