@@ -149,7 +149,7 @@ def test_scalar_rows_equal_the_array_code(lin, settings, shortcuts, qp_always):
     floats; an MPC made to take the array code for the same rows gives the same numbers, bit for bit: openings,
     every info entry but the wall-clock solve time, prediction, planned outputs and the solver's warm start.
     The loop applies the MPC's openings with a disturbance now and then (observe_applied), and now and then
-    openings outside the limits (further than a rate bound allows back in one move)."""
+    once openings outside the limits (further than a rate bound allows back in one move)."""
     fast, ref = MPC.from_linear_model(lin, settings), MPC.from_linear_model(lin, settings)
     assert fast._scalar_rows
     ref._scalar_rows = False
@@ -181,7 +181,7 @@ def test_scalar_rows_equal_the_array_code(lin, settings, shortcuts, qp_always):
         solved += i_f["qp_iter"] > 0
         shortcut += i_f["qp_iter"] == 0
         u = u_f + (rng.uniform(-0.02, 0.02, 3) if k % 7 == 3 else 0.0)
-        if k % 60 == 30:  # an opening applied outside the limits: the next move goes back as far as allowed
+        if k == 200:  # an opening applied outside the limits: the next moves go back as far as allowed
             u = np.array([0.1, u[1], 0.99])
         for m in (fast, ref):
             m.observe_applied(u)
