@@ -135,16 +135,16 @@ def test_closed_form_shortcut_matches_osqp_sample_by_sample(lin):
 
 
 @pytest.mark.parametrize(
-    ("settings", "shortcuts"),
+    "settings",
     [
-        (MPCSettings(model_horizon=120, du_max=0.01), True),  # bounds active in some samples, shortcut in others
-        (MPCSettings(model_horizon=60, prediction_horizon=1, u_max=0.62), True),  # P = 1, an opening bound
-        (MPCSettings(model_horizon=120, du_max=(0.02, math.inf, 0.005), u_min=(0.3, 0.0, 0.0)), False),  # binding
+        MPCSettings(model_horizon=120, du_max=0.01),  # bounds active in some samples, shortcut in others
+        MPCSettings(model_horizon=60, prediction_horizon=1, u_max=0.62),  # P = 1, an opening bound
+        MPCSettings(model_horizon=120, du_max=(0.02, math.inf, 0.005), u_min=(0.3, 0.0, 0.0)),
     ],
     ids=["rate-bound", "P1-opening-bound", "mixed-bounds"],
 )
 @pytest.mark.parametrize("qp_always", [False, True])
-def test_scalar_rows_equal_the_array_code(lin, settings, shortcuts, qp_always):
+def test_scalar_rows_equal_the_array_code(lin, settings, qp_always):
     """With one move per input and no soft limit the MPC computes the bounds, the check and the opening on Python
     floats; an MPC made to take the array code for the same rows gives the same numbers, bit for bit: openings,
     every info entry but the wall-clock solve time, prediction, planned outputs and the solver's warm start.
@@ -187,7 +187,7 @@ def test_scalar_rows_equal_the_array_code(lin, settings, shortcuts, qp_always):
             m.observe_applied(u)
         x = A @ x + B @ (u - lin.beta_bar)
         y = lin.q_bar + C @ x
-    assert solved > 10 and (shortcut > 10) == (shortcuts and not qp_always), (solved, shortcut)
+    assert solved > 10 and (shortcut > 10) != qp_always, (solved, shortcut)
 
 
 @pytest.mark.parametrize("M", [1, 3])
