@@ -604,3 +604,37 @@ def _step_outputs(A: np.ndarray, B: np.ndarray, C: np.ndarray, horizon: int) -> 
         x = Am @ x + z  # z = S_m B
         done += n_here
     return out
+
+
+def _step_outputs_many(systems: list[tuple[np.ndarray, np.ndarray, np.ndarray]], horizon: int) -> list[np.ndarray]:
+    """:func:`_step_outputs` of several systems of the same dimensions at once (the weight search's candidates
+    of one loop): the same products, each on the stack of systems (NumPy's stacked ``matmul`` multiplies every
+    system's matrices as the single product does, so the responses are those of :func:`_step_outputs`, bit for
+    bit); one NumPy call per product for all of them instead of one per system."""
+    if len(systems) < 2 or len({tuple(M.shape for M in sys_) for sys_ in systems}) > 1:
+        return [_step_outputs(*sys_, horizon) for sys_ in systems]
+    A, B, C = (np.array([np.asarray(sys_[i], dtype=float) for sys_ in systems]) for i in range(3))
+    c, nx, nu = B.shape
+    ny = C.shape[1]
+    m = min(_BLOCK, horizon)
+    CA = np.empty((c, m, ny, nx))  # C A^j, j = 1..m, per system
+    F = np.empty((c, m, ny, nu))  # C S_j B: the outputs of a block from rest
+    Mj, z = C, np.zeros((c, nx, nu))
+    for j in range(m):
+        Mj = Mj @ A
+        z = A @ z + B
+        CA[:, j] = Mj
+        F[:, j] = C @ z
+    CA2 = CA.reshape(c, m * ny, nx)
+    Am = np.stack([np.linalg.matrix_power(A[k], m) for k in range(c)])  # as _step_outputs forms it
+    out = np.empty((c, ny, nu, horizon))
+    x = np.zeros((c, nx, nu))
+    done = 0
+    while done < horizon:
+        n_here = min(m, horizon - done)
+        Y = (CA2 @ x).reshape(c, m, ny, nu) + F
+        out[:, :, :, done : done + n_here] = Y[:, :n_here].transpose(0, 2, 3, 1)
+        x = Am @ x + z  # z = S_m B
+        done += n_here
+    return list(out)
+

@@ -75,6 +75,7 @@ from .structures import (
     _SPARSE_FROM,
     _csr_product,
     _step_outputs,
+    _step_outputs_many,
     _steps_for_weights,
     _weight_basis,
     generalized_model,
@@ -313,7 +314,7 @@ class _Responses:
         ]
         steps: list[np.ndarray | None]
         if self._B.shape[0] < _SPARSE_FROM:  # small: the closed loop's outputs by blocks, one design at a time
-            steps = [_step_outputs(*m._parts.closed(m.weights), _SETTLING) for m in models]
+            steps = list(_step_outputs_many([m._parts.closed(m.weights) for m in models], _SETTLING))
         else:
             key = self._basis_key(loop, np.array(candidates[0], dtype=float))
             basis, w0 = self._basis(loop, np.array(candidates[0], dtype=float))
