@@ -19,7 +19,13 @@ from controllers.factory import ControllerConfig
 from controllers.fusion import FusionSettings
 from controllers.mpc import MPCSettings
 from controllers.pid import PIDSettings
-from controllers.structures import _simulate_step, _steps_for_weights, _weight_basis
+from controllers.structures import (
+    _simulate_step,
+    _step_outputs,
+    _step_outputs_many,
+    _steps_for_weights,
+    _weight_basis,
+)
 from controllers.weights import _analysis_config, _Responses, optimal_weights
 from fmu_plant.linear import linearize
 from fmu_plant.scaling import well_for_layers
@@ -68,6 +74,24 @@ def test_superposed_steps_equal_the_simulation(well):
         w[1] += dk
         ref, _ = _simulate_step(*parts.closed(w), 600)
         assert np.max(np.abs(fast[k] - ref)) <= 1e-13 * np.max(np.abs(ref)), dk
+
+
+def test_stacked_step_outputs_equal_one_by_one(well):
+    """The small model's candidates of one loop, stacked (_step_outputs_many): each response is that of
+    _step_outputs bit for bit, and both are the simulated state response to rounding."""
+    model = linearize(well, te=1.0)
+    ev = _Responses(model, _analysis_config(GENERIC, 3), 0.1, 150)
+    parts = ev.ctrl.design._parts
+    systems = [parts.closed(np.array([0.2, w1, 0.7])) for w1 in (0.0, 0.05, 0.5, 1.0)]
+    many = _step_outputs_many(systems, 723)  # the last block of 50 samples cut short
+    assert len(many) == len(systems)
+    for sys_, a in zip(systems, many, strict=True):
+        np.testing.assert_array_equal(a, _step_outputs(*sys_, 723))
+        ref, _ = _simulate_step(*sys_, 723)
+        assert np.max(np.abs(a - ref)) <= 1e-12 * np.max(np.abs(ref))
+    mixed = [systems[0], (np.eye(2) * 0.5, np.ones((2, 1)), np.ones((1, 2)))]  # other dimensions: one by one
+    for sys_, a in zip(mixed, _step_outputs_many(mixed, 30), strict=True):
+        np.testing.assert_array_equal(a, _step_outputs(*sys_, 30))
 
 
 @pytest.mark.slow
