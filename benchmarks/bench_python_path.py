@@ -19,7 +19,9 @@ search, the MPC step, the start-up checks. Every figure is a ratio measured in o
   set-points jumping every 100 samples, bounds active in about a quarter of the samples: median step time in samples
   without an active bound (goal <= 15 us) and with one, against OSQP's Python ``solve()`` in the same loop (an
   MPC driven through ``osqp.OSQP``'s Python interface; goal: step <= 1.5x that solve with a bound active), and
-  the step of the MPC that calls OSQP in every sample (the code before the shortcut);
+  the step of the MPC that calls OSQP in every sample (the code before the shortcut), and a bare NumPy
+  closed-form DMC step on the same matrices (no checks, bounds or info: the machine's reference); a fresh
+  process per set of loops, with ``--before DIR`` the checkout in DIR interleaved;
 * ``startup``: what ``waterflood run``'s checks import (scenario, run size, options) before any work.
 
 No assertion; it only prints figures.
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import resource
 import statistics
@@ -54,7 +57,10 @@ def _process_cpu(cmd: list[str], env: dict[str, str], cwd: Path) -> float:
 
 
 def _env(tree: Path, **extra: str) -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": str(tree), **extra}
+    """The environment of a measured process: ``tree`` first on the path; bytecode caching on (an installed
+    package has its ``.pyc`` files; ``PYTHONDONTWRITEBYTECODE`` would compile every module of ours each run)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    return {**env, "PYTHONPATH": str(tree), **extra}
 
 
 def _span(xs: list[float], fmt: str = ".2f") -> str:
@@ -171,7 +177,8 @@ def bench_weights(layers: list[int], repeat: int, before: Path | None) -> None:
             print(f"  N = {n:<3} speed-up in the same round: {min(r):.1f} - {max(r):.1f}x")
 
 
-def bench_mpc(repeat: int, samples: int = 1200) -> None:
+def _mpc_figures(samples: int = 1200) -> dict[str, float]:
+    """One closed loop per MPC variant (see the module docstring): median step times, us."""
     import numpy as np
 
     from controllers.factory import build_controller
@@ -193,39 +200,82 @@ def bench_mpc(repeat: int, samples: int = 1200) -> None:
     py = build_controller("mpc", model, cfg)  # OSQP's Python interface, every sample: its solve() is the floor
     py._closed_form_when_inactive, py._osqp_solver = False, None
     mpcs["osqp python"] = py
-    fig: dict[str, list[float]] = {}
-    for _ in range(repeat):
-        for name, mpc in mpcs.items():
-            x = np.zeros(A.shape[0])
-            y = q.copy()
-            mpc.reset(beta_bar, y)
-            times: dict[bool, list[float]] = {True: [], False: []}
-            solves: list[float] = []
-            for k in range(samples):
-                t0 = time.perf_counter()
-                u = mpc.step(float(k), y, r_seq[k])
-                dt = (time.perf_counter() - t0) * 1e6
-                info = mpc.info
-                active = info["qp_active"] > 0
-                times[active].append(dt)
-                if active:
-                    solves.append(info["qp_solve_us"])
-                x = A @ x + B @ (u - beta_bar)
-                y = q + C @ x
-            for active in (False, True):
-                fig.setdefault(f"{name}, {'bound active' if active else 'no bound active'}", []).append(
-                    statistics.median(times[active])
-                )
-            if name == "osqp python":
-                fig.setdefault("osqp python solve(), bound active", []).append(statistics.median(solves))
-    print(f"MPC step of paper_flow_control ({samples} samples, median per loop, us, median (range) over loops):")
-    for k, v in fig.items():
-        print(f"  {k:<40} {_span(v, '.1f')}")
-    floor = fig["osqp python solve(), bound active"]
-    ratio = [a / b for a, b in zip(fig["shortcut, bound active"], floor, strict=True)]
-    print(f"  step with a bound active / OSQP's Python solve(): {min(ratio):.2f} - {max(ratio):.2f} (goal <= 1.5)")
-    gain = [a / b for a, b in zip(fig["osqp always, no bound active"], fig["shortcut, no bound active"], strict=True)]
-    print(f"  no bound active: OSQP every sample / shortcut: {min(gain):.1f} - {max(gain):.1f}x (goal: <= 15 us)")
+    fig: dict[str, float] = {}
+    for name, mpc in mpcs.items():
+        x = np.zeros(A.shape[0])
+        y = q.copy()
+        mpc.reset(beta_bar, y)
+        times: dict[bool, list[float]] = {True: [], False: []}
+        solves: list[float] = []
+        for k in range(samples):
+            t0 = time.perf_counter()
+            u = mpc.step(float(k), y, r_seq[k])
+            dt = (time.perf_counter() - t0) * 1e6
+            info = mpc.info
+            active = info["qp_active"] > 0
+            times[active].append(dt)
+            if active:
+                solves.append(info["qp_solve_us"])
+            x = A @ x + B @ (u - beta_bar)
+            y = q + C @ x
+        for active in (False, True):
+            fig[f"{name}, {'bound active' if active else 'no bound active'}"] = statistics.median(times[active])
+        if name == "osqp python":
+            fig["osqp python solve(), bound active"] = statistics.median(solves)
+    # the machine's reference: a bare NumPy closed-form DMC step (Eq. 16b, 18, 19; clip, prediction update) on
+    # the same MPC's matrices, no checks, no bounds, no info
+    m = mpcs["shortcut"]
+    n, P, Nm, K, aN, h = m.n_loops, m.P, m.Nm, m._K, m._aN, m.h
+    u_min, u_max = m.u_min, m.u_max
+    pred, ua = np.repeat(q, Nm), beta_bar.copy()
+    x, y = np.zeros(A.shape[0]), q.copy()
+    bare: list[float] = []
+    for k in range(samples):
+        t0 = time.perf_counter()
+        yv, rv = np.array(y, dtype=float), np.array(r_seq[k], dtype=float)
+        p2 = pred.reshape(n, Nm)
+        e = yv - p2[:, 0]
+        free = np.empty((n, Nm))
+        free[:, :-1] = p2[:, 1:] + (h * e)[:, None]
+        free[:, -1] = free[:, -2]
+        du = K @ (rv[:, None] - free[:, :P]).reshape(-1)
+        u = np.minimum(np.maximum(ua + du, u_min), u_max)
+        pred = free.reshape(-1) + aN @ (u - ua)
+        ua = u
+        bare.append((time.perf_counter() - t0) * 1e6)
+        x = A @ x + B @ (u - beta_bar)
+        y = q + C @ x
+    fig["bare NumPy closed-form DMC step (reference)"] = statistics.median(bare)
+    return fig
+
+
+def bench_mpc(repeat: int, before: Path | None) -> None:
+    trees = {"this tree": ROOT} | ({"before": before} if before else {})
+    figs: dict[str, dict[str, list[float]]] = {name: {} for name in trees}
+    for _ in range(repeat):  # a fresh process per loop set, the trees interleaved
+        for name, tree in trees.items():
+            out = subprocess.run(
+                [PY, str(Path(__file__).resolve()), "--mpc-json"],
+                check=True,
+                env=_env(tree),
+                cwd=tree,
+                capture_output=True,
+                text=True,
+            ).stdout
+            for k, v in json.loads(out.splitlines()[-1]).items():
+                figs[name].setdefault(k, []).append(v)
+    print("MPC step of paper_flow_control (1200 samples, median per loop, us, median (range) over processes):")
+    for name, fig in figs.items():
+        print(f"  {name}:")
+        for k, v in fig.items():
+            print(f"    {k:<44} {_span(v, '.1f')}")
+        floor = fig["osqp python solve(), bound active"]
+        ratio = [a / b for a, b in zip(fig["shortcut, bound active"], floor, strict=True)]
+        print(f"    bound active: step / OSQP's Python solve() {min(ratio):.2f} - {max(ratio):.2f} (goal <= 1.5)")
+        cf = fig["shortcut, no bound active"]
+        ref = [a / b for a, b in zip(cf, fig["bare NumPy closed-form DMC step (reference)"], strict=True)]
+        span = f"{min(cf):.1f} - {max(cf):.1f} us (goal <= 15)"
+        print(f"    no bound active: {span}, {min(ref):.2f} - {max(ref):.2f}x the bare step")
 
 
 _STARTUP = """
@@ -263,7 +313,11 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="*", default=["blas", "run", "weights", "mpc", "startup"])
     ap.add_argument("--before", type=Path, default=None, help="another checkout to compare with, same run")
     ap.add_argument("--layers", type=int, nargs="*", default=[3, 12])
+    ap.add_argument("--mpc-json", action="store_true", help=argparse.SUPPRESS)  # one set of MPC loops, as JSON
     args = ap.parse_args(argv)
+    if args.mpc_json:
+        print(json.dumps(_mpc_figures()))
+        return 0
     if args.repeat < 1:
         ap.error(f"--repeat must be >= 1, got {args.repeat}")
     if args.before is not None and not (args.before / "cosim").is_dir():
@@ -273,7 +327,7 @@ def main(argv=None) -> int:
             "blas": lambda: bench_blas(args.repeat),
             "run": lambda: bench_run(args.repeat, args.before),
             "weights": lambda: bench_weights(args.layers, args.repeat, args.before),
-            "mpc": lambda: bench_mpc(args.repeat),
+            "mpc": lambda: bench_mpc(args.repeat, args.before),
             "startup": lambda: bench_startup(args.repeat, args.before),
         }[part]()
     return 0

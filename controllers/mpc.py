@@ -39,9 +39,9 @@ from __future__ import annotations
 
 import math
 import time
-from itertools import chain
 from collections.abc import Mapping
 from dataclasses import dataclass
+from itertools import chain
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -589,7 +589,7 @@ class MPC(Controller):
         else:
             y_next = y_end = planned[:, 0].tolist()
         head += chain.from_iterable(zip(u_l, d, e.tolist(), y_next, y_end, strict=True))
-        self._info = dict(zip(self._info_keys, head))  # the keys follow the values (built together)
+        self._info = dict(zip(self._info_keys, head, strict=True))
         return u_m.copy()
 
     def _solve_scalar(self, dev: np.ndarray, du_cf: np.ndarray, d: list, lo: list, hi: list):

@@ -74,7 +74,6 @@ from .mpc import MPC
 from .structures import (
     _SPARSE_FROM,
     _csr_product,
-    _step_outputs,
     _step_outputs_many,
     _steps_for_weights,
     _weight_basis,
