@@ -422,6 +422,42 @@ def combine(results: Sequence[RunResult]) -> pd.DataFrame:
     return df[cols]
 
 
+_CSV_SPECIAL = re.compile(r'[,"\r\n]')  # a field with one of these is quoted (csv.QUOTE_MINIMAL)
+
+
+def _write_csv(df: pd.DataFrame, f: Any) -> None:
+    """``df.to_csv(f, index=False)``, the same text (a test compares the bytes), in half the time for a run's
+    table: every float column formatted as pandas formats it, the shortest repr that reads back to the same
+    number (Python's ``repr``; NaN an empty field), the rows joined by plain string joins. Any other column is
+    formatted with ``str`` while no value needs quoting; a table with anything else (a value or a name that
+    needs quoting, a missing text value, another dtype) is written by pandas itself."""
+    import os
+
+    names = [str(c) for c in df.columns]
+    cols: list[list[str]] = []
+    for name, (_, col) in zip(names, df.items(), strict=True):
+        v = col.to_numpy()
+        if v.dtype == np.float64:
+            texts = [repr(x) for x in v.tolist()]
+            if np.isnan(v).any():
+                texts = ["" if x != x else t for x, t in zip(v.tolist(), texts, strict=True)]  # NaN: na_rep ""
+            cols.append(texts)
+        elif v.dtype == object and all(type(x) is str for x in v.tolist()):
+            cols.append(v.tolist())
+        else:
+            df.to_csv(f, index=False)
+            return
+        if any(_CSV_SPECIAL.search(t) for t in (name, *cols[-1])) or not name:
+            df.to_csv(f, index=False)
+            return
+    if not cols or (len(cols) == 1 and "" in cols[0]):  # one empty field alone on a row: pandas quotes it
+        df.to_csv(f, index=False)
+        return
+    nl = os.linesep  # pandas' line terminator
+    f.write(",".join(names) + nl)
+    f.write("".join(",".join(row) + nl for row in zip(*cols, strict=True)))
+
+
 def _arrow_table(df: pd.DataFrame, meta_json: str):
     import pyarrow as pa
 
@@ -463,7 +499,7 @@ def write_results(
     meta_json = json.dumps(meta, default=str, sort_keys=True)
     if csv:
         with open(stage.path("results.csv"), "w", encoding="utf-8", newline="") as f:
-            df.to_csv(f, index=False)
+            _write_csv(df, f)
     if parquet:
         import pyarrow.parquet as pq
 
