@@ -515,19 +515,6 @@ def _csr_product(M: Any) -> Any:
         return M.__matmul__
     rows, cols = M.shape
     indptr, indices, data = M.indptr, M.indices, M.data
-    if rows and np.array_equal(np.diff(indptr), np.ones(rows, dtype=indptr.dtype)):
-        # one entry per row (an input matrix that feeds each state from one input): a scaled gather. The kernel
-        # adds each product to a zero, ``0.0 + a x``, which is ``a x`` but for the sign of a zero: ``+ 0.0``
-        # makes it the kernel's, bit for bit.
-        d_col, d_vec, idx = data[:, None].copy(), data.copy(), indices.copy()
-
-        def gather(X: np.ndarray) -> np.ndarray:
-            Y = (d_vec if X.ndim == 1 else d_col) * X[idx]
-            Y += 0.0
-            return Y
-
-        return gather
-
     def product(X: np.ndarray) -> np.ndarray:
         if X.dtype != np.float64 or not X.flags.c_contiguous:  # (the usual state array is both: no call)
             X = np.ascontiguousarray(X, dtype=float)
