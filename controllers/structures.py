@@ -515,6 +515,7 @@ def _csr_product(M: Any) -> Any:
         return M.__matmul__
     rows, cols = M.shape
     indptr, indices, data = M.indptr, M.indices, M.data
+
     def product(X: np.ndarray) -> np.ndarray:
         if X.dtype != np.float64 or not X.flags.c_contiguous:  # (the usual state array is both: no call)
             X = np.ascontiguousarray(X, dtype=float)
