@@ -27,8 +27,8 @@ from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
 import numpy as np
-from fmu_plant._version import __version__
 
+from fmu_plant._version import __version__
 from fmu_plant.fmi.model_description import fmi_double, unit_definitions
 
 from ..factory import build_controller
