@@ -42,6 +42,7 @@ from .fmu_variables import (
     FMU_KINDS,
     MODEL_IDENTIFIERS,
     config_from_values,
+    initial_dependencies,
     setting_values,
     variable_table,
 )
@@ -115,7 +116,13 @@ def _complete_model_description(
         for s in variable_table(kind, n)
     }
     return complete_model_description(
-        xml_bytes, variables=markup, units=UNITS, stop_time=stop_time, step_size=te, description=description
+        xml_bytes,
+        variables=markup,
+        units=UNITS,
+        stop_time=stop_time,
+        step_size=te,
+        dependencies=initial_dependencies(kind, n),
+        description=description,
     )
 
 

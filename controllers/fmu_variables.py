@@ -24,6 +24,12 @@ Settings that are not numbers are Integer parameters whose value is the index of
 ``mpc.total_flow_max = INF`` (none), ``mpc.model_horizon = 0`` (automatic), ``pid.tracking_time_s[i] = 0``
 (the Astrom-Hagglund rule), ``cascade.inner_reference = 0`` (the end of the horizon); ``pid.ti_s[i] = INF`` is
 "no integral action" and ``mpc.du_max[i] = INF`` "no rate limit".
+
+Infinity as a finite value (:data:`FMI_INF`): the FMUs' start values and the SSP/OSP parameter values are
+finite (several FMI masters reject ``INF``), so where a setting is infinite they carry ``FMI_INF = 1e300`` (or
+``-FMI_INF``), and the FMU reads every value at or beyond +-1e300 as +-INF: ``mpc.y_max[i] = 1e300`` is "no soft
+upper limit" exactly as ``INF`` is, ``pid.ti_s[i] = 1e300`` "no integral action". ``INF`` set by a master is
+still accepted with the same meaning. No layer flow, time or rate of this project comes near 1e300.
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ from .registry import KINDS
 from .structures import MODEL_FORMS, SETPOINT_MAPS
 
 __all__ = [
+    "FMI_INF",
     "FMU_KINDS",
     "MAX_SAMPLES_PER_STEP",
     "MODEL_IDENTIFIERS",
@@ -57,6 +64,7 @@ __all__ = [
     "VarSpec",
     "check_table_covers_settings",
     "config_from_values",
+    "initial_dependencies",
     "markdown_table",
     "output_values",
     "setting_values",
@@ -74,6 +82,10 @@ PARTS: dict[str, tuple[str, ...]] = {k.name: k.parts for k in KINDS.values()}
 #: The most control samples one fmi2DoStep runs (a longer step is answered with fmi2Discard naming the limit):
 #: at about 0.1-1 ms per MPC sample this keeps one call below about ten seconds.
 MAX_SAMPLES_PER_STEP = 10_000
+
+#: The finite value that stands for infinity in start values and parameter files: a value at or beyond +-FMI_INF
+#: is read as +-INF (see the module docstring).
+FMI_INF = 1.0e300
 
 _FLOW_MAX = 1.0e4  # m3/h: far above any layer flow of a water-injection well; a bound for FMI tools
 
@@ -134,7 +146,8 @@ SETTINGS: tuple[Setting, ...] = (
     # --- PID (controllers.pid.PIDSettings) ------------------------------------------------------------
     Setting("pid", "kp_pct", "Real", "%/(m3/h)", "proportional gain Kp, % of full opening per m3/h",
             _r(0, 1e4, lo_open=True), True),
-    Setting("pid", "ti_s", "Real", "s", "integral time Ti (INF: no integral action)", _r(0, _INF, lo_open=True), True),
+    Setting("pid", "ti_s", "Real", "s", "integral time Ti (INF or >= 1e300: no integral action)",
+            _r(0, _INF, lo_open=True), True),
     Setting("pid", "td_s", "Real", "s", "derivative time Td (0: no derivative action)", _r(0, 1e6), True),
     Setting("pid", "derivative_filter", "Real", "1", "derivative filter N (time constant Td/N)",
             _r(0, 1e6, lo_open=True), True),
@@ -155,15 +168,16 @@ SETTINGS: tuple[Setting, ...] = (
             _r(0, 2000), off=0),
     Setting("mpc", "u_min", "Real", "1", "lower opening bound (hard), fraction", _r(0, 1), True),
     Setting("mpc", "u_max", "Real", "1", "upper opening bound (hard), fraction", _r(0, 1), True),
-    Setting("mpc", "du_max", "Real", "1", "opening-rate bound (hard), fraction per sample (INF: none)",
+    Setting("mpc", "du_max", "Real", "1", "opening-rate bound (hard), fraction per sample (INF or >= 1e300: none)",
             _r(0, _INF, lo_open=True), True),
-    Setting("mpc", "y_min", "Real", "m3/h", "soft lower layer-flow limit (-INF: none)", _r(-_INF, _FLOW_MAX), True,
-            off=-_INF),
-    Setting("mpc", "y_max", "Real", "m3/h", "soft upper layer-flow limit (INF: none)", _r(0, _INF), True, off=_INF),
-    Setting("mpc", "total_flow_min", "Real", "m3/h", "soft lower whole-well flow limit (-INF: none)",
-            _r(-_INF, 10 * _FLOW_MAX), off=-_INF),
-    Setting("mpc", "total_flow_max", "Real", "m3/h", "soft upper whole-well flow limit (INF: none)", _r(0, _INF),
+    Setting("mpc", "y_min", "Real", "m3/h", "soft lower layer-flow limit (-INF or <= -1e300: none)",
+            _r(-_INF, _FLOW_MAX), True, off=-_INF),
+    Setting("mpc", "y_max", "Real", "m3/h", "soft upper layer-flow limit (INF or >= 1e300: none)", _r(0, _INF), True,
             off=_INF),
+    Setting("mpc", "total_flow_min", "Real", "m3/h", "soft lower whole-well flow limit (-INF or <= -1e300: none)",
+            _r(-_INF, 10 * _FLOW_MAX), off=-_INF),
+    Setting("mpc", "total_flow_max", "Real", "m3/h", "soft upper whole-well flow limit (INF or >= 1e300: none)",
+            _r(0, _INF), off=_INF),
     Setting("mpc", "soft_weight", "Real", "1/(m3/h)2", "penalty of a soft-limit violation", _r(0, 1e12, lo_open=True)),
     Setting("mpc", "solver", "Integer", "", "0 OSQP (the constrained QP), 1 closed form (Eq. 16b, no constraint)",
             _r(0, 1), choices=("osqp", "closed-form")),
@@ -345,8 +359,22 @@ def variable_table(kind: str, n_loops: int) -> list[VarSpec]:
 # ---------------------------------------------------------------------------------------------------
 # settings <-> parameter values
 # ---------------------------------------------------------------------------------------------------
+def _finite(v: float | int) -> float | int:
+    """``v`` with +-INF written as +-:data:`FMI_INF` (the finite form of start values and parameter files)."""
+    return math.copysign(FMI_INF, v) if isinstance(v, float) and math.isinf(v) else v
+
+
+def _infinite(v: Any) -> Any:
+    """A parameter value read back: at or beyond +-:data:`FMI_INF` is +-INF."""
+    return math.copysign(math.inf, v) if isinstance(v, float) and abs(v) >= FMI_INF else v
+
+
 def _encode(s: Setting, value: Any, n: int) -> list[float | int]:
-    """The FMU value(s) of setting ``s`` whose settings value is ``value``."""
+    """The FMU value(s) of setting ``s`` whose settings value is ``value`` (finite: INF as :data:`FMI_INF`)."""
+    return [_finite(v) for v in _encode_exact(s, value, n)]
+
+
+def _encode_exact(s: Setting, value: Any, n: int) -> list[float | int]:
     if value is None:
         if s.off is None:
             raise ControllerSettingsError(f"{s.part}.{s.field} = None cannot be exported")
@@ -386,7 +414,9 @@ def setting_values(kind: str, config: ControllerConfig, n_loops: int) -> dict[st
 
 
 def _decode(s: Setting, vals: list[Any]) -> Any:
-    """The settings value of the FMU value(s) ``vals`` of setting ``s``."""
+    """The settings value of the FMU value(s) ``vals`` of setting ``s`` (+-:data:`FMI_INF` and beyond: +-INF)."""
+    if s.type == "Real":
+        vals = [_infinite(float(v)) for v in vals]
     if s.choices:
         return s.choices[int(vals[0])]
     if s.part == "cascade" and s.field == "inner_reference":
@@ -425,6 +455,26 @@ def config_from_values(kind: str, values: Mapping[str, Any], n_loops: int) -> Co
         tables[s.part][s.field] = _decode(s, vals)
     parts: dict[str, Any] = {p: _SETTINGS_CLASSES[p].from_dict(t, where=p) for p, t in tables.items()}
     return ControllerConfig(**parts)
+
+
+def initial_dependencies(kind: str, n_loops: int) -> dict[str, tuple[str, ...]]:
+    """Each output and calculated parameter of a ``kind`` FMU -> the parameters its value after initialisation
+    depends on (the ``dependencies`` of its ``InitialUnknowns`` entry).
+
+    Before the first sample (taken in the first ``fmi2DoStep``) ``u[i]`` is ``u_start[i]`` clipped to the
+    opening limits of loop i, every other output is 0 and ``te`` comes from the design model in the FMU's
+    resources: no output depends on an input at initialisation (``y`` enters the controller's start only, not
+    an output), so a master sees no algebraic loop between the plant and the controller.
+    """
+    out: dict[str, tuple[str, ...]] = {}
+    for s in variable_table(kind, n_loops):
+        if s.kind == "calculatedParameter" or (s.kind == "output" and not s.name.startswith("u[")):
+            out[s.name] = ()
+        elif s.kind == "output":
+            i = s.name[len("u") :]  # "[i]"
+            limits = [f"{p}.{b}{i}" for p in PARTS[kind] if p in ("pid", "mpc") for b in ("u_min", "u_max")]
+            out[s.name] = (f"u_start{i}", *limits)
+    return out
 
 
 def output_values(spec_list: Sequence[VarSpec], info: Mapping[str, float], u: np.ndarray, samples: int) -> dict:

@@ -27,7 +27,7 @@ from .fmi import VariableMarkup, build_python_fmu, complete_model_description
 from .params import DEFAULT_WELL_FILE, WellParams, load_well
 from .scaling import well_for_layers
 from .slave import DEFAULTS_FILE, LayeredInjectionWell
-from .variables import MICRO_STEP, parameter_values, variable_table
+from .variables import MICRO_STEP, initial_dependencies, parameter_values, variable_table
 
 __all__ = ["FMU_NAME", "MODEL_IDENTIFIER", "UNITS", "build_fmu"]
 
@@ -62,7 +62,14 @@ def _complete_model_description(xml_bytes: bytes, n_layers: int, start: dict[str
         )
         for s in variable_table(n_layers)
     }
-    return complete_model_description(xml_bytes, variables=markup, units=UNITS, stop_time=1200.0, step_size=1.0)
+    return complete_model_description(
+        xml_bytes,
+        variables=markup,
+        units=UNITS,
+        stop_time=1200.0,
+        step_size=1.0,
+        dependencies=initial_dependencies(n_layers),
+    )
 
 
 def build_fmu(

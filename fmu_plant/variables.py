@@ -17,6 +17,7 @@ __all__ = [
     "MAX_STEP_MICRO_STEPS",
     "MICRO_STEP",
     "VarSpec",
+    "initial_dependencies",
     "markdown_table",
     "max_step_s",
     "parameter_values",
@@ -164,6 +165,64 @@ def variable_table(n_layers: int) -> list[VarSpec]:
         )
     )
     return specs
+
+
+#: The fields of the well that the plant at rest depends on (Eq. 1-9, 11: the static network). The actuator
+#: (Eq. 10: m, mu, eps, tau_c), the wave lag (Eq. 13-14: v, h_d, l_e), the safety pressure P_m (a check, not a
+#: term of the network) and ``micro_step`` act only in ``fmi2DoStep``.
+_STATIC_FIELDS = (
+    "k_MPa_per_m3h",
+    "b_MPa",
+    "nozzle_bore_m",
+    "discharge_coeff",
+    "area_ratio_max",
+    "rangeability",
+    "rho_kg_m3",
+    "g_m_s2",
+    "C0_max",
+    "pump_H0_m",
+    "pump_a_m_per_m3h2",
+    "p_supply_MPa",
+)
+#: The nozzle coefficient of Eq. 9 at a stem position: the layer's bore and the nozzle's shape
+_NOZZLE_FIELDS = ("nozzle_bore_m", "discharge_coeff", "area_ratio_max", "rangeability", "rho_kg_m3")
+
+
+def initial_dependencies(n_layers: int) -> dict[str, tuple[str, ...]]:
+    """Each output -> the knowns (inputs, parameters) its value at the end of initialisation depends on.
+
+    The plant starts at rest with its stems at ``beta_act0[i]`` and the ground valve at the input ``beta0``: the
+    nozzle commands ``beta[i]`` act only in ``fmi2DoStep``, so no output depends on them at initialisation (the
+    ``dependencies`` of the ``InitialUnknowns``: no algebraic loop with a controller through ``u -> beta``).
+    ``tests/test_model_structure.py`` checks the table against the plant by perturbing every known.
+    """
+    specs = variable_table(n_layers)
+
+    def names(fields: tuple[str, ...], layer: int | None = None) -> list[str]:
+        return [
+            s.name
+            for s in specs
+            if s.kind == "parameter" and s.key in fields and (layer is None or s.index is None or s.index == layer)
+        ]
+
+    stems = [s.name for s in specs if s.key == "beta_act0"]
+    network = ("beta0", *names(_STATIC_FIELDS), *stems)
+    out: dict[str, tuple[str, ...]] = {}
+    for s in specs:
+        if s.kind != "output":
+            continue
+        layer = 0 if s.index is None else s.index
+        if s.key == "beta_act":
+            out[s.name] = (f"beta_act0[{layer + 1}]",)
+        elif s.key == "C":
+            out[s.name] = (*names(_NOZZLE_FIELDS, layer), f"beta_act0[{layer + 1}]")
+        elif s.key == "C0":
+            out[s.name] = ("beta0", *names(("C0_max",)))
+        elif s.key == "eta":
+            out[s.name] = (*network, *names(("pump_Q_bep_m3h", "pump_eta_max")))
+        else:
+            out[s.name] = network
+    return out
 
 
 def parameter_values(params: WellParams, beta_act0, micro_step_s: float) -> dict[str, float]:

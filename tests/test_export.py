@@ -61,6 +61,18 @@ def test_folder_layout(exported):
             assert z.read(f"resources/{name}") == (exported / name).read_bytes()
 
 
+def test_exported_files_are_statically_clean(exported):
+    """Exact initial dependencies, finite values, the OpenModelica annotation, no loop at initialisation."""
+    from fmi_static import fmu_problems, osp_problems, ssp_problems
+
+    problems = ssp_problems(exported / "paper_flow_control_mpc.ssp", te_s=1.0)
+    problems += osp_problems(exported / "OspSystemStructure.xml")
+    problems += [p for f in sorted(exported.glob("*.fmu")) for p in fmu_problems(f)]
+    assert problems == []
+    ssd = zipfile.ZipFile(exported / "paper_flow_control_mpc.ssp").read("SystemStructure.ssd").decode()
+    assert 'value="1e+300"' in ssd  # the MPC's soft limits are off: the finite stand-in for INF
+
+
 def test_osp_file_opens_in_libcosim_and_runs(exported):
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
@@ -131,7 +143,7 @@ def test_osp_and_ssp_describe_the_same_system(exported):
     assert plant["beta0"] == 1.0 and plant["k[1]"] == sc.plant.k_MPa_per_m3h[0]
     ctrl = comps["controller"][1]
     assert ctrl["mpc.prediction_horizon"] == 25 and ctrl["mpc.q_weight[3]"] == 0.5 and ctrl["u_start[2]"] == 0.0
-    assert ctrl["mpc.y_max[1]"] == np.inf  # no soft limit: INF written and read back
+    assert ctrl["mpc.y_max[1]"] == 1e300  # no soft limit: the finite stand-in for INF (FMI_INF)
 
 
 def test_disturbance_events_are_the_scenario_s_by_hand(exported):

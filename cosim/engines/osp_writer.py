@@ -33,7 +33,7 @@ OSP_NAMESPACE = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
 
 
 def _num(x: float) -> str:
-    return fmi_double(x)  # 17 significant digits (the exact double), INF for infinity
+    return fmi_double(x)  # 17 significant digits (the exact double); never infinite
 
 
 def osp_document(spec: SystemSpec) -> bytes:

@@ -67,6 +67,7 @@ def _complete_model_description(xml_bytes: bytes, scenario: Scenario) -> bytes:
         units=_UNITS,
         stop_time=scenario.duration_s,
         step_size=scenario.te_s,
+        dependencies={f"r[{i + 1}]": () for i in range(scenario.n_layers)},  # the table in the resources
         description=description,
     )
 

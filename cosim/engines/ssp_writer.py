@@ -6,7 +6,10 @@ The archive ``<name>.ssp`` is a zip holding
   connectors (every output and every connected input, typed ``ssc:Real`` with its FMI unit), one inline
   parameter binding per component (an ``ssv:ParameterSet`` named ``scenario`` with every start value of the
   system), the connections and a ``DefaultExperiment`` from 0 to the scenario's duration; the step size te
-  (which SSP 1.0 does not standardise) is in the OSP annotation libcosim reads (``osp:FixedStepMaster``);
+  (which SSP 1.0 does not standardise) is in two annotations of the system, the OpenModelica one first
+  (``oms:FixedStepMaster``, master ``oms-ma``: OMSimulator reads the system type, a weakly coupled system with a
+  fixed-step master, from the first ``org.openmodelica`` annotation and cannot open the archive without it) and
+  the OSP one libcosim reads (``osp:FixedStepMaster``);
 * ``resources/``: the three FMUs and ``disturbances.json`` (the parameter events, in the libcosim scenario
   format of :mod:`cosim.engines.osp_writer`).
 
@@ -27,7 +30,7 @@ from fmu_plant.fmi import fmi_double
 from .osp_writer import EVENTS_FILE, events_document
 from .system import SystemSpec
 
-__all__ = ["PARAMETER_SET", "SSD_FILE", "ssd_document", "write_ssp"]
+__all__ = ["ANNOTATION_TYPES", "PARAMETER_SET", "SSD_FILE", "ssd_document", "write_ssp"]
 
 SSD_FILE = "SystemStructure.ssd"
 #: name of the parameter set of every component's binding (Ecos applies a set by name: ``init(parameter_set=)``)
@@ -37,7 +40,10 @@ _NS = {
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
 }
+#: the annotation types of the system, in the order they are written
+ANNOTATION_TYPES = ("org.openmodelica", "org.open-simulation-platform")
 
 
 def _q(prefix: str, tag: str) -> str:
@@ -45,14 +51,14 @@ def _q(prefix: str, tag: str) -> str:
 
 
 def _num(x: float) -> str:
-    return fmi_double(x)  # 17 significant digits (the exact double), INF for infinity
+    return fmi_double(x)  # 17 significant digits (the exact double); never infinite
 
 
 def ssd_document(spec: SystemSpec, units: dict[str, dict[str, float]] | None = None) -> bytes:
     """``SystemStructure.ssd`` of ``spec``, UTF-8. ``units``: FMI unit name -> SI base-unit exponents (and
     ``factor``/``offset``) for the ``Units`` section; a connector's unit outside it is not written."""
     units = units or {}
-    attrs = {f"xmlns:{p}": uri for p, uri in _NS.items() if p != "osp"}
+    attrs = {f"xmlns:{p}": uri for p, uri in _NS.items() if p not in ("osp", "oms")}
     attrs |= {"version": "1.0", "name": spec.name}
     root = ET.Element(_q("ssd", "SystemStructureDescription"), attrs)
     system = ET.SubElement(
@@ -96,9 +102,10 @@ def ssd_document(spec: SystemSpec, units: dict[str, dict[str, float]] | None = N
              "endConnector": link.end},
         )  # fmt: skip
     annotations = ET.SubElement(system, _q("ssd", "Annotations"))
-    osp = ET.SubElement(
-        annotations, _q("ssc", "Annotation"), {"type": "org.open-simulation-platform", "xmlns:osp": _NS["osp"]}
-    )
+    oms = ET.SubElement(annotations, _q("ssc", "Annotation"), {"type": ANNOTATION_TYPES[0], "xmlns:oms": _NS["oms"]})
+    oms_info = ET.SubElement(ET.SubElement(oms, _q("oms", "Annotations")), _q("oms", "SimulationInformation"))
+    ET.SubElement(oms_info, _q("oms", "FixedStepMaster"), {"description": "oms-ma", "stepSize": _num(spec.te_s)})
+    osp = ET.SubElement(annotations, _q("ssc", "Annotation"), {"type": ANNOTATION_TYPES[1], "xmlns:osp": _NS["osp"]})
     info = ET.SubElement(osp, _q("osp", "SimulationInformation"))
     fixed_step = {"description": "FixedStepAlgorithm", "stepSize": _num(spec.te_s)}
     ET.SubElement(info, _q("osp", "FixedStepMaster"), fixed_step)

@@ -6,16 +6,20 @@ pythonfmu 0.7 writes the variables (names, causality, variability, start values 
 * ``UnitDefinitions`` (:func:`unit_definitions`) and a ``unit`` on each Real variable;
 * ``min``/``max`` where the table gives a finite bound (FMI's bounds are inclusive; an infinite end is left
   out, which in FMI means unbounded), start values with 17 significant digits (:func:`fmi_double`: the exact
-  double, ``INF`` for infinity);
+  double; every start value is finite: ``INF`` is valid XML but several masters, OMSimulator among them,
+  reject it, so a table gives a finite value with a documented meaning instead);
 * ``ModelStructure``: every output without direct feed-through (``dependencies=""``: an output changes only in
-  ``fmi2DoStep``) and the ``InitialUnknowns`` (the outputs and the calculated parameters);
+  ``fmi2DoStep``) and the ``InitialUnknowns`` (the outputs and the calculated parameters), each with its exact
+  ``dependencies``: the indices of the inputs and parameters its value after initialisation depends on (an
+  unknown without the attribute depends on every known in FMI 2.0, and masters then see an algebraic loop
+  between a plant and a controller that does not exist);
 * a ``DefaultExperiment`` and, if given, the FMU's description.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
@@ -24,10 +28,16 @@ __all__ = ["VariableMarkup", "complete_model_description", "fmi_double", "unit_d
 
 
 def fmi_double(x: float) -> str:
-    """A real for modelDescription.xml: 17 significant digits (exact round trip), ``INF``/``-INF`` for infinity."""
+    """A real for modelDescription.xml or an SSP file: 17 significant digits (the exact double, round trip).
+
+    Raises
+    ------
+    ValueError
+        ``x`` is infinite or NaN: no file we write carries one (an infinite bound is left out instead).
+    """
     x = float(x)
-    if math.isinf(x):
-        return "INF" if x > 0 else "-INF"
+    if not math.isfinite(x):
+        raise ValueError(f"a value written to an FMI or SSP file must be finite, got {x!r}")
     return repr(x)
 
 
@@ -77,6 +87,8 @@ def _mark(name: str, sv: ET.Element, markup: VariableMarkup) -> None:
     if el.get("start") is not None:  # pythonfmu writes 16 digits: write the exact value
         if markup.start is None:
             raise RuntimeError(f"modelDescription variable {name!r} has a start value but the builder gives none")
+        if not math.isfinite(markup.start):
+            raise RuntimeError(f"modelDescription variable {name!r}: start value must be finite, got {markup.start!r}")
         el.set("start", _number(markup.type, markup.start))
     for attr, v in (("min", markup.min), ("max", markup.max)):
         if v is not None and math.isfinite(v):
@@ -90,6 +102,7 @@ def complete_model_description(
     units: Mapping[str, Mapping[str, float] | None],
     stop_time: float,
     step_size: float,
+    dependencies: Mapping[str, Sequence[str]],
     description: str | None = None,
 ) -> bytes:
     """The completed ``modelDescription.xml`` (UTF-8, indented) of the one pythonfmu wrote.
@@ -104,6 +117,10 @@ def complete_model_description(
         The ``UnitDefinitions`` (:func:`unit_definitions`).
     stop_time, step_size : float
         The ``DefaultExperiment`` (from t = 0), s; written unless pythonfmu wrote one.
+    dependencies : mapping
+        Every output and calculated parameter -> the names of the inputs and parameters its value after
+        initialisation depends on (``()``: none); written as the ``dependencies`` of its ``InitialUnknowns``
+        entry. A missing or unknown name is an error.
     description : str, optional
         The FMU's description (default: the slave class's, as pythonfmu wrote it).
     """
@@ -116,8 +133,13 @@ def complete_model_description(
         root.insert(list(root).index(_child(root, "ModelVariables")), ET.Element("DefaultExperiment", attrs))
     outputs: list[int] = []
     initial: list[int] = []
+    index: dict[str, int] = {}
+    knowns: set[str] = set()
     for idx, sv in enumerate(_child(root, "ModelVariables").findall("ScalarVariable"), start=1):
         name = sv.get("name", "")
+        index[name] = idx
+        if sv.get("causality") in ("input", "parameter"):
+            knowns.add(name)
         markup = variables.get(name)
         if markup is None:
             raise RuntimeError(f"modelDescription variable {name!r} is not in the variable table")
@@ -135,6 +157,14 @@ def complete_model_description(
     for idx in outputs:
         ET.SubElement(out_el, "Unknown", {"index": str(idx), "dependencies": ""})
     init_el = ET.SubElement(ms, "InitialUnknowns")
+    names = {idx: name for name, idx in index.items()}
     for idx in initial:
-        ET.SubElement(init_el, "Unknown", {"index": str(idx)})
+        deps = dependencies.get(names[idx])
+        if deps is None:
+            raise RuntimeError(f"modelDescription variable {names[idx]!r} has no initial dependencies")
+        bad = [d for d in deps if d not in knowns]
+        if bad:
+            raise RuntimeError(f"initial dependencies of {names[idx]!r}: {bad} are not inputs or parameters")
+        attrs = {"index": str(idx), "dependencies": " ".join(str(i) for i in sorted({index[d] for d in deps}))}
+        ET.SubElement(init_el, "Unknown", attrs)
     return parseString(ET.tostring(root, encoding="UTF-8")).toprettyxml(indent="  ", encoding="UTF-8")

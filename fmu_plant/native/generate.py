@@ -22,7 +22,7 @@ from xml.etree import ElementTree as ET
 from .._version import __version__
 from ..fmi.model_description import fmi_double, unit_definitions
 from ..params import _LAYER_LABELS, BETA0_MIN, MAX_LAYERS, PER_LAYER_FIELDS, WellParams
-from ..variables import MAX_STEP_MICRO_STEPS, VarSpec, parameter_values, variable_table
+from ..variables import MAX_STEP_MICRO_STEPS, VarSpec, initial_dependencies, parameter_values, variable_table
 
 __all__ = [
     "C_KEYS",
@@ -315,8 +315,11 @@ def model_description_fmi2(g: Generated, sources: list[str]) -> bytes:
     for idx in outputs:
         ET.SubElement(out_el, "Unknown", {"index": str(idx), "dependencies": ""})
     init = ET.SubElement(ms, "InitialUnknowns")
+    index = {s.name: idx for idx, s in enumerate(g.specs, start=1)}
+    deps = initial_dependencies(g.n_layers)
     for idx in outputs:
-        ET.SubElement(init, "Unknown", {"index": str(idx)})
+        listed = " ".join(str(i) for i in sorted({index[d] for d in deps[g.specs[idx - 1].name]}))
+        ET.SubElement(init, "Unknown", {"index": str(idx), "dependencies": listed})
     return _pretty(root)
 
 
@@ -400,8 +403,16 @@ def model_description_fmi3(g: Generated) -> bytes:
     ms = ET.SubElement(root, "ModelStructure")
     for vr in outputs:
         ET.SubElement(ms, "Output", {"valueReference": str(vr), "dependencies": ""})
+    head = {}  # every variable's name -> the value reference of its FMI 3.0 variable (an array's first member)
+    for vr, s in enumerate(g.specs):
+        if lengths[vr] != 0:
+            for t in [t for t in g.specs if t.key == s.key and t.kind == s.kind] if s.index is not None else [s]:
+                head[t.name] = vr
+    deps = initial_dependencies(g.n_layers)
     for vr in outputs:
-        ET.SubElement(ms, "InitialUnknown", {"valueReference": str(vr)})
+        members = [t for t in g.specs if t.key == g.specs[vr].key and t.kind == "output"]
+        listed = sorted({head[d] for t in members for d in deps[t.name]})
+        ET.SubElement(ms, "InitialUnknown", {"valueReference": str(vr), "dependencies": " ".join(map(str, listed))})
     return _pretty(root)
 
 
