@@ -114,6 +114,37 @@ def test_fmpy_ssp_master(scenario, systems, ours, kind):
     assert _worst(t, ours[kind], Q, slice(0, 50)) > 1e-3  # the start-up difference is real (and explained)
 
 
+@pytest.fixture(scope="module")
+def wave(tmp_path_factory):
+    """``paper_wavecode`` (a ground-valve download, no disturbances) exported with the MPC, and our master's run."""
+    sc = load_scenario("paper_wavecode")
+    assert sc.ground_valve_changes and not sc.anomalies.any
+    ref = run_scenario(sc, ["mpc"], fmu=None, io_delay_samples=1)[0].table
+    return sc, export_system(sc, "mpc", tmp_path_factory.mktemp("wave")), ref
+
+
+@pytest.mark.parametrize("engine", ["libcosim", "ecos"])
+def test_engine_runs_the_ground_valve_download_as_our_master(wave, engine):
+    """The download travels in the system (the source FMU's ``beta0``); no value is set between steps."""
+    sc, system, ref = wave
+    assert system.spec.events == ()
+    res = run_exported(sc, engine, system).table
+    common = [c for c in ref.columns if c in res.columns and not describe_column(c).wall_clock]
+    assert "beta0" in common
+    diff = {c: float(np.nanmax(np.abs(res[c] - ref[c]))) for c in common}
+    assert max(diff.values()) <= 1e-9, sorted(diff.items(), key=lambda x: -x[1])[:3]
+    assert sorted(set(res["beta0"])) == [0.8, 1.0]
+
+
+def test_fmpy_ssp_master_runs_the_ground_valve_download(wave):
+    """fmpy starts the connected ``beta0`` at 0 in its first step (closed); from 200 s on it agrees to 1e-6
+    (measured: the last sample off by more than 1e-6 m3/h is at 145 s)."""
+    sc, system, ref = wave
+    t = run_exported(sc, "ssp", system).table
+    assert t["beta0"].iloc[0] == 0.0 and t["beta0"].iloc[1:].tolist() == ref["beta0"].iloc[1:].tolist()
+    assert _worst(t, ref, Q, slice(200, None)) <= 1e-6
+
+
 def test_cli_engine_run_writes_our_files(tmp_path, capsys):
     out_eng, out_ours = tmp_path / "libcosim", tmp_path / "ours"
     common = ["run", "paper_flow_control", "--controller", "cascade", "--duration", "60", "--no-progress"]

@@ -212,6 +212,39 @@ def test_setpoint_fmu_boundary(tmp_path, fmu_run):
     assert run.step(602.0, 1.0) == 0 and run.get(*names) == list(sc.setpoints_at(603.0))
 
 
+def test_ground_valve_schedule_travels_in_the_system(tmp_path, fmu_run):
+    """A wave-code download (the ground valve's schedule) is an output of the source FMU wired to the plant's
+    ``beta0`` in both system files; the FMU gives the scenario's opening at every sampling instant."""
+    from fmi_static import ssp_problems
+
+    sc = load_scenario("paper_wavecode")
+    assert sc.ground_valve_changes and not sc.anomalies.any
+    system = export_system(sc, "pid", tmp_path / "wave")
+    link = (("setpoints", "beta0"), ("well", "beta0"))
+    assert link in _osp_system(system.folder / "OspSystemStructure.xml")[1]
+    with zipfile.ZipFile(system.folder / "paper_wavecode_pid.ssp") as z:
+        ssd = ET.fromstring(z.read("SystemStructure.ssd"))
+    ns = "{http://ssp-standard.org/SSP1/SystemStructureDescription}"
+    ssd_links = {((c.get("startElement"), c.get("startConnector")), (c.get("endElement"), c.get("endConnector")))
+                 for c in ssd.iter(f"{ns}Connection")}  # fmt: skip
+    assert link in ssd_links
+    assert ssp_problems(system.folder / "paper_wavecode_pid.ssp", te_s=sc.te_s) == []
+    run = fmu_run(path=system.folder / "WaterfloodSetpoints.fmu", name="wave")
+    seen = []
+    for k in range(sc.n_steps):
+        t = k * sc.te_s
+        seen.append(run.get("beta0")[0])
+        assert seen[-1] == sc.ground_valve_at(t), t
+        assert run.step(t, sc.te_s) == 0
+    assert sorted(set(seen)) == [0.8, 1.0]  # the download pulses the valve between 80 % and 100 %
+
+
+def test_a_constant_ground_valve_stays_a_start_value(exported):
+    """Without a schedule ``well.beta0`` is not connected: fmpy's SSP master would start it at 0 (closed)."""
+    comps, conns, _, _ = _osp_system(exported / "OspSystemStructure.xml")
+    assert not any(end == ("well", "beta0") for _, end in conns) and comps["well"][1]["beta0"] == 1.0
+
+
 def test_what_cannot_be_exported(tmp_path):
     poor = load_scenario("paper_poor_sampling")
     with pytest.raises(CosimError, match=r"sampling anomalies \(\[anomalies\]\), which only our master injects"):

@@ -71,6 +71,7 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
     before += [(name, f"{PLANT}::{name}") for name in plant_outputs]
     before += [(f"u[{i + 1}]", f"{PLANT}::beta[{i + 1}]") for i in range(n)]
     before += [(f"y_meas[{i + 1}]", f"{CONTROLLER}::y[{i + 1}]") for i in range(n)]
+    before += [("beta0", f"{PLANT}::beta0")] if scenario.ground_valve_changes else []
     after = [(f"par.{p}", f"{PLANT}::{p}") for p in disturbed]
     after += [(f"u_cmd[{i + 1}]", f"{CONTROLLER}::u[{i + 1}]") for i in range(n)]
     after += [(f"ctrl.{key}", f"{CONTROLLER}::{name}") for name, key in internal]

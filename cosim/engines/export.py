@@ -6,7 +6,8 @@ The folder holds
 ``LayeredInjectionWell.fmu``    the plant, built for the scenario's plant (mismatch included) at rest
                                 at its initial openings
 ``<Kind>Controller.fmu``        the controller FMU (PID, MPC, cascade or fusion) with the scenario's settings
-``WaterfloodSetpoints.fmu``     the set-points r[i] (:mod:`cosim.engines.source_fmu`)
+``WaterfloodSetpoints.fmu``     the set-points r[i] and the ground valve opening beta0
+                                (:mod:`cosim.engines.source_fmu`)
 ``OspSystemStructure.xml``      the system for OSP tools (libcosim, ``cosim``, Vico)
 ``disturbances.json``           the disturbances as parameter events, in libcosim's scenario format
 ``<scenario>_<kind>.ssp``       the same system as an SSP 1.0 archive (FMUs and events inside)
@@ -14,14 +15,16 @@ The folder holds
 ==============================  =====================================================================
 
 Why this split. Set-points are signals: a source FMU connected to the controller's ``r[i]`` reproduces them in
-every master, fmpy's SSP master (which has no events) included. The ground valve is constant in a scenario: a
-start value of the plant input ``beta0``. The disturbances change tunable plant parameters, and FMI 2.0
+every master, fmpy's SSP master (which has no events) included. The ground valve's opening is a signal too, an
+output of the same source FMU connected to the plant input ``beta0``: a wave-code download (the scenario's
+``[ground_valve]`` schedule) travels in the system. The disturbances change tunable plant parameters, and FMI 2.0
 connects outputs to inputs only (libcosim refuses a parameter as a connection target; SSP 1.0 has parameter
 connections for initialisation only), so no FMU can drive them: they are events of the master itself
 (libcosim's scenario file, Ecos' scenario actions; fmpy's SSP master has none, see :mod:`cosim.engines.fmpy_ssp`).
 
 Only what every engine can reproduce is exported: a scenario with sampling anomalies is refused (the anomalies
-live in our master, between the plant and the controller). The folder is written whole or not at all.
+live in our master, between the plant and the controller; a sampling-channel FMU is not built yet). The folder
+is written whole or not at all.
 """
 
 from __future__ import annotations
@@ -78,19 +81,14 @@ class ExportedSystem:
 
 
 def check_exportable(scenario: Scenario, kind: str) -> None:
-    """Refuse what the exported system cannot reproduce: sampling anomalies, a ground-valve schedule, an unknown
-    controller kind."""
+    """Refuse what the exported system cannot reproduce (yet): sampling anomalies, an unknown controller kind."""
     if kind not in _KIND_IDENT:
         raise CosimError(f"controller kind must be one of {sorted(_KIND_IDENT)}, got {kind!r}")
     if scenario.anomalies.any:
         raise CosimError(
             f"{scenario.source}: the scenario has sampling anomalies ([anomalies]), which only our master injects "
-            "(between the plant and the controller); an exported FMU system cannot reproduce them: remove them"
-        )
-    if scenario.ground_valve_changes:
-        raise CosimError(
-            f"{scenario.source}: the scenario pulses the ground valve ([ground_valve] schedule, a wave-code "
-            f"download); the exported system holds it at {scenario.ground_valve:g}: remove the schedule to export"
+            "(between the plant and the controller); the exported FMU system has no sampling-channel FMU yet, so "
+            "it cannot reproduce them: remove them to export"
         )
 
 

@@ -88,7 +88,8 @@ def run_fmpy_ssp(
         PLANT: [(name, name) for name in plant_outputs],
     }
     during = {  # inputs during the step: the connector values fmpy sets just before it
-        PLANT: [(f"u[{i + 1}]", f"beta[{i + 1}]") for i in range(n)],
+        PLANT: [(f"u[{i + 1}]", f"beta[{i + 1}]") for i in range(n)]
+        + ([("beta0", "beta0")] if scenario.ground_valve_changes else []),
         CONTROLLER: [(f"y_meas[{i + 1}]", f"y[{i + 1}]") for i in range(n)],
     }
     after = {

@@ -103,6 +103,7 @@ def run_libcosim(
     wanted += [(name, PLANT, name, 0) for name in plant_outputs]
     wanted += [(f"u[{i + 1}]", PLANT, f"beta[{i + 1}]", 1) for i in range(n)]
     wanted += [(f"y_meas[{i + 1}]", CONTROLLER, f"y[{i + 1}]", 1) for i in range(n)]
+    wanted += [("beta0", PLANT, "beta0", 1)] if scenario.ground_valve_changes else []
     wanted += [(f"par.{p}", PLANT, p, 1) for p in disturbed]
     wanted += [(f"u_cmd[{i + 1}]", CONTROLLER, f"u[{i + 1}]", 1) for i in range(n)]
     wanted += [(f"ctrl.{key}", CONTROLLER, name, 1) for name, key in internal]

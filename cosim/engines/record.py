@@ -4,7 +4,8 @@ Every engine records, for each sample k (t_k = k te, k = 0 .. n - 1):
 
 * ``r[i]``: the set-point source's outputs at t_k (the set-points as defined);
 * the plant's outputs at t_k;
-* ``u[i]``: the plant's inputs ``beta[i]`` during the step from t_k (what the master applied);
+* ``u[i]``: the plant's inputs ``beta[i]`` during the step from t_k (what the master applied); ``beta0``, the
+  ground valve opening during that step, where the scenario has a ground-valve schedule (as our master records);
 * ``y_meas[i]``: the controller's inputs ``y[i]`` during that step (what it received);
 * ``par.<name>``: each disturbed parameter during that step;
 * ``u_cmd[i]`` and every other controller output after that step: the command and the internals computed
@@ -49,6 +50,7 @@ def recorded_names(scenario: Scenario, internal_keys: Sequence[str]) -> list[str
     return [
         *data_columns(scenario.n_layers, disturbed, commands=True),
         *(f"ctrl.{key}" for key in internal_keys),
+        *(["beta0"] if scenario.ground_valve_changes else []),
     ]
 
 

@@ -28,20 +28,29 @@ __all__ = ["SETPOINT_FMU_NAME", "SETPOINT_MODEL_IDENTIFIER", "build_setpoint_fmu
 SETPOINT_MODEL_IDENTIFIER = WaterfloodSetpoints.__name__
 SETPOINT_FMU_NAME = f"{SETPOINT_MODEL_IDENTIFIER}.fmu"
 #: the unit of the outputs
-_UNITS = {"m3/h": {"m": 3, "s": -1, "factor": 1.0 / 3600.0}}
+_UNITS = {"m3/h": {"m": 3, "s": -1, "factor": 1.0 / 3600.0}, "1": {}}
 
 
 def setpoint_table(scenario: Scenario, t0: float = 0.0) -> dict:
     """The set-points of ``scenario`` at its sampling instants t0 + k te, k = 0 .. n_steps - 1, as the samples
-    where they change (``change_samples``) and the values from there on (``values``, m^3/h per layer)."""
+    where they change (``change_samples``) and the values from there on (``values``, m^3/h per layer); the
+    ground valve opening likewise (``beta0_change_samples``, ``beta0_values``: the scenario's schedule, a
+    wave-code download, or its constant opening)."""
     te = scenario.te_s
     samples: list[int] = []
     values: list[list[float]] = []
+    b_samples: list[int] = []
+    b_values: list[float] = []
     for k in range(scenario.n_steps):
-        r = [float(x) for x in scenario.setpoints_at(t0 + k * te)]  # the master's instants (no jitter)
+        t = t0 + k * te  # the master's instants (no jitter)
+        r = [float(x) for x in scenario.setpoints_at(t)]
         if not values or r != values[-1]:
             samples.append(k)
             values.append(r)
+        b = float(scenario.ground_valve_at(t))
+        if not b_values or b != b_values[-1]:
+            b_samples.append(k)
+            b_values.append(b)
     return {
         "format": DATA_FORMAT,
         "scenario": scenario.name,
@@ -51,23 +60,26 @@ def setpoint_table(scenario: Scenario, t0: float = 0.0) -> dict:
         "n_samples": scenario.n_steps,
         "change_samples": samples,
         "values": values,
+        "beta0_change_samples": b_samples,
+        "beta0_values": b_values,
     }
 
 
 def _complete_model_description(xml_bytes: bytes, scenario: Scenario) -> bytes:
     """Units, a complete ModelStructure and a DefaultExperiment, which pythonfmu does not write."""
     description = (
-        f"Set-points r[i] (m3/h) of the layers of scenario {scenario.name}, sampled every te = {scenario.te_s:g} s "
-        f"from t = 0 to {scenario.duration_s:g} s (held before and after)"
+        f"Set-points r[i] (m3/h) of the layers and the ground valve opening beta0 of scenario {scenario.name}, "
+        f"sampled every te = {scenario.te_s:g} s from t = 0 to {scenario.duration_s:g} s (held before and after)"
     )
     markup = {f"r[{i + 1}]": VariableMarkup(unit="m3/h") for i in range(scenario.n_layers)}
+    markup["beta0"] = VariableMarkup(unit="1", min=0.0, max=1.0)
     return complete_model_description(
         xml_bytes,
         variables=markup,
         units=_UNITS,
         stop_time=scenario.duration_s,
         step_size=scenario.te_s,
-        dependencies={f"r[{i + 1}]": () for i in range(scenario.n_layers)},  # the table in the resources
+        dependencies={name: () for name in markup},  # the table in the resources
         description=description,
     )
 
@@ -96,6 +108,8 @@ def markdown_table() -> str:
         "|---|---|---|---|---|---|\n"
         "| `r[i]` | output | Real | m3/h | [0, INF) | flow set-point of layer i (sampled at te, held between "
         "samples) |\n"
+        "| `beta0` | output | Real | 1 | [0, 1] | ground valve opening, fraction (the scenario's schedule, a wave-code "
+        "download, or its constant opening; sampled at te, held between samples) |\n"
     )
 
 

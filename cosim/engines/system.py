@@ -4,13 +4,16 @@ One :class:`SystemSpec` is written as ``OspSystemStructure.xml`` (:mod:`cosim.en
 archive (:mod:`cosim.engines.ssp_writer`), so both files describe the same system:
 
 * ``well``: the plant FMU, every parameter set to the scenario's plant (mismatch included) at rest at the
-  initial openings, the inputs ``beta[i]`` starting at the initial openings and ``beta0`` (the ground valve,
-  constant in a scenario) set once as a start value;
+  initial openings, the inputs ``beta[i]`` starting at the initial openings and ``beta0`` at the ground valve's
+  opening at t = 0;
 * ``controller``: the controller FMU with the start value of every parameter it has (the scenario's settings,
   from its modelDescription.xml);
-* ``setpoints``: ``WaterfloodSetpoints.fmu`` (:mod:`cosim.engines.source_fmu`);
+* ``setpoints``: ``WaterfloodSetpoints.fmu`` (:mod:`cosim.engines.source_fmu`): the set-points and the ground
+  valve's opening (its schedule, a wave-code download, or its constant opening);
 * connections ``well.q[i] -> controller.y[i]``, ``controller.u[i] -> well.beta[i]``,
-  ``setpoints.r[i] -> controller.r[i]``;
+  ``setpoints.r[i] -> controller.r[i]``, and ``setpoints.beta0 -> well.beta0`` where the scenario has a
+  ground-valve schedule (a wave-code download; a constant opening is the start value of ``well.beta0`` only:
+  fmpy's SSP master starts every connected input at 0, which would close the ground valve in its first step);
 * the step size te, the start time 0 and the stop time (the scenario's duration);
 * the disturbances as parameter events ``(t_k, well, parameter, value)`` at the sampling instants, the very
   changes our master makes (:class:`cosim.master.DisturbanceSchedule`): a tunable parameter is not an FMI input,
@@ -154,11 +157,13 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
         raise CosimError(f"{scenario.source}: the scenario has no plant (scenario.plant is None)")
     params = plant_parameters(scenario.plant, scenario.initial_openings, te / 10.0)
     inputs = {f"beta[{i + 1}]": float(scenario.initial_openings[i]) for i in range(n)}
-    inputs["beta0"] = float(scenario.ground_valve)
+    inputs["beta0"] = float(scenario.ground_valve_at(0.0))  # what the master starts with
     unknown = sorted((set(params) | set(inputs)) - set(plant_vars))
     if unknown:
         raise CosimError(f"the plant FMU {plant_fmu.name} has no variable(s) {unknown}")
     plant_connectors = [Connector(f"beta[{i + 1}]", "input", _unit(plant_vars[f"beta[{i + 1}]"])) for i in range(n)]
+    if scenario.ground_valve_changes:
+        plant_connectors.append(Connector("beta0", "input", _unit(plant_vars["beta0"])))
     plant_connectors += [Connector(name, "output", _unit(plant_vars[name])) for name in output_names(n)]
     plant = Component(
         PLANT,
@@ -191,6 +196,8 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
         connections.append(Connection(PLANT, f"q[{i}]", CONTROLLER, f"y[{i}]"))
         connections.append(Connection(CONTROLLER, f"u[{i}]", PLANT, f"beta[{i}]"))
         connections.append(Connection(SETPOINTS, f"r[{i}]", CONTROLLER, f"r[{i}]"))
+    if scenario.ground_valve_changes:  # a constant opening stays a start value (see the module docstring)
+        connections.append(Connection(SETPOINTS, "beta0", PLANT, "beta0"))
     return SystemSpec(
         name=f"{scenario.name}_{kind}",
         kind=kind,
