@@ -10,6 +10,8 @@ link as a local variable (``layeredinjectionwell.q[1]``, ...), which fmpy record
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -23,22 +25,39 @@ pytestmark = [pytest.mark.fmu, pytest.mark.slow]
 Q = ["q[1]", "q[2]", "q[3]"]
 
 
+#: builds and simulates the container in a child process: FMUContainer's binary loads the embedded pythonfmu
+#: FMUs into the process, and in a process that has loaded other builds of them before (the test session) it
+#: crashed in fmi2Instantiate; a fresh process runs it every time
+_CHILD = """
+import sys
+from pathlib import Path
+import numpy as np
+from fmu_manipulation_toolbox.assembly import Assembly
+from fmpy import simulate_fmu
+ssp, work, stop, step, out = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), sys.argv[5]
+names = sys.argv[6:]
+Assembly(ssp, fmu_directory=Path(work)).make_fmu()
+res = simulate_fmu(work + "/" + ssp[: -len(".ssp")] + ".fmu", stop_time=stop, output_interval=step, output=names)
+np.savez(out, time=res["time"], **{n: res[n] for n in names})
+"""
+
+
 def _container_run(scenario, kind, tmp_path):
     """Export, build the container FMU from the SSP archive alone, simulate it in fmpy: the layer flows and the
     ground valve opening at t_k (rows k = 0 .. n_steps - 1)."""
-    assembly = pytest.importorskip("fmu_manipulation_toolbox.assembly")
-    from fmpy import simulate_fmu
-
+    pytest.importorskip("fmu_manipulation_toolbox.assembly")
     system = export_system(scenario, kind, tmp_path / "system")
     work = tmp_path / "container"
     work.mkdir()
     shutil.copy(system.ssp, work / system.ssp.name)  # the archive alone: FMUContainer unpacks the FMUs from it
-    assembly.Assembly(system.ssp.name, fmu_directory=work).make_fmu()
-    fmu = work / system.ssp.with_suffix(".fmu").name
     names = [f"layeredinjectionwell.{q}" for q in Q]
     if scenario.ground_valve_changes:
         names.append("waterfloodsetpoints.beta0")
-    res = simulate_fmu(str(fmu), stop_time=scenario.duration_s, output_interval=scenario.te_s, output=names)
+    out = tmp_path / "run.npz"
+    args = [system.ssp.name, str(work), repr(scenario.duration_s), repr(scenario.te_s), str(out), *names]
+    done = subprocess.run([sys.executable, "-c", _CHILD, *args], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    res = np.load(out)
     n = scenario.n_steps
     assert np.array_equal(res["time"][:n], np.arange(n) * scenario.te_s)
     return {name.split(".", 1)[1]: np.asarray(res[name][:n]) for name in names}
