@@ -130,7 +130,9 @@ def test_engine_runs_the_ground_valve_download_as_our_master(wave, engine):
     assert system.spec.events == ()
     res = run_exported(sc, engine, system).table
     common = [c for c in ref.columns if c in res.columns and not describe_column(c).wall_clock]
-    assert "beta0" in common
+    assert {"beta0", "wh.Q", "wh.P0", "dh.P"} <= set(common)  # the valve and what the link's sensors measured
+    assert [c for c in ref.columns if c not in res.columns] == ["ctrl.qp_solve_us"]  # a wall-clock column
+    assert all(np.array_equal(np.isnan(res[c]), np.isnan(ref[c])) for c in common)
     diff = {c: float(np.nanmax(np.abs(res[c] - ref[c]))) for c in common}
     assert max(diff.values()) <= 1e-9, sorted(diff.items(), key=lambda x: -x[1])[:3]
     assert sorted(set(res["beta0"])) == [0.8, 1.0]

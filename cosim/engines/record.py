@@ -12,7 +12,9 @@ Every engine records, for each sample k (t_k = k te, k = 0 .. n - 1):
   from the inputs at t_k (``ctrl.<key>``, named as our master names them,
   :func:`cosim.plant.controller_output_columns`).
 
-The anomaly columns are those of a run without anomalies (the exported systems have none). A fixed-step master
+The anomaly columns are those of a run without anomalies (the exported systems have none). The wave-code
+sensors' columns (``wh.*``, ``dh.*``: what the wellhead recorder and the downhole gauge measured, with their
+seeded noise) are computed from the recorded plant outputs as our master computes them from its own. A fixed-step master
 hands a command to the plant one step later, so these runs have ``io_delay_samples = 1``.
 """
 
@@ -26,8 +28,9 @@ import pandas as pd
 from ..anomalies import AnomalyInjector
 from ..columns import data_columns
 from ..exceptions import CosimError
-from ..plant import controller_output_columns
+from ..plant import controller_output_columns, output_names
 from ..scenario import Scenario
+from ..wavecode.sensors import SensorRecorder
 from .system import CONTROLLER, PLANT, SystemSpec
 
 __all__ = ["engine_table", "recorded_names", "recorded_signals"]
@@ -68,4 +71,10 @@ def engine_table(scenario: Scenario, data: Mapping[str, np.ndarray], internal_ke
     inj = AnomalyInjector(scenario.anomalies, scenario.n_layers, scenario.te_s, n_steps, scenario.seed)
     q = table[[f"q[{i + 1}]" for i in range(scenario.n_layers)]].to_numpy()
     anomalies = pd.DataFrame.from_records([inj.measure(k, q[k])[1] for k in range(n_steps)])
-    return pd.concat([table, anomalies], axis=1)
+    parts = [table, anomalies]
+    outs = output_names(scenario.n_layers)
+    sensors = SensorRecorder.for_scenario(scenario, n_steps, outs)
+    if sensors is not None and all(name in data for name in outs):
+        y = np.column_stack([np.asarray(data[name], dtype=float) for name in outs])
+        parts.append(pd.DataFrame.from_records([sensors.record(k, y[k]) for k in range(n_steps)]))
+    return pd.concat(parts, axis=1)
