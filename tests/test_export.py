@@ -61,6 +61,18 @@ def test_folder_layout(exported):
             assert z.read(f"resources/{name}") == (exported / name).read_bytes()
 
 
+def test_exported_files_are_statically_clean(exported):
+    """Exact initial dependencies, finite values, the OpenModelica annotation, no loop at initialisation."""
+    from fmi_static import fmu_problems, osp_problems, ssp_problems
+
+    problems = ssp_problems(exported / "paper_flow_control_mpc.ssp", te_s=1.0)
+    problems += osp_problems(exported / "OspSystemStructure.xml")
+    problems += [p for f in sorted(exported.glob("*.fmu")) for p in fmu_problems(f)]
+    assert problems == []
+    ssd = zipfile.ZipFile(exported / "paper_flow_control_mpc.ssp").read("SystemStructure.ssd").decode()
+    assert 'value="1e+300"' in ssd  # the MPC's soft limits are off: the finite stand-in for INF
+
+
 def test_osp_file_opens_in_libcosim_and_runs(exported):
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
@@ -131,7 +143,7 @@ def test_osp_and_ssp_describe_the_same_system(exported):
     assert plant["beta0"] == 1.0 and plant["k[1]"] == sc.plant.k_MPa_per_m3h[0]
     ctrl = comps["controller"][1]
     assert ctrl["mpc.prediction_horizon"] == 25 and ctrl["mpc.q_weight[3]"] == 0.5 and ctrl["u_start[2]"] == 0.0
-    assert ctrl["mpc.y_max[1]"] == np.inf  # no soft limit: INF written and read back
+    assert ctrl["mpc.y_max[1]"] == 1e300  # no soft limit: the finite stand-in for INF (FMI_INF)
 
 
 def test_disturbance_events_are_the_scenario_s_by_hand(exported):
@@ -198,6 +210,39 @@ def test_setpoint_fmu_boundary(tmp_path, fmu_run):
     assert any(s == 3 and "r[1] is an output and cannot be set" in m for s, m in run.logs)
     assert run.step(602.0, 1.0) == 2  # the refused call is reported by the next doStep
     assert run.step(602.0, 1.0) == 0 and run.get(*names) == list(sc.setpoints_at(603.0))
+
+
+def test_ground_valve_schedule_travels_in_the_system(tmp_path, fmu_run):
+    """A wave-code download (the ground valve's schedule) is an output of the source FMU wired to the plant's
+    ``beta0`` in both system files; the FMU gives the scenario's opening at every sampling instant."""
+    from fmi_static import ssp_problems
+
+    sc = load_scenario("paper_wavecode")
+    assert sc.ground_valve_changes and not sc.anomalies.any
+    system = export_system(sc, "pid", tmp_path / "wave")
+    link = (("setpoints", "beta0"), ("well", "beta0"))
+    assert link in _osp_system(system.folder / "OspSystemStructure.xml")[1]
+    with zipfile.ZipFile(system.folder / "paper_wavecode_pid.ssp") as z:
+        ssd = ET.fromstring(z.read("SystemStructure.ssd"))
+    ns = "{http://ssp-standard.org/SSP1/SystemStructureDescription}"
+    ssd_links = {((c.get("startElement"), c.get("startConnector")), (c.get("endElement"), c.get("endConnector")))
+                 for c in ssd.iter(f"{ns}Connection")}  # fmt: skip
+    assert link in ssd_links
+    assert ssp_problems(system.folder / "paper_wavecode_pid.ssp", te_s=sc.te_s) == []
+    run = fmu_run(path=system.folder / "WaterfloodSetpoints.fmu", name="wave")
+    seen = []
+    for k in range(sc.n_steps):
+        t = k * sc.te_s
+        seen.append(run.get("beta0")[0])
+        assert seen[-1] == sc.ground_valve_at(t), t
+        assert run.step(t, sc.te_s) == 0
+    assert sorted(set(seen)) == [0.8, 1.0]  # the download pulses the valve between 80 % and 100 %
+
+
+def test_a_constant_ground_valve_stays_a_start_value(exported):
+    """Without a schedule ``well.beta0`` is not connected: fmpy's SSP master would start it at 0 (closed)."""
+    comps, conns, _, _ = _osp_system(exported / "OspSystemStructure.xml")
+    assert not any(end == ("well", "beta0") for _, end in conns) and comps["well"][1]["beta0"] == 1.0
 
 
 def test_what_cannot_be_exported(tmp_path):
