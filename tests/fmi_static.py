@@ -95,6 +95,9 @@ def model_description_problems(root: ET.Element, where: str) -> list[str]:
         out += _numeric_problems(where, root.find("ModelVariables"), ("Real", "Integer"))
     outputs = {k for k, v in keys.items() if v.get("causality") == "output"}
     must_init = outputs | {k for k, v in keys.items() if v.get("causality") == "calculatedParameter"}
+    # FMI 3.0: an output that belongs to a clock (``clocks``) gets its value when its clock ticks, not in
+    # Initialization Mode, and is no initial unknown (the clocked controller FMUs)
+    must_init -= {k for k in outputs if fmi3 and keys[k].get("clocks")}
     listed_out = {e.get(key) for e in out_entries}
     listed_init = {e.get(key) for e in init_entries}
     if listed_out != outputs:

@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 from fmi_static import fmu_problems, initial_graph, initial_loop, model_description
+from native_controller_support import native_controller_fmus  # noqa: F401 - the fixture
 from native_support import native_fmus  # noqa: F401 - the fixture
 
 from controllers.config import ControllerConfig
@@ -154,15 +155,27 @@ def test_loop_check_finds_the_loop_of_fmus_without_dependencies():
 # every FMU we build
 # --------------------------------------------------------------------------------------------------------------
 @pytest.mark.fmu
-def test_every_fmu_we_build_is_statically_clean(built_fmu, controller_fmus_of, native_fmus, tmp_path):  # noqa: F811
+def test_every_fmu_we_build_is_statically_clean(
+    built_fmu,
+    controller_fmus_of,
+    native_fmus,  # noqa: F811
+    native_controller_fmus,  # noqa: F811
+    tmp_path,
+):
     from cosim.engines.source_fmu import build_setpoint_fmu
     from cosim.scenario import load_scenario
 
     fmus = [built_fmu, *controller_fmus_of("paper_flow_control").values(), *native_fmus.values()]
     fmus.append(build_setpoint_fmu(load_scenario("paper_flow_control"), tmp_path))
     assert len(fmus) == 8
+    fmus += list(native_controller_fmus.values())  # FMI 2.0, FMI 3.0 and the clocked FMI 3.0 controllers
     problems = [p for f in fmus for p in fmu_problems(f)]
     assert problems == []
+    # the native controllers declare the pythonfmu controllers' dependencies, by name
+    for (kind, version), fmu in native_controller_fmus.items():
+        if version == "2" and kind in ("pid", "mpc", "cascade", "fusion"):
+            python_fmu = controller_fmus_of("paper_flow_control")[kind]
+            assert initial_graph(model_description(fmu))[0] == initial_graph(model_description(python_fmu))[0]
     # the plant's three builds declare the same dependencies, by name
     python_deps = initial_graph(model_description(built_fmu))[0]
     assert initial_graph(model_description(native_fmus["2"]))[0] == python_deps

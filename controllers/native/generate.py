@@ -32,7 +32,14 @@ from fmu_plant._version import __version__
 from fmu_plant.fmi.model_description import fmi_double, unit_definitions
 
 from ..factory import build_controller
-from ..fmu_variables import MODEL_IDENTIFIERS, PARTS, VarSpec, config_from_values, variable_table
+from ..fmu_variables import (
+    MODEL_IDENTIFIERS,
+    PARTS,
+    VarSpec,
+    config_from_values,
+    initial_dependencies,
+    variable_table,
+)
 from ..model import MatrixModel
 from ..mpc import MPC
 
@@ -443,8 +450,11 @@ def model_description_fmi2(g: Generated, sources: Sequence[str], description: st
     for idx in outputs:
         ET.SubElement(out_el, "Unknown", {"index": str(idx), "dependencies": ""})
     init = ET.SubElement(ms, "InitialUnknowns")
+    index = {s.name: idx for idx, s in enumerate(g.specs, start=1)}
+    deps = initial_dependencies(g.kind, g.n_loops)  # the same table as the pythonfmu controller FMUs
     for idx in sorted(outputs + calculated):
-        ET.SubElement(init, "Unknown", {"index": str(idx)})
+        listed = " ".join(str(i) for i in sorted({index[d] for d in deps[g.specs[idx - 1].name]}))
+        ET.SubElement(init, "Unknown", {"index": str(idx), "dependencies": listed})
     return _pretty(root)
 
 
@@ -543,8 +553,11 @@ def model_description_fmi3(g: Generated, description: str, stop_time: float, sch
     ms = ET.SubElement(root, "ModelStructure")
     for vr in outputs:
         ET.SubElement(ms, "Output", {"valueReference": str(vr), "dependencies": ""})
+    deps = initial_dependencies(g.kind, g.n_loops)
+    vr_of = {s.name: vr for vr, s in enumerate(g.specs)}
     for vr in initial:
-        ET.SubElement(ms, "InitialUnknown", {"valueReference": str(vr)})
+        listed = " ".join(str(v) for v in sorted({vr_of[d] for d in deps[g.specs[vr].name]}))
+        ET.SubElement(ms, "InitialUnknown", {"valueReference": str(vr), "dependencies": listed})
     return _pretty(root)
 
 
