@@ -242,7 +242,8 @@ def controller_cases(kind: str) -> list[Case]:
         )
     )
     # --- SIGINT inside a sample: the step is atomic --------------------------------------------------------------
-    hook = f"{PACKAGE}.mpc:MPC._solve_qp" if has_mpc else f"{PACKAGE}.pid:PID.step"
+    # a function every sample calls (the MPC's QP is skipped where its closed form meets every bound)
+    hook = f"{PACKAGE}.mpc:MPC._step" if has_mpc else f"{PACKAGE}.pid:PID.step"
     steps = [*_start(), Step("set", ("r[1]", 3.0)), Step("exit"), Step("step", (0.0, 1.0)), Step("get", U)]
     steps += [Step("get_state", ("before",)), Step("step", (1.0, 3.0)), Step("get", U)]
     after = len(steps) - 1  # three samples later
