@@ -26,7 +26,7 @@ Q = ["q[1]", "q[2]", "q[3]"]
 
 
 #: builds and simulates the container in a child process: FMUContainer's binary loads the embedded pythonfmu
-#: FMUs into the process, and in a process that has loaded other builds of them before (the test session) it
+#: FMUs into the process, and in a process that has loaded other builds of them before (the test run) it
 #: crashed in fmi2Instantiate; a fresh process runs it every time
 _CHILD = """
 import sys
