@@ -704,10 +704,10 @@ def _checksum(key: str, content: dict[str, Any]) -> str:
     return hashlib.sha256(f"{key}\n{body}".encode()).hexdigest()
 
 
-def _read_cached(path: Path, n: int) -> WeightAnalysis | None:
-    """The cached analysis of the entry ``path`` (named by its key), or None: unreadable, of another format,
-    another key (a file renamed or copied), or a content that does not match its checksum (a hand-edited file
-    is never taken as optimal); such an entry is recomputed and rewritten."""
+def read_cache_entry(path: Path) -> dict[str, Any] | None:
+    """The content of the cache entry ``path`` (named by its key), or None: unreadable, another key (a file
+    renamed or copied), or a content that does not match its checksum (a hand-edited file is never taken as a
+    result); such an entry is recomputed and rewritten. The caller checks the format and the values."""
     try:
         with open(path, encoding="utf-8") as f:
             d = json.load(f)
@@ -715,26 +715,37 @@ def _read_cached(path: Path, n: int) -> WeightAnalysis | None:
         return None  # unreadable or corrupt: recomputed (and rewritten)
     if not isinstance(d, dict) or d.get("key") != path.stem or d.get("checksum") != _checksum(path.stem, d):
         return None
-    return _from_json(d, n)
+    return d
 
 
-def _write_cached(path: Path, wa: WeightAnalysis) -> None:
-    """Write the file whole or not at all (a temporary file in the same folder, renamed into place), with its
-    key (the file's name) and the checksum of key and content."""
+def write_cache_entry(path: Path, content: dict[str, Any]) -> None:
+    """Write the cache entry whole or not at all (a temporary file in the same folder, renamed into place), with
+    its key (the file's name) and the checksum of key and content; a folder that cannot be written only means
+    no disk cache."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent)
         try:
-            content = {**_to_json(wa), "key": path.stem}
-            content["checksum"] = _checksum(path.stem, content)
+            entry = {**content, "key": path.stem}
+            entry["checksum"] = _checksum(path.stem, entry)
             with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(content, f)
+                json.dump(entry, f)
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
     except OSError:
         pass  # a folder that cannot be written: no disk cache
+
+
+def _read_cached(path: Path, n: int) -> WeightAnalysis | None:
+    """The cached analysis of the entry ``path``, or None (:func:`read_cache_entry`, then the values)."""
+    d = read_cache_entry(path)
+    return None if d is None else _from_json(d, n)
+
+
+def _write_cached(path: Path, wa: WeightAnalysis) -> None:
+    write_cache_entry(path, _to_json(wa))
 
 
 def clear_weight_cache(disk: bool = False) -> None:

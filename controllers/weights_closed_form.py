@@ -53,10 +53,7 @@ exact one (tests check both the reduction and this limit).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -64,7 +61,15 @@ from typing import Any
 import numpy as np
 
 from .exceptions import ControllerSettingsError
-from .weights import _cache_key, _cache_mode, _Responses, cache_dir, first_peak_overshoot
+from .weights import (
+    _cache_key,
+    _cache_mode,
+    _Responses,
+    cache_dir,
+    first_peak_overshoot,
+    read_cache_entry,
+    write_cache_entry,
+)
 
 __all__ = [
     "ClosedFormAnalysis",
@@ -447,10 +452,12 @@ def _cf_to_json(cf: ClosedFormAnalysis) -> dict[str, Any]:
 
 
 def _read_cf(path: Path, n: int) -> ClosedFormAnalysis | None:
-    """The analysis of a cache file, or None if it cannot be read or is not a valid one for n loops."""
+    """The analysis of a cache file, or None if it cannot be read, does not match its key and checksum
+    (:func:`controllers.weights.read_cache_entry`) or is not a valid one for n loops."""
+    d = read_cache_entry(path)
+    if d is None:
+        return None
     try:
-        with open(path, encoding="utf-8") as f:
-            d = json.load(f)
         if d["format"] != _CF_FORMAT:
             return None
         J = np.array(d["objective"], dtype=float)
@@ -468,7 +475,7 @@ def _read_cf(path: Path, n: int) -> ClosedFormAnalysis | None:
             tol=float(d["tol"]),
             structure=str(d["structure"]),
         )
-    except (OSError, ValueError, UnicodeDecodeError, KeyError, TypeError, IndexError):
+    except (ValueError, KeyError, TypeError, IndexError):
         return None
     ok = (
         cf.weights.shape == (n,)
@@ -481,19 +488,7 @@ def _read_cf(path: Path, n: int) -> ClosedFormAnalysis | None:
 
 
 def _write_cf(path: Path, cf: ClosedFormAnalysis) -> None:
-    """Write the file whole or not at all; a folder that cannot be written only means no disk cache."""
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(_cf_to_json(cf), f)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-    except OSError:
-        pass
+    write_cache_entry(path, _cf_to_json(cf))
 
 
 def replace_tolerance(config: Any, tol: float) -> Any:

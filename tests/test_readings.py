@@ -8,6 +8,7 @@ tolerance's boundary (``sigma <= tol`` is overshoot-free)."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import re
 from types import SimpleNamespace
@@ -333,6 +334,10 @@ def test_closed_form_cache_round_trip(lin1, tmp_path, monkeypatch):
         again.objective[np.isfinite(first.objective)], first.objective[np.isfinite(first.objective)]
     )
     assert again.reduced == first.reduced and again.rule == first.rule
+    data = json.loads(files[0].read_text(encoding="utf-8"))
+    data["weights"] = [0.5]  # a plausible hand edit fails the checksum of key and content, as the optimal ones
+    files[0].write_text(json.dumps(data), encoding="utf-8")
+    assert wcf._read_cf(files[0], 1) is None
     files[0].write_text("{ not json", encoding="utf-8")  # a corrupt file is recomputed
     monkeypatch.setattr(wcf, "_CF_MEMO", {})
     np.testing.assert_array_equal(closed_form_weights(lin1, CFG1, points=6).weights, first.weights)
