@@ -14,14 +14,13 @@ import math
 import os
 import shutil
 import tempfile
-import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from fmu_plant.native.build import PLATFORMS, NativeBuildError, compile_library, fat_macho
+from fmu_plant.native.build import PLATFORMS, NativeBuildError, compile_library, fat_macho, write_fmu_archive
 
 from ..config import ControllerConfig
 from ..exceptions import ControllerSettingsError
@@ -190,16 +189,5 @@ def build_native_controller_fmu(
                 )
             md = model_description_fmi3(g, description, float(stop_time), scheduled)
             (stage / "buildDescription.xml").write_bytes(build_description(kind, sources))
-        tmp_fmu = out_path.parent / f".{out_path.name}.tmp"
-        try:
-            with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
-                z.writestr("modelDescription.xml", md)
-                for arc, path in binaries.items():
-                    z.write(path, arc)
-                for f in sorted(stage.iterdir()):
-                    z.write(f, f"sources/{f.name}")
-            os.replace(tmp_fmu, out_path)
-        finally:
-            if tmp_fmu.exists():
-                tmp_fmu.unlink()
+        write_fmu_archive(out_path, md, binaries, stage)
     return out_path

@@ -48,6 +48,7 @@ __all__ = [
     "fat_macho",
     "native_fmu_name",
     "source_dir",
+    "write_fmu_archive",
 ]
 
 FMI_VERSIONS = ("2", "3")
@@ -113,6 +114,24 @@ def compile_library(sources: Path, files: Sequence[str], target: str, out: Path,
     if proc.returncode != 0 or not out.is_file():
         raise NativeBuildError(f"compiling the plant for {target} failed:\n{' '.join(cmd)}\n{proc.stdout}{proc.stderr}")
     return out
+
+
+def write_fmu_archive(out_path: Path, model_description: str | bytes, binaries: dict[str, Path], sources: Path) -> None:
+    """Write the FMU ``out_path`` whole or not at all: ``modelDescription.xml``, the ``binaries`` (archive name ->
+    file) and every file of the folder ``sources`` under ``sources/``, zipped to a temporary name beside it and
+    renamed into place."""
+    tmp_fmu = out_path.parent / f".{out_path.name}.tmp"
+    try:
+        with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("modelDescription.xml", model_description)
+            for arc, path in binaries.items():
+                z.write(path, arc)
+            for f in sorted(sources.iterdir()):
+                z.write(f, f"sources/{f.name}")
+        os.replace(tmp_fmu, out_path)
+    finally:
+        if tmp_fmu.exists():
+            tmp_fmu.unlink()
 
 
 def fat_macho(thin: Sequence[Path], out: Path) -> Path:
@@ -201,18 +220,7 @@ def build_native_fmu(
             (stage / "buildDescription.xml").write_bytes(build_description(sources))
         for junk in stage.glob("*.o"):
             junk.unlink()
-        tmp_fmu = out_path.parent / f".{out_path.name}.tmp"
-        try:
-            with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
-                z.writestr("modelDescription.xml", md)
-                for arc, path in binaries.items():
-                    z.write(path, arc)
-                for f in sorted(stage.iterdir()):
-                    z.write(f, f"sources/{f.name}")
-            os.replace(tmp_fmu, out_path)
-        finally:
-            if tmp_fmu.exists():
-                tmp_fmu.unlink()
+        write_fmu_archive(out_path, md, binaries, stage)
     return out_path
 
 
