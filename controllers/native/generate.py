@@ -163,7 +163,9 @@ def _mpc_design(mpc: MPC) -> tuple[list[str], list[str]]:
         _array("double", "wc_K", mpc._K),
         _array("double", "wc_AtQ", mpc._AtQ),
         _array("double", "wc_A", mpc.A),
-        _array("double", "wc_aN", mpc._aN),
+        # a_N (Eq. 19) by columns: wc_aN_cols[(i * n + j) * Nm + m] = a_N[i * Nm + m, j], so that the prediction
+        # update runs over the horizon with unit stride
+        _array("double", "wc_aN_cols", np.asarray(mpc._aN).reshape(n, Nm, n).transpose(0, 2, 1)),
         _array("double", "wc_mpc_umin", mpc.u_min),
         _array("double", "wc_mpc_umax", mpc.u_max),
         _array("double", "wc_h", mpc.h),

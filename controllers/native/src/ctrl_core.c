@@ -42,8 +42,16 @@ typedef struct {
 } pid_run;
 
 #if WC_HAS_MPC
+#if WC_NM < WC_P
+#error "the model horizon must be at least the prediction horizon (controllers/mpc.py checks it)"
+#endif
+/* The prediction of loop i over the model horizon is a ring: element j (y~(k + j), j = 0 .. Nm - 1) is at
+ * pred[i * Nm + (head + j) % Nm]. The shift of Eq. 19 moves `head` one place on instead of copying Nm values per
+ * loop; the free response is kept for the first P elements only (the QP, the soft rows and the planned outputs
+ * read no other), and the prediction update writes the rest in the same pass. */
 typedef struct {
-    double pred[N * WC_NM], free_[N * WC_NM], planned[N * WC_P];
+    double pred[N * WC_NM], free_[N * WC_P], planned[N * WC_P];
+    long long head; /* 0 .. Nm - 1 (no padding in the state) */
     double u_applied[N], u_before[N], u_m[N];
     double o_err[N], o_du_cf[N];
     double status, iters, fallback, active;
@@ -301,9 +309,10 @@ static void mpc_reset(mpc_run *m, const double *u0, const double *y0) {
         m->u_applied[i] = clip(u0[i], wc_mpc_umin[i], wc_mpc_umax[i]);
         m->u_before[i] = m->u_applied[i];
         m->u_m[i] = m->u_applied[i];
-        for (int j = 0; j < WC_NM; j++) m->pred[i * WC_NM + j] = m->free_[i * WC_NM + j] = y0[i];
-        for (int p = 0; p < WC_P; p++) m->planned[i * WC_P + p] = y0[i];
+        for (int j = 0; j < WC_NM; j++) m->pred[i * WC_NM + j] = y0[i];
+        for (int p = 0; p < WC_P; p++) m->free_[i * WC_P + p] = m->planned[i * WC_P + p] = y0[i];
     }
+    m->head = 0;
     m->status = m->iters = m->fallback = m->active = 0.0;
 }
 
@@ -345,19 +354,53 @@ static int qp_solve(scratch *w, int *flag, int *iters) {
     return 1;
 }
 
+/* out[t] = (out[t] + he) + (a[t] d[0] + a[Nm + t] d[1] + ... + a[(N - 1) Nm + t] d[N - 1]) for t < len, the sum
+ * left to right: the same operations element by element, two elements at a time where the compiler has vector
+ * types (SSE2, NEON: IEEE arithmetic lane by lane, the same numbers), one at a time otherwise */
+static void update_run(double *out, const double *a, int len, double he, const double *d) {
+    int t = 0;
+#if defined(__GNUC__)
+    typedef double v2d __attribute__((vector_size(16)));
+    const v2d hv = {he, he};
+    v2d dv[N];
+    for (int jj = 0; jj < N; jj++) dv[jj] = (v2d){d[jj], d[jj]};
+    for (; t + 2 <= len; t += 2) {
+        v2d x, s, av;
+        memcpy(&av, a + t, sizeof av);
+        s = av * dv[0];
+        for (int jj = 1; jj < N; jj++) {
+            memcpy(&av, a + jj * WC_NM + t, sizeof av);
+            s += av * dv[jj];
+        }
+        memcpy(&x, out + t, sizeof x);
+        x = (x + hv) + s;
+        memcpy(out + t, &x, sizeof x);
+    }
+#endif
+    for (; t < len; t++) {
+        double s = a[t] * d[0];
+        for (int jj = 1; jj < N; jj++) s += a[jj * WC_NM + t] * d[jj];
+        out[t] = (out[t] + he) + s;
+    }
+}
+
 static void mpc_sample(wc_ctrl *c, mpc_run *m, const double *y, const double *r, double *u_out) {
-    enum { NP = N * WC_P, NNM = N * WC_NM };
+    enum { NP = N * WC_P };
     scratch *w = &c->w;
     double e[N], *dev = w->dev, *du_cf = w->du_cf, *du = w->du;
-    /* 1-2. error feedback (Eq. 18) and shift (Eq. 19) */
+    /* 1-2. error feedback (Eq. 18) and shift (Eq. 19): the free response y~(k + 1 + p) + h e (the last element
+     * repeated), for the first P elements; the rest is written with the prediction update below */
+    const int head = (int)m->head;
+    double he[N];
     for (int i = 0; i < N; i++) {
-        double *pred = m->pred + i * WC_NM, *fr = m->free_ + i * WC_NM;
-        e[i] = y[i] - pred[0];
-        if (WC_NM > 1) {
-            for (int j = 0; j < WC_NM - 1; j++) fr[j] = pred[j + 1] + wc_h[i] * e[i];
-            fr[WC_NM - 1] = fr[WC_NM - 2];
-        } else {
-            fr[0] = pred[0] + e[i];
+        const double *pred = m->pred + i * WC_NM;
+        double *fr = m->free_ + i * WC_P;
+        e[i] = y[i] - pred[head];
+        he[i] = WC_NM > 1 ? wc_h[i] * e[i] : e[i];
+        for (int p = 0; p < WC_P; p++) {
+            int j = p + 1 < WC_NM ? p + 1 : WC_NM - 1;
+            int slot = head + j < WC_NM ? head + j : head + j - WC_NM;
+            fr[p] = pred[slot] + he[i];
         }
         for (int p = 0; p < WC_P; p++) dev[i * WC_P + p] = r[i] - fr[p];
     }
@@ -385,10 +428,10 @@ static void mpc_sample(wc_ctrl *c, mpc_run *m, const double *y, const double *r,
             double b;
             if (kind <= 1) {
                 int i = idx / WC_P, p = idx % WC_P;
-                b = (kind == 0 ? wc_ymin[i] : wc_ymax[i]) - m->free_[i * WC_NM + p];
+                b = (kind == 0 ? wc_ymin[i] : wc_ymax[i]) - m->free_[i * WC_P + p];
             } else {
                 double sum = 0.0;
-                for (int i = 0; i < N; i++) sum += m->free_[i * WC_NM + idx];
+                for (int i = 0; i < N; i++) sum += m->free_[i * WC_P + idx];
                 b = (kind == 2 ? WC_QMIN : WC_QMAX) - sum;
             }
             if (kind == 0 || kind == 2) l[row] = b, u[row] = QP_INF;
@@ -436,13 +479,27 @@ static void mpc_sample(wc_ctrl *c, mpc_run *m, const double *y, const double *r,
     for (int q = 0; q < NP; q++) {
         double s = 0.0;
         for (int a = 0; a < WC_NU; a++) s += wc_A[q * WC_NU + a] * du[a];
-        m->planned[q] = m->free_[(q / WC_P) * WC_NM + q % WC_P] + s;
+        m->planned[q] = m->free_[q] + s;
     }
-    for (int q = 0; q < NNM; q++) {
-        double s = 0.0;
-        for (int j = 0; j < N; j++) s += wc_aN[q * N + j] * dua[j];
-        m->pred[q] = m->free_[q] + s;
+    /* the shift and the update in one pass over each ring: the new element j, (y~(k + 1 + j) + h e) + a_N,j du
+     * (the same operations in the same order as free, then pred = free + a_N du), goes to the slot of the old
+     * element j + 1; the new last element (the old last one, repeated) to the slot of the old first one */
+    const int next = head + 1 < WC_NM ? head + 1 : 0;
+    for (int i = 0; i < N; i++) {
+        double *pred = m->pred + i * WC_NM;
+        const double *a = wc_aN_cols + i * N * WC_NM;
+        const double last = pred[head > 0 ? head - 1 : WC_NM - 1];
+        /* the old elements 1 .. Nm - 1 sit in the slots next .. Nm - 1 and then 0 .. head - 1 */
+        int lo[2] = {next, 0}, hi[2] = {next > 0 ? WC_NM : 0, head};
+        int j0 = 0;
+        for (int seg = 0; seg < 2; seg++) {
+            update_run(pred + lo[seg], a + j0, hi[seg] - lo[seg], he[i], dua);
+            j0 += hi[seg] - lo[seg];
+        }
+        pred[head] = last;
+        update_run(pred + head, a + WC_NM - 1, 1, he[i], dua);
     }
+    m->head = next;
     memcpy(m->u_before, m->u_applied, sizeof m->u_before);
     memcpy(m->u_applied, m->u_m, sizeof m->u_applied);
     m->status = status;
@@ -830,6 +887,9 @@ static const char *invalid(const wc_state *st) {
     if (st->size != sizeof(wc_state)) return "a state of another build of this FMU (its size differs)";
     if (st->checksum != fnv1a((const unsigned char *)&st->s, sizeof st->s)) return "the state is corrupted (checksum)";
     if (st->s.phase < INSTANTIATED || st->s.phase > TERMINATED) return "the state is corrupted (phase)";
+#if WC_HAS_MPC
+    if (st->s.mpc.head < 0 || st->s.mpc.head >= WC_NM) return "the state is corrupted (prediction index)";
+#endif
     return NULL;
 }
 
