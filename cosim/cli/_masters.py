@@ -25,6 +25,7 @@ class OtherMasters:
         self.controller_fmu = controller_fmu
         self.engine = engine
         self.fmu_kind = fmu_kind
+        self.native = False
 
     @property
     def active(self) -> bool:
@@ -37,7 +38,8 @@ class OtherMasters:
             return f"plant {'in-process' if fmu is None else fmu}"
         from ..engines import ENGINES
 
-        return f"the exported FMU system in {self.engine} ({ENGINES[self.engine].module})"
+        what = "the exported native (C) FMU system" if self.native else "the exported FMU system"
+        return f"{what} in {self.engine} ({ENGINES[self.engine].module})"
 
     def lines(self, sc: Scenario) -> list[str]:
         """The lines of the run's header about the controller FMU and the coupling."""
@@ -63,7 +65,7 @@ class OtherMasters:
             from ..engines import run_engine
 
             w = None if weights is None else list(weights.weights)
-            return run_engine(sc, self.engine, kinds, progress, self.controller_fmu, w)
+            return run_engine(sc, self.engine, kinds, progress, self.controller_fmu, w, self.native)
         from ..master import run_scenario
 
         return run_scenario(sc, kinds, fmu=fmu, progress=progress, controller_fmu=self.controller_fmu)
@@ -140,7 +142,10 @@ def check_other_masters(
             raise CliError("--weights and --controller-fmu: the FMU's parameters fusion.weights[i] are its weights")
         kinds = [kind]
         other.controller_fmu, other.fmu_kind = path, kind
+    if getattr(args, "native", False) and not args.engine:
+        raise CliError("--native chooses the FMUs of the system --engine runs: add --engine libcosim, ssp or ecos")
     if args.engine:
         _check_engine(args.engine, sc, kinds)
         other.engine = args.engine
+        other.native = bool(getattr(args, "native", False))
     return sc, kinds, other

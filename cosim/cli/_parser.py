@@ -172,6 +172,11 @@ def _add_other_master_options(r: Parser) -> None:
         default=None,
         help="run the exported FMU system in another master: libcosim (OSP), ssp (fmpy's SSP master), ecos",
     )
+    r.add_argument(
+        "--native",
+        action="store_true",
+        help="with --engine: the exported system of Python-free FMUs (native plant, controller, set-point source)",
+    )
 
 
 def _add_export_parser(sub: _Sub, debug: Parser) -> None:
@@ -186,6 +191,11 @@ def _add_export_parser(sub: _Sub, debug: Parser) -> None:
     e.add_argument("--controller-fmu", default=None, metavar="FILE", help="use this controller FMU (default: built)")
     e.add_argument("--weights", type=float_list, default=None, help="fusion weights of the built controller FMU")
     e.add_argument("--duration", type=float, default=None, help="override the scenario duration, s (whole samples)")
+    e.add_argument(
+        "--native",
+        action="store_true",
+        help="Python-free FMUs: the native plant, controller and set-point source (C, FMI 2.0, built for linux64)",
+    )
     e.set_defaults(func=cmd_export)
 
 

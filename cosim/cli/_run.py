@@ -218,8 +218,9 @@ def cmd_export(args: argparse.Namespace, outcome: Outcome) -> int:
     from ..engines.export import export_system
 
     kind = args.controller
-    system = export_system(sc, kind, out, controller_fmu, weights)
-    print(f"exported {sc.name} with the {kind} controller into {out} (te = {sc.te_s:g} s, {sc.duration_s:g} s):")
+    system = export_system(sc, kind, out, controller_fmu, weights, native=args.native)
+    what = " (native C FMUs, no Python)" if args.native else ""
+    print(f"exported {sc.name} with the {kind} controller{what} into {out} (te = {sc.te_s:g} s, {sc.duration_s:g} s):")
     for name in sorted(p.name for p in out.iterdir() if not p.name.startswith(".")):
         print(f"  {name}")
     print(

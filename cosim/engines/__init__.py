@@ -112,11 +112,13 @@ def run_engine(
     progress: Callable[[str, int], None] | None = None,
     controller_fmu: str | Path | None = None,
     weights=None,
+    native: bool = False,
 ) -> list[RunResult]:
     """Export the closed loop of each controller kind (into a temporary folder) and run it in ``engine``.
 
     ``controller_fmu`` (one kind only) uses that controller FMU instead of building one; ``weights`` are the
-    fusion weights of a built fusion FMU (default: the scenario's).
+    fusion weights of a built fusion FMU (default: the scenario's); ``native`` exports the Python-free FMUs
+    (:func:`cosim.engines.export.export_system`).
     """
     why = engine_available(engine)
     if why:
@@ -130,7 +132,7 @@ def run_engine(
         # the exported system too lies under a plain path (the engines' system files refer to it by URI)
         with plain_tempdir(), tempfile.TemporaryDirectory(prefix=f"wf_{engine}_{kind}_") as tmp:
             w = weights if kind == "fusion" else None
-            system = export_system(scenario, kind, Path(tmp) / "system", controller_fmu, w)
+            system = export_system(scenario, kind, Path(tmp) / "system", controller_fmu, w, native)
             cb = (lambda k, kind=kind: progress(kind, k)) if progress else None
             results.append(run_exported(scenario, engine, system, cb))
     return results

@@ -22,6 +22,11 @@ connects outputs to inputs only (libcosim refuses a parameter as a connection ta
 connections for initialisation only), so no FMU can drive them: they are events of the master itself
 (libcosim's scenario file, Ecos' scenario actions; fmpy's SSP master has none, see :mod:`cosim.engines.fmpy_ssp`).
 
+``native=True`` (``waterflood export --native``) writes the same system with Python-free FMUs under the same
+names: the native plant (:mod:`fmu_plant.native`, FMI 2.0), the native controller (:mod:`controllers.native`,
+FMI 2.0; the cascade and the fusion with the paper structure and a static decoupler or none) and the native
+set-point source (:mod:`cosim.engines.native_source`), each built for linux64 with the system C compiler.
+
 Only what every engine can reproduce is exported: a scenario with sampling anomalies is refused (the anomalies
 live in our master, between the plant and the controller; a sampling-channel FMU is not built yet). The folder
 is written whole or not at all.
@@ -100,6 +105,35 @@ def _build_controller_fmu(scenario: Scenario, kind: str, out_dir: Path, weights=
     return Path(build_scenario_fmus(scenario, out_dir, [kind], weights)[kind])
 
 
+def _build_native(
+    scenario: Scenario, kind: str, at_rest, plant: Path, ctrl: Path | None, setpoints: Path, weights
+) -> None:
+    """The native plant, controller (unless ``ctrl`` is None: a given FMU) and set-point source of the system."""
+    from controllers.native import NATIVE_KINDS, NativeBuildError, build_native_controller_fmu
+    from fmu_plant.native import build_native_fmu
+
+    from ..controller_fmus import scenario_fmu_spec
+    from .native_source import build_native_source_fmu
+    from .native_source.build import scenario_signals
+
+    if ctrl is not None and kind not in NATIVE_KINDS:
+        raise CosimError(f"a native controller FMU is one of {list(NATIVE_KINDS)}, got {kind!r}")
+    try:
+        build_native_fmu(plant.parent, at_rest, "2", micro_step_s=scenario.te_s / 10.0, name=plant.name)
+        if ctrl is not None:
+            spec = scenario_fmu_spec(scenario, [kind], weights if kind == "fusion" else None)
+            build_native_controller_fmu(
+                kind, spec.model, spec.config, ctrl.parent, u_start=spec.u_start, y_start=spec.y_start,
+                r_start=spec.r_start, sample_tolerance=spec.sample_tolerance, source=spec.source,
+                stop_time=spec.stop_time, name=ctrl.name,
+            )  # fmt: skip
+        # the one place that says which signals the source has (the set-points and the ground valve)
+        signals = scenario_signals(scenario)
+        build_native_source_fmu(signals, scenario.te_s, setpoints, stop_time=scenario.duration_s)
+    except (NativeBuildError, ValueError) as exc:
+        raise CosimError(f"the native FMUs of {scenario.name} could not be built: {exc}") from None
+
+
 def _units() -> dict[str, dict[str, float]]:
     return {name: base for name, base in UNITS.items() if base is not None}
 
@@ -110,6 +144,7 @@ def export_system(
     out: str | os.PathLike,
     controller_fmu: str | os.PathLike | None = None,
     weights=None,
+    native: bool = False,
 ) -> ExportedSystem:
     """Write the closed loop of ``scenario`` with the ``kind`` controller into the folder ``out``.
 
@@ -126,6 +161,9 @@ def export_system(
         for the scenario.
     weights : sequence of float, optional
         Fusion weights of the built controller FMU (default: the scenario's, optimal or configured).
+    native : bool
+        Python-free FMUs: the native plant, controller and set-point source (FMI 2.0, C; see the module
+        docstring); a given ``controller_fmu`` is used as it is.
     """
     if controller_fmu is not None and weights is not None:
         raise CosimError("weights are for a built controller FMU; a given one has its own (fusion.weights[i])")
@@ -149,16 +187,21 @@ def export_system(
         at_rest = scenario.plant.replace(
             beta_init=tuple(scenario.initial_openings), beta0_init=float(scenario.ground_valve)
         )
-        build_fmu(folder, at_rest, micro_step_s=scenario.te_s / 10.0)
         ctrl = stage.path(controller_fmu_name(kind))
+        setpoints = stage.path(SETPOINT_FMU_NAME)
+        if native:
+            _build_native(
+                scenario, kind, at_rest, plant, None if controller_fmu is not None else ctrl, setpoints, weights
+            )
+        else:
+            build_fmu(folder, at_rest, micro_step_s=scenario.te_s / 10.0)
+            build_setpoint_fmu(scenario, folder)
         if controller_fmu is not None:
             shutil.copyfile(controller_fmu, ctrl)
-        else:
+        elif not native:
             built = _build_controller_fmu(scenario, kind, folder, weights)
             if built != ctrl:
                 os.replace(built, ctrl)
-        setpoints = stage.path(SETPOINT_FMU_NAME)
-        build_setpoint_fmu(scenario, folder)
         spec = system_spec(scenario, kind, plant, ctrl, setpoints)
         stage.path(OSP_FILE).write_bytes(osp_document(spec))
         stage.path(EVENTS_FILE).write_bytes(events_document(spec))
@@ -168,6 +211,7 @@ def export_system(
             "scenario": scenario.name,
             "scenario_file": Path(scenario.source).name,
             "controller": kind,
+            "native": bool(native),
             "te_s": spec.te_s,
             "stop_s": spec.stop_s,
             "n_layers": spec.n_layers,
