@@ -3,7 +3,7 @@
 ``fmus[(kind, variant)]``: variant "2" (FMI 2.0), "3" (FMI 3.0 co-simulation), "3-clocked" (FMI 3.0 Scheduled
 Execution); ``fmus[("mpc-limits", "2")]`` is the MPC with a binding rate bound and soft upper flow limits (the QP
 path). Under ``make test-native-sanitize`` (WATERFLOOD_NATIVE_SANITIZE=1) the linux64 binaries are built with
--fsanitize=address,undefined and only the FMI 2.0 ones are built.
+-fsanitize=address,undefined and only the FMI 2.0 ones and the FMI 3.0 co-simulation ones are built.
 """
 
 from __future__ import annotations
@@ -40,7 +40,9 @@ def _build(folder: Path) -> dict[tuple[str, str], Path]:
     kw = dict(u_start=spec.u_start, y_start=spec.y_start, r_start=spec.r_start, source=f"scenario {SCENARIO}")
     kw["sanitize"] = SANITIZE
     out = {(k, "2"): build_native_controller_fmu(k, spec.model, spec.config, folder, **kw) for k in KINDS}
-    if SANITIZE:
+    if SANITIZE:  # the FMI 3.0 co-simulation FMUs of the C host's fault tables too
+        for k in FMI3_KINDS:
+            out[(k, "3")] = build_native_controller_fmu(k, spec.model, spec.config, folder, fmi="3", **kw)
         return out
     out[("mpc-limits", "2")] = build_native_controller_fmu(
         "mpc", spec.model, constrained(spec.config), folder, name="MPCController-limits.fmu", **kw

@@ -887,8 +887,21 @@ static const char *invalid(const wc_state *st) {
     if (st->size != sizeof(wc_state)) return "a state of another build of this FMU (its size differs)";
     if (st->checksum != fnv1a((const unsigned char *)&st->s, sizeof st->s)) return "the state is corrupted (checksum)";
     if (st->s.phase < INSTANTIATED || st->s.phase > TERMINATED) return "the state is corrupted (phase)";
+    /* what the runtime indexes, counts or converts with: checked, so that a state that passes the checksum but
+     * was altered cannot make the runtime read out of bounds, overflow a counter or convert NaN to an integer */
+    const persist *s = &st->s;
+    if ((s->setup_done | s->built | s->started) & ~1) return "the state is corrupted (flags)";
+    if (!isfinite(s->t_start) || !isfinite(s->t_now)) return "the state is corrupted (time)";
+    if (s->k_next < 0 || s->k_next > (1ll << 52) || s->samples < 0 || s->samples > (1ll << 52))
+        return "the state is corrupted (sample count)";
+    for (int k = 0; k < WC_NVARS; k++) {
+        double x = s->values[k];
+        if (isnan(x)) return "the state is corrupted (a value is NaN)";
+        if (wc_vars[k].type == WC_INTEGER && !(x >= -2147483648.0 && x <= 2147483647.0 && x == floor(x)))
+            return "the state is corrupted (an Integer value)";
+    }
 #if WC_HAS_MPC
-    if (st->s.mpc.head < 0 || st->s.mpc.head >= WC_NM) return "the state is corrupted (prediction index)";
+    if (s->mpc.head < 0 || s->mpc.head >= WC_NM) return "the state is corrupted (prediction index)";
 #endif
     return NULL;
 }
