@@ -19,6 +19,13 @@ whole run from instantiation to free, best and mean of ``--repeat`` passes, agai
 ``io_delay_samples = 1`` (``run_controller`` with the in-process plant and controller: the loop's wall time and
 the whole call with the plant's start), and the largest difference of the openings, flows and pump head of the two
 (relative to max(1, |value|)).
+
+And the same closed loop in libcosim (``--no-libcosim`` skips it; needs libcosimpy): the system ``waterflood export
+--native`` writes (native plant, the native controller FMU of the C master's run, the native set-point source;
+FMI 2.0, no Python in any FMU) run by libcosim's fixed-step master through libcosimpy, observing the columns of our
+results table: the stepping loop's wall time (best of ``--repeat``) and the whole run (the execution created from
+OspSystemStructure.xml, the FMUs loaded and instantiated, the samples read back), against our master's loop and the
+C master, and the largest difference of the same columns from our master's run.
 """
 
 from __future__ import annotations
@@ -53,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
         help="MPC with a rate bound of 0.02 per sample and soft upper flow limits 2.1, 2.6, 3.8 m3/h (the QP path: a "
         "limit is active in about 40 %% of the samples)",
     )
-    ap.add_argument("--no-loop", action="store_true", help="skip the closed loop in the C master")
+    ap.add_argument("--no-loop", action="store_true", help="skip the closed loops (the C master and libcosim)")
+    ap.add_argument("--no-libcosim", action="store_true", help="skip the closed loop in libcosim")
     args = ap.parse_args(argv)
 
     from controllers.factory import build_controller
@@ -168,11 +176,11 @@ def main(argv: list[str] | None = None) -> int:
                 m, p99, mx = _stats(np.array(us))
                 print(f"{kind + ' pythonfmu (fmpy)':<22} {m:>9.2f} {p99:>9.2f} {mx:>9.2f}")
         if not args.no_loop:
-            _closed_loop(sc, kinds, spec, config, Path(tmp), args.repeat)
+            _closed_loop(sc, kinds, spec, config, Path(tmp), args.repeat, not args.no_libcosim)
     return 0
 
 
-def _closed_loop(sc, kinds, spec, config, tmp: Path, repeat: int) -> None:
+def _closed_loop(sc, kinds, spec, config, tmp: Path, repeat: int, libcosim: bool) -> None:
     """The closed loop of the native plant and each native controller in the C master against our master."""
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
     from native_loop_support import build_loop_host, loop_schedule, run_loop, unpack
@@ -195,6 +203,7 @@ def _closed_loop(sc, kinds, spec, config, tmp: Path, repeat: int) -> None:
         f"{'controller':<12} {'C best ms':>10} {'C mean ms':>10} {'master loop ms':>15} {'master call ms':>15} "
         f"{'x (loop)':>9} {'x (call)':>9} {'max diff':>9}"
     )
+    in_libcosim = []
     for kind in kinds:
         fmu = build_native_controller_fmu(
             kind,
@@ -232,6 +241,49 @@ def _closed_loop(sc, kinds, spec, config, tmp: Path, repeat: int) -> None:
         print(
             f"{kind:<12} {c_best * 1e3:>10.2f} {c_mean * 1e3:>10.2f} {ml * 1e3:>15.1f} {mc * 1e3:>15.1f} "
             f"{ml / c_best:>9.1f} {mc / c_best:>9.1f} {diff:>9.1e}"
+        )
+        in_libcosim.append((kind, fmu, ml, c_best, res.table))
+    if libcosim:
+        _libcosim_loop(sc, in_libcosim, tmp, repeat)
+
+
+def _libcosim_loop(sc, runs, tmp: Path, repeat: int) -> None:
+    """The native system of each kind (its native controller FMU given) in libcosim against our master."""
+    from importlib.util import find_spec
+
+    if find_spec("libcosimpy") is None:
+        print("\nlibcosim: not installed (pip install 'waterflood-cosim[libcosim]'); skipped")
+        return
+    from cosim.engines import export_system, run_exported
+    from cosim.results import describe_column
+
+    print(
+        f"\nclosed loop in libcosim (libcosimpy), {sc.duration_s:g} s: the native system of waterflood export --native "
+        f"(plant, controller, set-point source: C, FMI 2.0); {repeat} passes"
+    )
+    print(
+        f"{'controller':<12} {'libcosim loop ms':>17} {'libcosim run ms':>16} {'master loop ms':>15} "
+        f"{'C master ms':>12} {'x master':>9} {'/ C master':>11} {'max diff':>9}"
+    )
+    for kind, fmu, master_loop, c_best, ref in runs:
+        system = export_system(sc, kind, tmp / f"libcosim-{kind}", fmu, native=True)
+        loops, calls = [], []
+        table = None
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            res = run_exported(sc, "libcosim", system)
+            calls.append(time.perf_counter() - t0)
+            loops.append(res.wall_s)
+            table = res.table
+        assert table is not None
+        common = [c for c in ref.columns if c in table.columns and not describe_column(c).wall_clock]
+        diff = max(
+            float(np.nanmax(np.abs(table[c] - ref[c]) / np.maximum(1.0, np.abs(ref[c].to_numpy())))) for c in common
+        )
+        lb, cb = min(loops), min(calls)
+        print(
+            f"{kind:<12} {lb * 1e3:>17.2f} {cb * 1e3:>16.1f} {master_loop * 1e3:>15.1f} {c_best * 1e3:>12.2f} "
+            f"{master_loop / lb:>9.1f} {lb / c_best:>11.1f} {diff:>9.1e}"
         )
 
 
