@@ -6,7 +6,7 @@ On paper_flow_control (the pump and layer-pressure disturbances as the masters' 
 paper_wavecode (a ground-valve download carried by the source's ``beta0``) with the PID built by the export (the
 controllers' own equivalence is tests/test_native_controller_scenarios.py): every recorded
 column equals our master's (in-process plant and controller) to 1e-6 relative to max(1, |x|), the issue's bound
-(measured: 2.3e-13 at most, the pump head).
+(measured: 2.2e-14 at most).
 """
 
 from __future__ import annotations
