@@ -102,3 +102,17 @@ def test_cli_export_native_and_its_errors(tmp_path, capsys, native_controller_fm
     assert main(args) == 2
     assert "--native chooses the FMUs of the system --engine runs" in capsys.readouterr().err
     assert not run_out.exists()
+
+
+def test_a_structure_without_a_native_runtime_is_refused_before_any_build(tmp_path):
+    from cosim.exceptions import CosimError
+    from cosim.scenario import shipped_scenarios
+
+    text = shipped_scenarios()["paper_flow_control"].read_text(encoding="utf-8")
+    text = text.replace('weights = "optimal"', 'weights = [0.5, 0.5, 0.5]\nstructure = "blend"')
+    path = tmp_path / "blend.toml"
+    path.write_text(text, encoding="utf-8")
+    out = tmp_path / "out"
+    with pytest.raises(CosimError, match="a native fusion FMU has the structure 'paper' only"):
+        export_system(load_scenario(path), "fusion", out, native=True)
+    assert not out.exists() or not [p for p in out.iterdir() if not p.name.startswith(".")]

@@ -35,18 +35,39 @@ class _Source:
     """The source FMU through fmpy's FMU2Slave (every call raises on a status other than OK)."""
 
     def __init__(self, path: Path, name: str = "src", start: float = 0.0) -> None:
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave
+        from ctypes import byref
+
+        from fmpy import calloc, extract, free, read_model_description
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+        from fmpy.logging import addLoggerProxy
 
         self.md = read_model_description(str(path))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.logs: list[tuple[int, str]] = []
+
+        def _log(component, instance, status, category, message):
+            self.logs.append((int(status), message.decode("utf-8")))
+
+        # callbacks of this instance, kept alive with it (fmpy's logger proxy calls the logger registered last)
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(_log)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(cb))
+        self._cb, self._log_fn = cb, _log
         self.fmu = FMU2Slave(
             guid=self.md.guid,
             unzipDirectory=extract(str(path)),
             modelIdentifier=self.md.coSimulation.modelIdentifier,
             instanceName=name,
         )
-        self.fmu.instantiate()
+        self.fmu.instantiate(callbacks=cb)
         self.fmu.setupExperiment(startTime=start)
         self.fmu.enterInitializationMode()
         self.fmu.exitInitializationMode()
@@ -160,6 +181,9 @@ def test_state_repeats_the_run_and_refuses_changed_bytes(tmp_path):
         other.fmu.deSerializeFMUstate(blob[:-1])
     with pytest.raises(FMICallException):  # an output cannot be set
         other.fmu.setReal([0], [1.0])
+    said = " | ".join(m for _, m in other.logs)
+    assert "the state is corrupted (checksum)" in said and "a state of this FMU has" in said
+    assert "r[1] is an output and cannot be set; value not applied" in said
     src.fmu.freeFMUstate(state)
     src.close()
     other.close()

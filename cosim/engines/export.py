@@ -119,14 +119,14 @@ def _build_native(
     if ctrl is not None and kind not in NATIVE_KINDS:
         raise CosimError(f"a native controller FMU is one of {list(NATIVE_KINDS)}, got {kind!r}")
     try:
-        build_native_fmu(plant.parent, at_rest, "2", micro_step_s=scenario.te_s / 10.0, name=plant.name)
-        if ctrl is not None:
+        if ctrl is not None:  # first: a structure without a native runtime is refused before anything is compiled
             spec = scenario_fmu_spec(scenario, [kind], weights if kind == "fusion" else None)
             build_native_controller_fmu(
                 kind, spec.model, spec.config, ctrl.parent, u_start=spec.u_start, y_start=spec.y_start,
                 r_start=spec.r_start, sample_tolerance=spec.sample_tolerance, source=spec.source,
                 stop_time=spec.stop_time, name=ctrl.name,
             )  # fmt: skip
+        build_native_fmu(plant.parent, at_rest, "2", micro_step_s=scenario.te_s / 10.0, name=plant.name)
         # the one place that says which signals the source has (the set-points and the ground valve)
         signals = scenario_signals(scenario)
         build_native_source_fmu(signals, scenario.te_s, setpoints, stop_time=scenario.duration_s)
