@@ -42,7 +42,8 @@ test-fast: $(STAMP)
 
 test-native-sanitize: $(STAMP)
 	WATERFLOOD_NATIVE_SANITIZE=1 $(BIN)/python -m pytest -n 0 -p no:cacheprovider tests/test_native_faults.py \
-		tests/test_native_host.py tests/test_native_controllers_host.py -k "fault or abused or unpack or mutated or run_equals_fmpy"
+		tests/test_native_host.py tests/test_native_controllers_host.py tests/test_native_controller_source.py \
+		-k "fault or abused or unpack or mutated or run_equals_fmpy"
 
 test-native-cross: $(STAMP)
 	$(PYTEST) -m cross

@@ -23,11 +23,15 @@ import pytest
 pytestmark = pytest.mark.fmu
 
 
-def _build(scenario, folder: Path) -> Path:
+def _build(scenario, folder: Path, sanitize: bool = False) -> Path:
     from cosim.engines.native_source import build_native_source_fmu, scenario_signals
 
     return build_native_source_fmu(
-        scenario_signals(scenario), scenario.te_s, folder / "WaterfloodSetpoints.fmu", stop_time=scenario.duration_s
+        scenario_signals(scenario),
+        scenario.te_s,
+        folder / "WaterfloodSetpoints.fmu",
+        stop_time=scenario.duration_s,
+        sanitize=sanitize,
     )
 
 
@@ -238,7 +242,9 @@ EXPECTED_ABUSE = {
 
 
 def test_every_entry_point_abused_from_c(tmp_path):
-    from native_support import sanitizer_env
+    """In the C host (a child process; under ``make test-native-sanitize`` the FMU built with AddressSanitizer and
+    UBSan)."""
+    from native_support import SANITIZE, sanitizer_env
 
     from cosim.scenario import load_scenario
 
@@ -248,7 +254,7 @@ def test_every_entry_point_abused_from_c(tmp_path):
     host = tmp_path / "fmi_c_host"
     src_c = Path(__file__).with_name("fmi_c_host.c")
     subprocess.run([cc, "-std=c99", "-O2", "-o", str(host), str(src_c), "-ldl", "-lm"], check=True)
-    fmu = _build(load_scenario("paper_flow_control"), tmp_path)
+    fmu = _build(load_scenario("paper_flow_control"), tmp_path, sanitize=SANITIZE)
     with zipfile.ZipFile(fmu) as z:
         z.extractall(tmp_path / "unz")
         guid = re.search(r'guid="([^"]+)"', z.read("modelDescription.xml").decode()).group(1)
