@@ -4,8 +4,8 @@ Checked: on every shipped scenario the outputs at every sampling instant and bet
 scenario's set-points and ground valve opening there (:meth:`cosim.scenario.Scenario.setpoints_at`, what our
 master hands the controller and the plant; the reference the pythonfmu source is built from); the variables are
 the pythonfmu source's and fmpy validates both; the FMU state repeats a run, also serialised into another
-instance, and refuses changed bytes; every entry point abused from the C host (a child process); bad signal
-records are refused naming the field.
+instance, and refuses changed bytes; every entry point abused from the C host and mutated states restored there
+(child processes, sanitized under ``make test-native-sanitize``); bad signal records are refused naming the field.
 """
 
 from __future__ import annotations
@@ -307,3 +307,66 @@ def test_bad_build_arguments(tmp_path):
     with pytest.raises(ValueError, match="platforms must be among"):
         build_native_source_fmu(sig, 1.0, tmp_path / "a.fmu", stop_time=10.0, platforms=("amiga",))
     assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_mutated_states_never_crash(tmp_path):
+    """The saved state (32-byte header: magic, GUID hash, size, FNV-1a checksum of the payload; the payload: phase,
+    flag, start time and time) with every payload byte set to 0x00, 0xFF, 0x7F, 0x80 and its low bit flipped, the
+    checksum recomputed, every header byte flipped, cut short and padded: each deserialised, set and stepped in the
+    C host (a child process; sanitized under ``make test-native-sanitize``), OK or Error, never a crash."""
+    from native_support import SANITIZE, sanitizer_env
+
+    from cosim.scenario import load_scenario
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("needs a C compiler")
+    host = tmp_path / "fmi_c_host"
+    subprocess.run(
+        [cc, "-std=c99", "-O2", "-o", str(host), str(Path(__file__).with_name("fmi_c_host.c")), "-ldl", "-lm"],
+        check=True,
+    )
+    fmu = _build(load_scenario("paper_wavecode"), tmp_path, sanitize=SANITIZE)
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(tmp_path / "unz")
+        guid = re.search(r'guid="([^"]+)"', z.read("modelDescription.xml").decode()).group(1)
+    lib = tmp_path / "unz" / "binaries" / "linux64" / "WaterfloodSetpoints.so"
+    env = {"PATH": "/usr/bin:/bin", **sanitizer_env()}
+    good = tmp_path / "good.state"
+    args = ["2", str(lib), guid, "0"]  # the host's "input" is r[1]: setting it is refused, the steps run
+    proc = subprocess.run([str(host), "--save-state", *args, str(good)], capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    blob = good.read_bytes()
+    head, body = blob[:32], blob[32:]
+
+    def fnv1a(data: bytes) -> int:
+        h = 0xCBF29CE484222325
+        for b in data:
+            h = ((h ^ b) * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
+        return h
+
+    assert fnv1a(body) == int.from_bytes(head[24:32], "little")
+    states = [blob]
+    for at in range(len(body)):
+        for cls in (0x00, 0xFF, 0x7F, 0x80, body[at] ^ 1):
+            p = bytearray(body)
+            p[at] = cls
+            states.append(head[:24] + fnv1a(bytes(p)).to_bytes(8, "little") + bytes(p))
+    for at in range(32):
+        b = bytearray(blob)
+        b[at] ^= 0x10
+        states.append(bytes(b))
+    states += [blob[:40], blob[:32], blob + b"\0" * 8, blob]
+    table = tmp_path / "states.bin"
+    table.write_bytes(b"".join(len(s).to_bytes(4, "little") + s for s in states))
+    proc = subprocess.run([str(host), "--load-states", *args, str(table)], capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, f"the host died ({proc.returncode}): {proc.stdout[-2000:]} {proc.stderr[-3000:]}"
+    rows = [ln.split() for ln in proc.stdout.splitlines() if ln.startswith("state ")]
+    assert len(rows) == len(states)
+    for good_row in (rows[0], rows[-1]):
+        assert good_row[3] == "0" and good_row[5] == "0" and good_row[7] == "0", good_row
+    for r in rows:
+        assert r[3] in ("0", "3") and r[5] in ("-1", "0") and r[7] in ("-1", "0", "2", "3"), r
+    # refused: the header, the lengths, a phase out of range, a flag not 0 or 1, a time not finite (measured: 65)
+    assert sum(r[3] == "3" for r in rows) >= 32 + 3 + 20
+    assert "alive 0" in proc.stdout.splitlines()
