@@ -1,7 +1,7 @@
 """Every native controller against the in-process one on every shipped scenario, in our master.
 
 Each scenario runs long enough to cover what it adds (the set-point steps and the disturbances of
-paper_flow_control and paper_claims_variant, the sampling anomalies of paper_poor_sampling with their outage at
+paper_claims_variant, the sampling anomalies of paper_poor_sampling with their outage at
 600 s, the plant-model mismatch, the ground-valve download of the wave-code scenarios and their first set-point
 steps after it), once with the in-process controller and once with the native FMU (``--controller-fmu``). The
 native FMUs are the build's for the scenario; where a scenario's design is paper_flow_control's (the same design
@@ -10,6 +10,7 @@ sets), the session's paper_flow_control FMUs are used.
 
 Checked: the PID's openings bit for bit; the MPC's, the cascade's and the fusion's to 1e-6 everywhere (the QP's
 tolerance) and to 1e-9 in the samples where no limit is active and the in-process MPC applies its closed form.
+paper_flow_control, whole, is tests/test_native_controllers.py's (the same checks).
 """
 
 from __future__ import annotations
@@ -20,10 +21,10 @@ from native_controller_support import KINDS, native_controller_fmus  # noqa: F40
 
 pytestmark = [pytest.mark.fmu, pytest.mark.slow]
 
-#: scenario -> the duration run, s (what it adds lies before it)
+#: scenario -> the duration run, s (what it adds lies before it); paper_flow_control runs whole in
+#: tests/test_native_controllers.py (test_master_run_equals_in_process)
 DURATIONS = {
     "paper_claims_variant": 600.0,
-    "paper_flow_control": 600.0,
     "paper_model_mismatch": 650.0,
     "paper_poor_sampling": 650.0,
     "paper_wavecode": 460.0,
@@ -50,7 +51,7 @@ def scenario_fmus(shared_build, native_controller_fmus):  # noqa: F811 - the fix
     from cosim.controller_fmus import scenario_fmu_spec
     from cosim.scenario import load_scenario, shipped_scenarios
 
-    assert set(DURATIONS) == set(shipped_scenarios())
+    assert set(DURATIONS) | {"paper_flow_control"} == set(shipped_scenarios())
     flow = scenario_fmu_spec(load_scenario("paper_flow_control"), KINDS)
     flow_keys = {_design_key(flow, k): native_controller_fmus[(k, "2")] for k in KINDS}
     out, to_build = {}, []
