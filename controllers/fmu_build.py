@@ -165,6 +165,8 @@ def build_controller_fmu(
     stop_time : float
         Stop time of the DefaultExperiment, s.
 
+    Notes
+    -----
     The settings are checked, and the controller is built once here from the FMU's own parameter values, so an
     FMU whose start values cannot be built is never written. The FMU is written to a temporary name and
     renamed, so the destination is either complete or untouched.

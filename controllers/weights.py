@@ -788,6 +788,8 @@ def optimal_weights(
     max_sweeps : int
         Gauss-Seidel sweeps over the loops at most.
 
+    Notes
+    -----
     The result is cached (module docstring): a second call with the same model and settings returns a copy of
     the first result, from memory or from the on-disk cache.
     """

@@ -335,6 +335,8 @@ def closed_form_weights(
     max_sweeps : int
         Sweeps over the loops at most (until no weight moves by more than 0.001).
 
+    Notes
+    -----
     The result is cached like :func:`controllers.weights.optimal_weights`'s (same switches, same folder).
     """
     from .config import ControllerConfig

@@ -188,6 +188,8 @@ class OutputStage:
         results sidecar). At the commit, files that the *previous* manifest in ``out`` listed and this
         command did not write are removed, so the folder never mixes the files of two runs.
 
+    Notes
+    -----
     Use::
 
         with OutputStage(out, manifest="results.json") as stage:

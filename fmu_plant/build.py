@@ -92,6 +92,8 @@ def build_fmu(
     micro_step_s : float
         Default internal integration step, s.
 
+    Notes
+    -----
     The FMU is written to a temporary name and renamed, so the destination is either complete or untouched.
     """
     params = well if isinstance(well, WellParams) else load_well(well)

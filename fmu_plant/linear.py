@@ -136,6 +136,8 @@ def linearize(params: WellParams, beta=None, beta0=None, te: float = 1.0) -> Lin
     te : float
         Sampling period, s.
 
+    Notes
+    -----
     The matrix exponentials of the channels (4 x 4 at most) run with one BLAS thread
     (:func:`fmu_plant._blas.single_blas_thread`): the numbers are the same, without the thread wake-ups that
     made each one cost milliseconds.

@@ -60,7 +60,7 @@ class CalibrationResult:
     """Condition numbers of the scaled Jacobian: "all", "actuator" (3 x 3 block), "disturbance" (2 x 2),
     "fitted" (the columns of the fitted parameters)."""
     sensitivity: dict[str, dict[str, float]]
-    """sensitivity[target][parameter]: change of a fitted parameter (its unit) that a +10 % change of the
+    """``sensitivity[target][parameter]``: change of a fitted parameter (its unit) that a +10 % change of the
     target asks for (least squares over the fitted parameters)."""
     profile: tuple[ProfilePoint, ...]
     """The profile over the actuator lag: damping and dead time re-fitted at each lag."""
