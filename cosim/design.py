@@ -27,7 +27,13 @@ __all__ = ["FusionWeights", "controller_config", "design_model", "fusion_weights
 
 
 def design_model(scenario: Scenario) -> LinearModel:
-    """The linear model the controllers are designed on: the *design* well at its initial openings."""
+    """The linear model the controllers are designed on: the *design* well at its initial openings.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its design well, initial openings, ground valve opening and sampling period.
+    """
     return linearize(scenario.well, scenario.well.beta_init, scenario.ground_valve, scenario.te_s)
 
 
@@ -37,6 +43,11 @@ def total_flow_min(scenario: Scenario) -> float | None:
     ``total_flow_min = "Pm"`` is the flow at which the downhole pressure of the *design* well reaches its
     safety pressure Pm on the wellhead curve at the scenario's ground valve opening
     (:func:`fmu_plant.hydraulics.flow_at_pressure`): the pressure stays below Pm while the flow is above it.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its ``controllers.mpc.total_flow_min`` (a flow, "Pm" or none), design well and ground valve.
 
     Raises
     ------
@@ -53,7 +64,15 @@ def total_flow_min(scenario: Scenario) -> float | None:
 
 def controller_config(scenario: Scenario, weights: Sequence[float] | None = None) -> ControllerConfig:
     """The controller settings of a run: the scenario's, with ``total_flow_min = "Pm"`` as a flow
-    (:func:`total_flow_min`) and the fusion weights ``weights`` if given (one per layer, each in [0, 1])."""
+    (:func:`total_flow_min`) and the fusion weights ``weights`` if given.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its controller settings.
+    weights : sequence of float, optional
+        Fusion weights, one per layer, each in [0, 1] (default: the scenario's configured ones).
+    """
     cfg = scenario.controller_config
     if scenario.total_flow_min_at is not None:
         cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, total_flow_min=total_flow_min(scenario)))

@@ -94,7 +94,9 @@ class RunResult:
     """One controller's run of a scenario."""
 
     controller: str
+    """The controller's kind ("pid", "mpc", "cascade", "fusion")."""
     table: pd.DataFrame
+    """The results table, one row per sample, ``time`` first (the columns: ``docs/RESULTS.md``)."""
     wall_s: float
     """Wall time of the stepping loop, s."""
     weights: np.ndarray | None = None
@@ -108,7 +110,13 @@ class RunResult:
 
 
 def metrics_spec(scenario: Scenario) -> Table3Spec:
-    """Table 3 windows of a scenario: sigma_d from its first disturbance to the next one (or the end)."""
+    """Table 3 windows of a scenario: sigma_d from its first disturbance to the next one (or the end).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario whose disturbances set the windows.
+    """
     times = sorted({d.t_s for d in scenario.disturbances})
     return Table3Spec(
         disturbance_time_s=times[0] if times else None,
@@ -124,7 +132,20 @@ def _plant(scenario: Scenario) -> WellParams:
 
 
 def make_plant(scenario: Scenario, fmu: str | Path | None) -> PlantBackend:
-    """The plant FMU at ``fmu`` (fmpy), or the in-process slave when ``fmu`` is None."""
+    """The plant FMU at ``fmu`` (fmpy), or the in-process slave when ``fmu`` is None.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its plant parameters (the in-process plant) and number of layers (checked against the FMU's).
+    fmu : path or None
+        A LayeredInjectionWell FMU, or None for the in-process plant.
+
+    Raises
+    ------
+    MasterError
+        The FMU has another number of layers than the scenario's well.
+    """
     if fmu is None:
         return InProcessPlant(_plant(scenario))
     plant = FmuPlant(fmu)
@@ -162,6 +183,13 @@ class DisturbanceSchedule:
     (within 1e-9 s) from the parameter's value then, a later one on the same parameter takes over, a ramp is
     evaluated at each sample until it ends. :attr:`values` holds every disturbed parameter's current value.
     The exported systems schedule the same changes (:mod:`cosim.engines.export`).
+
+    Parameters
+    ----------
+    disturbances : sequence of Disturbance
+        The scenario's disturbances (any order).
+    start_values : dict of str to float
+        The value of every disturbed parameter before its first disturbance.
     """
 
     def __init__(self, disturbances: Sequence[Disturbance], start_values: dict[str, float]) -> None:
@@ -194,6 +222,13 @@ class CommandDelay:
     With ``samples`` = d it is the command of sample k - d, and the initial openings before the first command
     arrives (d = 0: ``u_k`` itself). d = 1 is the coupling of a fixed-step FMI master, whose controller FMU
     output computed in the step from t_k reaches the plant at t_k+1 (:mod:`cosim.scenario`).
+
+    Parameters
+    ----------
+    samples : int
+        The delay d, samples (>= 0).
+    initial_openings : array_like
+        The openings applied until the first command arrives, fraction 0..1 per layer.
     """
 
     def __init__(self, samples: int, initial_openings) -> None:
@@ -376,11 +411,29 @@ def run_scenario(
 ) -> list[RunResult]:
     """Run several controllers on the same scenario, each against a fresh plant instance.
 
-    ``fmu`` None uses the in-process plant. ``weights`` (numbers, or a :class:`cosim.design.FusionWeights`)
-    overrides the fusion weights; without it the fusion runs with :func:`cosim.design.fusion_weights` of the
-    scenario (the optimal ones, computed once here, if the scenario says ``weights = "optimal"``).
-    ``controller_fmu`` runs that controller FMU instead (one run, its kind; ``kinds`` may only name that kind,
-    ``weights`` must be None). ``io_delay_samples`` overrides the scenario's.
+    Parameters
+    ----------
+    scenario : Scenario
+        What to run (:func:`cosim.scenario.load_scenario`).
+    kinds : list of str, optional
+        Controller kinds, in the order of the results (default: the scenario's ``[controllers] run``).
+    fmu : path, optional
+        The plant FMU; None (default) uses the in-process plant (the same model, without the FMI boundary).
+    weights : sequence of float or FusionWeights, optional
+        Overrides the fusion weights; without it the fusion runs with :func:`cosim.design.fusion_weights` of
+        the scenario (the optimal ones, computed once here, if the scenario says ``weights = "optimal"``).
+    progress : callable, optional
+        Called with (kind, samples done) as the runs go.
+    controller_fmu : path, optional
+        Runs that controller FMU instead (one run, its kind; ``kinds`` may only name that kind, ``weights``
+        must be None).
+    io_delay_samples : int, optional
+        Overrides the scenario's ``io_delay_samples`` (1: the coupling of a fixed-step FMI master).
+
+    Returns
+    -------
+    list of RunResult
+        One per controller, in the order of ``kinds``.
     """
     if controller_fmu is not None:
         if weights is not None:

@@ -90,11 +90,17 @@ class RunTask:
     """What a worker needs for one run (picklable; no file of the client's machine is read)."""
 
     index: int
+    """The run's index i (0-based)."""
     scenario: Scenario
+    """The run's scenario, with its values in place."""
     controllers: tuple[str, ...]
+    """The controller kinds to run."""
     spec: Table3Spec
+    """The Table 3 windows of the metrics."""
     values: dict[str, Any]
+    """The run's values, by key (``"mismatch.gain[2]": 1.13``)."""
     fingerprint: str
+    """The sweep's fingerprint (a run file of another sweep is refused)."""
     fmu_digest: str | None = None
     """sha256 of the plant FMU's bytes (the worker has them), None: the in-process plant."""
 
@@ -104,11 +110,15 @@ class RunOutput:
     """What a worker sends back: the run's table as Parquet bytes (with its metadata) and a little about it."""
 
     index: int
+    """The run's index."""
     parquet: bytes
+    """The run's table in the format of ``results.parquet``, its sweep metadata in the schema."""
     meta: dict[str, Any]
+    """The run's sweep metadata: index, values, scenario seed, Table 3 metrics per controller."""
     wall_s: float
     """Wall time of the whole run in the worker (controllers, metrics, serialisation), s."""
     worker: str
+    """The worker that ran it (host and process)."""
     rss_bytes: int
     """Resident memory of the worker process after the run, bytes (0 where unknown)."""
 
@@ -118,13 +128,21 @@ class SweepProgress:
     """How far a sweep got (read by the command line when it is interrupted)."""
 
     out: Path
+    """The sweep's output folder."""
     total: int
+    """Runs of the sweep."""
     done: int = 0
+    """Runs finished (this time or before)."""
     skipped: int = 0
+    """Runs found finished in ``out`` and not run again."""
     new: int = 0
+    """Runs finished this time."""
     finished: bool = False
+    """True once every run is done and the summary files are written."""
     outputs: list[Path] = dataclasses.field(default_factory=list)
+    """The files written at the end (summary, spread, metadata, plots)."""
     walls: list[float] = dataclasses.field(default_factory=list)
+    """Wall time of each new run in its worker, s."""
     rss: dict[str, list[tuple[int, int]]] = dataclasses.field(default_factory=dict)
     """worker -> [(run index, RSS bytes after it)], in the order the results came back."""
     spread: pd.DataFrame | None = None
@@ -132,7 +150,15 @@ class SweepProgress:
 
 
 def run_file(out: Path, index: int) -> Path:
-    """Where run ``index``'s file is."""
+    """Where run ``index``'s file is.
+
+    Parameters
+    ----------
+    out : Path
+        The sweep's output folder.
+    index : int
+        The run's index (0-based).
+    """
     return Path(out) / RUNS_DIR / f"run_{index:05d}.parquet"
 
 
@@ -252,8 +278,13 @@ def _metrics_record(t3: pd.DataFrame) -> dict[str, dict[str, float]]:
 def execute_run(task: RunTask, fmu_blob: bytes | None = None) -> RunOutput:
     """Run every controller of ``task`` (in a worker): the run's table as Parquet bytes and its metrics.
 
-    ``fmu_blob`` is the plant FMU's bytes (a Dask worker gets them with the task, as a scattered value; a pool
-    worker from its initializer); they are unpacked once per worker.
+    Parameters
+    ----------
+    task : RunTask
+        The run.
+    fmu_blob : bytes, optional
+        The plant FMU's bytes (a Dask worker gets them with the task, as a scattered value; a pool worker from
+        its initializer); they are unpacked once per worker. None: the in-process plant.
     """
     import pyarrow.parquet as pq
 
@@ -311,7 +342,13 @@ def execute_run(task: RunTask, fmu_blob: bytes | None = None) -> RunOutput:
 # the client side
 # ---------------------------------------------------------------------------------------------------
 def read_run_meta(path: Path) -> dict[str, Any] | None:
-    """The sweep metadata of a run file, or None if the file is missing, unreadable or not a run file."""
+    """The sweep metadata of a run file, or None if the file is missing, unreadable or not a run file.
+
+    Parameters
+    ----------
+    path : Path
+        A run file (:func:`run_file`).
+    """
     import pyarrow.parquet as pq
 
     try:
@@ -483,7 +520,15 @@ def _fingerprint(run_fp: str, digest: str | None) -> str:
 
 def summary_table(sweep: Sweep, metas: list[dict[str, Any]]) -> pd.DataFrame:
     """One row per run: ``run``, ``scenario_seed``, the varied values (lists as JSON), then every Table 3 metric
-    of every controller as ``<controller>.<metric>``."""
+    of every controller as ``<controller>.<metric>``.
+
+    Parameters
+    ----------
+    sweep : Sweep
+        The sweep (its varied keys and controllers give the columns).
+    metas : list of dict
+        The sweep metadata of each finished run (:attr:`RunOutput.meta`), any order.
+    """
     rows = []
     for meta in sorted(metas, key=lambda m: m["index"]):
         row: dict[str, Any] = {"run": int(meta["index"]), "scenario_seed": int(meta["scenario_seed"])}
@@ -500,7 +545,15 @@ def summary_table(sweep: Sweep, metas: list[dict[str, Any]]) -> pd.DataFrame:
 def spread_table(summary: pd.DataFrame, controllers) -> pd.DataFrame:
     """Median and spread of every Table 3 metric per controller over the runs of a summary: one row per
     (controller, metric) with ``median``, ``p10``, ``p90``, ``min``, ``max`` (over the finite values) and
-    ``n_nan`` (runs where the metric is undefined, e.g. no step settled)."""
+    ``n_nan`` (runs where the metric is undefined, e.g. no step settled).
+
+    Parameters
+    ----------
+    summary : pandas.DataFrame
+        :func:`summary_table`.
+    controllers : sequence of str
+        The controllers, in the order of the rows.
+    """
     from .metrics import SUMMARY_COLUMNS
 
     rows = []
@@ -558,6 +611,8 @@ def run_sweep(
         Called with (runs done, runs) when a run is done (also once at the start).
     state : SweepProgress, optional
         Filled as the sweep goes (for a caller that reports an interrupt).
+    plots : bool
+        Write the box plots (``metrics_boxplot.png``).
 
     Returns
     -------

@@ -144,10 +144,15 @@ class Parameter:
     """One varied key: a distribution (``distribution`` and its ``args``) or a grid (``grid``)."""
 
     key: str
+    """The key as written in the file (``"mismatch.gain[2]"``)."""
     path: _KeyPath
+    """The key parsed into its parts (tables, names and 0-based indices)."""
     distribution: str | None = None
+    """"uniform", "normal", "lognormal" or "choice" (None: a grid)."""
     args: tuple[tuple[str, Any], ...] = ()
+    """The distribution's arguments as (name, value) pairs (``low``/``high``, ``mean``/``std``, ...)."""
     grid: tuple[Any, ...] | None = None
+    """The grid's values (None: a distribution)."""
 
     def draw(self, rng: np.random.Generator) -> Any:
         """One value of the distribution (one draw of ``rng``)."""
@@ -212,8 +217,11 @@ class SweepRun:
     """One run of a sweep: its index, the values of its varied keys and its scenario (checked)."""
 
     index: int
+    """The run's index i (0-based)."""
     values: dict[str, Any]
+    """The value of each varied key in this run."""
     scenario: Scenario
+    """The run's scenario, checked by the scenario parser."""
     fingerprint: str
     """Hash of everything the run's results depend on (its scenario document, well, controllers, metrics)."""
 
@@ -223,21 +231,35 @@ class Sweep:
     """A parsed sweep file."""
 
     name: str
+    """The sweep's name (default: the file's name without .toml)."""
     description: str
+    """One line on what it shows."""
     source: str
+    """Where it comes from (the file), named in every error."""
     scenario_file: str
+    """The base scenario's file."""
     base: Mapping[str, Any]
     """The base scenario's TOML document (with the ``[set]`` changes)."""
     base_dir: str
+    """The folder a relative well path of the base scenario is resolved in."""
     base_scenario: Scenario
+    """The base scenario with the ``[set]`` changes, checked."""
     seed: int
+    """Seed of every draw (integer >= 0)."""
     runs: int
+    """Number of runs."""
     controllers: tuple[str, ...]
+    """The controller kinds of every run."""
     scenario_seed: str
+    """The anomalies' seed: "per-run" (drawn for each run) or "scenario" (the base scenario's)."""
     metrics: tuple[tuple[str, Any], ...]
+    """The ``[metrics]`` table: Table 3 windows as (name, value) pairs."""
     parameters: tuple[Parameter, ...]
+    """The varied keys, in the file's order."""
     fixed: tuple[tuple[str, Any], ...] = ()
+    """The ``[set]`` changes as (key, value) pairs."""
     repeat: int = 1
+    """Runs in a row at each grid point."""
 
     @property
     def grid(self) -> list[Parameter]:
@@ -532,7 +554,17 @@ def _runs(data: Mapping[str, Any], source: str, params: tuple[Parameter, ...]) -
 
 
 def sweep_from_dict(data: Mapping[str, Any], source: str = "sweep", base_dir: Path | None = None) -> Sweep:
-    """A sweep from a parsed TOML document; ``base_dir`` resolves a relative scenario path.
+    """A sweep from a parsed TOML document.
+
+    Parameters
+    ----------
+    data : mapping
+        The document, as :mod:`tomllib` reads it, or a dict of the same tables (the format: the module
+        docstring).
+    source : str
+        Where it comes from, named in every error message.
+    base_dir : Path, optional
+        Resolves a relative scenario path (default: the working folder).
 
     Raises
     ------
@@ -579,6 +611,11 @@ def shipped_sweeps() -> dict[str, Path]:
 def find_sweep(name_or_path: str | os.PathLike) -> Path:
     """The file of a sweep given by path or by the name of a shipped sweep (a path that exists wins).
 
+    Parameters
+    ----------
+    name_or_path : str or path
+        A sweep file, or the name of a shipped sweep ("mismatch_robustness", "sampling_robustness").
+
     Raises
     ------
     SweepError
@@ -596,6 +633,11 @@ def find_sweep(name_or_path: str | os.PathLike) -> Path:
 
 def load_sweep(path: str | os.PathLike) -> Sweep:
     """Read and validate a sweep file, given by path or by the name of a shipped sweep.
+
+    Parameters
+    ----------
+    path : str or path
+        A sweep file, or the name of a shipped sweep.
 
     Raises
     ------

@@ -10,7 +10,8 @@ modules). Each object is checked once, under the module that defines it.
 * A class: its constructor's parameters in the class's or ``__init__``'s "Parameters" section; a dataclass's
   field may instead have its own docstring (the string right below the field, the project's convention for
   settings) or an entry in an "Attributes" section. A class whose constructor is a builtin's (an exception, a
-  protocol) has nothing to document but its docstring.
+  protocol) has nothing to document but its docstring. A parameter whose name starts with ``_`` is private
+  (a dataclass's cache field) and needs no entry.
 
 :data:`ALLOWED` lists the few objects a rule cannot apply to, each with its reason. :data:`PENDING` (the file
 ``docstrings_pending.txt`` beside this one) lists the objects written before this check whose docstrings describe
@@ -24,6 +25,7 @@ import ast
 import dataclasses
 import importlib
 import inspect
+import itertools
 import pkgutil
 import re
 import textwrap
@@ -35,10 +37,20 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("fmu_plant", "controllers", "cosim")
 SECTIONS = ("Parameters", "Other Parameters")
 
+_FMI_SLAVE = (
+    "an FMU's slave class: the FMI importer constructs it, with pythonfmu's keyword arguments (instance name, "
+    "resources folder, logger), passed through as **kwargs; its variables are its documented interface"
+)
 ALLOWED: dict[str, str] = {
     # name: why the parameter rule cannot apply
-    "cosim.master.LoopController": "a typing.Protocol: it has no constructor of its own, its methods are the API",
-    "cosim.engines.engine.Engine": "a typing.Protocol: it has no constructor of its own, its methods are the API",
+    "fmu_plant.fmi.guarded.GuardedSlave": _FMI_SLAVE,
+    "fmu_plant.slave.LayeredInjectionWell": _FMI_SLAVE,
+    "controllers.fmu_slave.ControllerFmu": _FMI_SLAVE,
+    "controllers.fmu_slave.PIDController": _FMI_SLAVE,
+    "controllers.fmu_slave.MPCController": _FMI_SLAVE,
+    "controllers.fmu_slave.CascadeController": _FMI_SLAVE,
+    "controllers.fmu_slave.FusionController": _FMI_SLAVE,
+    "cosim.engines.setpoint_slave.WaterfloodSetpoints": _FMI_SLAVE,
 }
 
 PENDING_FILE = Path(__file__).with_name("docstrings_pending.txt")
@@ -93,21 +105,22 @@ def _parameters(func) -> list[str]:
         sig = inspect.signature(func)
     except (TypeError, ValueError):  # a builtin without a signature
         return []
-    return [p for p in sig.parameters if p not in ("self", "cls")]
+    # a parameter named _x is a private cache field of a dataclass (init=True so that replace() keeps it)
+    return [p for p in sig.parameters if p not in ("self", "cls") and not p.startswith("_")]
 
 
 def _field_docstrings(cls) -> set[str]:
     """The fields of ``cls`` (and its bases) that have a docstring right below them."""
     names: set[str] = set()
     for klass in cls.__mro__:
-        if klass is object or not klass.__module__.split(".")[0] in PACKAGES:
+        if klass is object or klass.__module__.split(".")[0] not in PACKAGES:
             continue
         try:
             source = textwrap.dedent(inspect.getsource(klass))
         except (OSError, TypeError):
             continue
         body = ast.parse(source).body[0].body  # type: ignore[attr-defined]
-        for a, b in zip(body, body[1:], strict=False):
+        for a, b in itertools.pairwise(body):
             if (
                 isinstance(a, ast.AnnAssign)
                 and isinstance(a.target, ast.Name)
@@ -129,7 +142,7 @@ def problems(obj) -> list[str]:
         missing = [p for p in _parameters(obj) if p not in documented(doc)]
         return [f"parameter {p!r} not in its Parameters section" for p in missing]
     init = obj.__init__
-    if not inspect.isfunction(init) or init.__module__.split(".")[0] not in PACKAGES + ("types",):
+    if not inspect.isfunction(init) or init.__module__.split(".")[0] not in (*PACKAGES, "types"):
         if not dataclasses.is_dataclass(obj):
             return []  # a builtin's constructor (exceptions, enums, protocols)
     have = documented(doc) | documented(init.__doc__ or "")
@@ -154,7 +167,10 @@ def test_the_check_sees_the_public_api(objects):
 @pytest.mark.parametrize(
     ("doc", "names"),
     [
-        ("Do.\n\nParameters\n----------\na : int\n    A.\nb, c : float\n\nReturns\n-------\nx : int\n", {"a", "b", "c"}),
+        (
+            "Do.\n\nParameters\n----------\na : int\n    A.\nb, c : float\n\nReturns\n-------\nx : int\n",
+            {"a", "b", "c"},
+        ),
         ("Do.\n\n    Parameters\n    ----------\n    *args\n        More.\n    **kw : dict\n", {"args", "kw"}),
         ("Do ``a`` with ``b``.\n\nRaises\n------\nValueError\n    Bad a.\n", set()),
         ("Do.\n\nParameters\n----------\na : int\n\nNotes\n-----\nb : a note, not a parameter\n", {"a"}),
@@ -198,3 +214,5 @@ def test_lists_name_public_objects(objects):
         sorted((set(ALLOWED) | PENDING) - set(objects))
     )
     assert not set(ALLOWED) & PENDING
+    passing = sorted(name for name in ALLOWED if not problems(objects[name]))
+    assert not passing, f"allowed but they pass the check: take them off ALLOWED: {passing}"

@@ -32,7 +32,9 @@ TESTED = {
 
 
 def test_every_example_is_tested():
-    assert set(SCRIPTS) == TESTED, f"examples without a test here: {set(SCRIPTS) - TESTED}; gone: {TESTED - set(SCRIPTS)}"
+    assert set(SCRIPTS) == TESTED, (
+        f"examples without a test here: {set(SCRIPTS) - TESTED}; gone: {TESTED - set(SCRIPTS)}"
+    )
 
 
 def _run(script: str, tmp_path: Path, *extra: str) -> tuple[Path, str]:

@@ -71,7 +71,13 @@ ENGINES: dict[str, EngineEntry] = {m.ENGINE.name: EngineEntry(m.__name__, m.ENGI
 
 
 def engine_available(engine: str) -> str | None:
-    """None if ``engine`` can run here, else why not (one line)."""
+    """None if ``engine`` can run here, else why not (one line).
+
+    Parameters
+    ----------
+    engine : str
+        A name of :data:`ENGINES` ("libcosim", "ssp", "ecos").
+    """
     if engine not in ENGINES:
         return f"unknown engine {engine!r}; expected one of {sorted(ENGINES)}"
     package, extra = ENGINES[engine].engine.package, ENGINES[engine].engine.extra
@@ -84,7 +90,24 @@ def engine_available(engine: str) -> str | None:
 def run_exported(
     scenario: Scenario, engine: str, system: ExportedSystem, progress: Callable[[int], None] | None = None
 ) -> RunResult:
-    """Run an exported system in ``engine``; the results table and metadata as our master's."""
+    """Run an exported system in ``engine``; the results table and metadata as our master's.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario the system was exported from (its disturbances, duration, columns).
+    engine : str
+        A name of :data:`ENGINES` ("libcosim", "ssp", "ecos").
+    system : ExportedSystem
+        :func:`cosim.engines.export.export_system`.
+    progress : callable, optional
+        Called with the samples done.
+
+    Returns
+    -------
+    RunResult
+        As :func:`cosim.master.run_scenario`'s, with ``io_delay_samples`` 1 and the engine in ``meta``.
+    """
     why = engine_available(engine)
     if why:
         raise CosimError(why)
@@ -115,8 +138,20 @@ def run_engine(
 ) -> list[RunResult]:
     """Export the closed loop of each controller kind (into a temporary folder) and run it in ``engine``.
 
-    ``controller_fmu`` (one kind only) uses that controller FMU instead of building one; ``weights`` are the
-    fusion weights of a built fusion FMU (default: the scenario's).
+    Parameters
+    ----------
+    scenario : Scenario
+        Without sampling anomalies (:func:`cosim.engines.export.check_exportable`).
+    engine : str
+        A name of :data:`ENGINES` ("libcosim", "ssp", "ecos").
+    kinds : list of str
+        Controller kinds, one exported system and run each.
+    progress : callable, optional
+        Called with (kind, samples done).
+    controller_fmu : path, optional
+        Uses that controller FMU instead of building one (one kind only).
+    weights : sequence of float, optional
+        The fusion weights of a built fusion FMU (default: the scenario's).
     """
     why = engine_available(engine)
     if why:

@@ -42,6 +42,7 @@ NAME = "ecos"
 
 
 def version() -> str:
+    """The engine's package and its version ("ecospy X.Y.Z"), for the results' metadata."""
     from importlib.metadata import version as v
 
     return f"ecospy {v('ecospy')}"
@@ -57,7 +58,17 @@ def _fail(what: str, exc: BaseException | None = None) -> CosimError:
 def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int], None] | None = None) -> EngineRun:
     """Run ``system`` in Ecos for the scenario's duration; return the recorded columns
     (:mod:`cosim.engines.record`), the wall time of the stepping, s, and the ``info`` keys of the controller's
-    internal outputs."""
+    internal outputs.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario the system was exported from (its duration, disturbances and columns).
+    system : ExportedSystem
+        :func:`cosim.engines.export.export_system`.
+    progress : callable, optional
+        Called with the samples done.
+    """
     try:
         from ecospy import EcosLib, EcosSimulation
     except OSError as exc:  # the native library needs libtbb.so.12 (Debian: apt-get install libtbb12)

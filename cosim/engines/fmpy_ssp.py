@@ -42,6 +42,7 @@ NAME = "ssp"
 
 
 def version() -> str:
+    """The engine's package and its version ("fmpy X.Y.Z"), for the results' metadata."""
     from importlib.metadata import version as v
 
     return f"fmpy {v('fmpy')} (fmpy.ssp.simulation.simulate_ssp)"
@@ -75,7 +76,17 @@ def run_fmpy_ssp(
 ) -> EngineRun:
     """Run ``system`` in fmpy's SSP master for the scenario's duration; return the recorded columns
     (:mod:`cosim.engines.record`), the wall time of the run, s, and the ``info`` keys of the controller's
-    internal outputs."""
+    internal outputs.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario the system was exported from (its duration, disturbances and columns).
+    system : ExportedSystem
+        :func:`cosim.engines.export.export_system`.
+    progress : callable, optional
+        Called with the samples done.
+    """
     import fmpy.ssp.simulation as fmpy_ssp
     from fmpy.ssp.ssd import read_ssd
 

@@ -38,6 +38,7 @@ _CHUNK = 100  # steps per call between two safe points for a Ctrl-C
 
 
 def version() -> str:
+    """The engine's package and its version ("libcosimpy X.Y.Z"), for the results' metadata."""
     from importlib.metadata import version as v
 
     return f"libcosimpy {v('libcosimpy')}"
@@ -72,7 +73,17 @@ def run_libcosim(
 ) -> EngineRun:
     """Run ``system`` in libcosim for the scenario's duration; return the recorded columns
     (:mod:`cosim.engines.record`), the wall time of the stepping, s, and the ``info`` keys of the controller's
-    internal outputs."""
+    internal outputs.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario the system was exported from (its duration, disturbances and columns).
+    system : ExportedSystem
+        :func:`cosim.engines.export.export_system`.
+    progress : callable, optional
+        Called with the samples done.
+    """
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level

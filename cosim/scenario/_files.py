@@ -29,8 +29,18 @@ MAX_TOML_BYTES = 1 << 20
 
 
 def read_toml(path: Path, error: type[CosimError] = ScenarioError, what: str = "scenario file") -> dict[str, Any]:
-    """The TOML document at ``path``; an unreadable file, one that is not UTF-8 or not TOML raises ``error``
-    naming ``what`` it is and the file."""
+    """The TOML document at ``path``, at most :data:`MAX_TOML_BYTES` long.
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+    error : type
+        The exception raised for an unreadable file, one that is not UTF-8 or not TOML (a
+        :class:`cosim.exceptions.CosimError`).
+    what : str
+        What the file is, for the message ("scenario file", "sweep file").
+    """
     try:
         with open(path, "rb") as f:
             raw = f.read(MAX_TOML_BYTES + 1)
@@ -51,14 +61,28 @@ def read_toml(path: Path, error: type[CosimError] = ScenarioError, what: str = "
 
 
 def shipped_files(folder: str) -> dict[str, Path]:
-    """The TOML files shipped in the package folder ``cosim/<folder>``: ``{name: path}``, sorted by name."""
+    """The TOML files shipped in the package folder ``cosim/<folder>``: ``{name: path}``, sorted by name.
+
+    Parameters
+    ----------
+    folder : str
+        "scenarios" or "sweeps".
+    """
     d = Path(str(importlib.resources.files("cosim") / folder))
     return {p.stem: p for p in sorted(d.glob("*.toml"))} if d.is_dir() else {}
 
 
 def find_shipped(name_or_path: str | os.PathLike, shipped: Mapping[str, Path]) -> Path | None:
     """``name_or_path`` if it exists (a folder or unreadable file is reported when it is read), else the shipped
-    file of that bare name, else None."""
+    file of that bare name, else None.
+
+    Parameters
+    ----------
+    name_or_path : str or path
+        A path, or the bare name of a shipped file (no folder, no suffix).
+    shipped : mapping of str to Path
+        The shipped files by name (:func:`shipped_files`).
+    """
     path = Path(name_or_path)
     if path.exists():
         return path
@@ -74,6 +98,11 @@ def shipped_scenarios() -> dict[str, Path]:
 
 def find_scenario(name_or_path: str | os.PathLike) -> Path:
     """The file of a scenario given by path or by the name of a shipped scenario (a path that exists wins).
+
+    Parameters
+    ----------
+    name_or_path : str or path
+        A scenario file, or the name of a shipped scenario (``waterflood scenarios`` lists them).
 
     Raises
     ------
@@ -92,6 +121,12 @@ def find_scenario(name_or_path: str | os.PathLike) -> Path:
 
 def load_scenario(path: str | os.PathLike) -> Scenario:
     """Read and validate a scenario TOML file, given by path or by the name of a shipped scenario.
+
+    Parameters
+    ----------
+    path : str or path
+        A scenario file, or the name of a shipped scenario ("paper_flow_control", ...); the format is
+        documented in :mod:`cosim.scenario`.
 
     Raises
     ------

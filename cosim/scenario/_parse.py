@@ -281,8 +281,19 @@ def _check_inside_run(scenario: Scenario, disturbances: tuple[Disturbance, ...])
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario", base_dir: Path | None = None) -> Scenario:
-    """A scenario from a parsed TOML document; ``base_dir`` resolves a relative well path.
+    """A scenario from a parsed TOML document.
 
+    Parameters
+    ----------
+    data : mapping
+        The document, as :mod:`tomllib` reads it (the format: :mod:`cosim.scenario`).
+    source : str
+        Where it comes from, named in every error message (the file's path).
+    base_dir : Path, optional
+        Resolves a relative well path (default: the working folder).
+
+    Notes
+    -----
     Each section has its reader; the values are checked by the dataclasses they fill and the relations
     between sections by :class:`Scenario`. Nothing is computed here: what a run derives from the scenario
     (the design model, the settings in use) is in :mod:`cosim.design`.

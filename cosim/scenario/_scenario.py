@@ -55,9 +55,11 @@ class Scenario:
     """
 
     name: str
+    """The scenario's name (default: the file's name without .toml); a plain file name."""
     source: str
     """Where the scenario comes from (the file), named in every error."""
     well_file: str
+    """The well file the scenario names, resolved (a path)."""
     well: WellParams
     """The design well (what the controllers are designed on)."""
     te_s: float
@@ -65,16 +67,21 @@ class Scenario:
     duration_s: float
     """Length of the run, s: a whole number (>= 1) of sampling periods."""
     seed: int
+    """Seed of every random anomaly (integer >= 0)."""
     controllers: tuple[str, ...]
+    """The controller kinds a run runs, in order (``[controllers] run``)."""
     initial_openings: tuple[float, ...]
     """Nozzle stem positions at t = 0, fraction in [0, 1], one per layer (a number: every layer)."""
     ground_valve: float
     """Ground valve opening, fraction in [0, 1]."""
     setpoints: tuple[SetpointSchedule, ...]
+    """One set-point schedule per layer, in layer order."""
     disturbances: tuple[Disturbance, ...]
     """In time order (sorted here, stable)."""
     anomalies: Anomalies
+    """The sampling anomalies (all zero: clean sampling)."""
     mismatch: Mismatch
+    """How the plant differs from the design well (all ones: no mismatch)."""
     controller_config: ControllerConfig
     """The controller settings as configured (per-loop settings: one value per layer, or a number).
     :func:`cosim.design.controller_config` gives the settings a run uses."""
@@ -82,7 +89,9 @@ class Scenario:
     """"fixed" (the configured weights), "optimal" or "closed_form" (computed on the design model before the run by
     the exact evaluation or the paper's closed form, :data:`controllers.config.WEIGHT_RULES`)."""
     outputs: Outputs
+    """Which result files a run writes, and where."""
     description: str = ""
+    """One line on what the scenario shows (``waterflood scenarios`` prints it)."""
     reference: str | None = None
     """Name of the paper's table the results are compared with (a key of
     :data:`controllers.paper.REFERENCE_TABLES`), or None."""

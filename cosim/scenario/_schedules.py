@@ -20,7 +20,9 @@ class Step:
     """Jump to ``value`` (m^3/h, >= 0) at ``t_s`` (s, >= 0)."""
 
     t_s: float
+    """When, s (>= 0)."""
     value: float
+    """The set-point from then on, m^3/h (>= 0)."""
 
     def __post_init__(self) -> None:
         put(self, "t_s", number("t_s", self.t_s, 0.0))
@@ -35,8 +37,11 @@ class Ramp:
     """Linear change from the value at ``t_s`` to ``value`` (m^3/h, >= 0) over ``duration_s`` (s, > 0)."""
 
     t_s: float
+    """Start of the ramp, s (>= 0)."""
     duration_s: float
+    """How long it takes, s (> 0)."""
     value: float
+    """The set-point at its end and after, m^3/h (>= 0)."""
 
     def __post_init__(self) -> None:
         put(self, "t_s", number("t_s", self.t_s, 0.0))
@@ -54,12 +59,19 @@ class Square:
     starts with ``first`` ("high" or "low") for ``duty`` (in (0, 1)) of the period."""
 
     t_s: float
+    """Start of the wave, s (>= 0)."""
     end_s: float
+    """End of the wave, s (after ``t_s``); the set-point returns to its value before the wave."""
     period_s: float
+    """Period, s (> 0)."""
     low: float
+    """The low level, m^3/h (>= 0)."""
     high: float
+    """The high level, m^3/h (> ``low``)."""
     duty: float = 0.5
+    """Share of each period at the ``first`` level, in (0, 1)."""
     first: str = "high"
+    """The level each period starts with: "high" or "low"."""
 
     def __post_init__(self) -> None:
         for name in ("t_s", "end_s", "low", "high"):
@@ -92,7 +104,9 @@ class SetpointSchedule:
     """Set-point of one layer: an initial value (m^3/h, >= 0) and changes in time order."""
 
     initial: float
+    """The set-point at t = 0, m^3/h (>= 0)."""
     changes: tuple[Change, ...] = ()
+    """Steps, ramps, square waves and wave codes, in time order."""
 
     def __post_init__(self) -> None:
         put(self, "initial", number("initial", self.initial, 0.0))
@@ -133,6 +147,7 @@ class WaveCodeSite:
     index: int
     """Position of the code in its schedule's changes, 0-based."""
     code: WaveCode
+    """The wave code itself (:class:`cosim.wavecode.schedule.WaveCode`)."""
 
     @property
     def where(self) -> str:

@@ -16,7 +16,13 @@ __all__ = ["MISMATCH_FIELDS", "Anomalies", "Disturbance", "Mismatch", "Outage", 
 
 
 def tunable_parameter_names(n_layers: int) -> list[str]:
-    """FMU names of the tunable parameters (what a disturbance may change)."""
+    """FMU names of the tunable parameters (what a disturbance may change).
+
+    Parameters
+    ----------
+    n_layers : int
+        Layers of the well (per-layer parameters are named ``k[1]`` .. ``k[N]``).
+    """
     return [s.name for s in variable_table(n_layers) if s.tunable]
 
 
@@ -27,10 +33,15 @@ class Disturbance:
     Whether ``parameter`` is a tunable parameter of the well is checked by :class:`~cosim.scenario.Scenario`."""
 
     t_s: float
+    """When it starts, s (>= 0)."""
     parameter: str
+    """The tunable FMU parameter it changes ("pump_H0", "k[2]", ...)."""
     value: float | None = None
+    """The parameter's new value (None: ``scale`` gives it)."""
     scale: float | None = None
+    """The new value as a factor (> 0) on the value at ``t_s`` (None: ``value`` gives it)."""
     ramp_s: float = 0.0
+    """How long the change takes, s (>= 0; 0: at once)."""
 
     def __post_init__(self) -> None:
         if (self.value is None) == (self.scale is None):
@@ -61,7 +72,9 @@ class Outage:
     """All samples in ``[t_s, t_s + duration_s)`` are lost (s; ``t_s`` >= 0, ``duration_s`` > 0)."""
 
     t_s: float
+    """Start of the outage, s (>= 0)."""
     duration_s: float
+    """Its length, s (> 0)."""
 
     def __post_init__(self) -> None:
         put(self, "t_s", number("t_s", self.t_s, 0.0))
@@ -169,8 +182,11 @@ class Outputs:
     dir: str
     """Folder of the results (relative to the current directory)."""
     csv: bool = True
+    """Write ``results.csv``."""
     parquet: bool = True
+    """Write ``results.parquet``."""
     plots: bool = True
+    """Write the PNG plots."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.dir, str) or not self.dir:

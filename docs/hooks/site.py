@@ -2,14 +2,17 @@
 
 At build time:
 
-* the examples of ``examples/`` run (each into ``build/docs-examples/<name>/``, once per change of the script:
-  a run newer than its script is reused) and their figures and tables become files of the site, under
-  ``examples/output/<name>/``; a failing example fails the build;
+* the examples of ``examples/`` run (each into ``build/docs-examples/<name>/``; a run newer than its script is
+  reused, and ``make docs`` removes the folder first, so that its build runs them all against the code of the
+  day) and their figures and tables become files of the site, under ``examples/output/<name>/``; a failing
+  example fails the build;
 * ``<!-- readme: HEADING -->`` in a page is replaced by that section of ``README.md`` (down to the next heading
   of the same level), its links to ``docs/`` rewritten for the page, so the guides reuse the README's text
   instead of a copy of it;
 * ``<!-- generated: NAME -->`` is replaced by a table generated from the code (:data:`TABLES`);
-* ``<!-- example-csv: NAME/FILE -->`` by the CSV an example wrote, as a table;
+* ``<!-- example-csv: NAME/FILE -->`` by the CSV an example wrote, as a table; ``<!-- example-source: NAME
+  -->`` and ``<!-- example-stdout: NAME -->`` by the script and what it printed (a snippet directive inside a
+  code block would be taken for Python by the code formatter);
 * the API reference gets one page per public module (no part of its dotted name starts with ``_``), listing the
   names of its ``__all__``, added to the navigation under "API reference".
 """
@@ -53,7 +56,6 @@ def _setpoint_variables() -> str:
     from cosim.engines.source_fmu import markdown_table
 
     return markdown_table()
-
 
 
 TABLES: dict[str, Callable[[], str]] = {
@@ -182,7 +184,21 @@ def _csv_table(ref: str) -> str:
     return "\n".join([head, rule, *body]) + "\n"
 
 
-def on_page_markdown(markdown, page, config, files):
+def _source(name: str) -> str:
+    path = EXAMPLES / f"{name}.py"
+    if not path.is_file():
+        raise PluginError(f"example-source: no examples/{name}.py")
+    return "```python\n" + path.read_text(encoding="utf-8") + "```\n"
+
+
+def _stdout(name: str) -> str:
+    path = OUTPUT / name / "stdout.txt"
+    if not path.is_file():
+        raise PluginError(f"example-stdout: examples/{name}.py has not run")
+    return "```text\n" + path.read_text(encoding="utf-8") + "```\n"
+
+
+def on_page_markdown(markdown, *, page, **_):
     """The README sections, the generated tables and the examples' CSVs into the page."""
     page_dir = posixpath.dirname(page.file.src_uri)
 
@@ -197,4 +213,6 @@ def on_page_markdown(markdown, page, config, files):
 
     markdown = re.sub(r"<!-- readme: (.+?) -->", readme, markdown)
     markdown = re.sub(r"<!-- generated: (.+?) -->", table, markdown)
-    return re.sub(r"<!-- example-csv: (.+?) -->", lambda m: _csv_table(m.group(1).strip()), markdown)
+    markdown = re.sub(r"<!-- example-csv: (.+?) -->", lambda m: _csv_table(m.group(1).strip()), markdown)
+    markdown = re.sub(r"<!-- example-source: (\w+) -->", lambda m: _source(m.group(1)), markdown)
+    return re.sub(r"<!-- example-stdout: (\w+) -->", lambda m: _stdout(m.group(1)), markdown)
