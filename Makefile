@@ -3,6 +3,8 @@
 #   make test   - set up .venv, build the plant FMU, run the test suite
 # Also: make test-fast (no FMU, no slow test), make lint (ruff, mypy), make bench,
 # make test-native-sanitize (the native plant's fault tables with its C built with -fsanitize=address,undefined),
+# make docs (the documentation site into site/: installs the docs extra, runs every example for its figures,
+# mkdocs build --strict; open site/index.html),
 # make test-native-cross (the Windows and macOS binaries cross-compiled with ziglang, their export tables read;
 # the first build on a machine compiles zig's C runtimes, about 90 s, so it is not part of make test).
 # The tests run on every core (pytest-xdist, -n auto); PYTEST_WORKERS=0 runs them in one process.
@@ -16,7 +18,7 @@ PYTEST_WORKERS ?= auto
 unexport PYTHONDONTWRITEBYTECODE
 PYTEST := $(BIN)/python -m pytest -n $(PYTEST_WORKERS)
 
-.PHONY: demo test test-fast test-native-sanitize test-native-cross bench lint clean setup fmu
+.PHONY: demo test test-fast test-native-sanitize test-native-cross bench lint clean setup fmu docs
 
 setup: $(STAMP)
 
@@ -50,10 +52,22 @@ test-native-cross: $(STAMP)
 bench: $(FMU)
 	$(BIN)/python benchmarks/bench_plant_fmu.py --fmu $(FMU)
 
+DOCS_STAMP := $(VENV)/.docs-installed
+
+$(DOCS_STAMP): $(STAMP) pyproject.toml
+	$(BIN)/python -m pip install --quiet -e '.[docs]'
+	touch $(DOCS_STAMP)
+
+# the examples run afresh (build/docs-examples is their output), then the strict build: a broken link, a
+# missing reference or a failing example fails it; nothing is fetched from the network (mkdocs.yml)
+docs: $(DOCS_STAMP)
+	rm -rf build/docs-examples site
+	NO_MKDOCS_2_WARNING=1 $(BIN)/python -m mkdocs build --strict
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
 clean:
-	rm -rf build dist results .pytest_cache
+	rm -rf build dist results site .pytest_cache

@@ -93,8 +93,8 @@ def _run_example(script: Path) -> Path:
     log.info("running example %s", script.name)
     out.mkdir(parents=True, exist_ok=True)
     proc = subprocess.run(
-        [sys.executable, str(script), str(out)],
-        cwd=out,
+        [sys.executable, str(script), script.stem],  # relative: what it prints names no folder of this machine
+        cwd=OUTPUT,
         env={**os.environ, "MPLBACKEND": "Agg"},
         capture_output=True,
         text=True,
