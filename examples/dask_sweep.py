@@ -2,9 +2,9 @@
 
 The sweep is built in Python (the same table a sweep file holds, ``cosim.sweep_config``): the paper's
 flow-control scenario, each layer's nozzle gain drawn from a lognormal distribution (median 1, sigma 0.3).
-Runs on a LocalCluster of two single-threaded workers (``pip install 'waterflood-cosim[dask]'``). Writes the
-sweep's own files into ``sweep/`` (``summary.csv``, ``spread.csv``, one Parquet file per run, box plots) and
-``iae.png``, the IAE of each run against layer 2's gain.
+Runs on a LocalCluster of two single-threaded workers (``pip install 'waterflood-cosim[dask]'``); ``--quick``
+runs the MPC alone, for 600 s. Writes the sweep's own files into ``sweep/`` (``summary.csv``, ``spread.csv``,
+one Parquet file per run, box plots) and ``iae.png``, the IAE of each run against layer 2's gain.
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ if __name__ == "__main__":  # the cluster starts processes: a script that starts
             "scenario": "paper_flow_control",
             "seed": 7,
             "runs": 20,
-            "controllers": ["mpc", "fusion"],
-            "set": {"duration_s": 600.0 if args.quick else 1200.0},
+            "controllers": ["mpc"] if args.quick else ["mpc", "fusion"],
+            "set": {"duration_s": 600.0 if args.quick else 1200.0},  # both disturbances (450 s, 550 s) inside
             "vary": [
                 {"key": f"mismatch.gain[{i}]", "distribution": "lognormal", "median": 1.0, "sigma": 0.3}
                 for i in (1, 2, 3)

@@ -129,9 +129,11 @@ def test_dask_sweep(tmp_path):
     assert len(list((out / "sweep" / "runs").glob("run_*.parquet"))) == 20
     gains = summary[["mismatch.gain[1]", "mismatch.gain[2]", "mismatch.gain[3]"]].to_numpy()
     assert np.all(gains > 0) and len(np.unique(gains)) == 60  # a lognormal draw per run and layer
-    assert np.all(np.isfinite(summary[["mpc.IAE", "fusion.IAE"]].to_numpy()))
+    # --quick: the MPC alone
+    iae = summary["mpc.IAE"].to_numpy()
+    assert np.all(np.isfinite(iae) & (iae > 0)) and "fusion.IAE" not in summary
     spread = pd.read_csv(out / "sweep" / "spread.csv")
-    assert set(spread["controller"]) == {"mpc", "fusion"}
+    assert set(spread["controller"]) == {"mpc"}
 
 
 @pytest.mark.slow
