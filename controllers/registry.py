@@ -121,6 +121,11 @@ CONTROLLER_KINDS: tuple[str, ...] = tuple(KINDS)
 def controller_kind(name: str) -> ControllerKind:
     """The registered kind ``name``.
 
+    Parameters
+    ----------
+    name : str
+        "pid", "mpc", "cascade" or "fusion" (a key of :data:`KINDS`).
+
     Raises
     ------
     ControllerSettingsError

@@ -44,12 +44,28 @@ __all__ = [
 
 
 def output_names(n_layers: int) -> list[str]:
-    """FMI names of every plant output, in model order."""
+    """FMI names of every plant output, in model order.
+
+    Parameters
+    ----------
+    n_layers : int
+        Layers of the plant.
+    """
     return [s.name for s in variable_table(n_layers) if s.kind == "output"]
 
 
 def plant_parameters(params: WellParams, initial_openings, micro_step_s: float) -> dict[str, float]:
-    """FMI parameter values that make the FMU the plant ``params`` at rest at ``initial_openings``."""
+    """FMI parameter values that make the FMU the plant ``params`` at rest at ``initial_openings``.
+
+    Parameters
+    ----------
+    params : WellParams
+        The plant.
+    initial_openings : array_like
+        The stems' positions at rest, fraction 0..1 per layer.
+    micro_step_s : float
+        The FMU's internal integration step, s.
+    """
     return parameter_values(params, initial_openings, micro_step_s)
 
 
@@ -330,6 +346,15 @@ def controller_output_columns(kind: str, n_loops: int, output_names: list[str]) 
     ``ctrl.*`` columns as a run with the in-process controller; an output the table does not know, or that has
     no in-process counterpart (``samples``), keeps its FMI name, and so does an output whose key is the name of
     another output (the nested FMUs' ``u_m[i]``, next to ``mpc.u_m[i]``).
+
+    Parameters
+    ----------
+    kind : str
+        The controller FMU's kind ("pid", "mpc", "cascade", "fusion").
+    n_loops : int
+        Its loops N.
+    output_names : list of str
+        The FMU's output variables, in model order.
     """
     keys = {s.name: s.key for s in controller_variable_table(kind, n_loops) if s.kind == "output"}
     names = set(output_names)

@@ -77,6 +77,7 @@ class ColumnSpec:
     unit: str
     """Unit (FMI unit names: ``m3/h``, ``MPa``, ``s``, ``1`` for fractions and flags, ``-`` for text)."""
     description: str
+    """What it holds (``layer i`` names the layer of a family member)."""
     source: str
     """Who produces it: master, plant, anomalies, sensors (the wave-code link), controller."""
     wall_clock: bool = False
@@ -230,7 +231,13 @@ _INDEXED = re.compile(r"^(?P<base>.*)\[(?P<i>\d+)\]$")
 
 
 def describe_column(name: str) -> ColumnSpec | None:
-    """The documented column ``name`` (``q[2]`` is the family ``q[i]`` with i = 2), or None if undocumented."""
+    """The documented column ``name`` (``q[2]`` is the family ``q[i]`` with i = 2), or None if undocumented.
+
+    Parameters
+    ----------
+    name : str
+        A column of the results table.
+    """
     if name in _BY_NAME:
         return _BY_NAME[name]
     m = _INDEXED.match(name)
@@ -327,14 +334,34 @@ _BYTES_PER_COLUMN_KEPT = 12
 
 def estimated_columns(n_layers: int, n_disturbed: int = 0, io_delay: bool = False) -> int:
     """Columns of the widest controller's table (the fusion's) in an N-layer run: 17 + 22 N + disturbed
-    parameters, N more with an io delay (``u_cmd[i]``) (a test checks it against real runs)."""
+    parameters, N more with an io delay (``u_cmd[i]``) (a test checks it against real runs).
+
+    Parameters
+    ----------
+    n_layers : int
+        Layers N.
+    n_disturbed : int
+        Parameters the scenario's disturbances change (one ``par.<name>`` column each).
+    io_delay : bool
+        The run delays its commands (``io_delay_samples`` > 0).
+    """
     return 17 + 22 * n_layers + n_disturbed + (n_layers if io_delay else 0)
 
 
 def estimated_run_memory(
     n_samples: float, n_controllers: int, n_layers: int, n_disturbed: int = 0, io_delay: bool = False
 ) -> float:
-    """Estimated peak memory of a run, bytes (``n_samples`` per controller; a float, it may be huge)."""
+    """Estimated peak memory of a run, bytes (a float, it may be huge).
+
+    Parameters
+    ----------
+    n_samples : float
+        Samples per controller.
+    n_controllers : int
+        Controllers of the run (each finished one's table is kept).
+    n_layers, n_disturbed, io_delay
+        As for :func:`estimated_columns`.
+    """
     cols = estimated_columns(n_layers, n_disturbed, io_delay)
     return float(n_samples) * cols * (_BYTES_PER_COLUMN_RUNNING + _BYTES_PER_COLUMN_KEPT * n_controllers)
 
@@ -353,6 +380,15 @@ def run_metadata(scenario: Scenario, results: Sequence[RunResult], extra: dict[s
     """What produced the results: the scenario (as parsed), well, versions, controllers, weights.
 
     Only deterministic figures: the wall-clock ones are in :func:`wall_clock_summary`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario that was run.
+    results : sequence of RunResult
+        The runs (:func:`cosim.master.run_scenario`).
+    extra : dict, optional
+        Further entries (an engine's, a controller FMU's), merged in.
     """
     meta: dict[str, Any] = {
         "format": FORMAT,
@@ -387,7 +423,13 @@ def _wall_clock_columns(columns) -> list[str]:
 
 
 def wall_clock_summary(results: Sequence[RunResult]) -> dict:
-    """Wall-clock figures of the runs: loop time per controller, s, and each wall-clock column's statistics."""
+    """Wall-clock figures of the runs: loop time per controller, s, and each wall-clock column's statistics.
+
+    Parameters
+    ----------
+    results : sequence of RunResult
+        The runs (:func:`cosim.master.run_scenario`).
+    """
     out: dict[str, Any] = {"loop_s": {r.controller: round(r.wall_s, 6) for r in results}, "columns": {}}
     for r in results:
         for c, spec in _wall_clock_specs(r.table.columns):
@@ -411,6 +453,11 @@ def combine(results: Sequence[RunResult]) -> pd.DataFrame:
     """All runs in one table with a ``controller`` column (columns a controller lacks are empty).
 
     Wall-clock columns are left out (they are summarised in the metadata).
+
+    Parameters
+    ----------
+    results : sequence of RunResult
+        The runs (:func:`cosim.master.run_scenario`).
     """
     import pandas as pd
 
@@ -488,6 +535,18 @@ def write_results(
         :class:`~cosim.fileio.OutputStage` (with ``manifest="results.json"``) that holds further files of the
         run (plots, written before this call so that the sidecar lists them); the caller commits it, and
         the returned paths exist after that.
+    scenario : Scenario
+        The scenario that was run.
+    results : sequence of RunResult
+        The runs (:func:`cosim.master.run_scenario`).
+    table3 : pandas.DataFrame, optional
+        The Table 3 metrics (:func:`cosim.metrics.table3`), written as ``table3.csv``.
+    csv : bool
+        Write ``results.csv``.
+    parquet : bool
+        Write ``results.parquet``.
+    extra_meta : dict, optional
+        Further metadata (:func:`run_metadata`'s ``extra``).
     """
     if not isinstance(out, OutputStage):
         with OutputStage(out, manifest="results.json") as stage:
@@ -522,6 +581,11 @@ def read_results(path: str | Path) -> tuple[pd.DataFrame, dict]:
 
     For the CSV the metadata is the sidecar ``results.json`` next to it (empty if there is none); for the
     Parquet file it is the schema metadata (no wall-clock figures).
+
+    Parameters
+    ----------
+    path : str or Path
+        ``results.parquet``, ``results.csv``, or the folder (its Parquet file if there is one).
     """
     path = Path(path)
     if path.is_dir():

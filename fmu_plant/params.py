@@ -68,6 +68,13 @@ def find_well(name_or_path: str | os.PathLike, base_dir: str | os.PathLike | Non
     A path (absolute, or relative to ``base_dir``, default the current folder) that names an existing file
     wins; otherwise a name without a folder or suffix is looked up among :func:`shipped_wells`.
 
+    Parameters
+    ----------
+    name_or_path : str or path
+        A well file, or the name of a shipped well ("paper_3layer").
+    base_dir : str or path, optional
+        The folder a relative path is relative to (default: the current folder).
+
     Raises
     ------
     WellParameterError
@@ -184,7 +191,15 @@ BETA0_MIN = 1e-6
 
 
 def ground_valve_violation(label: str, value: float) -> str:
-    """'' if ``value`` is a ground-valve opening the plant can compute (0, or in [BETA0_MIN, 1]), else the message."""
+    """'' if ``value`` is a ground-valve opening the plant can compute (0, or in [BETA0_MIN, 1]), else the message.
+
+    Parameters
+    ----------
+    label : str
+        The value's name in the message.
+    value : float
+        The opening, fraction 0..1.
+    """
     msg = OPENING.violation(label, value)
     if msg:
         return msg
@@ -536,6 +551,11 @@ def well_from_dict(data: Mapping[str, Any], source: str = "well") -> WellParams:
 def load_well(path: str | os.PathLike = DEFAULT_WELL_FILE) -> WellParams:
     """Read and validate a well TOML file, given by path or by the name of a shipped well (:func:`find_well`).
 
+    Parameters
+    ----------
+    path : str or path
+        A well file or a shipped well's name (default: the paper's 3-layer well).
+
     Raises
     ------
     WellParameterError
@@ -568,6 +588,13 @@ def resize_well(params: WellParams, n_layers: int) -> WellParams:
 
     This is a template for building an FMU with another number of layers; every layer value stays an FMU
     parameter to be set to the real well's data.
+
+    Parameters
+    ----------
+    params : WellParams
+        The well whose N layers are repeated.
+    n_layers : int
+        Layers of the new well (>= 1).
     """
     if isinstance(n_layers, bool) or not isinstance(n_layers, int) or n_layers < 1:
         raise WellParameterError(f"n_layers must be an integer >= 1, got {n_layers!r}")
@@ -588,7 +615,13 @@ def _toml_value(v: Any) -> str:
 
 
 def well_to_toml(params: WellParams) -> str:
-    """The well as a TOML file that :func:`load_well` reads back to an equal :class:`WellParams`."""
+    """The well as a TOML file that :func:`load_well` reads back to an equal :class:`WellParams`.
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    """
     d = params.to_dict()
     lines = [
         f"# {params.name}: written by waterflood-cosim (fmu_plant.params.well_to_toml). Units are in the key names;",

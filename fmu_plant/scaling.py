@@ -28,6 +28,13 @@ def well_for_layers(n_layers: int, base: WellParams | None = None) -> WellParams
       ``s C0_max``. The pump head, the wellhead pressure P0, the valve drop and hence the downhole pressure P
       are then exactly those of ``base``, so every layer takes exactly its template layer's flow (the initial
       set-points stay reachable) and the pump runs at the same efficiency. Everything else is unchanged.
+
+    Parameters
+    ----------
+    n_layers : int
+        Layers of the new well (>= 1).
+    base : WellParams, optional
+        The template well (default: the paper's 3-layer well, :data:`fmu_plant.params.DEFAULT_WELL_FILE`).
     """
     base = load_well() if base is None else base
     if isinstance(n_layers, bool) or not isinstance(n_layers, int) or not 1 <= n_layers <= 64:

@@ -125,14 +125,25 @@ def _plant(scenario: Scenario) -> WellParams:
 
 
 def slot_guard_s(code: WaveCode | float) -> float:
-    """Time after a frame's last chip that its slot keeps, s: the lag of the channel and the last decision
-    (``code``: the frame, or its bit period in s)."""
+    """Time after a frame's last chip that its slot keeps, s: the lag of the channel and the last decision.
+
+    Parameters
+    ----------
+    code : WaveCode or float
+        The frame, or its bit period, s.
+    """
     Ts = code.Ts_s if isinstance(code, WaveCode) else float(code)
     return max(2.0 * Ts, 30.0)
 
 
 def transmissions(scenario: Scenario) -> tuple[Transmission, ...]:
-    """The scenario's codes as frames on the line, in time order (see the module docstring)."""
+    """The scenario's codes as frames on the line, in time order (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its wave codes (set-point changes, ``[[wavecode]]`` tables, the ground valve's schedule).
+    """
     sites = scenario.wave_codes
     groups: list[list[WaveCodeSite]] = []
     for s in sites:
@@ -169,7 +180,13 @@ def transmissions(scenario: Scenario) -> tuple[Transmission, ...]:
 
 def describe_payload(result: DecodeResult) -> str:
     """The decoded payload for a table: a command as ``"address 3, value 3000"``, text in quotes, else hex; the
-    verdict when nothing was read."""
+    verdict when nothing was read.
+
+    Parameters
+    ----------
+    result : DecodeResult
+        A decoded frame.
+    """
     if result.payload is None:
         return f"({result.verdict.value})"
     if result.protocol.format == COMMAND_FORMAT:
@@ -183,7 +200,15 @@ def describe_payload(result: DecodeResult) -> str:
 
 def ideal_post_valve_pressure(scenario: Scenario, table: pd.DataFrame) -> np.ndarray:
     """The post-valve pressure P the ground valve opening of each row gives with every layer at its set-point
-    (Eq. 6 and the pump curve, on the plant), MPa: the ideal of a download's pressure code."""
+    (Eq. 6 and the pump curve, on the plant), MPa: the ideal of a download's pressure code.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its plant.
+    table : pandas.DataFrame
+        A run's results table (its set-points ``r[i]`` and ground valve opening ``beta0``).
+    """
     p = _plant(scenario)
     n = scenario.n_layers
     Q = table[[f"r[{i + 1}]" for i in range(n)]].to_numpy(float).sum(axis=1)
@@ -199,10 +224,13 @@ class LinkResult:
     """One transmission of one controller's run, decoded, with its quality figures."""
 
     controller: str
+    """The run's controller."""
     transmission: Transmission
+    """The frame on the line."""
     signal: str
     """What it was decoded from: "Q", "P0" (uplink) or "P" (downlink)."""
     result: DecodeResult
+    """What the decoder read: payload, verdict, symbol errors."""
     layer_fidelity: dict[int, Fidelity]
     """Uplink: each sending layer's flow ``q[i]`` against its set-point ``r[i]`` over the frame."""
     signal_fidelity: Fidelity
@@ -444,7 +472,13 @@ def _quality(
 
 
 def link_table(results: Sequence[LinkResult]) -> pd.DataFrame:
-    """One row per controller and transmission (and signal): the figures of :meth:`LinkResult.row`."""
+    """One row per controller and transmission (and signal): the figures of :meth:`LinkResult.row`.
+
+    Parameters
+    ----------
+    results : sequence of LinkResult
+        :func:`decode_run` of one or more runs.
+    """
     return pd.DataFrame([r.row() for r in results])
 
 
@@ -469,7 +503,13 @@ read downhole)."""
 
 
 def message_chunks(message: str) -> tuple[bytes, ...]:
-    """``message`` as UTF-8 in frames of :data:`MESSAGE_CHUNK_BYTES` bytes, the last one padded with NUL."""
+    """``message`` as UTF-8 in frames of :data:`MESSAGE_CHUNK_BYTES` bytes, the last one padded with NUL.
+
+    Parameters
+    ----------
+    message : str
+        Non-empty text without NUL characters.
+    """
     if not isinstance(message, str) or not message:
         raise WavecodeError(f"message must be a non-empty text, got {message!r}")
     if "\0" in message:
@@ -488,7 +528,9 @@ class MessagePlan:
     """A scenario with a message in it (:func:`send_message`)."""
 
     scenario: Scenario
+    """The scenario with the message's frames in place of the first frame of its link."""
     message: str
+    """The text sent."""
     direction: str
     """"up" or "down"."""
     chunks: tuple[bytes, ...]
@@ -506,10 +548,13 @@ class MessageReading:
     """A message as one controller's run delivered it (:func:`read_message`)."""
 
     controller: str
+    """The run's controller."""
     text: str
     """The decoded text; a frame not decoded gives three U+FFFD characters in its place."""
     frames_ok: int
+    """Frames decoded with a valid CRC."""
     frames: int
+    """Frames of the message."""
     symbol_errors: int
     """Over every frame of the message (undecided bits counted as errors)."""
     verdicts: tuple[str, ...]
@@ -542,6 +587,15 @@ def send_message(scenario: Scenario, message: str, direction: str = "up") -> Mes
     (:func:`slot_guard_s`) apart. When the frames take longer than the old one, everything after the old frame's
     end (set-point changes, codes, ground-valve changes, disturbances, outages) moves later by the difference
     and the run is extended by it.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario with at least one frame on the chosen link.
+    message : str
+        The text (UTF-8, no NUL characters).
+    direction : str
+        "up" (a layer's flow, read at the wellhead) or "down" (the ground valve, read downhole).
 
     Raises
     ------
@@ -611,13 +665,28 @@ def send_message(scenario: Scenario, message: str, direction: str = "up") -> Mes
 
 
 def with_message(scenario: Scenario, message: str, direction: str = "up") -> Scenario:
-    """:func:`send_message`'s scenario."""
+    """:func:`send_message`'s scenario.
+
+    Parameters
+    ----------
+    scenario, message, direction
+        As for :func:`send_message`.
+    """
     return send_message(scenario, message, direction).scenario
 
 
 def read_message(plan: MessagePlan, links: Sequence[LinkResult], controller: str = "") -> MessageReading:
-    """The message of ``plan`` as one run's decoded frames ``links`` (:func:`decode_run` of
-    ``plan.scenario``, on the signal the link is read from) delivered it."""
+    """The message of ``plan`` as one run's decoded frames delivered it.
+
+    Parameters
+    ----------
+    plan : MessagePlan
+        :func:`send_message`.
+    links : sequence of LinkResult
+        :func:`decode_run` of ``plan.scenario``, on the signal the link is read from.
+    controller : str
+        Only the frames of this controller's run (default: every frame given).
+    """
     by_start = {
         round(lr.transmission.code.t_s, 6): lr
         for lr in links
