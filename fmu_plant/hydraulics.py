@@ -66,7 +66,17 @@ _MAX_ITER = 100
 # Elementary laws
 # ---------------------------------------------------------------------------------------------------
 def layer_pressure(q_m3h, k, b):
-    """Layer pressure from its flow, Eq. 1: ``p = k q + b`` (MPa)."""
+    """Layer pressure from its flow, Eq. 1: ``p = k q + b`` (MPa).
+
+    Parameters
+    ----------
+    q_m3h : float or array_like
+        Layer flow, m^3/h.
+    k : float or array_like
+        Layer resistance, MPa per m^3/h.
+    b : float or array_like
+        Opening pressure, MPa.
+    """
     return np.asarray(k) * np.asarray(q_m3h) + np.asarray(b)
 
 
@@ -76,6 +86,15 @@ def nozzle_area_ratio(beta, area_ratio_max: float, rangeability: float):
     Equal-percentage characteristic: ``beta_bar = beta_bar_max * R**(beta - 1)``, so each equal step of
     opening multiplies the flow area by the same factor and ``beta = 0`` is the minimum controllable area
     ``beta_bar_max / R`` (a tight shut-off is not modelled).
+
+    Parameters
+    ----------
+    beta : float or array_like
+        Stem opening, fraction 0..1.
+    area_ratio_max : float
+        Flow-area ratio at full opening (beta-bar max).
+    rangeability : float
+        Rangeability R of Eq. 11 (> 1).
     """
     return area_ratio_max * np.power(rangeability, np.asarray(beta, dtype=float) - 1.0)
 
@@ -87,6 +106,13 @@ def opening_gain(beta, rangeability: float):
     the slope of any valve characteristic; the equal-percentage characteristic ``phi = R**(beta - 1)`` has
     the slope ``d phi / d beta = R**(beta - 1) ln R``, which is what this function returns (dimensionless,
     relative to full opening).
+
+    Parameters
+    ----------
+    beta : float or array_like
+        Stem opening, fraction 0..1.
+    rangeability : float
+        Rangeability R (> 1).
     """
     return np.power(rangeability, np.asarray(beta, dtype=float) - 1.0) * math.log(rangeability)
 
@@ -105,6 +131,21 @@ def nozzle_coefficient(beta, d_m, discharge_coeff: float, area_ratio_max: float,
     opening (a factor 1.15 from closed to half open). Here the flow area is the opened part of the channel,
     ``A = beta_bar * pi d^2 / 4``, with ``beta_bar`` the area ratio of :func:`nozzle_area_ratio`; the
     velocity-of-approach factor ``1 / sqrt(1 - beta_bar^2)`` is kept as printed.
+
+    Parameters
+    ----------
+    beta : float or array_like
+        Stem opening, fraction 0..1.
+    d_m : float or array_like
+        Nozzle channel bore d, m.
+    discharge_coeff : float
+        Nozzle flow parameter C_m of Eq. 9.
+    area_ratio_max : float
+        Flow-area ratio at full opening (beta-bar max).
+    rangeability : float
+        Rangeability R of Eq. 11 (> 1).
+    rho : float
+        Water density, kg/m^3.
     """
     ratio = nozzle_area_ratio(beta, area_ratio_max, rangeability)
     return _nozzle_scale(d_m, discharge_coeff, rho) * ratio / np.sqrt(1.0 - ratio**2)
@@ -114,6 +155,21 @@ def nozzle_coefficient_dbeta(beta, d_m, discharge_coeff, area_ratio_max, rangeab
     """Derivative ``dC / d beta`` of :func:`nozzle_coefficient`, (m^3/h)/sqrt(MPa) per unit opening.
 
     ``d beta_bar / d beta = beta_bar_max * K_v`` (Eq. 11), and ``d/dr [r / sqrt(1 - r^2)] = (1 - r^2)^-1.5``.
+
+    Parameters
+    ----------
+    beta : float or array_like
+        Stem opening, fraction 0..1.
+    d_m : float or array_like
+        Nozzle channel bore d, m.
+    discharge_coeff : float
+        Nozzle flow parameter C_m of Eq. 9.
+    area_ratio_max : float
+        Flow-area ratio at full opening (beta-bar max).
+    rangeability : float
+        Rangeability R of Eq. 11 (> 1).
+    rho : float
+        Water density, kg/m^3.
     """
     ratio = nozzle_area_ratio(beta, area_ratio_max, rangeability)
     dratio = area_ratio_max * opening_gain(beta, rangeability)
@@ -121,7 +177,15 @@ def nozzle_coefficient_dbeta(beta, d_m, discharge_coeff, area_ratio_max, rangeab
 
 
 def ground_valve_coefficient(beta0, C0_max: float):
-    """Ground valve coefficient C0 for an opening ``beta0`` (linear characteristic), (m^3/h)/sqrt(MPa)."""
+    """Ground valve coefficient C0 for an opening ``beta0`` (linear characteristic), (m^3/h)/sqrt(MPa).
+
+    Parameters
+    ----------
+    beta0 : float or array_like
+        Ground valve opening, fraction 0..1.
+    C0_max : float
+        The coefficient at full opening, (m^3/h)/sqrt(MPa).
+    """
     return np.asarray(beta0, dtype=float) * C0_max
 
 
@@ -132,6 +196,17 @@ def layer_flow(P, C, k, b):
     ``q^2 / C^2 + k q = P - b`` (nozzle law plus Eq. 1). It is evaluated in the algebraically identical form
     ``q = 2 C (P - b) / (sqrt(C^2 k^2 + 4 (P - b)) + C k)``, which does not cancel for small ``P - b``.
     The flow is zero when ``P <= b`` (the distributor's check valve stops back-flow).
+
+    Parameters
+    ----------
+    P : float or array_like
+        Post-valve pressure, MPa.
+    C : float or array_like
+        Nozzle coefficient, (m^3/h)/sqrt(MPa).
+    k : float or array_like
+        Layer resistance of Eq. 1, MPa per m^3/h.
+    b : float or array_like
+        Layer opening pressure of Eq. 1, MPa.
     """
     P = np.asarray(P, dtype=float)
     C = np.asarray(C, dtype=float)
@@ -149,6 +224,15 @@ def layer_flow_dP(q, C, k):
 
     Differentiating ``q^2 / C^2 + k q = P - b``. Returns 0 where the layer does not flow; the caller masks
     by ``P > b``.
+
+    Parameters
+    ----------
+    q : float or array_like
+        Layer flow, m^3/h.
+    C : float or array_like
+        Nozzle coefficient, (m^3/h)/sqrt(MPa).
+    k : float or array_like
+        Layer resistance of Eq. 1, MPa per m^3/h.
     """
     C2 = np.asarray(C, dtype=float) ** 2
     den = 2.0 * np.asarray(q, dtype=float) + np.asarray(k, dtype=float) * C2
@@ -157,7 +241,17 @@ def layer_flow_dP(q, C, k):
 
 
 def layer_flow_dC(q, C, k):
-    """``dq/dC`` at fixed P: ``2 q^2 / (C (2 q + k C^2))``, (m^3/h) per (m^3/h)/sqrt(MPa)."""
+    """``dq/dC`` at fixed P: ``2 q^2 / (C (2 q + k C^2))``, (m^3/h) per (m^3/h)/sqrt(MPa).
+
+    Parameters
+    ----------
+    q : float or array_like
+        Layer flow, m^3/h.
+    C : float or array_like
+        Nozzle coefficient, (m^3/h)/sqrt(MPa).
+    k : float or array_like
+        Layer resistance of Eq. 1, MPa per m^3/h.
+    """
     q = np.asarray(q, dtype=float)
     C = np.asarray(C, dtype=float)
     den = C * (2.0 * q + np.asarray(k, dtype=float) * C * C)
@@ -166,7 +260,17 @@ def layer_flow_dC(q, C, k):
 
 
 def pump_head(Q_m3h, H0_m: float, a_m_per_m3h2: float):
-    """Pump head on its curve ``H = H0 - a Q^2``, m."""
+    """Pump head on its curve ``H = H0 - a Q^2``, m.
+
+    Parameters
+    ----------
+    Q_m3h : float or array_like
+        Whole-well flow, m^3/h.
+    H0_m : float
+        Shut-off head, m.
+    a_m_per_m3h2 : float
+        Curve coefficient a, m per (m^3/h)^2.
+    """
     Q = np.asarray(Q_m3h, dtype=float)
     return H0_m - a_m_per_m3h2 * Q * Q
 
@@ -175,6 +279,15 @@ def pump_efficiency(Q_m3h, Q_bep_m3h: float, eta_max: float):
     """Pump efficiency, a parabola through 0 at Q = 0 with its maximum ``eta_max`` at ``Q_bep``.
 
     ``eta = eta_max * x (2 - x)`` with ``x = Q / Q_bep``, clipped at 0 beyond ``2 Q_bep``.
+
+    Parameters
+    ----------
+    Q_m3h : float or array_like
+        Whole-well flow, m^3/h.
+    Q_bep_m3h : float
+        Best-efficiency flow, m^3/h.
+    eta_max : float
+        Efficiency there, in (0, 1].
     """
     x = np.asarray(Q_m3h, dtype=float) / Q_bep_m3h
     return np.clip(eta_max * x * (2.0 - x), 0.0, 1.0)
@@ -324,6 +437,19 @@ def solve_flows_scalar(C, k, b, Ps: float, c: float, Q_start: float | None = Non
     length N. ``Q_start`` (m^3/h, optional) starts Newton's method there instead of at the right end of the
     bracket (a nearby root saves iterations); the bracket and the convergence test are the same, so the result
     is the same root to rounding.
+
+    Parameters
+    ----------
+    C : sequence of float
+        Nozzle coefficients, (m^3/h)/sqrt(MPa), length N.
+    k, b : sequence of float
+        Layer resistance (MPa per m^3/h) and opening pressure (MPa), length N.
+    Ps : float
+        Pump outlet pressure at zero flow, MPa.
+    c : float
+        Wellhead resistance ``rho g a 1e-6 + 1 / C0^2``, MPa/(m^3/h)^2.
+    Q_start : float, optional
+        Newton's starting point, m^3/h.
     """
     n = len(C)
     if math.isinf(c):
@@ -351,6 +477,17 @@ def solve_view_flows(C_views, k, b, Ps: float, c: float) -> list[float]:
     by the small differences between the views. The per-layer constants of all views are formed at once (the
     same floating-point operations as :func:`solve_flows_scalar`), and only layer j's flow is formed from view
     j's root. The result depends on the views alone (in order), not on any history.
+
+    Parameters
+    ----------
+    C_views : sequence of sequence of float
+        ``C_views[j]``: the N nozzle coefficients layer j sees, (m^3/h)/sqrt(MPa).
+    k, b : sequence of float
+        Layer resistance (MPa per m^3/h) and opening pressure (MPa), length N.
+    Ps : float
+        Pump outlet pressure at zero flow, MPa.
+    c : float
+        Wellhead resistance ``rho g a 1e-6 + 1 / C0^2``, MPa/(m^3/h)^2.
     """
     C = np.asarray(C_views, dtype=float)
     n = C.shape[0]
@@ -423,7 +560,15 @@ def _check_openings(name: str, x) -> np.ndarray:
 
 
 def nozzle_coefficients(params: WellParams, beta) -> np.ndarray:
-    """Nozzle coefficients of every layer for openings ``beta`` (shape (..., N))."""
+    """Nozzle coefficients of every layer for openings ``beta`` (shape (..., N)).
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    beta : array_like, shape (..., N)
+        Stem openings, fraction 0..1.
+    """
     return nozzle_coefficient(
         beta,
         np.asarray(params.nozzle_bore_m),
@@ -488,6 +633,15 @@ def flow_at_pressure(params: WellParams, P_MPa: float, beta0=None) -> float:
     From the pump curve and Eq. 6, ``P = Ps - c Q^2``: the downhole pressure stays below ``P_MPa`` exactly while
     the whole-well flow is above ``sqrt((Ps - P_MPa) / c)``, whatever the nozzle openings. This turns the
     safety pressure Pm into a (linear) lower limit on the sum of the layer flows, for the MPC.
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    P_MPa : float
+        The post-valve pressure, MPa.
+    beta0 : float, optional
+        Ground valve opening, fraction 0..1 (default: the well's).
     """
     beta0 = params.beta0_init if beta0 is None else beta0
     c = float(_wellhead_resistance(params, ground_valve_coefficient(beta0, params.C0_max)))
@@ -502,6 +656,15 @@ def flow_sensitivity(params: WellParams, beta=None, beta0=None) -> np.ndarray:
     Implicit differentiation of the operating point: with ``s_j = dq_j/dP`` and ``r_i = dq_i/dC_i``,
     ``dP/dC_i = -2 c Q r_i / (1 + 2 c Q sum_j s_j)`` and ``dq_j/dC_i = s_j dP/dC_i + delta_ij r_i``; then
     ``dC_i / d beta_i`` from Eq. 9 and Eq. 11. This is the ``K_q = K_v * q_bar`` of Eq. 15d, worked out.
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    beta : array_like, optional
+        Nozzle openings, fraction 0..1 per layer (default: the well's initial openings).
+    beta0 : float, optional
+        Ground valve opening, fraction 0..1 (default: the well's).
     """
     op = operating_point(params, beta, beta0)
     if op.P.ndim:
@@ -531,7 +694,15 @@ def flow_sensitivity(params: WellParams, beta=None, beta0=None) -> np.ndarray:
 # Limits (Eq. 2, 3, 5, 8)
 # ---------------------------------------------------------------------------------------------------
 def fracturing_condition(P0_MPa, b_MPa) -> bool | np.ndarray:
-    """Eq. 2: the whole well can be fractured (every layer opened) when ``P0 >= max_j b_j``."""
+    """Eq. 2: the whole well can be fractured (every layer opened) when ``P0 >= max_j b_j``.
+
+    Parameters
+    ----------
+    P0_MPa : float or array_like
+        Wellhead pressure, MPa.
+    b_MPa : array_like
+        Opening pressures of the layers, MPa (the largest one counts).
+    """
     return np.asarray(P0_MPa) >= np.max(np.asarray(b_MPa))
 
 
@@ -540,6 +711,13 @@ def lower_flow_limit(C, k, b):
 
     Below this flow the post-valve pressure is under the highest opening pressure (Eq. 4) and at least one
     layer takes no water. Eq. 5 is Eq. 7 evaluated at ``P = b_max`` and is implemented that way.
+
+    Parameters
+    ----------
+    C : array_like
+        Nozzle coefficients of the layers, (m^3/h)/sqrt(MPa).
+    k, b : array_like
+        Layer resistances (MPa per m^3/h) and opening pressures (MPa).
     """
     b = np.asarray(b, dtype=float)
     return layer_flow(np.max(b), C, k, b).sum(axis=-1)
@@ -567,6 +745,13 @@ def fracturing_flow_range(params: WellParams, beta0=None) -> FracturingRange:
     post-valve pressure P is Eq. 7 with the fully open nozzle, so the range is
     ``sum_i q_i(b_max) <= Q_f < sum_i q_i(Pm)``: that is what ``Q_min``/``Q_max`` hold; the printed values
     are kept alongside for comparison.
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    beta0 : float, optional
+        Ground valve opening, fraction 0..1 (default: the well's).
     """
     beta0 = params.beta0_init if beta0 is None else beta0
     C_full = nozzle_coefficients(params, np.ones(params.n_layers))
@@ -609,6 +794,13 @@ def check_constraints(params: WellParams, op: OperatingPoint) -> ConstraintRepor
     3. per layer: the layer pressure ``p_j = k_j q_j + b_j`` stays below Pm. (Eq. 8 prints
        ``q_j < C0 sqrt(Pm - b_j)``, the ground-valve flow at the layer's pressure margin.)
     4. the pump can open every layer (Eq. 2): ``P0 >= b_max``.
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    op : OperatingPoint
+        The operating point (:func:`operating_point`).
     """
     if np.ndim(op.P):
         raise ValueError("check_constraints takes a single operating point (no batch axes)")
@@ -654,6 +846,17 @@ def pressure_flow_curves(params: WellParams, P_grid, beta=None, beta0=None) -> d
     Returns a dict with ``P`` (the grid, MPa), ``q`` (shape (len(P), N): Eq. 7 per layer), ``Q`` (their sum:
     the whole-well demand curve) and ``Q_supply`` (what the pump and ground valve deliver at that post-valve
     pressure, ``sqrt((Ps - P)/c)``, zero above Ps). The operating point is where ``Q == Q_supply``.
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    P_grid : array_like
+        Post-valve pressures, MPa.
+    beta : array_like, optional
+        Nozzle openings, fraction 0..1 per layer (default: the well's initial openings).
+    beta0 : float, optional
+        Ground valve opening, fraction 0..1 (default: the well's).
     """
     P = np.asarray(P_grid, dtype=float)
     beta = _check_openings("beta", params.beta_init if beta is None else beta)
@@ -672,7 +875,9 @@ class AmplitudeResult:
     layer: int
     """Layer whose nozzle swings (1-based)."""
     beta_low: float
+    """The nozzle's low opening, fraction 0..1."""
     beta_high: float
+    """The nozzle's high opening, fraction 0..1."""
     low: OperatingPoint
     """Operating point with the nozzle at ``beta_low``."""
     high: OperatingPoint
@@ -706,6 +911,20 @@ def wave_code_amplitude(
     ``layer`` (1-based) moves between ``beta_low`` and ``beta_high`` with every other opening held.
 
     This is the largest amplitude a code can reach; the dynamic response only approaches it.
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    layer : int
+        The swinging nozzle's layer, 1-based.
+    beta_low, beta_high : float
+        Its two openings, fraction 0..1.
+    beta : array_like, optional
+        Every nozzle's opening, fraction 0..1 per layer, ``layer``'s replaced by the two (default: the well's
+        initial openings).
+    beta0 : float, optional
+        Ground valve opening, fraction 0..1 (default: the well's).
     """
     n = params.n_layers
     if not (isinstance(layer, int | np.integer) and 1 <= layer <= n):
