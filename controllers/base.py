@@ -48,7 +48,17 @@ _S = TypeVar("_S", bound="DataclassInstance")
 
 
 class Controller(ABC):
-    """Base class: N loops, sampling period ``te`` (s), output limits ``[u_min, u_max]``."""
+    """Base class: N loops, sampling period ``te`` (s), output limits ``[u_min, u_max]``.
+
+    Parameters
+    ----------
+    n_loops : int
+        Loops N (>= 1).
+    te : float
+        Sampling period, s (> 0).
+    u_min, u_max : ndarray
+        Output limits per loop, opening fraction 0..1.
+    """
 
     #: short name used in result tables and plots ("pid", "mpc", "cascade", "fusion")
     kind: str = "controller"
@@ -110,7 +120,17 @@ class Controller(ABC):
 
 
 def as_loop_vector(name: str, value: Any, n: int) -> np.ndarray:
-    """A per-loop setting as a length-n float vector: a scalar is broadcast, a sequence must have length n."""
+    """A per-loop setting as a length-n float vector: a scalar is broadcast, a sequence must have length n.
+
+    Parameters
+    ----------
+    name : str
+        The setting's name in the message.
+    value : float or sequence of float
+        The setting.
+    n : int
+        Loops.
+    """
     try:
         v = np.array(value, dtype=float)
     except (TypeError, ValueError):
@@ -134,7 +154,15 @@ def per_loop(value: Any, name: str) -> tuple[float, ...] | float: ...
 
 
 def per_loop(value: Any, name: str) -> tuple[float, ...] | float:
-    """Normalise a per-loop setting in a dataclass ``__post_init__``: a finite scalar or tuple of floats."""
+    """Normalise a per-loop setting in a dataclass ``__post_init__``: a finite scalar or tuple of floats.
+
+    Parameters
+    ----------
+    value : float or sequence of float
+        The setting as given.
+    name : str
+        The setting's name in the message.
+    """
     if isinstance(value, str | bytes):
         raise ControllerSettingsError(f"{name} must be a number or a sequence of numbers, got {value!r}")
     if isinstance(value, Sequence | np.ndarray):
@@ -161,21 +189,51 @@ def _values(v: tuple[float, ...] | float) -> tuple[float, ...]:
 
 
 def check_positive(name: str, value: tuple[float, ...] | float, strict: bool = True) -> None:
-    """Every value > 0 (``strict``) or >= 0."""
+    """Every value > 0 (``strict``) or >= 0.
+
+    Parameters
+    ----------
+    name : str
+        The setting's name in the message.
+    value : float or tuple of float
+        The setting (one value, or one per loop).
+    strict : bool
+        > 0 (True) or >= 0 (False).
+    """
     for x in _values(value):
         if (x <= 0) if strict else (x < 0):
             raise ControllerSettingsError(f"{name} must be {'> 0' if strict else '>= 0'}, got {value!r}")
 
 
 def check_range(name: str, value: tuple[float, ...] | float, lo: float, hi: float) -> None:
-    """Every value in [lo, hi]."""
+    """Every value in [lo, hi].
+
+    Parameters
+    ----------
+    name : str
+        The setting's name in the message.
+    value : float or tuple of float
+        The setting (one value, or one per loop).
+    lo, hi : float
+        The bounds (inclusive).
+    """
     for x in _values(value):
         if not lo <= x <= hi:
             raise ControllerSettingsError(f"{name} must be in [{lo:g}, {hi:g}], got {value!r}")
 
 
 def settings_from_dict(cls: type[_S], data: Mapping[str, Any], where: str = "settings") -> _S:
-    """Build a settings dataclass from a mapping, rejecting unknown keys (all listed) with the valid ones."""
+    """Build a settings dataclass from a mapping, rejecting unknown keys (all listed) with the valid ones.
+
+    Parameters
+    ----------
+    cls : type
+        The settings dataclass.
+    data : mapping
+        Its fields by name (a scenario's ``[controllers.<kind>]`` table).
+    where : str
+        The table's name in the messages.
+    """
     if not isinstance(data, Mapping):
         raise ControllerSettingsError(f"{where} must be a table of settings, got {data!r}")
     names = {f.name for f in dataclasses.fields(cls) if f.init}
@@ -192,7 +250,19 @@ def settings_from_dict(cls: type[_S], data: Mapping[str, Any], where: str = "set
 # validation of saved states (used by every controller's set_state)
 # ---------------------------------------------------------------------------------------------------
 def state_entries(where: str, state: Any, kind: str, keys: Sequence[str]) -> Mapping[str, Any]:
-    """``state`` is a mapping of exactly ``keys`` (plus ``kind``) whose ``kind`` is ``kind``."""
+    """``state`` is a mapping of exactly ``keys`` (plus ``kind``) whose ``kind`` is ``kind``.
+
+    Parameters
+    ----------
+    where : str
+        What is read (the state's entry), named in the message.
+    state : mapping
+        A saved state (``get_state()``).
+    kind : str
+        The controller kind it must be of.
+    keys : sequence of str
+        The entries it must have.
+    """
     if not isinstance(state, Mapping):
         raise ControllerStateError(f"{where} must be a saved controller state (a table), got {type(state).__name__}")
     if state.get("kind") != kind:
@@ -206,7 +276,15 @@ def state_entries(where: str, state: Any, kind: str, keys: Sequence[str]) -> Map
 
 
 def state_number(where: str, value: Any) -> float:
-    """A finite number of a saved state."""
+    """A finite number of a saved state.
+
+    Parameters
+    ----------
+    where : str
+        What is read (the state's entry), named in the message.
+    value : float
+        The saved number.
+    """
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ControllerStateError(f"{where} must be a number, got {type(value).__name__}")
     x = float(value)
@@ -226,7 +304,19 @@ def state_vector(where: str, value: Any, shape: int | tuple[int, ...], allow_non
 
 
 def state_vector(where: str, value: Any, shape: int | tuple[int, ...], allow_none: bool = False) -> np.ndarray | None:
-    """A finite float array of the given shape from a saved state (nested lists); None if allowed."""
+    """A finite float array of the given shape from a saved state (nested lists); None if allowed.
+
+    Parameters
+    ----------
+    where : str
+        What is read (the state's entry), named in the message.
+    value : list or None
+        The saved array, as nested lists.
+    shape : int or tuple of int
+        Its shape.
+    allow_none : bool
+        None is a valid value.
+    """
     if value is None and allow_none:
         return None
     shape = (shape,) if isinstance(shape, int) else tuple(shape)
@@ -246,7 +336,15 @@ def state_vector(where: str, value: Any, shape: int | tuple[int, ...], allow_non
 
 
 def state_info(where: str, value: Any) -> dict[str, float]:
-    """The ``info`` dict of a saved state: names -> numbers."""
+    """The ``info`` dict of a saved state: names -> numbers.
+
+    Parameters
+    ----------
+    where : str
+        What is read (the state's entry), named in the message.
+    value : mapping
+        The saved ``info``.
+    """
     if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
         raise ControllerStateError(f"{where} must map names to numbers")
     out = {}
