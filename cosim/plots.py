@@ -57,7 +57,15 @@ _NOZZLE_STYLES = ("-", "--", ":", "-.")
 
 
 def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
-    """Write ``fig`` to ``path`` as a PNG (130 dpi) atomically, close it and return the path."""
+    """Write ``fig`` to ``path`` as a PNG (130 dpi) atomically, close it and return the path.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure (closed afterwards).
+    path : str or path
+        The PNG file (written atomically).
+    """
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=130, bbox_inches="tight")
     plt.close(fig)
@@ -65,7 +73,13 @@ def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
 
 
 def layer_colors(n_layers: int) -> list:
-    """One distinct colour per layer: matplotlib's cycle up to 10 layers, ``tab20`` up to 20, then ``viridis``."""
+    """One distinct colour per layer: matplotlib's cycle up to 10 layers, ``tab20`` up to 20, then ``viridis``.
+
+    Parameters
+    ----------
+    n_layers : int
+        Layers.
+    """
     if n_layers <= 10:
         cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
         return [cycle[j % len(cycle)] for j in range(n_layers)]
@@ -106,6 +120,15 @@ def pressure_flow_figure(params: WellParams, beta=None, beta0=None) -> Figure:
     Left: Eq. 7 for every layer at its opening (colours), their sum (black), the pump-and-ground-valve supply
     curve (dashed) and the operating point. Right: the whole-well operating point as the nozzle of the most
     permeable layer sweeps 0..1 - opening one nozzle drives the whole-well pressure-flow point downward.
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    beta : array_like, optional
+        Nozzle openings, fraction 0..1 per layer (default: the well's initial openings).
+    beta0 : float, optional
+        Ground valve opening, fraction 0..1 (default: the well's).
     """
     n = params.n_layers
     beta = np.asarray(params.beta_init if beta is None else beta, dtype=float)
@@ -155,7 +178,19 @@ def pressure_flow_figure(params: WellParams, beta=None, beta0=None) -> Figure:
 
 
 def plot_pressure_flow(params: WellParams, path: str | os.PathLike, beta=None, beta0=None) -> Path:
-    """:func:`pressure_flow_figure` written to ``path`` (PNG)."""
+    """:func:`pressure_flow_figure` written to ``path`` (PNG).
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    path : str or path
+        The PNG file (written atomically).
+    beta : array_like, optional
+        Nozzle openings, fraction 0..1 per layer (default: the well's initial openings).
+    beta0 : float, optional
+        Ground valve opening, fraction 0..1 (default: the well's).
+    """
     return save_figure(pressure_flow_figure(params, beta, beta0), path)
 
 
@@ -171,6 +206,20 @@ def wave_amplitude_figure(
 
     ``layer`` (1-based) is the nozzle that makes the wave code; default: layer 2 as in the paper (layer 1 of
     a one-layer well).
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    layer : int, optional
+        The nozzle that makes the wave code, 1-based (default: layer 2 as in the paper, layer 1 of a one-layer
+        well).
+    beta_low, beta_high : float
+        Its two openings, fraction 0..1.
+    beta : array_like, optional
+        The other nozzles' openings, fraction 0..1 per layer (default: the well's initial openings).
+    beta0 : float, optional
+        Ground valve opening, fraction 0..1 (default: the well's).
     """
     layer = min(2, params.n_layers) if layer is None else layer
     amp = hy.wave_code_amplitude(params, layer, beta_low, beta_high, beta, beta0)
@@ -218,7 +267,24 @@ def plot_wave_amplitude(
     beta=None,
     beta0=None,
 ) -> Path:
-    """:func:`wave_amplitude_figure` written to ``path`` (PNG)."""
+    """:func:`wave_amplitude_figure` written to ``path`` (PNG).
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    path : str or path
+        The PNG file (written atomically).
+    layer : int, optional
+        The nozzle that makes the wave code, 1-based (default: layer 2 as in the paper, layer 1 of a one-layer
+        well).
+    beta_low, beta_high : float
+        Its two openings, fraction 0..1.
+    beta : array_like, optional
+        The other nozzles' openings, fraction 0..1 per layer (default: the well's initial openings).
+    beta0 : float, optional
+        Ground valve opening, fraction 0..1 (default: the well's).
+    """
     return save_figure(wave_amplitude_figure(params, layer, beta_low, beta_high, beta, beta0), path)
 
 
@@ -246,6 +312,13 @@ def layer_flows_figure(runs: dict, title: str = "") -> Figure:
 
     ``runs`` maps a controller name to its results table (columns ``time``, ``r[i]``, ``q[i]``). One panel
     per layer, in columns of at most six; one legend below the panels.
+
+    Parameters
+    ----------
+    runs : dict
+        Controller name -> its results table (:attr:`cosim.master.RunResult.table`).
+    title : str
+        The figure's title.
     """
     first = next(iter(runs.values()))
     n = _n_layers(first)
@@ -274,7 +347,17 @@ def layer_flows_figure(runs: dict, title: str = "") -> Figure:
 
 
 def plot_layer_flows(runs: dict, path: str | os.PathLike, title: str = "") -> Path:
-    """:func:`layer_flows_figure` written to ``path`` (PNG)."""
+    """:func:`layer_flows_figure` written to ``path`` (PNG).
+
+    Parameters
+    ----------
+    runs : dict
+        Controller name -> its results table (:attr:`cosim.master.RunResult.table`).
+    path : str or path
+        The PNG file (written atomically).
+    title : str
+        The figure's title.
+    """
     return save_figure(layer_flows_figure(runs, title), path)
 
 
@@ -283,6 +366,13 @@ def equipment_figure(runs: dict, title: str = "") -> Figure:
 
     Up to four nozzles share one openings panel (colour: controller, line style: nozzle); with more, each
     controller has its own openings panel (colour: layer, as in every other figure).
+
+    Parameters
+    ----------
+    runs : dict
+        Controller name -> its results table (:attr:`cosim.master.RunResult.table`).
+    title : str
+        The figure's title.
     """
     first = next(iter(runs.values()))
     n = _n_layers(first)
@@ -336,7 +426,17 @@ def equipment_figure(runs: dict, title: str = "") -> Figure:
 
 
 def plot_equipment(runs: dict, path: str | os.PathLike, title: str = "") -> Path:
-    """:func:`equipment_figure` written to ``path`` (PNG)."""
+    """:func:`equipment_figure` written to ``path`` (PNG).
+
+    Parameters
+    ----------
+    runs : dict
+        Controller name -> its results table (:attr:`cosim.master.RunResult.table`).
+    path : str or path
+        The PNG file (written atomically).
+    title : str
+        The figure's title.
+    """
     return save_figure(equipment_figure(runs, title), path)
 
 
@@ -345,6 +445,17 @@ def weight_ladder_figure(responses: dict, w_star, step: float, title: str = "") 
 
     ``responses[loop][w] = (t, y)`` (normalised by the step), ``w_star[loop]`` the optimal weight. One panel
     per loop, in rows of at most four; one legend for the ladder beside the panels.
+
+    Parameters
+    ----------
+    responses : dict
+        ``responses[loop][w] = (t, y)``: each loop's step response (normalised by the step) per weight w.
+    w_star : sequence of float
+        The optimal weight of each loop.
+    step : float
+        The set-point step, m^3/h.
+    title : str
+        The figure's title.
     """
     n = len(responses)
     nrows = math.ceil(n / _MAX_COLS)
@@ -377,7 +488,21 @@ def weight_ladder_figure(responses: dict, w_star, step: float, title: str = "") 
 
 
 def plot_weight_ladder(responses: dict, w_star, path: str | os.PathLike, step: float, title: str = "") -> Path:
-    """:func:`weight_ladder_figure` written to ``path`` (PNG)."""
+    """:func:`weight_ladder_figure` written to ``path`` (PNG).
+
+    Parameters
+    ----------
+    responses : dict
+        ``responses[loop][w] = (t, y)``: each loop's step response (normalised by the step) per weight w.
+    w_star : sequence of float
+        The optimal weight of each loop.
+    path : str or path
+        The PNG file (written atomically).
+    step : float
+        The set-point step, m^3/h.
+    title : str
+        The figure's title.
+    """
     return save_figure(weight_ladder_figure(responses, w_star, step, title), path)
 
 
@@ -433,6 +558,16 @@ def wavecode_layers_figure(runs: dict, links: dict, title: str = "") -> Figure:
 
     ``runs`` maps a controller to its results table, ``links`` to its :class:`cosim.wavecode.link.LinkResult`
     list (one per transmission, the primary signal).
+
+    Parameters
+    ----------
+    runs : dict
+        Controller name -> its results table (:attr:`cosim.master.RunResult.table`).
+    links : dict
+        Controller name -> its :class:`cosim.wavecode.link.LinkResult` list (one per transmission, the primary
+        signal).
+    title : str
+        The figure's title.
     """
     first = next(iter(runs.values()))
     layers = sorted({layer for ls in links.values() for lr in ls for layer in lr.transmission.layers})
@@ -467,14 +602,38 @@ def wavecode_layers_figure(runs: dict, links: dict, title: str = "") -> Figure:
 
 
 def plot_wavecode_layers(runs: dict, links: dict, path: str | os.PathLike, title: str = "") -> Path:
-    """:func:`wavecode_layers_figure` written to ``path`` (PNG)."""
+    """:func:`wavecode_layers_figure` written to ``path`` (PNG).
+
+    Parameters
+    ----------
+    runs : dict
+        Controller name -> its results table (:attr:`cosim.master.RunResult.table`).
+    links : dict
+        Controller name -> its :class:`cosim.wavecode.link.LinkResult` list (one per transmission, the primary
+        signal).
+    path : str or path
+        The PNG file (written atomically).
+    title : str
+        The figure's title.
+    """
     return save_figure(wavecode_layers_figure(runs, links, title), path)
 
 
 def wavecode_equipment_figure(runs: dict, links: dict, title: str = "") -> Figure:
     """Fig. 17 style: what the wellhead recorder measured (whole-well flow, wellhead pressure), the downhole
     pressure the distributor's gauge measured, the distributor signal (nozzle commands) and the pump efficiency
-    for every controller, with the bits decoded from them."""
+    for every controller, with the bits decoded from them.
+
+    Parameters
+    ----------
+    runs : dict
+        Controller name -> its results table (:attr:`cosim.master.RunResult.table`).
+    links : dict
+        Controller name -> its :class:`cosim.wavecode.link.LinkResult` list (one per transmission, the primary
+        signal).
+    title : str
+        The figure's title.
+    """
     first = next(iter(runs.values()))
     n = _n_layers(first)
     has_dh = "dh.P" in first
@@ -525,7 +684,20 @@ def wavecode_equipment_figure(runs: dict, links: dict, title: str = "") -> Figur
 
 
 def plot_wavecode_equipment(runs: dict, links: dict, path: str | os.PathLike, title: str = "") -> Path:
-    """:func:`wavecode_equipment_figure` written to ``path`` (PNG)."""
+    """:func:`wavecode_equipment_figure` written to ``path`` (PNG).
+
+    Parameters
+    ----------
+    runs : dict
+        Controller name -> its results table (:attr:`cosim.master.RunResult.table`).
+    links : dict
+        Controller name -> its :class:`cosim.wavecode.link.LinkResult` list (one per transmission, the primary
+        signal).
+    path : str or path
+        The PNG file (written atomically).
+    title : str
+        The figure's title.
+    """
     return save_figure(wavecode_equipment_figure(runs, links, title), path)
 
 
@@ -534,6 +706,17 @@ def throughput_figure(ladder, amplitude=None, amplitude_Ts_s: float | None = Non
     the frame success against the swing at ``amplitude_Ts_s`` when the search had one.
 
     ``ladder`` and ``amplitude`` are :func:`cosim.wavecode.throughput.ladder_table` frames.
+
+    Parameters
+    ----------
+    ladder : pandas.DataFrame
+        :func:`cosim.wavecode.throughput.ladder_table` of the search.
+    amplitude : pandas.DataFrame, optional
+        :func:`cosim.wavecode.throughput.amplitude_table` (the swing search), or None.
+    amplitude_Ts_s : float, optional
+        The bit period of the swing search, s.
+    title : str
+        The figure's title.
     """
     with_amp = amplitude is not None and len(amplitude)
     fig, axes = plt.subplots(
@@ -573,5 +756,19 @@ def throughput_figure(ladder, amplitude=None, amplitude_Ts_s: float | None = Non
 
 
 def plot_throughput(ladder, path: str | os.PathLike, amplitude=None, amplitude_Ts_s=None, title: str = "") -> Path:
-    """:func:`throughput_figure` written to ``path`` (PNG)."""
+    """:func:`throughput_figure` written to ``path`` (PNG).
+
+    Parameters
+    ----------
+    ladder : pandas.DataFrame
+        :func:`cosim.wavecode.throughput.ladder_table` of the search.
+    path : str or path
+        The PNG file (written atomically).
+    amplitude : pandas.DataFrame, optional
+        :func:`cosim.wavecode.throughput.amplitude_table` (the swing search), or None.
+    amplitude_Ts_s : float, optional
+        The bit period of the swing search, s.
+    title : str
+        The figure's title.
+    """
     return save_figure(throughput_figure(ladder, amplitude, amplitude_Ts_s, title), path)

@@ -16,7 +16,19 @@ __all__ = ["plot_closed_form", "plot_tolerance_curve", "tolerance_curve_figure"]
 
 def tolerance_curve_figure(tolerances: np.ndarray, weights: np.ndarray, paper=None, title: str = "") -> Any:
     """w* of each loop against the overshoot tolerance (log axis; a tolerance of 0 is drawn at the left end),
-    with the paper's weights as dashed lines."""
+    with the paper's weights as dashed lines.
+
+    Parameters
+    ----------
+    tolerances : array_like
+        Overshoot tolerances, fraction of the step.
+    weights : array_like, shape (len(tolerances), N)
+        w* of each loop at each tolerance.
+    paper : sequence of float, optional
+        The paper's weights (dashed lines).
+    title : str
+        The figure's title.
+    """
     tol = np.asarray(tolerances, dtype=float)
     W = np.asarray(weights, dtype=float)
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
@@ -40,13 +52,39 @@ def tolerance_curve_figure(tolerances: np.ndarray, weights: np.ndarray, paper=No
 
 
 def plot_tolerance_curve(tolerances, weights, path: str | os.PathLike, paper=None, title: str = "") -> Path:
-    """:func:`tolerance_curve_figure` written to ``path`` (PNG)."""
+    """:func:`tolerance_curve_figure` written to ``path`` (PNG).
+
+    Parameters
+    ----------
+    tolerances : array_like
+        Overshoot tolerances, fraction of the step.
+    weights : array_like, shape (len(tolerances), N)
+        w* of each loop at each tolerance.
+    path : str or path
+        The PNG file (written atomically).
+    paper : sequence of float, optional
+        The paper's weights (dashed lines).
+    title : str
+        The figure's title.
+    """
     return save_figure(tolerance_curve_figure(tolerances, weights, paper, title), path)
 
 
 def plot_closed_form(cf: Any, w_exact, path: str | os.PathLike, title: str = "") -> Path:
     """Per loop: the exact first-peak overshoot sigma(w) and the reduced model's (left axis, % of the step) and
-    Eq. 38a's objective J(w) (right axis), with the exact w* and the closed form's w* marked."""
+    Eq. 38a's objective J(w) (right axis), with the exact w* and the closed form's w* marked.
+
+    Parameters
+    ----------
+    cf : ClosedFormAnalysis
+        :func:`controllers.weights_closed_form.closed_form_weights`'s analysis.
+    w_exact : sequence of float
+        The exact optimal weight of each loop.
+    path : str or path
+        The PNG file (written atomically).
+    title : str
+        The figure's title.
+    """
     n = cf.grid.size and cf.objective.shape[0]
     fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.6), squeeze=False)
     for i, ax in enumerate(axes[0]):

@@ -32,7 +32,17 @@ def metric_boxes_figure(summary: pd.DataFrame, controllers: Sequence[str], title
     runs (whiskers at 1.5 IQR, the runs beyond as points; NaN values, e.g. t_s of a run in which no step
     settled, are left out and counted in the label; a metric undefined in every run, e.g. sigma_d without a
     disturbance, has no panel and is named in the title; a panel with a few values far above the rest has a
-    log axis)."""
+    log axis).
+
+    Parameters
+    ----------
+    summary : pandas.DataFrame
+        :func:`cosim.sweep.summary_table`.
+    controllers : sequence of str
+        The controllers, in the order of the boxes.
+    title : str
+        The figure's title.
+    """
     present = [m for m in SUMMARY_COLUMNS if any(f"{k}.{m}" in summary for k in controllers)]
 
     def values(k: str, m: str) -> np.ndarray:
@@ -74,5 +84,17 @@ def metric_boxes_figure(summary: pd.DataFrame, controllers: Sequence[str], title
 def plot_metric_boxes(
     summary: pd.DataFrame, controllers: Sequence[str], path: str | os.PathLike, title: str = ""
 ) -> Path:
-    """Write :func:`metric_boxes_figure` as a PNG (atomically)."""
+    """Write :func:`metric_boxes_figure` as a PNG (atomically).
+
+    Parameters
+    ----------
+    summary : pandas.DataFrame
+        :func:`cosim.sweep.summary_table`.
+    controllers : sequence of str
+        The controllers, in the order of the boxes.
+    path : str or path
+        The PNG file (written atomically).
+    title : str
+        The figure's title.
+    """
     return save_figure(metric_boxes_figure(summary, controllers, title), path)
