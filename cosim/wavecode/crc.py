@@ -38,6 +38,7 @@ class CrcSpec:
     """One CRC algorithm in the Rocksoft model (the fields of the reveng catalogue)."""
 
     name: str
+    """The catalogue name ("CRC-8/SMBUS", ...)."""
     width: int
     """Register width, bits (the CRC occupies ``width`` bits in a frame)."""
     poly: int
@@ -145,6 +146,11 @@ def crc_spec(name: str | CrcSpec) -> CrcSpec:
     ------
     WavecodeError
         Unknown name (the message lists the known ones).
+
+    Parameters
+    ----------
+    name : str or CrcSpec
+        A catalogue name, an alias of :data:`CRC_ALIASES`, or a spec (returned as it is).
     """
     if isinstance(name, CrcSpec):
         return name

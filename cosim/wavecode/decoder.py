@@ -197,17 +197,23 @@ class DecodeResult:
     """What :func:`decode` read. Times in s, levels in the signal's unit."""
 
     verdict: Verdict
+    """The outcome (:class:`Verdict`)."""
     detail: str
     """One line that names the outcome with its figures."""
     method: str
+    """The decision method: "threshold" or "matched"."""
     protocol: Protocol
+    """The protocol the decoder was told (bit period, line code, frame format)."""
     bits: np.ndarray
     """Decided bits after the preamble (length field, payload, CRC; more when a longer reference was given)."""
     payload: bytes | None
     """Decoded payload bytes (also when the CRC fails; None if the frame was not read to its end)."""
     crc_received: int | None
+    """The CRC as received (None if the frame was not read to its end)."""
     crc_computed: int | None
+    """The CRC computed over the received length field and payload (None likewise)."""
     decisions: SymbolDecisions
+    """The arrays of every decided bit (:class:`SymbolDecisions`)."""
     polarity: int
     """+1: the high chip is the higher value of the signal; -1: the lower (0: no frame)."""
     correlation: float
@@ -236,7 +242,9 @@ class DecodeResult:
     symbol_errors: int | None = None
     """Bits differing from the reference (undecided reference bits count as errors); None without a reference."""
     n_reference_bits: int = 0
+    """Bits of the reference compared (0 without a reference)."""
     reference: Frame | None = field(default=None, repr=False)
+    """The frame that was sent, when the caller knew it (for ``symbol_errors``)."""
 
     @property
     def ok(self) -> bool:
@@ -1055,6 +1063,17 @@ def subtract_code(t, y, result: DecodeResult, tau_s: float | None = None) -> np.
     ------
     WavecodeError
         ``result`` has no frame, or the arrays are bad.
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times, s.
+    y : array_like
+        The signal, in its unit.
+    result : DecodeResult
+        The decoded code to remove (:func:`decode` of ``t``, ``y``).
+    tau_s : float, optional
+        The channel's lag, s (default: fitted, see above).
     """
     if not isinstance(result, DecodeResult) or result.polarity == 0:
         raise WavecodeError("subtract_code needs the result of a decode that found a frame")

@@ -70,12 +70,24 @@ LINE_CODES: dict[str, int] = {"nrz": 1, "manchester": 2}
 
 
 def bytes_to_bits(data: bytes) -> tuple[int, ...]:
-    """Bits of ``data``, most significant bit of each byte first."""
+    """Bits of ``data``, most significant bit of each byte first.
+
+    Parameters
+    ----------
+    data : bytes
+        The bytes.
+    """
     return tuple((byte >> (7 - i)) & 1 for byte in bytes(data) for i in range(8))
 
 
 def bits_to_bytes(bits) -> bytes:
-    """Bytes from bits (MSB first); the number of bits must be a multiple of 8."""
+    """Bytes from bits (MSB first); the number of bits must be a multiple of 8.
+
+    Parameters
+    ----------
+    bits : sequence of int
+        0s and 1s, most significant bit of each byte first.
+    """
     b = [int(x) for x in bits]
     if len(b) % 8:
         raise WavecodeError(f"bits: a whole number of bytes is needed, got {len(b)} bits")
@@ -152,7 +164,9 @@ class Frame:
     """A frame: the payload bytes in a :class:`FrameFormat`."""
 
     payload: bytes
+    """The payload bytes (their number fixed by the format, or announced by its length field)."""
     format: FrameFormat = FrameFormat()
+    """Preamble, length field, payload size and CRC."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.payload, bytes):
@@ -198,6 +212,13 @@ def build_frame(message: str | bytes, fmt: FrameFormat | None = None) -> Frame:
     ------
     WavecodeError
         The message is neither text nor bytes, or does not fit the format.
+
+    Parameters
+    ----------
+    message : str or bytes
+        The payload (text is sent as UTF-8).
+    fmt : FrameFormat, optional
+        The format (default: Barker-13, a length byte, CRC-16).
     """
     if isinstance(message, str):
         data = message.encode("utf-8")
@@ -209,7 +230,15 @@ def build_frame(message: str | bytes, fmt: FrameFormat | None = None) -> Frame:
 
 
 def command_payload(address: int, value: int) -> bytes:
-    """Payload of the 32-bit command: address (0..255) then value (0..65535, big-endian)."""
+    """Payload of the 32-bit command: address (0..255) then value (0..65535, big-endian).
+
+    Parameters
+    ----------
+    address : int
+        0..255.
+    value : int
+        0..65535.
+    """
     for name, v, hi in (("address", address, 255), ("value", value, 65535)):
         if isinstance(v, bool) or not isinstance(v, int | np.integer) or not 0 <= v <= hi:
             raise WavecodeError(f"command {name} must be an integer in 0..{hi}, got {v!r}")
@@ -217,13 +246,29 @@ def command_payload(address: int, value: int) -> bytes:
 
 
 def command_frame(address: int, value: int, preamble: str | tuple[int, ...] = "barker13") -> Frame:
-    """The frame of one 32-bit command (address, value, CRC-8) after a preamble (:data:`COMMAND_FORMAT`)."""
+    """The frame of one 32-bit command (address, value, CRC-8) after a preamble (:data:`COMMAND_FORMAT`).
+
+    Parameters
+    ----------
+    address : int
+        The command's address, 0..255.
+    value : int
+        Its value, 0..65535.
+    preamble : str or tuple of int
+        A preamble's name ("barker13", ...) or its bits.
+    """
     fmt = COMMAND_FORMAT if preamble == COMMAND_FORMAT.preamble else FrameFormat(preamble, "crc8", 3)
     return Frame(command_payload(address, value), fmt)
 
 
 def parse_command(payload: bytes) -> tuple[int, int]:
-    """``(address, value)`` of a command payload (the inverse of :func:`command_payload`)."""
+    """``(address, value)`` of a command payload (the inverse of :func:`command_payload`).
+
+    Parameters
+    ----------
+    payload : bytes
+        Three bytes: address, then value (big-endian).
+    """
     if not isinstance(payload, bytes) or len(payload) != 3:
         raise WavecodeError(f"a command payload must be 3 bytes, got {payload!r}")
     return payload[0], int.from_bytes(payload[1:], "big")
@@ -233,6 +278,13 @@ def parse_body(bits, fmt: FrameFormat) -> tuple[bytes, int, int]:
     """Split the bits after the preamble into ``(payload, received CRC, CRC computed over the received bytes)``.
 
     ``bits`` must hold exactly ``fmt.body_bits(n)`` bits, ``n`` being the announced (or fixed) payload length.
+
+    Parameters
+    ----------
+    bits : sequence of int
+        The decided bits after the preamble.
+    fmt : FrameFormat
+        The frame format.
     """
     b = [int(x) for x in bits]
     spec = fmt.crc_spec
@@ -250,7 +302,15 @@ def parse_body(bits, fmt: FrameFormat) -> tuple[bytes, int, int]:
 
 
 def line_encode(bits, code: str) -> np.ndarray:
-    """Chips (0 = low level, 1 = high level) of ``bits`` in the line code ``code`` ("nrz" or "manchester")."""
+    """Chips (0 = low level, 1 = high level) of ``bits`` in the line code ``code`` ("nrz" or "manchester").
+
+    Parameters
+    ----------
+    bits : sequence of int
+        0s and 1s.
+    code : str
+        "nrz" or "manchester".
+    """
     if code not in LINE_CODES:
         raise WavecodeError(f"code must be one of {sorted(LINE_CODES)}, got {code!r}")
     b = np.asarray([int(x) for x in bits], dtype=np.int8)
@@ -273,6 +333,7 @@ class Protocol:
     code: str = "manchester"
     """Line code, a key of :data:`LINE_CODES`."""
     format: FrameFormat = FrameFormat()
+    """The frame format (preamble, length field, payload size, CRC)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.Ts_s, bool) or not isinstance(self.Ts_s, int | float) or not math.isfinite(self.Ts_s):

@@ -240,6 +240,17 @@ def check_swing(code: WaveCode, before: float, limit: float, where: str = "wave 
     ------
     WavecodeError
         The swing is larger than the limit (both named, in the schedule's unit).
+
+    Parameters
+    ----------
+    code : WaveCode
+        The code.
+    before : float
+        The schedule's value under the code (a code with ``amplitude`` is centred on it).
+    limit : float
+        The largest swing allowed, in the schedule's unit.
+    where : str
+        The code in the message.
     """
     if isinstance(limit, bool) or not isinstance(limit, int | float) or not (math.isfinite(limit) and limit >= 0):
         raise WavecodeError(f"{where}: the limit amplitude must be a finite number >= 0, got {limit!r}")
@@ -367,6 +378,15 @@ def wavecode_tables_from_data(data: Any, n_layers: int, where: str = "wavecode")
     ------
     WavecodeSpecError
         As :func:`wavecode_from_dict`, plus a missing or out-of-range ``layer``.
+
+    Parameters
+    ----------
+    data : mapping or list of mapping
+        The parsed table or tables.
+    n_layers : int
+        Layers of the well.
+    where : str
+        The table's name in the messages.
     """
     if isinstance(n_layers, bool) or not isinstance(n_layers, int) or n_layers < 1:
         raise WavecodeSpecError(f"{where}: n_layers must be an integer >= 1, got {n_layers!r}")
