@@ -241,12 +241,28 @@ def _sensor_from_data(cls, data: Any, where: str):
 
 
 def wellhead_from_data(data: Any, where: str = "wellhead") -> WellheadSensors:
-    """The ``[wellhead]`` table (see the module docstring); errors name ``where`` and the field."""
+    """The ``[wellhead]`` table (see the module docstring); errors name ``where`` and the field.
+
+    Parameters
+    ----------
+    data : mapping
+        The parsed ``[wellhead]`` table.
+    where : str
+        The table's name in the messages (with the field).
+    """
     return _sensor_from_data(WellheadSensors, data, where)
 
 
 def downhole_from_data(data: Any, where: str = "downhole") -> DownholeSensor:
-    """The ``[downhole]`` table (see the module docstring); errors name ``where`` and the field."""
+    """The ``[downhole]`` table (see the module docstring); errors name ``where`` and the field.
+
+    Parameters
+    ----------
+    data : mapping
+        The parsed ``[downhole]`` table.
+    where : str
+        The table's name in the messages (with the field).
+    """
     return _sensor_from_data(DownholeSensor, data, where)
 
 
@@ -278,7 +294,15 @@ class DecoderConfig:
 
 
 def decoder_from_data(data: Any, where: str = "decoder") -> DecoderConfig:
-    """The ``[decoder]`` table (see the module docstring)."""
+    """The ``[decoder]`` table (see the module docstring).
+
+    Parameters
+    ----------
+    data : mapping
+        The parsed ``[decoder]`` table.
+    where : str
+        The table's name in the messages (with the field).
+    """
     d = _table(data, where, {"method", "uplink_signal", "separation", "min_snr_db"})
     with _at(where):
         return DecoderConfig(**d)
@@ -348,7 +372,15 @@ _THROUGHPUT_KEYS = {f for f in ThroughputSpec.__dataclass_fields__}
 
 
 def throughput_from_data(data: Any, where: str = "throughput") -> ThroughputSpec:
-    """The ``[throughput]`` table (see the module docstring)."""
+    """The ``[throughput]`` table (see the module docstring).
+
+    Parameters
+    ----------
+    data : mapping
+        The parsed ``[throughput]`` table.
+    where : str
+        The table's name in the messages (with the field).
+    """
     d = _table(data, where, _THROUGHPUT_KEYS)
     missing = sorted({"layer", "low", "high", "Ts_s"} - set(d))
     if missing:

@@ -37,8 +37,11 @@ class SteadyState:
     """Nozzle openings that give them (> 1: more than fully open; < 0: below the minimum opening; inf: the
     post-valve pressure does not reach the layer pressure)."""
     Q: float
+    """Whole-well flow, m^3/h."""
     P0: float
+    """Wellhead pressure, MPa."""
     P: float
+    """Post-valve pressure, MPa."""
 
     @property
     def reachable(self) -> bool:
@@ -58,6 +61,15 @@ def steady_openings(params: WellParams, q, beta0: float) -> SteadyState:
     each layer needs ``C = q / sqrt(P - k q - b)`` (Eq. 1 and the nozzle law ``q = C sqrt(P - p_layer)``,
     whose positive root is Eq. 7), and the opening of that coefficient is the inverse of Eq. 9 with the
     equal-percentage area ratio: ``x = C / scale``, ``r = x / sqrt(1 + x^2)``, ``beta = 1 + ln(r / r_max) / ln R``.
+
+    Parameters
+    ----------
+    params : WellParams
+        The plant.
+    q : array_like
+        Layer flows (the set-points), m^3/h.
+    beta0 : float
+        Ground valve opening, fraction 0..1.
     """
     q = np.asarray(q, dtype=float)
     if q.shape != (params.n_layers,) or not np.all(np.isfinite(q)) or np.any(q <= 0):
@@ -84,6 +96,7 @@ class LimitAmplitude:
     """The Fig. 5 limit amplitude of a layer at an operating point (the nozzle's whole stroke)."""
 
     layer: int
+    """The layer, 1-based."""
     dq: float
     """Swing of the layer's own flow, m^3/h (the limit a code on that layer is checked against)."""
     dQ: float
@@ -100,7 +113,19 @@ class LimitAmplitude:
 
 def layer_limit_amplitude(params: WellParams, q, beta0: float, layer: int) -> LimitAmplitude | None:
     """The Fig. 5 limit amplitude of ``layer`` (1-based) at the operating point of the set-points ``q`` (None
-    if the set-points themselves cannot be reached there)."""
+    if the set-points themselves cannot be reached there).
+
+    Parameters
+    ----------
+    params : WellParams
+        The plant.
+    q : array_like
+        Layer flows (the set-points), m^3/h.
+    beta0 : float
+        Ground valve opening, fraction 0..1.
+    layer : int
+        The coding layer, 1-based.
+    """
     st = steady_openings(params, q, beta0)
     if not st.reachable:
         return None
@@ -120,7 +145,19 @@ def layer_limit_amplitude(params: WellParams, q, beta0: float, layer: int) -> Li
 def ground_valve_limit(params: WellParams, q, beta0_high: float, tol: float = 1e-6) -> float:
     """The smallest ground-valve opening (in ``(0, beta0_high]``) at which the set-points ``q`` are still
     reachable, by bisection (nozzles open further as the valve closes); ``beta0_high`` itself if they are not
-    reachable there, 0 if they stay reachable down to ``tol``."""
+    reachable there, 0 if they stay reachable down to ``tol``.
+
+    Parameters
+    ----------
+    params : WellParams
+        The plant.
+    q : array_like
+        Layer flows (the set-points), m^3/h.
+    beta0_high : float
+        The ground valve's opening from which the search goes down, fraction 0..1.
+    tol : float
+        Bisection tolerance on the opening.
+    """
     if not steady_openings(params, q, beta0_high).reachable:
         return float(beta0_high)
     lo, hi = 0.0, float(beta0_high)

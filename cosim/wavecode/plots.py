@@ -24,7 +24,17 @@ _BER_FLOOR = 1e-4
 def waterfall_figure(ladders: Mapping[str, pd.DataFrame], config: str | None = None, title: str = ""):
     """BER (log) and FER (with its 95 % interval) against the bit period, one colour per controller, one line
     style per search (``ladders``: a label, e.g. "nominal", to a :func:`cosim.wavecode.throughput.ladder_table`)
-    of the configuration ``config`` (default: each table's last one, a scenario's first frame when it has one)."""
+    of the configuration ``config`` (default: each table's last one, a scenario's first frame when it has one).
+
+    Parameters
+    ----------
+    ladders : mapping of str to pandas.DataFrame
+        A label ("nominal", ...) to a :func:`cosim.wavecode.throughput.ladder_table`.
+    config : str, optional
+        The configuration shown (default: each table's last one, a scenario's first frame when it has one).
+    title : str
+        The figure's title.
+    """
     import matplotlib.pyplot as plt
 
     if not ladders:
@@ -73,5 +83,17 @@ def waterfall_figure(ladders: Mapping[str, pd.DataFrame], config: str | None = N
 def plot_waterfall(
     ladders: Mapping[str, pd.DataFrame], path: str | os.PathLike, config: str | None = None, title: str = ""
 ) -> Path:
-    """:func:`waterfall_figure` written to ``path`` (PNG)."""
+    """:func:`waterfall_figure` written to ``path`` (PNG).
+
+    Parameters
+    ----------
+    ladders : mapping of str to pandas.DataFrame
+        A label ("nominal", ...) to a :func:`cosim.wavecode.throughput.ladder_table`.
+    path : str or path
+        The PNG file (written atomically).
+    config : str, optional
+        The configuration shown (default: each table's last one, a scenario's first frame when it has one).
+    title : str
+        The figure's title.
+    """
     return save_figure(waterfall_figure(ladders, config, title), path)

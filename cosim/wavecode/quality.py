@@ -77,7 +77,9 @@ class Transition:
     t_s: float
     """Time of the ideal change, s (the first sample at the new level)."""
     before: float
+    """The ideal level before the change."""
     after: float
+    """The ideal level after it."""
     delay_s: float
     """From the change to the response's first crossing of 10 % of the step, s (NaN if never)."""
     rise_time_s: float
@@ -93,6 +95,7 @@ class Fidelity:
     nrmse: float
     """RMS of ``y - ideal`` over the window divided by the ideal's peak-to-peak swing (0: a perfect square wave)."""
     transitions: tuple[Transition, ...]
+    """Every level change of the ideal wave in the window, in time order."""
 
     @property
     def mean_rise_time_s(self) -> float:
@@ -194,14 +197,30 @@ def _bits(name: str, v) -> np.ndarray:
 
 
 def symbol_errors(decoded, reference) -> int:
-    """Bits of ``reference`` that ``decoded`` got wrong or did not decide (``decoded`` may be shorter)."""
+    """Bits of ``reference`` that ``decoded`` got wrong or did not decide (``decoded`` may be shorter).
+
+    Parameters
+    ----------
+    decoded : sequence of int
+        The decided bits (may be shorter than ``reference``).
+    reference : sequence of int
+        The bits sent.
+    """
     d, r = _bits("decoded", decoded), _bits("reference", reference)
     n = min(d.size, r.size)
     return int((d[:n] != r[:n]).sum() + (r.size - n))
 
 
 def symbol_error_rate(decoded, reference) -> float:
-    """``symbol_errors / len(reference)``."""
+    """``symbol_errors / len(reference)``.
+
+    Parameters
+    ----------
+    decoded : sequence of int
+        The decided bits (may be shorter than ``reference``).
+    reference : sequence of int
+        The bits sent.
+    """
     r = _bits("reference", reference)
     if r.size == 0:
         raise WavecodeError("reference must hold at least one bit")
@@ -209,7 +228,13 @@ def symbol_error_rate(decoded, reference) -> float:
 
 
 def frame_success(results: Iterable[DecodeResult]) -> float:
-    """Share of the decode results whose verdict is ok (0..1)."""
+    """Share of the decode results whose verdict is ok (0..1).
+
+    Parameters
+    ----------
+    results : iterable of DecodeResult
+        Decoded frames.
+    """
     rs = list(results)
     if not rs or not all(isinstance(r, DecodeResult) for r in rs):
         raise WavecodeError("results must be a non-empty sequence of DecodeResult")
@@ -217,7 +242,13 @@ def frame_success(results: Iterable[DecodeResult]) -> float:
 
 
 def bits_per_minute(result: DecodeResult) -> float:
-    """Payload bits per minute of a decoded frame: ``8 len(payload) * 60 / transmission time`` (0 if not ok)."""
+    """Payload bits per minute of a decoded frame: ``8 len(payload) * 60 / transmission time`` (0 if not ok).
+
+    Parameters
+    ----------
+    result : DecodeResult
+        A decoded frame.
+    """
     if not isinstance(result, DecodeResult):
         raise WavecodeError(f"result must be a DecodeResult, got {type(result).__name__}")
     if not result.ok or result.payload is None:  # an ok frame was read to its end: it has its payload
@@ -256,7 +287,17 @@ def valve_travel_per_bit(t, beta, t_start: float, t_end: float, n_bits: int) -> 
 def command_delivery_time_s(Ts_s: float, delay_s: float = 0.0, fmt: FrameFormat = COMMAND_FORMAT) -> float:
     """Time to deliver one 32-bit command at the bit period ``Ts_s``: its frame (preamble and 32 bits) on the line
     plus the channel ``delay_s`` (from the first pulse sent to the last bit decided; a decode gives it measured as
-    ``DecodeResult.transmission_time_s`` plus the delay to the first pulse received), s."""
+    ``DecodeResult.transmission_time_s`` plus the delay to the first pulse received), s.
+
+    Parameters
+    ----------
+    Ts_s : float
+        Bit period, s.
+    delay_s : float
+        The channel's delay, s.
+    fmt : FrameFormat
+        The command's frame format.
+    """
     if isinstance(Ts_s, bool) or not isinstance(Ts_s, int | float) or not (math.isfinite(Ts_s) and Ts_s > 0):
         raise WavecodeError(f"Ts_s must be a finite number > 0 s, got {Ts_s!r}")
     if (

@@ -28,6 +28,11 @@ def format_frames(df: pd.DataFrame) -> str:
     A frame meant to be decoded shows its verdict ("yes" or "no: <verdict>"); a demonstration (codes sent against
     each other, see :attr:`cosim.wavecode.link.Transmission.demonstration`) shows "demo" and the whole-well flow
     spread it demonstrates (5th to 95th percentile of the true Q over the frame), not a decoding failure.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        :func:`cosim.wavecode.link.link_table`.
     """
     head = (
         f"{'controller':<10} {'frame':<26} {'decoded':<26} {'SER':>7} {'frame ok':<17} {'bits/min':>8} "
@@ -50,7 +55,15 @@ def format_frames(df: pd.DataFrame) -> str:
 
 
 def format_message(readings: Sequence[MessageReading], direction: str) -> str:
-    """A message as each controller's run delivered it: the text, frames decoded, bit errors, the verdicts."""
+    """A message as each controller's run delivered it: the text, frames decoded, bit errors, the verdicts.
+
+    Parameters
+    ----------
+    readings : sequence of MessageReading
+        :func:`cosim.wavecode.link.read_message` of each controller's run.
+    direction : str
+        "up" or "down".
+    """
     where = "upload, read at the wellhead" if direction == "up" else "download, read downhole"
     lines = [f"message ({where}):"]
     for m in readings:
@@ -65,7 +78,13 @@ def format_message(readings: Sequence[MessageReading], direction: str) -> str:
 
 def format_ladder(ladder: pd.DataFrame) -> str:
     """Every rung of the bit-period ladders: frames decoded (worst-case ones apart), the frame error rate and its
-    95 % Clopper-Pearson interval, the bit error rate."""
+    95 % Clopper-Pearson interval, the bit error rate.
+
+    Parameters
+    ----------
+    ladder : pandas.DataFrame
+        :func:`cosim.wavecode.throughput.ladder_table`.
+    """
     head = f"{'configuration':<22} {'controller':<10} {'Ts s':>5} {'decoded':>8} {'worst':>6} {'FER':>6} " + (
         f"{'FER 95 % CI':>16} {'BER':>8}"
     )
@@ -83,7 +102,19 @@ def format_ladder(ladder: pd.DataFrame) -> str:
 def format_search(summary: pd.DataFrame, frames: int, worst_case: int, amplitude_Ts: float | None) -> str:
     """Per configuration and controller: the shortest reliable bit period, the rates there, the frame error
     rate's 95 % upper bound there, the time of a group of layer data, and for a scenario's frame its bit period
-    and whether the search vouches for it."""
+    and whether the search vouches for it.
+
+    Parameters
+    ----------
+    summary : pandas.DataFrame
+        :func:`cosim.wavecode.throughput.summary_table`.
+    frames : int
+        Random frames per rung.
+    worst_case : int
+        Worst-case patterns per rung.
+    amplitude_Ts : float or None
+        The bit period of the swing search, s (None: no swing search).
+    """
     amp = amplitude_Ts is not None and "swing_min_m3h" in summary
     head = (
         f"{'configuration':<22} {'controller':<10} {'Ts min s':>8} {'bits/min':>8} {'FER<= (95%)':>11} "

@@ -161,7 +161,19 @@ def synthesize(
 
 
 def uneven_times(t0: float, t1: float, mean_dt: float, jitter: float, rng) -> np.ndarray:
-    """Sample times from ``t0`` to ``t1``: ``t0 + k mean_dt + U(-jitter, jitter) * mean_dt`` (jitter < 0.5)."""
+    """Sample times from ``t0`` to ``t1``: ``t0 + k mean_dt + U(-jitter, jitter) * mean_dt`` (jitter < 0.5).
+
+    Parameters
+    ----------
+    t0, t1 : float
+        First and last time, s.
+    mean_dt : float
+        Mean sampling period, s.
+    jitter : float
+        Jitter, fraction of ``mean_dt`` (< 0.5).
+    rng : numpy.random.Generator
+        The random draws.
+    """
     _check("mean_dt", mean_dt, 0.0, lo_open=True)
     if not 0 <= jitter < 0.5:
         raise WavecodeError(f"jitter must be in [0, 0.5), got {jitter!r}")
@@ -171,7 +183,15 @@ def uneven_times(t0: float, t1: float, mean_dt: float, jitter: float, rng) -> np
 
 
 def hold_samples(y, held) -> np.ndarray:
-    """``y`` with every sample flagged in ``held`` replaced by the last sample not held (a held measurement)."""
+    """``y`` with every sample flagged in ``held`` replaced by the last sample not held (a held measurement).
+
+    Parameters
+    ----------
+    y : array_like
+        The samples.
+    held : array_like of bool
+        The samples to replace, same length.
+    """
     y = np.asarray(y, dtype=float).copy()
     held = np.asarray(held, dtype=bool)
     if held.shape != y.shape:
@@ -233,6 +253,25 @@ def compare_methods(
         ``method``, ``ser`` (symbol error rate over the frames whose preamble was found, NaN if none),
         ``sync`` (share of frames whose preamble was found), ``frames_ok`` (share decoded with a valid CRC),
         ``bits`` (reference bits counted in ``ser``).
+
+    Parameters
+    ----------
+    snr_db : sequence of float
+        The per-sample SNRs of the first sweep, dB.
+    ts_over_tau : sequence of float
+        The ratios Ts / tau of the second sweep.
+    trials : int
+        Frames per point.
+    n_bytes : int
+        Payload bytes per frame.
+    seed : int
+        Seed of the messages and the noise.
+    snr_ref_db : float
+        The SNR of the second sweep, dB.
+    tau_ref : float
+        The Ts / tau of the first sweep.
+    settings : DecoderSettings, optional
+        Decoder settings (default: the defaults, with no SNR floor).
     """
     st = settings or DecoderSettings(min_snr_db=-100.0)
     rows = []
