@@ -104,7 +104,21 @@ def despread(t, y, code: WaveCode, row: int, delays: Sequence[float] | None = No
     docstring). The delay is the one of ``delays`` (default: 0 to ``Ts / 2`` in steps of ``Ts / 40``; a longer
     one would slide the other row's steps into this one's halves) at which the preamble's ones and zeros stand
     farthest apart against their own spread; a bit is decided against the midpoint of the levels the preamble's
-    ones and zeros show (which also gives the polarity)."""
+    ones and zeros show (which also gives the polarity).
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times, s.
+    y : array_like
+        The received signal (the whole-well flow), m^3/h.
+    code : WaveCode
+        The frame (its start and bit period known from the schedule).
+    row : int
+        The Walsh row: 0 ``(+, +)`` or 1 ``(+, -)``.
+    delays : sequence of float, optional
+        Delays tried, s (default: see above).
+    """
     if row not in (0, 1):
         raise WavecodeError(f"row must be 0 or 1, got {row!r}")
     t, y = np.asarray(t, float), np.asarray(y, float)
@@ -161,7 +175,19 @@ def decide_joint(t, y, codes: Sequence[WaveCode], taus: Sequence[float] = _TAUS)
     each code's level is modelled as its chips through a first-order lag after a dead time (``y = c + sum_j g_j
     lag_j(chips_j)``; the lags, the common dead time and the gains fitted by least squares on the preambles,
     which the receiver knows), then bit by bit the hypotheses for the next bits (2 for one frame, 4 for a pair)
-    are compared against the samples of that bit, the earlier bits as decided (decision feedback)."""
+    are compared against the samples of that bit, the earlier bits as decided (decision feedback).
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times, s.
+    y : array_like
+        The received signal (the whole-well flow), m^3/h.
+    codes : sequence of WaveCode
+        One code, or the two sent at once (their schedules known).
+    taus : sequence of float
+        The lag time constants tried for each code, s.
+    """
     t, y = np.asarray(t, float), np.asarray(y, float)
     codes = list(codes)
     if not 1 <= len(codes) <= 2:
@@ -220,7 +246,17 @@ def decide_joint(t, y, codes: Sequence[WaveCode], taus: Sequence[float] = _TAUS)
 
 
 def despread_joint(t, y, a: WaveCode, b: WaveCode) -> tuple[DespreadResult, DespreadResult]:
-    """The Walsh pair ``a`` (row ``(+, +)``) and ``b`` (row ``(+, -)``) decided jointly (:func:`decide_joint`)."""
+    """The Walsh pair ``a`` (row ``(+, +)``) and ``b`` (row ``(+, -)``) decided jointly (:func:`decide_joint`).
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times, s.
+    y : array_like
+        The received signal (the whole-well flow), m^3/h.
+    a, b : WaveCode
+        The two codes, rows ``(+, +)`` and ``(+, -)``.
+    """
     ra, rb = decide_joint(t, y, [a, b])
     return ra, rb
 
@@ -240,7 +276,21 @@ def pair_codes(
 ) -> dict[int, WaveCode]:
     """The two layers' codes of one trial: random 32-bit commands drawn from ``seed``; ``senders`` is ``((layer,
     low, high), (layer, low, high))`` for A and B. Walsh: A in NRZ and B in Manchester, both from ``t0``; slots:
-    both in NRZ, B a slot guard after A's end."""
+    both in NRZ, B a slot guard after A's end.
+
+    Parameters
+    ----------
+    t0 : float
+        Start of the first frame, s.
+    Ts : float
+        Bit period, s.
+    seed : int
+        The draws of the two commands.
+    method : str
+        A name of :data:`METHODS` ("walsh", "walsh_joint", "slots", "slots_joint").
+    senders : sequence of (int, float, float)
+        ``((layer, low, high), (layer, low, high))`` for A and B, levels in m^3/h.
+    """
     if method not in METHODS:
         raise WavecodeError(f"method must be one of {list(METHODS)}, got {method!r}")
     if len(senders) != 2 or senders[0][0] == senders[1][0]:
@@ -263,9 +313,14 @@ class PairResult:
     """One trial of two layers uploading (see the module docstring)."""
 
     method: str
+    """A name of :data:`METHODS`: Walsh-Hadamard chips from the same instant ("walsh", "walsh_joint") or time
+    slots one after the other ("slots", "slots_joint"); "_joint": the joint receiver."""
     controller: str
+    """The trial's controller."""
     Ts_s: float
+    """Bit period, s."""
     seed: int
+    """The trial's seed (payloads and noise)."""
     ok: tuple[bool, bool]
     """A's and B's frame decoded."""
     errors: tuple[int, int]
@@ -295,7 +350,27 @@ def run_pair(
 ) -> PairResult:
     """One closed-loop trial: ``scenario``'s plant, controller and sensors, every set-point held at its initial
     value but the two senders' codes, the plant at rest at the openings that give them, the run's seed ``seed``;
-    decoded at the wellhead from the recorded whole-well flow."""
+    decoded at the wellhead from the recorded whole-well flow.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The plant, controller settings and sensors.
+    controller : str
+        The controller kind.
+    Ts_s : float
+        Bit period, s.
+    seed : int
+        The trial's seed.
+    method : str
+        A name of :data:`METHODS` ("walsh", "walsh_joint", "slots", "slots_joint").
+    senders : sequence of (int, float, float)
+        ``((layer, low, high), (layer, low, high))`` for A and B, levels in m^3/h.
+    weights : sequence of float, optional
+        Fusion weights (default: the scenario's).
+    t0 : float
+        Start of the first frame, s.
+    """
     from .throughput import _design_model
 
     codes = pair_codes(t0, Ts_s, seed, method, senders)

@@ -122,9 +122,13 @@ class Sender:
     ground valve (``layer`` None, openings), inverted or not."""
 
     layer: int | None
+    """The coding layer, 1-based (None: the ground valve)."""
     low: float
+    """The low level: m^3/h for a layer, an opening for the ground valve."""
     high: float
+    """The high level, in the same unit."""
     invert: bool = False
+    """Send the inverted chips (a layer sending against another)."""
 
 
 @dataclass(frozen=True)
@@ -134,15 +138,19 @@ class Configuration:
     name: str
     """``"[throughput] layer 3"`` or the scenario frame's name (``"layers 1+3 at 400 s"``)."""
     senders: tuple[Sender, ...]
+    """Who sends the frame: the coding layers (or the ground valve)."""
     setpoints: tuple[float, ...]
     """Every layer's set-point outside the code (held), m^3/h."""
     ground_valve: float
+    """The ground valve's opening outside the code, fraction 0..1."""
     code: str
     """Line code."""
     preamble: str | tuple[int, ...]
+    """The preamble's name or its bits."""
     payload_bytes: int
     """0: a 32-bit command's layout (24 payload bits, CRC-8); n: an n-byte message frame with ``crc``."""
     crc: str
+    """The CRC of a message frame (a name of :mod:`cosim.wavecode.crc`)."""
     Ts_s: tuple[float, ...]
     """The ladder of bit periods, longest first."""
     frame_Ts_s: float | None = None
@@ -199,7 +207,13 @@ def _frame_configuration(scenario: Scenario, tr: Transmission, ladder: tuple[flo
 def configurations(scenario: Scenario) -> tuple[Configuration, ...]:
     """The configurations the search of ``scenario`` covers (see the module docstring): the table's own, then
     each frame meant to be decoded (uploads and downloads), in time order (a frame equal to one before it in
-    everything but its start is searched once, under the first one's name)."""
+    everything but its start is searched once, under the first one's name).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario with a ``[throughput]`` table.
+    """
     tp = _spec(scenario)
     out = [_table_configuration(scenario, tp)]
     if tp.scenario_frames:
@@ -250,7 +264,23 @@ def trial_codes(
     """The codes of one trial by layer (None: the ground valve): the payload of ``pattern`` (a name of
     :data:`WORST_CASE`) or, without one, a random command (or message) drawn from ``seed``, at ``Ts_s``, in the
     frame of ``config`` (default: the ``[throughput]`` table's own), sent by each of its senders; ``swing`` moves
-    the first sender's high level to ``low + swing``."""
+    the first sender's high level to ``low + swing``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario with a ``[throughput]`` table.
+    Ts_s : float
+        Bit period, s.
+    seed : int
+        The trial's seed (its random payload and the run's noise).
+    swing : float, optional
+        Moves the first sender's high level to ``low + swing``.
+    config : Configuration, optional
+        The searched frame (default: the table's own configuration).
+    pattern : str, optional
+        A worst-case payload, a name of :data:`WORST_CASE` (default: a random one).
+    """
     tp = _spec(scenario)
     _check_trial_args(Ts_s, seed, swing, pattern)
     cfg = config if config is not None else _table_configuration(scenario, tp)
@@ -275,7 +305,23 @@ def trial_code(
     config: Configuration | None = None,
     pattern: str | None = None,
 ) -> WaveCode:
-    """The frame of the trial ``seed`` as its first sender sends it (:func:`trial_codes`)."""
+    """The frame of the trial ``seed`` as its first sender sends it (:func:`trial_codes`).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario with a ``[throughput]`` table.
+    Ts_s : float
+        Bit period, s.
+    seed : int
+        The trial's seed (its random payload and the run's noise).
+    swing : float, optional
+        Moves the first sender's high level to ``low + swing``.
+    config : Configuration, optional
+        The searched frame (default: the table's own configuration).
+    pattern : str, optional
+        A worst-case payload, a name of :data:`WORST_CASE` (default: a random one).
+    """
     return next(iter(trial_codes(scenario, Ts_s, seed, swing, config, pattern).values()))
 
 
@@ -287,7 +333,23 @@ def trial_scenario(
     config: Configuration | None = None,
     pattern: str | None = None,
 ) -> Scenario:
-    """The scenario of one trial (see the module docstring); checked like any scenario (the code's limits)."""
+    """The scenario of one trial (see the module docstring); checked like any scenario (the code's limits).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario with a ``[throughput]`` table.
+    Ts_s : float
+        Bit period, s.
+    seed : int
+        The trial's seed (its random payload and the run's noise).
+    swing : float, optional
+        Moves the first sender's high level to ``low + swing``.
+    config : Configuration, optional
+        The searched frame (default: the table's own configuration).
+    pattern : str, optional
+        A worst-case payload, a name of :data:`WORST_CASE` (default: a random one).
+    """
     tp = _spec(scenario)
     cfg = config if config is not None else _table_configuration(scenario, tp)
     codes = trial_codes(scenario, Ts_s, seed, swing, cfg, pattern)
@@ -317,24 +379,35 @@ class TrialResult:
     """One trial: what was decoded and its figures (deterministic: no wall-clock time)."""
 
     controller: str
+    """The trial's controller."""
     Ts_s: float
+    """Bit period, s."""
     swing: float
     """Peak-to-peak swing of the code, m^3/h."""
     seed: int
+    """The trial's seed (its random payload and noise)."""
     verdict: str
+    """The decoder's verdict (a :class:`cosim.wavecode.decoder.Verdict` value)."""
     ok: bool
+    """The frame was decoded with a valid CRC."""
     symbol_errors: int
+    """Reference bits after the preamble decided wrong or not decided."""
     n_bits: int
     """Reference bits after the preamble."""
     ser: float
+    """Symbol error rate: ``symbol_errors / n_bits``."""
     snr_symbol_db: float
+    """SNR of one chip decision, dB."""
     transmission_time_s: float
+    """First pulse to the last decided bit, s."""
     bits_per_min: float
     """Payload bits per minute of the decoded frame (0 if not decoded)."""
     valve_travel_per_bit: float
+    """Sum of the nozzle commands' (or the ground valve's) travel per bit over the frame."""
     nrmse: float
     """Square-wave fidelity of the coding layers' flows (the largest normalised RMS error)."""
     overshoot_pct: float
+    """The largest overshoot of the coding layers' flows at a transition, % of the step."""
     config: str = ""
     """Name of the searched configuration (:class:`Configuration`)."""
     payload: str = "random"
@@ -443,7 +516,19 @@ def _payloads(scenario: Scenario, tp: ThroughputSpec) -> list[tuple[int, str | N
 
 
 def plan_tasks(scenario: Scenario, kinds: Sequence[str], w, amplitude: bool = True) -> tuple[list[_Task], int]:
-    """Every trial of a search, and how many of them belong to the bit-period ladders."""
+    """Every trial of a search, and how many of them belong to the bit-period ladders.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario with a ``[throughput]`` table.
+    kinds : sequence of str
+        The controllers.
+    w : sequence of float or None
+        Fusion weights (None: the scenario's).
+    amplitude : bool
+        Include the swing ladder.
+    """
     tp = _spec(scenario)
     payloads = _payloads(scenario, tp)
     configs = configurations(scenario)
@@ -470,7 +555,9 @@ class ThroughputResult:
     """Every trial of a search, in task order (controller, then bit period or swing, then seed)."""
 
     scenario: str
+    """The searched scenario's name."""
     controllers: tuple[str, ...]
+    """The controllers searched, in order."""
     trials: tuple[TrialResult, ...]
     """The bit-period ladder's trials (at the table's swing)."""
     amplitude_trials: tuple[TrialResult, ...]
@@ -558,7 +645,17 @@ def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
     """The exact (Clopper-Pearson) two-sided interval of a proportion with ``k`` events in ``n`` trials: the
     quantiles ``B(a/2; k, n - k + 1)`` and ``B(1 - a/2; k + 1, n - k)`` of the beta distribution, ``a = 1 -
     confidence`` (what ``scipy.stats.binomtest(k, n).proportion_ci(method="exact")`` gives, from the lighter
-    ``scipy.special``)."""
+    ``scipy.special``).
+
+    Parameters
+    ----------
+    k : int
+        Events.
+    n : int
+        Trials (>= 1).
+    confidence : float
+        Coverage of the interval, in (0, 1).
+    """
     from scipy.special import betaincinv
 
     if isinstance(k, bool) or isinstance(n, bool) or n < 1 or not 0 <= k <= n:
@@ -580,7 +677,15 @@ def ladder_table(result: ThroughputResult, key: str = "Ts_s") -> pd.DataFrame:
     """Per configuration, controller and rung (``key`` "Ts_s" or "swing"): frames sent (random and worst-case),
     frames decoded, frame success, the frame error rate ``fer`` with its 95 % Clopper-Pearson bounds, the
     worst-case frames decoded, the bit error rate ``ber`` (bit errors over all bits after the preamble of every
-    frame, undecided bits counted as errors) and the mean payload bits per minute."""
+    frame, undecided bits counted as errors) and the mean payload bits per minute.
+
+    Parameters
+    ----------
+    result : ThroughputResult
+        :func:`search`.
+    key : str
+        The rung: "Ts_s" (the bit-period ladder) or "swing" (the swing ladder).
+    """
     df = _trials_df(result, key)
     if df.empty:
         return df
@@ -614,7 +719,17 @@ def group_delivery_time_s(Ts_s: float, tx_time_s: float, n_bytes: int = GROUP_BY
     """Time to deliver ``n_bytes`` of data in message frames (:data:`cosim.wavecode.link.MESSAGE_CHUNK_BYTES`
     per frame, the command's 45-bit layout) at the bit period ``Ts_s``, s: the frames sent one after another a
     slot guard apart, the last one done ``tx_time_s`` (first pulse to last decided bit, measured) after it
-    starts. 12 bytes in 4 frames at 8 s: 3 (360 + 30) + 361 s = 0.43 h."""
+    starts. 12 bytes in 4 frames at 8 s: 3 (360 + 30) + 361 s = 0.43 h.
+
+    Parameters
+    ----------
+    Ts_s : float
+        Bit period, s.
+    tx_time_s : float
+        Measured transmission time of one frame, s.
+    n_bytes : int
+        Data bytes to deliver.
+    """
     if not (math.isfinite(Ts_s) and Ts_s > 0 and math.isfinite(tx_time_s) and tx_time_s > 0):
         return math.nan
     n_frames = math.ceil(n_bytes / MESSAGE_CHUNK_BYTES)
@@ -638,7 +753,13 @@ def summary_table(result: ThroughputResult) -> pd.DataFrame:
     worst-case, decoded there and at every longer rung), its payload bits per minute and line rate, the frame
     error rate's 95 % upper bound and the bit error rate there, the valve travel per bit; for a scenario's
     frame its bit period and ``vouched`` (it is at or above the shortest reliable one); for the table's own
-    configuration the smallest reliable swing at ``amplitude_Ts_s``."""
+    configuration the smallest reliable swing at ``amplitude_Ts_s``.
+
+    Parameters
+    ----------
+    result : ThroughputResult
+        :func:`search`.
+    """
     ladder = ladder_table(result, "Ts_s")
     amp = ladder_table(result, "swing")
     frame_Ts = {c.name: c.frame_Ts_s for c in result.configurations}
@@ -679,5 +800,11 @@ def summary_table(result: ThroughputResult) -> pd.DataFrame:
 
 
 def amplitude_table(result: ThroughputResult) -> pd.DataFrame:
-    """:func:`ladder_table` of the swing ladder."""
+    """:func:`ladder_table` of the swing ladder.
+
+    Parameters
+    ----------
+    result : ThroughputResult
+        :func:`search`.
+    """
     return ladder_table(result, "swing")
