@@ -76,6 +76,13 @@ def relative_degrees(A: np.ndarray, B: np.ndarray, C: np.ndarray, max_degree: in
     ------
     ControllerSettingsError
         An output that no input reaches within ``max_degree`` samples (default: the state dimension).
+
+    Parameters
+    ----------
+    A, B, C : ndarray
+        The discrete state-space matrices.
+    max_degree : int, optional
+        The largest degree searched (default: the state dimension).
     """
     A, B, C = (np.asarray(M, dtype=float) for M in (A, B, C))
     nx = A.shape[0]
@@ -96,7 +103,13 @@ def relative_degrees(A: np.ndarray, B: np.ndarray, C: np.ndarray, max_degree: in
 
 def dominant_poles(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
     """The slowest discrete pole of each diagonal channel (input i -> output i): the eigenvalue of largest
-    magnitude among the modes that input i excites and output i sees (residue above 1e-6 of the largest)."""
+    magnitude among the modes that input i excites and output i sees (residue above 1e-6 of the largest).
+
+    Parameters
+    ----------
+    A, B, C : ndarray
+        The discrete state-space matrices (square: as many inputs as outputs).
+    """
     A, B, C = (np.asarray(M, dtype=float) for M in (A, B, C))
     ev, V = np.linalg.eig(A)
     W = np.linalg.inv(V)

@@ -69,7 +69,13 @@ UNITS: dict[str, dict[str, float] | None] = {
 
 
 def fmu_name(kind: str) -> str:
-    """File name of the ``kind`` controller FMU (``PIDController.fmu``, ...)."""
+    """File name of the ``kind`` controller FMU (``PIDController.fmu``, ...).
+
+    Parameters
+    ----------
+    kind : str
+        "pid", "mpc", "cascade" or "fusion".
+    """
     if kind not in MODEL_IDENTIFIERS:
         raise ControllerSettingsError(f"controller kind must be one of {list(MODEL_IDENTIFIERS)}, got {kind!r}")
     return f"{MODEL_IDENTIFIERS[kind]}.fmu"
@@ -218,7 +224,21 @@ def build_controller_fmus(
     kinds: Iterable[str] = FMU_KINDS,
     **kwargs: Any,
 ) -> dict[str, Path]:
-    """Build several controller FMUs (default all four) with :func:`build_controller_fmu`; ``{kind: path}``."""
+    """Build several controller FMUs (default all four) with :func:`build_controller_fmu`; ``{kind: path}``.
+
+    Parameters
+    ----------
+    model : DesignModel
+        The design model.
+    config : ControllerConfig
+        The settings.
+    out_dir : str or Path
+        Destination folder.
+    kinds : iterable of str
+        The kinds to build.
+    kwargs
+        Further arguments of :func:`build_controller_fmu`.
+    """
     kinds = list(kinds)
     bad = [k for k in kinds if k not in MODEL_IDENTIFIERS]
     if bad:
@@ -227,6 +247,12 @@ def build_controller_fmus(
 
 
 def start_values(fmu: str | Path) -> Mapping[str, Any]:
-    """The start values of the parameters and inputs of a built controller FMU (from its resource)."""
+    """The start values of the parameters and inputs of a built controller FMU (from its resource).
+
+    Parameters
+    ----------
+    fmu : str or Path
+        A controller FMU built by :func:`build_controller_fmu`.
+    """
     with zipfile.ZipFile(fmu) as z:
         return json.loads(z.read(f"resources/{RESOURCE_FILE}"))["start"]

@@ -219,6 +219,13 @@ class BlendFusion(PlannedOutputCascade):
     opening, both from one MPC designed on the plant; its prediction is corrected with the blended input
     actually applied (:meth:`MPC.observe_applied`). The PID loops run as in the cascade. ``w = 0`` is the MPC
     alone, ``w = 1`` the planned-output cascade alone.
+
+    Parameters
+    ----------
+    cascade : PlannedOutputCascade
+        The planned-output cascade whose MPC, PID loops and decoupler the fusion uses.
+    settings : FusionSettings, optional
+        The weights (default: ``FusionSettings(structure="blend")``).
     """
 
     kind = "fusion"

@@ -80,6 +80,13 @@ def step_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, horizon: int) -> 
 
     Returns ``a`` of shape (N_out, N_in, horizon), ``a[i, j, n - 1]`` = output i, n samples after a unit step
     of input j (Eq. 16a's step coefficients). One propagation of all inputs at once per sample.
+
+    Parameters
+    ----------
+    A, B, C : ndarray
+        The state-space matrices.
+    horizon : int
+        Samples.
     """
     if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
         raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
@@ -203,7 +210,13 @@ class MatrixModel:
 
 
 def matrix_model(model: DesignModel) -> MatrixModel:
-    """A :class:`MatrixModel` with the same numbers as any :class:`DesignModel` (e.g. a ``LinearModel``)."""
+    """A :class:`MatrixModel` with the same numbers as any :class:`DesignModel` (e.g. a ``LinearModel``).
+
+    Parameters
+    ----------
+    model : DesignModel
+        Any design model.
+    """
     if isinstance(model, MatrixModel):
         return model
     missing = [a for a in ("te", "beta_bar", "q_bar", "gain", "A", "B", "C") if not hasattr(model, a)]

@@ -85,7 +85,15 @@ _BLOCK = 50  # samples per block of the dense step-response simulation
 
 
 def setpoint_matrix(gain: np.ndarray, setpoint_map: str = "full") -> np.ndarray:
-    """``S`` of ``r_c = q_bar + S (u_M - beta_bar)``, (m^3/h) per unit opening: ``G`` ("full") or ``diag(G)``."""
+    """``S`` of ``r_c = q_bar + S (u_M - beta_bar)``, (m^3/h) per unit opening: ``G`` ("full") or ``diag(G)``.
+
+    Parameters
+    ----------
+    gain : ndarray
+        The static gain matrix G, (m^3/h) per unit opening.
+    setpoint_map : str
+        "full" (S = G) or "diagonal" (S = diag(G)).
+    """
     if setpoint_map not in SETPOINT_MAPS:
         raise ControllerSettingsError(f"setpoint_map must be one of {list(SETPOINT_MAPS)}, got {setpoint_map!r}")
     G = np.asarray(gain, dtype=float)
@@ -451,7 +459,19 @@ def generalized_model(
 
 def inner_loop_model(model: Any, pid: Any, decoupler: Any, setpoint_map: str = "full") -> StructureModel:
     """The paper cascade's design model: ``du_M -> dy`` through the set-point map, the decoupled PID loops and
-    the plant (the generalized system with every w = 1)."""
+    the plant (the generalized system with every w = 1).
+
+    Parameters
+    ----------
+    model : DesignModel
+        The plant's design model.
+    pid : controllers.pid.PID
+        Inner loops (their linear law, :meth:`controllers.pid.PID.state_space`).
+    decoupler : controllers.decoupler.StaticDecoupler, StateFeedbackDecoupler or None
+        Decoupler of the inner loops (None: none).
+    setpoint_map : str
+        "full" or "diagonal" (:func:`setpoint_matrix`).
+    """
     return generalized_model(model, pid, decoupler, 1.0, setpoint_map, "closed-loop")
 
 

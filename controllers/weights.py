@@ -139,6 +139,11 @@ def first_peak_overshoot(z: np.ndarray) -> float:
     The first local maximum after the response has passed half-way is the first peak; its overshoot is
     ``z_peak - 1`` (negative: the first peak stays below the set-point). A response without a peak (monotone)
     gives ``max(z) - 1``.
+
+    Parameters
+    ----------
+    z : ndarray
+        The normalised step response.
     """
     z = np.asarray(z, dtype=float)
     above = np.nonzero(z >= 0.5)[0]
@@ -498,7 +503,25 @@ def fusion_step_response(
 def overshoot_curve(
     model: Any, config: ControllerConfig | None, loop: int, grid, weights, step: float = 0.1, n_steps: int = 300
 ) -> np.ndarray:
-    """``sigma(w)`` of ``loop`` for each w in ``grid`` (the other loops at ``weights``), fraction of the step."""
+    """``sigma(w)`` of ``loop`` for each w in ``grid`` (the other loops at ``weights``), fraction of the step.
+
+    Parameters
+    ----------
+    model : DesignModel
+        The nominal plant.
+    config : ControllerConfig or None
+        The settings (None: the defaults).
+    loop : int
+        The loop whose weight varies, 0-based.
+    grid : array_like
+        Its weights, each in [0, 1].
+    weights : array_like
+        The other loops' weights.
+    step : float
+        Set-point step, m^3/h.
+    n_steps : int
+        Samples per response.
+    """
     ev = _Responses(model, config, step, n_steps)
     return _curve(ev, loop, np.asarray(grid, dtype=float), weights)
 
@@ -749,7 +772,13 @@ def _write_cached(path: Path, wa: WeightAnalysis) -> None:
 
 
 def clear_weight_cache(disk: bool = False) -> None:
-    """Forget the in-memory results (and, with ``disk``, delete the cache files of :func:`cache_dir`)."""
+    """Forget the in-memory results (and, with ``disk``, delete the cache files of :func:`cache_dir`).
+
+    Parameters
+    ----------
+    disk : bool
+        Delete the cache files too.
+    """
     _MEMO.clear()
     if disk:
         for f in cache_dir().glob("*.json"):
@@ -932,8 +961,16 @@ def tolerance_curve(
 
     Parameters
     ----------
+    model : DesignModel
+        The nominal plant.
+    config : ControllerConfig or None
+        The settings (None: the defaults).
     tolerances : array_like
         Overshoot tolerances, fractions of the step, each >= 0.
+    step : float
+        Set-point step of the analysis, m^3/h.
+    n_steps : int
+        Samples per response.
     kwargs
         Further arguments of :func:`optimal_weights` (``coarse``, ``xtol``, ``max_sweeps``).
 

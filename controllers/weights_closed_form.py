@@ -89,6 +89,13 @@ def tustin_taylor(h: np.ndarray, te: float) -> np.ndarray:
 
     The sums run over the given samples: ``h`` must have decayed (the response settled) for the moments up to
     ``k^3`` to be those of K(z).
+
+    Parameters
+    ----------
+    h : ndarray
+        The Markov parameters, ``h[0]`` the feed-through.
+    te : float
+        Sampling period, s.
     """
     h = np.asarray(h, dtype=float).reshape(-1)
     if h.size < 4 or not np.all(np.isfinite(h)) or not (math.isfinite(te) and te > 0):
@@ -104,9 +111,13 @@ class SecondOrder:
     """``K~(s) = (beta_1 s + beta_2) / (s^2 + alpha_1 s + alpha_2)`` (Eq. 37 with r = 2) and Eq. 38's terms."""
 
     alpha1: float
+    """Denominator coefficient alpha_1, 1/s."""
     alpha2: float
+    """Denominator coefficient alpha_2, 1/s^2."""
     beta1: float
+    """Numerator coefficient beta_1, 1/s."""
     beta2: float
+    """Numerator coefficient beta_2, 1/s^2."""
 
     @property
     def gain(self) -> float:
@@ -202,6 +213,11 @@ def pade_second_order(c: np.ndarray) -> SecondOrder:
 
         [c_1 c_2] [alpha_1]   [-c_0]
         [c_2 c_3] [alpha_2] = [-c_1],   beta_2 = c_0 alpha_2,   beta_1 = c_1 alpha_2 + c_0 alpha_1
+
+    Parameters
+    ----------
+    c : ndarray
+        The Taylor coefficients c_0 .. c_3 (:func:`tustin_taylor`).
     """
     c0, c1, c2, c3 = (float(x) for x in np.asarray(c, dtype=float)[:4])
     det = c1 * c3 - c2 * c2
@@ -214,7 +230,15 @@ def pade_second_order(c: np.ndarray) -> SecondOrder:
 
 def reduce_response(z: np.ndarray, te: float) -> SecondOrder:
     """The reduced model (steps 1-3) of a normalised step response ``z`` (``z[0] = 0`` at the step, one
-    sample per ``te``)."""
+    sample per ``te``).
+
+    Parameters
+    ----------
+    z : ndarray
+        The normalised step response, ``z[0] = 0`` at the step.
+    te : float
+        Sampling period, s.
+    """
     z = np.asarray(z, dtype=float).reshape(-1)
     h = np.diff(z, prepend=0.0)  # Markov parameters (z[0] = 0: no feed-through)
     return pade_second_order(tustin_taylor(h, te))
@@ -241,9 +265,11 @@ class ClosedFormAnalysis:
     reduced: tuple[SecondOrder | None, ...]
     """The reduced model of each loop at its w* (None: the moments were degenerate)."""
     sweeps: int
+    """Sweeps over the loops made (until no weight moved by more than 0.001)."""
     tol: float
     """Overshoot counted as none, fraction of the step."""
     structure: str
+    """The fusion structure the weights are for (``fusion.structure``)."""
 
 
 RULE_CF_ARGMIN = "argmin of J (Eq. 38a: the first peak at the settling time)"
@@ -494,5 +520,13 @@ def _write_cf(path: Path, cf: ClosedFormAnalysis) -> None:
 
 
 def replace_tolerance(config: Any, tol: float) -> Any:
-    """``config`` with ``fusion.overshoot_tolerance = tol``."""
+    """``config`` with ``fusion.overshoot_tolerance = tol``.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+        The settings.
+    tol : float
+        The overshoot tolerance, fraction of the step.
+    """
     return dataclasses.replace(config, fusion=dataclasses.replace(config.fusion, overshoot_tolerance=float(tol)))

@@ -7,7 +7,8 @@ modules). Each object is checked once, under the module that defines it.
 
 * A function: every parameter of its signature (``self``/``cls`` aside; ``*args`` and ``**kwargs`` by their
   names) in its "Parameters" or "Other Parameters" section.
-* A class: its constructor's parameters in the class's or ``__init__``'s "Parameters" section; a dataclass's
+* A class: its constructor's parameters in the class's or ``__init__``'s "Parameters" section (an inherited
+  constructor's: in those of the class that defines it); a dataclass's
   field may instead have its own docstring (the string right below the field, the project's convention for
   settings) or an entry in an "Attributes" section. A class whose constructor is a builtin's (an exception, a
   protocol) has nothing to document but its docstring. A parameter whose name starts with ``_`` is private
@@ -149,7 +150,9 @@ def problems(obj) -> list[str]:
     if not inspect.isfunction(init) or init.__module__.split(".")[0] not in (*PACKAGES, "types"):
         if not dataclasses.is_dataclass(obj):
             return []  # a builtin's constructor (exceptions, enums, protocols)
-    have = documented(doc) | documented(init.__doc__ or "")
+    # an inherited constructor is documented where it is defined (the class that defines __init__)
+    owner = next(k for k in obj.__mro__ if "__init__" in k.__dict__)
+    have = documented(doc) | documented(init.__doc__ or "") | documented(owner.__dict__.get("__doc__") or "")
     if dataclasses.is_dataclass(obj):
         have |= documented(doc, ("Attributes",)) | _field_docstrings(obj)
     return [f"parameter {p!r} not documented" for p in _parameters(init) if p not in have]
