@@ -64,6 +64,11 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
 
     >>> with atomic_path("out.csv") as tmp:   # doctest: +SKIP
     ...     df.to_csv(tmp)
+
+    Parameters
+    ----------
+    target : str or path
+        The file to write.
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -81,7 +86,15 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
 
 
 def atomic_write(target: str | os.PathLike, writer: Callable[[Path], object]) -> Path:
-    """Call ``writer(tmp_path)`` and move the result to ``target`` only if it succeeds."""
+    """Call ``writer(tmp_path)`` and move the result to ``target`` only if it succeeds.
+
+    Parameters
+    ----------
+    target : str or path
+        The file to write.
+    writer : callable
+        Writes the file at the path it is given.
+    """
     with atomic_path(target) as tmp:
         writer(tmp)
     return Path(target)
@@ -105,6 +118,13 @@ def remove_stale_temporaries(folder: str | os.PathLike, names: set[str] | frozen
     That is every stage folder (:data:`STAGE_PREFIX`) whose process no longer runs, and every temporary of
     :func:`atomic_path` for one of the file ``names``. Files of other names and stages of running processes
     are left alone.
+
+    Parameters
+    ----------
+    folder : str or path
+        The output folder.
+    names : set of str
+        The file names whose temporaries are removed.
     """
     folder = Path(folder)
     removed: list[Path] = []

@@ -32,7 +32,13 @@ _FMU_GUARD_MARK = "waterflood_fmi_sigint_guard"
 
 
 def is_default_sigint_handler(handler: Any) -> bool:
-    """Whether ``handler`` behaves as Python's default SIGINT handler (it is, or it is the FMUs' guard over it)."""
+    """Whether ``handler`` behaves as Python's default SIGINT handler (it is, or it is the FMUs' guard over it).
+
+    Parameters
+    ----------
+    handler : object
+        A handler as :func:`signal.getsignal` returns it.
+    """
     return handler is signal.default_int_handler or bool(getattr(handler, _FMU_GUARD_MARK, False))
 
 

@@ -45,7 +45,13 @@ _PLAIN = re.compile(r"[A-Za-z0-9_.~/-]+")
 
 
 def is_plain_path(path: str | os.PathLike) -> bool:
-    """Whether a file URI of ``path`` needs no percent-encoding (pythonfmu FMUs can be unpacked there)."""
+    """Whether a file URI of ``path`` needs no percent-encoding (pythonfmu FMUs can be unpacked there).
+
+    Parameters
+    ----------
+    path : str or path
+        A folder or file.
+    """
     return bool(_PLAIN.fullmatch(os.path.abspath(os.fspath(path))))
 
 
@@ -89,7 +95,13 @@ def _running(pid: int, start: int) -> bool:
 
 
 def remove_stale_unpacked(root: str | os.PathLike | None = None) -> list[Path]:
-    """Remove the unpacked FMUs (:data:`UNPACK_PREFIX`) in ``root`` whose process no longer runs."""
+    """Remove the unpacked FMUs (:data:`UNPACK_PREFIX`) in ``root`` whose process no longer runs.
+
+    Parameters
+    ----------
+    root : str or path, optional
+        The folder (default: :func:`unpack_root`).
+    """
     folder = Path(root if root is not None else unpack_root())
     removed: list[Path] = []
     try:
@@ -105,7 +117,13 @@ def remove_stale_unpacked(root: str | os.PathLike | None = None) -> list[Path]:
 
 
 def unpack_fmu(fmu: str | os.PathLike) -> str:
-    """Unpack ``fmu`` into a new folder under :func:`unpack_root`; the folder's path (the caller removes it)."""
+    """Unpack ``fmu`` into a new folder under :func:`unpack_root`; the folder's path (the caller removes it).
+
+    Parameters
+    ----------
+    fmu : str or path
+        The FMU file.
+    """
     from fmpy import extract
 
     folder = _new_folder(unpack_root())

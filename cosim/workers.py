@@ -52,5 +52,15 @@ def pool_initializer(
 ) -> tuple[Callable[..., None], tuple[Any, ...]]:
     """``(initializer, initargs)`` for a process pool whose workers end with their parent and then run
     ``init(*args)`` (a module-level function, picklable); ``ignore_sigint`` leaves Ctrl-C to the parent (which
-    stops the pool)."""
+    stops the pool).
+
+    Parameters
+    ----------
+    init : callable, optional
+        Run in each worker after its set-up (a module-level function, picklable).
+    *args
+        Its arguments.
+    ignore_sigint : bool
+        The workers ignore SIGINT (the parent stops the pool).
+    """
     return _initialize, (ignore_sigint, init, *args)

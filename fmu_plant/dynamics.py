@@ -163,6 +163,8 @@ class WellDynamics:
         Start time, s (the grid is anchored here).
     beta_act0 : array_like, optional
         Initial stem positions (at rest), fraction; default ``params.beta_init``.
+    beta0 : float, optional
+        Initial ground valve opening, fraction; default ``params.beta0_init``.
     """
 
     def __init__(

@@ -175,6 +175,11 @@ def current_parameters(scenario: Scenario) -> dict[str, float]:
         The layers' actuators differ (the calibration has one actuator for all layers).
     ScenarioError
         No ``pump_H0`` disturbance.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario with the paper's disturbance (a pump ramp).
     """
     w = scenario.well
     rows = {(m / e, mu / e, tau) for m, mu, e, tau in zip(w.act_m_s2, w.act_mu_s, w.act_eps, w.tau_c_s, strict=True)}

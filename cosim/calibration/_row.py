@@ -123,6 +123,13 @@ def residuals(row: Mapping[str, float], keys: Iterable[str] = TARGET_KEYS) -> di
 
     ``t_s`` is taken from ``t_s_censored`` when present (see :func:`pid_row`); a NaN metric gives
     ``_PENALTY`` (10, a relative error of 1000 %).
+
+    Parameters
+    ----------
+    row : mapping of str to float
+        Our PID row (:func:`pid_row`).
+    keys : iterable of str
+        The targets (default: :data:`TARGET_KEYS`).
     """
     out: dict[str, float] = {}
     for key in keys:

@@ -54,6 +54,15 @@ def unique_names(tag: str, class_name: str, files: Mapping[str, bytes]) -> tuple
     """``(package, slave_module)`` names unique to an FMU's content: ``_wf_<tag>_<hash>``, ``wf_<tag>_<hash>``.
 
     ``files`` maps every shipped file's name (package modules and resources) to its bytes.
+
+    Parameters
+    ----------
+    tag : str
+        Short name of the FMU type (``"plant"``, ``"pid"``, ...).
+    class_name : str
+        Its slave class.
+    files : mapping of str to bytes
+        Every shipped file by name.
     """
     if not tag.isidentifier() or not class_name.isidentifier():
         raise ValueError(f"tag and class name must be identifiers, got {tag!r}, {class_name!r}")
@@ -66,7 +75,13 @@ def unique_names(tag: str, class_name: str, files: Mapping[str, bytes]) -> tuple
 
 
 def fmu_module_names(fmu: str | os.PathLike) -> tuple[str, str]:
-    """``(slave_module, package)`` of a built FMU of this project (from ``resources/slavemodule.txt``)."""
+    """``(slave_module, package)`` of a built FMU of this project (from ``resources/slavemodule.txt``).
+
+    Parameters
+    ----------
+    fmu : str or path
+        A built FMU of this project.
+    """
     with zipfile.ZipFile(fmu) as z:
         slave = z.read("resources/slavemodule.txt").decode("utf-8").strip()
     if not slave.startswith("wf_"):

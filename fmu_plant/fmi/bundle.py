@@ -116,6 +116,11 @@ def private_package(slave_module: str) -> PrivatePackage:
     ValueError
         A module imports a project module that cannot ship (named with the import), a project module is imported
         with ``import x.y`` (use ``from x import y``), or two modules would land on the same file.
+
+    Parameters
+    ----------
+    slave_module : str
+        The module that defines the slave class.
     """
     layout = _Layout(slave_module)
     files: dict[str, bytes] = {}

@@ -104,6 +104,13 @@ def entry(call: str, default: Callable[..., Any]) -> Callable:
     A ``KeyboardInterrupt`` raised inside the call is answered the same way (the host's own handler raised it:
     with Python's default handler, :class:`SigintGuard` defers the signal until the call has returned). A
     ``KeyboardInterrupt`` cannot be passed on from here: pythonfmu would answer fmi2Fatal.
+
+    Parameters
+    ----------
+    call : str
+        The FMI call's name, for the log.
+    default : callable
+        Gives the answer after an unexpected exception, from the call's arguments.
     """
 
     def wrap(method: Callable) -> Callable:
@@ -153,6 +160,11 @@ class SigintGuard:
     Python's default, and stays for the life of the process (an instance cannot tell when the host is done
     with every FMU); a host with a SIGINT handler of its own (our master's deferred interrupts, a flag) or one
     that ignores SIGINT is left alone.
+
+    Parameters
+    ----------
+    previous : callable
+        The handler it replaces (Python's default), called for a SIGINT outside FMU code.
     """
 
     def __init__(self, previous: Callable[[int, FrameType | None], Any]) -> None:
@@ -222,7 +234,13 @@ class SigintGuard:
 
 def install_sigint_guard(root: str | None) -> SigintGuard | None:
     """The process's :class:`SigintGuard`, installed if needed, with ``root`` (an FMU's resources folder) among
-    its roots; None where none can be installed (not the main thread, or the host handles SIGINT itself)."""
+    its roots; None where none can be installed (not the main thread, or the host handles SIGINT itself).
+
+    Parameters
+    ----------
+    root : str or None
+        An FMU's resources folder (None: none to add).
+    """
     if threading.current_thread() is not threading.main_thread():
         return None
     current: Any = signal.getsignal(signal.SIGINT)

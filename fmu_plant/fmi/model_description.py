@@ -34,6 +34,11 @@ def fmi_double(x: float) -> str:
     ------
     ValueError
         ``x`` is infinite or NaN: no file we write carries one (an infinite bound is left out instead).
+
+    Parameters
+    ----------
+    x : float
+        A finite number.
     """
     x = float(x)
     if not math.isfinite(x):
@@ -42,7 +47,13 @@ def fmi_double(x: float) -> str:
 
 
 def unit_definitions(units: Mapping[str, Mapping[str, float] | None]) -> ET.Element:
-    """A ``UnitDefinitions`` element: unit name -> SI base-unit exponents and ``factor`` (None: no BaseUnit)."""
+    """A ``UnitDefinitions`` element: unit name -> SI base-unit exponents and ``factor`` (None: no BaseUnit).
+
+    Parameters
+    ----------
+    units : mapping
+        Unit name -> ``{base unit: exponent, "factor": f}``, or None for a unit without a BaseUnit.
+    """
     el = ET.Element("UnitDefinitions")
     for name, base in units.items():
         u = ET.SubElement(el, "Unit", {"name": name})

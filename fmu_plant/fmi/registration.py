@@ -44,7 +44,13 @@ class VariableSpec(Protocol):
 
 
 def spec_type(spec: Any) -> str:
-    """The FMI type of a spec: its ``type``, "Real" if it has none."""
+    """The FMI type of a spec: its ``type``, "Real" if it has none.
+
+    Parameters
+    ----------
+    spec : object
+        A variable spec (its optional ``type`` attribute).
+    """
     return getattr(spec, "type", "Real")
 
 

@@ -25,7 +25,15 @@ class StateFormatError(ValueError):
 
 
 class StateCodec:
-    """The byte form of an FMU state of one FMU type: ``magic`` (8 bytes) and format ``version`` identify it."""
+    """The byte form of an FMU state of one FMU type: ``magic`` (8 bytes) and format ``version`` identify it.
+
+    Parameters
+    ----------
+    magic : bytes
+        Eight bytes that mark the FMU type's states.
+    version : int
+        The format version.
+    """
 
     def __init__(self, magic: bytes, version: int) -> None:
         if not isinstance(magic, bytes) or len(magic) != 8:
@@ -68,7 +76,13 @@ class StateCodec:
 
 
 class FmuState:
-    """An FMU state handed to the host by fmi2GetFMUstate / fmi2DeSerializeFMUstate (plain JSON data)."""
+    """An FMU state handed to the host by fmi2GetFMUstate / fmi2DeSerializeFMUstate (plain JSON data).
+
+    Parameters
+    ----------
+    payload : dict
+        The state, plain JSON data.
+    """
 
     __slots__ = ("payload",)
 
@@ -77,7 +91,13 @@ class FmuState:
 
 
 class RefusedState:
-    """What fmi2DeSerializeFMUstate hands out for bytes that are not a state: restoring it is refused."""
+    """What fmi2DeSerializeFMUstate hands out for bytes that are not a state: restoring it is refused.
+
+    Parameters
+    ----------
+    reason : str
+        Why the bytes are not a state (logged when it is restored).
+    """
 
     __slots__ = ("reason",)
 
@@ -86,7 +106,15 @@ class RefusedState:
 
 
 def finite_number(name: str, v: Any) -> float:
-    """A finite number of a saved state (:class:`StateFormatError` naming ``name`` otherwise)."""
+    """A finite number of a saved state (:class:`StateFormatError` naming ``name`` otherwise).
+
+    Parameters
+    ----------
+    name : str
+        The entry, named in the message.
+    v : object
+        The saved value.
+    """
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise StateFormatError(f"{name} must be a number, got {type(v).__name__}")
     x = float(v)
