@@ -3,8 +3,8 @@
 Each example runs in a child process with ``--quick`` (shorter runs), from a temporary working folder, its
 output into a folder given on the command line; the CSVs it writes are read with plain ``pandas.read_csv`` and
 their values checked against what the run must give (flows near the set-points, a message decoded, libcosim
-equal to our master). They take 2-10 s each, so they are marked ``slow`` (the Dask sweep and the libcosim
-export start processes and build FMUs: ``fmu``).
+equal to our master). They take 2-10 s each (the Dask sweep more: it starts a cluster), so they are marked
+``slow``; the two that build FMUs (the plant FMU in fmpy, the libcosim export) ``fmu`` as well.
 """
 
 from __future__ import annotations
@@ -119,7 +119,6 @@ def test_export_libcosim(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.fmu
 def test_dask_sweep(tmp_path):
     pytest.importorskip("distributed")
     out, _ = _run("dask_sweep.py", tmp_path)
