@@ -3,8 +3,9 @@
 The sweep is built in Python (the same table a sweep file holds, ``cosim.sweep_config``): the paper's
 flow-control scenario, each layer's nozzle gain drawn from a lognormal distribution (median 1, sigma 0.3).
 Runs on a LocalCluster of two single-threaded workers (``pip install 'waterflood-cosim[dask]'``); ``--quick``
-runs the MPC alone, for 600 s. Writes the sweep's own files into ``sweep/`` (``summary.csv``, ``spread.csv``,
-one Parquet file per run, box plots) and ``iae.png``, the IAE of each run against layer 2's gain.
+runs 4 runs of the MPC alone, for 600 s (what the tests run; the site shows the 20 runs). Writes the sweep's
+own files into ``sweep/`` (``summary.csv``, ``spread.csv``, one Parquet file per run, box plots) and
+``iae.png``, the IAE of each run against layer 2's gain.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ if __name__ == "__main__":  # the cluster starts processes: a script that starts
             "name": "gain_mismatch",
             "scenario": "paper_flow_control",
             "seed": 7,
-            "runs": 20,
+            "runs": 4 if args.quick else 20,
             "controllers": ["mpc"] if args.quick else ["mpc", "fusion"],
             "set": {"duration_s": 600.0 if args.quick else 1200.0},  # both disturbances (450 s, 550 s) inside
             "vary": [

@@ -124,11 +124,11 @@ def test_dask_sweep(tmp_path):
     out, _ = _run("dask_sweep.py", tmp_path)
     _png(out / "iae.png")
     summary = pd.read_csv(out / "sweep" / "summary.csv")
-    assert len(summary) == 20 and list(summary["run"]) == list(range(20))
-    assert len(list((out / "sweep" / "runs").glob("run_*.parquet"))) == 20
+    # --quick: 4 runs of the MPC alone (make docs runs the 20 of both controllers)
+    assert len(summary) == 4 and list(summary["run"]) == list(range(4))
+    assert len(list((out / "sweep" / "runs").glob("run_*.parquet"))) == 4
     gains = summary[["mismatch.gain[1]", "mismatch.gain[2]", "mismatch.gain[3]"]].to_numpy()
-    assert np.all(gains > 0) and len(np.unique(gains)) == 60  # a lognormal draw per run and layer
-    # --quick: the MPC alone
+    assert np.all(gains > 0) and len(np.unique(gains)) == 12  # a lognormal draw per run and layer
     iae = summary["mpc.IAE"].to_numpy()
     assert np.all(np.isfinite(iae) & (iae > 0)) and "fusion.IAE" not in summary
     spread = pd.read_csv(out / "sweep" / "spread.csv")
