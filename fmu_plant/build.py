@@ -27,7 +27,7 @@ from .fmi import VariableMarkup, build_python_fmu, complete_model_description
 from .params import DEFAULT_WELL_FILE, WellParams, load_well
 from .scaling import well_for_layers
 from .slave import DEFAULTS_FILE, LayeredInjectionWell
-from .variables import MICRO_STEP, initial_dependencies, parameter_values, variable_table
+from .variables import MICRO_STEP, initial_dependencies, input_start_values, parameter_values, variable_table
 
 __all__ = ["FMU_NAME", "MODEL_IDENTIFIER", "UNITS", "build_fmu"]
 
@@ -102,7 +102,7 @@ def build_fmu(
         raise ValueError(msg)
     defaults = json.dumps({"params": params.to_dict(), "micro_step": float(micro_step_s)}, indent=1)
     start = parameter_values(params, params.beta_init, float(micro_step_s))  # what the slave starts with
-    start.update({f"beta[{i + 1}]": float(b) for i, b in enumerate(params.beta_init)}, beta0=float(params.beta0_init))
+    start.update(input_start_values(params))
     return build_python_fmu(
         out_path=Path(out_dir) / FMU_NAME,
         tag="plant",

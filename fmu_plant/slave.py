@@ -30,8 +30,16 @@ from ._version import __version__
 from .dynamics import TUNABLE_FIELDS, WellDynamics
 from .exceptions import PlantError
 from .fmi import EXIT_GUARDED, STEPPING, GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
-from .params import WellParams, ground_valve_violation
-from .variables import MAX_STEP_MICRO_STEPS, MICRO_STEP, VarSpec, max_step_s, parameter_values, variable_table
+from .params import FIELD_BOUNDS, WellParams, ground_valve_violation
+from .variables import (
+    MAX_STEP_MICRO_STEPS,
+    MICRO_STEP,
+    VarSpec,
+    max_step_s,
+    offset_field,
+    parameter_values,
+    variable_table,
+)
 
 __all__ = [
     "DEFAULTS_FILE",
@@ -120,8 +128,14 @@ class LayeredInjectionWell(GuardedSlave):
         self._specs = variable_table(self._n)
         # current values of inputs and parameters, by FMI name
         self._values = parameter_values(params, params.beta_init, defaults.get("micro_step", 0.1))
+        # the offset inputs d_<parameter>: field -> [(offset input, parameter)], in table order
+        self._offsets: dict[str, list[tuple[str, str]]] = {}
         for s in self._specs:
-            if s.kind == "input":
+            fld = offset_field(s.key)
+            if fld is not None:
+                self._values[s.name] = 0.0
+                self._offsets.setdefault(fld, []).append((s.name, s.name[len("d_") :]))
+            elif s.kind == "input":
                 self._values[s.name] = float(params.beta_init[s.index] if s.index is not None else params.beta0_init)
         self._base = params.to_dict()  # name / description / beta_init for rebuilding WellParams
         self._vector_names = {b: [f"{b}[{i + 1}]" for i in range(self._n)] for b in ("beta", "beta_act0")}
@@ -158,7 +172,13 @@ class LayeredInjectionWell(GuardedSlave):
         if not math.isfinite(v):
             self._reject(s.name, f"{s.name}: expected a finite value, got {v!r}; value not applied")
             return
-        if s.kind == "input" or s.key == "beta_act0":
+        fld = offset_field(s.key)
+        if fld is not None:
+            msg = self._check_offset(s, fld, v)
+            if msg:
+                self._reject(s.name, msg)
+                return
+        elif s.kind == "input" or s.key == "beta_act0":
             msg = _violation(s, f"{s.name}: opening", v)
             if not msg and s.name == "beta0":
                 msg = ground_valve_violation(f"{s.name}: opening", v)  # 0 (closed) or >= BETA0_MIN
@@ -185,10 +205,36 @@ class LayeredInjectionWell(GuardedSlave):
         changed = v != self._values[s.name]
         self._values[s.name] = v
         self._pending.pop(s.name, None)
-        if s.kind == "parameter" and self._phase != STEPPING:
+        if fld is not None:
+            if changed:
+                self._changed.add(fld)  # an offset acts from the next doStep on, also before the first one
+        elif s.kind == "parameter" and self._phase != STEPPING:
             self._model = None  # rebuilt from the new values when next needed
         elif s.tunable and changed:
             self._changed.add(s.key)  # handed to the model at the next doStep
+
+    def _check_offset(self, s: VarSpec, fld: str, v: float) -> str:
+        """Validate the offset input ``s`` (of the well field ``fld``) set to ``v``; '' if fine.
+
+        Its own range, then the effective value P + d: while stepping with every current value (as a tunable
+        parameter set to P + d would be), before that against the parameter's range only (the cross checks
+        are made when the first doStep applies it, as for a parameter).
+        """
+        msg = _violation(s, f"{s.name}: offset", v)
+        if msg:
+            return f"{msg}; value not applied"
+        parameter = s.name[len("d_") :]
+        effective = self._values[parameter] + v
+        if self._phase != STEPPING:
+            msg = FIELD_BOUNDS[fld].violation(f"{s.name}: effective {parameter} + {s.name}", effective)
+            return f"{msg}; value not applied" if msg else ""
+        values = dict(self._values)
+        values[s.name] = v
+        try:
+            self._params_from(values)
+        except ValueError as exc:
+            return f"{s.name}: effective {parameter} + {s.name} = {effective!r}: {exc}; value not applied"
+        return ""
 
     def _check_parameter(self, s: VarSpec, v: float) -> str:
         """Validate one parameter value; '' if fine.
@@ -211,16 +257,22 @@ class LayeredInjectionWell(GuardedSlave):
             return f"{s.name}: {exc}; value not applied"
         return ""
 
-    def _params_from(self, values: dict[str, float]) -> WellParams:
+    def _params_from(self, values: dict[str, float], offsets: bool = True) -> WellParams:
+        """The well of the parameter values ``values``; with ``offsets``, each tunable parameter P shifted by its
+        offset input: P + d_P, one rounding (exact when d_P = v - P and v / P lies in [1/2, 2], Sterbenz;
+        otherwise v within half an ulp of v, see ``tests/test_slave.py``)."""
         d = dict(self._base)
         for s in self._specs:
             if s.kind != "parameter" or s.key in ("beta_act0", "micro_step"):
                 continue
+            v = values[s.name]
+            if offsets and s.tunable:
+                v = v + values[f"d_{s.name}"]
             if s.index is None:
-                d[s.key] = values[s.name]
+                d[s.key] = v
             else:
                 d[s.key] = list(d[s.key])
-                d[s.key][s.index] = values[s.name]
+                d[s.key][s.index] = v
         d["beta_init"] = [values[f"beta[{i + 1}]"] for i in range(self._n)]
         d["beta0_init"] = values["beta0"]
         return WellParams(**d)
@@ -231,7 +283,9 @@ class LayeredInjectionWell(GuardedSlave):
 
     def _ensure_model(self) -> WellDynamics:
         if self._model is None:
-            params = self._params_from(self._values)
+            # at rest on the parameters alone: an offset input, like the nozzle commands, acts in doStep only
+            # (the initial outputs do not depend on it), so the offsets that are not 0 are pending
+            params = self._params_from(self._values, offsets=False)
             self._model = WellDynamics(
                 params,
                 micro_step_s=self._values["micro_step"],
@@ -239,7 +293,8 @@ class LayeredInjectionWell(GuardedSlave):
                 beta_act0=self._vector("beta_act0"),
                 beta0=self._values["beta0"],
             )
-            self._changed.clear()
+            values = self._values
+            self._changed = {f for f, pairs in self._offsets.items() if any(values[d] != 0.0 for d, _ in pairs)}
         return self._model
 
     # ------------------------------------------------------------------------------------------------
@@ -254,6 +309,11 @@ class LayeredInjectionWell(GuardedSlave):
             self._ensure_model()
         except PlantError as exc:  # every doStep is discarded with this reason until it is fixed
             self.log(f"exitInitializationMode: the plant cannot be built: {exc}", Fmi2Status.error)
+            return
+        try:  # the offsets act from the first doStep, which discards an invalid combination with the reason
+            self._params_from(self._values)
+        except ValueError as exc:
+            self.log(f"exitInitializationMode: the parameters shifted by the offset inputs: {exc}", Fmi2Status.error)
 
     def _step(self, call: str, current_time: float, step_size: float) -> bool:
         h_max = max_step_s(self._values["micro_step"])

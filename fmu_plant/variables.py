@@ -16,10 +16,14 @@ from .params import FIELD_BOUNDS, OPENING, PER_LAYER_FIELDS, Bound, WellParams
 __all__ = [
     "MAX_STEP_MICRO_STEPS",
     "MICRO_STEP",
+    "OFFSET_PREFIX",
     "VarSpec",
     "initial_dependencies",
+    "input_start_values",
     "markdown_table",
     "max_step_s",
+    "offset_field",
+    "offset_name",
     "parameter_values",
     "variable_table",
 ]
@@ -106,6 +110,40 @@ _OUTPUT_DOC = {
 _BOUNDED_OUTPUTS = {"beta_act": OPENING, "eta": Bound(0.0, 1.0, "", "an efficiency, clipped to [0, 1]")}
 
 
+#: The offset inputs: one per tunable parameter, named ``d_<parameter>`` (``d_pump_H0``, ``d_k[1]``), key
+#: ``d_<field>``. The plant's effective parameter is ``P + d_P``. Why inputs: FMI connects outputs to inputs only
+#: (a tunable parameter cannot be a connection target in libcosim, and SSP 1.0 connects parameters for
+#: initialisation only), so a disturbance that a schedule FMU drives must reach the plant as an input. Why an
+#: offset and not the value itself: every master that starts a connected input at 0 (fmpy's SSP master) or that
+#: leaves it unconnected leaves the plant as its parameters say. Why these names: ``d_`` + the parameter's FMI
+#: name is an identifier with the parameter's own array subscript, valid in the ``structured`` naming
+#: convention of FMI 2.0 and FMI 3.0 alike (the FMI 3.0 plant groups ``d_k[i]`` into the array ``d_k``); no
+#: other variable of the plant starts with ``d_`` (the nozzle bore is ``d[i]``).
+OFFSET_PREFIX = "d_"
+
+
+def offset_name(parameter: str) -> str:
+    """The name of the offset input of a tunable plant parameter (``pump_H0`` -> ``d_pump_H0``)."""
+    return f"{OFFSET_PREFIX}{parameter}"
+
+
+def offset_field(key: str) -> str | None:
+    """The well field an offset input's key shifts (``d_pump_H0_m`` -> ``pump_H0_m``), or None for any other key."""
+    field = key[len(OFFSET_PREFIX) :] if key.startswith(OFFSET_PREFIX) else ""
+    return field if field in TUNABLE_FIELDS else None
+
+
+def _offset_bound(field: str) -> Bound:
+    """The range of the offset input of ``field``: any step between two values of the parameter's range."""
+    b = FIELD_BOUNDS[field]
+    return Bound(
+        b.lo - b.hi,
+        b.hi - b.lo,
+        b.unit,
+        f"any step within the parameter's range; the effective value P + d must lie in {b.interval}",
+    )
+
+
 def variable_table(n_layers: int) -> list[VarSpec]:
     """All FMI variables of an ``n_layers`` well, in value-reference order."""
     specs: list[VarSpec] = []
@@ -164,6 +202,31 @@ def variable_table(n_layers: int) -> list[VarSpec]:
             bound=MICRO_STEP,
         )
     )
+    # the offset inputs last, so that every other variable keeps its value reference
+    for fld, (name, unit, desc) in _PARAM_DOC.items():
+        if fld not in TUNABLE_FIELDS:
+            continue
+        bound = _offset_bound(fld)
+        what = "offset added to the tunable parameter"  # the plant uses P + d_P
+        if fld in PER_LAYER_FIELDS:
+            specs.extend(
+                VarSpec(
+                    f"{offset_name(name)}[{i + 1}]",
+                    "input",
+                    offset_name(fld),
+                    i,
+                    unit,
+                    f"{what} {name} ({desc}), layer {i + 1}",
+                    bound=bound,
+                )
+                for i in range(n_layers)
+            )
+        else:
+            specs.append(
+                VarSpec(
+                    offset_name(name), "input", offset_name(fld), None, unit, f"{what} {name} ({desc})", bound=bound
+                )
+            )
     return specs
 
 
@@ -239,6 +302,15 @@ def parameter_values(params: WellParams, beta_act0, micro_step_s: float) -> dict
         else:
             v = d[s.key]
             out[s.name] = float(v if s.index is None else v[s.index])
+    return out
+
+
+def input_start_values(params: WellParams) -> dict[str, float]:
+    """The inputs' start values, by name: the openings of ``params`` (``beta_init``, ``beta0_init``) and every
+    offset input 0 (the plant as its parameters say)."""
+    out = {f"beta[{i + 1}]": float(b) for i, b in enumerate(params.beta_init)}
+    out["beta0"] = float(params.beta0_init)
+    out.update({s.name: 0.0 for s in variable_table(params.n_layers) if offset_field(s.key) is not None})
     return out
 
 

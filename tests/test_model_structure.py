@@ -61,6 +61,7 @@ def test_plant_initial_dependencies_are_what_the_plant_at_rest_depends_on():
     specs = variable_table(p0.n_layers)
     base = parameter_values(p0, p0.beta_init, 0.1)
     base.update({f"beta[{i + 1}]": float(b) for i, b in enumerate(p0.beta_init)}, beta0=float(p0.beta0_init))
+    base.update({s.name: 0.0 for s in specs if s.name.startswith("d_")})  # the offsets act in doStep only
     declared = plant_dependencies(p0.n_layers)
     o0 = _plant_outputs(p0, base)
     seen: dict[str, set[str]] = {k: set() for k in o0}
@@ -198,11 +199,12 @@ def test_controller_fmu_initial_outputs_move_with_their_dependencies_only(kind, 
 
 
 @pytest.mark.fmu
-def test_plant_fmu_initial_outputs_do_not_move_with_the_nozzle_commands(built_fmu, fmu_run):
+def test_plant_fmu_initial_outputs_do_not_move_with_the_commands_or_offsets(built_fmu, fmu_run):
     deps = initial_graph(model_description(built_fmu))[0]
     outputs = sorted(deps)
     base = np.array(fmu_run(name="base").get(*outputs))
-    for known, value in (("beta[1]", 0.1), ("beta[3]", 0.95), ("beta0", 0.7)):
+    knowns = (("beta[1]", 0.1), ("beta[3]", 0.95), ("beta0", 0.7), ("d_pump_H0", -50.0), ("d_b[2]", 0.1))
+    for known, value in knowns:  # the offset inputs, like the commands, act from the first doStep on
         after = fmu_run(name=known, parameters={known: value}).get(*outputs)
         moved = {o for o, a, b in zip(outputs, base, after, strict=True) if a != b}
         assert moved == {o for o in outputs if known in deps[o]}, known

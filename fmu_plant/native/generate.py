@@ -22,7 +22,15 @@ from xml.etree import ElementTree as ET
 from .._version import __version__
 from ..fmi.model_description import fmi_double, unit_definitions
 from ..params import _LAYER_LABELS, BETA0_MIN, MAX_LAYERS, PER_LAYER_FIELDS, WellParams
-from ..variables import MAX_STEP_MICRO_STEPS, VarSpec, initial_dependencies, parameter_values, variable_table
+from ..variables import (
+    MAX_STEP_MICRO_STEPS,
+    VarSpec,
+    initial_dependencies,
+    input_start_values,
+    offset_field,
+    parameter_values,
+    variable_table,
+)
 
 __all__ = [
     "C_KEYS",
@@ -76,6 +84,14 @@ C_KEYS = {
     "unit_tube_length_m": "WK_l_e",
     "beta_act0": "WK_BETA_ACT0",
     "micro_step": "WK_MICRO_STEP",
+    "d_k_MPa_per_m3h": "WK_D_k",
+    "d_b_MPa": "WK_D_b",
+    "d_C0_max": "WK_D_C0_max",
+    "d_pump_H0_m": "WK_D_H0",
+    "d_pump_a_m_per_m3h2": "WK_D_pump_a",
+    "d_pump_Q_bep_m3h": "WK_D_Q_bep",
+    "d_pump_eta_max": "WK_D_eta_max",
+    "d_p_supply_MPa": "WK_D_p_supply",
 }
 
 _KINDS = {"input": "WF_INPUT", "output": "WF_OUTPUT", "parameter": "WF_PARAMETER"}
@@ -125,6 +141,8 @@ def _init_label(s: VarSpec) -> str:
 
 def _label(s: VarSpec) -> str:
     """What the range message of a settable variable names while stepping (the pythonfmu plant's messages)."""
+    if offset_field(s.key) is not None:
+        return f"{s.name}: offset"
     if s.kind == "input" or s.key == "beta_act0":
         return f"{s.name}: opening"
     if s.key == "micro_step":
@@ -136,7 +154,7 @@ def _label(s: VarSpec) -> str:
 
 def _start_values(params: WellParams, micro_step_s: float) -> dict[str, float]:
     start = parameter_values(params, params.beta_init, micro_step_s)
-    start.update({f"beta[{i + 1}]": float(b) for i, b in enumerate(params.beta_init)}, beta0=float(params.beta0_init))
+    start.update(input_start_values(params))
     return start
 
 

@@ -488,25 +488,54 @@ static double val(const wf_plant *p, const double *values, int key, int i) {
     return values[p->vr_of[key][i < 0 ? 0 : i]];
 }
 
-static void tunables_from(const wf_plant *p, const double *values, tunables *t) {
-    for (int i = 0; i < WF_N; i++) {
-        t->k[i] = val(p, values, WK_k, i);
-        t->b[i] = val(p, values, WK_b, i);
+/* The parameter an offset input d_<parameter> shifts (its key), or -1 for any other key. */
+static int offset_target(int key) {
+    switch (key) {
+    case WK_D_k: return WK_k;
+    case WK_D_b: return WK_b;
+    case WK_D_C0_max: return WK_C0_max;
+    case WK_D_H0: return WK_H0;
+    case WK_D_pump_a: return WK_pump_a;
+    case WK_D_Q_bep: return WK_Q_bep;
+    case WK_D_eta_max: return WK_eta_max;
+    case WK_D_p_supply: return WK_p_supply;
+    default: return -1;
     }
-    t->H0 = val(p, values, WK_H0, -1);
-    t->a = val(p, values, WK_pump_a, -1);
-    t->Q_bep = val(p, values, WK_Q_bep, -1);
-    t->eta_max = val(p, values, WK_eta_max, -1);
-    t->p_supply = val(p, values, WK_p_supply, -1);
-    t->C0_max = val(p, values, WK_C0_max, -1);
 }
 
-/* The parameter checks across variables (WellParams): the safety pressure above every opening pressure.
- * Returns 0 and the message (naming Pm_MPa as WellParams does) if violated. */
-static int cross_check(const wf_plant *p, const double *values, char *msg, size_t n) {
+/* A tunable parameter as the plant uses it: P, or with `offsets` P + d_P (one rounding, as the Python plant:
+ * exact when d_P = v - P and v / P lies in [1/2, 2], Sterbenz). */
+static double eff(const wf_plant *p, const double *values, int key, int dkey, int i, int offsets) {
+    double x = val(p, values, key, i);
+    return offsets ? x + val(p, values, dkey, i) : x;
+}
+
+static void tunables_from(const wf_plant *p, const double *values, int offsets, tunables *t) {
+    for (int i = 0; i < WF_N; i++) {
+        t->k[i] = eff(p, values, WK_k, WK_D_k, i, offsets);
+        t->b[i] = eff(p, values, WK_b, WK_D_b, i, offsets);
+    }
+    t->H0 = eff(p, values, WK_H0, WK_D_H0, -1, offsets);
+    t->a = eff(p, values, WK_pump_a, WK_D_pump_a, -1, offsets);
+    t->Q_bep = eff(p, values, WK_Q_bep, WK_D_Q_bep, -1, offsets);
+    t->eta_max = eff(p, values, WK_eta_max, WK_D_eta_max, -1, offsets);
+    t->p_supply = eff(p, values, WK_p_supply, WK_D_p_supply, -1, offsets);
+    t->C0_max = eff(p, values, WK_C0_max, WK_D_C0_max, -1, offsets);
+}
+
+/* Whether an offset input is not 0 (its parameter then differs from the model built at rest). */
+static int any_offset(const double *values) {
+    for (int vr = 0; vr < WF_NVARS; vr++)
+        if (offset_target(WF_VARS[vr].key) >= 0 && values[vr] != 0.0) return 1;
+    return 0;
+}
+
+/* The parameter checks across variables (WellParams): the safety pressure above every opening pressure (with
+ * `offsets`, the effective b + d_b). Returns 0 and the message (naming Pm_MPa as WellParams does) if violated. */
+static int cross_check(const wf_plant *p, const double *values, int offsets, char *msg, size_t n) {
     double b_max = -INFINITY;
     for (int i = 0; i < WF_N; i++) {
-        double b = val(p, values, WK_b, i);
+        double b = eff(p, values, WK_b, WK_D_b, i, offsets);
         if (b > b_max) b_max = b;
     }
     /* the wave lag of Eq. 13 must have a rate 1 / tau_w = v / l_e the integration can represent (l_e = 0: no
@@ -724,9 +753,9 @@ static void free_queues(wf_plant *p, persist *s) {
 static int build_model(wf_plant *p, char *why, size_t n) {
     persist *s = &p->s;
     s->model_ok = 0;
-    if (!cross_check(p, s->values, why, n)) return 0;
+    if (!cross_check(p, s->values, 0, why, n)) return 0;
     derived(p);
-    tunables_from(p, s->values, &s->hp);
+    tunables_from(p, s->values, 0, &s->hp); /* at rest on the parameters: an offset acts in doStep only */
     hydraulic_constants(p);
     for (int i = 0; i < WF_N; i++) {
         double b0 = val(p, s->values, WK_BETA_ACT0, i);
@@ -743,12 +772,35 @@ static int build_model(wf_plant *p, char *why, size_t n) {
     s->beta0 = val(p, s->values, WK_BETA0, -1);
     s->t_now = s->t_start;
     s->n = 0;
-    s->changed = 0;
+    s->changed = any_offset(s->values); /* the offsets that are not 0 are pending */
     if (!evaluate(p, (const double(*)[WF_N][3])s->x, s->beta0, &p->out)) {
         snprintf(why, n, "operating point: Newton did not converge in %d iterations", NEWTON_MAX_ITER);
         return 0;
     }
     s->model_ok = 1;
+    return 1;
+}
+
+/* The effective tunables P + d_P: each within its parameter's range, and the checks across parameters.
+ * Returns 0 and the message (naming the offset input) if violated. */
+static int effective_check(const wf_plant *p, const double *values, char *msg, size_t n) {
+    char why[MSG / 2], label[200];
+    for (int vr = 0; vr < WF_NVARS; vr++) {
+        const wf_var *v = &WF_VARS[vr];
+        int target = offset_target(v->key);
+        if (target < 0) continue;
+        int pvr = p->vr_of[target][v->index < 0 ? 0 : v->index];
+        const wf_var *par = &WF_VARS[pvr];
+        snprintf(label, sizeof label, "%s: effective %s + %s", v->name, par->name, v->name);
+        if (violation(par, label, values[pvr] + values[vr], why, sizeof why)) {
+            snprintf(msg, n, "%s", why);
+            return 0;
+        }
+    }
+    if (!cross_check(p, values, 1, why, sizeof why)) {
+        snprintf(msg, n, "%s", why);
+        return 0;
+    }
     return 1;
 }
 
@@ -784,7 +836,8 @@ wf_plant *wf_new(const char *fmi, wf_log_fn log, wf_alloc_fn alloc, wf_free_fn r
     }
     for (int k = 0; k < WK_COUNT; k++) {
         int per_layer = k == WK_BETA || k == WK_OUT_q || k == WK_OUT_C || k == WK_OUT_p_layer ||
-                        k == WK_OUT_beta_act || (k >= WK_k && k <= WK_tau_c) || k == WK_BETA_ACT0;
+                        k == WK_OUT_beta_act || (k >= WK_k && k <= WK_tau_c) || k == WK_BETA_ACT0 ||
+                        k == WK_D_k || k == WK_D_b;
         for (int i = 0; i < (per_layer ? WF_N : 1); i++) {
             if (p->vr_of[k][i] < 0) { /* the generated table misses a variable the model needs */
                 release(env, p);
@@ -850,6 +903,10 @@ wf_status wf_exit_initialization(wf_plant *p) {
     char why[MSG];
     if (!build_model(p, why, sizeof why)) { /* the cross-parameter checks: every doStep is discarded until fixed */
         wf_log(p, WF_ERROR, "exitInitializationMode: the plant cannot be built: %s", why);
+        return WF_ERROR;
+    }
+    if (!effective_check(p, p->s.values, why, sizeof why)) { /* the first doStep discards it with the reason */
+        wf_log(p, WF_ERROR, "exitInitializationMode: the parameters shifted by the offset inputs: %s", why);
         return WF_ERROR;
     }
     return WF_OK;
@@ -942,10 +999,20 @@ static wf_status set_value(wf_plant *p, int vr, double x) {
                  "got %s; value not applied", label, WF_BETA0_MIN, repr(x, r1, sizeof r1));
         return reject(p, vr, msg);
     }
-    if (v->kind == WF_PARAMETER && s->phase == STEPPING && v->tunable) { /* no exitInitializationMode to come */
+    int target = offset_target(v->key);
+    if (target >= 0) { /* an offset input: the effective value P + d (WellParams' range of P) */
+        int pvr = p->vr_of[target][v->index < 0 ? 0 : v->index];
+        snprintf(label, sizeof label, "%s: effective %s + %s", v->name, WF_VARS[pvr].name, v->name);
+        if (violation(&WF_VARS[pvr], label, s->values[pvr] + x, why, sizeof why)) {
+            snprintf(msg, sizeof msg, "%s; value not applied", why);
+            return reject(p, vr, msg);
+        }
+    }
+    if (s->phase == STEPPING && ((v->kind == WF_PARAMETER && v->tunable) || target >= 0)) {
+        /* no exitInitializationMode to come: the checks across parameters, on the effective values */
         double saved = s->values[vr];
         s->values[vr] = x;
-        int ok = cross_check(p, s->values, why, sizeof why);
+        int ok = effective_check(p, s->values, why, sizeof why);
         s->values[vr] = saved;
         if (!ok) {
             snprintf(msg, sizeof msg, "%s: %s; value not applied", v->name, why);
@@ -955,8 +1022,13 @@ static wf_status set_value(wf_plant *p, int vr, double x) {
     int changed = x != s->values[vr];
     s->values[vr] = x;
     clear_pending(s, vr);
-    if (v->kind == WF_PARAMETER && s->phase != STEPPING) s->model_ok = 0; /* rebuilt when next needed */
-    else if (v->tunable && changed) s->changed = 1;                      /* handed to the model at the next doStep */
+    if (target >= 0) {
+        if (changed) s->changed = 1; /* an offset acts from the next doStep on, also before the first one */
+    } else if (v->kind == WF_PARAMETER && s->phase != STEPPING) {
+        s->model_ok = 0; /* rebuilt when next needed */
+    } else if (v->tunable && changed) {
+        s->changed = 1; /* handed to the model at the next doStep */
+    }
     return WF_OK;
 }
 
@@ -1205,8 +1277,12 @@ wf_status wf_do_step(wf_plant *p, double t, double h) {
         wf_log(p, WF_DISCARD, "%s rejected: %s", CALL, why);
         return WF_DISCARD;
     }
-    if (s->changed) { /* tunable parameters set since the last step (disturbances) */
-        tunables_from(p, s->values, &s->hp);
+    if (s->changed) { /* tunable parameters or offsets set since the last step (disturbances) */
+        if (!effective_check(p, s->values, why, sizeof why)) {
+            wf_log(p, WF_DISCARD, "%s rejected: %s", CALL, why);
+            return WF_DISCARD;
+        }
+        tunables_from(p, s->values, 1, &s->hp);
         hydraulic_constants(p);
         s->changed = 0;
     }
@@ -1474,7 +1550,7 @@ static int read_payload(wf_plant *p, const unsigned char *b, size_t n, persist *
     }
     if (r.short_read) return fail(why, nw, "the payload ends early");
     if (d->model_ok) {
-        if (!cross_check(p, d->values, msg, sizeof msg)) return fail(why, nw, "values: %s", msg);
+        if (!cross_check(p, d->values, 0, msg, sizeof msg)) return fail(why, nw, "values: %s", msg);
         for (int i = 0; i < WF_N; i++) d->hp.k[i] = get_f64(&r);
         for (int i = 0; i < WF_N; i++) d->hp.b[i] = get_f64(&r);
         d->hp.H0 = get_f64(&r);
@@ -1502,7 +1578,7 @@ static int read_payload(wf_plant *p, const unsigned char *b, size_t n, persist *
                     (!isfinite(tv[k]) || violation(v, v->name, tv[k], msg, sizeof msg)))
                     return fail(why, nw, "model: %s is not a valid value", v->name);
             }
-            if (!cross_check(p, tv, msg, sizeof msg)) return fail(why, nw, "model: %s", msg);
+            if (!cross_check(p, tv, 0, msg, sizeof msg)) return fail(why, nw, "model: %s", msg);
         }
         d->t_now = get_f64(&r);
         uint64_t nu = get_u64(&r);

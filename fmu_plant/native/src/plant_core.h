@@ -29,6 +29,8 @@ enum wf_key {
     WK_k, WK_b, WK_d, WK_m, WK_mu, WK_eps, WK_tau_c, WK_Cm, WK_area_ratio_max, WK_R, WK_rho, WK_g, WK_C0_max,
     WK_H0, WK_pump_a, WK_Q_bep, WK_eta_max, WK_p_supply, WK_Pm, WK_v, WK_h_d, WK_l_e,
     WK_BETA_ACT0, WK_MICRO_STEP,
+    /* the offset inputs d_<parameter> of the tunable parameters: the effective parameter is P + d_P */
+    WK_D_k, WK_D_b, WK_D_C0_max, WK_D_H0, WK_D_pump_a, WK_D_Q_bep, WK_D_eta_max, WK_D_p_supply,
     WK_COUNT
 };
 
