@@ -193,6 +193,7 @@ def _fmi2_state_round_trip(fmu_run, path):
         run.set_inputs(step["beta"])
         assert run.step(t, step["h"]) == 0
         t += step["h"]
+    run.set(**{"d_pump_H0": -20.0, "d_b[2]": 0.1})  # pending offsets are part of the state
     dll, c = run.fmu.dll, run.fmu.component
     state = c_void_p()
     assert dll.fmi2GetFMUstate(c, byref(state)) == 0
@@ -212,6 +213,7 @@ def _fmi2_state_round_trip(fmu_run, path):
         return np.array(rows)
 
     first = rest(t)
+    run.set(**{"d_pump_H0": 0.0, "d_b[2]": 0.0})
     restored = c_void_p()
     data = (c_char * len(blob)).from_buffer_copy(blob)
     assert dll.fmi2DeSerializeFMUstate(c, cast(data, POINTER(c_char)), len(blob), byref(restored)) == 0
@@ -242,6 +244,7 @@ def test_state_save_restore_bit_identical_fmi3(native_fmus):
             run.set("beta", step["beta"])
             assert run.step(t, step["h"]) == 0
             t += step["h"]
+        run.set("d_pump_H0", -20.0)  # a pending offset is part of the state
         state = run.fmu.getFMUState()
         blob = run.fmu.serializeFMUState(state)
 
@@ -255,8 +258,99 @@ def test_state_save_restore_bit_identical_fmi3(native_fmus):
             return np.array(rows)
 
         first = rest()
+        run.set("d_pump_H0", 0.0)
         run.fmu.setFMUState(run.fmu.deserializeFMUState(blob))
+        assert run.get("d_pump_H0") == [-20.0]
         assert np.array_equal(first.view(np.uint64), rest().view(np.uint64))
+    finally:
+        run.close()
+
+
+def test_offset_inputs_equal_parameter_changes_and_the_pythonfmu_plant(fmu_run, native_fmus):
+    """The offsets d_<parameter> of both native FMUs: d = v - P acts as the parameter set to v (bit for bit,
+    Sterbenz), from the step after it is set; the pythonfmu plant's offsets agree to 1e-9; a zero offset and
+    one set in initialisation act as the Python plant's (tests/test_plant_offsets.py)."""
+    outputs = [s.name for s in variable_table(3) if s.kind == "output"]
+    h0, b2, k1 = 700.0, None, None
+    ref = fmu_run()
+    h0, b2, k1 = ref.get("pump_H0", "b[2]", "k[1]")
+    ramp = {k: h0 * (1.0 - 0.0715 * min(1.0, (k - 5) / 6.0)) for k in range(5, 14)}
+    changes = {k: {"pump_H0": v} for k, v in ramp.items()} | {16: {"b[2]": b2 + 0.18}, 20: {"k[1]": k1 * 1.2}}
+
+    def drive(run, offsets):
+        rows = [list(run.get(*outputs))]
+        run.set_inputs([0.4, 0.3, 0.6])
+        for k in range(26):
+            for name, v in changes.get(k, {}).items():
+                p0 = {"pump_H0": h0, "b[2]": b2, "k[1]": k1}[name]
+                run.set(**({f"d_{name}": v - p0} if offsets else {name: v}))
+            assert run.step(float(k), 1.0) == 0, run.logs[-3:]
+            rows.append(list(run.get(*outputs)))
+        return np.array(rows)
+
+    python = drive(ref, True)
+    by_parameter = drive(fmu_run(native_fmus["2"], name="par"), False)
+    by_offset = drive(fmu_run(native_fmus["2"], name="off"), True)
+    assert np.array_equal(by_offset.view(np.uint64), by_parameter.view(np.uint64))
+    assert np.max(np.abs(by_offset - python) / np.maximum(1.0, np.abs(python))) <= TOL
+    assert not np.array_equal(by_offset[7], drive(fmu_run(native_fmus["2"], name="plain"), True)[6])
+    # FMI 3.0: the offsets of a per-layer parameter are one array
+    nat3 = Fmu3Run(native_fmus["3"])
+    try:
+        assert nat3.size("d_b") == 3 and nat3.get("d_b") == [0.0, 0.0, 0.0]
+        nat3.set("beta", [0.4, 0.3, 0.6])
+        rows3 = [np.concatenate([nat3.get(n) for n in OUT3])]
+        for k in range(26):
+            for name, v in changes.get(k, {}).items():
+                if name == "pump_H0":
+                    nat3.set("d_pump_H0", v - h0)
+                else:
+                    base, i = name[0], int(name[2]) - 1
+                    d = nat3.get(f"d_{base}")
+                    d[i] = v - {"b": b2, "k": k1}[base]
+                    nat3.set(f"d_{base}", d)
+            assert nat3.step(float(k), 1.0) == 0, nat3.logs[-3:]
+            rows3.append(np.concatenate([nat3.get(n) for n in OUT3]))
+        got3 = np.array(rows3)
+    finally:
+        nat3.close()
+    assert np.array_equal(got3.view(np.uint64), by_parameter.view(np.uint64))  # the same outputs, in order
+
+
+@pytest.mark.parametrize("version", ["2", "3"])
+def test_invalid_offsets_are_refused_by_the_inputs_name(native_fmus, version):
+    from conftest import FmuRun
+    from fmpy.fmi1 import FMICallException
+
+    run = FmuRun(native_fmus["2"]) if version == "2" else Fmu3Run(native_fmus["3"])
+    try:
+        get = (lambda n: run.get(n)[0]) if version == "2" else (lambda n: run.get(n)[0])
+
+        def put(name, value):
+            try:
+                run.set(**{name: value}) if version == "2" else run.set(name, value)
+            except FMICallException as exc:  # a refused value: fmi2Error / fmi3Error
+                assert exc.status == 3
+
+        h0 = get("pump_H0")
+        put("d_pump_H0", -h0)  # effective 0 m, below [1, 6000]
+        msgs = [m for st, m in run.logs if st >= 3]
+        assert len(msgs) == 1 and msgs[0].startswith("d_pump_H0: effective pump_H0 + d_pump_H0 must be"), msgs
+        assert "[1, 6000]" in msgs[0] and "value not applied" in msgs[0]
+        assert get("d_pump_H0") == 0.0
+        assert run.step(0.0, 1.0) != 0  # the refusal discards the next step
+        run.logs.clear()
+        pm = get("Pm")
+        if version == "2":
+            put("d_b[2]", pm - get("b[2]") + 0.5)  # in its own range, above Pm together
+        else:
+            put("d_b", [0.0, pm - run.get("b")[1] + 0.5, 0.0])
+        msgs = [m for st, m in run.logs if st >= 3]
+        assert len(msgs) == 1 and msgs[0].startswith("d_b[2]: ") and "Pm_MPa" in msgs[0], msgs
+        assert run.step(0.0, 1.0) != 0
+        put("d_pump_H0", 0.0)  # valid values clear the refusals
+        put("d_b[2]", 0.0) if version == "2" else put("d_b", [0.0, 0.0, 0.0])
+        assert run.step(0.0, 1.0) == 0, run.logs[-3:]
     finally:
         run.close()
 
