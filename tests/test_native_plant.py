@@ -324,11 +324,16 @@ def test_invalid_offsets_are_refused_by_the_inputs_name(native_fmus, version):
 
     run = FmuRun(native_fmus["2"]) if version == "2" else Fmu3Run(native_fmus["3"])
     try:
-        get = (lambda n: run.get(n)[0]) if version == "2" else (lambda n: run.get(n)[0])
+
+        def get(name):
+            return run.get(name)[0]
 
         def put(name, value):
             try:
-                run.set(**{name: value}) if version == "2" else run.set(name, value)
+                if version == "2":
+                    run.set(**{name: value})
+                else:
+                    run.set(name, value)
             except FMICallException as exc:  # a refused value: fmi2Error / fmi3Error
                 assert exc.status == 3
 

@@ -84,7 +84,8 @@ def test_an_offset_equals_the_parameter_change_bit_for_bit(name):
     by_parameter = _run({4: [(name, v)]})
     by_offset = _run({4: [(offset_name(name), v - p0)]})
     assert by_offset == by_parameter
-    assert by_offset[5] != by_offset[4] or name in ("pump_Q_bep", "pump_eta_max") and by_offset[5][:7] == by_offset[4][:7]
+    undisturbed = _run({})
+    assert by_offset[:5] == undisturbed[:5] and by_offset[5] != undisturbed[5]  # from the step after it is set
 
 
 def test_a_ramp_through_the_offset_equals_the_ramp_of_the_parameter():

@@ -223,7 +223,7 @@ def cmd_export(args: argparse.Namespace, outcome: Outcome) -> int:
     for name in sorted(p.name for p in out.iterdir() if not p.name.startswith(".")):
         print(f"  {name}")
     print(
-        f"open {system.osp.name} in OSP tools (libcosim: cosim run {system.osp.name} --scenario "
-        f"{system.events.name}), or {system.ssp.name} in an SSP tool; docs/FMI.md says how"
+        f"open {system.osp.name} in OSP tools (libcosim: cosim run {system.osp.name}), or {system.ssp.name} in an "
+        "SSP tool; docs/FMI.md says how"
     )
     return 0

@@ -1,7 +1,8 @@
 """Other FMI masters: the closed loop exported as an FMU system and run in a master that is not ours.
 
 :func:`cosim.engines.export.export_system` writes the plant FMU, a controller FMU, a set-point FMU,
-``OspSystemStructure.xml``, the disturbance events and an SSP archive into a folder; :func:`run_engine` runs
+``OspSystemStructure.xml`` and an SSP archive into a folder (the disturbances travel as signals of the set-point
+FMU into the plant's offset inputs, so every master runs the system as it is); :func:`run_engine` runs
 that system in
 
 * ``libcosim`` (Open Simulation Platform, ``libcosimpy``; from ``OspSystemStructure.xml``),
@@ -21,7 +22,7 @@ progress) -> (data, wall_s, internal)``. :data:`ENGINES` maps each name to an
 :class:`~cosim.engines.engine.EngineEntry` ``(module, engine)``. To add an engine:
 
 1. Write a module ``cosim/engines/<name>.py`` whose run function reads the exported system
-   (:class:`~cosim.engines.export.ExportedSystem`: ``OspSystemStructure.xml``, the ``.ssp``, the events file),
+   (:class:`~cosim.engines.export.ExportedSystem`: ``OspSystemStructure.xml``, the ``.ssp``),
    records what :func:`cosim.engines.record.recorded_signals` names, one value per sample (the columns
    :func:`cosim.engines.record.recorded_names` lists, without the anomaly columns), and returns them with the
    wall time and the controller's ``info`` keys. Import the engine's package inside that function only.

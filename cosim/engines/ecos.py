@@ -2,17 +2,14 @@
 
 ``EcosSimulation(step_size=te, ssp_path=...)`` loads the exported ``.ssp`` (components, connectors,
 connections); ``init(0, "scenario")`` applies the archive's parameter set ``scenario`` (every start value of the
-system) in initialisation. The disturbances (the archive's events) are set through Ecos' own
-``set_real("well::<parameter>", value)`` just before the step from their sampling instant; Ecos applies a set
-value when that step begins. Ecos' scenario actions would be the natural route, but in ecospy 0.7.2 they are
-not reliable here: its binding cannot load a scenario file (it passes the wrong string), and actions given with
-``add_scenario(real_actions=...)`` were now and then applied too early when the machine was loaded (the first
-value of the pump head ramp due at 451 s acted in the first step; the plant and controller FMUs step in
-parallel threads), while the same changes made with ``set_real`` were applied on time in every run.
+system) in initialisation. The disturbances are connections of the set-point source to the plant's offset
+inputs, so nothing is set between steps (earlier versions set the parameters with ``set_real`` before each
+step: Ecos' scenario actions were not reliable in ecospy 0.7.2, its binding cannot load a scenario file and
+actions given with ``add_scenario(real_actions=...)`` were now and then applied too early on a loaded machine).
 
 Ecos' fixed-step algorithm, like libcosim's, steps every FMU from t_k with the values exchanged at t_k; its
-initialisation passes outputs to connected inputs (iterated once per instance), and a scenario action due at t_k
-is applied before the step from t_k. So it is our master with ``io_delay_samples = 1`` exactly.
+initialisation passes outputs to connected inputs (iterated once per instance). So it is our master with
+``io_delay_samples = 1`` exactly.
 
 Between two steps, Ecos' getters return each output at t_k and each input as it will be during the next step
 (the exchange has been done); the controller's outputs are read after the step.
@@ -31,8 +28,7 @@ from ..interrupts import interrupt_point
 from ..scenario import Scenario
 from .engine import Engine, EngineRun
 from .export import ExportedSystem
-from .osp_writer import read_events
-from .record import recorded_signals
+from .record import effective_parameter, recorded_signals
 from .ssp_writer import PARAMETER_SET
 from .system import CONTROLLER, PLANT, SETPOINTS
 
@@ -72,6 +68,7 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
     before += [(f"u[{i + 1}]", f"{PLANT}::beta[{i + 1}]") for i in range(n)]
     before += [(f"y_meas[{i + 1}]", f"{CONTROLLER}::y[{i + 1}]") for i in range(n)]
     before += [("beta0", f"{PLANT}::beta0")] if scenario.ground_valve_changes else []
+    before += [(f"d_{p}", f"{PLANT}::d_{p}") for p in disturbed]  # the offsets during the step from t_k
     after = [(f"par.{p}", f"{PLANT}::{p}") for p in disturbed]
     after += [(f"u_cmd[{i + 1}]", f"{CONTROLLER}::u[{i + 1}]") for i in range(n)]
     after += [(f"ctrl.{key}", f"{CONTROLLER}::{name}") for name, key in internal]
@@ -80,7 +77,6 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
     except Exception as exc:  # ecospy raises plain exceptions
         raise _fail(f"loading {system.ssp.name}", exc) from None
     try:
-        pending = sorted(read_events(system.events), key=lambda e: e.t_s)
         if not sim.init(0.0, PARAMETER_SET):
             raise _fail("initialisation")
         data: dict[str, np.ndarray] = {col: np.empty(n_steps) for col, _ in before + after}
@@ -91,9 +87,6 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
             try:
                 for col, ident in before:
                     data[col][k] = sim.get_real(ident)
-                while pending and pending[0].t_s <= k * te + 1e-9:  # applied by Ecos before this step
-                    e = pending.pop(0)
-                    sim.set_real(f"{e.component}::{e.variable}", e.value)
                 t_new = sim.step(1)
                 for col, ident in after:
                     data[col][k] = sim.get_real(ident)
@@ -107,6 +100,8 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
         sim.terminate()
     finally:
         sim.free()
+    for p in disturbed:
+        data[f"par.{p}"] = effective_parameter(data[f"par.{p}"], data.pop(f"d_{p}"))
     data["time"] = np.arange(n_steps) * te
     return data, wall, [key for _, key in internal]
 

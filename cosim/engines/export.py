@@ -6,11 +6,10 @@ The folder holds
 ``LayeredInjectionWell.fmu``    the plant, built for the scenario's plant (mismatch included) at rest
                                 at its initial openings
 ``<Kind>Controller.fmu``        the controller FMU (PID, MPC, cascade or fusion) with the scenario's settings
-``WaterfloodSetpoints.fmu``     the set-points r[i] and the ground valve opening beta0
-                                (:mod:`cosim.engines.source_fmu`)
+``WaterfloodSetpoints.fmu``     the set-points r[i], the ground valve opening beta0 and the
+                                disturbances d_<parameter> (:mod:`cosim.engines.source_fmu`)
 ``OspSystemStructure.xml``      the system for OSP tools (libcosim, ``cosim``, Vico)
-``disturbances.json``           the disturbances as parameter events, in libcosim's scenario format
-``<scenario>_<kind>.ssp``       the same system as an SSP 1.0 archive (FMUs and events inside)
+``<scenario>_<kind>.ssp``       the same system as an SSP 1.0 archive (the FMUs inside)
 ``waterflood_system.json``      what was exported (scenario, kind, te, files), listing every file
 ==============================  =====================================================================
 
@@ -19,8 +18,10 @@ every master, fmpy's SSP master (which has no events) included. The ground valve
 output of the same source FMU connected to the plant input ``beta0``: a wave-code download (the scenario's
 ``[ground_valve]`` schedule) travels in the system. The disturbances change tunable plant parameters, and FMI 2.0
 connects outputs to inputs only (libcosim refuses a parameter as a connection target; SSP 1.0 has parameter
-connections for initialisation only), so no FMU can drive them: they are events of the master itself
-(libcosim's scenario file, Ecos' scenario actions; fmpy's SSP master has none, see :mod:`cosim.engines.fmpy_ssp`).
+connections for initialisation only): the plant has an offset input ``d_<parameter>`` per tunable parameter
+(the effective parameter is P + d, :mod:`fmu_plant.variables`) and the source FMU outputs the offsets of the
+disturbed ones. So no master sets anything between steps: libcosim, Ecos, fmpy's SSP master and FMUContainer
+run the system as it is.
 
 Only what every engine can reproduce is exported: a scenario with sampling anomalies is refused (the anomalies
 live in our master, between the plant and the controller; a sampling-channel FMU is not built yet). The folder
@@ -41,7 +42,7 @@ from ..exceptions import CosimError
 from ..fileio import OutputStage
 from ..plant import CONTROLLER_FMU_KINDS, FmuController
 from ..scenario import Scenario
-from .osp_writer import EVENTS_FILE, OSP_FILE, events_document, osp_document
+from .osp_writer import OSP_FILE, osp_document
 from .source_fmu import SETPOINT_FMU_NAME, build_setpoint_fmu
 from .ssp_writer import write_ssp
 from .system import SystemSpec, system_spec
@@ -71,10 +72,6 @@ class ExportedSystem:
     @property
     def ssp(self) -> Path:
         return self.folder / f"{self.spec.name}.ssp"
-
-    @property
-    def events(self) -> Path:
-        return self.folder / EVENTS_FILE
 
     def fmu(self, component: str) -> Path:
         return self.folder / self.spec.component(component).fmu
@@ -161,7 +158,6 @@ def export_system(
         build_setpoint_fmu(scenario, folder)
         spec = system_spec(scenario, kind, plant, ctrl, setpoints)
         stage.path(OSP_FILE).write_bytes(osp_document(spec))
-        stage.path(EVENTS_FILE).write_bytes(events_document(spec))
         write_ssp(spec, folder, stage.path(f"{spec.name}.ssp"), _units())
         manifest = {
             "format": "waterflood-cosim system 1",
@@ -171,7 +167,7 @@ def export_system(
             "te_s": spec.te_s,
             "stop_s": spec.stop_s,
             "n_layers": spec.n_layers,
-            "n_parameter_events": len(spec.events),
+            "disturbed_parameters": sorted({d.parameter for d in scenario.disturbances}),
             "components": {c.name: c.fmu for c in spec.components},
             "files": [*stage.names, MANIFEST],
         }

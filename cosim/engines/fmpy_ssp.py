@@ -7,10 +7,9 @@ passes outputs to inputs. What it does not do, and what that means here:
 
 * It does not apply the SSD's own parameter bindings: this engine hands them over as its ``parameter_set``
   (``<component>.<variable>`` = value), the values the other engines take from the same archive.
-* It has no events and no manipulator (its ``input`` argument drives system-level inputs, and a tunable
-  parameter is no input). This engine adds the disturbance events by wrapping fmpy's per-component step
-  function during the run: before the plant's step from t_k it sets the parameters due at t_k (the same
-  events as libcosim and Ecos), then calls fmpy's step unchanged. The same wrapper records the values.
+* It has no events and no manipulator, and needs none: the disturbances are connections of the set-point
+  source to the plant's offset inputs. This engine wraps fmpy's per-component step function during the run to
+  record the values only (read before and after fmpy's step, which it calls unchanged); it sets nothing.
 * It initialises every connector to 0.0 and passes values only after a step, so in its first step every
   connected input is 0: the controller computes its first command from y = 0 and r = 0, and the plant's
   openings are 0 whatever the controller's initial output. libcosim and Ecos pass the initial outputs to the
@@ -32,8 +31,7 @@ from ..interrupts import interrupt_point
 from ..scenario import Scenario
 from .engine import Engine, EngineRun
 from .export import ExportedSystem
-from .osp_writer import read_events
-from .record import recorded_signals
+from .record import effective_parameter, recorded_signals
 from .system import CONTROLLER, PLANT, SETPOINTS
 
 __all__ = ["ENGINE", "NAME", "run_fmpy_ssp", "version"]
@@ -89,7 +87,8 @@ def run_fmpy_ssp(
     }
     during = {  # inputs during the step: the connector values fmpy sets just before it
         PLANT: [(f"u[{i + 1}]", f"beta[{i + 1}]") for i in range(n)]
-        + ([("beta0", "beta0")] if scenario.ground_valve_changes else []),
+        + ([("beta0", "beta0")] if scenario.ground_valve_changes else [])
+        + [(f"d_{p}", f"d_{p}") for p in disturbed],
         CONTROLLER: [(f"y_meas[{i + 1}]", f"y[{i + 1}]") for i in range(n)],
     }
     after = {
@@ -101,22 +100,16 @@ def run_fmpy_ssp(
         ssd = read_ssd(str(system.ssp))
     except Exception as exc:  # fmpy raises plain exceptions (schema errors among them)
         raise CosimError(f"fmpy cannot read {system.ssp.name}: {exc}") from None
-    events = sorted(read_events(system.events), key=lambda e: e.t_s)
     data = {col: np.full(n_steps, np.nan) for group in (before, during, after) for cols in group.values()
             for col, _ in cols}  # fmt: skip
     original = fmpy_ssp.do_step
-    pending = list(events)
 
     def step(component, t, h):
         k = round(t / te)
         if not math.isclose(t, k * te, rel_tol=0.0, abs_tol=1e-9 * max(1.0, abs(t))) or k >= n_steps:
             raise CosimError(f"fmpy's SSP master stepped from t = {t!r}, not a sampling instant of the run")
-        if component.name == PLANT:
-            if k % 100 == 0:
-                interrupt_point()
-            while pending and pending[0].t_s <= t + 1e-9:
-                e = pending.pop(0)
-                fmpy_ssp.set_value(component, e.variable, e.value)
+        if component.name == PLANT and k % 100 == 0:
+            interrupt_point()
         for col, var in before.get(component.name, ()):
             data[col][k] = fmpy_ssp.get_value(component, var)
         for col, var in during.get(component.name, ()):
@@ -144,6 +137,8 @@ def run_fmpy_ssp(
     unfilled = sorted(col for col, x in data.items() if np.isnan(x).any())
     if unfilled:
         raise CosimError(f"fmpy's SSP master did not run every sample: {unfilled[:4]} incomplete")
+    for p in disturbed:
+        data[f"par.{p}"] = effective_parameter(data[f"par.{p}"], data.pop(f"d_{p}"))
     data["time"] = np.arange(n_steps) * te
     return data, wall, [key for _, key in internal]
 

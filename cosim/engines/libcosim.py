@@ -1,15 +1,15 @@
 """The exported system in libcosim (Open Simulation Platform), through libcosimpy.
 
-``CosimExecution.from_osp_config_file`` opens the exported folder's ``OspSystemStructure.xml`` as it is; a
-scenario manager loads ``disturbances.json`` (libcosim's own scenario events: an ``override`` of a plant
-parameter at a sampling instant); a time-series observer records every connected and output variable. The
-execution steps with libcosim's fixed-step algorithm (in chunks, so that a Ctrl-C is acted on between them).
+``CosimExecution.from_osp_config_file`` opens the exported folder's ``OspSystemStructure.xml`` as it is (the
+disturbances are connections of the set-point source to the plant's offset inputs: nothing is set between
+steps); a time-series observer records every connected and output variable. The execution steps with
+libcosim's fixed-step algorithm (in chunks, so that a Ctrl-C is acted on between them).
 
 libcosim's fixed-step algorithm steps every FMU from t_k with the values exchanged at t_k (outputs are passed to
 inputs after each step) and, in initialisation, passes the initial outputs to the connected inputs, so the
-controller's first sample sees y(t_0) and r(t_0) and the plant's first step the controller's initial output.
-A scenario event due at t_k is applied when the step from t_k begins. That is our master with
-``io_delay_samples = 1`` exactly: the flows agree to the last bit.
+controller's first sample sees y(t_0) and r(t_0) and the plant's first step the controller's initial output
+and the offsets d(t_0). That is our master with ``io_delay_samples = 1`` exactly: the flows agree to the last
+bit.
 
 The time-series observer samples after initialisation (step 0) and after every step. An output's sample at step
 k is its value at t_k; an input's sample at step k + 1 is the value it had during the step from t_k (observed
@@ -28,7 +28,7 @@ from ..interrupts import interrupt_point
 from ..scenario import Scenario
 from .engine import Engine, EngineRun
 from .export import ExportedSystem
-from .record import recorded_signals
+from .record import effective_parameter, recorded_signals
 from .system import CONTROLLER, PLANT, SETPOINTS
 
 __all__ = ["ENGINE", "NAME", "run_libcosim", "version"]
@@ -76,7 +76,6 @@ def run_libcosim(
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimManipulator import CosimManipulator
     from libcosimpy.CosimObserver import CosimObserver
 
     log_output_level(CosimLogLevel.ERROR)
@@ -88,10 +87,6 @@ def run_libcosim(
         raise CosimError(f"libcosim cannot open {system.osp}: {exc}") from None
     observer = CosimObserver.create_time_series()
     _check(ex.add_observer(observer), "adding the observer")
-    if spec.events:
-        manager = CosimManipulator.create_scenario_manager()
-        _check(ex.add_manipulator(manager), "adding the scenario manager")
-        _check(ex.load_scenario(manager, str(system.events)), f"loading the scenario {system.events.name}")
     index = {name: ex.slave_index_from_instance_name(name) for name in (PLANT, CONTROLLER, SETPOINTS)}
     if None in index.values():
         raise CosimError(f"libcosim: {system.osp.name} lacks a simulator of {sorted(index)}")
@@ -104,7 +99,8 @@ def run_libcosim(
     wanted += [(f"u[{i + 1}]", PLANT, f"beta[{i + 1}]", 1) for i in range(n)]
     wanted += [(f"y_meas[{i + 1}]", CONTROLLER, f"y[{i + 1}]", 1) for i in range(n)]
     wanted += [("beta0", PLANT, "beta0", 1)] if scenario.ground_valve_changes else []
-    wanted += [(f"par.{p}", PLANT, p, 1) for p in disturbed]
+    wanted += [(f"par.{p}", PLANT, p, 1) for p in disturbed]  # + the offset input: the effective value
+    wanted += [(f"d_{p}", PLANT, f"d_{p}", 1) for p in disturbed]
     wanted += [(f"u_cmd[{i + 1}]", CONTROLLER, f"u[{i + 1}]", 1) for i in range(n)]
     wanted += [(f"ctrl.{key}", CONTROLLER, name, 1) for name, key in internal]
     for _, comp, var, _ in wanted:
@@ -124,6 +120,8 @@ def run_libcosim(
     data = {"time": np.arange(n_steps) * spec.te_s}
     for column, comp, var, first in wanted:
         data[column] = _samples(observer, index[comp], refs[comp][var], first, n_steps)
+    for p in disturbed:
+        data[f"par.{p}"] = effective_parameter(data[f"par.{p}"], data.pop(f"d_{p}"))
     ex.stop()
     return data, wall, [key for _, key in internal]
 

@@ -7,7 +7,8 @@ Every engine records, for each sample k (t_k = k te, k = 0 .. n - 1):
 * ``u[i]``: the plant's inputs ``beta[i]`` during the step from t_k (what the master applied); ``beta0``, the
   ground valve opening during that step, where the scenario has a ground-valve schedule (as our master records);
 * ``y_meas[i]``: the controller's inputs ``y[i]`` during that step (what it received);
-* ``par.<name>``: each disturbed parameter during that step;
+* ``par.<name>``: each disturbed parameter as the plant works with it during that step, its parameter plus its
+  offset input ``d_<name>`` (one addition, as in the plant);
 * ``u_cmd[i]`` and every other controller output after that step: the command and the internals computed
   from the inputs at t_k (``ctrl.<key>``, named as our master names them,
   :func:`cosim.plant.controller_output_columns`).
@@ -33,18 +34,23 @@ from ..scenario import Scenario
 from ..wavecode.sensors import SensorRecorder
 from .system import CONTROLLER, PLANT, SystemSpec
 
-__all__ = ["engine_table", "recorded_names", "recorded_signals"]
+__all__ = ["effective_parameter", "engine_table", "recorded_names", "recorded_signals"]
 
 
 def recorded_signals(spec: SystemSpec, scenario: Scenario) -> tuple[list[tuple[str, str]], list[str], list[str]]:
     """What an engine reads of the exported system ``spec``: the controller's internal outputs as (FMU output,
-    ``info`` key) pairs, the disturbed plant parameters (the system's events and the scenario's disturbances) and
-    the plant's outputs."""
+    ``info`` key) pairs, the disturbed plant parameters (the scenario's disturbances; the engine records
+    ``par.<name>`` as :func:`effective_parameter`) and the plant's outputs."""
     outputs = [c.name for c in spec.component(CONTROLLER).connectors if c.causality == "output"]
     internal = controller_output_columns(spec.kind, spec.n_layers, outputs)
-    disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
+    disturbed = sorted({d.parameter for d in scenario.disturbances})
     plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
     return internal, disturbed, plant_outputs
+
+
+def effective_parameter(parameter, offset) -> np.ndarray:
+    """The values a plant works with: its parameter plus its offset input, P + d_P, as the plant adds them."""
+    return np.asarray(parameter, dtype=float) + np.asarray(offset, dtype=float)
 
 
 def recorded_names(scenario: Scenario, internal_keys: Sequence[str]) -> list[str]:

@@ -1,12 +1,13 @@
-"""FMI 2.0 co-simulation slave of a scenario's schedule: outputs ``r[i]`` (set-points, m^3/h) and ``beta0`` (the
-ground valve opening, fraction), no inputs or parameters.
+"""FMI 2.0 co-simulation slave of a scenario's schedule: one output per signal of its table (the set-points
+``r[i]``, m^3/h, the ground valve opening ``beta0`` and the plant offsets ``d_<parameter>``,
+:func:`cosim.engines.source_fmu.source_signals`), no inputs or parameters.
 
 Inside the built FMU (``WaterfloodSetpoints.fmu``, :func:`cosim.engines.source_fmu.build_setpoint_fmu`) this
 module lives in the FMU's private package next to a copy of the shared FMI boundary (:mod:`fmu_plant.fmi`),
 under names unique to the FMU's content (:func:`fmu_plant.fmi.build_python_fmu`); it imports nothing else but
-the standard library and pythonfmu. The set-points come from ``setpoints.json`` in the FMU's
-own resources folder: the scenario's set-points and ground valve openings at its sampling instants t0 + k te
-(t0 = 0), stored as the samples where they change.
+the standard library and pythonfmu. The signals come from ``setpoints.json`` in the FMU's own resources folder:
+each signal's values at the scenario's sampling instants t0 + k te (t0 = 0), stored as the samples where they
+change.
 
 Semantics
 ---------
@@ -15,7 +16,8 @@ Semantics
   our master applies it to the plant over [t_k, t_k+1); before t0 it is the first value, after the last sample
   the last one.
 * After initialisation the outputs are the values at the start time; after ``fmi2DoStep(t, h)`` those at
-  t + h. So a fixed-step master hands the controller r(t_k), and the plant beta0(t_k), in its step from t_k.
+  t + h. So a fixed-step master hands the controller r(t_k), and the plant beta0(t_k) and d(t_k), in its step
+  from t_k.
 * The boundary is the project's (:class:`fmu_plant.fmi.GuardedSlave`): every entry point total, a refused
   call logged and answered with fmi2Discard at the next doStep, never fmi2Fatal; setting an output is refused.
   A non-positive or non-finite step, or a communication point that does not continue the previous step, is
@@ -37,39 +39,44 @@ from fmu_plant.fmi import TIME_TOL, GuardedSlave, StateCodec, StateFormatError, 
 __all__ = ["DATA_FILE", "DATA_FORMAT", "STATE_MAGIC", "WaterfloodSetpoints", "check_table", "read_table"]
 
 DATA_FILE = "setpoints.json"
-DATA_FORMAT = "waterflood setpoints 2"
+DATA_FORMAT = "waterflood setpoints 3"
 STATE_MAGIC = b"WFSETPT\x00"
 
 
 def check_table(table: Any) -> dict[str, Any]:
-    """The set-point table (the content of :data:`DATA_FILE`), checked and normalised; ValueError otherwise."""
+    """The source's table (the content of :data:`DATA_FILE`), checked and normalised; ValueError otherwise.
+
+    Every signal has a name, change samples that start at 0 and rise, inside ``n_samples``, and one finite value
+    per change sample; ``r[i]`` are flows >= 0 m3/h, ``beta0`` an opening in [0, 1].
+    """
     if not isinstance(table, dict) or table.get("format") != DATA_FORMAT:
-        raise ValueError(f"{DATA_FILE}: not a set-point table of format {DATA_FORMAT!r}")
-    n, te, t0 = int(table["n_layers"]), float(table["te_s"]), float(table["t0_s"])
-    samples, values = [int(k) for k in table["change_samples"]], table["values"]
-    if n < 1 or not (math.isfinite(te) and te > 0) or not math.isfinite(t0):
-        raise ValueError(f"{DATA_FILE}: n_layers {n}, te_s {te!r}, t0_s {t0!r} out of range")
-    if not samples or samples[0] != 0 or samples != sorted(set(samples)) or len(values) != len(samples):
-        raise ValueError(f"{DATA_FILE}: change_samples must start at 0, rise and match the values")
-    for row in values:
-        ok = isinstance(row, list) and len(row) == n
-        if not ok or not all(isinstance(x, int | float) and math.isfinite(x) and x >= 0 for x in row):
-            raise ValueError(f"{DATA_FILE}: every row of values must be {n} finite flows >= 0 m3/h, got {row!r}")
-    b_samples, b_values = [int(k) for k in table["beta0_change_samples"]], table["beta0_values"]
-    if not b_samples or b_samples[0] != 0 or b_samples != sorted(set(b_samples)) or len(b_values) != len(b_samples):
-        raise ValueError(f"{DATA_FILE}: beta0_change_samples must start at 0, rise and match beta0_values")
-    for x in b_values:
-        if not (isinstance(x, int | float) and math.isfinite(x) and 0.0 <= x <= 1.0):
-            raise ValueError(f"{DATA_FILE}: every beta0 value must be an opening in [0, 1], got {x!r}")
-    return {
-        "n": n,
-        "te": te,
-        "t0": t0,
-        "samples": samples,
-        "values": [[float(x) for x in r] for r in values],
-        "beta0_samples": b_samples,
-        "beta0_values": [float(x) for x in b_values],
-    }
+        raise ValueError(f"{DATA_FILE}: not a source table of format {DATA_FORMAT!r}")
+    te, t0, n_samples = float(table["te_s"]), float(table["t0_s"]), int(table["n_samples"])
+    if not (math.isfinite(te) and te > 0) or not math.isfinite(t0) or n_samples < 1:
+        raise ValueError(f"{DATA_FILE}: te_s {te!r}, t0_s {t0!r}, n_samples {n_samples} out of range")
+    signals = table["signals"]
+    if not isinstance(signals, list) or not signals:
+        raise ValueError(f"{DATA_FILE}: signals must be a non-empty list")
+    out = []
+    for j, sig in enumerate(signals):
+        name = sig.get("name") if isinstance(sig, dict) else None
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"{DATA_FILE}: signals[{j}] has no name")
+        samples, values = [int(k) for k in sig["change_samples"]], sig["values"]
+        if not samples or samples[0] != 0 or samples != sorted(set(samples)) or samples[-1] >= n_samples:
+            raise ValueError(f"{DATA_FILE}: {name}: change_samples must start at 0 and rise below {n_samples}")
+        if not isinstance(values, list) or len(values) != len(samples):
+            raise ValueError(f"{DATA_FILE}: {name}: one value per change sample expected")
+        lo, hi = (0.0, 1.0) if name == "beta0" else (0.0, math.inf) if name.startswith("r[") else (-math.inf, math.inf)
+        for x in values:
+            if not (isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) and lo <= x <= hi):
+                raise ValueError(f"{DATA_FILE}: {name}: every value must be finite and in [{lo:g}, {hi:g}], got {x!r}")
+        out.append((name, str(sig.get("description", "")), samples, [float(x) for x in values]))
+    names = [name for name, *_ in out]
+    if len(set(names)) != len(names):
+        raise ValueError(f"{DATA_FILE}: signal names must be unique, got {names}")
+    n = sum(1 for name in names if name.startswith("r["))
+    return {"te": te, "t0": t0, "n": n, "signals": out}
 
 
 _CACHE: dict[str | None, dict[str, Any]] = {}
@@ -92,7 +99,7 @@ def read_table(resources: str | None) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class _Spec:
-    """One output ``r[i]`` (index i - 1) or ``beta0`` (index -1): the only variables of this FMU."""
+    """One output: the signal ``index`` of the table (the only variables of this FMU)."""
 
     name: str
     index: int
@@ -101,10 +108,10 @@ class _Spec:
 
 
 class WaterfloodSetpoints(GuardedSlave):
-    """The layer-flow set-points of a waterflood-cosim scenario as FMU outputs (m^3/h), sampled at its te."""
+    """The schedule of a waterflood-cosim scenario as FMU outputs (set-points, ground valve, plant offsets)."""
 
     author = "waterflood-cosim"
-    description = "Set-points r[i] of the layers (m3/h) of a waterflood-cosim scenario, sampled at its te"
+    description = "The schedule of a waterflood-cosim scenario (set-points, ground valve, plant offsets), sampled at te"
     license = "MIT"
     version = "1"
     STATE_CODEC = StateCodec(STATE_MAGIC, 1)
@@ -114,44 +121,37 @@ class WaterfloodSetpoints(GuardedSlave):
         super().__init__(**kwargs)
         self._table = read_table(self.resources)
         self._time = self._table["t0"]
-        self._r = list(self._table["values"][0])
-        self._beta0 = self._table["beta0_values"][0]
-        specs = [
-            _Spec(f"r[{i + 1}]", i, f"flow set-point of layer {i + 1} (sampled at te, held between samples)")
-            for i in range(self._table["n"])
-        ]
-        specs.append(_Spec("beta0", -1, "ground valve opening, fraction (sampled at te, held between samples)"))
+        self._now = [values[0] for _, _, _, values in self._table["signals"]]
+        specs = [_Spec(name, j, desc) for j, (name, desc, _, _) in enumerate(self._table["signals"])]
         self._register_variables(specs)
         self._signature = {"model": type(self).__name__, "n_layers": self._table["n"], "te": self._table["te"]}
         guard_exit(self.resources, type(self).__name__)
 
     def _at(self, t: float) -> list[float]:
-        """The set-points at time ``t``: those of the last sampling instant at or before it."""
+        """Every signal at time ``t``: its value at the last sampling instant at or before it."""
         tab = self._table
         k = max(math.floor((t - tab["t0"]) / tab["te"] + TIME_TOL), 0)
-        self._beta0 = tab["beta0_values"][bisect.bisect_right(tab["beta0_samples"], k) - 1]
-        j = bisect.bisect_right(tab["samples"], k) - 1
-        return list(tab["values"][j])
+        return [values[bisect.bisect_right(samples, k) - 1] for _, _, samples, values in tab["signals"]]
 
     def _read_value(self, spec: _Spec) -> float:
-        return self._beta0 if spec.index < 0 else self._r[spec.index]
+        return self._now[spec.index]
 
     def _set_value(self, spec: _Spec, value: Any) -> None:  # noqa: ARG002 - only outputs here: never called
         self._refuse_call(f"set({spec.name}): {spec.name} is an output; value not applied")
 
     def _on_setup(self, start: float) -> None:
         self._time = start
-        self._r = self._at(start)
+        self._now = self._at(start)
 
     def _on_exit_initialization(self) -> None:
         self._time = self._t_start
-        self._r = self._at(self._time)
+        self._now = self._at(self._time)
 
     def _step(self, call: str, t: float, h: float) -> bool:
         if not self._continues(call, t, h, self._time, TIME_TOL * self._table["te"]):
             return False
         self._time = t + h
-        self._r = self._at(self._time)
+        self._now = self._at(self._time)
         return True
 
     # FMU state: the current time (the outputs follow from it)
@@ -174,6 +174,6 @@ class WaterfloodSetpoints(GuardedSlave):
 
         def apply() -> None:
             self._time = t
-            self._r = self._at(t)
+            self._now = self._at(t)
 
         return apply

@@ -1,11 +1,20 @@
-"""``WaterfloodSetpoints.fmu``: the scenario's set-points as an FMI 2.0 co-simulation FMU (pythonfmu).
+"""``WaterfloodSetpoints.fmu``: the scenario's schedule as an FMI 2.0 co-simulation FMU (pythonfmu).
 
-The exported system (:mod:`cosim.engines.export`) feeds the controller FMU's inputs ``r[i]`` from this FMU's
-outputs ``r[i]``: set-points are signals, so an FMI connection carries them to the controller in every master,
-fmpy's SSP master included, and a user can replace this FMU by a set-point source of their own. The FMU holds
-the set-points at the scenario's sampling instants (what our master hands the controller), computed here with
-:meth:`cosim.scenario.Scenario.setpoints_at`, so ramps, square waves and wave codes come out exactly as in our
-master; its slave (:mod:`cosim.engines.setpoint_slave`) only looks them up.
+The exported system (:mod:`cosim.engines.export`) feeds the controller FMU's inputs ``r[i]``, the plant's
+ground valve ``beta0`` and the plant's offset inputs ``d_<parameter>`` from this FMU's outputs: everything our
+master schedules is a signal here, so an FMI connection carries it in every master, fmpy's SSP master included,
+and a user can replace this FMU by a source of their own. The signals are :func:`source_signals`, the one
+description of the source (the slave, the table file and the model description are generic over it):
+
+* ``r[i]`` (m^3/h): the set-points at the scenario's sampling instants, computed with
+  :meth:`cosim.scenario.Scenario.setpoints_at` (ramps, square waves, wave codes exactly as in our master);
+* ``beta0`` (1): the ground valve opening (its schedule, a wave-code download, or its constant opening);
+* ``d_<parameter>`` for each disturbed plant parameter: (the value :class:`cosim.master.DisturbanceSchedule`
+  gives at t_k) - (the parameter's value in the system), so the plant's effective parameter P + d is the
+  master's value (exactly when v / P lies in [1/2, 2], Sterbenz; see :mod:`fmu_plant.variables`).
+
+Each signal is held from its change samples k on (t = k te, the first change at sample 0): the value at the
+last sampling instant at or before t, the timing of ``beta0`` and ``r[i]`` in our master.
 
 It is built like the plant and the controller FMUs (:func:`fmu_plant.fmi.build_python_fmu`): the slave and a
 copy of the shared FMI boundary (:mod:`fmu_plant.fmi`) ship as a private package under names unique to the FMU's
@@ -16,67 +25,135 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
+from fmu_plant.build import UNITS
 from fmu_plant.fmi import VariableMarkup, build_python_fmu, complete_model_description
+from fmu_plant.variables import offset_name, variable_table
 
+from ..master import DisturbanceSchedule
+from ..plant import plant_parameters
 from ..scenario import Scenario
 from .setpoint_slave import DATA_FILE, DATA_FORMAT, WaterfloodSetpoints, check_table
 
-__all__ = ["SETPOINT_FMU_NAME", "SETPOINT_MODEL_IDENTIFIER", "build_setpoint_fmu", "markdown_table", "setpoint_table"]
+__all__ = [
+    "SETPOINT_FMU_NAME",
+    "SETPOINT_MODEL_IDENTIFIER",
+    "SourceSignal",
+    "build_setpoint_fmu",
+    "markdown_table",
+    "setpoint_table",
+    "source_signals",
+]
 
 SETPOINT_MODEL_IDENTIFIER = WaterfloodSetpoints.__name__
 SETPOINT_FMU_NAME = f"{SETPOINT_MODEL_IDENTIFIER}.fmu"
-#: the unit of the outputs
-_UNITS = {"m3/h": {"m": 3, "s": -1, "factor": 1.0 / 3600.0}, "1": {}}
 
 
-def setpoint_table(scenario: Scenario, t0: float = 0.0) -> dict:
-    """The set-points of ``scenario`` at its sampling instants t0 + k te, k = 0 .. n_steps - 1, as the samples
-    where they change (``change_samples``) and the values from there on (``values``, m^3/h per layer); the
-    ground valve opening likewise (``beta0_change_samples``, ``beta0_values``: the scenario's schedule, a
-    wave-code download, or its constant opening)."""
-    te = scenario.te_s
+@dataclass(frozen=True)
+class SourceSignal:
+    """One output of the source: ``values[j]`` from sample ``change_samples[j]`` on (t = k te), held."""
+
+    name: str
+    unit: str | None
+    description: str
+    change_samples: tuple[int, ...]
+    """Samples where the value changes, rising, the first 0."""
+    values: tuple[float, ...]
+    """The value from each change sample on."""
+
+
+def _held(values: list[float]) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """(change samples, values) of a sequence of values at the samples 0 .. n - 1."""
     samples: list[int] = []
-    values: list[list[float]] = []
-    b_samples: list[int] = []
-    b_values: list[float] = []
-    for k in range(scenario.n_steps):
-        t = t0 + k * te  # the master's instants (no jitter)
-        r = [float(x) for x in scenario.setpoints_at(t)]
-        if not values or r != values[-1]:
+    out: list[float] = []
+    for k, v in enumerate(values):
+        if not out or v != out[-1]:
             samples.append(k)
-            values.append(r)
-        b = float(scenario.ground_valve_at(t))
-        if not b_values or b != b_values[-1]:
-            b_samples.append(k)
-            b_values.append(b)
+            out.append(float(v))
+    return tuple(samples), tuple(out)
+
+
+def source_signals(scenario: Scenario) -> tuple[SourceSignal, ...]:
+    """The source's outputs for ``scenario``: ``r[i]``, ``beta0`` and ``d_<parameter>`` for each disturbed
+    parameter (sorted by name), sampled at the master's instants k te, k = 0 .. n_steps - 1 (no jitter)."""
+    n, te, n_steps = scenario.n_layers, scenario.te_s, scenario.n_steps
+    times = [k * te for k in range(n_steps)]
+    setpoints = [[float(x) for x in scenario.setpoints_at(t)] for t in times]
+    signals = []
+    for i in range(n):
+        samples, values = _held([row[i] for row in setpoints])
+        desc = f"flow set-point of layer {i + 1} (sampled at te, held between samples)"
+        signals.append(SourceSignal(f"r[{i + 1}]", "m3/h", desc, samples, values))
+    samples, values = _held([float(scenario.ground_valve_at(t)) for t in times])
+    desc = "ground valve opening, fraction (sampled at te, held between samples)"
+    signals.append(SourceSignal("beta0", "1", desc, samples, values))
+    disturbed = sorted({d.parameter for d in scenario.disturbances})
+    if disturbed:
+        if scenario.plant is None:  # derived when the scenario is checked
+            raise ValueError(f"{scenario.source}: the scenario has no plant (scenario.plant is None)")
+        system = plant_parameters(scenario.plant, scenario.initial_openings, te / 10.0)  # as system.py sets them
+        schedule = DisturbanceSchedule(scenario.disturbances, {p: system[p] for p in disturbed})
+        offsets: dict[str, list[float]] = {p: [] for p in disturbed}
+        for t in times:
+            schedule.changes_at(t)
+            for p in disturbed:
+                offsets[p].append(schedule.values[p] - system[p])  # P + (v - P) == v when v / P is in [1/2, 2]
+        units = {s.name: s.unit for s in variable_table(n)}
+        for p in disturbed:
+            samples, values = _held(offsets[p])
+            desc = (
+                f"offset of the plant parameter {p} (connected to the plant's {offset_name(p)}): its value from the "
+                f"scenario's disturbances minus its value in the system, {system[p]!r} (sampled at te, held)"
+            )
+            signals.append(SourceSignal(offset_name(p), units[p], desc, samples, values))
+    return tuple(signals)
+
+
+def setpoint_table(scenario: Scenario) -> dict:
+    """The content of the FMU's table file (:data:`DATA_FILE`): the signals of :func:`source_signals`."""
     return {
         "format": DATA_FORMAT,
         "scenario": scenario.name,
-        "n_layers": scenario.n_layers,
-        "te_s": te,
-        "t0_s": t0,
+        "te_s": scenario.te_s,
+        "t0_s": 0.0,
         "n_samples": scenario.n_steps,
-        "change_samples": samples,
-        "values": values,
-        "beta0_change_samples": b_samples,
-        "beta0_values": b_values,
+        "signals": [
+            {
+                "name": s.name,
+                "unit": s.unit,
+                "description": s.description,
+                "change_samples": list(s.change_samples),
+                "values": list(s.values),
+            }
+            for s in source_signals(scenario)
+        ],
     }
 
 
-def _complete_model_description(xml_bytes: bytes, scenario: Scenario) -> bytes:
+def _markup(s: SourceSignal) -> VariableMarkup:
+    if s.name == "beta0":
+        return VariableMarkup(unit=s.unit, min=0.0, max=1.0)
+    if s.name.startswith("r["):
+        return VariableMarkup(unit=s.unit, min=0.0)
+    return VariableMarkup(unit=s.unit)
+
+
+def _complete_model_description(xml_bytes: bytes, scenario: Scenario, signals: tuple[SourceSignal, ...]) -> bytes:
     """Units, a complete ModelStructure and a DefaultExperiment, which pythonfmu does not write."""
+    offsets = [s.name for s in signals if s.name.startswith("d_")]
     description = (
-        f"Set-points r[i] (m3/h) of the layers and the ground valve opening beta0 of scenario {scenario.name}, "
+        f"Set-points r[i] (m3/h) of the layers, the ground valve opening beta0"
+        f"{' and the plant offsets ' + ', '.join(offsets) if offsets else ''} of scenario {scenario.name}, "
         f"sampled every te = {scenario.te_s:g} s from t = 0 to {scenario.duration_s:g} s (held before and after)"
     )
-    markup = {f"r[{i + 1}]": VariableMarkup(unit="m3/h") for i in range(scenario.n_layers)}
-    markup["beta0"] = VariableMarkup(unit="1", min=0.0, max=1.0)
+    markup = {s.name: _markup(s) for s in signals}
+    used = {s.unit for s in signals if s.unit is not None}
     return complete_model_description(
         xml_bytes,
         variables=markup,
-        units=_UNITS,
+        units={u: UNITS[u] for u in sorted(used) if u in UNITS},
         stop_time=scenario.duration_s,
         step_size=scenario.te_s,
         dependencies={name: () for name in markup},  # the table in the resources
@@ -91,12 +168,13 @@ def build_setpoint_fmu(scenario: Scenario, out_dir: str | os.PathLike) -> Path:
     """
     table = setpoint_table(scenario)
     check_table(table)  # the table the FMU will read, checked as the FMU checks it
+    signals = source_signals(scenario)
     return build_python_fmu(
         out_path=Path(out_dir) / SETPOINT_FMU_NAME,
         tag="setpoints",
         slave=WaterfloodSetpoints,
         resources={DATA_FILE: (json.dumps(table, indent=1) + "\n").encode("utf-8")},
-        complete=lambda xml: _complete_model_description(xml, scenario),
+        complete=lambda xml: _complete_model_description(xml, scenario, signals),
         package_doc=f"Private copy of the waterflood-cosim set-point source of scenario {scenario.name}.",
     )
 
@@ -110,6 +188,9 @@ def markdown_table() -> str:
         "samples) |\n"
         "| `beta0` | output | Real | 1 | [0, 1] | ground valve opening, fraction (the scenario's schedule, a wave-code "
         "download, or its constant opening; sampled at te, held between samples) |\n"
+        "| `d_<parameter>` | output | Real | the parameter's | | one per disturbed plant parameter (`d_pump_H0`, "
+        "`d_b[2]`): the value the scenario's disturbances give it at t_k minus its value in the system, connected "
+        "to the plant's offset input of the same name (sampled at te, held between samples) |\n"
     )
 
 

@@ -10,8 +10,7 @@ The archive ``<name>.ssp`` is a zip holding
   (``oms:FixedStepMaster``, master ``oms-ma``: OMSimulator reads the system type, a weakly coupled system with a
   fixed-step master, from the first ``org.openmodelica`` annotation and cannot open the archive without it) and
   the OSP one libcosim reads (``osp:FixedStepMaster``);
-* ``resources/``: the three FMUs and ``disturbances.json`` (the parameter events, in the libcosim scenario
-  format of :mod:`cosim.engines.osp_writer`).
+* ``resources/``: the three FMUs (the disturbances travel as connections, no other file is needed).
 
 The standard's namespace prefixes ``ssd``, ``ssc``, ``ssv`` are used as the standard writes them (some readers,
 Ecos among them, look elements up by these prefixed names). fmpy reads it with schema validation.
@@ -27,7 +26,6 @@ from xml.etree import ElementTree as ET
 
 from fmu_plant.fmi import fmi_double
 
-from .osp_writer import EVENTS_FILE, events_document
 from .system import SystemSpec
 
 __all__ = ["ANNOTATION_TYPES", "PARAMETER_SET", "SSD_FILE", "ssd_document", "write_ssp"]
@@ -127,5 +125,4 @@ def write_ssp(spec: SystemSpec, fmu_dir: str | os.PathLike, path: str | os.PathL
         z.writestr(SSD_FILE, ssd_document(spec, units))
         for c in spec.components:
             z.write(fmu_dir / c.fmu, f"resources/{c.fmu}")
-        z.writestr(f"resources/{EVENTS_FILE}", events_document(spec))
     return path

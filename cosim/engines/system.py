@@ -1,4 +1,4 @@
-"""The exported closed loop as data: components, connections, start values and parameter events.
+"""The exported closed loop as data: components, connections and start values.
 
 One :class:`SystemSpec` is written as ``OspSystemStructure.xml`` (:mod:`cosim.engines.osp_writer`) and as an SSP
 archive (:mod:`cosim.engines.ssp_writer`), so both files describe the same system:
@@ -8,16 +8,23 @@ archive (:mod:`cosim.engines.ssp_writer`), so both files describe the same syste
   opening at t = 0;
 * ``controller``: the controller FMU with the start value of every parameter it has (the scenario's settings,
   from its modelDescription.xml);
-* ``setpoints``: ``WaterfloodSetpoints.fmu`` (:mod:`cosim.engines.source_fmu`): the set-points and the ground
-  valve's opening (its schedule, a wave-code download, or its constant opening);
+* ``setpoints``: ``WaterfloodSetpoints.fmu`` (:mod:`cosim.engines.source_fmu`): the set-points, the ground
+  valve's opening (its schedule, a wave-code download, or its constant opening) and the offsets of the disturbed
+  plant parameters;
 * connections ``well.q[i] -> controller.y[i]``, ``controller.u[i] -> well.beta[i]``,
   ``setpoints.r[i] -> controller.r[i]``, and ``setpoints.beta0 -> well.beta0`` where the scenario has a
   ground-valve schedule (a wave-code download; a constant opening is the start value of ``well.beta0`` only:
   fmpy's SSP master starts every connected input at 0, which would close the ground valve in its first step);
-* the step size te, the start time 0 and the stop time (the scenario's duration);
-* the disturbances as parameter events ``(t_k, well, parameter, value)`` at the sampling instants, the very
-  changes our master makes (:class:`cosim.master.DisturbanceSchedule`): a tunable parameter is not an FMI input,
-  so no connection can drive it, and each master applies these events its own way.
+* ``setpoints.d_<parameter> -> well.d_<parameter>`` for each disturbed parameter: the disturbances
+  (:class:`cosim.master.DisturbanceSchedule`, the very changes our master makes at its sampling instants) reach
+  the plant as its offset inputs, so that the plant works with P + d = the master's value from the step at t_k
+  on. An offset is 0 until a disturbance starts, so a master that starts every connected input at 0 (fmpy's) or
+  one that leaves it unconnected runs the plant as its parameters say;
+* the step size te, the start time 0 and the stop time (the scenario's duration).
+
+No master sets a value between steps: the system is the whole scenario (the parameter events of earlier
+versions, ``disturbances.json``, are gone; a master that applied them next to the offsets would disturb the
+plant twice).
 """
 
 from __future__ import annotations
@@ -25,8 +32,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from fmu_plant.variables import offset_name
+
 from ..exceptions import CosimError
-from ..master import DisturbanceSchedule
 from ..plant import output_names, plant_parameters
 from ..scenario import Scenario
 
@@ -37,9 +45,7 @@ __all__ = [
     "Component",
     "Connection",
     "Connector",
-    "ParameterEvent",
     "SystemSpec",
-    "parameter_events",
     "system_spec",
 ]
 
@@ -82,16 +88,6 @@ class Connection:
 
 
 @dataclass(frozen=True)
-class ParameterEvent:
-    """At ``t_s`` (a sampling instant), before the step from it, set ``component.variable`` to ``value``."""
-
-    t_s: float
-    component: str
-    variable: str
-    value: float
-
-
-@dataclass(frozen=True)
 class SystemSpec:
     """The closed loop of one scenario and one controller kind."""
 
@@ -102,7 +98,6 @@ class SystemSpec:
     n_layers: int
     components: tuple[Component, ...]
     connections: tuple[Connection, ...]
-    events: tuple[ParameterEvent, ...]
     start_s: float = 0.0
 
     def component(self, name: str) -> Component:
@@ -110,20 +105,6 @@ class SystemSpec:
             if c.name == name:
                 return c
         raise KeyError(name)
-
-
-def parameter_events(scenario: Scenario, start_values: dict[str, float]) -> tuple[ParameterEvent, ...]:
-    """The scenario's disturbances as events at its sampling instants k te (no jitter), with the values the
-    master computes (:class:`cosim.master.DisturbanceSchedule` from the parameters' start values)."""
-    disturbed = sorted({d.parameter for d in scenario.disturbances})
-    if not disturbed:
-        return ()
-    schedule = DisturbanceSchedule(scenario.disturbances, {p: start_values[p] for p in disturbed})
-    events = []
-    for k in range(scenario.n_steps):
-        t = k * scenario.te_s
-        events += [ParameterEvent(t, PLANT, name, value) for name, value in schedule.changes_at(t)]
-    return tuple(events)
 
 
 def _fmu_variables(path: Path):
@@ -158,12 +139,14 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
     params = plant_parameters(scenario.plant, scenario.initial_openings, te / 10.0)
     inputs = {f"beta[{i + 1}]": float(scenario.initial_openings[i]) for i in range(n)}
     inputs["beta0"] = float(scenario.ground_valve_at(0.0))  # what the master starts with
-    unknown = sorted((set(params) | set(inputs)) - set(plant_vars))
+    offsets = [offset_name(p) for p in sorted({d.parameter for d in scenario.disturbances})]
+    unknown = sorted((set(params) | set(inputs) | set(offsets)) - set(plant_vars))
     if unknown:
         raise CosimError(f"the plant FMU {plant_fmu.name} has no variable(s) {unknown}")
     plant_connectors = [Connector(f"beta[{i + 1}]", "input", _unit(plant_vars[f"beta[{i + 1}]"])) for i in range(n)]
     if scenario.ground_valve_changes:
         plant_connectors.append(Connector("beta0", "input", _unit(plant_vars["beta0"])))
+    plant_connectors += [Connector(name, "input", _unit(plant_vars[name])) for name in offsets]
     plant_connectors += [Connector(name, "output", _unit(plant_vars[name])) for name in output_names(n)]
     plant = Component(
         PLANT,
@@ -198,6 +181,11 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
         connections.append(Connection(SETPOINTS, f"r[{i}]", CONTROLLER, f"r[{i}]"))
     if scenario.ground_valve_changes:  # a constant opening stays a start value (see the module docstring)
         connections.append(Connection(SETPOINTS, "beta0", PLANT, "beta0"))
+    sp_outputs = {c.name for c in setpoints.connectors}
+    missing = [name for name in offsets if name not in sp_outputs]
+    if missing:
+        raise CosimError(f"the set-point FMU {setpoint_fmu.name} has no output(s) {missing}")
+    connections += [Connection(SETPOINTS, name, PLANT, name) for name in offsets]  # the disturbances
     return SystemSpec(
         name=f"{scenario.name}_{kind}",
         kind=kind,
@@ -206,5 +194,4 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
         n_layers=n,
         components=(plant, controller, setpoints),
         connections=tuple(connections),
-        events=parameter_events(scenario, params),
     )
