@@ -1,5 +1,8 @@
 """The exported closed loop in masters that are not ours: libcosim, fmpy's SSP master and Ecos, against our
-master with ``io_delay_samples = 1`` on ``paper_flow_control`` (no anomalies), for each of the four controllers."""
+master with ``io_delay_samples = 1`` on ``paper_flow_control`` (no anomalies), for each of the four controllers.
+
+The disturbances travel in the system (the set-point source's ``d_<parameter>`` outputs wired to the plant's
+offset inputs): no master sets a value between steps, and fmpy's plain ``simulate_ssp`` finds them too."""
 
 from __future__ import annotations
 
@@ -114,6 +117,51 @@ def test_fmpy_ssp_master(scenario, systems, ours, kind):
     assert _worst(t, ours[kind], Q, slice(0, 50)) > 1e-3  # the start-up difference is real (and explained)
 
 
+@pytest.mark.parametrize("engine", ["libcosim", "ecos"])
+def test_engine_runs_the_other_disturbed_scenario_as_our_master(engine, tmp_path):
+    """paper_claims_variant (another well, another pump head ramp and b[2] step; cut after both): every column
+    equal to our master's to 1e-9, the disturbed parameters included (P + d exactly the master's values)."""
+    sc = load_scenario("paper_claims_variant").replace(duration_s=600.0)
+    assert not sc.anomalies.any and any(d.ramp_s > 0 for d in sc.disturbances)
+    system = export_system(sc, "pid", tmp_path / "claims")
+    ref = run_scenario(sc, ["pid"], fmu=None, io_delay_samples=1)[0].table
+    res = run_exported(sc, engine, system).table
+    common = [c for c in ref.columns if c in res.columns and not describe_column(c).wall_clock]
+    assert {"par.pump_H0", "par.b[2]"} <= set(common)
+    diff = {c: float(np.nanmax(np.abs(res[c] - ref[c]))) for c in common}
+    assert max(diff.values()) <= 1e-9, sorted(diff.items(), key=lambda x: -x[1])[:3]
+    assert res["par.pump_H0"].tolist() == ref["par.pump_H0"].tolist()  # to the bit
+    assert res["par.b[2]"].tolist() == ref["par.b[2]"].tolist()
+
+
+#: fmpy's plain simulate_ssp with the PID: its zero-start transient is below 1e-9 m3/h from 325 s on (measured),
+#: well before the first disturbance at 450 s
+PLAIN_AGREES_FROM_S = 330.0
+
+
+def test_plain_fmpy_simulate_ssp_finds_the_disturbance_response(scenario, systems, ours):
+    """fmpy's ``simulate_ssp`` on the exported archive, nothing of ours around it (no parameter set, no wrapper):
+    the layer flows leave those of an undisturbed run at 451 s by what our master's disturbances give, and equal
+    our master's once fmpy's zero-start transient has decayed (from PLAIN_AGREES_FROM_S on)."""
+    from fmpy.ssp.simulation import simulate_ssp
+
+    system = systems["pid"]
+    res = simulate_ssp(str(system.ssp), stop_time=scenario.duration_s - scenario.te_s / 2, step_size=scenario.te_s)
+    got = np.column_stack([res[f"well.{q}"] for q in Q])[:-1]  # row k: after the step from t_k, q(t_{k+1})
+    ref = ours["pid"][Q].to_numpy()[1:]
+    calm = run_scenario(scenario.replace(disturbances=()), ["pid"], fmu=None, io_delay_samples=1)[0].table
+    calm_q = calm[Q].to_numpy()[1:]
+    t = np.arange(1, scenario.n_steps) * scenario.te_s  # the time of each row's flows
+    late = t >= PLAIN_AGREES_FROM_S
+    assert np.max(np.abs(got - ref)[late]) <= 1e-9
+    assert np.max(np.abs(got - ref)[t < 50]) > 1e-3  # fmpy's start-up difference is real (and explained)
+    expected = np.max(np.abs(ref - calm_q), axis=1)  # the response to the disturbances
+    off = np.max(np.abs(got - calm_q), axis=1)
+    assert np.max(off[late & (t <= 451.0)]) <= 1e-9  # the pump head ramp starts at 450 s, acts from 451 s
+    assert expected.max() > 0.1 and np.max(np.abs(off - expected)[late]) <= 1e-9
+    assert res["well.d_pump_H0"][451] < 0.0 and res["well.d_b[2]"][549] > 0.0  # the offsets reached the plant
+
+
 @pytest.fixture(scope="module")
 def wave(tmp_path_factory):
     """``paper_wavecode`` (a ground-valve download, no disturbances) exported with the MPC, and our master's run."""
@@ -127,7 +175,7 @@ def wave(tmp_path_factory):
 def test_engine_runs_the_ground_valve_download_as_our_master(wave, engine):
     """The download travels in the system (the source FMU's ``beta0``); no value is set between steps."""
     sc, system, ref = wave
-    assert system.spec.events == ()
+    assert not any(c.end.startswith("d_") for c in system.spec.connections)  # no disturbances in this scenario
     res = run_exported(sc, engine, system).table
     common = [c for c in ref.columns if c in res.columns and not describe_column(c).wall_clock]
     assert {"beta0", "wh.Q", "wh.P0", "dh.P"} <= set(common)  # the valve and what the link's sensors measured

@@ -74,11 +74,14 @@ def test_container_runs_the_ground_valve_download_as_our_master(tmp_path):
     assert np.array_equal(got["beta0"], ref["beta0"].to_numpy()) and sorted(set(got["beta0"])) == [0.8, 1.0]
 
 
-def test_container_lacks_the_disturbances_that_are_still_events(tmp_path):
-    """paper_flow_control: equal until the pump head ramp at 450 s, which the system carries as master events
-    (disturbances.json) that FMUContainer does not read; measured 0.195 m3/h at most (the MPC)."""
-    sc = load_scenario("paper_flow_control")
+def test_container_runs_the_disturbances_as_our_master(tmp_path):
+    """paper_flow_control (cut after both disturbances): the pump head ramp at 450 s and the b[2] step at 550 s
+    travel as the source's offsets into the plant's offset inputs, which FMUContainer links like every other
+    signal: every sample equal (earlier versions carried them as master events it did not read, 0.195 m3/h)."""
+    sc = load_scenario("paper_flow_control").replace(duration_s=600.0)
     got = _container_run(sc, "mpc", tmp_path)
     ref = run_scenario(sc, ["mpc"], fmu=None, io_delay_samples=1)[0].table
-    d = np.max(np.abs(np.column_stack([got[q] for q in Q]) - ref[Q].to_numpy()), axis=1)
-    assert d[:452].max() <= 1e-9 and d.max() > 0.1
+    calm = run_scenario(sc.replace(disturbances=()), ["mpc"], fmu=None, io_delay_samples=1)[0].table
+    q = np.column_stack([got[q] for q in Q])
+    assert float(np.max(np.abs(q - ref[Q].to_numpy()))) <= 1e-9
+    assert float(np.max(np.abs(q - calm[Q].to_numpy()))) > 0.1  # the disturbance response is there

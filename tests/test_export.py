@@ -1,5 +1,5 @@
-"""``waterflood export``: the closed loop as FMUs, OspSystemStructure.xml, disturbance events and an SSP archive
-that describe one system; the set-point source FMU."""
+"""``waterflood export``: the closed loop as FMUs, OspSystemStructure.xml and an SSP archive that describe one
+system; the set-point source FMU with the disturbances as signals."""
 
 from __future__ import annotations
 
@@ -13,8 +13,7 @@ import pytest
 
 from cosim.cli import main
 from cosim.engines import check_exportable, export_system
-from cosim.engines.osp_writer import read_events
-from cosim.engines.source_fmu import build_setpoint_fmu
+from cosim.engines.source_fmu import build_setpoint_fmu, source_signals
 from cosim.exceptions import CosimError
 from cosim.scenario import load_scenario
 
@@ -39,7 +38,6 @@ def test_folder_layout(exported):
             "MPCController.fmu",
             "WaterfloodSetpoints.fmu",
             "OspSystemStructure.xml",
-            "disturbances.json",
             "paper_flow_control_mpc.ssp",
             "waterflood_system.json",
         ]
@@ -47,6 +45,7 @@ def test_folder_layout(exported):
     manifest = json.loads((exported / "waterflood_system.json").read_text(encoding="utf-8"))
     assert sorted(manifest["files"]) == names
     assert (manifest["controller"], manifest["te_s"], manifest["stop_s"]) == ("mpc", 1.0, 1200.0)
+    assert manifest["disturbed_parameters"] == ["b[2]", "pump_H0"]
     with zipfile.ZipFile(exported / "paper_flow_control_mpc.ssp") as z:
         assert sorted(z.namelist()) == sorted(
             [
@@ -54,7 +53,6 @@ def test_folder_layout(exported):
                 "resources/LayeredInjectionWell.fmu",
                 "resources/MPCController.fmu",
                 "resources/WaterfloodSetpoints.fmu",
-                "resources/disturbances.json",
             ]
         )
         for name in ("LayeredInjectionWell.fmu", "MPCController.fmu", "WaterfloodSetpoints.fmu"):
@@ -135,6 +133,7 @@ def test_osp_and_ssp_describe_the_same_system(exported):
     expected = [(("well", f"q[{i}]"), ("controller", f"y[{i}]")) for i in (1, 2, 3)]
     expected += [(("controller", f"u[{i}]"), ("well", f"beta[{i}]")) for i in (1, 2, 3)]
     expected += [(("setpoints", f"r[{i}]"), ("controller", f"r[{i}]")) for i in (1, 2, 3)]
+    expected += [(("setpoints", d), ("well", d)) for d in ("d_b[2]", "d_pump_H0")]  # the disturbances
     assert conns == sorted(expected)
     # the scenario's plant at rest at its initial openings, and the controller's settings
     plant = comps["well"][1]
@@ -146,19 +145,28 @@ def test_osp_and_ssp_describe_the_same_system(exported):
     assert ctrl["mpc.y_max[1]"] == 1e300  # no soft limit: the finite stand-in for INF (FMI_INF)
 
 
-def test_disturbance_events_are_the_scenario_s_by_hand(exported):
-    events = read_events(exported / "disturbances.json")
-    assert {e.component for e in events} == {"well"}
-    h0 = [(e.t_s, e.value) for e in events if e.variable == "pump_H0"]
-    b2 = [(e.t_s, e.value) for e in events if e.variable == "b[2]"]
-    # pump_H0 700 m loses 7.15 % from 450 s over 11.95 s, sampled at 451 .. 461 s, the end value at 462 s
-    ramp = [(t, 700.0 * (1 + (0.9285 - 1) * (t - 450.0) / 11.95)) for t in range(451, 462)]
-    assert [t for t, _ in h0] == [t for t, _ in ramp] + [462.0]
-    assert np.allclose([v for _, v in h0[:-1]], [v for _, v in ramp], rtol=1e-14)
-    assert h0[-1][1] == pytest.approx(700.0 * 0.9285, rel=1e-14)
-    assert b2 == [(550.0, 2.25)]
-    doc = json.loads((exported / "disturbances.json").read_text(encoding="utf-8"))
-    assert doc["end"] == 1200.0 and all(e["action"] == "override" for e in doc["events"])
+def test_disturbance_signals_are_the_scenario_s_by_hand(exported, fmu_run):
+    """The source's offsets of paper_flow_control against a hand calculation: the pump head ramp and the step of
+    b[2]; P + d is the master's value exactly (Sterbenz: v / P in [1/2, 2]); the FMU outputs them."""
+    sc = load_scenario("paper_flow_control")
+    signals = {s.name: s for s in source_signals(sc)}
+    assert list(signals) == ["r[1]", "r[2]", "r[3]", "beta0", "d_b[2]", "d_pump_H0"]
+    h0, b2 = 700.0, sc.plant.b_MPa[1]
+    assert signals["d_pump_H0"].unit == "m" and signals["d_b[2]"].unit == "MPa"
+    # pump_H0 700 m loses 7.15 % from 450 s over 11.95 s, sampled at 451 .. 461 s, the end value from 462 s on
+    ramp = [700.0 * (1 + (0.9285 - 1) * (t - 450.0) / 11.95) for t in range(451, 462)] + [700.0 * 0.9285]
+    d = signals["d_pump_H0"]
+    assert d.change_samples == (0, *range(451, 463)) and d.values[0] == 0.0
+    assert np.allclose([h0 + x for x in d.values[1:]], ramp, rtol=1e-14, atol=0.0)
+    assert signals["d_b[2]"].change_samples == (0, 550) and signals["d_b[2]"].values == (0.0, 2.25 - b2)
+    assert b2 + (2.25 - b2) == 2.25
+    run = fmu_run(path=exported / "WaterfloodSetpoints.fmu", name="dist")
+    seen = {}
+    for k in range(600):
+        seen[k] = run.get("d_pump_H0", "d_b[2]")
+        assert run.step(float(k), 1.0) == 0
+    assert seen[450] == [0.0, 0.0] and seen[451][0] == d.values[1] and seen[470] == [d.values[-1], 0.0]
+    assert seen[549][1] == 0.0 and seen[550][1] == 2.25 - b2 == seen[599][1]
 
 
 def test_setpoint_fmu_gives_the_scenario_s_setpoints(tmp_path, fmu_run):
