@@ -8,7 +8,9 @@ The FMI boundary (the guard rules: every entry point total, refused values and c
 answered by fmi2Discard at the next doStep; the life cycle; the checksummed state format; the exit work-around
 for pythonfmu; the registration of the variable table) is :class:`fmu_plant.fmi.GuardedSlave`, shared with the
 controller and set-point FMUs; read :mod:`fmu_plant.fmi.guarded` for what pythonfmu 0.7 makes of our answers.
-This class adds the plant's variables and ranges (:mod:`fmu_plant.variables`), the plant step (atomic: a failed
+This class adds the plant's variables and ranges (:mod:`fmu_plant.variables`; the offset inputs ``d_<parameter>``
+shift the tunable parameters: the plant works with P + d from the next doStep on, on the path of a parameter
+change, see :meth:`LayeredInjectionWell._params_from`), the plant step (atomic: a failed
 or interrupted step leaves the state as it was; a communication point that does not continue the previous step,
 a non-positive or non-finite step and a step longer than :func:`max_step_s` are answered with fmi2Discard), and
 its part of the FMU state (the model's state, validated completely before anything changes).

@@ -257,6 +257,9 @@ def initial_dependencies(n_layers: int) -> dict[str, tuple[str, ...]]:
     The plant starts at rest with its stems at ``beta_act0[i]`` and the ground valve at the input ``beta0``: the
     nozzle commands ``beta[i]`` act only in ``fmi2DoStep``, so no output depends on them at initialisation (the
     ``dependencies`` of the ``InitialUnknowns``: no algebraic loop with a controller through ``u -> beta``).
+    The offset inputs ``d_<parameter>`` likewise act from the first doStep on (the plant at rest is built on the
+    parameters alone), so no output depends on them either; in stepping no output depends on any input directly
+    (the ``Outputs`` dependencies are empty: every input acts through a step).
     ``tests/test_model_structure.py`` checks the table against the plant by perturbing every known.
     """
     specs = variable_table(n_layers)
