@@ -253,11 +253,11 @@ def generic_cases() -> list[Case]:
 
 def plant_cases() -> list[Case]:
     from fmu_plant.params import load_well
-    from fmu_plant.variables import parameter_values
+    from fmu_plant.variables import input_start_values, parameter_values
 
     well = load_well()
     start_values = parameter_values(well, well.beta_init, 0.1)
-    start_values.update({f"beta[{i + 1}]": b for i, b in enumerate(well.beta_init)}, beta0=well.beta0_init)
+    start_values.update(input_start_values(well))  # the openings and the offsets d_<parameter> (0)
     specs = [s for s in variable_table(3) if s.kind != "output"]
     init = [Step("instantiate"), Step("setup", (0.0,)), Step("enter")]
     cases: list[Case] = []
