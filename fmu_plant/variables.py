@@ -45,7 +45,13 @@ MAX_STEP_MICRO_STEPS = 100_000
 
 
 def max_step_s(micro_step_s: float) -> float:
-    """The largest communication step, s, that the FMU accepts at the internal step ``micro_step_s``."""
+    """The largest communication step, s, that the FMU accepts at the internal step ``micro_step_s``.
+
+    Parameters
+    ----------
+    micro_step_s : float
+        The internal integration step, s.
+    """
     return MAX_STEP_MICRO_STEPS * float(micro_step_s)
 
 
@@ -54,12 +60,19 @@ class VarSpec:
     """One FMI variable: name, where its value lives, unit, description and range."""
 
     name: str
-    kind: str  # "input", "output", "parameter"
-    key: str  # params field, output key, input key or setting
-    index: int | None  # 0-based layer index for per-layer variables
+    """The FMI name (``"q[2]"``, ``"beta0"``, ``"pump_H0"``)."""
+    kind: str
+    """"input", "output" or "parameter"."""
+    key: str
+    """Where its value lives: the params field, output key, input key or setting."""
+    index: int | None
+    """0-based layer index of a per-layer variable (None: a whole-well one)."""
     unit: str
+    """FMI unit name."""
     description: str
+    """The modelDescription's description."""
     tunable: bool = False
+    """A parameter the host may change during the run (FMI ``causality="parameter" variability="tunable"``)."""
     bound: Bound | None = None
     """Range enforced on set values (inputs, parameters) or guaranteed for an output; ``None``: unbounded output."""
 
@@ -123,12 +136,24 @@ OFFSET_PREFIX = "d_"
 
 
 def offset_name(parameter: str) -> str:
-    """The name of the offset input of a tunable plant parameter (``pump_H0`` -> ``d_pump_H0``)."""
+    """The name of the offset input of a tunable plant parameter (``pump_H0`` -> ``d_pump_H0``).
+
+    Parameters
+    ----------
+    parameter : str
+        A tunable plant parameter's FMI name.
+    """
     return f"{OFFSET_PREFIX}{parameter}"
 
 
 def offset_field(key: str) -> str | None:
-    """The well field an offset input's key shifts (``d_pump_H0_m`` -> ``pump_H0_m``), or None for any other key."""
+    """The well field an offset input's key shifts (``d_pump_H0_m`` -> ``pump_H0_m``), or None for any other key.
+
+    Parameters
+    ----------
+    key : str
+        A variable's key.
+    """
     field = key[len(OFFSET_PREFIX) :] if key.startswith(OFFSET_PREFIX) else ""
     return field if field in TUNABLE_FIELDS else None
 
@@ -145,7 +170,13 @@ def _offset_bound(field: str) -> Bound:
 
 
 def variable_table(n_layers: int) -> list[VarSpec]:
-    """All FMI variables of an ``n_layers`` well, in value-reference order."""
+    """All FMI variables of an ``n_layers`` well, in value-reference order.
+
+    Parameters
+    ----------
+    n_layers : int
+        Layers of the well.
+    """
     specs: list[VarSpec] = []
     for i in range(n_layers):
         specs.append(
@@ -261,6 +292,11 @@ def initial_dependencies(n_layers: int) -> dict[str, tuple[str, ...]]:
     parameters alone), so no output depends on them either; in stepping no output depends on any input directly
     (the ``Outputs`` dependencies are empty: every input acts through a step).
     ``tests/test_model_structure.py`` checks the table against the plant by perturbing every known.
+
+    Parameters
+    ----------
+    n_layers : int
+        Layers of the well.
     """
     specs = variable_table(n_layers)
 
@@ -292,7 +328,17 @@ def initial_dependencies(n_layers: int) -> dict[str, tuple[str, ...]]:
 
 
 def parameter_values(params: WellParams, beta_act0, micro_step_s: float) -> dict[str, float]:
-    """FMI parameter values, by name, that make the FMU the well ``params`` at rest at ``beta_act0``."""
+    """FMI parameter values, by name, that make the FMU the well ``params`` at rest at ``beta_act0``.
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    beta_act0 : array_like
+        Stem positions at rest, fraction 0..1 per layer.
+    micro_step_s : float
+        The internal integration step, s.
+    """
     d = params.to_dict()
     out: dict[str, float] = {}
     for s in variable_table(params.n_layers):
@@ -310,7 +356,13 @@ def parameter_values(params: WellParams, beta_act0, micro_step_s: float) -> dict
 
 def input_start_values(params: WellParams) -> dict[str, float]:
     """The inputs' start values, by name: the openings of ``params`` (``beta_init``, ``beta0_init``) and every
-    offset input 0 (the plant as its parameters say)."""
+    offset input 0 (the plant as its parameters say).
+
+    Parameters
+    ----------
+    params : WellParams
+        The well.
+    """
     out = {f"beta[{i + 1}]": float(b) for i, b in enumerate(params.beta_init)}
     out["beta0"] = float(params.beta0_init)
     out.update({s.name: 0.0 for s in variable_table(params.n_layers) if offset_field(s.key) is not None})

@@ -40,7 +40,15 @@ __all__ = ["effective_parameter", "engine_table", "recorded_names", "recorded_si
 def recorded_signals(spec: SystemSpec, scenario: Scenario) -> tuple[list[tuple[str, str]], list[str], list[str]]:
     """What an engine reads of the exported system ``spec``: the controller's internal outputs as (FMU output,
     ``info`` key) pairs, the disturbed plant parameters (the scenario's disturbances; the engine records
-    ``par.<name>`` as :func:`effective_parameter`) and the plant's outputs."""
+    ``par.<name>`` as :func:`effective_parameter`) and the plant's outputs.
+
+    Parameters
+    ----------
+    spec : SystemSpec
+        The exported system.
+    scenario : Scenario
+        The exported scenario.
+    """
     outputs = [c.name for c in spec.component(CONTROLLER).connectors if c.causality == "output"]
     internal = controller_output_columns(spec.kind, spec.n_layers, outputs)
     disturbed = sorted({d.parameter for d in scenario.disturbances})
@@ -49,12 +57,28 @@ def recorded_signals(spec: SystemSpec, scenario: Scenario) -> tuple[list[tuple[s
 
 
 def effective_parameter(parameter, offset) -> np.ndarray:
-    """The values a plant works with: its parameter plus its offset input, P + d_P, as the plant adds them."""
+    """The values a plant works with: its parameter plus its offset input, P + d_P, as the plant adds them.
+
+    Parameters
+    ----------
+    parameter : array_like
+        The plant parameter's values (its FMU parameter).
+    offset : array_like
+        Its offset input ``d_<parameter>``, same shape.
+    """
     return np.asarray(parameter, dtype=float) + np.asarray(offset, dtype=float)
 
 
 def recorded_names(scenario: Scenario, internal_keys: Sequence[str]) -> list[str]:
-    """The data columns an engine records (everything but the anomaly columns), in the table's order."""
+    """The data columns an engine records (everything but the anomaly columns), in the table's order.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The exported scenario.
+    internal_keys : sequence of str
+        The ``info`` keys of the controller's internal outputs (recorded as ``ctrl.<key>``).
+    """
     disturbed = sorted({d.parameter for d in scenario.disturbances})
     return [
         *data_columns(scenario.n_layers, disturbed, commands=True),
@@ -64,7 +88,17 @@ def recorded_names(scenario: Scenario, internal_keys: Sequence[str]) -> list[str
 
 
 def engine_table(scenario: Scenario, data: Mapping[str, np.ndarray], internal_keys: Sequence[str]) -> pd.DataFrame:
-    """The results table from an engine's recorded columns (each ``n_steps`` long)."""
+    """The results table from an engine's recorded columns (each ``n_steps`` long).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The exported scenario.
+    data : mapping of str to ndarray
+        The recorded columns by name (:func:`recorded_names`).
+    internal_keys : sequence of str
+        The ``info`` keys of the controller's internal outputs (recorded as ``ctrl.<key>``).
+    """
     names = recorded_names(scenario, internal_keys)
     n_steps = scenario.n_steps
     missing = [c for c in names if c not in data]

@@ -56,8 +56,11 @@ class SourceSignal:
     """One output of the source: ``values[j]`` from sample ``change_samples[j]`` on (t = k te), held."""
 
     name: str
+    """The output's name (``"r[2]"``, ``"beta0"``, ``"d_pump_H0"``)."""
     unit: str | None
+    """Its FMI unit (None: none declared)."""
     description: str
+    """Its description in the modelDescription."""
     change_samples: tuple[int, ...]
     """Samples where the value changes, rising, the first 0."""
     values: tuple[float, ...]
@@ -77,7 +80,13 @@ def _held(values: list[float]) -> tuple[tuple[int, ...], tuple[float, ...]]:
 
 def source_signals(scenario: Scenario) -> tuple[SourceSignal, ...]:
     """The source's outputs for ``scenario``: ``r[i]``, ``beta0`` and ``d_<parameter>`` for each disturbed
-    parameter (sorted by name), sampled at the master's instants k te, k = 0 .. n_steps - 1 (no jitter)."""
+    parameter (sorted by name), sampled at the master's instants k te, k = 0 .. n_steps - 1 (no jitter).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its set-points, ground valve schedule and disturbances.
+    """
     n, te, n_steps = scenario.n_layers, scenario.te_s, scenario.n_steps
     times = [k * te for k in range(n_steps)]
     setpoints = [[float(x) for x in scenario.setpoints_at(t)] for t in times]
@@ -112,7 +121,13 @@ def source_signals(scenario: Scenario) -> tuple[SourceSignal, ...]:
 
 
 def setpoint_table(scenario: Scenario) -> dict:
-    """The content of the FMU's table file (:data:`DATA_FILE`): the signals of :func:`source_signals`."""
+    """The content of the FMU's table file (:data:`DATA_FILE`): the signals of :func:`source_signals`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario whose signals are written.
+    """
     return {
         "format": DATA_FORMAT,
         "scenario": scenario.name,
@@ -165,6 +180,13 @@ def build_setpoint_fmu(scenario: Scenario, out_dir: str | os.PathLike) -> Path:
     """Build ``WaterfloodSetpoints.fmu`` for ``scenario`` into ``out_dir``; return its path.
 
     The FMU is written under a temporary name and renamed: the destination is complete or untouched.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario whose signals the FMU plays.
+    out_dir : str or path
+        Destination folder.
     """
     table = setpoint_table(scenario)
     check_table(table)  # the table the FMU will read, checked as the FMU checks it
