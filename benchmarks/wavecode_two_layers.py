@@ -31,12 +31,13 @@ def main(argv=None) -> int:
     ap.add_argument("--Ts", nargs="+", type=float, default=[48.0, 32.0, 24.0, 16.0, 12.0, 8.0, 6.0, 4.0])
     ap.add_argument("--frames", type=int, default=5, help="pairs per bit period (seeds seed .. seed + n - 1)")
     ap.add_argument("--csv", default=None, help="write every pair's result here")
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, help="default: all")
     a = ap.parse_args(argv)
     sc = load_scenario(a.scenario)
     w = fusion_weights(sc).weights if "fusion" in a.controllers else None
     rows = []
     t0 = time.perf_counter()
-    for method in METHODS:
+    for method in a.methods:
         for kind in a.controllers:
             for Ts in sorted(a.Ts, reverse=True):
                 for k in range(a.frames):

@@ -87,6 +87,16 @@ def test_bad_pair_arguments():
         decide_joint(np.arange(10.0), np.zeros(10), [code, later])
 
 
+def test_the_joint_receiver_decides_the_same_slot_codes_as_the_decoder():
+    # "slots_joint" compares receivers on the same frames: both layers in NRZ, B a slot guard after A
+    for Ts in (4.0, 12.0):
+        slots, joint = pair_codes(5.0, Ts, 3, "slots", SENDERS), pair_codes(5.0, Ts, 3, "slots_joint", SENDERS)
+        assert slots == joint
+        assert [c.protocol.code for c in slots.values()] == ["nrz", "nrz"]
+        walsh = pair_codes(5.0, Ts, 3, "walsh_joint", SENDERS)
+        assert [c.protocol.code for c in walsh.values()] == ["nrz", "manchester"]
+
+
 @pytest.mark.slow
 def test_one_closed_loop_pair_of_each_method():
     sc = load_scenario("paper_wavecode")

@@ -300,7 +300,7 @@ def pair_codes(
     start = t0
     for j, (layer, low, high) in enumerate(senders):
         a, v = int(rng.integers(0, 256)), int(rng.integers(0, 65536))
-        line = "manchester" if (method != "slots" and j == 1) else "nrz"
+        line = "manchester" if (not method.startswith("slots") and j == 1) else "nrz"  # slots: NRZ both
         code = WaveCode.from_command(a, v, start, Ts, code=line, low=low, high=high)
         out[layer] = code
         if method.startswith("slots"):
