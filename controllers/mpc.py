@@ -491,6 +491,15 @@ class MPC(Controller):
     def step(self, t: float, y: ArrayLike, r: ArrayLike) -> np.ndarray:  # noqa: ARG002 - the Controller interface
         if not self._ready:
             raise ControllerInputError("MPC.step called before reset(u0, y0)")
+        # the usual call (two vectors of N finite numbers) checked at once; anything else by _vector, which
+        # says what is wrong
+        try:
+            yv, rv = np.array(y, dtype=float), np.array(r, dtype=float)
+        except (TypeError, ValueError):
+            yv = rv = None
+        if yv is not None and rv is not None and yv.shape == rv.shape == (self.n_loops,):
+            if math.isfinite(sum(yv.tolist()) + sum(rv.tolist())):  # finite sum: every value finite
+                return self._step(yv, rv)
         return self._step(self._vector("y", y), self._vector("r", r))
 
     def _step(self, y: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -503,9 +512,10 @@ class MPC(Controller):
         e = y - pred[::Nm]
         # the shift S as one gather (every element one place on, the last repeated; Nm = 1: the element itself),
         # then the correction: the corrected first element is the one S drops
-        free = pred[self._shift].reshape(n, Nm)
-        np.add(free, (self.h * e if Nm > 1 else e)[:, None], out=free)
-        self._free = free.reshape(-1)
+        flat = pred[self._shift]
+        free = flat.reshape(n, Nm)
+        free += (self.h * e if Nm > 1 else e)[:, None]
+        self._free = flat
         free_P = free[:, :P]
         # 3. optimisation: closed form (Eq. 16b) and the constrained QP
         dev = (r[:, None] - free_P).reshape(-1)  # R_w - y~_P0
@@ -541,14 +551,15 @@ class MPC(Controller):
 
         The same numbers as the array code (every bound, the check and the clipped opening are the same IEEE
         operations, element by element), on the N Python floats of each vector: for a few loops a NumPy call
-        costs more than the arithmetic.
+        costs more than the arithmetic. The opening of the closed form is clipped in the same pass as the
+        check (it is the opening whenever the check passes).
         """
         t0 = time.perf_counter()
         ua = self._u_applied.tolist()
         d = du_cf.tolist()
-        lo, hi = [], []
+        lo, hi, u_l = [], [], []
         inside = True
-        for a, x, dm, ndm, umn, umx in zip(ua, d, *self._row_limits, strict=True):
+        for a, x, dm, ndm, umn, umx in zip(ua, d, *self._row_limits):  # (lengths N by construction)
             h = umx - a
             h = dm if dm < h else h  # np.minimum(du_max, u_max - u)
             lo_j = umn - a
@@ -558,38 +569,41 @@ class MPC(Controller):
             hi.append(h)
             if not (lo_j <= x <= h):  # NaN: outside
                 inside = False
+            v = a + x  # the opening of this move, clipped into its limits (used if every move is inside)
+            v = umn if umn > v else v
+            u_l.append(umx if umx < v else v)
         if inside and self._closed_form_when_inactive:  # the closed form is the QP's solution (_closed_form_solution)
             self._ws_x = du_cf  # no slacks: the moves are the QP's variables (du_cf is not changed later)
             self._ws_y = self._zero_y  # never changed in place: every solve replaces it
             self._status_text = "solved"
-            du, du_l = du_cf, d
+            du = du_cf
             head = [self._solved_float, 0.0, (time.perf_counter() - t0) * 1e6, 0.0, 0.0]
         else:
             du, status, iters, solve_us, ok, active = self._solve_scalar(dev, du_cf, d, lo, hi)
-            du_l = du.tolist()
             head = [float(status), float(iters), solve_us, 0.0 if ok else 1.0, 1.0 if active else 0.0]
-        # the opening (clipped into its limits), the prediction update assuming it is applied (step 4)
-        u_l = []
-        for a, x, umn, umx in zip(ua, du_l, self._row_limits[2], self._row_limits[3], strict=True):
-            v = a + x
-            v = umn if umn > v else v
-            u_l.append(umx if umx < v else v)
+            u_l = []
+            for a, x, umn, umx in zip(ua, du.tolist(), self._row_limits[2], self._row_limits[3]):
+                v = a + x
+                v = umn if umn > v else v
+                u_l.append(umx if umx < v else v)
+        # the prediction update assuming the opening is applied (step 4), the planned outputs
         u_m = np.array(u_l)
+        u_prev = self._u_applied
+        pred = self._aN @ (u_m - u_prev)  # the applied move: the same subtraction as element by element
+        pred += self._free
+        self._pred = pred
         self._u_m = u_m  # never changed in place (every sample replaces it): shared with _u_applied
+        self._u_applied_before = u_prev
+        self._u_applied = u_m
         planned = (self.A @ du).reshape(self.n_loops, self.P)
         planned += free_P  # free_P + A du (the sum in either order: the same numbers)
         self._planned = planned
-        pred = self._aN @ np.array([v - a for v, a in zip(u_l, ua, strict=True)])
-        pred += self._free
-        self._pred = pred
-        self._u_applied_before = self._u_applied
-        self._u_applied = u_m
         if self.P > 1:  # y_next, y_end of every loop
             y_next, y_end = planned[:, :: self._last_planned].T.tolist()
         else:
             y_next = y_end = planned[:, 0].tolist()
-        head += chain.from_iterable(zip(u_l, d, e.tolist(), y_next, y_end, strict=True))
-        self._info = dict(zip(self._info_keys, head, strict=True))
+        head += chain.from_iterable(zip(u_l, d, e.tolist(), y_next, y_end))
+        self._info = dict(zip(self._info_keys, head))
         return u_m.copy()
 
     def _solve_scalar(self, dev: np.ndarray, du_cf: np.ndarray, d: list, lo: list, hi: list):
