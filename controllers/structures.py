@@ -530,6 +530,10 @@ def _csr_product(M: Any) -> Any:
     return product
 
 
+#: NumPy's FFTs take an ``out`` array (NumPy >= 2.0)
+_FFT_OUT = int(np.__version__.split(".")[0]) >= 2
+
+
 def _fft_size(length: int) -> int:
     return 1 << max(int(length) - 1, 1).bit_length()
 
@@ -565,11 +569,23 @@ def _steps_for_weights(basis: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
     r = _series_inverse(np.concatenate([np.ones((d.size, 1)), -d[:, None] * q_z[None, 1:]], axis=1))  # 1/(1 - dQ)
     F = _fft_size(2 * K)
     g = np.fft.irfft(np.fft.rfft(y_z, F)[None] * np.fft.rfft(r, F)[:, None, :], F)[:, :, :K]  # y_z * r, (c, n, K)
-    Qb = np.fft.rfft(q_b, F)  # (n, F'), one row per step
+    Qb = np.fft.rfft(q_b, F)[None, :, :]  # (1, n, F'), one row per step
     out = np.empty((d.size, n, n, K))
+    # the per-candidate products and transforms written into buffers reused by every candidate (a fresh 4 MB
+    # temporary per candidate costs its page faults); the same operations, in the same order, as
+    # out[k] = a_b + d[k] * irfft(G[:, None, :] * Qb, F)[:, :, :K]
+    prod = np.empty((n, n, Qb.shape[2]), dtype=complex)
+    conv = np.empty((n, n, F)) if _FFT_OUT else None
     for k in range(d.size):
         G = np.fft.rfft(g[k], F)  # (n, F'), one row per output
-        out[k] = a_b + d[k] * np.fft.irfft(G[:, None, :] * Qb[None, :, :], F)[:, :, :K]
+        np.multiply(G[:, None, :], Qb, out=prod)
+        if conv is not None:
+            np.fft.irfft(prod, F, out=conv)
+            full = conv
+        else:  # NumPy < 2: the transforms have no out argument
+            full = np.fft.irfft(prod, F)
+        np.multiply(full[:, :, :K], d[k], out=out[k])
+        out[k] += a_b  # a_b + d x: IEEE addition is commutative, the same numbers
     return out
 
 

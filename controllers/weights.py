@@ -403,12 +403,13 @@ class _Responses:
             ws.append(wv)
         P, h = mpc.P, mpc.h
         c, Nmax = len(candidates), max(Nms)
-        a_pad = np.empty((c, n, n, Nmax))  # a[c, i, j, t]: output i, input j, t + 1 samples after the step
+        # Eq. 19's a_N per candidate, a4[c, i, t, j]: output i, t + 1 samples after a step of input j (written in
+        # this layout directly: one copy of each response instead of a padded stack and its transposed copy)
+        a4 = np.empty((c, n, Nmax, n))
         for k, a in enumerate(a_all):
-            a_pad[k, :, :, : a.shape[2]] = a
-            a_pad[k, :, :, a.shape[2] :] = a[:, :, -1:]
+            a4[k, :, : a.shape[2], :] = a.transpose(0, 2, 1)
+            a4[k, :, a.shape[2] :, :] = a[:, None, :, -1]
         K1 = np.array(K1s)  # (c, n, n P)
-        a4 = np.ascontiguousarray(a_pad.transpose(0, 1, 3, 2))  # Eq. 19's a_N per candidate: (c, output, t, input)
         need = _needed_lengths(Nmax, P, self.n_steps)
         w = np.array(ws)  # (c, n)
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
