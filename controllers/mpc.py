@@ -559,7 +559,7 @@ class MPC(Controller):
         d = du_cf.tolist()
         lo, hi, u_l = [], [], []
         inside = True
-        for a, x, dm, ndm, umn, umx in zip(ua, d, *self._row_limits):  # (lengths N by construction)
+        for a, x, dm, ndm, umn, umx in zip(ua, d, *self._row_limits, strict=True):
             h = umx - a
             h = dm if dm < h else h  # np.minimum(du_max, u_max - u)
             lo_j = umn - a
@@ -582,7 +582,7 @@ class MPC(Controller):
             du, status, iters, solve_us, ok, active = self._solve_scalar(dev, du_cf, d, lo, hi)
             head = [float(status), float(iters), solve_us, 0.0 if ok else 1.0, 1.0 if active else 0.0]
             u_l = []
-            for a, x, umn, umx in zip(ua, du.tolist(), self._row_limits[2], self._row_limits[3]):
+            for a, x, umn, umx in zip(ua, du.tolist(), self._row_limits[2], self._row_limits[3], strict=True):
                 v = a + x
                 v = umn if umn > v else v
                 u_l.append(umx if umx < v else v)
@@ -602,8 +602,8 @@ class MPC(Controller):
             y_next, y_end = planned[:, :: self._last_planned].T.tolist()
         else:
             y_next = y_end = planned[:, 0].tolist()
-        head += chain.from_iterable(zip(u_l, d, e.tolist(), y_next, y_end))
-        self._info = dict(zip(self._info_keys, head))
+        head += chain.from_iterable(zip(u_l, d, e.tolist(), y_next, y_end, strict=True))
+        self._info = dict(zip(self._info_keys, head, strict=True))
         return u_m.copy()
 
     def _solve_scalar(self, dev: np.ndarray, du_cf: np.ndarray, d: list, lo: list, hi: list):
