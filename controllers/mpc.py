@@ -38,10 +38,10 @@ Units: outputs in m^3/h, inputs as opening fractions (0..1); Q per (m^3/h)^2, R 
 from __future__ import annotations
 
 import math
+import operator
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from itertools import chain
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -196,6 +196,15 @@ def _finite_both(x: np.ndarray, y: np.ndarray) -> bool:
     return _finite(x) and _finite(y)
 
 
+def _float_copy(v: Any) -> np.ndarray | None:
+    """A float array copy of a solver's vector (None stays None)."""
+    if v is None:
+        return None
+    if type(v) is np.ndarray and v.dtype == np.float64:
+        return v.copy()  # the usual case, without the conversion's dispatch
+    return np.array(v, dtype=float)
+
+
 def dynamic_matrix(a: np.ndarray, P: int, M: int) -> np.ndarray:
     """Dynamic matrix of Eq. 16a, shape (N_out P, N_in M).
 
@@ -295,6 +304,10 @@ class MPC(Controller):
         self._per_loop = np.empty((n, 5))  # the per-loop info entries of a sample
         # S of Eq. 19 as indices into the stored prediction: y~(k + 1 .. k + Nm - 1), then y~(k + Nm - 1) again
         self._shift = (np.arange(n)[:, None] * Nm + np.minimum(np.arange(1, Nm + 1), Nm - 1)[None, :]).reshape(-1)
+        self._loop_shape = (n,)  # the shape of y and r
+        self._loop_of = np.repeat(np.arange(n), Nm)  # the loop of every prediction element
+        self._loop_of_P = np.repeat(np.arange(n), P)  # the loop of every element of the first P
+        self._first_P = (np.arange(n)[:, None] * Nm + np.arange(P)[None, :]).reshape(-1)  # the first P of each loop
         self._scalar_rows = False  # set by _step_buffers when every QP row is one move (see _finish_scalar)
         if not self._closed_form:
             self._build_qp()
@@ -462,7 +475,14 @@ class MPC(Controller):
         self._row_limits = tuple(
             v.tolist() for v in (self._du_rep, self._neg_du_rep, np.asarray(self.u_min), np.asarray(self.u_max))
         )
-        self._last_planned = max(self.P - 1, 1)  # planned[:, ::this]: the first and the last planned output
+        # the info of _finish_scalar: [5 head values, u_m (N), du_cf (N), err (N), (y_next, y_end) of each loop]
+        # in the order of _info_keys
+        ends = np.stack([np.arange(n) * self.P, np.arange(n) * self.P + self.P - 1], axis=1).reshape(-1)
+        self._ends = ends  # y_next, y_end of every loop in the planned outputs (N P): the first and the last
+        order = [0, 1, 2, 3, 4]
+        for i in range(n):
+            order += [5 + i, 5 + n + i, 5 + 2 * n + i, 5 + 3 * n + 2 * i, 5 + 3 * n + 2 * i + 1]
+        self._info_order = operator.itemgetter(*order)
 
     # ------------------------------------------------------------------------------------------------
     def reset(self, u0, y0) -> None:
@@ -497,7 +517,7 @@ class MPC(Controller):
             yv, rv = np.array(y, dtype=float), np.array(r, dtype=float)
         except (TypeError, ValueError):
             yv = rv = None
-        if yv is not None and rv is not None and yv.shape == rv.shape == (self.n_loops,):
+        if yv is not None and rv is not None and yv.shape == rv.shape == self._loop_shape:
             if math.isfinite(sum(yv.tolist()) + sum(rv.tolist())):  # finite sum: every value finite
                 return self._step(yv, rv)
         return self._step(self._vector("y", y), self._vector("r", r))
@@ -512,16 +532,17 @@ class MPC(Controller):
         e = y - pred[::Nm]
         # the shift S as one gather (every element one place on, the last repeated; Nm = 1: the element itself),
         # then the correction: the corrected first element is the one S drops
+        # (flat vectors and gathers by precomputed indices: a broadcast over the (N, Nm) view costs more)
         flat = pred[self._shift]
-        free = flat.reshape(n, Nm)
-        free += (self.h * e if Nm > 1 else e)[:, None]
+        flat += (self.h * e if Nm > 1 else e)[self._loop_of]
         self._free = flat
-        free_P = free[:, :P]
+        free_P = flat[self._first_P]  # y~_P0, loop by loop (N P), contiguous
         # 3. optimisation: closed form (Eq. 16b) and the constrained QP
-        dev = (r[:, None] - free_P).reshape(-1)  # R_w - y~_P0
+        dev = r[self._loop_of_P] - free_P  # R_w - y~_P0
         du_cf = self._K @ dev
         if self._scalar_rows:  # one move per input, no soft limit: the bounds and the check on Python floats
             return self._finish_scalar(free_P, e, dev, du_cf)
+        free_P = free_P.reshape(n, P)
         if self._closed_form:
             du, status, iters, solve_us, ok, active = du_cf, 0, 0, 0.0, True, False
             self._status_text = "closed form"
@@ -557,29 +578,40 @@ class MPC(Controller):
         t0 = time.perf_counter()
         ua = self._u_applied.tolist()
         d = du_cf.tolist()
-        lo, hi, u_l = [], [], []
-        inside = True
-        for a, x, dm, ndm, umn, umx in zip(ua, d, *self._row_limits, strict=True):
+        u_l = []
+        inside = self._closed_form_when_inactive
+        for a, x, dm, ndm, umn, umx in zip(ua, d, *self._row_limits, strict=True) if inside else ():
             h = umx - a
             h = dm if dm < h else h  # np.minimum(du_max, u_max - u)
             lo_j = umn - a
             lo_j = ndm if ndm > lo_j else lo_j  # np.maximum(-du_max, u_min - u)
             lo_j = h if h < lo_j else lo_j  # an input applied outside its limits: move back as far as allowed
-            lo.append(lo_j)
-            hi.append(h)
             if not (lo_j <= x <= h):  # NaN: outside
                 inside = False
-            v = a + x  # the opening of this move, clipped into its limits (used if every move is inside)
+                break
+            v = a + x  # the opening of this move, clipped into its limits (the opening if every move is inside)
             v = umn if umn > v else v
             u_l.append(umx if umx < v else v)
-        if inside and self._closed_form_when_inactive:  # the closed form is the QP's solution (_closed_form_solution)
+        if inside:  # the closed form is the QP's solution (see _closed_form_solution)
             self._ws_x = du_cf  # no slacks: the moves are the QP's variables (du_cf is not changed later)
             self._ws_y = self._zero_y  # never changed in place: every solve replaces it
             self._status_text = "solved"
             du = du_cf
             head = [self._solved_float, 0.0, (time.perf_counter() - t0) * 1e6, 0.0, 0.0]
         else:
-            du, status, iters, solve_us, ok, active = self._solve_scalar(dev, du_cf, d, lo, hi)
+            lo, hi = [], []  # the bounds of every move, as in the check above
+            active = False  # a move outside its bounds by more than rounding (see _solve_qp)
+            for a, x, dm, ndm, umn, umx in zip(ua, d, *self._row_limits, strict=True):
+                h = umx - a
+                h = dm if dm < h else h
+                lo_j = umn - a
+                lo_j = ndm if ndm > lo_j else lo_j
+                lo_j = h if h < lo_j else lo_j
+                lo.append(lo_j)
+                hi.append(h)
+                if x < lo_j - 1e-12 or x > h + 1e-12:
+                    active = True
+            du, status, iters, solve_us, ok, active = self._solve_scalar(dev, du_cf, lo, hi, active)
             head = [float(status), float(iters), solve_us, 0.0 if ok else 1.0, 1.0 if active else 0.0]
             u_l = []
             for a, x, umn, umx in zip(ua, du.tolist(), self._row_limits[2], self._row_limits[3], strict=True):
@@ -595,23 +627,25 @@ class MPC(Controller):
         self._u_m = u_m  # never changed in place (every sample replaces it): shared with _u_applied
         self._u_applied_before = u_prev
         self._u_applied = u_m
-        planned = (self.A @ du).reshape(self.n_loops, self.P)
+        planned = self.A @ du
         planned += free_P  # free_P + A du (the sum in either order: the same numbers)
-        self._planned = planned
-        if self.P > 1:  # y_next, y_end of every loop
-            y_next, y_end = planned[:, :: self._last_planned].T.tolist()
-        else:
-            y_next = y_end = planned[:, 0].tolist()
-        head += chain.from_iterable(zip(u_l, d, e.tolist(), y_next, y_end, strict=True))
-        self._info = dict(zip(self._info_keys, head, strict=True))
+        self._planned = planned.reshape(self.n_loops, self.P)
+        # the info values: head, then u_m, du_cf, err, y_next, y_end of loop 1, of loop 2, ... (one gather)
+        self._info = dict(
+            zip(
+                self._info_keys,
+                self._info_order([*head, *u_l, *d, *e.tolist(), *planned[self._ends].tolist()]),
+                strict=True,
+            )
+        )
         return u_m.copy()
 
-    def _solve_scalar(self, dev: np.ndarray, du_cf: np.ndarray, d: list, lo: list, hi: list):
-        """:meth:`_solve_qp` for the rows of :meth:`_finish_scalar` (bounds as lists): OSQP, as there."""
+    def _solve_scalar(self, dev: np.ndarray, du_cf: np.ndarray, lo: list, hi: list, active: bool):
+        """:meth:`_solve_qp` for the rows of :meth:`_finish_scalar` (bounds as lists, ``active`` found with them):
+        OSQP, as there."""
         l_vec, u_vec = self._l_vec, self._u_vec
         l_vec[:] = lo  # within +-_INF (du_max is capped at _INF)
         u_vec[:] = hi
-        active = any(x < lj - 1e-12 or x > hj + 1e-12 for x, lj, hj in zip(d, lo, hi, strict=True))
         np.dot(self._AtQm2, dev, out=self._qvec)  # -2 A^T Q dev (the factor exact: a power of two)
         if active != self._polishing:
             self._set_polishing(active)
@@ -672,7 +706,8 @@ class MPC(Controller):
             solver.update_data_vec(q=qvec, l=l_vec, u=u_vec)
         if not self._rho_synced:
             self._prepare_solver()
-        self._qp.warm_start(x=self._ws_x, y=self._ws_y)  # the solve starts from the MPC's state only
+        # the solve starts from the MPC's state only
+        (self._qp if solver is None else solver).warm_start(self._ws_x, self._ws_y)
         if solver is None:
             t0 = time.perf_counter()
             res = self._qp.solve(raise_error=False)  # status checked here, never an exception mid-run
@@ -685,8 +720,7 @@ class MPC(Controller):
             info, sol = solver.info, solver.solution
             sol_x, sol_y = sol.x, sol.y
         status = int(info.status_val)
-        x_all = None if sol_x is None else np.array(sol_x, dtype=float)
-        y_all = None if sol_y is None else np.array(sol_y, dtype=float)
+        x_all, y_all = _float_copy(sol_x), _float_copy(sol_y)
         if x_all is not None and y_all is not None and _finite_both(x_all, y_all):
             finite_all = True
             self._ws_x, self._ws_y = x_all, y_all
