@@ -517,16 +517,20 @@ class MPC(Controller):
             yv, rv = np.array(y, dtype=float), np.array(r, dtype=float)
         except (TypeError, ValueError):
             yv = rv = None
-        if yv is not None and rv is not None and yv.shape == rv.shape == self._loop_shape:
-            if math.isfinite(sum(yv.tolist()) + sum(rv.tolist())):  # finite sum: every value finite
-                return self._step(yv, rv)
+        if (
+            yv is not None
+            and rv is not None
+            and yv.shape == rv.shape == self._loop_shape
+            and math.isfinite(sum(yv.tolist()) + sum(rv.tolist()))  # finite sum: every value finite
+        ):
+            return self._step(yv, rv)
         return self._step(self._vector("y", y), self._vector("r", r))
 
     def _step(self, y: np.ndarray, r: np.ndarray) -> np.ndarray:
         """:meth:`step` with ``y`` and ``r`` already checked (float vectors of N finite values)."""
         if not self._ready:
             raise ControllerInputError("MPC.step called before reset(u0, y0)")
-        n, P, Nm, M = self.n_loops, self.P, self.Nm, self.M
+        Nm = self.Nm
         # 1-2. error feedback (Eq. 18) and shift (Eq. 19): y~_N0 = S [y~_N1 + H e], h_t = [1, h, ..., h]
         pred = self._pred
         e = y - pred[::Nm]
@@ -542,6 +546,7 @@ class MPC(Controller):
         du_cf = self._K @ dev
         if self._scalar_rows:  # one move per input, no soft limit: the bounds and the check on Python floats
             return self._finish_scalar(free_P, e, dev, du_cf)
+        n, P, M = self.n_loops, self.P, self.M
         free_P = free_P.reshape(n, P)
         if self._closed_form:
             du, status, iters, solve_us, ok, active = du_cf, 0, 0, 0.0, True, False

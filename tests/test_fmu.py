@@ -296,3 +296,50 @@ def test_other_layer_counts(tmp_path, fmu_run):
             assert run.step(float(k), 1.0) == 0
         q = run.get(*(f"q[{i + 1}]" for i in range(n)))
         assert run.get("Q")[0] == pytest.approx(sum(q), rel=1e-14)
+
+
+def test_fmu_ships_checked_bytecode_of_its_modules(built_fmu, tmp_path):
+    """Every Python module of the FMU's resources has its checked hash-based .pyc (PEP 552) for this interpreter,
+    and importing the unpacked package compiles none of them; a source edited after the build is compiled
+    again (the stale .pyc is not used)."""
+    import importlib.util
+    import marshal
+
+    tag = sys.implementation.cache_tag
+    with zipfile.ZipFile(built_fmu) as z:
+        names = set(z.namelist())
+        sources = [n for n in names if n.startswith("resources/") and n.endswith(".py")]
+        assert sources
+        for name in sources:
+            folder, _, file = name.rpartition("/")
+            pyc = z.read(f"{folder}/__pycache__/{file[:-3]}.{tag}.pyc")
+            source = z.read(name)
+            assert pyc[:4] == importlib.util.MAGIC_NUMBER, name
+            assert int.from_bytes(pyc[4:8], "little") == 0b11, name  # hash-based, checked
+            assert pyc[8:16] == importlib.util.source_hash(source), name
+            assert marshal.loads(pyc[16:]).co_filename == name
+        z.extractall(tmp_path / "fmu")
+    from fmu_plant.fmi import fmu_module_names
+
+    _, package = fmu_module_names(built_fmu)
+    resources = tmp_path / "fmu" / "resources"
+    (resources / package / "dynamics.py").write_bytes((resources / package / "dynamics.py").read_bytes() + b"\n")
+    script = textwrap.dedent(f"""
+        import builtins, importlib, json, sys
+        sys.dont_write_bytecode = True
+        sys.path.insert(0, {str(resources)!r})
+        compiled = []
+        real = builtins.compile
+        def counting(source, filename, *args, **kwargs):
+            compiled.append(str(filename))
+            return real(source, filename, *args, **kwargs)
+        builtins.compile = counting
+        mod = importlib.import_module({package!r} + ".slave")
+        ours = sorted({{f.rsplit("/", 1)[-1] for f in compiled if {package!r} in f}})
+        print(json.dumps({{"compiled": ours, "file": mod.__file__}}))
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res["file"].startswith(str(resources))
+    assert res["compiled"] == ["dynamics.py"]  # the edited source only

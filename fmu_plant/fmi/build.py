@@ -22,6 +22,8 @@ from a built FMU.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
+import marshal
 import os
 import sys
 import tempfile
@@ -48,6 +50,28 @@ globals().setdefault("_FIND_CLASS_REFERENCES", []).append(lambda: None)  # pytho
 
 from {package}.{module} import {cls}  # noqa: E402, F401
 """
+
+
+def _bytecode_entry(name: str, source: bytes) -> tuple[str, bytes] | None:
+    """``(archive name, bytes)`` of the compiled bytecode of a Python file in the FMU's resources, or None.
+
+    An FMU is unpacked into a fresh folder for every instance, where no bytecode cache exists yet: without one,
+    every module of the private package is compiled again in every run (about 80 ms for the plant). The build
+    therefore ships the ``__pycache__`` files of this interpreter, as *checked hash-based* ``.pyc`` files (PEP
+    552): they hold a hash of their source instead of its time stamp (which unpacking does not keep), and the
+    importer uses one only if its source still has that hash (otherwise it compiles the source, as without the
+    file). Another Python version looks for another file name and compiles the source.
+    """
+    if not (name.startswith("resources/") and name.endswith(".py")) or sys.implementation.cache_tag is None:
+        return None
+    try:
+        code = compile(source, name, "exec", dont_inherit=True, optimize=0)  # the file of a host without -O
+    except (SyntaxError, ValueError):  # not ours to refuse here: the FMU raises it when the module is imported
+        return None
+    flags = 0b11  # hash-based, checked against the source (PEP 552)
+    header = importlib.util.MAGIC_NUMBER + flags.to_bytes(4, "little") + importlib.util.source_hash(source)
+    folder, _, file = name.rpartition("/")
+    return f"{folder}/__pycache__/{file[:-3]}.{sys.implementation.cache_tag}.pyc", header + marshal.dumps(code)
 
 
 def unique_names(tag: str, class_name: str, files: Mapping[str, bytes]) -> tuple[str, str]:
@@ -145,11 +169,15 @@ def build_python_fmu(
         tmp_fmu = out_path.parent / f".{out_path.name}.tmp"
         try:
             with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zout:
+                names = set(zin.namelist())
                 for item in zin.infolist():
                     data = zin.read(item.filename)
                     if item.filename == "modelDescription.xml":
                         data = complete(data)
                     zout.writestr(item, data)
+                    pyc = _bytecode_entry(item.filename, data)
+                    if pyc is not None and pyc[0] not in names:
+                        zout.writestr(pyc[0], pyc[1])
             os.replace(tmp_fmu, out_path)
         finally:
             if tmp_fmu.exists():
