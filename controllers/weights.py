@@ -102,7 +102,8 @@ def _grows(a: np.ndarray) -> bool:
     (plus 1e-12 of the largest value). Only the last half is differenced."""
     K = a.shape[-1]
     q = max(K // 4, 1)
-    d = np.abs(np.diff(a[..., -(2 * q + 1) :], axis=-1)) if K > 1 else np.zeros((*a.shape[:-1], 0))
+    d = np.diff(a[..., -(2 * q + 1) :], axis=-1) if K > 1 else np.zeros((*a.shape[:-1], 0))
+    np.abs(d, out=d)  # in place: no second temporary of the half response
     early = float(d[..., -2 * q : -q].max(initial=0.0))
     late = float(d[..., -q:].max(initial=0.0))
     scale = max(float(a.max(initial=-np.inf)), -float(a.min(initial=np.inf)))

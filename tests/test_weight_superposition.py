@@ -160,3 +160,26 @@ def test_settling_test_is_check_settling(well):
             official = True
         assert _grows(resp) == official, label
     assert _grows(a + 1e-9 * np.maximum(k - 1600, 0) ** 2)  # the growing case is one
+
+
+@pytest.mark.parametrize("fft_out", [True, False])
+def test_superposed_steps_in_buffers_equal_the_one_expression_form(monkeypatch, fft_out):
+    """_steps_for_weights writes each candidate's products and transforms into reused buffers (and NumPy < 2,
+    whose FFTs take no ``out``, into fresh arrays): the responses are those of the one-expression form
+    ``a_b + d irfft(G Qb)[:K]`` of the code before, bit for bit."""
+    from controllers import structures
+
+    monkeypatch.setattr(structures, "_FFT_OUT", fft_out and structures._FFT_OUT)
+    rng = np.random.default_rng(7)
+    n, K = 4, 300
+    a_b, q_b, y_z = rng.standard_normal((n, n, K)), rng.standard_normal((n, K)), 1e-2 * rng.standard_normal((n, K))
+    q_z = np.concatenate([[0.0], 1e-3 * rng.standard_normal(K - 1)])
+    d = np.array([0.02, -0.05, 0.0, 0.3])
+    got = _steps_for_weights((a_b, q_b, y_z, q_z), d)
+    r = structures._series_inverse(np.concatenate([np.ones((d.size, 1)), -d[:, None] * q_z[None, 1:]], axis=1))
+    F = structures._fft_size(2 * K)
+    g = np.fft.irfft(np.fft.rfft(y_z, F)[None] * np.fft.rfft(r, F)[:, None, :], F)[:, :, :K]
+    Qb = np.fft.rfft(q_b, F)
+    for k in range(d.size):
+        G = np.fft.rfft(g[k], F)
+        np.testing.assert_array_equal(got[k], a_b + d[k] * np.fft.irfft(G[:, None, :] * Qb[None, :, :], F)[:, :, :K])
