@@ -516,14 +516,9 @@ class MPC(Controller):
         try:
             yv, rv = np.array(y, dtype=float), np.array(r, dtype=float)
         except (TypeError, ValueError):
-            yv = rv = None
-        if (
-            yv is not None
-            and rv is not None
-            and yv.shape == rv.shape == self._loop_shape
-            and math.isfinite(sum(yv.tolist()) + sum(rv.tolist()))  # finite sum: every value finite
-        ):
-            return self._step(yv, rv)
+            return self._step(self._vector("y", y), self._vector("r", r))
+        if yv.shape == rv.shape == self._loop_shape and math.isfinite(sum(yv.tolist()) + sum(rv.tolist())):
+            return self._step(yv, rv)  # (a finite sum: every value finite)
         return self._step(self._vector("y", y), self._vector("r", r))
 
     def _step(self, y: np.ndarray, r: np.ndarray) -> np.ndarray:
