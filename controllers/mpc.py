@@ -196,6 +196,9 @@ def _finite_both(x: np.ndarray, y: np.ndarray) -> bool:
     return _finite(x) and _finite(y)
 
 
+_clock = time.perf_counter  # the per-sample timings (qp_solve_us), bound once
+
+
 def _float_copy(v: Any) -> np.ndarray | None:
     """A float array copy of a solver's vector (None stays None)."""
     if v is None:
@@ -575,7 +578,7 @@ class MPC(Controller):
         costs more than the arithmetic. The opening of the closed form is clipped in the same pass as the
         check (it is the opening whenever the check passes).
         """
-        t0 = time.perf_counter()
+        t0 = _clock()
         ua = self._u_applied.tolist()
         d = du_cf.tolist()
         u_l = []
@@ -597,7 +600,7 @@ class MPC(Controller):
             self._ws_y = self._zero_y  # never changed in place: every solve replaces it
             self._status_text = "solved"
             du = du_cf
-            head = [self._solved_float, 0.0, (time.perf_counter() - t0) * 1e6, 0.0, 0.0]
+            head = [self._solved_float, 0.0, (_clock() - t0) * 1e6, 0.0, 0.0]
         else:
             lo, hi = [], []  # the bounds of every move, as in the check above
             active = False  # a move outside its bounds by more than rounding (see _solve_qp)
