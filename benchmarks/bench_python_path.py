@@ -1,7 +1,7 @@
 """Benchmark: the Python path (no FMU code of ours in the controller): BLAS threads, the whole run, the weight
 search, the MPC step, the start-up checks. Every figure is a ratio measured in one run, interleaved.
 
-    python benchmarks/bench_python_path.py [--repeat 3] [--only blas run weights mpc startup]
+    python benchmarks/bench_python_path.py [--repeat 3] [--only blas run weights mpc startup fmu_import]
                                            [--before DIR] [--layers 3 12]
 
 * ``blas``: one 4 x 4 :func:`scipy.linalg.expm` (numpy, scipy, osqp, fmpy and pandas imported) with the BLAS
@@ -22,7 +22,9 @@ search, the MPC step, the start-up checks. Every figure is a ratio measured in o
   the step of the MPC that calls OSQP in every sample (the code before the shortcut), and a bare NumPy
   closed-form DMC step on the same matrices (no checks, bounds or info: the machine's reference); a fresh
   process per set of loops, with ``--before DIR`` the checkout in DIR interleaved;
-* ``startup``: what ``waterflood run``'s checks import (scenario, run size, options) before any work.
+* ``startup``: what ``waterflood run``'s checks import (scenario, run size, options) before any work;
+* ``fmu_import``: CPU of importing the plant FMU's private package from an unpacked copy, with the bytecode the
+  FMU ships and without it (its ``__pycache__`` folders removed), a fresh process each.
 
 No assertion; it only prints figures.
 """
@@ -278,6 +280,48 @@ def bench_mpc(repeat: int, before: Path | None) -> None:
         print(f"    no bound active: {span}, {min(ref):.2f} - {max(ref):.2f}x the bare step")
 
 
+_FMU_IMPORT = """
+import importlib, sys, time
+sys.dont_write_bytecode = True
+import numpy, pythonfmu  # noqa: F401 - loaded before the FMU in a run
+sys.path.insert(0, sys.argv[1])
+t0 = time.process_time()
+importlib.import_module(sys.argv[2] + ".slave")
+print(time.process_time() - t0)
+"""
+
+
+def bench_fmu_import(repeat: int) -> None:
+    """CPU of importing the plant FMU's private package from an unpacked copy (what every run's fmi2Instantiate
+    does), with the bytecode the FMU ships and with its ``__pycache__`` folders removed (the FMUs before)."""
+    import shutil
+    import zipfile
+
+    from fmu_plant.build import FMU_NAME, build_fmu
+    from fmu_plant.fmi import fmu_module_names
+
+    with tempfile.TemporaryDirectory() as tmp:
+        fmu = build_fmu(Path(tmp) / "fmu", n_layers=3)
+        _, package = fmu_module_names(fmu)
+        res: dict[str, list[float]] = {"shipped bytecode": [], "sources only": []}
+        for name in res:
+            with zipfile.ZipFile(fmu) as z:
+                z.extractall(Path(tmp) / name)
+            if name == "sources only":
+                for cache in sorted((Path(tmp) / name).rglob("__pycache__")):
+                    shutil.rmtree(cache)
+        for _ in range(repeat):
+            for name in res:
+                resources = str(Path(tmp) / name / "resources")
+                out = subprocess.run(
+                    [PY, "-c", _FMU_IMPORT, resources, package], check=True, capture_output=True, text=True
+                ).stdout
+                res[name].append(float(out) * 1e3)
+    print(f"importing the plant FMU's package ({FMU_NAME}, unpacked), CPU ms, median (range):")
+    for name, v in res.items():
+        print(f"  {name:<18} {_span(v, '.1f')}")
+
+
 _STARTUP = """
 import sys, time
 t0 = time.process_time()
@@ -310,7 +354,7 @@ def bench_startup(repeat: int, before: Path | None) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--only", nargs="*", default=["blas", "run", "weights", "mpc", "startup"])
+    ap.add_argument("--only", nargs="*", default=["blas", "run", "weights", "mpc", "startup", "fmu_import"])
     ap.add_argument("--before", type=Path, default=None, help="another checkout to compare with, same run")
     ap.add_argument("--layers", type=int, nargs="*", default=[3, 12])
     ap.add_argument("--mpc-json", action="store_true", help=argparse.SUPPRESS)  # one set of MPC loops, as JSON
@@ -329,6 +373,7 @@ def main(argv=None) -> int:
             "weights": lambda: bench_weights(args.layers, args.repeat, args.before),
             "mpc": lambda: bench_mpc(args.repeat, args.before),
             "startup": lambda: bench_startup(args.repeat, args.before),
+            "fmu_import": lambda: bench_fmu_import(args.repeat),
         }[part]()
     return 0
 
