@@ -218,10 +218,9 @@ def dynamic_matrix(a: np.ndarray, P: int, M: int) -> np.ndarray:
     if n_model < P:
         raise ControllerSettingsError(f"step response has {n_model} coefficients, fewer than P = {P}")
     A = np.zeros((n_out * P, n_in * M))
-    for i in range(n_out):
-        for j in range(n_in):
-            for m in range(M):
-                A[i * P + m : (i + 1) * P, j * M + m] = a[i, j, : P - m]
+    blocks = A.reshape(n_out, P, n_in, M)  # blocks[i, p, j, m] = A[i P + p, j M + m] (a view)
+    for m in range(M):  # column m of every block: the coefficients from row m on (one copy per m)
+        blocks[:, m:, :, m] = a[:, :, : P - m].transpose(0, 2, 1)
     return A
 
 

@@ -50,6 +50,20 @@ def test_dynamic_matrix_structure(lin):
     assert A[0, 3 + 1] == 0.0
 
 
+@pytest.mark.parametrize(("n", "P", "M"), [(1, 1, 1), (3, 25, 1), (3, 10, 3), (2, 5, 5), (4, 7, 2)])
+def test_dynamic_matrix_is_eq16a_entry_by_entry(n, P, M):
+    """Every entry of the dynamic matrix from Eq. 16a's definition: A[i P + p, j M + m] = a_ij(p - m + 1) for
+    p >= m, 0 above (a[i, j, p - m] 0-based), against a loop over the entries."""
+    a = np.random.default_rng(P * M + n).standard_normal((n, n, P + 2))
+    ref = np.zeros((n * P, n * M))
+    for i in range(n):
+        for j in range(n):
+            for p in range(P):
+                for m in range(min(p + 1, M)):
+                    ref[i * P + p, j * M + m] = a[i, j, p - m]
+    np.testing.assert_array_equal(dynamic_matrix(a, P, M), ref)
+
+
 @pytest.mark.parametrize("qp_always", [False, True], ids=["shortcut", "osqp"])
 @pytest.mark.parametrize("M", [1, 5])
 def test_unconstrained_move_equals_closed_form_eq16b(lin, M, qp_always):
