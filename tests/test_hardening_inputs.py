@@ -80,6 +80,8 @@ def _scenario(tmp_path: Path, edit) -> Path:
 @pytest.mark.parametrize("name", ["../../../x", "a/b", ".hidden", "x\\y", "a\x01b"])
 def test_scenario_name_must_be_a_plain_file_name(tmp_path, name, capsys):
     path = _scenario(tmp_path, lambda t: t.replace('name = "paper_flow_control"', f"name = {_toml_str(name)}"))
+    escape = tmp_path.parent.parent.parent / "x"  # where "../../../x" would lead from the results folder
+    existed = escape.exists()  # another program's folder of that name is not ours to judge
     with pytest.raises(ScenarioError, match=r"name.*must be a plain file name"):
         load_scenario(path)
     for cmd in (
@@ -89,7 +91,7 @@ def test_scenario_name_must_be_a_plain_file_name(tmp_path, name, capsys):
         assert main(cmd) == 2
         err = capsys.readouterr().err
         assert "must be a plain file name" in err and "internal error" not in err
-    assert not (tmp_path.parent.parent.parent / "x").exists()
+    assert escape.exists() == existed
 
 
 def _toml_str(s: str) -> str:
