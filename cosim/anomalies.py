@@ -5,17 +5,36 @@ measurement the controller receives: sensor noise and quantisation, a measuremen
 (random drops, fixed outages, random bursts), for which the controller gets the last measurement it received.
 Each kind of anomaly draws from its own random stream (spawned from the scenario seed), so changing one
 setting does not change the others' draws, and every controller of a comparison sees the same anomalies.
+
+The draws and the measurement are those of :mod:`fmu_plant.sampling`, which the sampling-channel FMU of the
+exported systems (:mod:`cosim.engines.channel_slave`) runs as well.
 """
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
+
+from fmu_plant.sampling import AnomalySettings, ChannelState, draw_anomalies
 
 from .scenario import Anomalies
 
-__all__ = ["AnomalyInjector"]
+__all__ = ["AnomalyInjector", "anomaly_settings"]
+
+
+def anomaly_settings(anomalies: Anomalies, n_layers: int) -> AnomalySettings:
+    """The settings of ``anomalies`` as plain numbers (noise one value per layer, or none)."""
+    noise = anomalies.noise_std
+    noise_t = tuple(float(x) for x in noise) if isinstance(noise, tuple) else (float(noise),) * n_layers
+    return AnomalySettings(
+        jitter_s=float(anomalies.jitter_s),
+        drop_probability=float(anomalies.drop_probability),
+        burst_probability=float(anomalies.burst_probability),
+        burst_length=int(anomalies.burst_length),
+        outages=tuple((float(o.t_s), float(o.duration_s)) for o in anomalies.outages),
+        delay_samples=int(anomalies.delay_samples),
+        noise_std=noise_t,
+        quantization=float(anomalies.quantization),
+    )
 
 
 class AnomalyInjector:
@@ -39,36 +58,12 @@ class AnomalyInjector:
         self.n = n_layers
         self.te = te
         self.t0 = t0
-        ss = np.random.SeedSequence(seed)
-        r_jit, r_drop, r_burst, r_noise = (np.random.default_rng(s) for s in ss.spawn(4))
-        # sampling instants t_k = t0 + k te + d_k: d_0 = d_n = 0 so the run starts and ends on time
-        d = (
-            r_jit.uniform(-anomalies.jitter_s, anomalies.jitter_s, n_steps + 1)
-            if anomalies.jitter_s
-            else np.zeros(n_steps + 1)
-        )
-        d[0] = 0.0
-        d[-1] = 0.0
-        self.offsets = d
-        self.dropped = (
-            r_drop.random(n_steps) < anomalies.drop_probability
-            if anomalies.drop_probability
-            else np.zeros(n_steps, bool)
-        )
-        burst = np.zeros(n_steps, bool)
-        if anomalies.burst_probability:
-            starts = np.nonzero(r_burst.random(n_steps) < anomalies.burst_probability)[0]
-            for s in starts:
-                burst[s : s + anomalies.burst_length] = True
-        t_nom = t0 + te * np.arange(n_steps)
-        outage = np.zeros(n_steps, bool)
-        for o in anomalies.outages:
-            outage |= (t_nom >= o.t_s - 1e-9) & (t_nom < o.t_s + o.duration_s - 1e-9)
-        self.outage = outage | burst
-        sigma = np.asarray(anomalies.noise_std if anomalies.noise_std else np.zeros(n_layers), dtype=float)
-        self.noise = r_noise.standard_normal((n_steps, n_layers)) * sigma
-        self._delayed: deque[np.ndarray] = deque(maxlen=anomalies.delay_samples + 1)
-        self._last: np.ndarray | None = None
+        draws = draw_anomalies(anomaly_settings(anomalies, n_layers), n_layers, te, n_steps, seed, t0)
+        self.offsets: np.ndarray = draws.offsets
+        self.dropped: np.ndarray = draws.dropped
+        self.outage: np.ndarray = draws.outage
+        self.noise: np.ndarray = draws.noise
+        self._channel = ChannelState(draws, anomalies.delay_samples, anomalies.quantization)
 
     def time(self, k: int) -> float:
         """Sampling instant of sample k, s (``t0 + k te`` plus the jitter; never accumulated)."""
@@ -76,22 +71,4 @@ class AnomalyInjector:
 
     def measure(self, k: int, q_true: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
         """The measurement the controller receives at sample k, and what was injected."""
-        y = np.asarray(q_true, dtype=float) + self.noise[k]
-        if self.a.quantization:
-            y = np.round(y / self.a.quantization) * self.a.quantization
-        self._delayed.append(y)
-        y = self._delayed[0]  # the oldest kept: delay_samples ago (or the first, at the start)
-        lost = bool(self.dropped[k] or self.outage[k]) and self._last is not None
-        if lost:
-            y = self._last
-        self._last = y
-        info = {
-            "anom.jitter_s": float(self.offsets[k]),
-            "anom.dropped": float(self.dropped[k]),
-            "anom.outage": float(self.outage[k]),
-            "anom.held": float(lost),
-            "anom.delay_samples": float(len(self._delayed) - 1),
-        }
-        for i in range(self.n):
-            info[f"anom.noise[{i + 1}]"] = float(self.noise[k, i])
-        return y.copy(), info
+        return self._channel.measure(k, q_true)

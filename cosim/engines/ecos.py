@@ -15,7 +15,9 @@ initialisation passes outputs to connected inputs (iterated once per instance), 
 is applied before the step from t_k. So it is our master with ``io_delay_samples = 1`` exactly.
 
 Between two steps, Ecos' getters return each output at t_k and each input as it will be during the next step
-(the exchange has been done); the controller's outputs are read after the step.
+(the exchange has been done); the controller's outputs are read after the step. With a sampling channel the
+system steps twice per te (:attr:`~cosim.engines.system.SystemSpec.comm_step_s`): the channel's outputs and the
+controller's inputs of sample k are read after the first half-step, the controller's outputs after the second.
 """
 
 from __future__ import annotations
@@ -32,9 +34,9 @@ from ..scenario import Scenario
 from .engine import Engine, EngineRun
 from .export import ExportedSystem
 from .osp_writer import read_events
-from .record import recorded_signals
+from .record import channel_signals, recorded_signals
 from .ssp_writer import PARAMETER_SET
-from .system import CONTROLLER, PLANT, SETPOINTS
+from .system import CHANNEL, CONTROLLER, PLANT, SETPOINTS
 
 __all__ = ["ENGINE", "NAME", "run_ecos", "version"]
 
@@ -65,25 +67,27 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
 
     EcosLib.set_log_level("warn")
     spec = system.spec
-    n, n_steps, te = spec.n_layers, scenario.n_steps, spec.te_s
+    n, n_steps, te, m = spec.n_layers, scenario.n_steps, spec.te_s, spec.steps_per_sample
     internal, disturbed, plant_outputs = recorded_signals(spec, scenario)
     before = [(f"r[{i + 1}]", f"{SETPOINTS}::r[{i + 1}]") for i in range(n)]
     before += [(name, f"{PLANT}::{name}") for name in plant_outputs]
     before += [(f"u[{i + 1}]", f"{PLANT}::beta[{i + 1}]") for i in range(n)]
-    before += [(f"y_meas[{i + 1}]", f"{CONTROLLER}::y[{i + 1}]") for i in range(n)]
     before += [("beta0", f"{PLANT}::beta0")] if scenario.ground_valve_changes else []
+    # the controller's inputs of sample k: before its step that runs the sample (the last of the m steps)
+    last_in = [(f"y_meas[{i + 1}]", f"{CONTROLLER}::y[{i + 1}]") for i in range(n)]
+    first_out = [(col, f"{CHANNEL}::{name}") for col, name in channel_signals(spec)]  # after the step from t_k
     after = [(f"par.{p}", f"{PLANT}::{p}") for p in disturbed]
     after += [(f"u_cmd[{i + 1}]", f"{CONTROLLER}::u[{i + 1}]") for i in range(n)]
     after += [(f"ctrl.{key}", f"{CONTROLLER}::{name}") for name, key in internal]
     try:
-        sim = EcosSimulation(step_size=te, ssp_path=str(system.ssp))
+        sim = EcosSimulation(step_size=spec.comm_step_s, ssp_path=str(system.ssp))
     except Exception as exc:  # ecospy raises plain exceptions
         raise _fail(f"loading {system.ssp.name}", exc) from None
     try:
         pending = sorted(read_events(system.events), key=lambda e: e.t_s)
         if not sim.init(0.0, PARAMETER_SET):
             raise _fail("initialisation")
-        data: dict[str, np.ndarray] = {col: np.empty(n_steps) for col, _ in before + after}
+        data: dict[str, np.ndarray] = {col: np.empty(n_steps) for col, _ in before + last_in + first_out + after}
         t_wall = time.perf_counter()
         for k in range(n_steps):
             if k % 100 == 0:
@@ -94,7 +98,14 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
                 while pending and pending[0].t_s <= k * te + 1e-9:  # applied by Ecos before this step
                     e = pending.pop(0)
                     sim.set_real(f"{e.component}::{e.variable}", e.value)
-                t_new = sim.step(1)
+                for j in range(m):
+                    if j == m - 1:
+                        for col, ident in last_in:
+                            data[col][k] = sim.get_real(ident)
+                    t_new = sim.step(1)
+                    if j == 0:
+                        for col, ident in first_out:
+                            data[col][k] = sim.get_real(ident)
                 for col, ident in after:
                     data[col][k] = sim.get_real(ident)
             except Exception as exc:  # ecospy raises plain exceptions

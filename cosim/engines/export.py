@@ -8,6 +8,8 @@ The folder holds
 ``<Kind>Controller.fmu``        the controller FMU (PID, MPC, cascade or fusion) with the scenario's settings
 ``WaterfloodSetpoints.fmu``     the set-points r[i] and the ground valve opening beta0
                                 (:mod:`cosim.engines.source_fmu`)
+``WaterfloodChannel.fmu``       with sampling anomalies only: the sampling channel between the plant and the
+                                controller (:mod:`cosim.engines.channel_fmu`)
 ``OspSystemStructure.xml``      the system for OSP tools (libcosim, ``cosim``, Vico)
 ``disturbances.json``           the disturbances as parameter events, in libcosim's scenario format
 ``<scenario>_<kind>.ssp``       the same system as an SSP 1.0 archive (FMUs and events inside)
@@ -22,9 +24,12 @@ connects outputs to inputs only (libcosim refuses a parameter as a connection ta
 connections for initialisation only), so no FMU can drive them: they are events of the master itself
 (libcosim's scenario file, Ecos' scenario actions; fmpy's SSP master has none, see :mod:`cosim.engines.fmpy_ssp`).
 
-Only what every engine can reproduce is exported: a scenario with sampling anomalies is refused (the anomalies
-live in our master, between the plant and the controller; a sampling-channel FMU is not built yet). The folder
-is written whole or not at all.
+The sampling anomalies (``[anomalies]``: drops, outages, bursts, delay, noise, quantisation) travel as the
+channel FMU between the plant's flows and the controller's inputs; the system then steps at te/2
+(:mod:`cosim.engines.system`). Only what a fixed-step system can reproduce is exported: sampling jitter
+(``anomalies.jitter_s``) is refused by name, because our master moves the sampling instants and the instants
+its commands reach the plant, which a grid of communication points cannot do exactly. The folder is written
+whole or not at all.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ from ..exceptions import CosimError
 from ..fileio import OutputStage
 from ..plant import CONTROLLER_FMU_KINDS, FmuController
 from ..scenario import Scenario
+from .channel_fmu import CHANNEL_FMU_NAME, build_channel_fmu, channel_table
 from .osp_writer import EVENTS_FILE, OSP_FILE, events_document, osp_document
 from .source_fmu import SETPOINT_FMU_NAME, build_setpoint_fmu
 from .ssp_writer import write_ssp
@@ -81,15 +87,12 @@ class ExportedSystem:
 
 
 def check_exportable(scenario: Scenario, kind: str) -> None:
-    """Refuse what the exported system cannot reproduce (yet): sampling anomalies, an unknown controller kind."""
+    """Refuse what the exported system cannot reproduce: sampling jitter (``anomalies.jitter_s``, which no
+    fixed-step system holds exactly), an unknown controller kind."""
     if kind not in _KIND_IDENT:
         raise CosimError(f"controller kind must be one of {sorted(_KIND_IDENT)}, got {kind!r}")
     if scenario.anomalies.any:
-        raise CosimError(
-            f"{scenario.source}: the scenario has sampling anomalies ([anomalies]), which only our master injects "
-            "(between the plant and the controller); the exported FMU system has no sampling-channel FMU yet, so "
-            "it cannot reproduce them: remove them to export"
-        )
+        channel_table(scenario)  # refuses jitter by name
 
 
 def _build_controller_fmu(scenario: Scenario, kind: str, out_dir: Path, weights=None) -> Path:
@@ -116,7 +119,7 @@ def export_system(
     Parameters
     ----------
     scenario : Scenario
-        Without sampling anomalies (:func:`check_exportable`).
+        Without sampling jitter (:func:`check_exportable`).
     kind : str
         "pid", "mpc", "cascade" or "fusion".
     out : path
@@ -159,7 +162,11 @@ def export_system(
                 os.replace(built, ctrl)
         setpoints = stage.path(SETPOINT_FMU_NAME)
         build_setpoint_fmu(scenario, folder)
-        spec = system_spec(scenario, kind, plant, ctrl, setpoints)
+        channel = None
+        if scenario.anomalies.any:
+            channel = stage.path(CHANNEL_FMU_NAME)
+            build_channel_fmu(scenario, folder)
+        spec = system_spec(scenario, kind, plant, ctrl, setpoints, channel)
         stage.path(OSP_FILE).write_bytes(osp_document(spec))
         stage.path(EVENTS_FILE).write_bytes(events_document(spec))
         write_ssp(spec, folder, stage.path(f"{spec.name}.ssp"), _units())
@@ -169,6 +176,7 @@ def export_system(
             "scenario_file": Path(scenario.source).name,
             "controller": kind,
             "te_s": spec.te_s,
+            "comm_step_s": spec.comm_step_s,
             "stop_s": spec.stop_s,
             "n_layers": spec.n_layers,
             "n_parameter_events": len(spec.events),

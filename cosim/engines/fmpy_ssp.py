@@ -16,7 +16,11 @@ passes outputs to inputs. What it does not do, and what that means here:
   openings are 0 whatever the controller's initial output. libcosim and Ecos pass the initial outputs to the
   inputs during initialisation. This start-up difference decays with the closed loop (see ``docs/FMI.md`` for
   how fast); after it the flows agree with the other engines and our master with ``io_delay_samples = 1``.
-* Its time is accumulated (``time += step_size``); with te = 1 s that is exact.
+* Its time is accumulated (``time += step_size``); with te = 1 s (and te/2 with a sampling channel) that is
+  exact.
+* With a sampling channel the system steps twice per te (its communication step): the plant's values are read
+  at its step from t_k, the channel's outputs after that step, the controller's inputs and outputs at and after
+  its step from t_k + te/2, in which it runs sample k.
 """
 
 from __future__ import annotations
@@ -33,8 +37,8 @@ from ..scenario import Scenario
 from .engine import Engine, EngineRun
 from .export import ExportedSystem
 from .osp_writer import read_events
-from .record import recorded_signals
-from .system import CONTROLLER, PLANT, SETPOINTS
+from .record import channel_signals, recorded_signals
+from .system import CHANNEL, CONTROLLER, PLANT, SETPOINTS
 
 __all__ = ["ENGINE", "NAME", "run_fmpy_ssp", "version"]
 
@@ -80,7 +84,7 @@ def run_fmpy_ssp(
     from fmpy.ssp.ssd import read_ssd
 
     spec = system.spec
-    n, n_steps, te = spec.n_layers, scenario.n_steps, spec.te_s
+    n, n_steps, te, h_comm, m = spec.n_layers, scenario.n_steps, spec.te_s, spec.comm_step_s, spec.steps_per_sample
     internal, disturbed, plant_outputs = recorded_signals(spec, scenario)
     # per component: (column, variable) read before its step from t_k, and after it
     before = {
@@ -96,7 +100,10 @@ def run_fmpy_ssp(
         PLANT: [(f"par.{p}", p) for p in disturbed],
         CONTROLLER: [(f"u_cmd[{i + 1}]", f"u[{i + 1}]") for i in range(n)]
         + [(f"ctrl.{key}", name) for name, key in internal],
+        CHANNEL: [(col, name) for col, name in channel_signals(spec)],
     }
+    # the sub-step of sample k at which each component's values are read: the controller's is the last
+    phase_of = {CONTROLLER: m - 1}
     try:
         ssd = read_ssd(str(system.ssp))
     except Exception as exc:  # fmpy raises plain exceptions (schema errors among them)
@@ -108,9 +115,13 @@ def run_fmpy_ssp(
     pending = list(events)
 
     def step(component, t, h):
-        k = round(t / te)
-        if not math.isclose(t, k * te, rel_tol=0.0, abs_tol=1e-9 * max(1.0, abs(t))) or k >= n_steps:
-            raise CosimError(f"fmpy's SSP master stepped from t = {t!r}, not a sampling instant of the run")
+        j = round(t / h_comm)
+        if not math.isclose(t, j * h_comm, rel_tol=0.0, abs_tol=1e-9 * max(1.0, abs(t))) or j >= n_steps * m:
+            raise CosimError(f"fmpy's SSP master stepped from t = {t!r}, not a communication point of the run")
+        k, phase = divmod(j, m)
+        if phase != phase_of.get(component.name, 0):
+            original(component, t, h)
+            return
         if component.name == PLANT:
             if k % 100 == 0:
                 interrupt_point()
@@ -132,7 +143,11 @@ def run_fmpy_ssp(
     fmpy_ssp.do_step = step
     try:
         fmpy_ssp.simulate_ssp(
-            str(system.ssp), start_time=0.0, stop_time=spec.stop_s - te / 2, step_size=te, parameter_set=_bindings(ssd)
+            str(system.ssp),
+            start_time=0.0,
+            stop_time=spec.stop_s - h_comm / 2,
+            step_size=h_comm,
+            parameter_set=_bindings(ssd),
         )
     except CosimError:
         raise

@@ -13,7 +13,10 @@ A scenario event due at t_k is applied when the step from t_k begins. That is ou
 
 The time-series observer samples after initialisation (step 0) and after every step. An output's sample at step
 k is its value at t_k; an input's sample at step k + 1 is the value it had during the step from t_k (observed
-before the exchange that follows the step).
+before the exchange that follows the step). With a sampling channel the system steps m = 2 times per te
+(:attr:`~cosim.engines.system.SystemSpec.comm_step_s`): sample k's instant t_k is step m k, the plant's inputs
+during [t_k, t_k + te/2) are observed at step m k + 1 and so are the channel's outputs (sample k's measurement
+and anomalies), the controller's inputs and outputs of sample k (run in the second half-step) at step m k + m.
 """
 
 from __future__ import annotations
@@ -28,8 +31,8 @@ from ..interrupts import interrupt_point
 from ..scenario import Scenario
 from .engine import Engine, EngineRun
 from .export import ExportedSystem
-from .record import recorded_signals
-from .system import CONTROLLER, PLANT, SETPOINTS
+from .record import channel_signals, recorded_signals
+from .system import CHANNEL, CONTROLLER, PLANT, SETPOINTS
 
 __all__ = ["ENGINE", "NAME", "run_libcosim", "version"]
 
@@ -48,6 +51,12 @@ def _check(ok, what: str) -> None:
         from libcosimpy.CosimExecution import get_last_error_message
 
         raise CosimError(f"libcosim: {what} failed: {get_last_error_message()}")
+
+
+def _strided(observer, slave: int, ref: int, first: int, count: int, stride: int) -> np.ndarray:
+    """The observed values of one real variable at steps first, first + stride, .. (``count`` of them)."""
+    values = _samples(observer, slave, ref, first, (count - 1) * stride + 1)
+    return values[::stride]
 
 
 def _samples(observer, slave: int, ref: int, first: int, count: int) -> np.ndarray:
@@ -81,7 +90,7 @@ def run_libcosim(
 
     log_output_level(CosimLogLevel.ERROR)
     spec = system.spec
-    n, n_steps = spec.n_layers, scenario.n_steps
+    n, n_steps, m = spec.n_layers, scenario.n_steps, spec.steps_per_sample
     try:
         ex = CosimExecution.from_osp_config_file(str(system.osp))
     except AssertionError as exc:  # libcosimpy reports a failed creation with assert
@@ -92,21 +101,25 @@ def run_libcosim(
         manager = CosimManipulator.create_scenario_manager()
         _check(ex.add_manipulator(manager), "adding the scenario manager")
         _check(ex.load_scenario(manager, str(system.events)), f"loading the scenario {system.events.name}")
-    index = {name: ex.slave_index_from_instance_name(name) for name in (PLANT, CONTROLLER, SETPOINTS)}
+    channel = channel_signals(spec)
+    names = (PLANT, CONTROLLER, SETPOINTS, *((CHANNEL,) if channel else ()))
+    index = {name: ex.slave_index_from_instance_name(name) for name in names}
     if None in index.values():
         raise CosimError(f"libcosim: {system.osp.name} lacks a simulator of {sorted(index)}")
     refs = {name: {v.name.decode(): v.reference for v in ex.slave_variables(idx)} for name, idx in index.items()}
     internal, disturbed, plant_outputs = recorded_signals(spec, scenario)
-    # (column, component, variable, first observed step): outputs at t_k are step k, inputs and what the
-    # controller computed in the step from t_k are step k + 1
+    # (column, component, variable, first observed step), every m steps: outputs at t_k are step m k, the
+    # plant's inputs and the channel's outputs of the step from t_k are step m k + 1, the controller's inputs
+    # and what it computed in the step that runs sample k are step m k + m (m = 1: both k + 1)
     wanted = [(f"r[{i + 1}]", SETPOINTS, f"r[{i + 1}]", 0) for i in range(n)]
     wanted += [(name, PLANT, name, 0) for name in plant_outputs]
     wanted += [(f"u[{i + 1}]", PLANT, f"beta[{i + 1}]", 1) for i in range(n)]
-    wanted += [(f"y_meas[{i + 1}]", CONTROLLER, f"y[{i + 1}]", 1) for i in range(n)]
+    wanted += [(f"y_meas[{i + 1}]", CONTROLLER, f"y[{i + 1}]", m) for i in range(n)]
     wanted += [("beta0", PLANT, "beta0", 1)] if scenario.ground_valve_changes else []
     wanted += [(f"par.{p}", PLANT, p, 1) for p in disturbed]
-    wanted += [(f"u_cmd[{i + 1}]", CONTROLLER, f"u[{i + 1}]", 1) for i in range(n)]
-    wanted += [(f"ctrl.{key}", CONTROLLER, name, 1) for name, key in internal]
+    wanted += [(f"u_cmd[{i + 1}]", CONTROLLER, f"u[{i + 1}]", m) for i in range(n)]
+    wanted += [(f"ctrl.{key}", CONTROLLER, name, m) for name, key in internal]
+    wanted += [(col, CHANNEL, name, 1) for col, name in channel]
     for _, comp, var, _ in wanted:
         if var not in refs[comp]:
             raise CosimError(f"libcosim: simulator {comp} has no variable {var}")
@@ -116,14 +129,14 @@ def run_libcosim(
     while done < n_steps:
         interrupt_point()
         k = min(_CHUNK, n_steps - done)
-        _check(ex.step(k), f"stepping from t = {done * spec.te_s:g} s")
+        _check(ex.step(k * m), f"stepping from t = {done * spec.te_s:g} s")
         done += k
         if progress is not None:
             progress(done)
     wall = time.perf_counter() - t_wall
     data = {"time": np.arange(n_steps) * spec.te_s}
     for column, comp, var, first in wanted:
-        data[column] = _samples(observer, index[comp], refs[comp][var], first, n_steps)
+        data[column] = _strided(observer, index[comp], refs[comp][var], first, n_steps, m)
     ex.stop()
     return data, wall, [key for _, key in internal]
 

@@ -3,8 +3,8 @@
 ``OspSystemStructure.xml`` (Open Simulation Platform system structure, version 0.1) names the three FMUs by
 file (next to it), sets the start value of every parameter and initial input (``InitialValues``) and connects
 outputs to inputs (``VariableConnection``, source first); ``BaseStepSize`` and every simulator's ``stepSize``
-are te, ``EndTime`` the scenario's duration, the algorithm ``fixedStep``. libcosim (``cosim run``, Vico,
-libcosimpy's ``CosimExecution.from_osp_config_file``) opens it as it is.
+are the communication step (te; te/2 with a sampling channel), ``EndTime`` the scenario's duration, the
+algorithm ``fixedStep``. libcosim (``cosim run``, Vico, libcosimpy's ``CosimExecution.from_osp_config_file``) opens it as it is.
 
 The disturbances change tunable plant parameters, which no FMI connection can drive: they are written as a
 libcosim scenario file (``disturbances.json``: one ``override`` event per parameter change, at the sampling
@@ -41,11 +41,11 @@ def osp_document(spec: SystemSpec) -> bytes:
     root = ET.Element("OspSystemStructure", {"xmlns": OSP_NAMESPACE, "version": "0.1"})
     ET.SubElement(root, "StartTime").text = _num(spec.start_s)
     ET.SubElement(root, "EndTime").text = _num(spec.stop_s)
-    ET.SubElement(root, "BaseStepSize").text = _num(spec.te_s)
+    ET.SubElement(root, "BaseStepSize").text = _num(spec.comm_step_s)
     ET.SubElement(root, "Algorithm").text = "fixedStep"
     sims = ET.SubElement(root, "Simulators")
     for c in spec.components:
-        sim = ET.SubElement(sims, "Simulator", {"name": c.name, "source": c.fmu, "stepSize": _num(spec.te_s)})
+        sim = ET.SubElement(sims, "Simulator", {"name": c.name, "source": c.fmu, "stepSize": _num(spec.comm_step_s)})
         if c.start_values:
             iv = ET.SubElement(sim, "InitialValues")
             for name, value in c.start_values:

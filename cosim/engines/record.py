@@ -12,7 +12,11 @@ Every engine records, for each sample k (t_k = k te, k = 0 .. n - 1):
   from the inputs at t_k (``ctrl.<key>``, named as our master names them,
   :func:`cosim.plant.controller_output_columns`).
 
-The anomaly columns are those of a run without anomalies (the exported systems have none). The wave-code
+With a sampling channel (a scenario with anomalies, :mod:`cosim.engines.channel_fmu`) the system steps at te/2:
+the values above are read at the same instants (outputs at t_k, inputs during [t_k, t_k + te/2), the
+controller's ``y[i]`` during the half-step in which it runs sample k and its outputs after it), and the anomaly
+columns ``anom.*`` are the channel's outputs after its step from t_k (:func:`channel_signals`; ``anom.jitter_s``
+is 0: jitter is not exported). Without a channel they are those of a run without anomalies. The wave-code
 sensors' columns (``wh.*``, ``dh.*``: what the wellhead recorder and the downhole gauge measured, with their
 seeded noise) are computed from the recorded plant outputs as our master computes them from its own. A fixed-step master
 hands a command to the plant one step later, so these runs have ``io_delay_samples = 1``.
@@ -31,9 +35,10 @@ from ..exceptions import CosimError
 from ..plant import controller_output_columns, output_names
 from ..scenario import Scenario
 from ..wavecode.sensors import SensorRecorder
-from .system import CONTROLLER, PLANT, SystemSpec
+from .channel_slave import FLAG_OUTPUTS
+from .system import CHANNEL, CONTROLLER, PLANT, SystemSpec
 
-__all__ = ["engine_table", "recorded_names", "recorded_signals"]
+__all__ = ["channel_signals", "engine_table", "recorded_names", "recorded_signals"]
 
 
 def recorded_signals(spec: SystemSpec, scenario: Scenario) -> tuple[list[tuple[str, str]], list[str], list[str]]:
@@ -45,6 +50,14 @@ def recorded_signals(spec: SystemSpec, scenario: Scenario) -> tuple[list[tuple[s
     disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
     plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
     return internal, disturbed, plant_outputs
+
+
+def channel_signals(spec: SystemSpec) -> list[tuple[str, str]]:
+    """(column, channel output) of the anomaly columns an engine records, empty without a channel."""
+    if CHANNEL not in {c.name for c in spec.components}:
+        return []
+    pairs = [(f"anom.{name}", name) for name in FLAG_OUTPUTS]
+    return pairs + [(f"anom.noise[{i + 1}]", f"noise[{i + 1}]") for i in range(spec.n_layers)]
 
 
 def recorded_names(scenario: Scenario, internal_keys: Sequence[str]) -> list[str]:
@@ -71,6 +84,13 @@ def engine_table(scenario: Scenario, data: Mapping[str, np.ndarray], internal_ke
     inj = AnomalyInjector(scenario.anomalies, scenario.n_layers, scenario.te_s, n_steps, scenario.seed)
     q = table[[f"q[{i + 1}]" for i in range(scenario.n_layers)]].to_numpy()
     anomalies = pd.DataFrame.from_records([inj.measure(k, q[k])[1] for k in range(n_steps)])
+    recorded = [c for c in anomalies.columns if c in data]
+    if recorded:  # the channel's own outputs (a system with a sampling channel)
+        bad = [c for c in recorded if np.shape(data[c]) != (n_steps,)]
+        if bad:
+            raise CosimError(f"the engine recorded {n_steps} samples expected, got other lengths for {bad}")
+        for c in recorded:
+            anomalies[c] = np.asarray(data[c], dtype=float)
     parts = [table, anomalies]
     outs = output_names(scenario.n_layers)
     sensors = SensorRecorder.for_scenario(scenario, n_steps, outs)

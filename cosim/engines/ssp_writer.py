@@ -5,12 +5,12 @@ The archive ``<name>.ssp`` is a zip holding
 * ``SystemStructure.ssd``: one system ``<name>`` with the three components (``source="resources/<fmu>"``), their
   connectors (every output and every connected input, typed ``ssc:Real`` with its FMI unit), one inline
   parameter binding per component (an ``ssv:ParameterSet`` named ``scenario`` with every start value of the
-  system), the connections and a ``DefaultExperiment`` from 0 to the scenario's duration; the step size te
-  (which SSP 1.0 does not standardise) is in two annotations of the system, the OpenModelica one first
-  (``oms:FixedStepMaster``, master ``oms-ma``: OMSimulator reads the system type, a weakly coupled system with a
-  fixed-step master, from the first ``org.openmodelica`` annotation and cannot open the archive without it) and
-  the OSP one libcosim reads (``osp:FixedStepMaster``);
-* ``resources/``: the three FMUs and ``disturbances.json`` (the parameter events, in the libcosim scenario
+  system), the connections and a ``DefaultExperiment`` from 0 to the scenario's duration; the communication
+  step (te; te/2 with a sampling channel; SSP 1.0 does not standardise it) is in two annotations of the system,
+  the OpenModelica one first (``oms:FixedStepMaster``, master ``oms-ma``: OMSimulator reads the system type, a
+  weakly coupled system with a fixed-step master, from the first ``org.openmodelica`` annotation and cannot
+  open the archive without it) and the OSP one libcosim reads (``osp:FixedStepMaster``);
+* ``resources/``: the FMUs (three, four with a sampling channel) and ``disturbances.json`` (the parameter events, in the libcosim scenario
   format of :mod:`cosim.engines.osp_writer`).
 
 The standard's namespace prefixes ``ssd``, ``ssc``, ``ssv`` are used as the standard writes them (some readers,
@@ -104,10 +104,10 @@ def ssd_document(spec: SystemSpec, units: dict[str, dict[str, float]] | None = N
     annotations = ET.SubElement(system, _q("ssd", "Annotations"))
     oms = ET.SubElement(annotations, _q("ssc", "Annotation"), {"type": ANNOTATION_TYPES[0], "xmlns:oms": _NS["oms"]})
     oms_info = ET.SubElement(ET.SubElement(oms, _q("oms", "Annotations")), _q("oms", "SimulationInformation"))
-    ET.SubElement(oms_info, _q("oms", "FixedStepMaster"), {"description": "oms-ma", "stepSize": _num(spec.te_s)})
+    ET.SubElement(oms_info, _q("oms", "FixedStepMaster"), {"description": "oms-ma", "stepSize": _num(spec.comm_step_s)})
     osp = ET.SubElement(annotations, _q("ssc", "Annotation"), {"type": ANNOTATION_TYPES[1], "xmlns:osp": _NS["osp"]})
     info = ET.SubElement(osp, _q("osp", "SimulationInformation"))
-    fixed_step = {"description": "FixedStepAlgorithm", "stepSize": _num(spec.te_s)}
+    fixed_step = {"description": "FixedStepAlgorithm", "stepSize": _num(spec.comm_step_s)}
     ET.SubElement(info, _q("osp", "FixedStepMaster"), fixed_step)
     if used_units:
         units_el = ET.SubElement(root, _q("ssd", "Units"))

@@ -17,7 +17,13 @@ archive (:mod:`cosim.engines.ssp_writer`), so both files describe the same syste
 * the step size te, the start time 0 and the stop time (the scenario's duration);
 * the disturbances as parameter events ``(t_k, well, parameter, value)`` at the sampling instants, the very
   changes our master makes (:class:`cosim.master.DisturbanceSchedule`): a tunable parameter is not an FMI input,
-  so no connection can drive it, and each master applies these events its own way.
+  so no connection can drive it, and each master applies these events its own way;
+* with sampling anomalies (``[anomalies]``): ``channel``, the sampling channel ``WaterfloodChannel.fmu``
+  (:mod:`cosim.engines.channel_fmu`) between the plant and the controller, ``well.q[i] -> channel.q_in[i]`` and
+  ``channel.y[i] -> controller.y[i]`` instead of ``well.q[i] -> controller.y[i]``; the communication step
+  (:attr:`SystemSpec.comm_step_s`) is then te/2 and the controller's ``sample_tolerance`` 0.5, so that the
+  channel measures sample k in the step [t_k, t_k + te/2) and the controller runs it in [t_k + te/2, t_k+1):
+  our master at ``io_delay_samples = 1`` (docs/FMI.md, "The sampling channel").
 """
 
 from __future__ import annotations
@@ -31,6 +37,8 @@ from ..plant import output_names, plant_parameters
 from ..scenario import Scenario
 
 __all__ = [
+    "CHANNEL",
+    "CHANNEL_SAMPLE_TOLERANCE",
     "CONTROLLER",
     "PLANT",
     "SETPOINTS",
@@ -45,6 +53,10 @@ __all__ = [
 
 #: instance names of the three components
 PLANT, CONTROLLER, SETPOINTS = "well", "controller", "setpoints"
+#: instance name of the sampling channel (systems of scenarios with anomalies)
+CHANNEL = "channel"
+#: the controller's ``sample_tolerance`` in a system with a channel: sample k runs in the second half-step
+CHANNEL_SAMPLE_TOLERANCE = 0.5
 
 
 @dataclass(frozen=True)
@@ -104,6 +116,20 @@ class SystemSpec:
     connections: tuple[Connection, ...]
     events: tuple[ParameterEvent, ...]
     start_s: float = 0.0
+    comm_step_s: float = 0.0
+    """The communication step of the master, s (0: te); te divided by a whole number of steps."""
+
+    def __post_init__(self) -> None:
+        if self.comm_step_s == 0.0:
+            object.__setattr__(self, "comm_step_s", self.te_s)
+        m = self.te_s / self.comm_step_s
+        if not (self.comm_step_s > 0 and abs(m - round(m)) < 1e-9 and round(m) >= 1):
+            raise CosimError(f"comm_step_s must be te_s / m for a whole m >= 1, got {self.comm_step_s!r} (te {self.te_s!r})")
+
+    @property
+    def steps_per_sample(self) -> int:
+        """Communication steps per sampling period te."""
+        return round(self.te_s / self.comm_step_s)
 
     def component(self, name: str) -> Component:
         for c in self.components:
@@ -143,8 +169,16 @@ def _unit(v) -> str | None:
     return getattr(dt, "unit", None) if dt is not None else None
 
 
-def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: Path, setpoint_fmu: Path) -> SystemSpec:
-    """The closed loop of ``scenario`` with the controller FMU of ``kind`` (files as named here)."""
+def system_spec(
+    scenario: Scenario,
+    kind: str,
+    plant_fmu: Path,
+    controller_fmu: Path,
+    setpoint_fmu: Path,
+    channel_fmu: Path | None = None,
+) -> SystemSpec:
+    """The closed loop of ``scenario`` with the controller FMU of ``kind`` (files as named here), and the
+    sampling channel FMU between plant and controller when ``channel_fmu`` is given."""
     n = scenario.n_layers
     te = scenario.te_s
     plant_md = _fmu_variables(plant_fmu)
@@ -184,6 +218,12 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
         for v in ctrl_md.modelVariables
         if v.causality == "parameter" and v.type in ("Real", "Integer") and v.start is not None
     )
+    if channel_fmu is not None:  # sample k runs in the second half of [t_k, t_k+1), from the channel's output
+        if "sample_tolerance" not in dict(ctrl_starts):
+            raise CosimError(f"the controller FMU {controller_fmu.name} has no parameter sample_tolerance")
+        ctrl_starts = tuple(
+            (name, CHANNEL_SAMPLE_TOLERANCE if name == "sample_tolerance" else v) for name, v in ctrl_starts
+        )
     controller = Component(CONTROLLER, controller_fmu.name, tuple(ctrl_connectors), ctrl_starts)
     setpoints = Component(
         SETPOINTS,
@@ -191,9 +231,21 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
         tuple(Connector(v.name, "output", _unit(v)) for v in sp_md.modelVariables if v.causality == "output"),
         (),
     )
+    components = [plant, controller, setpoints]
+    if channel_fmu is not None:
+        ch_md = _fmu_variables(channel_fmu)
+        ch_connectors = [Connector(v.name, "input", _unit(v)) for v in ch_md.modelVariables if v.causality == "input"]
+        ch_connectors += [Connector(v.name, "output", _unit(v)) for v in ch_md.modelVariables if v.causality == "output"]
+        if [c.name for c in ch_connectors if c.causality == "input"] != [f"q_in[{i + 1}]" for i in range(n)]:
+            raise CosimError(f"the channel FMU {channel_fmu.name} must have the inputs q_in[1..{n}]")
+        components.append(Component(CHANNEL, channel_fmu.name, tuple(ch_connectors), ()))
     connections = []
     for i in range(1, n + 1):
-        connections.append(Connection(PLANT, f"q[{i}]", CONTROLLER, f"y[{i}]"))
+        if channel_fmu is not None:
+            connections.append(Connection(PLANT, f"q[{i}]", CHANNEL, f"q_in[{i}]"))
+            connections.append(Connection(CHANNEL, f"y[{i}]", CONTROLLER, f"y[{i}]"))
+        else:
+            connections.append(Connection(PLANT, f"q[{i}]", CONTROLLER, f"y[{i}]"))
         connections.append(Connection(CONTROLLER, f"u[{i}]", PLANT, f"beta[{i}]"))
         connections.append(Connection(SETPOINTS, f"r[{i}]", CONTROLLER, f"r[{i}]"))
     if scenario.ground_valve_changes:  # a constant opening stays a start value (see the module docstring)
@@ -204,7 +256,8 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
         te_s=te,
         stop_s=scenario.duration_s,
         n_layers=n,
-        components=(plant, controller, setpoints),
+        components=tuple(components),
         connections=tuple(connections),
         events=parameter_events(scenario, params),
+        comm_step_s=te / 2.0 if channel_fmu is not None else te,
     )
