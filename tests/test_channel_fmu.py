@@ -1,0 +1,227 @@
+"""The sampling-channel FMU (``WaterfloodChannel.fmu``) driven directly in fmpy against our master's
+:class:`cosim.anomalies.AnomalyInjector`, sample by sample; its boundary and its state; and the exported systems of
+the anomaly scenarios in libcosim and Ecos against our master at ``io_delay_samples = 1``."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import zipfile
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+
+from cosim.anomalies import AnomalyInjector
+from cosim.engines import check_exportable, engine_available, export_system, run_exported
+from cosim.engines.channel_fmu import CHANNEL_FMU_NAME, build_channel_fmu, channel_table
+from cosim.engines.channel_slave import DATA_FILE, check_table
+from cosim.engines.system import CHANNEL, CONTROLLER, PLANT
+from cosim.exceptions import CosimError
+from cosim.master import run_scenario
+from cosim.scenario import Outage, load_scenario
+from tests.conftest import FmuRun
+
+pytestmark = [pytest.mark.fmu]
+
+Q = ["q[1]", "q[2]", "q[3]"]
+#: every kind of anomaly but jitter, seeded, short: a delay line, drops, bursts, two outages, noise, quantisation
+_EVERY_KIND = dict(
+    jitter_s=0.0,
+    drop_probability=0.2,
+    burst_probability=0.05,
+    burst_length=3,
+    outages=(Outage(t_s=10.0, duration_s=4.0), Outage(t_s=31.0, duration_s=2.0)),
+    delay_samples=2,
+    noise_std=(0.02, 0.0, 0.05),
+    quantization=0.01,
+)
+
+
+def _variant(name: str = "paper_poor_sampling", duration_s: float = 60.0, **anomalies):
+    sc = load_scenario(name)
+    a = dataclasses.replace(sc.anomalies, **(anomalies or _EVERY_KIND))
+    return sc.replace(anomalies=a, disturbances=(), duration_s=duration_s)
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return _variant()
+
+
+@pytest.fixture(scope="module")
+def channel(scenario, shared_build):
+    return shared_build("channel-fmu-every-kind", lambda folder: build_channel_fmu(scenario, folder))
+
+
+def _flows(k: int) -> list[float]:
+    """Made-up true flows of sample k (m3/h), different in every sample."""
+    return [1.0 + 0.37 * np.sin(0.3 * k), 2.0 + 0.011 * k, 3.0 - 0.5 * np.cos(0.7 * k)]
+
+
+def _channel_outputs(run: FmuRun, n: int = 3) -> tuple[list[float], dict[str, float]]:
+    y = run.get(*(f"y[{i + 1}]" for i in range(n)))
+    names = ["dropped", "outage", "held", "delay_samples", *(f"noise[{i + 1}]" for i in range(n))]
+    return y, dict(zip([f"anom.{x}" for x in names], run.get(*names), strict=True))
+
+
+def test_every_sample_equals_the_injector(scenario, channel):
+    """Stepped at te/2, the channel hands out the injector's measurement of sample k after its step from t_k."""
+    te, n_steps = scenario.te_s, scenario.n_steps
+    inj = AnomalyInjector(scenario.anomalies, 3, te, n_steps, scenario.seed)
+    run = FmuRun(channel)
+    try:
+        assert run.get("y[1]", "sample") == [0.0, -1.0]
+        seen = {"held": 0, "dropped": 0, "outage": 0}
+        for k in range(n_steps):
+            run.set(**{f"q_in[{i + 1}]": q for i, q in enumerate(_flows(k))})
+            y_ref, info = inj.measure(k, np.array(_flows(k)))
+            assert run.step(k * te, te / 2) == 0
+            y, anom = _channel_outputs(run)
+            assert y == y_ref.tolist(), k  # bit for bit
+            assert anom == {key: info[key] for key in anom}, k
+            assert run.get("sample") == [float(k)]
+            run.set(**{f"q_in[{i + 1}]": 99.0 for i in range(3)})  # no sample in the second half: outputs hold
+            assert run.step(k * te + te / 2, te / 2) == 0
+            assert _channel_outputs(run)[0] == y
+            for key in seen:
+                seen[key] += int(info[f"anom.{key}"])
+        assert all(v > 0 for v in seen.values()), seen  # every kind of loss happened
+    finally:
+        run.close()
+
+
+def test_initial_output_is_the_true_flow_and_whole_steps_work(scenario, channel):
+    """In initialisation y is q_in; a step of te takes one sample, one of 3 te takes three (from the same inputs)."""
+    inj = AnomalyInjector(scenario.anomalies, 3, scenario.te_s, scenario.n_steps, scenario.seed)
+    run = FmuRun(channel, parameters={"q_in[1]": 1.5, "q_in[2]": 2.5, "q_in[3]": 3.5})
+    try:
+        assert run.get("y[1]", "y[2]", "y[3]") == [1.5, 2.5, 3.5]
+        assert run.step(0.0, 1.0) == 0
+        assert run.get("y[1]", "y[2]", "y[3]") == inj.measure(0, np.array([1.5, 2.5, 3.5]))[0].tolist()
+        assert run.step(1.0, 3.0) == 0
+        for k in (1, 2, 3):
+            y = inj.measure(k, np.array([1.5, 2.5, 3.5]))[0]
+        assert run.get("y[1]", "y[2]", "y[3]") == y.tolist() and run.get("sample") == [3.0]
+    finally:
+        run.close()
+
+
+def test_state_save_run_restore_run_is_bit_identical(scenario, channel):
+    from fmpy.fmi2 import FMU2Slave  # noqa: F401 - the FMU's state calls go through fmpy
+
+    run = FmuRun(channel)
+    try:
+        h = scenario.te_s / 2
+        for j in range(14):
+            run.set(**{f"q_in[{i + 1}]": q for i, q in enumerate(_flows(j))})
+            assert run.step(j * h, h) == 0
+        blob = run.fmu.serializeFMUstate(run.fmu.getFMUstate())
+        first = []
+        for j in range(14, 60):
+            run.set(**{f"q_in[{i + 1}]": q for i, q in enumerate(_flows(j))})
+            assert run.step(j * h, h) == 0
+            first.append(run.get("y[1]", "y[2]", "y[3]", "held", "sample"))
+        run.fmu.setFMUstate(run.fmu.deSerializeFMUstate(blob))
+        again = []
+        for j in range(14, 60):
+            run.set(**{f"q_in[{i + 1}]": q for i, q in enumerate(_flows(j))})
+            assert run.step(j * h, h) == 0
+            again.append(run.get("y[1]", "y[2]", "y[3]", "held", "sample"))
+        assert again == first
+        bad = bytearray(blob)
+        bad[-3] ^= 0xFF  # a corrupted state is refused, the instance keeps its own
+        run.fmu.setFMUstate(run.fmu.deSerializeFMUstate(bytes(bad)))
+        assert any("state refused" in m for _, m in run.logs)
+    finally:
+        run.close()
+
+
+def test_boundary_bad_inputs_and_out_of_order_calls(channel):
+    run = FmuRun(channel)
+    try:
+        run.set(**{"q_in[1]": float("nan")})
+        assert run.step(0.0, 0.5) == 2  # discarded, naming the variable
+        assert any("q_in[1]" in m and "finite" in m for _, m in run.logs)
+        run.set(**{"q_in[1]": 1.0})
+        assert run.step(0.0, 0.5) == 0
+        assert run.step(2.0, 0.5) == 2  # does not continue the previous step
+        assert run.step(0.5, -1.0) == 2
+        run.fmu.setReal([run.vr["y[1]"]], [3.0])  # an output
+        assert run.step(0.5, 0.5) == 2
+        assert any("y[1]" in m and "output" in m for _, m in run.logs)
+        assert run.step(0.5, 0.5) == 0
+    finally:
+        run.close()
+
+
+def test_model_description_dependencies_and_units(channel):
+    with zipfile.ZipFile(channel) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+        table = json.loads(z.read(f"resources/{DATA_FILE}"))
+    names = {str(i): sv.get("name") for i, sv in enumerate(root.iter("ScalarVariable"), start=1)}
+    initial = {names[u.get("index")]: u.get("dependencies") for u in root.find("ModelStructure/InitialUnknowns")}
+    outputs = {names[u.get("index")]: u.get("dependencies") for u in root.find("ModelStructure/Outputs")}
+    for i in (1, 2, 3):
+        assert names[initial[f"y[{i}]"]] == f"q_in[{i}]"
+        assert outputs[f"y[{i}]"] == ""
+    assert initial["held"] == "" and initial["noise[1]"] == ""
+    units = {sv.get("name"): sv.find("Real").get("unit") for sv in root.iter("ScalarVariable")}
+    assert units["q_in[1]"] == units["y[2]"] == units["noise[3]"] == "m3/h"
+    assert check_table(table)["seed"] == 13
+
+
+@pytest.mark.parametrize(
+    "edit,match",
+    [
+        (lambda t: t["anomalies"].update(jitter_s=0.1), "jitter_s must be 0"),
+        (lambda t: t["anomalies"].update(drop_probability=1.5), "drop_probability"),
+        (lambda t: t["anomalies"].update(noise_std=[0.1]), "noise_std"),
+        (lambda t: t["anomalies"].pop("quantization"), "exactly the keys"),
+        (lambda t: t.update(seed=-1), "seed"),
+        (lambda t: t.update(te_s=0.0), "te_s"),
+        (lambda t: t.update(format="x"), "format"),
+    ],
+)
+def test_settings_refused_by_name(scenario, edit, match):
+    table = channel_table(scenario)
+    check_table(table)
+    edit(table)
+    with pytest.raises(ValueError, match=match):
+        check_table(table)
+
+
+def test_jitter_alone_is_refused_by_name():
+    sc = load_scenario("paper_poor_sampling")
+    assert sc.anomalies.jitter_s > 0
+    with pytest.raises(CosimError, match="jitter_s = 0.3 s"):
+        check_exportable(sc, "pid")
+    check_exportable(_variant(), "pid")  # every other anomaly is exported
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("engine", ["libcosim", "ecos"])
+@pytest.mark.parametrize("kind", ["pid", "fusion"])
+def test_anomaly_scenario_in_engines_equals_our_master(engine, kind, tmp_path):
+    """paper_poor_sampling without jitter and disturbances, through its 20 s outage at 600 s (650 s): the
+    channel system at te/2 in libcosim and Ecos equals our master at io_delay_samples = 1 to 1e-9."""
+    why = engine_available(engine)
+    if why:
+        pytest.skip(why)
+    sc = load_scenario("paper_poor_sampling")
+    sc = sc.replace(anomalies=dataclasses.replace(sc.anomalies, jitter_s=0.0), disturbances=(), duration_s=650.0)
+    system = export_system(sc, kind, tmp_path / "system")
+    assert system.spec.comm_step_s == sc.te_s / 2
+    assert (system.folder / CHANNEL_FMU_NAME).is_file()
+    manifest = json.loads((system.folder / "waterflood_system.json").read_text())
+    assert manifest["components"][CHANNEL] == CHANNEL_FMU_NAME and manifest["comm_step_s"] == 0.5
+    conns = {(c.start_component, c.start, c.end_component, c.end) for c in system.spec.connections}
+    assert (PLANT, "q[1]", CHANNEL, "q_in[1]") in conns and (CHANNEL, "y[1]", CONTROLLER, "y[1]") in conns
+    assert dict(system.spec.component(CONTROLLER).start_values)["sample_tolerance"] == 0.5
+    ours = run_scenario(sc, [kind], fmu=None, io_delay_samples=1)[0].table
+    res = run_exported(sc, engine, system).table
+    for cols in (Q, ["y_meas[1]", "y_meas[2]", "y_meas[3]"], ["u[1]", "u[2]", "u[3]", "u_cmd[1]"]):
+        assert np.max(np.abs(res[cols].to_numpy() - ours[cols].to_numpy())) < 1e-9, cols
+    anom = [c for c in ours.columns if c.startswith("anom.")]
+    assert (res[anom].to_numpy() == ours[anom].to_numpy()).all()
+    assert ours["anom.held"].sum() > 20  # the outage and the drops were in the run
