@@ -54,7 +54,9 @@ class AnomalyDraws:
     """Sensor noise, (n, layers), m^3/h."""
 
 
-def draw_anomalies(a: AnomalySettings, n_layers: int, te: float, n_steps: int, seed: int, t0: float = 0.0) -> AnomalyDraws:
+def draw_anomalies(
+    a: AnomalySettings, n_layers: int, te: float, n_steps: int, seed: int, t0: float = 0.0
+) -> AnomalyDraws:
     """The draws of a run of ``n_steps`` samples every ``te`` s from ``t0``, from ``seed``."""
     ss = np.random.SeedSequence(seed)
     r_jit, r_drop, r_burst, r_noise = (np.random.default_rng(s) for s in ss.spawn(4))

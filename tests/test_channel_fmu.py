@@ -194,7 +194,7 @@ def test_settings_refused_by_name(scenario, edit, match):
 def test_jitter_alone_is_refused_by_name():
     sc = load_scenario("paper_poor_sampling")
     assert sc.anomalies.jitter_s > 0
-    with pytest.raises(CosimError, match="jitter_s = 0.3 s"):
+    with pytest.raises(CosimError, match=r"jitter_s = 0\.3 s"):
         check_exportable(sc, "pid")
     check_exportable(_variant(), "pid")  # every other anomaly is exported
 
@@ -225,3 +225,20 @@ def test_anomaly_scenario_in_engines_equals_our_master(engine, kind, tmp_path):
     anom = [c for c in ours.columns if c.startswith("anom.")]
     assert (res[anom].to_numpy() == ours[anom].to_numpy()).all()
     assert ours["anom.held"].sum() > 20  # the outage and the drops were in the run
+
+
+@pytest.mark.slow
+def test_exported_channel_system_is_statically_clean(tmp_path):
+    """The system with the channel: exact initial dependencies, finite values, the annotations at te/2, and no
+    loop at initialisation (the channel's y depends on q_in there, the plant's q not on its inputs)."""
+    from fmi_static import fmu_problems, osp_problems, ssp_problems
+
+    system = export_system(_variant(duration_s=20.0), "pid", tmp_path / "sys")
+    problems = ssp_problems(system.ssp, te_s=0.5)
+    problems += osp_problems(system.osp)
+    problems += [p for f in sorted(system.folder.glob("*.fmu")) for p in fmu_problems(f)]
+    assert problems == []
+    osp = ET.parse(system.osp).getroot()
+    ns = "{http://opensimulationplatform.com/MSMI/OSPSystemStructure}"
+    assert float(osp.find(f"{ns}BaseStepSize").text) == 0.5
+    assert {s.get("stepSize") for s in osp.iter(f"{ns}Simulator")} == {osp.find(f"{ns}BaseStepSize").text}

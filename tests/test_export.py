@@ -247,11 +247,11 @@ def test_a_constant_ground_valve_stays_a_start_value(exported):
 
 def test_what_cannot_be_exported(tmp_path):
     poor = load_scenario("paper_poor_sampling")
-    with pytest.raises(CosimError, match=r"sampling anomalies \(\[anomalies\]\), which only our master injects"):
+    with pytest.raises(CosimError, match=r"anomalies\.jitter_s = 0\.3 s: the sampling channel FMU samples on"):
         check_exportable(poor, "pid")
     with pytest.raises(CosimError, match="controller kind must be one of"):
         check_exportable(load_scenario("paper_flow_control"), "lqr")
-    with pytest.raises(CosimError, match="sampling anomalies"):
+    with pytest.raises(CosimError, match="jitter_s"):
         export_system(poor, "pid", tmp_path / "x")
     assert not (tmp_path / "x").exists()
 
@@ -270,7 +270,7 @@ def test_a_new_export_replaces_the_old_one(tmp_path):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["paper_poor_sampling", "--controller", "pid"], r"sampling anomalies"),
+        (["paper_poor_sampling", "--controller", "pid"], r"anomalies\.jitter_s = 0\.3 s"),
         (["paper_flow_control", "--controller", "pid", "--weights", "0.5,0.5,0.5"], r"--weights sets the fusion"),
         (["paper_flow_control", "--controller", "fusion", "--weights", "0.5,2,0.5"], r"--weights values must be in"),
         (["paper_flow_control", "--controller", "pid", "--duration", "10.5"], r"--duration must be a whole number"),

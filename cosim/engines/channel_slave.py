@@ -43,7 +43,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from fmu_plant.fmi import INITIALIZATION, INSTANTIATED, TIME_TOL, GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
+from fmu_plant.fmi import (
+    INITIALIZATION,
+    INSTANTIATED,
+    TIME_TOL,
+    GuardedSlave,
+    StateCodec,
+    StateFormatError,
+    finite_number,
+    guard_exit,
+)
 from fmu_plant.sampling import AnomalySettings, ChannelState, draw_anomalies
 
 __all__ = ["DATA_FILE", "DATA_FORMAT", "FLAG_OUTPUTS", "STATE_MAGIC", "WaterfloodChannel", "check_table", "read_table"]

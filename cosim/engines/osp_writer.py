@@ -4,7 +4,8 @@
 file (next to it), sets the start value of every parameter and initial input (``InitialValues``) and connects
 outputs to inputs (``VariableConnection``, source first); ``BaseStepSize`` and every simulator's ``stepSize``
 are the communication step (te; te/2 with a sampling channel), ``EndTime`` the scenario's duration, the
-algorithm ``fixedStep``. libcosim (``cosim run``, Vico, libcosimpy's ``CosimExecution.from_osp_config_file``) opens it as it is.
+algorithm ``fixedStep``. libcosim (``cosim run``, Vico, libcosimpy's ``CosimExecution.from_osp_config_file``)
+opens it as it is.
 
 The disturbances change tunable plant parameters, which no FMI connection can drive: they are written as a
 libcosim scenario file (``disturbances.json``: one ``override`` event per parameter change, at the sampling

@@ -10,8 +10,8 @@ The archive ``<name>.ssp`` is a zip holding
   the OpenModelica one first (``oms:FixedStepMaster``, master ``oms-ma``: OMSimulator reads the system type, a
   weakly coupled system with a fixed-step master, from the first ``org.openmodelica`` annotation and cannot
   open the archive without it) and the OSP one libcosim reads (``osp:FixedStepMaster``);
-* ``resources/``: the FMUs (three, four with a sampling channel) and ``disturbances.json`` (the parameter events, in the libcosim scenario
-  format of :mod:`cosim.engines.osp_writer`).
+* ``resources/``: the FMUs (three, four with a sampling channel) and ``disturbances.json`` (the parameter
+  events, in the libcosim scenario format of :mod:`cosim.engines.osp_writer`).
 
 The standard's namespace prefixes ``ssd``, ``ssc``, ``ssv`` are used as the standard writes them (some readers,
 Ecos among them, look elements up by these prefixed names). fmpy reads it with schema validation.

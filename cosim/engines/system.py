@@ -124,7 +124,9 @@ class SystemSpec:
             object.__setattr__(self, "comm_step_s", self.te_s)
         m = self.te_s / self.comm_step_s
         if not (self.comm_step_s > 0 and abs(m - round(m)) < 1e-9 and round(m) >= 1):
-            raise CosimError(f"comm_step_s must be te_s / m for a whole m >= 1, got {self.comm_step_s!r} (te {self.te_s!r})")
+            raise CosimError(
+                f"comm_step_s must be te_s / m for a whole m >= 1, got {self.comm_step_s!r} (te {self.te_s!r})"
+            )
 
     @property
     def steps_per_sample(self) -> int:
@@ -235,7 +237,9 @@ def system_spec(
     if channel_fmu is not None:
         ch_md = _fmu_variables(channel_fmu)
         ch_connectors = [Connector(v.name, "input", _unit(v)) for v in ch_md.modelVariables if v.causality == "input"]
-        ch_connectors += [Connector(v.name, "output", _unit(v)) for v in ch_md.modelVariables if v.causality == "output"]
+        ch_connectors += [
+            Connector(v.name, "output", _unit(v)) for v in ch_md.modelVariables if v.causality == "output"
+        ]
         if [c.name for c in ch_connectors if c.causality == "input"] != [f"q_in[{i + 1}]" for i in range(n)]:
             raise CosimError(f"the channel FMU {channel_fmu.name} must have the inputs q_in[1..{n}]")
         components.append(Component(CHANNEL, channel_fmu.name, tuple(ch_connectors), ()))
