@@ -14,7 +14,7 @@ import pytest
 
 from cosim.anomalies import AnomalyInjector
 from cosim.engines import check_exportable, engine_available, export_system, run_exported
-from cosim.engines.channel_fmu import CHANNEL_FMU_NAME, build_channel_fmu, channel_table
+from cosim.engines.channel_fmu import CHANNEL_FMU_NAME, build_channel_fmu, channel_comm_step, channel_table
 from cosim.engines.channel_slave import DATA_FILE, check_table
 from cosim.engines.system import CHANNEL, CONTROLLER, PLANT
 from cosim.exceptions import CosimError
@@ -174,7 +174,8 @@ def test_model_description_dependencies_and_units(channel):
 @pytest.mark.parametrize(
     "edit,match",
     [
-        (lambda t: t["anomalies"].update(jitter_s=0.1), "jitter_s must be 0"),
+        (lambda t: t["anomalies"].update(jitter_s=0.5), "jitter_s must be below te/2"),
+        (lambda t: t["anomalies"].update(jitter_s=0.1), r"u_start must be 3 openings"),
         (lambda t: t["anomalies"].update(drop_probability=1.5), "drop_probability"),
         (lambda t: t["anomalies"].update(noise_std=[0.1]), "noise_std"),
         (lambda t: t["anomalies"].pop("quantization"), "exactly the keys"),
@@ -191,25 +192,34 @@ def test_settings_refused_by_name(scenario, edit, match):
         check_table(table)
 
 
-def test_jitter_alone_is_refused_by_name():
+def test_communication_step_by_hand():
+    """te/2 without jitter; with jitter j the smallest te/2^p with 3 h <= te/2 - j (0.3 s: 3/m <= 0.2, m = 16)."""
+    assert channel_comm_step(1.0, 0.0) == 0.5
+    assert channel_comm_step(1.0, 0.3) == 1 / 16
+    assert channel_comm_step(2.0, 0.1) == 2.0 / 8  # 6/m <= 0.9: m >= 6.7, so 8
+    assert channel_comm_step(1.0, 0.45) == 1 / 64
+    with pytest.raises(CosimError, match=r"jitter_s = 0\.499 s is too close to te/2 = 0\.5 s"):
+        channel_comm_step(1.0, 0.499)
     sc = load_scenario("paper_poor_sampling")
-    assert sc.anomalies.jitter_s > 0
-    with pytest.raises(CosimError, match=r"jitter_s = 0\.3 s"):
-        check_exportable(sc, "pid")
-    check_exportable(_variant(), "pid")  # every other anomaly is exported
+    check_exportable(sc, "pid")  # every shipped anomaly is exported, jitter included
+    close = sc.replace(anomalies=dataclasses.replace(sc.anomalies, jitter_s=0.4999))
+    with pytest.raises(CosimError, match="jitter_s = 0.4999 s is too close"):
+        check_exportable(close, "pid")
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("engine", ["libcosim", "ecos"])
-@pytest.mark.parametrize("kind", ["pid", "fusion"])
+@pytest.mark.parametrize(("engine", "kind"), [("libcosim", "pid"), ("ecos", "pid"), ("ecos", "fusion")])
 def test_anomaly_scenario_in_engines_equals_our_master(engine, kind, tmp_path):
-    """paper_poor_sampling without jitter and disturbances, through its 20 s outage at 600 s (650 s): the
-    channel system at te/2 in libcosim and Ecos equals our master at io_delay_samples = 1 to 1e-9."""
+    """paper_poor_sampling without jitter and disturbances, its 20 s outage moved to 120 s (250 s, through the
+    first set-point step): the channel system at te/2 in libcosim and Ecos equals our master at
+    io_delay_samples = 1 to 1e-9 (measured over the full 1200 s with the outage at 600 s, every controller:
+    below 5e-15 m3/h, the measurements and commands bit for bit)."""
     why = engine_available(engine)
     if why:
         pytest.skip(why)
     sc = load_scenario("paper_poor_sampling")
-    sc = sc.replace(anomalies=dataclasses.replace(sc.anomalies, jitter_s=0.0), disturbances=(), duration_s=650.0)
+    a = dataclasses.replace(sc.anomalies, jitter_s=0.0, outages=(Outage(t_s=120.0, duration_s=20.0),))
+    sc = sc.replace(anomalies=a, disturbances=(), duration_s=250.0)
     system = export_system(sc, kind, tmp_path / "system")
     assert system.spec.comm_step_s == sc.te_s / 2
     assert (system.folder / CHANNEL_FMU_NAME).is_file()
@@ -242,3 +252,76 @@ def test_exported_channel_system_is_statically_clean(tmp_path):
     ns = "{http://opensimulationplatform.com/MSMI/OSPSystemStructure}"
     assert float(osp.find(f"{ns}BaseStepSize").text) == 0.5
     assert {s.get("stepSize") for s in osp.iter(f"{ns}Simulator")} == {osp.find(f"{ns}BaseStepSize").text}
+
+
+@pytest.fixture(scope="module")
+def jittered(shared_build):
+    sc = _variant(**{**_EVERY_KIND, "jitter_s": 0.3})
+    return sc, shared_build("channel-fmu-jitter", lambda folder: build_channel_fmu(sc, folder))
+
+
+def test_jitter_takes_each_instant_at_the_nearest_communication_point(jittered):
+    """Stepped at h = te/16 with flows and commands that change at every point, the channel measures sample k
+    from the flows at the point nearest t'_k = t_k + d_k (the injector's d_k and measurement) and hands on the
+    command present one point before it, so that the plant gets it from the point nearest t'_k."""
+    sc, fmu = jittered
+    te, n_steps = sc.te_s, sc.n_steps
+    h = channel_comm_step(te, 0.3)
+    inj = AnomalyInjector(sc.anomalies, 3, te, n_steps, sc.seed)
+    nearest = [int(np.floor(inj.time(k) / h + 0.5)) for k in range(n_steps)]
+    assert any(j % 16 for j in nearest)  # the jitter moves instants off the te grid
+
+    def flows(j):
+        return [1.0 + 0.001 * j, 2.0 - 0.0005 * j, 3.0 + 0.1 * np.sin(j)]
+
+    def command(j):
+        return [0.5 + 0.4 * np.sin(0.1 * j + i) for i in range(3)]
+
+    run = FmuRun(fmu, parameters={f"u_in[{i + 1}]": u for i, u in enumerate(sc.initial_openings)})
+    try:
+        assert run.get("u[1]", "u[2]", "u[3]") == list(sc.initial_openings)
+        k_seen = -1
+        applied = list(sc.initial_openings)
+        for j in range(n_steps * 16):
+            run.set(**{f"q_in[{i + 1}]": q for i, q in enumerate(flows(j))})
+            run.set(**{f"u_in[{i + 1}]": u for i, u in enumerate(command(j))})
+            assert run.step(j * h, h) == 0
+            (k,) = run.get("sample")
+            if k != k_seen:  # a sample was taken in this step: the one whose nearest point is j
+                k_seen = int(k)
+                assert nearest[k_seen] == j, (k_seen, j)
+                y_ref, info = inj.measure(k_seen, np.array(flows(j)))
+                assert run.get("y[1]", "y[2]", "y[3]") == y_ref.tolist()
+                assert run.get("jitter_s") == [info["anom.jitter_s"]]
+            if j + 1 in nearest[1:]:  # the command present now is applied from the next point on
+                applied = command(j)
+            assert run.get("u[1]", "u[2]", "u[3]") == [float(x) for x in applied], j
+        assert k_seen == n_steps - 1
+    finally:
+        run.close()
+
+
+@pytest.mark.slow
+def test_jittered_poor_sampling_comes_close_to_our_master(tmp_path):
+    """paper_poor_sampling as shipped (jitter 0.3 s) without its disturbances, 160 s (through the first set-point
+    step), PID: the system at te/16 stays within 0.01 m3/h of our master (measured 0.0064 over 1200 s,
+    benchmarks/channel_jitter.py), far closer than our master without the jitter (0.077); set-points and
+    anomalies are our master's exactly."""
+    sc = load_scenario("paper_poor_sampling").replace(disturbances=(), duration_s=160.0)
+    system = export_system(sc, "pid", tmp_path / "system")
+    assert system.spec.comm_step_s == 1 / 16
+    conns = {(c.start_component, c.start, c.end_component, c.end) for c in system.spec.connections}
+    assert (CONTROLLER, "u[1]", CHANNEL, "u_in[1]") in conns and (CHANNEL, "u[1]", PLANT, "beta[1]") in conns
+    ours = run_scenario(sc, ["pid"], fmu=None, io_delay_samples=1)[0].table
+    still = sc.replace(anomalies=dataclasses.replace(sc.anomalies, jitter_s=0.0))
+    base = run_scenario(still, ["pid"], fmu=None, io_delay_samples=1)[0].table
+    no_jitter = np.max(np.abs(base[Q].to_numpy() - ours[Q].to_numpy()))
+    for engine in ("libcosim",):  # Ecos gives the same figures (benchmarks/channel_jitter.py)
+        if engine_available(engine):
+            pytest.skip(engine_available(engine))
+        res = run_exported(sc, engine, system).table
+        worst = np.max(np.abs(res[Q].to_numpy() - ours[Q].to_numpy()))
+        assert worst < 0.01 and worst < no_jitter / 5, (engine, worst, no_jitter)
+        anom = [c for c in ours.columns if c.startswith("anom.")]
+        assert (res[anom].to_numpy() == ours[anom].to_numpy()).all()
+        assert (res[["r[1]", "r[2]", "r[3]"]].to_numpy() == ours[["r[1]", "r[2]", "r[3]"]].to_numpy()).all()

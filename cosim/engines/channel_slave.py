@@ -24,8 +24,15 @@ Semantics
   fmi2ExitInitializationMode until the first sample it holds the flows present then. So the ModelStructure's
   InitialUnknowns have ``y[i]`` depend on ``q_in[i]``, while the Outputs depend on no input (a measurement
   reaches ``y`` only through a doStep).
-* Jitter (sampling instants off the grid) is not a channel setting: the channel samples on the grid (a
-  ``channel.json`` with ``jitter_s`` other than 0 is refused; docs/FMI.md says why).
+* Jitter (``jitter_s`` > 0: our master's sampling instants t'_k = t_k + d_k, d_k drawn from the seed as our
+  master draws them) has the channel carry the commands as well: inputs ``u_in[i]`` (the controller's ``u[i]``),
+  outputs ``u[i]`` (to the plant's ``beta[i]``), starting at ``u_start`` (the scenario's initial openings). Each
+  instant is taken at the communication point nearest to it: sample k by the doStep(t, h) whose interval
+  contains t'_k + h/2 (so ``q_in`` at the point nearest t'_k), and for k >= 1 the command present at the start
+  of the doStep whose interval contains t'_k - h/2 is handed to ``u`` at its end (the point nearest t'_k). That
+  is our master's coupling at ``io_delay_samples = 1`` (the command of sample k - 1 applied from t'_k) with every
+  instant rounded to the communication grid. The output ``jitter_s`` is d_k of the last sample (0 without
+  jitter). docs/FMI.md ("The sampling channel") gives the communication step this needs.
 * The boundary is the project's (:class:`fmu_plant.fmi.GuardedSlave`): every entry point total, a refused value
   or call logged and answered with fmi2Discard at the next doStep, never fmi2Fatal; an input must be a finite
   flow; setting an output is refused. A non-positive or non-finite step, or a communication point that does not
@@ -61,7 +68,7 @@ DATA_FILE = "channel.json"
 DATA_FORMAT = "waterflood channel 1"
 STATE_MAGIC = b"WFCHANL\x00"
 #: the outputs that report a sample's anomalies (besides ``noise[i]``), as the master's ``anom.*`` columns
-FLAG_OUTPUTS = ("dropped", "outage", "held", "delay_samples")
+FLAG_OUTPUTS = ("jitter_s", "dropped", "outage", "held", "delay_samples")
 _SETTINGS = (
     "jitter_s",
     "drop_probability",
@@ -104,10 +111,13 @@ def check_table(table: Any) -> dict[str, Any]:
     if not isinstance(a, dict) or set(a) != set(_SETTINGS):
         got = sorted(a) if isinstance(a, dict) else a
         raise ValueError(f"{DATA_FILE}: anomalies must have exactly the keys {sorted(_SETTINGS)}, got {got!r}")
-    if a["jitter_s"] != 0:
-        raise ValueError(
-            f"{DATA_FILE}: anomalies.jitter_s must be 0 (the channel samples on the grid t0 + k te), got {a['jitter_s']!r}"
-        )
+    jitter = _number("anomalies.jitter_s", a["jitter_s"], 0.0, te / 2)
+    if jitter >= te / 2:
+        raise ValueError(f"{DATA_FILE}: anomalies.jitter_s must be below te/2 = {te / 2:g} s, got {jitter!r}")
+    u_start = table.get("u_start")
+    if jitter and (not isinstance(u_start, list) or len(u_start) != n):
+        raise ValueError(f"{DATA_FILE}: u_start must be {n} openings (the channel carries the commands), got {u_start}")
+    u0 = [_number(f"u_start[{i + 1}]", x, 0.0, 1.0) for i, x in enumerate(u_start)] if jitter else []
     noise = a["noise_std"]
     if not isinstance(noise, list) or len(noise) not in (0, n):
         raise ValueError(f"{DATA_FILE}: anomalies.noise_std must be [] or {n} values (one per layer), got {noise!r}")
@@ -115,7 +125,7 @@ def check_table(table: Any) -> dict[str, Any]:
     if not isinstance(outages, list) or not all(isinstance(o, list) and len(o) == 2 for o in outages):
         raise ValueError(f"{DATA_FILE}: anomalies.outages must be a list of [t_s, duration_s], got {outages!r}")
     settings = AnomalySettings(
-        jitter_s=0.0,
+        jitter_s=jitter,
         drop_probability=_number("anomalies.drop_probability", a["drop_probability"], 0.0, 1.0),
         burst_probability=_number("anomalies.burst_probability", a["burst_probability"], 0.0, 1.0),
         burst_length=_integer("anomalies.burst_length", a["burst_length"], 1),
@@ -130,7 +140,7 @@ def check_table(table: Any) -> dict[str, Any]:
         noise_std=tuple(_number(f"anomalies.noise_std[{i + 1}]", x, 0.0) for i, x in enumerate(noise)),
         quantization=_number("anomalies.quantization", a["quantization"], 0.0),
     )
-    return {"n": n, "te": te, "t0": t0, "n_samples": n_samples, "seed": seed, "settings": settings}
+    return {"n": n, "te": te, "t0": t0, "n_samples": n_samples, "seed": seed, "settings": settings, "u_start": u0}
 
 
 _CACHE: dict[str | None, dict[str, Any]] = {}
@@ -153,7 +163,8 @@ def read_table(resources: str | None) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class _Spec:
-    """One variable: ``q_in[i]`` (input), ``y[i]`` or ``noise[i]`` (index i - 1), or a flag output (index -1)."""
+    """One variable: ``q_in[i]``, ``u_in[i]`` (inputs), ``y[i]``, ``noise[i]``, ``u[i]`` (index i - 1), or a flag
+    output (index -1)."""
 
     name: str
     kind: str
@@ -180,8 +191,12 @@ class WaterfloodChannel(GuardedSlave):
         self._chain = ChannelState(self._draws, tab["settings"].delay_samples, tab["settings"].quantization)
         self._time = tab["t0"]
         self._k_next = 0
+        self._k_release = 1  # the next command instant (k >= 1; with jitter only)
+        self._commands = bool(tab["u_start"])
         self._out = self._zero_outputs()
         specs = [_Spec(f"q_in[{i + 1}]", "input", "q_in", i, f"true flow of layer {i + 1}") for i in range(n)]
+        if self._commands:
+            specs += [_Spec(f"u_in[{i + 1}]", "input", "u_in", i, f"command of loop {i + 1}") for i in range(n)]
         specs += [
             _Spec(f"y[{i + 1}]", "output", "y", i, f"measured flow of layer {i + 1} (sampled at te, held)")
             for i in range(n)
@@ -190,7 +205,11 @@ class WaterfloodChannel(GuardedSlave):
             _Spec(f"noise[{i + 1}]", "output", "noise", i, f"sensor noise of the last sample, layer {i + 1}")
             for i in range(n)
         ]
+        if self._commands:
+            text = "opening applied to layer {} (the command, at the sampling instants)"
+            specs += [_Spec(f"u[{i + 1}]", "output", "u", i, text.format(i + 1)) for i in range(n)]
         flags = {
+            "jitter_s": "jitter d_k of the last sample's instant, s",
             "dropped": "1 if the last sample was dropped at random",
             "outage": "1 if the last sample fell in an outage (fixed or a random burst)",
             "held": "1 if the measurement is the last one held (a lost sample)",
@@ -200,6 +219,8 @@ class WaterfloodChannel(GuardedSlave):
         specs += [_Spec(name, "output", name, -1, text) for name, text in flags.items()]
         for i in range(n):
             self._values[f"q_in[{i + 1}]"] = 0.0
+            if self._commands:
+                self._values[f"u_in[{i + 1}]"] = float(tab["u_start"][i])
         self._register_variables(specs)
         self._signature = {
             "model": type(self).__name__,
@@ -215,6 +236,8 @@ class WaterfloodChannel(GuardedSlave):
         return {
             "y": [0.0] * n,
             "noise": [0.0] * n,
+            "u": list(self._table["u_start"]),
+            "jitter_s": 0.0,
             "dropped": 0.0,
             "outage": 0.0,
             "held": 0.0,
@@ -222,8 +245,8 @@ class WaterfloodChannel(GuardedSlave):
             "sample": -1.0,
         }
 
-    def _q_in(self) -> list[float]:
-        return [float(self._values[f"q_in[{i + 1}]"]) for i in range(self._table["n"])]
+    def _q_in(self, group: str = "q_in") -> list[float]:
+        return [float(self._values[f"{group}[{i + 1}]"]) for i in range(self._table["n"])]
 
     def _read_value(self, spec: _Spec) -> float:
         if spec.kind == "input":
@@ -238,6 +261,9 @@ class WaterfloodChannel(GuardedSlave):
             self._refuse_call(f"set({spec.name}): {spec.name} is an output; value not applied")
             return
         ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        if spec.group == "u_in" and not (ok and 0.0 <= value <= 1.0):
+            self._reject(spec.name, f"set({spec.name}): must be an opening in [0, 1], got {value!r}; not applied")
+            return
         if not ok:
             self._reject(spec.name, f"set({spec.name}): must be a finite flow in m3/h, got {value!r}; not applied")
             return
@@ -252,20 +278,30 @@ class WaterfloodChannel(GuardedSlave):
         self._out["y"] = self._q_in()
 
     def _instant(self, k: int) -> float:
-        return self._table["t0"] + k * self._table["te"]
+        """Our master's instant of sample k: t0 + k te + d_k (d_k = 0 without jitter)."""
+        return self._table["t0"] + k * self._table["te"] + float(self._draws.offsets[k])
+
+    def _due(self, k: int, t: float, h: float, shift: float, last: int) -> tuple[list[int], int]:
+        """The instants k, k + 1, .. (up to ``last``) whose time plus ``shift`` falls in the step [t, t + h)."""
+        tol = TIME_TOL * self._table["te"]
+        ks = []
+        while k <= last and self._instant(k) + shift < t + h - tol:
+            if self._instant(k) + shift >= t - tol:
+                ks.append(k)
+            k += 1
+        return ks, k
 
     def _step(self, call: str, t: float, h: float) -> bool:
         te = self._table["te"]
         if not self._continues(call, t, h, self._time, TIME_TOL * te):
             return False
-        end = t + h - TIME_TOL * te
-        k = self._k_next
         n_samples = self._table["n_samples"]
-        ks = []
-        while k < n_samples and self._instant(k) < end:
-            if self._instant(k) >= t - TIME_TOL * te:
-                ks.append(k)
-            k += 1
+        jittered = self._commands
+        # without jitter sample k is taken by the step that contains t_k; with it, at the point nearest t'_k
+        ks, k = self._due(self._k_next, t, h, h / 2 if jittered else 0.0, n_samples - 1)
+        released, k_release = self._due(self._k_release, t, h, -h / 2, n_samples - 1) if jittered else ([], 0)
+        if released:
+            self._out["u"] = self._q_in("u_in")
         if ks:
             q = self._q_in()
             saved = self._chain.get()
@@ -279,6 +315,8 @@ class WaterfloodChannel(GuardedSlave):
             self._out = {
                 "y": [float(x) for x in y],
                 "noise": [info[f"anom.noise[{i + 1}]"] for i in range(n)],
+                "u": self._out["u"],
+                "jitter_s": info["anom.jitter_s"],
                 "dropped": info["anom.dropped"],
                 "outage": info["anom.outage"],
                 "held": info["anom.held"],
@@ -286,16 +324,24 @@ class WaterfloodChannel(GuardedSlave):
                 "sample": float(ks[-1]),
             }
         self._k_next = k
+        if jittered:
+            self._k_release = k_release
         self._time = t + h
         return True
 
     # FMU state: the time, the next sample, the delay line, the last measurement and the outputs
     def _extra_state_keys(self) -> tuple[str, ...]:
-        return ("time", "k_next", "chain", "outputs")
+        return ("time", "k_next", "k_release", "chain", "outputs")
 
     def _extra_state(self) -> dict[str, Any]:
         out = {k: (list(v) if isinstance(v, list) else v) for k, v in self._out.items()}
-        return {"time": self._time, "k_next": self._k_next, "chain": self._chain.get(), "outputs": out}
+        return {
+            "time": self._time,
+            "k_next": self._k_next,
+            "k_release": self._k_release,
+            "chain": self._chain.get(),
+            "outputs": out,
+        }
 
     def _state_value(self, name: str, v: Any) -> Any:
         return finite_number(name, v)
@@ -311,6 +357,10 @@ class WaterfloodChannel(GuardedSlave):
         k_next = p["k_next"]
         if isinstance(k_next, bool) or not isinstance(k_next, int) or not 0 <= k_next <= self._table["n_samples"]:
             raise StateFormatError(f"k_next must be a sample index in [0, {self._table['n_samples']}], got {k_next!r}")
+        k_release = p["k_release"]
+        bad = isinstance(k_release, bool) or not isinstance(k_release, int)
+        if bad or not 1 <= k_release <= self._table["n_samples"] + 1:
+            raise StateFormatError(f"k_release must be in [1, {self._table['n_samples'] + 1}], got {k_release!r}")
         chain = p["chain"]
         if not isinstance(chain, dict) or set(chain) != {"delayed", "last"}:
             raise StateFormatError("chain must hold the delay line and the last measurement")
@@ -329,8 +379,9 @@ class WaterfloodChannel(GuardedSlave):
         restored: dict[str, Any] = {}
         for key, v in out.items():
             if isinstance(self._out[key], list):
-                if not isinstance(v, list) or len(v) != n:
-                    raise StateFormatError(f"outputs.{key} must have {n} values, got {v!r}")
+                size = len(self._out[key])
+                if not isinstance(v, list) or len(v) != size:
+                    raise StateFormatError(f"outputs.{key} must have {size} values, got {v!r}")
                 restored[key] = [finite_number(f"outputs.{key}", x) for x in v]
             else:
                 restored[key] = finite_number(f"outputs.{key}", v)
@@ -338,6 +389,7 @@ class WaterfloodChannel(GuardedSlave):
         def apply() -> None:
             self._time = t
             self._k_next = k_next
+            self._k_release = k_release
             self._chain.put(delayed, chain["last"])
             self._out = restored
 

@@ -17,7 +17,8 @@ is applied before the step from t_k. So it is our master with ``io_delay_samples
 Between two steps, Ecos' getters return each output at t_k and each input as it will be during the next step
 (the exchange has been done); the controller's outputs are read after the step. With a sampling channel the
 system steps twice per te (:attr:`~cosim.engines.system.SystemSpec.comm_step_s`): the channel's outputs and the
-controller's inputs of sample k are read after the first half-step, the controller's outputs after the second.
+controller's inputs of sample k are read after the first half-step, the controller's outputs after the second
+(with jitter, at the points of :func:`cosim.engines.record.observation_steps`).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from ..scenario import Scenario
 from .engine import Engine, EngineRun
 from .export import ExportedSystem
 from .osp_writer import read_events
-from .record import channel_signals, recorded_signals
+from .record import channel_signals, observation_steps, recorded_signals
 from .ssp_writer import PARAMETER_SET
 from .system import CHANNEL, CONTROLLER, PLANT, SETPOINTS
 
@@ -69,16 +70,23 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
     spec = system.spec
     n, n_steps, te, m = spec.n_layers, scenario.n_steps, spec.te_s, spec.steps_per_sample
     internal, disturbed, plant_outputs = recorded_signals(spec, scenario)
-    before = [(f"r[{i + 1}]", f"{SETPOINTS}::r[{i + 1}]") for i in range(n)]
-    before += [(name, f"{PLANT}::{name}") for name in plant_outputs]
-    before += [(f"u[{i + 1}]", f"{PLANT}::beta[{i + 1}]") for i in range(n)]
-    before += [("beta0", f"{PLANT}::beta0")] if scenario.ground_valve_changes else []
-    # the controller's inputs of sample k: before its step that runs the sample (the last of the m steps)
-    last_in = [(f"y_meas[{i + 1}]", f"{CONTROLLER}::y[{i + 1}]") for i in range(n)]
-    first_out = [(col, f"{CHANNEL}::{name}") for col, name in channel_signals(spec)]  # after the step from t_k
-    after = [(f"par.{p}", f"{PLANT}::{p}") for p in disturbed]
-    after += [(f"u_cmd[{i + 1}]", f"{CONTROLLER}::u[{i + 1}]") for i in range(n)]
-    after += [(f"ctrl.{key}", f"{CONTROLLER}::{name}") for name, key in internal]
+    # (column, identifier, is an input, group of observation_steps); Ecos' getters between steps give an output
+    # at that point and an input as it will be during the next step, so an output observed at o is read after
+    # o steps, an input after o - 1
+    wanted = [(f"r[{i + 1}]", f"{SETPOINTS}::r[{i + 1}]", False, "setpoints") for i in range(n)]
+    wanted += [(name, f"{PLANT}::{name}", False, "plant_out") for name in plant_outputs]
+    wanted += [(f"u[{i + 1}]", f"{PLANT}::beta[{i + 1}]", True, "plant_in") for i in range(n)]
+    wanted += [("beta0", f"{PLANT}::beta0", True, "plant_in")] if scenario.ground_valve_changes else []
+    wanted += [(f"y_meas[{i + 1}]", f"{CONTROLLER}::y[{i + 1}]", True, "controller") for i in range(n)]
+    wanted += [(col, f"{CHANNEL}::{name}", False, "channel") for col, name in channel_signals(spec)]
+    wanted += [(f"par.{p}", f"{PLANT}::{p}", False, "plant_in") for p in disturbed]
+    wanted += [(f"u_cmd[{i + 1}]", f"{CONTROLLER}::u[{i + 1}]", False, "controller") for i in range(n)]
+    wanted += [(f"ctrl.{key}", f"{CONTROLLER}::{name}", False, "controller") for name, key in internal]
+    steps = observation_steps(spec, scenario)
+    reads: dict[int, list[tuple[str, str, int]]] = {}  # steps done -> (column, identifier, sample)
+    for col, ident, is_input, group in wanted:
+        for k, o in enumerate(steps[group]):
+            reads.setdefault(int(o) - int(is_input), []).append((col, ident, k))
     try:
         sim = EcosSimulation(step_size=spec.comm_step_s, ssp_path=str(system.ssp))
     except Exception as exc:  # ecospy raises plain exceptions
@@ -87,33 +95,28 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
         pending = sorted(read_events(system.events), key=lambda e: e.t_s)
         if not sim.init(0.0, PARAMETER_SET):
             raise _fail("initialisation")
-        data: dict[str, np.ndarray] = {col: np.empty(n_steps) for col, _ in before + last_in + first_out + after}
+        data: dict[str, np.ndarray] = {col: np.empty(n_steps) for col, _, _, _ in wanted}
         t_wall = time.perf_counter()
-        for k in range(n_steps):
-            if k % 100 == 0:
-                interrupt_point()
+        for j in range(n_steps * m + 1):  # j steps done: read what is due, then the step from j h
+            k = j // m
             try:
-                for col, ident in before:
-                    data[col][k] = sim.get_real(ident)
-                while pending and pending[0].t_s <= k * te + 1e-9:  # applied by Ecos before this step
-                    e = pending.pop(0)
-                    sim.set_real(f"{e.component}::{e.variable}", e.value)
-                for j in range(m):
-                    if j == m - 1:
-                        for col, ident in last_in:
-                            data[col][k] = sim.get_real(ident)
-                    t_new = sim.step(1)
-                    if j == 0:
-                        for col, ident in first_out:
-                            data[col][k] = sim.get_real(ident)
-                for col, ident in after:
-                    data[col][k] = sim.get_real(ident)
+                for col, ident, sample in reads.get(j, ()):
+                    data[col][sample] = sim.get_real(ident)
+                if j == n_steps * m:
+                    break
+                if j % m == 0:
+                    if k % 100 == 0:
+                        interrupt_point()
+                    while pending and pending[0].t_s <= k * te + 1e-9:  # applied by Ecos before this step
+                        e = pending.pop(0)
+                        sim.set_real(f"{e.component}::{e.variable}", e.value)
+                t_new = sim.step(1)
             except Exception as exc:  # ecospy raises plain exceptions
-                raise _fail(f"the step from t = {k * te:g} s", exc) from None
-            if not math.isclose(t_new, (k + 1) * te, rel_tol=1e-9, abs_tol=1e-9):
-                raise _fail(f"the step from t = {k * te:g} s (it reached t = {t_new!r})")
-            if progress is not None:
-                progress(k + 1)
+                raise _fail(f"the step from t = {j * spec.comm_step_s:g} s", exc) from None
+            if not math.isclose(t_new, (j + 1) * spec.comm_step_s, rel_tol=1e-9, abs_tol=1e-9):
+                raise _fail(f"the step from t = {j * spec.comm_step_s:g} s (it reached t = {t_new!r})")
+            if progress is not None and (j + 1) % m == 0:
+                progress((j + 1) // m)
         wall = time.perf_counter() - t_wall
         sim.terminate()
     finally:

@@ -26,10 +26,12 @@ connections for initialisation only), so no FMU can drive them: they are events 
 
 The sampling anomalies (``[anomalies]``: drops, outages, bursts, delay, noise, quantisation) travel as the
 channel FMU between the plant's flows and the controller's inputs; the system then steps at te/2
-(:mod:`cosim.engines.system`). Only what a fixed-step system can reproduce is exported: sampling jitter
-(``anomalies.jitter_s``) is refused by name, because our master moves the sampling instants and the instants
-its commands reach the plant, which a grid of communication points cannot do exactly. The folder is written
-whole or not at all.
+(:mod:`cosim.engines.system`), and reproduces our master exactly. Sampling jitter moves our master's sampling
+instants, and with them the instants its commands reach the plant, off any fixed grid: the channel then carries
+the commands too and takes every instant at the communication point nearest to it, on a finer grid
+(:func:`cosim.engines.channel_fmu.channel_comm_step`), and the set-points are those at the jittered instants; a
+faithful form, not an exact one (docs/FMI.md says how close). A jitter too close to te/2 for any communication
+step is refused by name. The folder is written whole or not at all.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from pathlib import Path
 
 from fmu_plant.build import FMU_NAME, UNITS, build_fmu
 
+from ..anomalies import AnomalyInjector
 from ..exceptions import CosimError
 from ..fileio import OutputStage
 from ..plant import CONTROLLER_FMU_KINDS, FmuController
@@ -87,8 +90,8 @@ class ExportedSystem:
 
 
 def check_exportable(scenario: Scenario, kind: str) -> None:
-    """Refuse what the exported system cannot reproduce: sampling jitter (``anomalies.jitter_s``, which no
-    fixed-step system holds exactly), an unknown controller kind."""
+    """Refuse what the exported system cannot reproduce: a sampling jitter too close to te/2 (no communication
+    step holds it), an unknown controller kind."""
     if kind not in _KIND_IDENT:
         raise CosimError(f"controller kind must be one of {sorted(_KIND_IDENT)}, got {kind!r}")
     if scenario.anomalies.any:
@@ -119,7 +122,7 @@ def export_system(
     Parameters
     ----------
     scenario : Scenario
-        Without sampling jitter (:func:`check_exportable`).
+        Anything :func:`check_exportable` accepts.
     kind : str
         "pid", "mpc", "cascade" or "fusion".
     out : path
@@ -161,7 +164,12 @@ def export_system(
             if built != ctrl:
                 os.replace(built, ctrl)
         setpoints = stage.path(SETPOINT_FMU_NAME)
-        build_setpoint_fmu(scenario, folder)
+        offsets = None
+        if scenario.anomalies.jitter_s:  # the set-points our master samples at its jittered instants
+            offsets = AnomalyInjector(
+                scenario.anomalies, scenario.n_layers, scenario.te_s, scenario.n_steps, scenario.seed
+            ).offsets
+        build_setpoint_fmu(scenario, folder, offsets)
         channel = None
         if scenario.anomalies.any:
             channel = stage.path(CHANNEL_FMU_NAME)

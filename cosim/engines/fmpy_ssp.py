@@ -18,9 +18,10 @@ passes outputs to inputs. What it does not do, and what that means here:
   how fast); after it the flows agree with the other engines and our master with ``io_delay_samples = 1``.
 * Its time is accumulated (``time += step_size``); with te = 1 s (and te/2 with a sampling channel) that is
   exact.
-* With a sampling channel the system steps twice per te (its communication step): the plant's values are read
-  at its step from t_k, the channel's outputs after that step, the controller's inputs and outputs at and after
-  its step from t_k + te/2, in which it runs sample k.
+* With a sampling channel the system steps m times per te (its communication step; m = 2 without jitter): the
+  plant's values are read at its step from t_k, the channel's outputs after that step, the controller's inputs
+  and outputs at and after its step from t_k + te/2, in which it runs sample k (the points of
+  :func:`cosim.engines.record.observation_steps`).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from ..scenario import Scenario
 from .engine import Engine, EngineRun
 from .export import ExportedSystem
 from .osp_writer import read_events
-from .record import channel_signals, recorded_signals
+from .record import channel_signals, observation_steps, recorded_signals
 from .system import CHANNEL, CONTROLLER, PLANT, SETPOINTS
 
 __all__ = ["ENGINE", "NAME", "run_fmpy_ssp", "version"]
@@ -86,31 +87,35 @@ def run_fmpy_ssp(
     spec = system.spec
     n, n_steps, te, h_comm, m = spec.n_layers, scenario.n_steps, spec.te_s, spec.comm_step_s, spec.steps_per_sample
     internal, disturbed, plant_outputs = recorded_signals(spec, scenario)
-    # per component: (column, variable) read before its step from t_k, and after it
-    before = {
-        SETPOINTS: [(f"r[{i + 1}]", f"r[{i + 1}]") for i in range(n)],
-        PLANT: [(name, name) for name in plant_outputs],
-    }
-    during = {  # inputs during the step: the connector values fmpy sets just before it
-        PLANT: [(f"u[{i + 1}]", f"beta[{i + 1}]") for i in range(n)]
-        + ([("beta0", "beta0")] if scenario.ground_valve_changes else []),
-        CONTROLLER: [(f"y_meas[{i + 1}]", f"y[{i + 1}]") for i in range(n)],
-    }
-    after = {
-        PLANT: [(f"par.{p}", p) for p in disturbed],
-        CONTROLLER: [(f"u_cmd[{i + 1}]", f"u[{i + 1}]") for i in range(n)]
-        + [(f"ctrl.{key}", name) for name, key in internal],
-        CHANNEL: [(col, name) for col, name in channel_signals(spec)],
-    }
-    # the sub-step of sample k at which each component's values are read: the controller's is the last
-    phase_of = {CONTROLLER: m - 1}
+    # (column, component, variable, is an input, group of observation_steps)
+    wanted = [(f"r[{i + 1}]", SETPOINTS, f"r[{i + 1}]", False, "setpoints") for i in range(n)]
+    wanted += [(name, PLANT, name, False, "plant_out") for name in plant_outputs]
+    wanted += [(f"u[{i + 1}]", PLANT, f"beta[{i + 1}]", True, "plant_in") for i in range(n)]
+    wanted += [("beta0", PLANT, "beta0", True, "plant_in")] if scenario.ground_valve_changes else []
+    wanted += [(f"y_meas[{i + 1}]", CONTROLLER, f"y[{i + 1}]", True, "controller") for i in range(n)]
+    wanted += [(col, CHANNEL, name, False, "channel") for col, name in channel_signals(spec)]
+    wanted += [(f"par.{p}", PLANT, p, False, "plant_in") for p in disturbed]
+    wanted += [(f"u_cmd[{i + 1}]", CONTROLLER, f"u[{i + 1}]", False, "controller") for i in range(n)]
+    wanted += [(f"ctrl.{key}", CONTROLLER, name, False, "controller") for name, key in internal]
+    steps = observation_steps(spec, scenario)
+    # (component, step j) -> (column, variable, sample): an input observed at o is the connector value during the
+    # component's step o - 1; an output observed at o is read after its step o - 1 (before step 0 if o = 0)
+    during: dict[tuple[str, int], list[tuple[str, str, int]]] = {}
+    after: dict[tuple[str, int], list[tuple[str, str, int]]] = {}
+    for col, comp, var, is_input, group in wanted:
+        for k, o in enumerate(steps[group]):
+            if is_input:
+                during.setdefault((comp, int(o) - 1), []).append((col, var, k))
+            elif o == 0:
+                during.setdefault((comp, 0), []).append((col, var, k))  # read before the first step
+            else:
+                after.setdefault((comp, int(o) - 1), []).append((col, var, k))
     try:
         ssd = read_ssd(str(system.ssp))
     except Exception as exc:  # fmpy raises plain exceptions (schema errors among them)
         raise CosimError(f"fmpy cannot read {system.ssp.name}: {exc}") from None
     events = sorted(read_events(system.events), key=lambda e: e.t_s)
-    data = {col: np.full(n_steps, np.nan) for group in (before, during, after) for cols in group.values()
-            for col, _ in cols}  # fmt: skip
+    data = {col: np.full(n_steps, np.nan) for col, _, _, _, _ in wanted}
     original = fmpy_ssp.do_step
     pending = list(events)
 
@@ -119,24 +124,21 @@ def run_fmpy_ssp(
         if not math.isclose(t, j * h_comm, rel_tol=0.0, abs_tol=1e-9 * max(1.0, abs(t))) or j >= n_steps * m:
             raise CosimError(f"fmpy's SSP master stepped from t = {t!r}, not a communication point of the run")
         k, phase = divmod(j, m)
-        if phase != phase_of.get(component.name, 0):
-            original(component, t, h)
-            return
-        if component.name == PLANT:
+        if component.name == PLANT and phase == 0:
             if k % 100 == 0:
                 interrupt_point()
             while pending and pending[0].t_s <= t + 1e-9:
                 e = pending.pop(0)
                 fmpy_ssp.set_value(component, e.variable, e.value)
-        for col, var in before.get(component.name, ()):
-            data[col][k] = fmpy_ssp.get_value(component, var)
-        for col, var in during.get(component.name, ()):
-            connector = next(c for c in component.connectors if c.name == var)
-            data[col][k] = connector.value
+        for col, var, sample in during.get((component.name, j), ()):
+            if any(c.name == var and c.kind == "input" for c in component.connectors):
+                data[col][sample] = next(c for c in component.connectors if c.name == var).value
+            else:
+                data[col][sample] = fmpy_ssp.get_value(component, var)
         original(component, t, h)
-        for col, var in after.get(component.name, ()):
-            data[col][k] = fmpy_ssp.get_value(component, var)
-        if component.name == CONTROLLER and progress is not None:
+        for col, var, sample in after.get((component.name, j), ()):
+            data[col][sample] = fmpy_ssp.get_value(component, var)
+        if component.name == CONTROLLER and progress is not None and phase == m - 1:
             progress(k + 1)
 
     t_wall = time.perf_counter()

@@ -13,10 +13,12 @@ A scenario event due at t_k is applied when the step from t_k begins. That is ou
 
 The time-series observer samples after initialisation (step 0) and after every step. An output's sample at step
 k is its value at t_k; an input's sample at step k + 1 is the value it had during the step from t_k (observed
-before the exchange that follows the step). With a sampling channel the system steps m = 2 times per te
-(:attr:`~cosim.engines.system.SystemSpec.comm_step_s`): sample k's instant t_k is step m k, the plant's inputs
-during [t_k, t_k + te/2) are observed at step m k + 1 and so are the channel's outputs (sample k's measurement
-and anomalies), the controller's inputs and outputs of sample k (run in the second half-step) at step m k + m.
+before the exchange that follows the step). With a sampling channel the system steps m times per te
+(:attr:`~cosim.engines.system.SystemSpec.comm_step_s`; m = 2 without jitter): sample k's instant t_k is step
+m k, the plant's inputs during [t_k, t_k + te/2) are observed at step m k + 1 and so are the channel's outputs
+(sample k's measurement and anomalies), the controller's inputs and outputs of sample k (run in the step from
+t_k + te/2) at step m k + m/2 + 1; with jitter the plant's values are those at the communication point nearest
+t'_k (:func:`cosim.engines.record.observation_steps`).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from ..interrupts import interrupt_point
 from ..scenario import Scenario
 from .engine import Engine, EngineRun
 from .export import ExportedSystem
-from .record import channel_signals, recorded_signals
+from .record import channel_signals, observation_steps, recorded_signals
 from .system import CHANNEL, CONTROLLER, PLANT, SETPOINTS
 
 __all__ = ["ENGINE", "NAME", "run_libcosim", "version"]
@@ -51,12 +53,6 @@ def _check(ok, what: str) -> None:
         from libcosimpy.CosimExecution import get_last_error_message
 
         raise CosimError(f"libcosim: {what} failed: {get_last_error_message()}")
-
-
-def _strided(observer, slave: int, ref: int, first: int, count: int, stride: int) -> np.ndarray:
-    """The observed values of one real variable at steps first, first + stride, .. (``count`` of them)."""
-    values = _samples(observer, slave, ref, first, (count - 1) * stride + 1)
-    return values[::stride]
 
 
 def _samples(observer, slave: int, ref: int, first: int, count: int) -> np.ndarray:
@@ -95,7 +91,7 @@ def run_libcosim(
         ex = CosimExecution.from_osp_config_file(str(system.osp))
     except AssertionError as exc:  # libcosimpy reports a failed creation with assert
         raise CosimError(f"libcosim cannot open {system.osp}: {exc}") from None
-    observer = CosimObserver.create_time_series()
+    observer = CosimObserver.create_time_series(buffer_size=n_steps * m + 2)  # every step kept
     _check(ex.add_observer(observer), "adding the observer")
     if spec.events:
         manager = CosimManipulator.create_scenario_manager()
@@ -108,18 +104,17 @@ def run_libcosim(
         raise CosimError(f"libcosim: {system.osp.name} lacks a simulator of {sorted(index)}")
     refs = {name: {v.name.decode(): v.reference for v in ex.slave_variables(idx)} for name, idx in index.items()}
     internal, disturbed, plant_outputs = recorded_signals(spec, scenario)
-    # (column, component, variable, first observed step), every m steps: outputs at t_k are step m k, the
-    # plant's inputs and the channel's outputs of the step from t_k are step m k + 1, the controller's inputs
-    # and what it computed in the step that runs sample k are step m k + m (m = 1: both k + 1)
-    wanted = [(f"r[{i + 1}]", SETPOINTS, f"r[{i + 1}]", 0) for i in range(n)]
-    wanted += [(name, PLANT, name, 0) for name in plant_outputs]
-    wanted += [(f"u[{i + 1}]", PLANT, f"beta[{i + 1}]", 1) for i in range(n)]
-    wanted += [(f"y_meas[{i + 1}]", CONTROLLER, f"y[{i + 1}]", m) for i in range(n)]
-    wanted += [("beta0", PLANT, "beta0", 1)] if scenario.ground_valve_changes else []
-    wanted += [(f"par.{p}", PLANT, p, 1) for p in disturbed]
-    wanted += [(f"u_cmd[{i + 1}]", CONTROLLER, f"u[{i + 1}]", m) for i in range(n)]
-    wanted += [(f"ctrl.{key}", CONTROLLER, name, m) for name, key in internal]
-    wanted += [(col, CHANNEL, name, 1) for col, name in channel]
+    # (column, component, variable, group of observation_steps: the observed step of each sample)
+    wanted = [(f"r[{i + 1}]", SETPOINTS, f"r[{i + 1}]", "setpoints") for i in range(n)]
+    wanted += [(name, PLANT, name, "plant_out") for name in plant_outputs]
+    wanted += [(f"u[{i + 1}]", PLANT, f"beta[{i + 1}]", "plant_in") for i in range(n)]
+    wanted += [(f"y_meas[{i + 1}]", CONTROLLER, f"y[{i + 1}]", "controller") for i in range(n)]
+    wanted += [("beta0", PLANT, "beta0", "plant_in")] if scenario.ground_valve_changes else []
+    wanted += [(f"par.{p}", PLANT, p, "plant_in") for p in disturbed]
+    wanted += [(f"u_cmd[{i + 1}]", CONTROLLER, f"u[{i + 1}]", "controller") for i in range(n)]
+    wanted += [(f"ctrl.{key}", CONTROLLER, name, "controller") for name, key in internal]
+    wanted += [(col, CHANNEL, name, "channel") for col, name in channel]
+    steps = observation_steps(spec, scenario)
     for _, comp, var, _ in wanted:
         if var not in refs[comp]:
             raise CosimError(f"libcosim: simulator {comp} has no variable {var}")
@@ -135,8 +130,8 @@ def run_libcosim(
             progress(done)
     wall = time.perf_counter() - t_wall
     data = {"time": np.arange(n_steps) * spec.te_s}
-    for column, comp, var, first in wanted:
-        data[column] = _strided(observer, index[comp], refs[comp][var], first, n_steps, m)
+    for column, comp, var, group in wanted:
+        data[column] = _samples(observer, index[comp], refs[comp][var], 0, n_steps * m + 1)[steps[group]]
     ex.stop()
     return data, wall, [key for _, key in internal]
 

@@ -38,7 +38,7 @@ from ..wavecode.sensors import SensorRecorder
 from .channel_slave import FLAG_OUTPUTS
 from .system import CHANNEL, CONTROLLER, PLANT, SystemSpec
 
-__all__ = ["channel_signals", "engine_table", "recorded_names", "recorded_signals"]
+__all__ = ["channel_signals", "engine_table", "observation_steps", "recorded_names", "recorded_signals"]
 
 
 def recorded_signals(spec: SystemSpec, scenario: Scenario) -> tuple[list[tuple[str, str]], list[str], list[str]]:
@@ -58,6 +58,34 @@ def channel_signals(spec: SystemSpec) -> list[tuple[str, str]]:
         return []
     pairs = [(f"anom.{name}", name) for name in FLAG_OUTPUTS]
     return pairs + [(f"anom.noise[{i + 1}]", f"noise[{i + 1}]") for i in range(spec.n_layers)]
+
+
+def observation_steps(spec: SystemSpec, scenario: Scenario) -> dict[str, np.ndarray]:
+    """Per sample k, the communication point at which each group of recorded values is observed, numbered as
+    libcosim's observer numbers its samples: o = 0 after initialisation, o after the o-th step (an output's value
+    at o h, an input's value during the step from (o - 1) h; h the communication step).
+
+    ``setpoints``: the set-points at t_k; ``plant_out``: the plant's outputs at sample k's instant (t_k, or with
+    jitter the communication point nearest t'_k, where the channel samples); ``plant_in``: the plant's inputs
+    and parameters during the step from there; ``channel``: the channel's outputs after it; ``controller``: the
+    controller's inputs during, and its outputs after, the step in which it runs sample k."""
+    n, m, h = scenario.n_steps, spec.steps_per_sample, spec.comm_step_s
+    k = np.arange(n)
+    nominal = m * k
+    names = {c.name for c in spec.components}
+    instant = nominal
+    if CHANNEL in names and any(c.name == "u_in[1]" for c in spec.component(CHANNEL).connectors):  # jitter
+        a = scenario.anomalies
+        offsets = AnomalyInjector(a, scenario.n_layers, scenario.te_s, n, scenario.seed).offsets[:n]
+        instant = np.floor((k * scenario.te_s + offsets) / h + 0.5).astype(int)
+    ctrl = nominal + (m // 2 if CHANNEL in names else 0)  # sample_tolerance 0.5 with a channel, else 0
+    return {
+        "setpoints": nominal,
+        "plant_out": instant,
+        "plant_in": instant + 1,
+        "channel": instant + 1,
+        "controller": ctrl + 1,
+    }
 
 
 def recorded_names(scenario: Scenario, internal_keys: Sequence[str]) -> list[str]:

@@ -31,18 +31,19 @@ SETPOINT_FMU_NAME = f"{SETPOINT_MODEL_IDENTIFIER}.fmu"
 _UNITS = {"m3/h": {"m": 3, "s": -1, "factor": 1.0 / 3600.0}, "1": {}}
 
 
-def setpoint_table(scenario: Scenario, t0: float = 0.0) -> dict:
+def setpoint_table(scenario: Scenario, t0: float = 0.0, offsets=None) -> dict:
     """The set-points of ``scenario`` at its sampling instants t0 + k te, k = 0 .. n_steps - 1, as the samples
     where they change (``change_samples``) and the values from there on (``values``, m^3/h per layer); the
     ground valve opening likewise (``beta0_change_samples``, ``beta0_values``: the scenario's schedule, a
-    wave-code download, or its constant opening)."""
+    wave-code download, or its constant opening). ``offsets`` (s, per sample): the values are those at the
+    jittered instants t0 + k te + offsets[k], as our master samples them (a system with sampling jitter)."""
     te = scenario.te_s
     samples: list[int] = []
     values: list[list[float]] = []
     b_samples: list[int] = []
     b_values: list[float] = []
     for k in range(scenario.n_steps):
-        t = t0 + k * te  # the master's instants (no jitter)
+        t = t0 + k * te + (0.0 if offsets is None else float(offsets[k]))  # the master's instants
         r = [float(x) for x in scenario.setpoints_at(t)]
         if not values or r != values[-1]:
             samples.append(k)
@@ -84,12 +85,13 @@ def _complete_model_description(xml_bytes: bytes, scenario: Scenario) -> bytes:
     )
 
 
-def build_setpoint_fmu(scenario: Scenario, out_dir: str | os.PathLike) -> Path:
-    """Build ``WaterfloodSetpoints.fmu`` for ``scenario`` into ``out_dir``; return its path.
+def build_setpoint_fmu(scenario: Scenario, out_dir: str | os.PathLike, offsets=None) -> Path:
+    """Build ``WaterfloodSetpoints.fmu`` for ``scenario`` into ``out_dir``; return its path (``offsets``: those
+    of :func:`setpoint_table`).
 
     The FMU is written under a temporary name and renamed: the destination is complete or untouched.
     """
-    table = setpoint_table(scenario)
+    table = setpoint_table(scenario, offsets=offsets)
     check_table(table)  # the table the FMU will read, checked as the FMU checks it
     return build_python_fmu(
         out_path=Path(out_dir) / SETPOINT_FMU_NAME,

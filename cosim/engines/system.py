@@ -23,7 +23,9 @@ archive (:mod:`cosim.engines.ssp_writer`), so both files describe the same syste
   ``channel.y[i] -> controller.y[i]`` instead of ``well.q[i] -> controller.y[i]``; the communication step
   (:attr:`SystemSpec.comm_step_s`) is then te/2 and the controller's ``sample_tolerance`` 0.5, so that the
   channel measures sample k in the step [t_k, t_k + te/2) and the controller runs it in [t_k + te/2, t_k+1):
-  our master at ``io_delay_samples = 1`` (docs/FMI.md, "The sampling channel").
+  our master at ``io_delay_samples = 1`` (docs/FMI.md, "The sampling channel"). With sampling jitter the
+  channel carries the commands too (``controller.u[i] -> channel.u_in[i]``, ``channel.u[i] -> well.beta[i]``)
+  and the step is the finer one of :func:`cosim.engines.channel_fmu.channel_comm_step`.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from ..exceptions import CosimError
 from ..master import DisturbanceSchedule
 from ..plant import output_names, plant_parameters
 from ..scenario import Scenario
+from .channel_fmu import channel_comm_step
 
 __all__ = [
     "CHANNEL",
@@ -240,9 +243,12 @@ def system_spec(
         ch_connectors += [
             Connector(v.name, "output", _unit(v)) for v in ch_md.modelVariables if v.causality == "output"
         ]
-        if [c.name for c in ch_connectors if c.causality == "input"] != [f"q_in[{i + 1}]" for i in range(n)]:
-            raise CosimError(f"the channel FMU {channel_fmu.name} must have the inputs q_in[1..{n}]")
+        expected = [f"q_in[{i + 1}]" for i in range(n)]
+        expected += [f"u_in[{i + 1}]" for i in range(n)] if scenario.anomalies.jitter_s else []
+        if [c.name for c in ch_connectors if c.causality == "input"] != expected:
+            raise CosimError(f"the channel FMU {channel_fmu.name} must have the inputs {expected}")
         components.append(Component(CHANNEL, channel_fmu.name, tuple(ch_connectors), ()))
+    jittered = channel_fmu is not None and bool(scenario.anomalies.jitter_s)
     connections = []
     for i in range(1, n + 1):
         if channel_fmu is not None:
@@ -250,7 +256,11 @@ def system_spec(
             connections.append(Connection(CHANNEL, f"y[{i}]", CONTROLLER, f"y[{i}]"))
         else:
             connections.append(Connection(PLANT, f"q[{i}]", CONTROLLER, f"y[{i}]"))
-        connections.append(Connection(CONTROLLER, f"u[{i}]", PLANT, f"beta[{i}]"))
+        if jittered:  # the commands reach the plant at the jittered instants, through the channel
+            connections.append(Connection(CONTROLLER, f"u[{i}]", CHANNEL, f"u_in[{i}]"))
+            connections.append(Connection(CHANNEL, f"u[{i}]", PLANT, f"beta[{i}]"))
+        else:
+            connections.append(Connection(CONTROLLER, f"u[{i}]", PLANT, f"beta[{i}]"))
         connections.append(Connection(SETPOINTS, f"r[{i}]", CONTROLLER, f"r[{i}]"))
     if scenario.ground_valve_changes:  # a constant opening stays a start value (see the module docstring)
         connections.append(Connection(SETPOINTS, "beta0", PLANT, "beta0"))
@@ -263,5 +273,5 @@ def system_spec(
         components=tuple(components),
         connections=tuple(connections),
         events=parameter_events(scenario, params),
-        comm_step_s=te / 2.0 if channel_fmu is not None else te,
+        comm_step_s=channel_comm_step(te, scenario.anomalies.jitter_s) if channel_fmu is not None else te,
     )
