@@ -203,7 +203,7 @@ def test_communication_step_by_hand():
     sc = load_scenario("paper_poor_sampling")
     check_exportable(sc, "pid")  # every shipped anomaly is exported, jitter included
     close = sc.replace(anomalies=dataclasses.replace(sc.anomalies, jitter_s=0.4999))
-    with pytest.raises(CosimError, match="jitter_s = 0.4999 s is too close"):
+    with pytest.raises(CosimError, match=r"jitter_s = 0\.4999 s is too close"):
         check_exportable(close, "pid")
 
 

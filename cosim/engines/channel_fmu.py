@@ -37,7 +37,7 @@ __all__ = [
 
 CHANNEL_MODEL_IDENTIFIER = WaterfloodChannel.__name__
 CHANNEL_FMU_NAME = f"{CHANNEL_MODEL_IDENTIFIER}.fmu"
-_UNITS = {"m3/h": {"m": 3, "s": -1, "factor": 1.0 / 3600.0}, "1": {}, "s": {"s": 1}}
+_UNITS: dict[str, dict[str, float] | None] = {"m3/h": {"m": 3, "s": -1, "factor": 1.0 / 3600.0}, "1": {}, "s": {"s": 1}}
 #: the finest communication step a jittered system may need: te / MAX_STEPS_PER_SAMPLE
 MAX_STEPS_PER_SAMPLE = 1024
 

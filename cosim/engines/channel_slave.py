@@ -117,7 +117,7 @@ def check_table(table: Any) -> dict[str, Any]:
     u_start = table.get("u_start")
     if jitter and (not isinstance(u_start, list) or len(u_start) != n):
         raise ValueError(f"{DATA_FILE}: u_start must be {n} openings (the channel carries the commands), got {u_start}")
-    u0 = [_number(f"u_start[{i + 1}]", x, 0.0, 1.0) for i, x in enumerate(u_start)] if jitter else []
+    u0 = [_number(f"u_start[{i + 1}]", x, 0.0, 1.0) for i, x in enumerate(u_start or [])] if jitter else []
     noise = a["noise_std"]
     if not isinstance(noise, list) or len(noise) not in (0, n):
         raise ValueError(f"{DATA_FILE}: anomalies.noise_std must be [] or {n} values (one per layer), got {noise!r}")
