@@ -325,3 +325,14 @@ def test_jittered_poor_sampling_comes_close_to_our_master(tmp_path):
         anom = [c for c in ours.columns if c.startswith("anom.")]
         assert (res[anom].to_numpy() == ours[anom].to_numpy()).all()
         assert (res[["r[1]", "r[2]", "r[3]"]].to_numpy() == ours[["r[1]", "r[2]", "r[3]"]].to_numpy()).all()
+
+
+def test_fmi_doc_table_of_the_channel_is_generated_from_the_code():
+    import re
+    from pathlib import Path
+
+    from cosim.engines.channel_fmu import markdown_table
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "FMI.md").read_text(encoding="utf-8")
+    m = re.search(r"<!-- table channel: [^>]*-->\n(.*?)<!-- end of table channel -->", doc, re.S)
+    assert m is not None and m.group(1) == markdown_table()

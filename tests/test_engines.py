@@ -167,7 +167,6 @@ def test_cli_engine_run_writes_our_files(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["paper_poor_sampling", "--engine", "ecos"], "anomalies.jitter_s = 0.3 s"),
         (["paper_flow_control", "--engine", "ssp", "--in-process"], "drop --fmu/--in-process"),
         (["paper_flow_control", "--engine", "libcosim", "--io-delay-samples", "0"], "cannot apply"),
         (["paper_flow_control", "--engine", "ode45"], "argument --engine: invalid choice"),

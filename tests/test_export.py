@@ -3,6 +3,7 @@ that describe one system; the set-point source FMU."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import zipfile
@@ -247,7 +248,8 @@ def test_a_constant_ground_valve_stays_a_start_value(exported):
 
 def test_what_cannot_be_exported(tmp_path):
     poor = load_scenario("paper_poor_sampling")
-    with pytest.raises(CosimError, match=r"anomalies\.jitter_s = 0\.3 s: the sampling channel FMU samples on"):
+    poor = poor.replace(anomalies=dataclasses.replace(poor.anomalies, jitter_s=0.4999))  # no step holds it
+    with pytest.raises(CosimError, match=r"anomalies\.jitter_s = 0\.4999 s is too close to te/2"):
         check_exportable(poor, "pid")
     with pytest.raises(CosimError, match="controller kind must be one of"):
         check_exportable(load_scenario("paper_flow_control"), "lqr")
@@ -270,7 +272,6 @@ def test_a_new_export_replaces_the_old_one(tmp_path):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["paper_poor_sampling", "--controller", "pid"], r"anomalies\.jitter_s = 0\.3 s"),
         (["paper_flow_control", "--controller", "pid", "--weights", "0.5,0.5,0.5"], r"--weights sets the fusion"),
         (["paper_flow_control", "--controller", "fusion", "--weights", "0.5,2,0.5"], r"--weights values must be in"),
         (["paper_flow_control", "--controller", "pid", "--duration", "10.5"], r"--duration must be a whole number"),
