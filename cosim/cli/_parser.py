@@ -180,7 +180,7 @@ def _add_export_parser(sub: _Sub, debug: Parser) -> None:
         parents=[debug],
         help="write the closed loop as FMUs, OspSystemStructure.xml and an SSP archive for other FMI masters",
     )
-    e.add_argument("scenario", help="a shipped scenario's name or a scenario TOML file (without [anomalies])")
+    e.add_argument("scenario", help="a shipped scenario's name or a scenario TOML file")
     _add_choice(e, "--controller", _controller_kinds, required=True)
     e.add_argument("--out", required=True, help="the folder to write (its earlier export is replaced)")
     e.add_argument("--controller-fmu", default=None, metavar="FILE", help="use this controller FMU (default: built)")
