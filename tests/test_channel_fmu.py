@@ -238,19 +238,22 @@ def test_anomaly_scenario_in_engines_equals_our_master(engine, kind, tmp_path):
 
 
 @pytest.mark.slow
-def test_exported_channel_system_is_statically_clean(tmp_path):
-    """The system with the channel: exact initial dependencies, finite values, the annotations at te/2, and no
-    loop at initialisation (the channel's y depends on q_in there, the plant's q not on its inputs)."""
+@pytest.mark.parametrize(("jitter_s", "step_s"), [(0.0, 0.5), (0.3, 1 / 16)])
+def test_exported_channel_system_is_statically_clean(tmp_path, jitter_s, step_s):
+    """The system with the channel: exact initial dependencies, finite values, the annotations at the
+    communication step, and no loop at initialisation (the channel's y depends on q_in there, the plant's q not
+    on its inputs, the channel's u on nothing)."""
     from fmi_static import fmu_problems, osp_problems, ssp_problems
 
-    system = export_system(_variant(duration_s=20.0), "pid", tmp_path / "sys")
-    problems = ssp_problems(system.ssp, te_s=0.5)
+    system = export_system(_variant(duration_s=20.0, **{**_EVERY_KIND, "jitter_s": jitter_s}), "pid", tmp_path / "s")
+    assert system.spec.comm_step_s == step_s
+    problems = ssp_problems(system.ssp, te_s=step_s)
     problems += osp_problems(system.osp)
     problems += [p for f in sorted(system.folder.glob("*.fmu")) for p in fmu_problems(f)]
     assert problems == []
     osp = ET.parse(system.osp).getroot()
     ns = "{http://opensimulationplatform.com/MSMI/OSPSystemStructure}"
-    assert float(osp.find(f"{ns}BaseStepSize").text) == 0.5
+    assert float(osp.find(f"{ns}BaseStepSize").text) == step_s
     assert {s.get("stepSize") for s in osp.iter(f"{ns}Simulator")} == {osp.find(f"{ns}BaseStepSize").text}
 
 
