@@ -339,3 +339,26 @@ def test_fmi_doc_table_of_the_channel_is_generated_from_the_code():
     doc = (Path(__file__).resolve().parents[1] / "docs" / "FMI.md").read_text(encoding="utf-8")
     m = re.search(r"<!-- table channel: [^>]*-->\n(.*?)<!-- end of table channel -->", doc, re.S)
     assert m is not None and m.group(1) == markdown_table()
+
+
+def test_jittered_disturbance_events_by_hand():
+    """With jitter each disturbance change is our master's (DisturbanceSchedule at t'_k), due at the
+    communication point nearest t'_k, where the channel takes sample k and hands on the command."""
+    from cosim.engines.system import parameter_events
+    from cosim.master import DisturbanceSchedule
+
+    sc = load_scenario("paper_poor_sampling")
+    h = channel_comm_step(sc.te_s, sc.anomalies.jitter_s)
+    start = {"pump_H0": 1000.0, "b[2]": 2.0}
+    events = parameter_events(sc, start, h)
+    inj = AnomalyInjector(sc.anomalies, 3, sc.te_s, sc.n_steps, sc.seed)
+    ref = DisturbanceSchedule(sc.disturbances, dict(start))
+    expected = []
+    for k in range(sc.n_steps):
+        t = inj.time(k)
+        expected += [(np.floor(t / h + 0.5) * h, name, v) for name, v in ref.changes_at(t)]
+    assert [(e.t_s, e.variable, e.value) for e in events] == expected
+    assert len(events) > 10 and any(abs(e.t_s - round(e.t_s)) > 1e-9 for e in events)
+    assert parameter_events(sc, start) == parameter_events(
+        sc.replace(anomalies=dataclasses.replace(sc.anomalies, jitter_s=0.0)), start, 0.5
+    )

@@ -98,18 +98,16 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
         data: dict[str, np.ndarray] = {col: np.empty(n_steps) for col, _, _, _ in wanted}
         t_wall = time.perf_counter()
         for j in range(n_steps * m + 1):  # j steps done: read what is due, then the step from j h
-            k = j // m
             try:
                 for col, ident, sample in reads.get(j, ()):
                     data[col][sample] = sim.get_real(ident)
                 if j == n_steps * m:
                     break
-                if j % m == 0:
-                    if k % 100 == 0:
-                        interrupt_point()
-                    while pending and pending[0].t_s <= k * te + 1e-9:  # applied by Ecos before this step
-                        e = pending.pop(0)
-                        sim.set_real(f"{e.component}::{e.variable}", e.value)
+                if j % (100 * m) == 0:
+                    interrupt_point()
+                while pending and pending[0].t_s <= j * spec.comm_step_s + 1e-9:  # applied before this step
+                    e = pending.pop(0)
+                    sim.set_real(f"{e.component}::{e.variable}", e.value)
                 t_new = sim.step(1)
             except Exception as exc:  # ecospy raises plain exceptions
                 raise _fail(f"the step from t = {j * spec.comm_step_s:g} s", exc) from None

@@ -124,8 +124,8 @@ def run_fmpy_ssp(
         if not math.isclose(t, j * h_comm, rel_tol=0.0, abs_tol=1e-9 * max(1.0, abs(t))) or j >= n_steps * m:
             raise CosimError(f"fmpy's SSP master stepped from t = {t!r}, not a communication point of the run")
         k, phase = divmod(j, m)
-        if component.name == PLANT and phase == 0:
-            if k % 100 == 0:
+        if component.name == PLANT:
+            if phase == 0 and k % 100 == 0:
                 interrupt_point()
             while pending and pending[0].t_s <= t + 1e-9:
                 e = pending.pop(0)

@@ -30,9 +30,13 @@ archive (:mod:`cosim.engines.ssp_writer`), so both files describe the same syste
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
+from ..anomalies import AnomalyInjector
 from ..exceptions import CosimError
 from ..master import DisturbanceSchedule
 from ..plant import output_names, plant_parameters
@@ -143,17 +147,26 @@ class SystemSpec:
         raise KeyError(name)
 
 
-def parameter_events(scenario: Scenario, start_values: dict[str, float]) -> tuple[ParameterEvent, ...]:
-    """The scenario's disturbances as events at its sampling instants k te (no jitter), with the values the
-    master computes (:class:`cosim.master.DisturbanceSchedule` from the parameters' start values)."""
+def parameter_events(
+    scenario: Scenario, start_values: dict[str, float], comm_step_s: float | None = None
+) -> tuple[ParameterEvent, ...]:
+    """The scenario's disturbances as events at its sampling instants k te, with the values the master computes
+    (:class:`cosim.master.DisturbanceSchedule` from the parameters' start values). With sampling jitter and the
+    system's ``comm_step_s``: the values at our master's jittered instants t'_k, each at the communication point
+    nearest t'_k (where the sampling channel takes the sample and hands on the command)."""
     disturbed = sorted({d.parameter for d in scenario.disturbances})
     if not disturbed:
         return ()
     schedule = DisturbanceSchedule(scenario.disturbances, {p: start_values[p] for p in disturbed})
+    offsets = np.zeros(scenario.n_steps + 1)
+    if comm_step_s is not None and scenario.anomalies.jitter_s:
+        a = scenario.anomalies
+        offsets = AnomalyInjector(a, scenario.n_layers, scenario.te_s, scenario.n_steps, scenario.seed).offsets
     events = []
     for k in range(scenario.n_steps):
-        t = k * scenario.te_s
-        events += [ParameterEvent(t, PLANT, name, value) for name, value in schedule.changes_at(t)]
+        t = k * scenario.te_s + float(offsets[k])
+        at = t if not offsets[k] or comm_step_s is None else math.floor(t / comm_step_s + 0.5) * comm_step_s
+        events += [ParameterEvent(at, PLANT, name, value) for name, value in schedule.changes_at(t)]
     return tuple(events)
 
 
@@ -249,6 +262,7 @@ def system_spec(
             raise CosimError(f"the channel FMU {channel_fmu.name} must have the inputs {expected}")
         components.append(Component(CHANNEL, channel_fmu.name, tuple(ch_connectors), ()))
     jittered = channel_fmu is not None and bool(scenario.anomalies.jitter_s)
+    comm_step = channel_comm_step(te, scenario.anomalies.jitter_s) if channel_fmu is not None else te
     connections = []
     for i in range(1, n + 1):
         if channel_fmu is not None:
@@ -272,6 +286,6 @@ def system_spec(
         n_layers=n,
         components=tuple(components),
         connections=tuple(connections),
-        events=parameter_events(scenario, params),
-        comm_step_s=channel_comm_step(te, scenario.anomalies.jitter_s) if channel_fmu is not None else te,
+        events=parameter_events(scenario, params, comm_step),
+        comm_step_s=comm_step,
     )
