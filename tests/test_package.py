@@ -93,3 +93,22 @@ def test_build_fmu_script_works_with_the_installed_package(installed, tmp_path):
     assert "2 layers" in proc.stdout
     for d in ("a", "b"):
         assert zipfile.is_zipfile(tmp_path / d / "LayeredInjectionWell.fmu")
+
+
+def test_an_anomaly_scenario_exports_and_runs_in_libcosim_from_the_installed_package(installed, tmp_path):
+    """The sampling channel FMU built by the installed package (its private package derived from the installed
+    modules) runs in libcosim; the results read with plain pandas carry the channel's anomaly columns."""
+    pytest.importorskip("libcosimpy")
+    import pandas as pd
+
+    site, env, _ = installed
+    waterflood = str(site / "bin" / "waterflood")
+    common = ["paper_poor_sampling", "--controller", "pid", "--duration", "30"]
+    _run([waterflood, "export", *common, "--out", "sys"], tmp_path, env)
+    assert zipfile.is_zipfile(tmp_path / "sys" / "WaterfloodChannel.fmu")
+    _run(
+        [waterflood, "run", *common, "--engine", "libcosim", "--no-plots", "--no-progress", "--out", "r"], tmp_path, env
+    )
+    table = pd.read_csv(tmp_path / "r" / "results.csv")
+    assert len(table) == 30 and table["anom.jitter_s"].abs().max() > 0
+    assert {"anom.held", "anom.noise[1]", "y_meas[1]"} <= set(table.columns)
