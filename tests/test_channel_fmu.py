@@ -325,6 +325,7 @@ def test_jittered_poor_sampling_comes_close_to_our_master(tmp_path):
         res = run_exported(sc, engine, system).table
         worst = np.max(np.abs(res[Q].to_numpy() - ours[Q].to_numpy()))
         assert worst < 0.01 and worst < no_jitter / 5, (engine, worst, no_jitter)
+        assert np.max(np.abs(res["time"] - ours["time"])) <= system.spec.comm_step_s / 2  # the nearest points
         anom = [c for c in ours.columns if c.startswith("anom.")]
         assert (res[anom].to_numpy() == ours[anom].to_numpy()).all()
         assert (res[["r[1]", "r[2]", "r[3]"]].to_numpy() == ours[["r[1]", "r[2]", "r[3]"]].to_numpy()).all()
@@ -362,3 +363,33 @@ def test_jittered_disturbance_events_by_hand():
     assert parameter_events(sc, start) == parameter_events(
         sc.replace(anomalies=dataclasses.replace(sc.anomalies, jitter_s=0.0)), start, 0.5
     )
+
+
+def test_jittered_channel_state_and_command_boundary(jittered):
+    """With jitter the state holds the next command instant too (save, run, restore, run: bit for bit), and a
+    command outside [0, 1] is refused by name."""
+    sc, fmu = jittered
+    h = channel_comm_step(sc.te_s, sc.anomalies.jitter_s)
+    run = FmuRun(fmu, parameters={f"u_in[{i + 1}]": 0.0 for i in range(3)})
+
+    def stepped(j0, j1):
+        out = []
+        for j in range(j0, j1):
+            run.set(**{f"q_in[{i + 1}]": 1.0 + 0.01 * j for i in range(3)})
+            run.set(**{f"u_in[{i + 1}]": (0.013 * j * (i + 1)) % 1.0 for i in range(3)})
+            assert run.step(j * h, h) == 0
+            out.append(run.get("y[1]", "u[1]", "u[2]", "u[3]", "sample", "jitter_s"))
+        return out
+
+    try:
+        stepped(0, 100)
+        blob = run.fmu.serializeFMUstate(run.fmu.getFMUstate())
+        first = stepped(100, 400)
+        run.fmu.setFMUstate(run.fmu.deSerializeFMUstate(blob))
+        assert stepped(100, 400) == first
+        assert len({row[1] for row in first}) > 10  # the commands changed at the jittered instants
+        run.set(**{"u_in[2]": 1.5})
+        assert run.step(400 * h, h) == 2
+        assert any("u_in[2]" in m and "[0, 1]" in m for _, m in run.logs)
+    finally:
+        run.close()

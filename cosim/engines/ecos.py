@@ -68,7 +68,7 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
 
     EcosLib.set_log_level("warn")
     spec = system.spec
-    n, n_steps, te, m = spec.n_layers, scenario.n_steps, spec.te_s, spec.steps_per_sample
+    n, n_steps, m = spec.n_layers, scenario.n_steps, spec.steps_per_sample
     internal, disturbed, plant_outputs = recorded_signals(spec, scenario)
     # (column, identifier, is an input, group of observation_steps); Ecos' getters between steps give an output
     # at that point and an input as it will be during the next step, so an output observed at o is read after
@@ -119,7 +119,7 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
         sim.terminate()
     finally:
         sim.free()
-    data["time"] = np.arange(n_steps) * te
+    data["time"] = steps["plant_out"] * spec.comm_step_s  # k te; with jitter the point nearest t'_k
     return data, wall, [key for _, key in internal]
 
 

@@ -85,7 +85,7 @@ def run_fmpy_ssp(
     from fmpy.ssp.ssd import read_ssd
 
     spec = system.spec
-    n, n_steps, te, h_comm, m = spec.n_layers, scenario.n_steps, spec.te_s, spec.comm_step_s, spec.steps_per_sample
+    n, n_steps, h_comm, m = spec.n_layers, scenario.n_steps, spec.comm_step_s, spec.steps_per_sample
     internal, disturbed, plant_outputs = recorded_signals(spec, scenario)
     # (column, component, variable, is an input, group of observation_steps)
     wanted = [(f"r[{i + 1}]", SETPOINTS, f"r[{i + 1}]", False, "setpoints") for i in range(n)]
@@ -161,7 +161,7 @@ def run_fmpy_ssp(
     unfilled = sorted(col for col, x in data.items() if np.isnan(x).any())
     if unfilled:
         raise CosimError(f"fmpy's SSP master did not run every sample: {unfilled[:4]} incomplete")
-    data["time"] = np.arange(n_steps) * te
+    data["time"] = steps["plant_out"] * h_comm  # k te; with jitter the point nearest t'_k
     return data, wall, [key for _, key in internal]
 
 

@@ -129,7 +129,7 @@ def run_libcosim(
         if progress is not None:
             progress(done)
     wall = time.perf_counter() - t_wall
-    data = {"time": np.arange(n_steps) * spec.te_s}
+    data = {"time": steps["plant_out"] * spec.comm_step_s}  # k te; with jitter the point nearest t'_k
     for column, comp, var, group in wanted:
         data[column] = _samples(observer, index[comp], refs[comp][var], 0, n_steps * m + 1)[steps[group]]
     ex.stop()
