@@ -165,5 +165,5 @@ def markdown_table() -> str:
     return head + "".join(f"| {' | '.join(r)} |\n" for r in rows)
 
 
-if __name__ == "__main__":  # pragma: no cover - documentation helper
+if __name__ == "__main__":  # pragma: no cover - prints the documentation table
     print(markdown_table(), end="")
