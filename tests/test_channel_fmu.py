@@ -342,27 +342,38 @@ def test_fmi_doc_table_of_the_channel_is_generated_from_the_code():
     assert m is not None and m.group(1) == markdown_table()
 
 
-def test_jittered_disturbance_events_by_hand():
-    """With jitter each disturbance change is our master's (DisturbanceSchedule at t'_k), due at the
-    communication point nearest t'_k, where the channel takes sample k and hands on the command."""
-    from cosim.engines.system import parameter_events
+def test_jittered_source_signals_by_hand():
+    """With jitter the source's signals are our master's at t'_k (the set-points, and each disturbance offset
+    v(t'_k) - P from DisturbanceSchedule), changing at the communication point nearest t'_k, where the channel
+    takes sample k and hands on the command; without jitter they change at k te."""
+    from cosim.engines.source_fmu import setpoint_table, source_signals
     from cosim.master import DisturbanceSchedule
+    from cosim.plant import plant_parameters
 
     sc = load_scenario("paper_poor_sampling")
     h = channel_comm_step(sc.te_s, sc.anomalies.jitter_s)
-    start = {"pump_H0": 1000.0, "b[2]": 2.0}
-    events = parameter_events(sc, start, h)
     inj = AnomalyInjector(sc.anomalies, 3, sc.te_s, sc.n_steps, sc.seed)
-    ref = DisturbanceSchedule(sc.disturbances, dict(start))
-    expected = []
-    for k in range(sc.n_steps):
-        t = inj.time(k)
-        expected += [(np.floor(t / h + 0.5) * h, name, v) for name, v in ref.changes_at(t)]
-    assert [(e.t_s, e.variable, e.value) for e in events] == expected
-    assert len(events) > 10 and any(abs(e.t_s - round(e.t_s)) > 1e-9 for e in events)
-    assert parameter_events(sc, start) == parameter_events(
-        sc.replace(anomalies=dataclasses.replace(sc.anomalies, jitter_s=0.0)), start, 0.5
-    )
+    times = [inj.time(k) for k in range(sc.n_steps)]
+    points = [int(np.floor(t / h + 0.5)) for t in times]
+    system = plant_parameters(sc.plant, sc.initial_openings, sc.te_s / 10.0)
+    ref = DisturbanceSchedule(sc.disturbances, {p: system[p] for p in ("b[2]", "pump_H0")})
+    per_sample = {"d_b[2]": [], "d_pump_H0": [], "r[2]": []}
+    for t in times:
+        ref.changes_at(t)
+        per_sample["d_b[2]"].append(ref.values["b[2]"] - system["b[2]"])
+        per_sample["d_pump_H0"].append(ref.values["pump_H0"] - system["pump_H0"])
+        per_sample["r[2]"].append(float(sc.setpoints_at(t)[1]))
+    signals = {s.name: s for s in source_signals(sc, h)}
+    for name, values in per_sample.items():
+        changes = [k for k in range(sc.n_steps) if k == 0 or values[k] != values[k - 1]]
+        assert signals[name].change_samples == tuple(points[k] for k in changes), name
+        assert signals[name].values == tuple(values[k] for k in changes), name
+    assert len(signals["d_pump_H0"].change_samples) > 10  # the ramp, one change per sample
+    assert any(j % 16 for j in signals["d_pump_H0"].change_samples)  # off the te grid
+    table = setpoint_table(sc, h)
+    assert table["te_s"] == h and table["n_samples"] == 1200 * 16
+    still = sc.replace(anomalies=dataclasses.replace(sc.anomalies, jitter_s=0.0))
+    assert source_signals(still, 0.5) == source_signals(still)  # no jitter: at k te, counted in samples
 
 
 def test_jittered_channel_state_and_command_boundary(jittered):

@@ -2,17 +2,14 @@
 
 ``EcosSimulation(step_size=te, ssp_path=...)`` loads the exported ``.ssp`` (components, connectors,
 connections); ``init(0, "scenario")`` applies the archive's parameter set ``scenario`` (every start value of the
-system) in initialisation. The disturbances (the archive's events) are set through Ecos' own
-``set_real("well::<parameter>", value)`` just before the step from their sampling instant; Ecos applies a set
-value when that step begins. Ecos' scenario actions would be the natural route, but in ecospy 0.7.2 they are
-not reliable here: its binding cannot load a scenario file (it passes the wrong string), and actions given with
-``add_scenario(real_actions=...)`` were now and then applied too early when the machine was loaded (the first
-value of the pump head ramp due at 451 s acted in the first step; the plant and controller FMUs step in
-parallel threads), while the same changes made with ``set_real`` were applied on time in every run.
+system) in initialisation. The disturbances are connections of the set-point source to the plant's offset
+inputs, so nothing is set between steps (earlier versions set the parameters with ``set_real`` before each
+step: Ecos' scenario actions were not reliable in ecospy 0.7.2, its binding cannot load a scenario file and
+actions given with ``add_scenario(real_actions=...)`` were now and then applied too early on a loaded machine).
 
 Ecos' fixed-step algorithm, like libcosim's, steps every FMU from t_k with the values exchanged at t_k; its
-initialisation passes outputs to connected inputs (iterated once per instance), and a scenario action due at t_k
-is applied before the step from t_k. So it is our master with ``io_delay_samples = 1`` exactly.
+initialisation passes outputs to connected inputs (iterated once per instance). So it is our master with
+``io_delay_samples = 1`` exactly.
 
 Between two steps, Ecos' getters return each output at t_k and each input as it will be during the next step
 (the exchange has been done); the controller's outputs are read after the step. With a sampling channel the
@@ -34,8 +31,7 @@ from ..interrupts import interrupt_point
 from ..scenario import Scenario
 from .engine import Engine, EngineRun
 from .export import ExportedSystem
-from .osp_writer import read_events
-from .record import channel_signals, observation_steps, recorded_signals
+from .record import channel_signals, effective_parameter, observation_steps, recorded_signals
 from .ssp_writer import PARAMETER_SET
 from .system import CHANNEL, CONTROLLER, PLANT, SETPOINTS
 
@@ -80,6 +76,7 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
     wanted += [(f"y_meas[{i + 1}]", f"{CONTROLLER}::y[{i + 1}]", True, "controller") for i in range(n)]
     wanted += [(col, f"{CHANNEL}::{name}", False, "channel") for col, name in channel_signals(spec)]
     wanted += [(f"par.{p}", f"{PLANT}::{p}", False, "plant_in") for p in disturbed]
+    wanted += [(f"d_{p}", f"{PLANT}::d_{p}", True, "plant_in") for p in disturbed]  # the offsets during the step
     wanted += [(f"u_cmd[{i + 1}]", f"{CONTROLLER}::u[{i + 1}]", False, "controller") for i in range(n)]
     wanted += [(f"ctrl.{key}", f"{CONTROLLER}::{name}", False, "controller") for name, key in internal]
     steps = observation_steps(spec, scenario)
@@ -92,7 +89,6 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
     except Exception as exc:  # ecospy raises plain exceptions
         raise _fail(f"loading {system.ssp.name}", exc) from None
     try:
-        pending = sorted(read_events(system.events), key=lambda e: e.t_s)
         if not sim.init(0.0, PARAMETER_SET):
             raise _fail("initialisation")
         data: dict[str, np.ndarray] = {col: np.empty(n_steps) for col, _, _, _ in wanted}
@@ -105,9 +101,6 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
                     break
                 if j % (100 * m) == 0:
                     interrupt_point()
-                while pending and pending[0].t_s <= j * spec.comm_step_s + 1e-9:  # applied before this step
-                    e = pending.pop(0)
-                    sim.set_real(f"{e.component}::{e.variable}", e.value)
                 t_new = sim.step(1)
             except Exception as exc:  # ecospy raises plain exceptions
                 raise _fail(f"the step from t = {j * spec.comm_step_s:g} s", exc) from None
@@ -119,6 +112,8 @@ def run_ecos(scenario: Scenario, system: ExportedSystem, progress: Callable[[int
         sim.terminate()
     finally:
         sim.free()
+    for p in disturbed:
+        data[f"par.{p}"] = effective_parameter(data[f"par.{p}"], data.pop(f"d_{p}"))
     data["time"] = steps["plant_out"] * spec.comm_step_s  # k te; with jitter the point nearest t'_k
     return data, wall, [key for _, key in internal]
 

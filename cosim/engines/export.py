@@ -6,13 +6,12 @@ The folder holds
 ``LayeredInjectionWell.fmu``    the plant, built for the scenario's plant (mismatch included) at rest
                                 at its initial openings
 ``<Kind>Controller.fmu``        the controller FMU (PID, MPC, cascade or fusion) with the scenario's settings
-``WaterfloodSetpoints.fmu``     the set-points r[i] and the ground valve opening beta0
-                                (:mod:`cosim.engines.source_fmu`)
+``WaterfloodSetpoints.fmu``     the set-points r[i], the ground valve opening beta0 and the
+                                disturbances d_<parameter> (:mod:`cosim.engines.source_fmu`)
 ``WaterfloodChannel.fmu``       with sampling anomalies only: the sampling channel between the plant and the
                                 controller (:mod:`cosim.engines.channel_fmu`)
 ``OspSystemStructure.xml``      the system for OSP tools (libcosim, ``cosim``, Vico)
-``disturbances.json``           the disturbances as parameter events, in libcosim's scenario format
-``<scenario>_<kind>.ssp``       the same system as an SSP 1.0 archive (FMUs and events inside)
+``<scenario>_<kind>.ssp``       the same system as an SSP 1.0 archive (the FMUs inside)
 ``waterflood_system.json``      what was exported (scenario, kind, te, files), listing every file
 ==============================  =====================================================================
 
@@ -21,17 +20,20 @@ every master, fmpy's SSP master (which has no events) included. The ground valve
 output of the same source FMU connected to the plant input ``beta0``: a wave-code download (the scenario's
 ``[ground_valve]`` schedule) travels in the system. The disturbances change tunable plant parameters, and FMI 2.0
 connects outputs to inputs only (libcosim refuses a parameter as a connection target; SSP 1.0 has parameter
-connections for initialisation only), so no FMU can drive them: they are events of the master itself
-(libcosim's scenario file, Ecos' scenario actions; fmpy's SSP master has none, see :mod:`cosim.engines.fmpy_ssp`).
+connections for initialisation only): the plant has an offset input ``d_<parameter>`` per tunable parameter
+(the effective parameter is P + d, :mod:`fmu_plant.variables`) and the source FMU outputs the offsets of the
+disturbed ones. So no master sets anything between steps: libcosim, Ecos, fmpy's SSP master and FMUContainer
+run the system as it is.
 
 The sampling anomalies (``[anomalies]``: drops, outages, bursts, delay, noise, quantisation) travel as the
 channel FMU between the plant's flows and the controller's inputs; the system then steps at te/2
 (:mod:`cosim.engines.system`), and reproduces our master exactly. Sampling jitter moves our master's sampling
 instants, and with them the instants its commands reach the plant, off any fixed grid: the channel then carries
 the commands too and takes every instant at the communication point nearest to it, on a finer grid
-(:func:`cosim.engines.channel_fmu.channel_comm_step`), and the set-points are those at the jittered instants; a
-faithful form, not an exact one (docs/FMI.md says how close). A jitter too close to te/2 for any communication
-step is refused by name. The folder is written whole or not at all.
+(:func:`cosim.engines.channel_fmu.channel_comm_step`), and the source's signals (set-points, disturbances, the
+ground valve) change at the points nearest the jittered instants with our master's values there; a faithful
+form, not an exact one (docs/FMI.md says how close). A jitter too close to te/2 for any communication step is
+refused by name. The folder is written whole or not at all.
 """
 
 from __future__ import annotations
@@ -44,13 +46,12 @@ from pathlib import Path
 
 from fmu_plant.build import FMU_NAME, UNITS, build_fmu
 
-from ..anomalies import AnomalyInjector
 from ..exceptions import CosimError
 from ..fileio import OutputStage
 from ..plant import CONTROLLER_FMU_KINDS, FmuController
 from ..scenario import Scenario
-from .channel_fmu import CHANNEL_FMU_NAME, build_channel_fmu, channel_table
-from .osp_writer import EVENTS_FILE, OSP_FILE, events_document, osp_document
+from .channel_fmu import CHANNEL_FMU_NAME, build_channel_fmu, channel_comm_step, channel_table
+from .osp_writer import OSP_FILE, osp_document
 from .source_fmu import SETPOINT_FMU_NAME, build_setpoint_fmu
 from .ssp_writer import write_ssp
 from .system import SystemSpec, system_spec
@@ -80,10 +81,6 @@ class ExportedSystem:
     @property
     def ssp(self) -> Path:
         return self.folder / f"{self.spec.name}.ssp"
-
-    @property
-    def events(self) -> Path:
-        return self.folder / EVENTS_FILE
 
     def fmu(self, component: str) -> Path:
         return self.folder / self.spec.component(component).fmu
@@ -164,19 +161,16 @@ def export_system(
             if built != ctrl:
                 os.replace(built, ctrl)
         setpoints = stage.path(SETPOINT_FMU_NAME)
-        offsets = None
-        if scenario.anomalies.jitter_s:  # the set-points our master samples at its jittered instants
-            offsets = AnomalyInjector(
-                scenario.anomalies, scenario.n_layers, scenario.te_s, scenario.n_steps, scenario.seed
-            ).offsets
-        build_setpoint_fmu(scenario, folder, offsets)
+        comm_step = None
+        if scenario.anomalies.jitter_s:  # the source's signals change at the points nearest the jittered instants
+            comm_step = channel_comm_step(scenario.te_s, scenario.anomalies.jitter_s)
+        build_setpoint_fmu(scenario, folder, comm_step)
         channel = None
         if scenario.anomalies.any:
             channel = stage.path(CHANNEL_FMU_NAME)
             build_channel_fmu(scenario, folder)
         spec = system_spec(scenario, kind, plant, ctrl, setpoints, channel)
         stage.path(OSP_FILE).write_bytes(osp_document(spec))
-        stage.path(EVENTS_FILE).write_bytes(events_document(spec))
         write_ssp(spec, folder, stage.path(f"{spec.name}.ssp"), _units())
         manifest = {
             "format": "waterflood-cosim system 1",
@@ -187,7 +181,7 @@ def export_system(
             "comm_step_s": spec.comm_step_s,
             "stop_s": spec.stop_s,
             "n_layers": spec.n_layers,
-            "n_parameter_events": len(spec.events),
+            "disturbed_parameters": sorted({d.parameter for d in scenario.disturbances}),
             "components": {c.name: c.fmu for c in spec.components},
             "files": [*stage.names, MANIFEST],
         }

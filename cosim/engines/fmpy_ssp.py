@@ -7,10 +7,9 @@ passes outputs to inputs. What it does not do, and what that means here:
 
 * It does not apply the SSD's own parameter bindings: this engine hands them over as its ``parameter_set``
   (``<component>.<variable>`` = value), the values the other engines take from the same archive.
-* It has no events and no manipulator (its ``input`` argument drives system-level inputs, and a tunable
-  parameter is no input). This engine adds the disturbance events by wrapping fmpy's per-component step
-  function during the run: before the plant's step from t_k it sets the parameters due at t_k (the same
-  events as libcosim and Ecos), then calls fmpy's step unchanged. The same wrapper records the values.
+* It has no events and no manipulator, and needs none: the disturbances are connections of the set-point
+  source to the plant's offset inputs. This engine wraps fmpy's per-component step function during the run to
+  record the values only (read before and after fmpy's step, which it calls unchanged); it sets nothing.
 * It initialises every connector to 0.0 and passes values only after a step, so in its first step every
   connected input is 0: the controller computes its first command from y = 0 and r = 0, and the plant's
   openings are 0 whatever the controller's initial output. libcosim and Ecos pass the initial outputs to the
@@ -37,8 +36,7 @@ from ..interrupts import interrupt_point
 from ..scenario import Scenario
 from .engine import Engine, EngineRun
 from .export import ExportedSystem
-from .osp_writer import read_events
-from .record import channel_signals, observation_steps, recorded_signals
+from .record import channel_signals, effective_parameter, observation_steps, recorded_signals
 from .system import CHANNEL, CONTROLLER, PLANT, SETPOINTS
 
 __all__ = ["ENGINE", "NAME", "run_fmpy_ssp", "version"]
@@ -95,6 +93,7 @@ def run_fmpy_ssp(
     wanted += [(f"y_meas[{i + 1}]", CONTROLLER, f"y[{i + 1}]", True, "controller") for i in range(n)]
     wanted += [(col, CHANNEL, name, False, "channel") for col, name in channel_signals(spec)]
     wanted += [(f"par.{p}", PLANT, p, False, "plant_in") for p in disturbed]
+    wanted += [(f"d_{p}", PLANT, f"d_{p}", True, "plant_in") for p in disturbed]  # the offsets during the step
     wanted += [(f"u_cmd[{i + 1}]", CONTROLLER, f"u[{i + 1}]", False, "controller") for i in range(n)]
     wanted += [(f"ctrl.{key}", CONTROLLER, name, False, "controller") for name, key in internal]
     steps = observation_steps(spec, scenario)
@@ -114,22 +113,16 @@ def run_fmpy_ssp(
         ssd = read_ssd(str(system.ssp))
     except Exception as exc:  # fmpy raises plain exceptions (schema errors among them)
         raise CosimError(f"fmpy cannot read {system.ssp.name}: {exc}") from None
-    events = sorted(read_events(system.events), key=lambda e: e.t_s)
     data = {col: np.full(n_steps, np.nan) for col, _, _, _, _ in wanted}
     original = fmpy_ssp.do_step
-    pending = list(events)
 
     def step(component, t, h):
         j = round(t / h_comm)
         if not math.isclose(t, j * h_comm, rel_tol=0.0, abs_tol=1e-9 * max(1.0, abs(t))) or j >= n_steps * m:
             raise CosimError(f"fmpy's SSP master stepped from t = {t!r}, not a communication point of the run")
         k, phase = divmod(j, m)
-        if component.name == PLANT:
-            if phase == 0 and k % 100 == 0:
-                interrupt_point()
-            while pending and pending[0].t_s <= t + 1e-9:
-                e = pending.pop(0)
-                fmpy_ssp.set_value(component, e.variable, e.value)
+        if component.name == PLANT and phase == 0 and k % 100 == 0:
+            interrupt_point()
         for col, var, sample in during.get((component.name, j), ()):
             if any(c.name == var and c.kind == "input" for c in component.connectors):
                 data[col][sample] = next(c for c in component.connectors if c.name == var).value
@@ -161,6 +154,8 @@ def run_fmpy_ssp(
     unfilled = sorted(col for col, x in data.items() if np.isnan(x).any())
     if unfilled:
         raise CosimError(f"fmpy's SSP master did not run every sample: {unfilled[:4]} incomplete")
+    for p in disturbed:
+        data[f"par.{p}"] = effective_parameter(data[f"par.{p}"], data.pop(f"d_{p}"))
     data["time"] = steps["plant_out"] * h_comm  # k te; with jitter the point nearest t'_k
     return data, wall, [key for _, key in internal]
 

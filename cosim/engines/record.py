@@ -7,7 +7,8 @@ Every engine records, for each sample k (t_k = k te, k = 0 .. n - 1):
 * ``u[i]``: the plant's inputs ``beta[i]`` during the step from t_k (what the master applied); ``beta0``, the
   ground valve opening during that step, where the scenario has a ground-valve schedule (as our master records);
 * ``y_meas[i]``: the controller's inputs ``y[i]`` during that step (what it received);
-* ``par.<name>``: each disturbed parameter during that step;
+* ``par.<name>``: each disturbed parameter as the plant works with it during that step, its parameter plus its
+  offset input ``d_<name>`` (one addition, as in the plant);
 * ``u_cmd[i]`` and every other controller output after that step: the command and the internals computed
   from the inputs at t_k (``ctrl.<key>``, named as our master names them,
   :func:`cosim.plant.controller_output_columns`).
@@ -15,11 +16,12 @@ Every engine records, for each sample k (t_k = k te, k = 0 .. n - 1):
 With a sampling channel (a scenario with anomalies, :mod:`cosim.engines.channel_fmu`) the system steps at te/2:
 the values above are read at the same instants (outputs at t_k, inputs during [t_k, t_k + te/2), the
 controller's ``y[i]`` during the half-step in which it runs sample k and its outputs after it), and the anomaly
-columns ``anom.*`` are the channel's outputs after its step from t_k (:func:`channel_signals`; ``anom.jitter_s``
-is 0: jitter is not exported). Without a channel they are those of a run without anomalies. The wave-code
-sensors' columns (``wh.*``, ``dh.*``: what the wellhead recorder and the downhole gauge measured, with their
-seeded noise) are computed from the recorded plant outputs as our master computes them from its own. A fixed-step master
-hands a command to the plant one step later, so these runs have ``io_delay_samples = 1``.
+columns ``anom.*`` are the channel's outputs after its step from t_k (:func:`channel_signals`). With jitter the
+step is finer and t_k is the communication point nearest our master's t'_k (:func:`observation_steps`; the
+``time`` column is that point). Without a channel the anomaly columns are those of a run without anomalies.
+The wave-code sensors' columns (``wh.*``, ``dh.*``: what the wellhead recorder and the downhole gauge measured,
+with their seeded noise) are computed from the recorded plant outputs as our master computes them from its own.
+A fixed-step master hands a command to the plant one step later, so these runs have ``io_delay_samples = 1``.
 """
 
 from __future__ import annotations
@@ -38,16 +40,23 @@ from ..wavecode.sensors import SensorRecorder
 from .channel_slave import FLAG_OUTPUTS
 from .system import CHANNEL, CONTROLLER, PLANT, SystemSpec
 
-__all__ = ["channel_signals", "engine_table", "observation_steps", "recorded_names", "recorded_signals"]
+__all__ = [
+    "channel_signals",
+    "effective_parameter",
+    "engine_table",
+    "observation_steps",
+    "recorded_names",
+    "recorded_signals",
+]
 
 
 def recorded_signals(spec: SystemSpec, scenario: Scenario) -> tuple[list[tuple[str, str]], list[str], list[str]]:
     """What an engine reads of the exported system ``spec``: the controller's internal outputs as (FMU output,
-    ``info`` key) pairs, the disturbed plant parameters (the system's events and the scenario's disturbances) and
-    the plant's outputs."""
+    ``info`` key) pairs, the disturbed plant parameters (the scenario's disturbances; the engine records
+    ``par.<name>`` as :func:`effective_parameter`) and the plant's outputs."""
     outputs = [c.name for c in spec.component(CONTROLLER).connectors if c.causality == "output"]
     internal = controller_output_columns(spec.kind, spec.n_layers, outputs)
-    disturbed = sorted({e.variable for e in spec.events} | {d.parameter for d in scenario.disturbances})
+    disturbed = sorted({d.parameter for d in scenario.disturbances})
     plant_outputs = [c.name for c in spec.component(PLANT).connectors if c.causality == "output"]
     return internal, disturbed, plant_outputs
 
@@ -65,10 +74,10 @@ def observation_steps(spec: SystemSpec, scenario: Scenario) -> dict[str, np.ndar
     libcosim's observer numbers its samples: o = 0 after initialisation, o after the o-th step (an output's value
     at o h, an input's value during the step from (o - 1) h; h the communication step).
 
-    ``setpoints``: the set-points at t_k; ``plant_out``: the plant's outputs at sample k's instant (t_k, or with
-    jitter the communication point nearest t'_k, where the channel samples); ``plant_in``: the plant's inputs
-    and parameters during the step from there; ``channel``: the channel's outputs after it; ``controller``: the
-    controller's inputs during, and its outputs after, the step in which it runs sample k."""
+    ``setpoints``: the source's outputs of sample k; ``plant_out``: the plant's outputs at sample k's instant
+    (t_k, or with jitter the communication point nearest t'_k, where the channel samples); ``plant_in``: the
+    plant's inputs and parameters during the step from there; ``channel``: the channel's outputs after it;
+    ``controller``: the controller's inputs during, and its outputs after, the step in which it runs sample k."""
     n, m, h = scenario.n_steps, spec.steps_per_sample, spec.comm_step_s
     k = np.arange(n)
     nominal = m * k
@@ -80,12 +89,17 @@ def observation_steps(spec: SystemSpec, scenario: Scenario) -> dict[str, np.ndar
         instant = np.floor((k * scenario.te_s + offsets) / h + 0.5).astype(int)
     ctrl = nominal + (m // 2 if CHANNEL in names else 0)  # sample_tolerance 0.5 with a channel, else 0
     return {
-        "setpoints": nominal,
+        "setpoints": instant,  # t_k; with jitter the source changes to sample k's values at the point nearest t'_k
         "plant_out": instant,
         "plant_in": instant + 1,
         "channel": instant + 1,
         "controller": ctrl + 1,
     }
+
+
+def effective_parameter(parameter, offset) -> np.ndarray:
+    """The values a plant works with: its parameter plus its offset input, P + d_P, as the plant adds them."""
+    return np.asarray(parameter, dtype=float) + np.asarray(offset, dtype=float)
 
 
 def recorded_names(scenario: Scenario, internal_keys: Sequence[str]) -> list[str]:

@@ -2,7 +2,7 @@
 
 The archive ``<name>.ssp`` is a zip holding
 
-* ``SystemStructure.ssd``: one system ``<name>`` with the three components (``source="resources/<fmu>"``), their
+* ``SystemStructure.ssd``: one system ``<name>`` with its components (``source="resources/<fmu>"``), their
   connectors (every output and every connected input, typed ``ssc:Real`` with its FMI unit), one inline
   parameter binding per component (an ``ssv:ParameterSet`` named ``scenario`` with every start value of the
   system), the connections and a ``DefaultExperiment`` from 0 to the scenario's duration; the communication
@@ -10,8 +10,8 @@ The archive ``<name>.ssp`` is a zip holding
   the OpenModelica one first (``oms:FixedStepMaster``, master ``oms-ma``: OMSimulator reads the system type, a
   weakly coupled system with a fixed-step master, from the first ``org.openmodelica`` annotation and cannot
   open the archive without it) and the OSP one libcosim reads (``osp:FixedStepMaster``);
-* ``resources/``: the FMUs (three, four with a sampling channel) and ``disturbances.json`` (the parameter
-  events, in the libcosim scenario format of :mod:`cosim.engines.osp_writer`).
+* ``resources/``: the FMUs, three (four with a sampling channel); the disturbances travel as connections, no
+  other file is needed.
 
 The standard's namespace prefixes ``ssd``, ``ssc``, ``ssv`` are used as the standard writes them (some readers,
 Ecos among them, look elements up by these prefixed names). fmpy reads it with schema validation.
@@ -27,7 +27,6 @@ from xml.etree import ElementTree as ET
 
 from fmu_plant.fmi import fmi_double
 
-from .osp_writer import EVENTS_FILE, events_document
 from .system import SystemSpec
 
 __all__ = ["ANNOTATION_TYPES", "PARAMETER_SET", "SSD_FILE", "ssd_document", "write_ssp"]
@@ -127,5 +126,4 @@ def write_ssp(spec: SystemSpec, fmu_dir: str | os.PathLike, path: str | os.PathL
         z.writestr(SSD_FILE, ssd_document(spec, units))
         for c in spec.components:
             z.write(fmu_dir / c.fmu, f"resources/{c.fmu}")
-        z.writestr(f"resources/{EVENTS_FILE}", events_document(spec))
     return path

@@ -1,4 +1,4 @@
-"""The exported closed loop as data: components, connections, start values and parameter events.
+"""The exported closed loop as data: components, connections and start values.
 
 One :class:`SystemSpec` is written as ``OspSystemStructure.xml`` (:mod:`cosim.engines.osp_writer`) and as an SSP
 archive (:mod:`cosim.engines.ssp_writer`), so both files describe the same system:
@@ -8,37 +8,42 @@ archive (:mod:`cosim.engines.ssp_writer`), so both files describe the same syste
   opening at t = 0;
 * ``controller``: the controller FMU with the start value of every parameter it has (the scenario's settings,
   from its modelDescription.xml);
-* ``setpoints``: ``WaterfloodSetpoints.fmu`` (:mod:`cosim.engines.source_fmu`): the set-points and the ground
-  valve's opening (its schedule, a wave-code download, or its constant opening);
+* ``setpoints``: ``WaterfloodSetpoints.fmu`` (:mod:`cosim.engines.source_fmu`): the set-points, the ground
+  valve's opening (its schedule, a wave-code download, or its constant opening) and the offsets of the disturbed
+  plant parameters;
 * connections ``well.q[i] -> controller.y[i]``, ``controller.u[i] -> well.beta[i]``,
   ``setpoints.r[i] -> controller.r[i]``, and ``setpoints.beta0 -> well.beta0`` where the scenario has a
   ground-valve schedule (a wave-code download; a constant opening is the start value of ``well.beta0`` only:
   fmpy's SSP master starts every connected input at 0, which would close the ground valve in its first step);
+* ``setpoints.d_<parameter> -> well.d_<parameter>`` for each disturbed parameter: the disturbances
+  (:class:`cosim.master.DisturbanceSchedule`, the very changes our master makes at its sampling instants) reach
+  the plant as its offset inputs, so that the plant works with P + d = the master's value from the step at t_k
+  on. An offset is 0 until a disturbance starts, so a master that starts every connected input at 0 (fmpy's) or
+  one that leaves it unconnected runs the plant as its parameters say;
 * the step size te, the start time 0 and the stop time (the scenario's duration);
-* the disturbances as parameter events ``(t_k, well, parameter, value)`` at the sampling instants, the very
-  changes our master makes (:class:`cosim.master.DisturbanceSchedule`): a tunable parameter is not an FMI input,
-  so no connection can drive it, and each master applies these events its own way;
 * with sampling anomalies (``[anomalies]``): ``channel``, the sampling channel ``WaterfloodChannel.fmu``
   (:mod:`cosim.engines.channel_fmu`) between the plant and the controller, ``well.q[i] -> channel.q_in[i]`` and
   ``channel.y[i] -> controller.y[i]`` instead of ``well.q[i] -> controller.y[i]``; the communication step
   (:attr:`SystemSpec.comm_step_s`) is then te/2 and the controller's ``sample_tolerance`` 0.5, so that the
   channel measures sample k in the step [t_k, t_k + te/2) and the controller runs it in [t_k + te/2, t_k+1):
   our master at ``io_delay_samples = 1`` (docs/FMI.md, "The sampling channel"). With sampling jitter the
-  channel carries the commands too (``controller.u[i] -> channel.u_in[i]``, ``channel.u[i] -> well.beta[i]``)
-  and the step is the finer one of :func:`cosim.engines.channel_fmu.channel_comm_step`.
+  channel carries the commands too (``controller.u[i] -> channel.u_in[i]``, ``channel.u[i] -> well.beta[i]``),
+  the step is the finer one of :func:`cosim.engines.channel_fmu.channel_comm_step`, and the set-point FMU's
+  signals change at the communication points nearest our master's jittered instants.
+
+No master sets a value between steps: the system is the whole scenario (the parameter events of earlier
+versions, ``disturbances.json``, are gone; a master that applied them next to the offsets would disturb the
+plant twice).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
+from fmu_plant.variables import offset_name
 
-from ..anomalies import AnomalyInjector
 from ..exceptions import CosimError
-from ..master import DisturbanceSchedule
 from ..plant import output_names, plant_parameters
 from ..scenario import Scenario
 from .channel_fmu import channel_comm_step
@@ -52,9 +57,7 @@ __all__ = [
     "Component",
     "Connection",
     "Connector",
-    "ParameterEvent",
     "SystemSpec",
-    "parameter_events",
     "system_spec",
 ]
 
@@ -101,16 +104,6 @@ class Connection:
 
 
 @dataclass(frozen=True)
-class ParameterEvent:
-    """At ``t_s`` (a sampling instant), before the step from it, set ``component.variable`` to ``value``."""
-
-    t_s: float
-    component: str
-    variable: str
-    value: float
-
-
-@dataclass(frozen=True)
 class SystemSpec:
     """The closed loop of one scenario and one controller kind."""
 
@@ -121,7 +114,6 @@ class SystemSpec:
     n_layers: int
     components: tuple[Component, ...]
     connections: tuple[Connection, ...]
-    events: tuple[ParameterEvent, ...]
     start_s: float = 0.0
     comm_step_s: float = 0.0
     """The communication step of the master, s (0: te); te divided by a whole number of steps."""
@@ -145,29 +137,6 @@ class SystemSpec:
             if c.name == name:
                 return c
         raise KeyError(name)
-
-
-def parameter_events(
-    scenario: Scenario, start_values: dict[str, float], comm_step_s: float | None = None
-) -> tuple[ParameterEvent, ...]:
-    """The scenario's disturbances as events at its sampling instants k te, with the values the master computes
-    (:class:`cosim.master.DisturbanceSchedule` from the parameters' start values). With sampling jitter and the
-    system's ``comm_step_s``: the values at our master's jittered instants t'_k, each at the communication point
-    nearest t'_k (where the sampling channel takes the sample and hands on the command)."""
-    disturbed = sorted({d.parameter for d in scenario.disturbances})
-    if not disturbed:
-        return ()
-    schedule = DisturbanceSchedule(scenario.disturbances, {p: start_values[p] for p in disturbed})
-    offsets = np.zeros(scenario.n_steps + 1)
-    if comm_step_s is not None and scenario.anomalies.jitter_s:
-        a = scenario.anomalies
-        offsets = AnomalyInjector(a, scenario.n_layers, scenario.te_s, scenario.n_steps, scenario.seed).offsets
-    events = []
-    for k in range(scenario.n_steps):
-        t = k * scenario.te_s + float(offsets[k])
-        at = t if not offsets[k] or comm_step_s is None else math.floor(t / comm_step_s + 0.5) * comm_step_s
-        events += [ParameterEvent(at, PLANT, name, value) for name, value in schedule.changes_at(t)]
-    return tuple(events)
 
 
 def _fmu_variables(path: Path):
@@ -210,12 +179,14 @@ def system_spec(
     params = plant_parameters(scenario.plant, scenario.initial_openings, te / 10.0)
     inputs = {f"beta[{i + 1}]": float(scenario.initial_openings[i]) for i in range(n)}
     inputs["beta0"] = float(scenario.ground_valve_at(0.0))  # what the master starts with
-    unknown = sorted((set(params) | set(inputs)) - set(plant_vars))
+    offsets = [offset_name(p) for p in sorted({d.parameter for d in scenario.disturbances})]
+    unknown = sorted((set(params) | set(inputs) | set(offsets)) - set(plant_vars))
     if unknown:
         raise CosimError(f"the plant FMU {plant_fmu.name} has no variable(s) {unknown}")
     plant_connectors = [Connector(f"beta[{i + 1}]", "input", _unit(plant_vars[f"beta[{i + 1}]"])) for i in range(n)]
     if scenario.ground_valve_changes:
         plant_connectors.append(Connector("beta0", "input", _unit(plant_vars["beta0"])))
+    plant_connectors += [Connector(name, "input", _unit(plant_vars[name])) for name in offsets]
     plant_connectors += [Connector(name, "output", _unit(plant_vars[name])) for name in output_names(n)]
     plant = Component(
         PLANT,
@@ -278,6 +249,11 @@ def system_spec(
         connections.append(Connection(SETPOINTS, f"r[{i}]", CONTROLLER, f"r[{i}]"))
     if scenario.ground_valve_changes:  # a constant opening stays a start value (see the module docstring)
         connections.append(Connection(SETPOINTS, "beta0", PLANT, "beta0"))
+    sp_outputs = {c.name for c in setpoints.connectors}
+    missing = [name for name in offsets if name not in sp_outputs]
+    if missing:
+        raise CosimError(f"the set-point FMU {setpoint_fmu.name} has no output(s) {missing}")
+    connections += [Connection(SETPOINTS, name, PLANT, name) for name in offsets]  # the disturbances
     return SystemSpec(
         name=f"{scenario.name}_{kind}",
         kind=kind,
@@ -286,6 +262,5 @@ def system_spec(
         n_layers=n,
         components=tuple(components),
         connections=tuple(connections),
-        events=parameter_events(scenario, params, comm_step),
         comm_step_s=comm_step,
     )
