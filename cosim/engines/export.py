@@ -8,6 +8,8 @@ The folder holds
 ``<Kind>Controller.fmu``        the controller FMU (PID, MPC, cascade or fusion) with the scenario's settings
 ``WaterfloodSetpoints.fmu``     the set-points r[i], the ground valve opening beta0 and the
                                 disturbances d_<parameter> (:mod:`cosim.engines.source_fmu`)
+``WaterfloodChannel.fmu``       with sampling anomalies only: the sampling channel between the plant and the
+                                controller (:mod:`cosim.engines.channel_fmu`)
 ``OspSystemStructure.xml``      the system for OSP tools (libcosim, ``cosim``, Vico)
 ``<scenario>_<kind>.ssp``       the same system as an SSP 1.0 archive (the FMUs inside)
 ``waterflood_system.json``      what was exported (scenario, kind, te, files), listing every file
@@ -23,9 +25,15 @@ connections for initialisation only): the plant has an offset input ``d_<paramet
 disturbed ones. So no master sets anything between steps: libcosim, Ecos, fmpy's SSP master and FMUContainer
 run the system as it is.
 
-Only what every engine can reproduce is exported: a scenario with sampling anomalies is refused (the anomalies
-live in our master, between the plant and the controller; a sampling-channel FMU is not built yet). The folder
-is written whole or not at all.
+The sampling anomalies (``[anomalies]``: drops, outages, bursts, delay, noise, quantisation) travel as the
+channel FMU between the plant's flows and the controller's inputs; the system then steps at te/2
+(:mod:`cosim.engines.system`), and reproduces our master exactly. Sampling jitter moves our master's sampling
+instants, and with them the instants its commands reach the plant, off any fixed grid: the channel then carries
+the commands too and takes every instant at the communication point nearest to it, on a finer grid
+(:func:`cosim.engines.channel_fmu.channel_comm_step`), and the source's signals (set-points, disturbances, the
+ground valve) change at the points nearest the jittered instants with our master's values there; a faithful
+form, not an exact one (docs/FMI.md says how close). A jitter too close to te/2 for any communication step is
+refused by name. The folder is written whole or not at all.
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ from ..exceptions import CosimError
 from ..fileio import OutputStage
 from ..plant import CONTROLLER_FMU_KINDS, FmuController
 from ..scenario import Scenario
+from .channel_fmu import CHANNEL_FMU_NAME, build_channel_fmu, channel_comm_step, channel_table
 from .osp_writer import OSP_FILE, osp_document
 from .source_fmu import SETPOINT_FMU_NAME, build_setpoint_fmu
 from .ssp_writer import write_ssp
@@ -78,15 +87,12 @@ class ExportedSystem:
 
 
 def check_exportable(scenario: Scenario, kind: str) -> None:
-    """Refuse what the exported system cannot reproduce (yet): sampling anomalies, an unknown controller kind."""
+    """Refuse what the exported system cannot reproduce: a sampling jitter too close to te/2 (no communication
+    step holds it), an unknown controller kind."""
     if kind not in _KIND_IDENT:
         raise CosimError(f"controller kind must be one of {sorted(_KIND_IDENT)}, got {kind!r}")
     if scenario.anomalies.any:
-        raise CosimError(
-            f"{scenario.source}: the scenario has sampling anomalies ([anomalies]), which only our master injects "
-            "(between the plant and the controller); the exported FMU system has no sampling-channel FMU yet, so "
-            "it cannot reproduce them: remove them to export"
-        )
+        channel_table(scenario)  # refuses jitter by name
 
 
 def _build_controller_fmu(scenario: Scenario, kind: str, out_dir: Path, weights=None) -> Path:
@@ -113,7 +119,7 @@ def export_system(
     Parameters
     ----------
     scenario : Scenario
-        Without sampling anomalies (:func:`check_exportable`).
+        Anything :func:`check_exportable` accepts.
     kind : str
         "pid", "mpc", "cascade" or "fusion".
     out : path
@@ -155,8 +161,15 @@ def export_system(
             if built != ctrl:
                 os.replace(built, ctrl)
         setpoints = stage.path(SETPOINT_FMU_NAME)
-        build_setpoint_fmu(scenario, folder)
-        spec = system_spec(scenario, kind, plant, ctrl, setpoints)
+        comm_step = None
+        if scenario.anomalies.jitter_s:  # the source's signals change at the points nearest the jittered instants
+            comm_step = channel_comm_step(scenario.te_s, scenario.anomalies.jitter_s)
+        build_setpoint_fmu(scenario, folder, comm_step)
+        channel = None
+        if scenario.anomalies.any:
+            channel = stage.path(CHANNEL_FMU_NAME)
+            build_channel_fmu(scenario, folder)
+        spec = system_spec(scenario, kind, plant, ctrl, setpoints, channel)
         stage.path(OSP_FILE).write_bytes(osp_document(spec))
         write_ssp(spec, folder, stage.path(f"{spec.name}.ssp"), _units())
         manifest = {
@@ -165,6 +178,7 @@ def export_system(
             "scenario_file": Path(scenario.source).name,
             "controller": kind,
             "te_s": spec.te_s,
+            "comm_step_s": spec.comm_step_s,
             "stop_s": spec.stop_s,
             "n_layers": spec.n_layers,
             "disturbed_parameters": sorted({d.parameter for d in scenario.disturbances}),

@@ -13,7 +13,12 @@ bit.
 
 The time-series observer samples after initialisation (step 0) and after every step. An output's sample at step
 k is its value at t_k; an input's sample at step k + 1 is the value it had during the step from t_k (observed
-before the exchange that follows the step).
+before the exchange that follows the step). With a sampling channel the system steps m times per te
+(:attr:`~cosim.engines.system.SystemSpec.comm_step_s`; m = 2 without jitter): sample k's instant t_k is step
+m k, the plant's inputs during [t_k, t_k + te/2) are observed at step m k + 1 and so are the channel's outputs
+(sample k's measurement and anomalies), the controller's inputs and outputs of sample k (run in the step from
+t_k + te/2) at step m k + m/2 + 1; with jitter the plant's values are those at the communication point nearest
+t'_k (:func:`cosim.engines.record.observation_steps`).
 """
 
 from __future__ import annotations
@@ -28,8 +33,8 @@ from ..interrupts import interrupt_point
 from ..scenario import Scenario
 from .engine import Engine, EngineRun
 from .export import ExportedSystem
-from .record import effective_parameter, recorded_signals
-from .system import CONTROLLER, PLANT, SETPOINTS
+from .record import channel_signals, effective_parameter, observation_steps, recorded_signals
+from .system import CHANNEL, CONTROLLER, PLANT, SETPOINTS
 
 __all__ = ["ENGINE", "NAME", "run_libcosim", "version"]
 
@@ -91,29 +96,32 @@ def run_libcosim(
 
     log_output_level(CosimLogLevel.ERROR)
     spec = system.spec
-    n, n_steps = spec.n_layers, scenario.n_steps
+    n, n_steps, m = spec.n_layers, scenario.n_steps, spec.steps_per_sample
     try:
         ex = CosimExecution.from_osp_config_file(str(system.osp))
     except AssertionError as exc:  # libcosimpy reports a failed creation with assert
         raise CosimError(f"libcosim cannot open {system.osp}: {exc}") from None
-    observer = CosimObserver.create_time_series()
+    observer = CosimObserver.create_time_series(buffer_size=n_steps * m + 2)  # every step kept
     _check(ex.add_observer(observer), "adding the observer")
-    index = {name: ex.slave_index_from_instance_name(name) for name in (PLANT, CONTROLLER, SETPOINTS)}
+    channel = channel_signals(spec)
+    names = (PLANT, CONTROLLER, SETPOINTS, *((CHANNEL,) if channel else ()))
+    index = {name: ex.slave_index_from_instance_name(name) for name in names}
     if None in index.values():
         raise CosimError(f"libcosim: {system.osp.name} lacks a simulator of {sorted(index)}")
     refs = {name: {v.name.decode(): v.reference for v in ex.slave_variables(idx)} for name, idx in index.items()}
     internal, disturbed, plant_outputs = recorded_signals(spec, scenario)
-    # (column, component, variable, first observed step): outputs at t_k are step k, inputs and what the
-    # controller computed in the step from t_k are step k + 1
-    wanted = [(f"r[{i + 1}]", SETPOINTS, f"r[{i + 1}]", 0) for i in range(n)]
-    wanted += [(name, PLANT, name, 0) for name in plant_outputs]
-    wanted += [(f"u[{i + 1}]", PLANT, f"beta[{i + 1}]", 1) for i in range(n)]
-    wanted += [(f"y_meas[{i + 1}]", CONTROLLER, f"y[{i + 1}]", 1) for i in range(n)]
-    wanted += [("beta0", PLANT, "beta0", 1)] if scenario.ground_valve_changes else []
-    wanted += [(f"par.{p}", PLANT, p, 1) for p in disturbed]  # + the offset input: the effective value
-    wanted += [(f"d_{p}", PLANT, f"d_{p}", 1) for p in disturbed]
-    wanted += [(f"u_cmd[{i + 1}]", CONTROLLER, f"u[{i + 1}]", 1) for i in range(n)]
-    wanted += [(f"ctrl.{key}", CONTROLLER, name, 1) for name, key in internal]
+    # (column, component, variable, group of observation_steps: the observed step of each sample)
+    wanted = [(f"r[{i + 1}]", SETPOINTS, f"r[{i + 1}]", "setpoints") for i in range(n)]
+    wanted += [(name, PLANT, name, "plant_out") for name in plant_outputs]
+    wanted += [(f"u[{i + 1}]", PLANT, f"beta[{i + 1}]", "plant_in") for i in range(n)]
+    wanted += [(f"y_meas[{i + 1}]", CONTROLLER, f"y[{i + 1}]", "controller") for i in range(n)]
+    wanted += [("beta0", PLANT, "beta0", "plant_in")] if scenario.ground_valve_changes else []
+    wanted += [(f"par.{p}", PLANT, p, "plant_in") for p in disturbed]  # + the offset input: the effective value
+    wanted += [(f"d_{p}", PLANT, f"d_{p}", "plant_in") for p in disturbed]
+    wanted += [(f"u_cmd[{i + 1}]", CONTROLLER, f"u[{i + 1}]", "controller") for i in range(n)]
+    wanted += [(f"ctrl.{key}", CONTROLLER, name, "controller") for name, key in internal]
+    wanted += [(col, CHANNEL, name, "channel") for col, name in channel]
+    steps = observation_steps(spec, scenario)
     for _, comp, var, _ in wanted:
         if var not in refs[comp]:
             raise CosimError(f"libcosim: simulator {comp} has no variable {var}")
@@ -123,14 +131,14 @@ def run_libcosim(
     while done < n_steps:
         interrupt_point()
         k = min(_CHUNK, n_steps - done)
-        _check(ex.step(k), f"stepping from t = {done * spec.te_s:g} s")
+        _check(ex.step(k * m), f"stepping from t = {done * spec.te_s:g} s")
         done += k
         if progress is not None:
             progress(done)
     wall = time.perf_counter() - t_wall
-    data = {"time": np.arange(n_steps) * spec.te_s}
-    for column, comp, var, first in wanted:
-        data[column] = _samples(observer, index[comp], refs[comp][var], first, n_steps)
+    data = {"time": steps["plant_out"] * spec.comm_step_s}  # k te; with jitter the point nearest t'_k
+    for column, comp, var, group in wanted:
+        data[column] = _samples(observer, index[comp], refs[comp][var], 0, n_steps * m + 1)[steps[group]]
     for p in disturbed:
         data[f"par.{p}"] = effective_parameter(data[f"par.{p}"], data.pop(f"d_{p}"))
     ex.stop()

@@ -14,7 +14,11 @@ description of the source (the slave, the table file and the model description a
   master's value (exactly when v / P lies in [1/2, 2], Sterbenz; see :mod:`fmu_plant.variables`).
 
 Each signal is held from its change samples k on (t = k te, the first change at sample 0): the value at the
-last sampling instant at or before t, the timing of ``beta0`` and ``r[i]`` in our master.
+last sampling instant at or before t, the timing of ``beta0`` and ``r[i]`` in our master. With sampling jitter
+(a system with the sampling channel at the finer communication step h,
+:func:`cosim.engines.channel_fmu.channel_comm_step`) the table counts communication points instead (its
+``te_s`` is h): sample k's values, those our master computes at its jittered instant t'_k, hold from the
+communication point nearest t'_k, where the channel takes sample k and hands on the command.
 
 It is built like the plant and the controller FMUs (:func:`fmu_plant.fmi.build_python_fmu`): the slave and a
 copy of the shared FMI boundary (:mod:`fmu_plant.fmi`) ship as a private package under names unique to the FMU's
@@ -23,7 +27,9 @@ content, the table as a resource, units and a complete ModelStructure in modelDe
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,17 +84,48 @@ def _held(values: list[float]) -> tuple[tuple[int, ...], tuple[float, ...]]:
     return tuple(samples), tuple(out)
 
 
-def source_signals(scenario: Scenario) -> tuple[SourceSignal, ...]:
+def jitter_grid(scenario: Scenario, comm_step_s: float) -> tuple[list[float], list[int]]:
+    """Our master's jittered instants t'_k and the communication points nearest them (indices j: t = j h).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its sampling anomalies, te, run length and seed (the master's jitter draws).
+    comm_step_s : float
+        The exported system's communication step h, s.
+    """
+    from ..anomalies import AnomalyInjector
+
+    a = scenario.anomalies
+    inj = AnomalyInjector(a, scenario.n_layers, scenario.te_s, scenario.n_steps, scenario.seed)
+    times = [inj.time(k) for k in range(scenario.n_steps)]
+    return times, [math.floor(t / comm_step_s + 0.5) for t in times]
+
+
+def source_signals(scenario: Scenario, comm_step_s: float | None = None) -> tuple[SourceSignal, ...]:
     """The source's outputs for ``scenario``: ``r[i]``, ``beta0`` and ``d_<parameter>`` for each disturbed
-    parameter (sorted by name), sampled at the master's instants k te, k = 0 .. n_steps - 1 (no jitter).
+    parameter (sorted by name), sampled at the master's instants k te, k = 0 .. n_steps - 1; with sampling jitter
+    and the system's ``comm_step_s``, at its jittered instants, the change samples then communication points.
 
     Parameters
     ----------
     scenario : Scenario
         Its set-points, ground valve schedule and disturbances.
+    comm_step_s : float, optional
+        The exported system's communication step, s (only a scenario with sampling jitter uses it).
     """
+    signals = _signals(scenario, comm_step_s)
+    if comm_step_s is None or not scenario.anomalies.jitter_s:
+        return signals
+    _, points = jitter_grid(scenario, comm_step_s)
+    return tuple(dataclasses.replace(s, change_samples=tuple(points[k] for k in s.change_samples)) for s in signals)
+
+
+def _signals(scenario: Scenario, comm_step_s: float | None) -> tuple[SourceSignal, ...]:
     n, te, n_steps = scenario.n_layers, scenario.te_s, scenario.n_steps
     times = [k * te for k in range(n_steps)]
+    if comm_step_s is not None and scenario.anomalies.jitter_s:
+        times = jitter_grid(scenario, comm_step_s)[0]
     setpoints = [[float(x) for x in scenario.setpoints_at(t)] for t in times]
     signals = []
     for i in range(n):
@@ -120,20 +157,25 @@ def source_signals(scenario: Scenario) -> tuple[SourceSignal, ...]:
     return tuple(signals)
 
 
-def setpoint_table(scenario: Scenario) -> dict:
+def setpoint_table(scenario: Scenario, comm_step_s: float | None = None) -> dict:
     """The content of the FMU's table file (:data:`DATA_FILE`): the signals of :func:`source_signals`.
 
     Parameters
     ----------
     scenario : Scenario
         The scenario whose signals are written.
+    comm_step_s : float, optional
+        The exported system's communication step, s: with sampling jitter the table counts communication points.
     """
+    te, n_samples = scenario.te_s, scenario.n_steps
+    if comm_step_s is not None and scenario.anomalies.jitter_s:  # counted in communication points
+        te, n_samples = comm_step_s, round(scenario.duration_s / comm_step_s)
     return {
         "format": DATA_FORMAT,
         "scenario": scenario.name,
-        "te_s": scenario.te_s,
+        "te_s": te,
         "t0_s": 0.0,
-        "n_samples": scenario.n_steps,
+        "n_samples": n_samples,
         "signals": [
             {
                 "name": s.name,
@@ -142,7 +184,7 @@ def setpoint_table(scenario: Scenario) -> dict:
                 "change_samples": list(s.change_samples),
                 "values": list(s.values),
             }
-            for s in source_signals(scenario)
+            for s in source_signals(scenario, comm_step_s)
         ],
     }
 
@@ -176,8 +218,9 @@ def _complete_model_description(xml_bytes: bytes, scenario: Scenario, signals: t
     )
 
 
-def build_setpoint_fmu(scenario: Scenario, out_dir: str | os.PathLike) -> Path:
-    """Build ``WaterfloodSetpoints.fmu`` for ``scenario`` into ``out_dir``; return its path.
+def build_setpoint_fmu(scenario: Scenario, out_dir: str | os.PathLike, comm_step_s: float | None = None) -> Path:
+    """Build ``WaterfloodSetpoints.fmu`` for ``scenario`` into ``out_dir``; return its path (``comm_step_s``: the
+    system's communication step, for the jittered instants of :func:`source_signals`).
 
     The FMU is written under a temporary name and renamed: the destination is complete or untouched.
 
@@ -187,10 +230,12 @@ def build_setpoint_fmu(scenario: Scenario, out_dir: str | os.PathLike) -> Path:
         The scenario whose signals the FMU plays.
     out_dir : str or path
         Destination folder.
+    comm_step_s : float, optional
+        The exported system's communication step, s (only a scenario with sampling jitter uses it).
     """
-    table = setpoint_table(scenario)
+    table = setpoint_table(scenario, comm_step_s)
     check_table(table)  # the table the FMU will read, checked as the FMU checks it
-    signals = source_signals(scenario)
+    signals = source_signals(scenario, comm_step_s)
     return build_python_fmu(
         out_path=Path(out_dir) / SETPOINT_FMU_NAME,
         tag="setpoints",

@@ -20,7 +20,16 @@ archive (:mod:`cosim.engines.ssp_writer`), so both files describe the same syste
   the plant as its offset inputs, so that the plant works with P + d = the master's value from the step at t_k
   on. An offset is 0 until a disturbance starts, so a master that starts every connected input at 0 (fmpy's) or
   one that leaves it unconnected runs the plant as its parameters say;
-* the step size te, the start time 0 and the stop time (the scenario's duration).
+* the step size te, the start time 0 and the stop time (the scenario's duration);
+* with sampling anomalies (``[anomalies]``): ``channel``, the sampling channel ``WaterfloodChannel.fmu``
+  (:mod:`cosim.engines.channel_fmu`) between the plant and the controller, ``well.q[i] -> channel.q_in[i]`` and
+  ``channel.y[i] -> controller.y[i]`` instead of ``well.q[i] -> controller.y[i]``; the communication step
+  (:attr:`SystemSpec.comm_step_s`) is then te/2 and the controller's ``sample_tolerance`` 0.5, so that the
+  channel measures sample k in the step [t_k, t_k + te/2) and the controller runs it in [t_k + te/2, t_k+1):
+  our master at ``io_delay_samples = 1`` (docs/FMI.md, "The sampling channel"). With sampling jitter the
+  channel carries the commands too (``controller.u[i] -> channel.u_in[i]``, ``channel.u[i] -> well.beta[i]``),
+  the step is the finer one of :func:`cosim.engines.channel_fmu.channel_comm_step`, and the set-point FMU's
+  signals change at the communication points nearest our master's jittered instants.
 
 No master sets a value between steps: the system is the whole scenario (the parameter events of earlier
 versions, ``disturbances.json``, are gone; a master that applied them next to the offsets would disturb the
@@ -37,8 +46,11 @@ from fmu_plant.variables import offset_name
 from ..exceptions import CosimError
 from ..plant import output_names, plant_parameters
 from ..scenario import Scenario
+from .channel_fmu import channel_comm_step
 
 __all__ = [
+    "CHANNEL",
+    "CHANNEL_SAMPLE_TOLERANCE",
     "CONTROLLER",
     "PLANT",
     "SETPOINTS",
@@ -51,6 +63,10 @@ __all__ = [
 
 #: instance names of the three components
 PLANT, CONTROLLER, SETPOINTS = "well", "controller", "setpoints"
+#: instance name of the sampling channel (systems of scenarios with anomalies)
+CHANNEL = "channel"
+#: the controller's ``sample_tolerance`` in a system with a channel: sample k runs in the second half-step
+CHANNEL_SAMPLE_TOLERANCE = 0.5
 
 
 @dataclass(frozen=True)
@@ -99,6 +115,22 @@ class SystemSpec:
     components: tuple[Component, ...]
     connections: tuple[Connection, ...]
     start_s: float = 0.0
+    comm_step_s: float = 0.0
+    """The communication step of the master, s (0: te); te divided by a whole number of steps."""
+
+    def __post_init__(self) -> None:
+        if self.comm_step_s == 0.0:
+            object.__setattr__(self, "comm_step_s", self.te_s)
+        m = self.te_s / self.comm_step_s
+        if not (self.comm_step_s > 0 and abs(m - round(m)) < 1e-9 and round(m) >= 1):
+            raise CosimError(
+                f"comm_step_s must be te_s / m for a whole m >= 1, got {self.comm_step_s!r} (te {self.te_s!r})"
+            )
+
+    @property
+    def steps_per_sample(self) -> int:
+        """Communication steps per sampling period te."""
+        return round(self.te_s / self.comm_step_s)
 
     def component(self, name: str) -> Component:
         for c in self.components:
@@ -124,8 +156,16 @@ def _unit(v) -> str | None:
     return getattr(dt, "unit", None) if dt is not None else None
 
 
-def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: Path, setpoint_fmu: Path) -> SystemSpec:
-    """The closed loop of ``scenario`` with the controller FMU of ``kind`` (files as named here)."""
+def system_spec(
+    scenario: Scenario,
+    kind: str,
+    plant_fmu: Path,
+    controller_fmu: Path,
+    setpoint_fmu: Path,
+    channel_fmu: Path | None = None,
+) -> SystemSpec:
+    """The closed loop of ``scenario`` with the controller FMU of ``kind`` (files as named here), and the
+    sampling channel FMU between plant and controller when ``channel_fmu`` is given."""
     n = scenario.n_layers
     te = scenario.te_s
     plant_md = _fmu_variables(plant_fmu)
@@ -167,6 +207,12 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
         for v in ctrl_md.modelVariables
         if v.causality == "parameter" and v.type in ("Real", "Integer") and v.start is not None
     )
+    if channel_fmu is not None:  # sample k runs in the second half of [t_k, t_k+1), from the channel's output
+        if "sample_tolerance" not in dict(ctrl_starts):
+            raise CosimError(f"the controller FMU {controller_fmu.name} has no parameter sample_tolerance")
+        ctrl_starts = tuple(
+            (name, CHANNEL_SAMPLE_TOLERANCE if name == "sample_tolerance" else v) for name, v in ctrl_starts
+        )
     controller = Component(CONTROLLER, controller_fmu.name, tuple(ctrl_connectors), ctrl_starts)
     setpoints = Component(
         SETPOINTS,
@@ -174,10 +220,32 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
         tuple(Connector(v.name, "output", _unit(v)) for v in sp_md.modelVariables if v.causality == "output"),
         (),
     )
+    components = [plant, controller, setpoints]
+    if channel_fmu is not None:
+        ch_md = _fmu_variables(channel_fmu)
+        ch_connectors = [Connector(v.name, "input", _unit(v)) for v in ch_md.modelVariables if v.causality == "input"]
+        ch_connectors += [
+            Connector(v.name, "output", _unit(v)) for v in ch_md.modelVariables if v.causality == "output"
+        ]
+        expected = [f"q_in[{i + 1}]" for i in range(n)]
+        expected += [f"u_in[{i + 1}]" for i in range(n)] if scenario.anomalies.jitter_s else []
+        if [c.name for c in ch_connectors if c.causality == "input"] != expected:
+            raise CosimError(f"the channel FMU {channel_fmu.name} must have the inputs {expected}")
+        components.append(Component(CHANNEL, channel_fmu.name, tuple(ch_connectors), ()))
+    jittered = channel_fmu is not None and bool(scenario.anomalies.jitter_s)
+    comm_step = channel_comm_step(te, scenario.anomalies.jitter_s) if channel_fmu is not None else te
     connections = []
     for i in range(1, n + 1):
-        connections.append(Connection(PLANT, f"q[{i}]", CONTROLLER, f"y[{i}]"))
-        connections.append(Connection(CONTROLLER, f"u[{i}]", PLANT, f"beta[{i}]"))
+        if channel_fmu is not None:
+            connections.append(Connection(PLANT, f"q[{i}]", CHANNEL, f"q_in[{i}]"))
+            connections.append(Connection(CHANNEL, f"y[{i}]", CONTROLLER, f"y[{i}]"))
+        else:
+            connections.append(Connection(PLANT, f"q[{i}]", CONTROLLER, f"y[{i}]"))
+        if jittered:  # the commands reach the plant at the jittered instants, through the channel
+            connections.append(Connection(CONTROLLER, f"u[{i}]", CHANNEL, f"u_in[{i}]"))
+            connections.append(Connection(CHANNEL, f"u[{i}]", PLANT, f"beta[{i}]"))
+        else:
+            connections.append(Connection(CONTROLLER, f"u[{i}]", PLANT, f"beta[{i}]"))
         connections.append(Connection(SETPOINTS, f"r[{i}]", CONTROLLER, f"r[{i}]"))
     if scenario.ground_valve_changes:  # a constant opening stays a start value (see the module docstring)
         connections.append(Connection(SETPOINTS, "beta0", PLANT, "beta0"))
@@ -192,6 +260,7 @@ def system_spec(scenario: Scenario, kind: str, plant_fmu: Path, controller_fmu: 
         te_s=te,
         stop_s=scenario.duration_s,
         n_layers=n,
-        components=(plant, controller, setpoints),
+        components=tuple(components),
         connections=tuple(connections),
+        comm_step_s=comm_step,
     )
