@@ -22,7 +22,15 @@ __all__ = ["AnomalyInjector", "anomaly_settings"]
 
 
 def anomaly_settings(anomalies: Anomalies, n_layers: int) -> AnomalySettings:
-    """The settings of ``anomalies`` as plain numbers (noise one value per layer, or none)."""
+    """The settings of ``anomalies`` as plain numbers (noise one value per layer, or none).
+
+    Parameters
+    ----------
+    anomalies : Anomalies
+        The scenario's ``[anomalies]``.
+    n_layers : int
+        Layers of the well (a single noise value is given to each).
+    """
     noise = anomalies.noise_std
     noise_t = tuple(float(x) for x in noise) if isinstance(noise, tuple) else (float(noise),) * n_layers
     return AnomalySettings(

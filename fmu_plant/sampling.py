@@ -29,15 +29,21 @@ class AnomalySettings:
     """The anomaly settings of a run (those of :class:`cosim.scenario.Anomalies`, as plain numbers)."""
 
     jitter_s: float
+    """Largest jitter of a sampling instant, s (uniform in [-jitter_s, jitter_s])."""
     drop_probability: float
+    """Probability that a sample is lost."""
     burst_probability: float
+    """Probability that a burst of lost samples starts at a sample."""
     burst_length: int
+    """Samples lost in a burst."""
     outages: tuple[tuple[float, float], ...]
     """(start, duration) of each fixed outage, s."""
     delay_samples: int
+    """Measurement delay, samples."""
     noise_std: tuple[float, ...]
     """Per layer, m^3/h (empty: no noise)."""
     quantization: float
+    """Measurement resolution, m^3/h (0: none)."""
 
 
 @dataclass(frozen=True)
@@ -57,7 +63,23 @@ class AnomalyDraws:
 def draw_anomalies(
     a: AnomalySettings, n_layers: int, te: float, n_steps: int, seed: int, t0: float = 0.0
 ) -> AnomalyDraws:
-    """The draws of a run of ``n_steps`` samples every ``te`` s from ``t0``, from ``seed``."""
+    """The draws of a run of ``n_steps`` samples every ``te`` s from ``t0``, from ``seed``.
+
+    Parameters
+    ----------
+    a : AnomalySettings
+        What to draw.
+    n_layers : int
+        Layers of the well (noise per layer).
+    te : float
+        Nominal sampling period, s.
+    n_steps : int
+        Samples in the run.
+    seed : int
+        The run's seed; each kind of anomaly draws from its own stream spawned from it.
+    t0 : float
+        Start time, s.
+    """
     ss = np.random.SeedSequence(seed)
     r_jit, r_drop, r_burst, r_noise = (np.random.default_rng(s) for s in ss.spawn(4))
     # sampling instants t_k = t0 + k te + d_k: d_0 = d_n = 0 so the run starts and ends on time
@@ -84,6 +106,15 @@ class ChannelState:
 
     ``measure(k, q_true)`` is sample k (samples are measured in order, each once); :meth:`get` and :meth:`put`
     give and take its whole state as plain lists (the delay line, oldest first, and the last measurement).
+
+    Parameters
+    ----------
+    draws : AnomalyDraws
+        The run's draws (:func:`draw_anomalies`).
+    delay_samples : int
+        Measurement delay, samples.
+    quantization : float
+        Measurement resolution, m^3/h (0: none).
     """
 
     def __init__(self, draws: AnomalyDraws, delay_samples: int, quantization: float) -> None:

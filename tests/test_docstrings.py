@@ -52,6 +52,7 @@ ALLOWED: dict[str, str] = {
     "controllers.fmu_slave.CascadeController": _FMI_SLAVE,
     "controllers.fmu_slave.FusionController": _FMI_SLAVE,
     "cosim.engines.setpoint_slave.WaterfloodSetpoints": _FMI_SLAVE,
+    "cosim.engines.channel_slave.WaterfloodChannel": _FMI_SLAVE,
     "cosim.wavecode.synthetic.main": (
         "a command-line entry point whose docstring is its --help text (argparse description=main.__doc__); "
         "its one parameter, argv, is the command line, described by that help"

@@ -52,6 +52,13 @@ def channel_comm_step(te_s: float, jitter_s: float) -> float:
     before the channel hands the command on at the point nearest t'_k+1 (at least te - j - 3h/2 after t_k).
     A power of two keeps every communication point an exact binary number (and a whole number of nanoseconds
     for te = 1 s). CosimError if m would exceed :data:`MAX_STEPS_PER_SAMPLE` (jitter too close to te/2).
+
+    Parameters
+    ----------
+    te_s : float
+        The sampling period te, s.
+    jitter_s : float
+        The largest sampling jitter j, s (0: none).
     """
     if not jitter_s:
         return te_s / 2.0
@@ -68,7 +75,15 @@ def channel_comm_step(te_s: float, jitter_s: float) -> float:
 
 def channel_table(scenario: Scenario, t0: float = 0.0) -> dict:
     """The channel's settings for ``scenario`` (the content of ``channel.json``); with jitter the commands' start
-    values ``u_start`` (the initial openings) too. CosimError for a jitter too close to te/2."""
+    values ``u_start`` (the initial openings) too. CosimError for a jitter too close to te/2.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its sampling anomalies, te, run length, seed and initial openings.
+    t0 : float
+        Start time of the run, s.
+    """
     a = scenario.anomalies
     channel_comm_step(scenario.te_s, a.jitter_s)  # refuses what no communication step can hold
     noise = a.noise_std
@@ -132,6 +147,13 @@ def build_channel_fmu(scenario: Scenario, out_dir: str | os.PathLike) -> Path:
     """Build ``WaterfloodChannel.fmu`` for ``scenario`` into ``out_dir``; return its path.
 
     The FMU is written under a temporary name and renamed: the destination is complete or untouched.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its sampling anomalies, te, run length and seed.
+    out_dir : str or path
+        Destination folder.
     """
     table = channel_table(scenario)
     check_table(table)  # the settings the FMU will read, checked as the FMU checks them

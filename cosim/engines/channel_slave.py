@@ -94,7 +94,13 @@ def _integer(where: str, x: Any, lo: int) -> int:
 
 
 def check_table(table: Any) -> dict[str, Any]:
-    """The channel's settings (the content of :data:`DATA_FILE`), checked; ValueError naming the field otherwise."""
+    """The channel's settings (the content of :data:`DATA_FILE`), checked; ValueError naming the field otherwise.
+
+    Parameters
+    ----------
+    table : object
+        The parsed content of :data:`DATA_FILE`.
+    """
     if not isinstance(table, dict) or table.get("format") != DATA_FORMAT:
         raise ValueError(f"{DATA_FILE}: not a channel table of format {DATA_FORMAT!r}")
     missing = sorted({"n_layers", "te_s", "t0_s", "n_samples", "seed", "anomalies"} - set(table))
@@ -148,7 +154,13 @@ _CACHE: dict[str | None, dict[str, Any]] = {}
 
 def read_table(resources: str | None) -> dict[str, Any]:
     """The FMU's channel settings; the last good copy if they cannot be read again (fmi2Reset builds a new
-    instance, and a failure there would be fmi2Fatal)."""
+    instance, and a failure there would be fmi2Fatal).
+
+    Parameters
+    ----------
+    resources : str or None
+        The FMU's resources folder.
+    """
     try:
         with open(os.path.join(resources or "", DATA_FILE), encoding="utf-8") as f:
             table = check_table(json.load(f))

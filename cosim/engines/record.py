@@ -70,7 +70,13 @@ def recorded_signals(spec: SystemSpec, scenario: Scenario) -> tuple[list[tuple[s
 
 
 def channel_signals(spec: SystemSpec) -> list[tuple[str, str]]:
-    """(column, channel output) of the anomaly columns an engine records, empty without a channel."""
+    """(column, channel output) of the anomaly columns an engine records, empty without a channel.
+
+    Parameters
+    ----------
+    spec : SystemSpec
+        The exported system.
+    """
     if CHANNEL not in {c.name for c in spec.components}:
         return []
     pairs = [(f"anom.{name}", name) for name in FLAG_OUTPUTS]
@@ -85,7 +91,15 @@ def observation_steps(spec: SystemSpec, scenario: Scenario) -> dict[str, np.ndar
     ``setpoints``: the source's outputs of sample k; ``plant_out``: the plant's outputs at sample k's instant
     (t_k, or with jitter the communication point nearest t'_k, where the channel samples); ``plant_in``: the
     plant's inputs and parameters during the step from there; ``channel``: the channel's outputs after it;
-    ``controller``: the controller's inputs during, and its outputs after, the step in which it runs sample k."""
+    ``controller``: the controller's inputs during, and its outputs after, the step in which it runs sample k.
+
+    Parameters
+    ----------
+    spec : SystemSpec
+        The exported system (its components and communication step).
+    scenario : Scenario
+        The scenario it was exported from (its run length and, with jitter, its sampling instants).
+    """
     n, m, h = scenario.n_steps, spec.steps_per_sample, spec.comm_step_s
     k = np.arange(n)
     nominal = m * k
