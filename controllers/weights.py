@@ -102,7 +102,8 @@ def _grows(a: np.ndarray) -> bool:
     (plus 1e-12 of the largest value). Only the last half is differenced."""
     K = a.shape[-1]
     q = max(K // 4, 1)
-    d = np.abs(np.diff(a[..., -(2 * q + 1) :], axis=-1)) if K > 1 else np.zeros((*a.shape[:-1], 0))
+    d = np.diff(a[..., -(2 * q + 1) :], axis=-1) if K > 1 else np.zeros((*a.shape[:-1], 0))
+    np.abs(d, out=d)  # in place: no second temporary of the half response
     early = float(d[..., -2 * q : -q].max(initial=0.0))
     late = float(d[..., -q:].max(initial=0.0))
     scale = max(float(a.max(initial=-np.inf)), -float(a.min(initial=np.inf)))
@@ -139,6 +140,11 @@ def first_peak_overshoot(z: np.ndarray) -> float:
     The first local maximum after the response has passed half-way is the first peak; its overshoot is
     ``z_peak - 1`` (negative: the first peak stays below the set-point). A response without a peak (monotone)
     gives ``max(z) - 1``.
+
+    Parameters
+    ----------
+    z : ndarray
+        The normalised step response.
     """
     z = np.asarray(z, dtype=float)
     above = np.nonzero(z >= 0.5)[0]
@@ -403,12 +409,13 @@ class _Responses:
             ws.append(wv)
         P, h = mpc.P, mpc.h
         c, Nmax = len(candidates), max(Nms)
-        a_pad = np.empty((c, n, n, Nmax))  # a[c, i, j, t]: output i, input j, t + 1 samples after the step
+        # Eq. 19's a_N per candidate, a4[c, i, t, j]: output i, t + 1 samples after a step of input j (written in
+        # this layout directly: one copy of each response instead of a padded stack and its transposed copy)
+        a4 = np.empty((c, n, Nmax, n))
         for k, a in enumerate(a_all):
-            a_pad[k, :, :, : a.shape[2]] = a
-            a_pad[k, :, :, a.shape[2] :] = a[:, :, -1:]
+            a4[k, :, : a.shape[2], :] = a.transpose(0, 2, 1)
+            a4[k, :, a.shape[2] :, :] = a[:, None, :, -1]
         K1 = np.array(K1s)  # (c, n, n P)
-        a4 = np.ascontiguousarray(a_pad.transpose(0, 1, 3, 2))  # Eq. 19's a_N per candidate: (c, output, t, input)
         need = _needed_lengths(Nmax, P, self.n_steps)
         w = np.array(ws)  # (c, n)
         Ap, Bpr, Bpy, Cp, Dpr, Dpy = self._pid
@@ -498,7 +505,25 @@ def fusion_step_response(
 def overshoot_curve(
     model: Any, config: ControllerConfig | None, loop: int, grid, weights, step: float = 0.1, n_steps: int = 300
 ) -> np.ndarray:
-    """``sigma(w)`` of ``loop`` for each w in ``grid`` (the other loops at ``weights``), fraction of the step."""
+    """``sigma(w)`` of ``loop`` for each w in ``grid`` (the other loops at ``weights``), fraction of the step.
+
+    Parameters
+    ----------
+    model : DesignModel
+        The nominal plant.
+    config : ControllerConfig or None
+        The settings (None: the defaults).
+    loop : int
+        The loop whose weight varies, 0-based.
+    grid : array_like
+        Its weights, each in [0, 1].
+    weights : array_like
+        The other loops' weights.
+    step : float
+        Set-point step, m^3/h.
+    n_steps : int
+        Samples per response.
+    """
     ev = _Responses(model, config, step, n_steps)
     return _curve(ev, loop, np.asarray(grid, dtype=float), weights)
 
@@ -749,7 +774,13 @@ def _write_cached(path: Path, wa: WeightAnalysis) -> None:
 
 
 def clear_weight_cache(disk: bool = False) -> None:
-    """Forget the in-memory results (and, with ``disk``, delete the cache files of :func:`cache_dir`)."""
+    """Forget the in-memory results (and, with ``disk``, delete the cache files of :func:`cache_dir`).
+
+    Parameters
+    ----------
+    disk : bool
+        Delete the cache files too.
+    """
     _MEMO.clear()
     if disk:
         for f in cache_dir().glob("*.json"):
@@ -788,6 +819,8 @@ def optimal_weights(
     max_sweeps : int
         Gauss-Seidel sweeps over the loops at most.
 
+    Notes
+    -----
     The result is cached (module docstring): a second call with the same model and settings returns a copy of
     the first result, from memory or from the on-disk cache.
     """
@@ -930,8 +963,16 @@ def tolerance_curve(
 
     Parameters
     ----------
+    model : DesignModel
+        The nominal plant.
+    config : ControllerConfig or None
+        The settings (None: the defaults).
     tolerances : array_like
         Overshoot tolerances, fractions of the step, each >= 0.
+    step : float
+        Set-point step of the analysis, m^3/h.
+    n_steps : int
+        Samples per response.
     kwargs
         Further arguments of :func:`optimal_weights` (``coarse``, ``xtol``, ``max_sweeps``).
 

@@ -116,3 +116,11 @@ def test_a_structure_without_a_native_runtime_is_refused_before_any_build(tmp_pa
     with pytest.raises(CosimError, match="a native fusion FMU has the structure 'paper' only"):
         export_system(load_scenario(path), "fusion", out, native=True)
     assert not out.exists() or not [p for p in out.iterdir() if not p.name.startswith(".")]
+
+
+def test_sampling_anomalies_are_refused_with_native(tmp_path):
+    from cosim.exceptions import CosimError
+
+    with pytest.raises(CosimError, match="whose channel FMU has no native build yet"):
+        export_system(load_scenario("paper_poor_sampling"), "pid", tmp_path / "out", native=True)
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").glob("*.fmu"))

@@ -85,25 +85,39 @@ class _Source:
         self.fmu.freeInstance()
 
 
-def _expected(scenario, names: list[str], t: float) -> list[float]:
+def _expected(scenario, names: list[str], t: float, signals) -> list[float]:
+    """r[i] and beta0 from the scenario at the last instant at or before t; d_<parameter> from its record."""
     k = max(math.floor(t / scenario.te_s + 1e-9), 0)
     tk = min(k, scenario.n_steps - 1) * scenario.te_s  # held after the last sample
     r = [float(x) for x in scenario.setpoints_at(tk)]
-    return [float(scenario.ground_valve_at(tk)) if n == "beta0" else r[int(n[2:-1]) - 1] for n in names]
+    out = []
+    for n in names:
+        if n == "beta0":
+            out.append(float(scenario.ground_valve_at(tk)))
+        elif n.startswith("r["):
+            out.append(r[int(n[2:-1]) - 1])
+        else:
+            sig = signals[n]
+            out.append(sig.values[max(j for j, c in enumerate(sig.change_samples) if c <= k)])
+    return out
 
 
 @pytest.mark.slow
 def test_equals_the_scenario_at_and_between_the_instants_on_every_shipped_scenario(tmp_path):
+    from cosim.engines.native_source import scenario_signals
     from cosim.scenario import load_scenario, shipped_scenarios
 
     names = sorted(shipped_scenarios())
     assert len(names) >= 6
     for name in names:
         sc = load_scenario(name)
+        sc = sc.replace(anomalies=type(sc.anomalies)())  # the source's signals on the instants k te
+        signals = {s.name: s for s in scenario_signals(sc)}
         src = _Source(_build(sc, tmp_path / name))
-        assert src.names == [f"r[{i + 1}]" for i in range(sc.n_layers)] + ["beta0"]
+        disturbed = sorted(f"d_{p}" for p in {d.parameter for d in sc.disturbances})
+        assert src.names == [f"r[{i + 1}]" for i in range(sc.n_layers)] + ["beta0", *disturbed]
         te = sc.te_s
-        got, want = [src.get()], [_expected(sc, src.names, 0.0)]
+        got, want = [src.get()], [_expected(sc, src.names, 0.0, signals)]
         t = 0.0
         # whole samples, then a stretch of half and third steps (held between instants), past the end
         steps = [te] * sc.n_steps + [te / 2.0, te / 3.0, te / 3.0, te / 3.0, te / 2.0, 5 * te]
@@ -111,11 +125,13 @@ def test_equals_the_scenario_at_and_between_the_instants_on_every_shipped_scenar
             src.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
             t += h
             got.append(src.get())
-            want.append(_expected(sc, src.names, t))
+            want.append(_expected(sc, src.names, t, signals))
         src.close()
         assert np.array_equal(np.array(got), np.array(want)), name
         if sc.ground_valve_changes:  # a wave-code download: beta0 changes in the run
-            assert len({row[-1] for row in got}) > 1, name
+            assert len({row[sc.n_layers] for row in got}) > 1, name
+        for j, d in enumerate(disturbed):  # a disturbance: its offset changes in the run
+            assert len({row[sc.n_layers + 1 + j] for row in got}) > 1, (name, d)
 
 
 def test_variables_are_the_pythonfmu_sources_and_both_validate(tmp_path):
@@ -125,7 +141,7 @@ def test_variables_are_the_pythonfmu_sources_and_both_validate(tmp_path):
     from cosim.engines.source_fmu import build_setpoint_fmu
     from cosim.scenario import load_scenario
 
-    sc = load_scenario("paper_wavecode")
+    sc = load_scenario("paper_flow_control")  # with disturbances: the offsets d_<parameter> too
     native = _build(sc, tmp_path / "native")
     python = build_setpoint_fmu(sc, tmp_path / "python")
     assert validate_fmu(str(native)) == [] and validate_fmu(str(python)) == []

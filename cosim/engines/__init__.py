@@ -1,7 +1,8 @@
 """Other FMI masters: the closed loop exported as an FMU system and run in a master that is not ours.
 
 :func:`cosim.engines.export.export_system` writes the plant FMU, a controller FMU, a set-point FMU,
-``OspSystemStructure.xml``, the disturbance events and an SSP archive into a folder; :func:`run_engine` runs
+``OspSystemStructure.xml`` and an SSP archive into a folder (the disturbances travel as signals of the set-point
+FMU into the plant's offset inputs, so every master runs the system as it is); :func:`run_engine` runs
 that system in
 
 * ``libcosim`` (Open Simulation Platform, ``libcosimpy``; from ``OspSystemStructure.xml``),
@@ -21,7 +22,7 @@ progress) -> (data, wall_s, internal)``. :data:`ENGINES` maps each name to an
 :class:`~cosim.engines.engine.EngineEntry` ``(module, engine)``. To add an engine:
 
 1. Write a module ``cosim/engines/<name>.py`` whose run function reads the exported system
-   (:class:`~cosim.engines.export.ExportedSystem`: ``OspSystemStructure.xml``, the ``.ssp``, the events file),
+   (:class:`~cosim.engines.export.ExportedSystem`: ``OspSystemStructure.xml``, the ``.ssp``),
    records what :func:`cosim.engines.record.recorded_signals` names, one value per sample (the columns
    :func:`cosim.engines.record.recorded_names` lists, without the anomaly columns), and returns them with the
    wall time and the controller's ``info`` keys. Import the engine's package inside that function only.
@@ -71,7 +72,13 @@ ENGINES: dict[str, EngineEntry] = {m.ENGINE.name: EngineEntry(m.__name__, m.ENGI
 
 
 def engine_available(engine: str) -> str | None:
-    """None if ``engine`` can run here, else why not (one line)."""
+    """None if ``engine`` can run here, else why not (one line).
+
+    Parameters
+    ----------
+    engine : str
+        A name of :data:`ENGINES` ("libcosim", "ssp", "ecos").
+    """
     if engine not in ENGINES:
         return f"unknown engine {engine!r}; expected one of {sorted(ENGINES)}"
     package, extra = ENGINES[engine].engine.package, ENGINES[engine].engine.extra
@@ -84,7 +91,24 @@ def engine_available(engine: str) -> str | None:
 def run_exported(
     scenario: Scenario, engine: str, system: ExportedSystem, progress: Callable[[int], None] | None = None
 ) -> RunResult:
-    """Run an exported system in ``engine``; the results table and metadata as our master's."""
+    """Run an exported system in ``engine``; the results table and metadata as our master's.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario the system was exported from (its disturbances, duration, columns).
+    engine : str
+        A name of :data:`ENGINES` ("libcosim", "ssp", "ecos").
+    system : ExportedSystem
+        :func:`cosim.engines.export.export_system`.
+    progress : callable, optional
+        Called with the samples done.
+
+    Returns
+    -------
+    RunResult
+        As :func:`cosim.master.run_scenario`'s, with ``io_delay_samples`` 1 and the engine in ``meta``.
+    """
     why = engine_available(engine)
     if why:
         raise CosimError(why)
@@ -116,9 +140,22 @@ def run_engine(
 ) -> list[RunResult]:
     """Export the closed loop of each controller kind (into a temporary folder) and run it in ``engine``.
 
-    ``controller_fmu`` (one kind only) uses that controller FMU instead of building one; ``weights`` are the
-    fusion weights of a built fusion FMU (default: the scenario's); ``native`` exports the Python-free FMUs
-    (:func:`cosim.engines.export.export_system`).
+    Parameters
+    ----------
+    scenario : Scenario
+        Without sampling anomalies (:func:`cosim.engines.export.check_exportable`).
+    engine : str
+        A name of :data:`ENGINES` ("libcosim", "ssp", "ecos").
+    kinds : list of str
+        Controller kinds, one exported system and run each.
+    progress : callable, optional
+        Called with (kind, samples done).
+    controller_fmu : path, optional
+        Uses that controller FMU instead of building one (one kind only).
+    weights : sequence of float, optional
+        The fusion weights of a built fusion FMU (default: the scenario's).
+    native : bool
+        Export the Python-free FMUs (:func:`cosim.engines.export.export_system`).
     """
     why = engine_available(engine)
     if why:

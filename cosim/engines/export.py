@@ -6,11 +6,12 @@ The folder holds
 ``LayeredInjectionWell.fmu``    the plant, built for the scenario's plant (mismatch included) at rest
                                 at its initial openings
 ``<Kind>Controller.fmu``        the controller FMU (PID, MPC, cascade or fusion) with the scenario's settings
-``WaterfloodSetpoints.fmu``     the set-points r[i] and the ground valve opening beta0
-                                (:mod:`cosim.engines.source_fmu`)
+``WaterfloodSetpoints.fmu``     the set-points r[i], the ground valve opening beta0 and the
+                                disturbances d_<parameter> (:mod:`cosim.engines.source_fmu`)
+``WaterfloodChannel.fmu``       with sampling anomalies only: the sampling channel between the plant and the
+                                controller (:mod:`cosim.engines.channel_fmu`)
 ``OspSystemStructure.xml``      the system for OSP tools (libcosim, ``cosim``, Vico)
-``disturbances.json``           the disturbances as parameter events, in libcosim's scenario format
-``<scenario>_<kind>.ssp``       the same system as an SSP 1.0 archive (FMUs and events inside)
+``<scenario>_<kind>.ssp``       the same system as an SSP 1.0 archive (the FMUs inside)
 ``waterflood_system.json``      what was exported (scenario, kind, te, files), listing every file
 ==============================  =====================================================================
 
@@ -19,17 +20,27 @@ every master, fmpy's SSP master (which has no events) included. The ground valve
 output of the same source FMU connected to the plant input ``beta0``: a wave-code download (the scenario's
 ``[ground_valve]`` schedule) travels in the system. The disturbances change tunable plant parameters, and FMI 2.0
 connects outputs to inputs only (libcosim refuses a parameter as a connection target; SSP 1.0 has parameter
-connections for initialisation only), so no FMU can drive them: they are events of the master itself
-(libcosim's scenario file, Ecos' scenario actions; fmpy's SSP master has none, see :mod:`cosim.engines.fmpy_ssp`).
+connections for initialisation only): the plant has an offset input ``d_<parameter>`` per tunable parameter
+(the effective parameter is P + d, :mod:`fmu_plant.variables`) and the source FMU outputs the offsets of the
+disturbed ones. So no master sets anything between steps: libcosim, Ecos, fmpy's SSP master and FMUContainer
+run the system as it is.
 
 ``native=True`` (``waterflood export --native``) writes the same system with Python-free FMUs under the same
-names: the native plant (:mod:`fmu_plant.native`, FMI 2.0), the native controller (:mod:`controllers.native`,
-FMI 2.0; the cascade and the fusion with the paper structure and a static decoupler or none) and the native
-set-point source (:mod:`cosim.engines.native_source`), each built for linux64 with the system C compiler.
+names: the native plant (:mod:`fmu_plant.native`, FMI 2.0, with the offset inputs), the native controller
+(:mod:`controllers.native`, FMI 2.0; the cascade and the fusion with the paper structure and a static decoupler or
+none) and the native set-point source (:mod:`cosim.engines.native_source`, the signals of
+:func:`cosim.engines.source_fmu.source_signals`), each built for linux64 with the system C compiler. The channel
+FMU has no native build yet: a scenario with sampling anomalies is refused with ``native=True``.
 
-Only what every engine can reproduce is exported: a scenario with sampling anomalies is refused (the anomalies
-live in our master, between the plant and the controller; a sampling-channel FMU is not built yet). The folder
-is written whole or not at all.
+The sampling anomalies (``[anomalies]``: drops, outages, bursts, delay, noise, quantisation) travel as the
+channel FMU between the plant's flows and the controller's inputs; the system then steps at te/2
+(:mod:`cosim.engines.system`), and reproduces our master exactly. Sampling jitter moves our master's sampling
+instants, and with them the instants its commands reach the plant, off any fixed grid: the channel then carries
+the commands too and takes every instant at the communication point nearest to it, on a finer grid
+(:func:`cosim.engines.channel_fmu.channel_comm_step`), and the source's signals (set-points, disturbances, the
+ground valve) change at the points nearest the jittered instants with our master's values there; a faithful
+form, not an exact one (docs/FMI.md says how close). A jitter too close to te/2 for any communication step is
+refused by name. The folder is written whole or not at all.
 """
 
 from __future__ import annotations
@@ -46,7 +57,8 @@ from ..exceptions import CosimError
 from ..fileio import OutputStage
 from ..plant import CONTROLLER_FMU_KINDS, FmuController
 from ..scenario import Scenario
-from .osp_writer import EVENTS_FILE, OSP_FILE, events_document, osp_document
+from .channel_fmu import CHANNEL_FMU_NAME, build_channel_fmu, channel_comm_step, channel_table
+from .osp_writer import OSP_FILE, osp_document
 from .source_fmu import SETPOINT_FMU_NAME, build_setpoint_fmu
 from .ssp_writer import write_ssp
 from .system import SystemSpec, system_spec
@@ -77,24 +89,17 @@ class ExportedSystem:
     def ssp(self) -> Path:
         return self.folder / f"{self.spec.name}.ssp"
 
-    @property
-    def events(self) -> Path:
-        return self.folder / EVENTS_FILE
-
     def fmu(self, component: str) -> Path:
         return self.folder / self.spec.component(component).fmu
 
 
 def check_exportable(scenario: Scenario, kind: str) -> None:
-    """Refuse what the exported system cannot reproduce (yet): sampling anomalies, an unknown controller kind."""
+    """Refuse what the exported system cannot reproduce: a sampling jitter too close to te/2 (no communication
+    step holds it), an unknown controller kind."""
     if kind not in _KIND_IDENT:
         raise CosimError(f"controller kind must be one of {sorted(_KIND_IDENT)}, got {kind!r}")
     if scenario.anomalies.any:
-        raise CosimError(
-            f"{scenario.source}: the scenario has sampling anomalies ([anomalies]), which only our master injects "
-            "(between the plant and the controller); the exported FMU system has no sampling-channel FMU yet, so "
-            "it cannot reproduce them: remove them to export"
-        )
+        channel_table(scenario)  # refuses jitter by name
 
 
 def _build_controller_fmu(scenario: Scenario, kind: str, out_dir: Path, weights=None) -> Path:
@@ -113,8 +118,7 @@ def _build_native(
     from fmu_plant.native import build_native_fmu
 
     from ..controller_fmus import scenario_fmu_spec
-    from .native_source import build_native_source_fmu
-    from .native_source.build import scenario_signals
+    from .native_source import build_native_source_fmu, scenario_signals
 
     if ctrl is not None and kind not in NATIVE_KINDS:
         raise CosimError(f"a native controller FMU is one of {list(NATIVE_KINDS)}, got {kind!r}")
@@ -127,8 +131,7 @@ def _build_native(
                 stop_time=spec.stop_time, name=ctrl.name,
             )  # fmt: skip
         build_native_fmu(plant.parent, at_rest, "2", micro_step_s=scenario.te_s / 10.0, name=plant.name)
-        # the one place that says which signals the source has (the set-points and the ground valve)
-        signals = scenario_signals(scenario)
+        signals = scenario_signals(scenario)  # source_signals: r[i], beta0, d_<parameter>
         build_native_source_fmu(signals, scenario.te_s, setpoints, stop_time=scenario.duration_s)
     except (NativeBuildError, ValueError) as exc:
         raise CosimError(f"the native FMUs of {scenario.name} could not be built: {exc}") from None
@@ -151,7 +154,7 @@ def export_system(
     Parameters
     ----------
     scenario : Scenario
-        Without sampling anomalies (:func:`check_exportable`).
+        Anything :func:`check_exportable` accepts.
     kind : str
         "pid", "mpc", "cascade" or "fusion".
     out : path
@@ -168,6 +171,11 @@ def export_system(
     if controller_fmu is not None and weights is not None:
         raise CosimError("weights are for a built controller FMU; a given one has its own (fusion.weights[i])")
     check_exportable(scenario, kind)
+    if native and scenario.anomalies.any:
+        raise CosimError(
+            f"{scenario.source}: --native: the scenario has sampling anomalies ([anomalies]), whose channel FMU has no "
+            "native build yet; export it without --native (the pythonfmu FMUs)"
+        )
     if controller_fmu is not None:
         probe = FmuController(controller_fmu)
         try:
@@ -195,16 +203,22 @@ def export_system(
             )
         else:
             build_fmu(folder, at_rest, micro_step_s=scenario.te_s / 10.0)
-            build_setpoint_fmu(scenario, folder)
+            comm_step = None
+            if scenario.anomalies.jitter_s:  # the source's signals change at the points nearest the jittered instants
+                comm_step = channel_comm_step(scenario.te_s, scenario.anomalies.jitter_s)
+            build_setpoint_fmu(scenario, folder, comm_step)
         if controller_fmu is not None:
             shutil.copyfile(controller_fmu, ctrl)
         elif not native:
             built = _build_controller_fmu(scenario, kind, folder, weights)
             if built != ctrl:
                 os.replace(built, ctrl)
-        spec = system_spec(scenario, kind, plant, ctrl, setpoints)
+        channel = None
+        if scenario.anomalies.any:
+            channel = stage.path(CHANNEL_FMU_NAME)
+            build_channel_fmu(scenario, folder)
+        spec = system_spec(scenario, kind, plant, ctrl, setpoints, channel)
         stage.path(OSP_FILE).write_bytes(osp_document(spec))
-        stage.path(EVENTS_FILE).write_bytes(events_document(spec))
         write_ssp(spec, folder, stage.path(f"{spec.name}.ssp"), _units())
         manifest = {
             "format": "waterflood-cosim system 1",
@@ -213,9 +227,10 @@ def export_system(
             "controller": kind,
             "native": bool(native),
             "te_s": spec.te_s,
+            "comm_step_s": spec.comm_step_s,
             "stop_s": spec.stop_s,
             "n_layers": spec.n_layers,
-            "n_parameter_events": len(spec.events),
+            "disturbed_parameters": sorted({d.parameter for d in scenario.disturbances}),
             "components": {c.name: c.fmu for c in spec.components},
             "files": [*stage.names, MANIFEST],
         }

@@ -2,16 +2,16 @@
 
 The archive ``<name>.ssp`` is a zip holding
 
-* ``SystemStructure.ssd``: one system ``<name>`` with the three components (``source="resources/<fmu>"``), their
+* ``SystemStructure.ssd``: one system ``<name>`` with its components (``source="resources/<fmu>"``), their
   connectors (every output and every connected input, typed ``ssc:Real`` with its FMI unit), one inline
   parameter binding per component (an ``ssv:ParameterSet`` named ``scenario`` with every start value of the
-  system), the connections and a ``DefaultExperiment`` from 0 to the scenario's duration; the step size te
-  (which SSP 1.0 does not standardise) is in two annotations of the system, the OpenModelica one first
-  (``oms:FixedStepMaster``, master ``oms-ma``: OMSimulator reads the system type, a weakly coupled system with a
-  fixed-step master, from the first ``org.openmodelica`` annotation and cannot open the archive without it) and
-  the OSP one libcosim reads (``osp:FixedStepMaster``);
-* ``resources/``: the three FMUs and ``disturbances.json`` (the parameter events, in the libcosim scenario
-  format of :mod:`cosim.engines.osp_writer`).
+  system), the connections and a ``DefaultExperiment`` from 0 to the scenario's duration; the communication
+  step (te; te/2 with a sampling channel; SSP 1.0 does not standardise it) is in two annotations of the system,
+  the OpenModelica one first (``oms:FixedStepMaster``, master ``oms-ma``: OMSimulator reads the system type, a
+  weakly coupled system with a fixed-step master, from the first ``org.openmodelica`` annotation and cannot
+  open the archive without it) and the OSP one libcosim reads (``osp:FixedStepMaster``);
+* ``resources/``: the FMUs, three (four with a sampling channel); the disturbances travel as connections, no
+  other file is needed.
 
 The standard's namespace prefixes ``ssd``, ``ssc``, ``ssv`` are used as the standard writes them (some readers,
 Ecos among them, look elements up by these prefixed names). fmpy reads it with schema validation.
@@ -27,7 +27,6 @@ from xml.etree import ElementTree as ET
 
 from fmu_plant.fmi import fmi_double
 
-from .osp_writer import EVENTS_FILE, events_document
 from .system import SystemSpec
 
 __all__ = ["ANNOTATION_TYPES", "PARAMETER_SET", "SSD_FILE", "ssd_document", "write_ssp"]
@@ -104,10 +103,10 @@ def ssd_document(spec: SystemSpec, units: dict[str, dict[str, float]] | None = N
     annotations = ET.SubElement(system, _q("ssd", "Annotations"))
     oms = ET.SubElement(annotations, _q("ssc", "Annotation"), {"type": ANNOTATION_TYPES[0], "xmlns:oms": _NS["oms"]})
     oms_info = ET.SubElement(ET.SubElement(oms, _q("oms", "Annotations")), _q("oms", "SimulationInformation"))
-    ET.SubElement(oms_info, _q("oms", "FixedStepMaster"), {"description": "oms-ma", "stepSize": _num(spec.te_s)})
+    ET.SubElement(oms_info, _q("oms", "FixedStepMaster"), {"description": "oms-ma", "stepSize": _num(spec.comm_step_s)})
     osp = ET.SubElement(annotations, _q("ssc", "Annotation"), {"type": ANNOTATION_TYPES[1], "xmlns:osp": _NS["osp"]})
     info = ET.SubElement(osp, _q("osp", "SimulationInformation"))
-    fixed_step = {"description": "FixedStepAlgorithm", "stepSize": _num(spec.te_s)}
+    fixed_step = {"description": "FixedStepAlgorithm", "stepSize": _num(spec.comm_step_s)}
     ET.SubElement(info, _q("osp", "FixedStepMaster"), fixed_step)
     if used_units:
         units_el = ET.SubElement(root, _q("ssd", "Units"))
@@ -127,5 +126,4 @@ def write_ssp(spec: SystemSpec, fmu_dir: str | os.PathLike, path: str | os.PathL
         z.writestr(SSD_FILE, ssd_document(spec, units))
         for c in spec.components:
             z.write(fmu_dir / c.fmu, f"resources/{c.fmu}")
-        z.writestr(f"resources/{EVENTS_FILE}", events_document(spec))
     return path

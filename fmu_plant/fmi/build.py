@@ -22,6 +22,8 @@ from a built FMU.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
+import marshal
 import os
 import sys
 import tempfile
@@ -50,10 +52,41 @@ from {package}.{module} import {cls}  # noqa: E402, F401
 """
 
 
+def _bytecode_entry(name: str, source: bytes) -> tuple[str, bytes] | None:
+    """``(archive name, bytes)`` of the compiled bytecode of a Python file in the FMU's resources, or None.
+
+    An FMU is unpacked into a fresh folder for every instance, where no bytecode cache exists yet: without one,
+    every module of the private package is compiled again in every run (about 80 ms for the plant). The build
+    therefore ships the ``__pycache__`` files of this interpreter, as *checked hash-based* ``.pyc`` files (PEP
+    552): they hold a hash of their source instead of its time stamp (which unpacking does not keep), and the
+    importer uses one only if its source still has that hash (otherwise it compiles the source, as without the
+    file). Another Python version looks for another file name and compiles the source.
+    """
+    if not (name.startswith("resources/") and name.endswith(".py")) or sys.implementation.cache_tag is None:
+        return None
+    try:
+        code = compile(source, name, "exec", dont_inherit=True, optimize=0)  # the file of a host without -O
+    except (SyntaxError, ValueError):  # not ours to refuse here: the FMU raises it when the module is imported
+        return None
+    flags = 0b11  # hash-based, checked against the source (PEP 552)
+    header = importlib.util.MAGIC_NUMBER + flags.to_bytes(4, "little") + importlib.util.source_hash(source)
+    folder, _, file = name.rpartition("/")
+    return f"{folder}/__pycache__/{file[:-3]}.{sys.implementation.cache_tag}.pyc", header + marshal.dumps(code)
+
+
 def unique_names(tag: str, class_name: str, files: Mapping[str, bytes]) -> tuple[str, str]:
     """``(package, slave_module)`` names unique to an FMU's content: ``_wf_<tag>_<hash>``, ``wf_<tag>_<hash>``.
 
     ``files`` maps every shipped file's name (package modules and resources) to its bytes.
+
+    Parameters
+    ----------
+    tag : str
+        Short name of the FMU type (``"plant"``, ``"pid"``, ...).
+    class_name : str
+        Its slave class.
+    files : mapping of str to bytes
+        Every shipped file by name.
     """
     if not tag.isidentifier() or not class_name.isidentifier():
         raise ValueError(f"tag and class name must be identifiers, got {tag!r}, {class_name!r}")
@@ -66,7 +99,13 @@ def unique_names(tag: str, class_name: str, files: Mapping[str, bytes]) -> tuple
 
 
 def fmu_module_names(fmu: str | os.PathLike) -> tuple[str, str]:
-    """``(slave_module, package)`` of a built FMU of this project (from ``resources/slavemodule.txt``)."""
+    """``(slave_module, package)`` of a built FMU of this project (from ``resources/slavemodule.txt``).
+
+    Parameters
+    ----------
+    fmu : str or path
+        A built FMU of this project.
+    """
     with zipfile.ZipFile(fmu) as z:
         slave = z.read("resources/slavemodule.txt").decode("utf-8").strip()
     if not slave.startswith("wf_"):
@@ -145,11 +184,15 @@ def build_python_fmu(
         tmp_fmu = out_path.parent / f".{out_path.name}.tmp"
         try:
             with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zout:
+                names = set(zin.namelist())
                 for item in zin.infolist():
                     data = zin.read(item.filename)
                     if item.filename == "modelDescription.xml":
                         data = complete(data)
                     zout.writestr(item, data)
+                    pyc = _bytecode_entry(item.filename, data)
+                    if pyc is not None and pyc[0] not in names:
+                        zout.writestr(pyc[0], pyc[1])
             os.replace(tmp_fmu, out_path)
         finally:
             if tmp_fmu.exists():

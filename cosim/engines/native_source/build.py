@@ -20,8 +20,7 @@ from pathlib import Path
 from fmu_plant.native.build import PLATFORMS, compile_library, fat_macho, write_fmu_archive
 
 from ...scenario import Scenario
-from ..setpoint_slave import check_table
-from ..source_fmu import setpoint_table
+from ..source_fmu import source_signals
 from .generate import MODEL_IDENTIFIER, Signal, check_signals, generate, model_description
 
 __all__ = ["NATIVE_SOURCE_FMU_NAME", "build_native_source_fmu", "scenario_signals"]
@@ -32,39 +31,16 @@ _EXT = {"linux": ".so", "windows": ".dll", "macos": ".dylib", "host": ".so"}
 
 
 def scenario_signals(scenario: Scenario) -> list[Signal]:
-    """The set-points ``r[i]`` (m3/h) and the ground valve opening ``beta0`` of ``scenario`` as signals: the
-    table of the pythonfmu source (:func:`cosim.engines.source_fmu.setpoint_table`, checked as that FMU checks
-    it), each signal with the samples where it changes."""
-    table = check_table(setpoint_table(scenario))
-    rows: list[tuple[str, str, str, list[int], list[float]]] = []
-    for i in range(table["n"]):
-        rows.append(
-            (
-                f"r[{i + 1}]",
-                "m3/h",
-                f"flow set-point of layer {i + 1} (sampled at te, held between samples)",
-                table["samples"],
-                [v[i] for v in table["values"]],
-            )
-        )
-    rows.append(
-        (
-            "beta0",
-            "1",
-            "ground valve opening, fraction (sampled at te, held between samples)",
-            table["beta0_samples"],
-            table["beta0_values"],
-        )
-    )
-    out = []
-    for name, unit, desc, samples, values in rows:  # only the samples where this signal changes
-        ks, vs = [samples[0]], [values[0]]
-        for k, v in zip(samples[1:], values[1:], strict=True):
-            if v != vs[-1]:
-                ks.append(k)
-                vs.append(v)
-        out.append(Signal(name, unit, desc, ks, vs))
-    return out
+    """The source's signals of ``scenario`` as records of :func:`build_native_source_fmu`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its set-points ``r[i]``, ground valve opening ``beta0`` and disturbances' offsets ``d_<parameter>``
+        (:func:`cosim.engines.source_fmu.source_signals`, on the sampling instants k te; a unit of None: none
+        declared).
+    """
+    return [Signal(s.name, s.unit or "", s.description, s.change_samples, s.values) for s in source_signals(scenario)]
 
 
 def _src() -> Path:
@@ -81,9 +57,25 @@ def build_native_source_fmu(
     platforms: Sequence[str] = ("linux64",),
     sanitize: bool = False,
 ) -> Path:
-    """Build the native FMI 2.0 source FMU of ``signals`` (sampled every ``te`` s from t = 0) into the file
-    ``out_path``; return it. ``platforms`` as the native plant's (``linux64``, ``win64``, ``darwin64``),
-    ``sanitize`` builds linux64 with ``-fsanitize=address,undefined``."""
+    """Build the native FMI 2.0 source FMU of ``signals`` and return its path (written whole or not at all).
+
+    Parameters
+    ----------
+    signals : sequence of Signal
+        The outputs, ``(name, unit, description, change_samples, values)`` each (:func:`check_signals`).
+    te : float
+        The sampling period, s: sample k is the instant t = k te.
+    out_path : path
+        The FMU file to write.
+    stop_time : float
+        The DefaultExperiment's stop time, s.
+    description : str, optional
+        The modelDescription's description (default: the signals' names and te).
+    platforms : sequence of str, optional
+        As the native plant's (``linux64``, ``win64``, ``darwin64``).
+    sanitize : bool, optional
+        Build linux64 with ``-fsanitize=address,undefined``.
+    """
     sig = check_signals(signals)
     unknown = [p for p in platforms if p not in PLATFORMS]
     if unknown or not platforms:

@@ -45,7 +45,15 @@ class Signal(NamedTuple):
 
 
 def check_signals(signals: Any) -> list[Signal]:
-    """The signals, checked (ValueError naming the signal and the field, expected vs got) and normalised."""
+    """The signals, checked (ValueError naming the signal and the field, expected vs got) and normalised.
+
+    Parameters
+    ----------
+    signals : sequence
+        Records ``(name, unit, description, change_samples, values)``: a variable name, a unit ("" for none), a
+        one-line description, the samples where the value changes (integers, rising, the first 0) and the value
+        from each of them on (finite).
+    """
     try:
         items = list(signals)
     except TypeError:
@@ -117,7 +125,17 @@ def _array(ctype: str, name: str, values: Sequence[Any], fmt) -> str:
 
 
 def generate(signals: Sequence[Signal], te: float, t0: float = 0.0) -> GeneratedSource:
-    """``source_model.h`` / ``.c`` of ``signals`` (checked) sampled every ``te`` s from ``t0``."""
+    """``source_model.h`` / ``.c`` of the signals: their names, change samples and values as C constants.
+
+    Parameters
+    ----------
+    signals : sequence of Signal
+        Checked by :func:`check_signals`.
+    te : float
+        The sampling period, s.
+    t0 : float, optional
+        The time of sample 0, s.
+    """
     sig = check_signals(signals)
     te, t0 = float(te), float(t0)
     if not (math.isfinite(te) and te > 0):
@@ -171,7 +189,23 @@ extern const double ws_values[];
 def model_description(
     signals: Sequence[Signal], guid: str, te: float, stop_time: float, description: str, sources: Sequence[str]
 ) -> bytes:
-    """FMI 2.0 modelDescription.xml: one discrete Real output per signal (value reference = its position)."""
+    """FMI 2.0 modelDescription.xml: one discrete Real output per signal (value reference = its position).
+
+    Parameters
+    ----------
+    signals : sequence of Signal
+        The outputs.
+    guid : str
+        The GUID of the generated constants (:func:`generate`).
+    te : float
+        The sampling period, s (the DefaultExperiment's step size).
+    stop_time : float
+        The DefaultExperiment's stop time, s.
+    description : str
+        The model's description.
+    sources : sequence of str
+        The C files of ``SourceFiles``.
+    """
     sig = check_signals(signals)
     root = ET.Element(
         "fmiModelDescription",
