@@ -25,6 +25,13 @@ connections for initialisation only): the plant has an offset input ``d_<paramet
 disturbed ones. So no master sets anything between steps: libcosim, Ecos, fmpy's SSP master and FMUContainer
 run the system as it is.
 
+``native=True`` (``waterflood export --native``) writes the same system with Python-free FMUs under the same
+names: the native plant (:mod:`fmu_plant.native`, FMI 2.0, with the offset inputs), the native controller
+(:mod:`controllers.native`, FMI 2.0; the cascade and the fusion with the paper structure and a static decoupler or
+none) and the native set-point source (:mod:`cosim.engines.native_source`, the signals of
+:func:`cosim.engines.source_fmu.source_signals`), each built for linux64 with the system C compiler. The channel
+FMU has no native build yet: a scenario with sampling anomalies is refused with ``native=True``.
+
 The sampling anomalies (``[anomalies]``: drops, outages, bursts, delay, noise, quantisation) travel as the
 channel FMU between the plant's flows and the controller's inputs; the system then steps at te/2
 (:mod:`cosim.engines.system`), and reproduces our master exactly. Sampling jitter moves our master's sampling
@@ -103,6 +110,33 @@ def _build_controller_fmu(scenario: Scenario, kind: str, out_dir: Path, weights=
     return Path(build_scenario_fmus(scenario, out_dir, [kind], weights)[kind])
 
 
+def _build_native(
+    scenario: Scenario, kind: str, at_rest, plant: Path, ctrl: Path | None, setpoints: Path, weights
+) -> None:
+    """The native plant, controller (unless ``ctrl`` is None: a given FMU) and set-point source of the system."""
+    from controllers.native import NATIVE_KINDS, NativeBuildError, build_native_controller_fmu
+    from fmu_plant.native import build_native_fmu
+
+    from ..controller_fmus import scenario_fmu_spec
+    from .native_source import build_native_source_fmu, scenario_signals
+
+    if ctrl is not None and kind not in NATIVE_KINDS:
+        raise CosimError(f"a native controller FMU is one of {list(NATIVE_KINDS)}, got {kind!r}")
+    try:
+        if ctrl is not None:  # first: a structure without a native runtime is refused before anything is compiled
+            spec = scenario_fmu_spec(scenario, [kind], weights if kind == "fusion" else None)
+            build_native_controller_fmu(
+                kind, spec.model, spec.config, ctrl.parent, u_start=spec.u_start, y_start=spec.y_start,
+                r_start=spec.r_start, sample_tolerance=spec.sample_tolerance, source=spec.source,
+                stop_time=spec.stop_time, name=ctrl.name,
+            )  # fmt: skip
+        build_native_fmu(plant.parent, at_rest, "2", micro_step_s=scenario.te_s / 10.0, name=plant.name)
+        signals = scenario_signals(scenario)  # source_signals: r[i], beta0, d_<parameter>
+        build_native_source_fmu(signals, scenario.te_s, setpoints, stop_time=scenario.duration_s)
+    except (NativeBuildError, ValueError) as exc:
+        raise CosimError(f"the native FMUs of {scenario.name} could not be built: {exc}") from None
+
+
 def _units() -> dict[str, dict[str, float]]:
     return {name: base for name, base in UNITS.items() if base is not None}
 
@@ -113,6 +147,7 @@ def export_system(
     out: str | os.PathLike,
     controller_fmu: str | os.PathLike | None = None,
     weights=None,
+    native: bool = False,
 ) -> ExportedSystem:
     """Write the closed loop of ``scenario`` with the ``kind`` controller into the folder ``out``.
 
@@ -129,10 +164,18 @@ def export_system(
         for the scenario.
     weights : sequence of float, optional
         Fusion weights of the built controller FMU (default: the scenario's, optimal or configured).
+    native : bool
+        Python-free FMUs: the native plant, controller and set-point source (FMI 2.0, C; see the module
+        docstring); a given ``controller_fmu`` is used as it is.
     """
     if controller_fmu is not None and weights is not None:
         raise CosimError("weights are for a built controller FMU; a given one has its own (fusion.weights[i])")
     check_exportable(scenario, kind)
+    if native and scenario.anomalies.any:
+        raise CosimError(
+            f"{scenario.source}: --native: the scenario has sampling anomalies ([anomalies]), whose channel FMU has no "
+            "native build yet; export it without --native (the pythonfmu FMUs)"
+        )
     if controller_fmu is not None:
         probe = FmuController(controller_fmu)
         try:
@@ -152,19 +195,24 @@ def export_system(
         at_rest = scenario.plant.replace(
             beta_init=tuple(scenario.initial_openings), beta0_init=float(scenario.ground_valve)
         )
-        build_fmu(folder, at_rest, micro_step_s=scenario.te_s / 10.0)
         ctrl = stage.path(controller_fmu_name(kind))
+        setpoints = stage.path(SETPOINT_FMU_NAME)
+        if native:
+            _build_native(
+                scenario, kind, at_rest, plant, None if controller_fmu is not None else ctrl, setpoints, weights
+            )
+        else:
+            build_fmu(folder, at_rest, micro_step_s=scenario.te_s / 10.0)
+            comm_step = None
+            if scenario.anomalies.jitter_s:  # the source's signals change at the points nearest the jittered instants
+                comm_step = channel_comm_step(scenario.te_s, scenario.anomalies.jitter_s)
+            build_setpoint_fmu(scenario, folder, comm_step)
         if controller_fmu is not None:
             shutil.copyfile(controller_fmu, ctrl)
-        else:
+        elif not native:
             built = _build_controller_fmu(scenario, kind, folder, weights)
             if built != ctrl:
                 os.replace(built, ctrl)
-        setpoints = stage.path(SETPOINT_FMU_NAME)
-        comm_step = None
-        if scenario.anomalies.jitter_s:  # the source's signals change at the points nearest the jittered instants
-            comm_step = channel_comm_step(scenario.te_s, scenario.anomalies.jitter_s)
-        build_setpoint_fmu(scenario, folder, comm_step)
         channel = None
         if scenario.anomalies.any:
             channel = stage.path(CHANNEL_FMU_NAME)
@@ -177,6 +225,7 @@ def export_system(
             "scenario": scenario.name,
             "scenario_file": Path(scenario.source).name,
             "controller": kind,
+            "native": bool(native),
             "te_s": spec.te_s,
             "comm_step_s": spec.comm_step_s,
             "stop_s": spec.stop_s,
