@@ -111,7 +111,24 @@ decode_state = _CODEC.decode
 
 
 def resource_data(kind: str, model: MatrixModel, start_values: Mapping[str, Any], info: Mapping[str, Any]) -> dict:
-    """The content of :data:`RESOURCE_FILE` (plain JSON data) of a ``kind`` controller FMU."""
+    """The content of :data:`RESOURCE_FILE` (plain JSON data) of a ``kind`` controller FMU.
+
+    Parameters
+    ----------
+    kind : str
+        Controller FMU kind: "pid", "mpc", "cascade" or "fusion".
+    model : MatrixModel
+        The design model the FMU's controller is built from at initialisation.
+    start_values : Mapping
+        Start value of every input and parameter, by FMI name (flows in m3/h, openings as fractions).
+    info : Mapping
+        Provenance recorded with the FMU (where the model and the weights came from).
+
+    Returns
+    -------
+    dict
+        JSON-serialisable data with the keys "format", "kind", "model", "start" and "info".
+    """
     return {
         "format": RESOURCE_FORMAT,
         "kind": kind,

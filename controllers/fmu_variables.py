@@ -92,7 +92,19 @@ _FLOW_MAX = 1.0e4  # m3/h: far above any layer flow of a water-injection well; a
 
 @dataclass(frozen=True)
 class Range:
-    """Allowed values ``[lo, hi]`` (``lo_open``/``hi_open``: that end excluded); an infinite end is a value."""
+    """Allowed values ``[lo, hi]`` (``lo_open``/``hi_open``: that end excluded); an infinite end is a value.
+
+    Parameters
+    ----------
+    lo : float
+        Lower end, in the unit of the variable the range belongs to (``-inf``: no lower bound).
+    hi : float
+        Upper end, in the same unit (``inf``: no upper bound).
+    lo_open : bool, optional
+        True: ``lo`` itself is excluded (``(lo, hi]``).
+    hi_open : bool, optional
+        True: ``hi`` itself is excluded (``[lo, hi)``).
+    """
 
     lo: float
     hi: float
@@ -118,7 +130,19 @@ class Range:
 
 @dataclass(frozen=True)
 class Setting:
-    """One controller setting as an FMU parameter (one per loop if ``per_loop``)."""
+    """One controller setting as an FMU parameter (one per loop if ``per_loop``).
+
+    Parameters
+    ----------
+    unit : str
+        FMI unit of the parameter ("1", "s", "m3/h", "%/(m3/h)", "1/(m3/h)2"; "" for an Integer).
+    description : str
+        The parameter's description in ``modelDescription.xml``.
+    range : Range
+        Values the parameter accepts, in ``unit``.
+    per_loop : bool, optional
+        True: one parameter per loop, ``<part>.<field>[i]``; False: one for the whole controller.
+    """
 
     part: str
     """Settings table: "pid", "mpc", "cascade", "fusion"."""
@@ -217,7 +241,17 @@ _UNITS = {"1", "m3/h", "s", "%/(m3/h)", "1/(m3/h)2", ""}
 
 @dataclass(frozen=True)
 class VarSpec:
-    """One FMI variable of a controller FMU."""
+    """One FMI variable of a controller FMU.
+
+    Parameters
+    ----------
+    name : str
+        FMI variable name (``"y[1]"``, ``"mpc.q_weight[2]"``, ``"samples"``).
+    description : str
+        The variable's description in ``modelDescription.xml``.
+    setting : Setting or None, optional
+        The controller setting a parameter stands for; None for inputs, outputs and other parameters.
+    """
 
     name: str
     kind: str
@@ -295,7 +329,26 @@ def _setting_range(s: Setting, n_loops: int) -> Range:
 
 
 def variable_table(kind: str, n_loops: int) -> list[VarSpec]:
-    """All FMI variables of the ``kind`` controller FMU for ``n_loops`` loops, in value-reference order."""
+    """All FMI variables of the ``kind`` controller FMU for ``n_loops`` loops, in value-reference order.
+
+    Parameters
+    ----------
+    kind : str
+        Controller FMU kind: "pid", "mpc", "cascade" or "fusion" (a key of :data:`MODEL_IDENTIFIERS`).
+    n_loops : int
+        Number of control loops (layers), at least 1.
+
+    Returns
+    -------
+    list of VarSpec
+        Inputs ``y[i]``, ``r[i]`` (m3/h), outputs ``u[i]`` (fraction), ``samples`` and the internals, then the
+        parameters.
+
+    Raises
+    ------
+    ControllerSettingsError
+        An unknown ``kind`` or an ``n_loops`` that is not an integer >= 1.
+    """
     if kind not in MODEL_IDENTIFIERS:
         raise ControllerSettingsError(f"controller FMU kind must be one of {list(MODEL_IDENTIFIERS)}, got {kind!r}")
     if isinstance(n_loops, bool) or not isinstance(n_loops, int) or n_loops < 1:
@@ -393,6 +446,20 @@ def _encode_exact(s: Setting, value: Any, n: int) -> list[float | int]:
 def setting_values(kind: str, config: ControllerConfig, n_loops: int) -> dict[str, float | int]:
     """The parameter values (by FMI name) that stand for the settings ``config`` of a ``kind`` FMU.
 
+    Parameters
+    ----------
+    kind : str
+        Controller FMU kind: "pid", "mpc", "cascade" or "fusion".
+    config : ControllerConfig
+        The controller settings; the tables ``kind`` uses are encoded.
+    n_loops : int
+        Number of control loops (a per-loop setting gives one value per loop).
+
+    Returns
+    -------
+    dict
+        FMI parameter name -> value, in the parameter's unit (Integer for choices and counts).
+
     Raises
     ------
     ControllerSettingsError
@@ -439,6 +506,21 @@ def _decode(s: Setting, vals: list[Any]) -> Any:
 def config_from_values(kind: str, values: Mapping[str, Any], n_loops: int) -> ControllerConfig:
     """The :class:`ControllerConfig` the parameter values ``values`` (by FMI name) stand for.
 
+    Parameters
+    ----------
+    kind : str
+        Controller FMU kind: "pid", "mpc", "cascade" or "fusion".
+    values : Mapping
+        FMI parameter name -> value, in the parameter's unit, for every setting parameter of ``kind``
+        (+-:data:`FMI_INF` and beyond: +-INF).
+    n_loops : int
+        Number of control loops.
+
+    Returns
+    -------
+    ControllerConfig
+        The settings tables of ``kind``.
+
     Raises
     ------
     ControllerSettingsError
@@ -465,6 +547,18 @@ def initial_dependencies(kind: str, n_loops: int) -> dict[str, tuple[str, ...]]:
     opening limits of loop i, every other output is 0 and ``te`` comes from the design model in the FMU's
     resources: no output depends on an input at initialisation (``y`` enters the controller's start only, not
     an output), so a master sees no algebraic loop between the plant and the controller.
+
+    Parameters
+    ----------
+    kind : str
+        Controller FMU kind: "pid", "mpc", "cascade" or "fusion".
+    n_loops : int
+        Number of control loops.
+
+    Returns
+    -------
+    dict
+        Output or calculated-parameter name -> names of the parameters its initial value depends on.
     """
     out: dict[str, tuple[str, ...]] = {}
     for s in variable_table(kind, n_loops):
@@ -479,7 +573,24 @@ def initial_dependencies(kind: str, n_loops: int) -> dict[str, tuple[str, ...]]:
 
 def output_values(spec_list: Sequence[VarSpec], info: Mapping[str, float], u: np.ndarray, samples: int) -> dict:
     """Every output's value after a sample: ``u``, ``samples`` and the internals from the controller's ``info``
-    (0 for an internal the controller did not report)."""
+    (0 for an internal the controller did not report).
+
+    Parameters
+    ----------
+    spec_list : Sequence of VarSpec
+        The FMU's variables (:func:`variable_table`); only the outputs are read.
+    info : Mapping
+        The controller's internals of this sample, by the outputs' ``key``.
+    u : numpy.ndarray
+        Nozzle openings of this sample, one per loop, fraction 0..1.
+    samples : int
+        Control samples taken since initialisation.
+
+    Returns
+    -------
+    dict
+        Output name -> value (float).
+    """
     out: dict[str, float] = {}
     get = info.get
     for s in spec_list:
@@ -506,7 +617,18 @@ def check_table_covers_settings() -> list[str]:
 
 
 def markdown_table(kind: str) -> str:
-    """The variable table of a controller FMU in Markdown (per-loop variables once, as ``name[i]``)."""
+    """The variable table of a controller FMU in Markdown (per-loop variables once, as ``name[i]``).
+
+    Parameters
+    ----------
+    kind : str
+        Controller FMU kind: "pid", "mpc", "cascade" or "fusion".
+
+    Returns
+    -------
+    str
+        A Markdown table (name, causality, type, unit, range, meaning), one row a variable.
+    """
     rows = ["| name | causality | type | unit | range | meaning |", "|---|---|---|---|---|---|"]
     seen: set[str] = set()
     for s in variable_table(kind, 1):

@@ -54,7 +54,22 @@ def _src() -> Path:
 
 def native_controller_fmu_name(kind: str, fmi: str = "2", scheduled: bool = False) -> str:
     """File name of the native ``kind`` controller FMU (``PIDController-native-fmi2.fmu``, ...; the FMI 3.0
-    Scheduled Execution variant ``...-native-fmi3-clocked.fmu``)."""
+    Scheduled Execution variant ``...-native-fmi3-clocked.fmu``).
+
+    Parameters
+    ----------
+    kind : str
+        Controller kind: "pid", "mpc", "cascade" or "fusion".
+    fmi : str, optional
+        FMI version, "2" or "3".
+    scheduled : bool, optional
+        True: the FMI 3.0 Scheduled Execution variant.
+
+    Returns
+    -------
+    str
+        ``<ModelIdentifier>-native-fmi<fmi>[-clocked].fmu``.
+    """
     return f"{MODEL_IDENTIFIERS[kind]}-native-fmi{fmi}{'-clocked' if scheduled else ''}.fmu"
 
 
@@ -67,7 +82,33 @@ def native_start_values(
     r_start: Sequence[float] | None = None,
     sample_tolerance: float = 0.0,
 ) -> dict[str, float | int]:
-    """The start value of every input and parameter (as :func:`controllers.fmu_build.build_controller_fmu`)."""
+    """The start value of every input and parameter (as :func:`controllers.fmu_build.build_controller_fmu`).
+
+    Parameters
+    ----------
+    kind : str
+        Controller kind: "pid", "mpc", "cascade" or "fusion".
+    model : DesignModel or MatrixModel
+        The design model (its ``beta_bar`` and ``q_bar`` are the default starts).
+    config : ControllerConfig
+        The settings: start values of the setting parameters.
+    u_start : sequence of float, optional
+        Start value of ``u_start[i]`` (openings the controller starts from, fraction); default ``beta_bar``.
+    y_start, r_start : sequence of float, optional
+        Start values of the inputs ``y[i]``, ``r[i]``, m3/h; default ``q_bar``.
+    sample_tolerance : float, optional
+        Start value of ``sample_tolerance`` (fraction of te, in [0, 0.5]).
+
+    Returns
+    -------
+    dict
+        Input or parameter name -> start value, in value-reference order.
+
+    Raises
+    ------
+    ControllerSettingsError
+        A setting or start value out of its range (names it).
+    """
     from ..fmu_build import _loop_values
 
     mm = matrix_model(model)
@@ -113,6 +154,49 @@ def build_native_controller_fmu(
     The arguments are those of :func:`controllers.fmu_build.build_controller_fmu`; ``platforms`` as the native
     plant's (``linux64``, ``win64``, ``darwin64``), ``sanitize`` builds linux64 with ``-fsanitize=address,undefined``;
     ``fmi`` "2" or "3" (co-simulation), ``scheduled`` (FMI 3.0 only) the clocked Scheduled Execution variant.
+
+    Parameters
+    ----------
+    kind : str
+        Controller kind: "pid", "mpc", "cascade" or "fusion".
+    model : DesignModel
+        The design model; its design is computed here and compiled into the FMU.
+    config : ControllerConfig
+        The settings: start values of the FMU's parameters.
+    out_dir : str or os.PathLike, optional
+        Destination folder (created if needed).
+    u_start : sequence of float, optional
+        Start value of ``u_start[i]`` (openings the controller starts from, fraction); default ``beta_bar``.
+    y_start, r_start : sequence of float, optional
+        Start values of the inputs ``y[i]``, ``r[i]``, m3/h; default ``q_bar``.
+    sample_tolerance : float, optional
+        Start value of ``sample_tolerance`` (fraction of te, in [0, 0.5]).
+    source : str, optional
+        Where the settings come from (written into the description, e.g. the scenario's name).
+    stop_time : float, optional
+        Stop time of the DefaultExperiment, s.
+    platforms : Sequence of str, optional
+        Any of "linux64" (system compiler), "win64" and "darwin64" (cross-compiled with ziglang).
+    sanitize : bool, optional
+        Build the linux64 binary with the address and undefined-behaviour sanitizers.
+    name : str, optional
+        File name of the FMU; default :func:`native_controller_fmu_name`.
+    fmi : str, optional
+        FMI version, "2" or "3".
+    scheduled : bool, optional
+        FMI 3.0 only: the clocked Scheduled Execution variant.
+
+    Returns
+    -------
+    Path
+        The FMU written (whole, or not at all).
+
+    Raises
+    ------
+    ValueError
+        An unknown ``fmi`` or platform, or ``scheduled`` with FMI 2.0.
+    ControllerSettingsError
+        A kind without a native FMU, a setting or start value out of range, or a ``stop_time`` that is not > 0 s.
     """
     if fmi not in ("2", "3"):
         raise ValueError(f"fmi must be '2' or '3', got {fmi!r}")

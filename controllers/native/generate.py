@@ -109,7 +109,28 @@ _GROUPS = {
 
 @dataclass(frozen=True)
 class Generated:
-    """The generated files of one native controller FMU."""
+    """The generated files of one native controller FMU.
+
+    Parameters
+    ----------
+    kind : str
+        Controller kind: "pid", "mpc", "cascade" or "fusion".
+    n_loops : int
+        Number of control loops (layers of the design model).
+    te : float
+        Control sample time of the design model, s.
+    guid : str
+        The FMI 2.0 ``guid`` (FMI 3.0 ``instantiationToken``): a hash of the variables, the start values, the
+        emitted design, the package version and the variant.
+    model_h : str
+        Content of ``ctrl_model.h`` (kind, sizes, sample time, the variables' hash).
+    model_c : str
+        Content of ``ctrl_model.c`` (the variable table and the design's arrays).
+    specs : tuple of VarSpec
+        The FMU's variables in value-reference order (:func:`controllers.fmu_variables.variable_table`).
+    start : dict
+        Start value of every input and parameter, by FMI name (flows in m3/h, openings as fractions).
+    """
 
     kind: str
     n_loops: int
@@ -265,7 +286,29 @@ def _composite_design(kind: str, ctrl: Any) -> tuple[list[str], list[str]]:
 
 def generate(kind: str, model: MatrixModel, start: Mapping[str, float | int], scheduled: bool = False) -> Generated:
     """The generated C of the ``kind`` FMU for the design model ``model`` with the parameter start values
-    ``start`` (every input and parameter by FMI name); ``scheduled``: the FMI 3.0 Scheduled Execution variant."""
+    ``start`` (every input and parameter by FMI name); ``scheduled``: the FMI 3.0 Scheduled Execution variant.
+
+    Parameters
+    ----------
+    kind : str
+        Controller kind: "pid", "mpc", "cascade" or "fusion".
+    model : MatrixModel
+        The design model; its design (dynamic matrix, QP, decoupler) is emitted into the C.
+    start : Mapping
+        Start value of every input and parameter, by FMI name (:func:`controllers.native.build.native_start_values`).
+    scheduled : bool, optional
+        True: the FMI 3.0 Scheduled Execution (clocked) variant.
+
+    Returns
+    -------
+    Generated
+        The C files, the variables and their start values.
+
+    Raises
+    ------
+    ValueError
+        An unknown ``kind`` or a start value missing.
+    """
     if kind not in NATIVE_KINDS:
         raise ValueError(f"a native controller FMU is one of {list(NATIVE_KINDS)}, got {kind!r}")
     n = model.n_layers
@@ -375,7 +418,24 @@ def _variability(s: VarSpec) -> str:
 
 
 def model_description_fmi2(g: Generated, sources: Sequence[str], description: str, stop_time: float) -> bytes:
-    """FMI 2.0 modelDescription.xml: the pythonfmu controller FMU's variables, value references, units, ranges."""
+    """FMI 2.0 modelDescription.xml: the pythonfmu controller FMU's variables, value references, units, ranges.
+
+    Parameters
+    ----------
+    g : Generated
+        The generated FMU (:func:`generate`).
+    sources : Sequence of str
+        The C files listed under ``SourceFiles`` (names inside the FMU's ``sources/``).
+    description : str
+        The model's description attribute.
+    stop_time : float
+        Stop time of the DefaultExperiment, s.
+
+    Returns
+    -------
+    bytes
+        The XML document, UTF-8.
+    """
     from ..fmu_build import UNITS
 
     ident = MODEL_IDENTIFIERS[g.kind]
@@ -469,7 +529,24 @@ def _fmi3_variability(s: VarSpec, scheduled: bool) -> str:
 def model_description_fmi3(g: Generated, description: str, stop_time: float, scheduled: bool) -> bytes:
     """FMI 3.0 modelDescription.xml: every variable a scalar with its FMI 2.0 name and value reference (flat naming),
     the independent variable ``time`` next; ``scheduled``: Scheduled Execution with the input clock ``sample``
-    (interval te) that activates the control law, the inputs and outputs clocked by it."""
+    (interval te) that activates the control law, the inputs and outputs clocked by it.
+
+    Parameters
+    ----------
+    g : Generated
+        The generated FMU (:func:`generate`).
+    description : str
+        The model's description attribute.
+    stop_time : float
+        Stop time of the DefaultExperiment, s.
+    scheduled : bool
+        True: the Scheduled Execution interface; False: Co-Simulation.
+
+    Returns
+    -------
+    bytes
+        The XML document, UTF-8.
+    """
     from ..fmu_build import UNITS
 
     ident = MODEL_IDENTIFIERS[g.kind]
@@ -564,7 +641,20 @@ def model_description_fmi3(g: Generated, description: str, stop_time: float, sch
 
 
 def build_description(kind: str, sources: Sequence[str]) -> bytes:
-    """``sources/buildDescription.xml`` of an FMI 3.0 FMU: the C99 sources and the maths library."""
+    """``sources/buildDescription.xml`` of an FMI 3.0 FMU: the C99 sources and the maths library.
+
+    Parameters
+    ----------
+    kind : str
+        Controller kind (its model identifier names the build configuration).
+    sources : Sequence of str
+        The C files (names inside the FMU's ``sources/``).
+
+    Returns
+    -------
+    bytes
+        The XML document, UTF-8.
+    """
     root = ET.Element("fmiBuildDescription", {"fmiVersion": "3.0"})
     bc = ET.SubElement(root, "BuildConfiguration", {"modelIdentifier": MODEL_IDENTIFIERS[kind]})
     fs = ET.SubElement(bc, "SourceFileSet", {"language": "C99"})

@@ -70,13 +70,32 @@ _KIND_IDENT = {kind: ident for ident, kind in CONTROLLER_FMU_KINDS.items()}
 
 
 def controller_fmu_name(kind: str) -> str:
-    """File name of the controller FMU of ``kind`` (its model identifier)."""
+    """File name of the controller FMU of ``kind`` (its model identifier).
+
+    Parameters
+    ----------
+    kind : str
+        Controller kind: "pid", "mpc", "cascade" or "fusion".
+
+    Returns
+    -------
+    str
+        ``<ModelIdentifier>.fmu`` (``PIDController.fmu``, ...).
+    """
     return f"{_KIND_IDENT[kind]}.fmu"
 
 
 @dataclass(frozen=True)
 class ExportedSystem:
-    """An exported folder: where it is and what it holds."""
+    """An exported folder: where it is and what it holds.
+
+    Parameters
+    ----------
+    folder : Path
+        The folder holding the FMUs, ``OspSystemStructure.xml``, the SSP archive and the manifest.
+    spec : SystemSpec
+        The closed loop the folder holds.
+    """
 
     folder: Path
     spec: SystemSpec
@@ -95,7 +114,20 @@ class ExportedSystem:
 
 def check_exportable(scenario: Scenario, kind: str) -> None:
     """Refuse what the exported system cannot reproduce: a sampling jitter too close to te/2 (no communication
-    step holds it), an unknown controller kind."""
+    step holds it), an unknown controller kind.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The checked scenario.
+    kind : str
+        Controller kind: "pid", "mpc", "cascade" or "fusion".
+
+    Raises
+    ------
+    CosimError
+        An unknown ``kind``, or sampling anomalies the channel FMU cannot reproduce (named).
+    """
     if kind not in _KIND_IDENT:
         raise CosimError(f"controller kind must be one of {sorted(_KIND_IDENT)}, got {kind!r}")
     if scenario.anomalies.any:

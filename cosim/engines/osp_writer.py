@@ -31,7 +31,18 @@ def _num(x: float) -> str:
 
 
 def osp_document(spec: SystemSpec) -> bytes:
-    """The ``OspSystemStructure.xml`` of ``spec``, UTF-8."""
+    """The ``OspSystemStructure.xml`` of ``spec``, UTF-8.
+
+    Parameters
+    ----------
+    spec : SystemSpec
+        The closed loop: components, start values, connections, times (s) and communication step (s).
+
+    Returns
+    -------
+    bytes
+        The XML document (libcosim's fixed-step algorithm at the communication step).
+    """
     root = ET.Element("OspSystemStructure", {"xmlns": OSP_NAMESPACE, "version": "0.1"})
     ET.SubElement(root, "StartTime").text = _num(spec.start_s)
     ET.SubElement(root, "EndTime").text = _num(spec.stop_s)

@@ -48,6 +48,23 @@ def check_table(table: Any) -> dict[str, Any]:
 
     Every signal has a name, change samples that start at 0 and rise, inside ``n_samples``, and one finite value
     per change sample; ``r[i]`` are flows >= 0 m3/h, ``beta0`` an opening in [0, 1].
+
+    Parameters
+    ----------
+    table : Any
+        The parsed JSON of :data:`DATA_FILE`: ``format``, ``te_s`` and ``t0_s`` (s), ``n_samples`` and
+        ``signals`` (each with ``name``, ``change_samples``, ``values`` and an optional ``description``).
+
+    Returns
+    -------
+    dict
+        ``te`` and ``t0`` (s), ``n`` (the number of ``r[i]`` signals) and ``signals``, a list of
+        ``(name, description, change_samples, values)``.
+
+    Raises
+    ------
+    ValueError
+        A table of another format or a signal that breaks a rule above (the message names it).
     """
     if not isinstance(table, dict) or table.get("format") != DATA_FORMAT:
         raise ValueError(f"{DATA_FILE}: not a source table of format {DATA_FORMAT!r}")
@@ -84,7 +101,23 @@ _CACHE: dict[str | None, dict[str, Any]] = {}
 
 def read_table(resources: str | None) -> dict[str, Any]:
     """The FMU's set-point table; the last good copy if it cannot be read again (fmi2Reset builds a new
-    instance, and a failure there would be fmi2Fatal)."""
+    instance, and a failure there would be fmi2Fatal).
+
+    Parameters
+    ----------
+    resources : str or None
+        The FMU's resources folder (holding :data:`DATA_FILE`), as the FMI importer gives it.
+
+    Returns
+    -------
+    dict
+        The table checked by :func:`check_table`.
+
+    Raises
+    ------
+    OSError, ValueError, KeyError, TypeError
+        The file cannot be read or checked and no earlier copy of this folder was read.
+    """
     try:
         with open(os.path.join(resources or "", DATA_FILE), encoding="utf-8") as f:
             table = check_table(json.load(f))

@@ -55,7 +55,21 @@ def _num(x: float) -> str:
 
 def ssd_document(spec: SystemSpec, units: dict[str, dict[str, float]] | None = None) -> bytes:
     """``SystemStructure.ssd`` of ``spec``, UTF-8. ``units``: FMI unit name -> SI base-unit exponents (and
-    ``factor``/``offset``) for the ``Units`` section; a connector's unit outside it is not written."""
+    ``factor``/``offset``) for the ``Units`` section; a connector's unit outside it is not written.
+
+    Parameters
+    ----------
+    spec : SystemSpec
+        The closed loop: components, start values, connections, times (s).
+    units : dict, optional
+        FMI unit name -> ``{"kg": ..., "m": ..., "s": ..., "factor": ..., "offset": ...}`` (SSP ``BaseUnit``
+        attributes); None: no ``Units`` section and no connector units.
+
+    Returns
+    -------
+    bytes
+        The XML document.
+    """
     units = units or {}
     attrs = {f"xmlns:{p}": uri for p, uri in _NS.items() if p not in ("osp", "oms")}
     attrs |= {"version": "1.0", "name": spec.name}
@@ -120,7 +134,24 @@ def ssd_document(spec: SystemSpec, units: dict[str, dict[str, float]] | None = N
 
 
 def write_ssp(spec: SystemSpec, fmu_dir: str | os.PathLike, path: str | os.PathLike, units=None) -> Path:
-    """Write the SSP archive of ``spec`` to ``path``, taking the FMUs from ``fmu_dir``; return ``path``."""
+    """Write the SSP archive of ``spec`` to ``path``, taking the FMUs from ``fmu_dir``; return ``path``.
+
+    Parameters
+    ----------
+    spec : SystemSpec
+        The closed loop.
+    fmu_dir : str or os.PathLike
+        Folder holding the components' FMUs (stored under ``resources/`` in the archive).
+    path : str or os.PathLike
+        The ``.ssp`` file to write.
+    units : dict, optional
+        The ``Units`` section, as in :func:`ssd_document`.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     path, fmu_dir = Path(path), Path(fmu_dir)
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr(SSD_FILE, ssd_document(spec, units))

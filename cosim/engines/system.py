@@ -71,7 +71,17 @@ CHANNEL_SAMPLE_TOLERANCE = 0.5
 
 @dataclass(frozen=True)
 class Connector:
-    """An FMU variable the system connects or records: ``causality`` "input" or "output", FMI ``unit``."""
+    """An FMU variable the system connects or records: ``causality`` "input" or "output", FMI ``unit``.
+
+    Parameters
+    ----------
+    name : str
+        FMI variable name (``"beta[1]"``, ``"q[2]"``).
+    causality : str
+        "input" or "output".
+    unit : str or None, optional
+        The variable's FMI unit ("m3/h", "MPa", "1"); None: the FMU declares none.
+    """
 
     name: str
     causality: str
@@ -95,7 +105,19 @@ class Component:
 
 @dataclass(frozen=True)
 class Connection:
-    """``start_component.start -> end_component.end`` (an output to an input)."""
+    """``start_component.start -> end_component.end`` (an output to an input).
+
+    Parameters
+    ----------
+    start_component : str
+        Instance name of the component whose output is connected.
+    start : str
+        Name of that output.
+    end_component : str
+        Instance name of the component whose input receives it.
+    end : str
+        Name of that input.
+    """
 
     start_component: str
     start: str
@@ -105,7 +127,32 @@ class Connection:
 
 @dataclass(frozen=True)
 class SystemSpec:
-    """The closed loop of one scenario and one controller kind."""
+    """The closed loop of one scenario and one controller kind.
+
+    Parameters
+    ----------
+    name : str
+        System name, ``<scenario>_<kind>`` (names the SSP archive).
+    kind : str
+        Controller kind: "pid", "mpc", "cascade" or "fusion".
+    te_s : float
+        Control sample time te, s.
+    stop_s : float
+        Stop time of the simulation, s.
+    n_layers : int
+        Number of layers (control loops).
+    components : tuple of Component
+        The FMU instances (plant, controller, set-points, and the sampling channel if any).
+    connections : tuple of Connection
+        Every output-to-input connection.
+    start_s : float, optional
+        Start time of the simulation, s.
+
+    Raises
+    ------
+    CosimError
+        A ``comm_step_s`` that does not divide ``te_s`` into a whole number of steps.
+    """
 
     name: str
     kind: str
@@ -165,7 +212,31 @@ def system_spec(
     channel_fmu: Path | None = None,
 ) -> SystemSpec:
     """The closed loop of ``scenario`` with the controller FMU of ``kind`` (files as named here), and the
-    sampling channel FMU between plant and controller when ``channel_fmu`` is given."""
+    sampling channel FMU between plant and controller when ``channel_fmu`` is given.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The checked scenario: its plant, openings, settings, set-points and disturbances.
+    kind : str
+        Controller kind: "pid", "mpc", "cascade" or "fusion".
+    plant_fmu, controller_fmu, setpoint_fmu : Path
+        The plant, controller and set-point FMUs (read for their variables and units; the system names them by
+        file name).
+    channel_fmu : Path, optional
+        The sampling channel FMU (scenarios with sampling anomalies); None: the controller samples the plant
+        directly.
+
+    Returns
+    -------
+    SystemSpec
+        The components, their start values and the connections.
+
+    Raises
+    ------
+    CosimError
+        An FMU that cannot be read, or that lacks a variable the system needs (named).
+    """
     n = scenario.n_layers
     te = scenario.te_s
     plant_md = _fmu_variables(plant_fmu)

@@ -82,7 +82,18 @@ def source_dir() -> Path:
 
 
 def native_fmu_name(fmi: str) -> str:
-    """File name of the native plant FMU of FMI version ``fmi`` ("2" or "3")."""
+    """File name of the native plant FMU of FMI version ``fmi`` ("2" or "3").
+
+    Parameters
+    ----------
+    fmi : str
+        FMI version, "2" or "3".
+
+    Returns
+    -------
+    str
+        ``<ModelIdentifier>-native-fmi<fmi>.fmu``.
+    """
     return f"{MODEL_IDENTIFIER}-native-fmi{fmi}.fmu"
 
 
@@ -103,7 +114,32 @@ def _compiler(target: str, sanitize: bool) -> list[str]:
 
 
 def compile_library(sources: Path, files: Sequence[str], target: str, out: Path, sanitize: bool = False) -> Path:
-    """Compile ``files`` (in ``sources``) into the shared library ``out`` for ``target`` ("host" or a zig target)."""
+    """Compile ``files`` (in ``sources``) into the shared library ``out`` for ``target`` ("host" or a zig target).
+
+    Parameters
+    ----------
+    sources : Path
+        Folder holding the C files and headers (the compiler runs there).
+    files : Sequence of str
+        Names of the C files in ``sources`` to compile.
+    target : str
+        "host" (the system compiler, ``$CC``, ``cc`` or ``gcc``) or a zig target triple such as
+        "x86_64-windows-gnu" (cross-compiled with ``python -m ziglang cc``).
+    out : Path
+        The shared library to write.
+    sanitize : bool, optional
+        Host only: compile with ``-fsanitize=address,undefined``.
+
+    Returns
+    -------
+    Path
+        ``out``.
+
+    Raises
+    ------
+    NativeBuildError
+        No compiler for ``target``, or the compilation failed (the message holds the command and its output).
+    """
     cmd = [*_compiler(target, sanitize), "-shared", "-o", str(out), *[str(sources / f) for f in files]]
     if not target.startswith("x86_64-windows"):
         cmd.append("-lm")
@@ -119,7 +155,19 @@ def compile_library(sources: Path, files: Sequence[str], target: str, out: Path,
 def write_fmu_archive(out_path: Path, model_description: str | bytes, binaries: dict[str, Path], sources: Path) -> None:
     """Write the FMU ``out_path`` whole or not at all: ``modelDescription.xml``, the ``binaries`` (archive name ->
     file) and every file of the folder ``sources`` under ``sources/``, zipped to a temporary name beside it and
-    renamed into place."""
+    renamed into place.
+
+    Parameters
+    ----------
+    out_path : Path
+        The FMU file to write (its folder must exist).
+    model_description : str or bytes
+        Content of ``modelDescription.xml``.
+    binaries : dict
+        Archive name (``binaries/<platform>/<ModelIdentifier>.<ext>``) -> the compiled library to store there.
+    sources : Path
+        Folder whose files are stored under ``sources/``.
+    """
     tmp_fmu = out_path.parent / f".{out_path.name}.tmp"
     try:
         with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
@@ -135,7 +183,25 @@ def write_fmu_archive(out_path: Path, model_description: str | bytes, binaries: 
 
 
 def fat_macho(thin: Sequence[Path], out: Path) -> Path:
-    """A universal Mach-O file holding the thin binaries ``thin`` (each aligned at 2**14 bytes)."""
+    """A universal Mach-O file holding the thin binaries ``thin`` (each aligned at 2**14 bytes).
+
+    Parameters
+    ----------
+    thin : Sequence of Path
+        64-bit little-endian Mach-O libraries, one per architecture (x86_64, arm64).
+    out : Path
+        The universal file to write.
+
+    Returns
+    -------
+    Path
+        ``out``.
+
+    Raises
+    ------
+    NativeBuildError
+        A part that is not a 64-bit little-endian Mach-O file.
+    """
     align = 14
     blobs = [p.read_bytes() for p in thin]
     archs = []
@@ -183,6 +249,35 @@ def build_native_fmu(
     ``params`` is the well the FMU starts as (every value stays an FMU parameter, as in the pythonfmu plant);
     ``sanitize`` builds the linux64 binary with ``-fsanitize=address,undefined`` (for the tests: such a library
     needs the sanitizer runtime preloaded into the host).
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        Destination folder (created if needed).
+    params : WellParams
+        The well: start values of the FMU's parameters.
+    fmi : str, optional
+        FMI version, "2" or "3".
+    platforms : Sequence of str, optional
+        Any of "linux64" (system compiler), "win64" and "darwin64" (cross-compiled with ziglang).
+    micro_step_s : float, optional
+        Internal integration step of the plant, s (in the range of ``fmu_plant.variables.MICRO_STEP``).
+    sanitize : bool, optional
+        Build the linux64 binary with the address and undefined-behaviour sanitizers.
+    name : str, optional
+        File name of the FMU; default :func:`native_fmu_name`.
+
+    Returns
+    -------
+    Path
+        The FMU written (whole, or not at all).
+
+    Raises
+    ------
+    ValueError
+        An unknown ``fmi`` or platform, or ``micro_step_s`` out of range.
+    NativeBuildError
+        A compilation failed.
     """
     if fmi not in FMI_VERSIONS:
         raise ValueError(f"fmi must be one of {FMI_VERSIONS}, got {fmi!r}")
@@ -231,6 +326,25 @@ def build_native_fmus(
     platforms: Sequence[str] = ("linux64",),
     micro_step_s: float = 0.1,
 ) -> list[Path]:
-    """The native FMUs of ``fmi`` ("2", "3" or "both") for ``platforms``: their paths."""
+    """The native FMUs of ``fmi`` ("2", "3" or "both") for ``platforms``: their paths.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        Destination folder (created if needed).
+    params : WellParams
+        The well: start values of the FMUs' parameters.
+    fmi : str, optional
+        "2", "3" or "both".
+    platforms : Sequence of str, optional
+        Any of "linux64", "win64" and "darwin64".
+    micro_step_s : float, optional
+        Internal integration step of the plant, s.
+
+    Returns
+    -------
+    list of Path
+        One FMU per FMI version, built by :func:`build_native_fmu`.
+    """
     versions = FMI_VERSIONS if fmi == "both" else (fmi,)
     return [build_native_fmu(out_dir, params, v, platforms, micro_step_s) for v in versions]

@@ -110,7 +110,24 @@ _LOG_CATEGORIES = {
 
 @dataclass(frozen=True)
 class Generated:
-    """The generated files of one native plant FMU (both FMI versions share the C files)."""
+    """The generated files of one native plant FMU (both FMI versions share the C files).
+
+    Parameters
+    ----------
+    n_layers : int
+        Number of layers of the well.
+    guid : str
+        The FMI 2.0 ``guid`` (FMI 3.0 ``instantiationToken``): a hash of the variable names, the start values
+        and the package version.
+    model_h : str
+        Content of ``plant_model.h`` (the sizes, value references and the variables' hash).
+    model_c : str
+        Content of ``plant_model.c`` (each variable's key, range and start value).
+    specs : tuple of VarSpec
+        The FMU's variables, in value-reference order (:func:`fmu_plant.variables.variable_table`).
+    start : dict
+        Start value of every input and parameter, by FMI name, in the variable's unit.
+    """
 
     n_layers: int
     guid: str
@@ -159,7 +176,25 @@ def _start_values(params: WellParams, micro_step_s: float) -> dict[str, float]:
 
 
 def generate(params: WellParams, micro_step_s: float) -> Generated:
-    """The generated C of the FMU for the well ``params`` (its values are the start values)."""
+    """The generated C of the FMU for the well ``params`` (its values are the start values).
+
+    Parameters
+    ----------
+    params : WellParams
+        The well (1 to ``MAX_LAYERS`` layers).
+    micro_step_s : float
+        Start value of the internal integration step ``micro_step``, s.
+
+    Returns
+    -------
+    Generated
+        The C files, the variables and their start values.
+
+    Raises
+    ------
+    ValueError
+        Too many layers, or a variable the C core does not know or without a range.
+    """
     n = params.n_layers
     if not 1 <= n <= MAX_LAYERS:  # the C core's arrays (and fmu_plant.params.MAX_LAYERS)
         raise ValueError(f"n_layers must be in 1..{MAX_LAYERS} for the native plant, got {n}")
@@ -274,7 +309,20 @@ def _variability(s: VarSpec) -> str:
 
 
 def model_description_fmi2(g: Generated, sources: list[str]) -> bytes:
-    """FMI 2.0 modelDescription.xml: the pythonfmu plant's variables, value references, units and ranges."""
+    """FMI 2.0 modelDescription.xml: the pythonfmu plant's variables, value references, units and ranges.
+
+    Parameters
+    ----------
+    g : Generated
+        The generated FMU (:func:`generate`).
+    sources : list of str
+        The C files listed under ``SourceFiles`` (names inside the FMU's ``sources/``).
+
+    Returns
+    -------
+    bytes
+        The XML document, UTF-8.
+    """
     root = ET.Element(
         "fmiModelDescription",
         {
@@ -348,7 +396,18 @@ def _generic_description(s: VarSpec) -> str:
 
 
 def model_description_fmi3(g: Generated) -> bytes:
-    """FMI 3.0 modelDescription.xml: per-layer quantities as arrays, value references as in FMI 2.0."""
+    """FMI 3.0 modelDescription.xml: per-layer quantities as arrays, value references as in FMI 2.0.
+
+    Parameters
+    ----------
+    g : Generated
+        The generated FMU (:func:`generate`).
+
+    Returns
+    -------
+    bytes
+        The XML document, UTF-8.
+    """
     root = ET.Element(
         "fmiModelDescription",
         {
@@ -435,7 +494,18 @@ def model_description_fmi3(g: Generated) -> bytes:
 
 
 def build_description(sources: list[str]) -> bytes:
-    """``sources/buildDescription.xml`` of the FMI 3.0 FMU: the C99 files that make the binary (with libm)."""
+    """``sources/buildDescription.xml`` of the FMI 3.0 FMU: the C99 files that make the binary (with libm).
+
+    Parameters
+    ----------
+    sources : list of str
+        The C files (names inside the FMU's ``sources/``).
+
+    Returns
+    -------
+    bytes
+        The XML document, UTF-8.
+    """
     root = ET.Element("fmiBuildDescription", {"fmiVersion": "3.0"})
     bc = ET.SubElement(root, "BuildConfiguration", {"modelIdentifier": MODEL_IDENTIFIER})
     fs = ET.SubElement(bc, "SourceFileSet", {"language": "C99"})
