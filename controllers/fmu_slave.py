@@ -122,7 +122,8 @@ def resource_data(kind: str, model: MatrixModel, start_values: Mapping[str, Any]
     start_values : Mapping
         Start value of every input and parameter, by FMI name (flows in m3/h, openings as fractions).
     info : Mapping
-        Provenance recorded with the FMU (where the model and the weights came from).
+        Provenance recorded with the FMU (``source``: where the settings came from; ``weights_source``: where the
+        fusion weights came from).
 
     Returns
     -------

@@ -220,9 +220,12 @@ def system_spec(
         The checked scenario: its plant, openings, settings, set-points and disturbances.
     kind : str
         Controller kind: "pid", "mpc", "cascade" or "fusion".
-    plant_fmu, controller_fmu, setpoint_fmu : Path
-        The plant, controller and set-point FMUs (read for their variables and units; the system names them by
-        file name).
+    plant_fmu : Path
+        The plant FMU (read for its variables and units; the system names it by file name).
+    controller_fmu : Path
+        The ``kind`` controller FMU (read likewise).
+    setpoint_fmu : Path
+        The set-point source FMU (read likewise).
     channel_fmu : Path, optional
         The sampling channel FMU (scenarios with sampling anomalies); None: the controller samples the plant
         directly.

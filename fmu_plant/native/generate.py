@@ -120,9 +120,11 @@ class Generated:
         The FMI 2.0 ``guid`` (FMI 3.0 ``instantiationToken``): a hash of the variable names, the start values
         and the package version.
     model_h : str
-        Content of ``plant_model.h`` (the sizes, value references and the variables' hash).
+        Content of ``plant_model.h`` (the sizes, the model identifier, the guid, the variables' hash and the step
+        limit).
     model_c : str
-        Content of ``plant_model.c`` (each variable's key, range and start value).
+        Content of ``plant_model.c`` (each variable's key, range and start value by value reference, and the FMI 3.0
+        array lengths).
     specs : tuple of VarSpec
         The FMU's variables, in value-reference order (:func:`fmu_plant.variables.variable_table`).
     start : dict
