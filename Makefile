@@ -6,7 +6,9 @@
 # make docs (the documentation site into site/: installs the docs extra, runs every example for its figures,
 # mkdocs build --strict; open site/index.html),
 # make test-native-cross (the Windows and macOS binaries cross-compiled with ziglang, their export tables read;
-# the first build on a machine compiles zig's C runtimes, about 90 s, so it is not part of make test).
+# the first build on a machine compiles zig's C runtimes, about 90 s, so it is not part of make test),
+# make test-extended (every example of examples/ run as a user would, and every shipped scenario against the
+# native controllers: about 3 CPU-minutes of builds and runs, so CI runs it beside make test).
 # The tests run on every core (pytest-xdist, -n auto); PYTEST_WORKERS=0 runs them in one process.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
@@ -18,7 +20,7 @@ PYTEST_WORKERS ?= auto
 unexport PYTHONDONTWRITEBYTECODE
 PYTEST := $(BIN)/python -m pytest -n $(PYTEST_WORKERS)
 
-.PHONY: demo test test-fast test-native-sanitize test-native-cross bench lint clean setup fmu docs
+.PHONY: demo test test-extended test-fast test-native-sanitize test-native-cross bench lint clean setup fmu docs
 
 setup: $(STAMP)
 
@@ -37,7 +39,10 @@ demo: $(FMU)
 	$(BIN)/waterflood run paper_flow_control --controller all --fmu $(FMU) --out results/paper_flow_control
 
 test: $(FMU)
-	$(PYTEST) -m "not cross"
+	$(PYTEST) -m "not cross and not extended"
+
+test-extended: $(FMU)
+	$(PYTEST) -m extended
 
 test-fast: $(STAMP)
 	$(PYTEST) -m "not fmu and not slow"

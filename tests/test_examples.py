@@ -62,6 +62,7 @@ def _png(path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.extended
 def test_paper_scenario(tmp_path):
     out, _ = _run("paper_scenario.py", tmp_path)
     _png(out / "layer3_flow.png")
@@ -79,6 +80,7 @@ def test_paper_scenario(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.extended
 @pytest.mark.fmu
 def test_own_controller_fmu(tmp_path):
     out, _ = _run("own_controller_fmu.py", tmp_path)
@@ -93,6 +95,7 @@ def test_own_controller_fmu(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.extended
 def test_mpc_tunings(tmp_path):
     out, _ = _run("mpc_tunings.py", tmp_path)
     _png(out / "mpc_tunings.png")
@@ -104,6 +107,7 @@ def test_mpc_tunings(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.extended
 @pytest.mark.fmu
 def test_export_libcosim(tmp_path):
     pytest.importorskip("libcosimpy")
@@ -119,6 +123,7 @@ def test_export_libcosim(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.extended
 def test_dask_sweep(tmp_path):
     pytest.importorskip("distributed")
     out, _ = _run("dask_sweep.py", tmp_path)
@@ -136,6 +141,7 @@ def test_dask_sweep(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.extended
 def test_wavecode_message(tmp_path):
     out, _ = _run("wavecode_message.py", tmp_path)
     _png(out / "message.png")

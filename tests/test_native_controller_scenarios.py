@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from native_controller_support import KINDS, native_controller_fmus  # noqa: F401 - the fixture
 
-pytestmark = [pytest.mark.fmu, pytest.mark.slow]
+pytestmark = [pytest.mark.fmu, pytest.mark.slow, pytest.mark.extended]
 
 #: scenario -> the duration run, s (what it adds lies before it); paper_flow_control runs whole in
 #: tests/test_native_controllers.py (test_master_run_equals_in_process)
