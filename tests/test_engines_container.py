@@ -4,11 +4,14 @@ run in fmpy, against our master at ``io_delay_samples = 1``.
 The container is a fixed-step master inside one FMU: it propagates the links during initialisation and passes
 outputs to inputs between steps, so it couples as libcosim does. It reads the SSP's components and connections
 (not its parameter bindings: the FMUs' own start values are the scenario's, so nothing is lost) and exposes every
-link as a local variable (``layeredinjectionwell.q[1]``, ...), which fmpy records.
+link as a local variable (``layeredinjectionwell.q[1]``, ...), which fmpy records. Its internal step is the
+system's communication step (``Assembly(..., default_step_size=...)``): left to itself it takes the largest
+``DefaultExperiment`` step of the FMUs, te, which is wrong for a system with the sampling channel (te/2).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import subprocess
 import sys
@@ -36,7 +39,7 @@ from fmu_manipulation_toolbox.assembly import Assembly
 from fmpy import simulate_fmu
 ssp, work, stop, step, out = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), sys.argv[5]
 names = sys.argv[6:]
-Assembly(ssp, fmu_directory=Path(work)).make_fmu()
+Assembly(ssp, fmu_directory=Path(work), default_step_size=step).make_fmu()
 res = simulate_fmu(work + "/" + ssp[: -len(".ssp")] + ".fmu", stop_time=stop, output_interval=step, output=names)
 np.savez(out, time=res["time"], **{n: res[n] for n in names})
 """
@@ -54,13 +57,14 @@ def _container_run(scenario, kind, tmp_path):
     if scenario.ground_valve_changes:
         names.append("waterfloodsetpoints.beta0")
     out = tmp_path / "run.npz"
-    args = [system.ssp.name, str(work), repr(scenario.duration_s), repr(scenario.te_s), str(out), *names]
+    h = system.spec.comm_step_s  # te, or te/2 with the sampling channel
+    args = [system.ssp.name, str(work), repr(scenario.duration_s), repr(h), str(out), *names]
     done = subprocess.run([sys.executable, "-c", _CHILD, *args], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     res = np.load(out)
-    n = scenario.n_steps
-    assert np.array_equal(res["time"][:n], np.arange(n) * scenario.te_s)
-    return {name.split(".", 1)[1]: np.asarray(res[name][:n]) for name in names}
+    n, m = scenario.n_steps, round(scenario.te_s / h)
+    assert np.array_equal(res["time"][: n * m : m], np.arange(n) * scenario.te_s)
+    return {name.split(".", 1)[1]: np.asarray(res[name][: n * m : m]) for name in names}
 
 
 def test_container_runs_the_ground_valve_download_as_our_master(tmp_path):
@@ -85,3 +89,15 @@ def test_container_runs_the_disturbances_as_our_master(tmp_path):
     q = np.column_stack([got[q] for q in Q])
     assert float(np.max(np.abs(q - ref[Q].to_numpy()))) <= 1e-9
     assert float(np.max(np.abs(q - calm[Q].to_numpy()))) > 0.1  # the disturbance response is there
+
+
+def test_container_runs_the_sampling_channel_as_our_master(tmp_path):
+    """paper_poor_sampling without its jitter, cut at 200 s (drops, a burst, noise, quantisation): the sampling
+    channel FMU between the plant and the controller, the container stepping at te/2: every sample equal."""
+    sc = load_scenario("paper_poor_sampling")
+    sc = sc.replace(anomalies=dataclasses.replace(sc.anomalies, jitter_s=0.0), duration_s=200.0)
+    got = _container_run(sc, "pid", tmp_path)
+    ref = run_scenario(sc, ["pid"], fmu=None, io_delay_samples=1)[0].table
+    assert float(ref["anom.held"].sum()) > 0  # the anomalies are there
+    worst = float(np.max(np.abs(np.column_stack([got[q] for q in Q]) - ref[Q].to_numpy())))
+    assert worst <= 1e-9, worst

@@ -61,7 +61,7 @@ from .channel_fmu import CHANNEL_FMU_NAME, build_channel_fmu, channel_comm_step,
 from .osp_writer import OSP_FILE, osp_document
 from .source_fmu import SETPOINT_FMU_NAME, build_setpoint_fmu
 from .ssp_writer import write_ssp
-from .system import SystemSpec, system_spec
+from .system import CHANNEL_SAMPLE_TOLERANCE, SystemSpec, system_spec
 
 __all__ = ["MANIFEST", "ExportedSystem", "check_exportable", "controller_fmu_name", "export_system"]
 
@@ -139,7 +139,10 @@ def _build_controller_fmu(scenario: Scenario, kind: str, out_dir: Path, weights=
     scenario's), built into ``out_dir``."""
     from ..controller_fmus import build_scenario_fmus
 
-    return Path(build_scenario_fmus(scenario, out_dir, [kind], weights)[kind])
+    # with a sampling channel the controller samples half a step late; its own start value says so too, for a
+    # master that reads the FMUs' start values but not the system's parameter bindings (FMUContainer)
+    tolerance = CHANNEL_SAMPLE_TOLERANCE if scenario.anomalies.any else None
+    return Path(build_scenario_fmus(scenario, out_dir, [kind], weights, sample_tolerance=tolerance)[kind])
 
 
 def _build_native(
