@@ -355,8 +355,14 @@ def variable_table(kind: str, n_loops: int) -> list[VarSpec]:
         raise ControllerSettingsError(f"n_loops must be an integer >= 1, got {n_loops!r}")
     n = n_loops
     flow = Range(0.0, _FLOW_MAX)
+    # a measurement may read below 0 (sensor noise near a closed layer, a meter's offset): the in-process
+    # controllers take any finite measurement, and so do the FMUs, up to the same magnitude
+    measured = Range(-_FLOW_MAX, _FLOW_MAX)
     specs = [
-        VarSpec(f"y[{i + 1}]", "input", "Real", "m3/h", f"measured flow of layer {i + 1}", flow, index=i)
+        VarSpec(
+            f"y[{i + 1}]", "input", "Real", "m3/h", f"measured flow of layer {i + 1} (may read below 0)", measured,
+            index=i,
+        )
         for i in range(n)
     ]
     specs += [

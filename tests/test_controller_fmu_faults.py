@@ -2,7 +2,7 @@
 
 For each of the four controller FMUs the table is :func:`fault_harness.generic_cases` (state bytes and crafted
 states, call order, bad steps, exit without fmi2FreeInstance, libcosim) plus the controllers' own cases: bad
-inputs (NaN, a negative flow, infinity), bad parameters (a weight outside [0, 1], a horizon of 0, a control
+inputs (NaN, a flow beyond ±10000 m3/h, infinity), bad parameters (a weight outside [0, 1], a horizon of 0, a control
 horizon above the prediction horizon, a real set on an Integer variable, a fixed parameter after initialisation,
 the calculated te), a design that cannot be built at initialisation, an OSQP failure (survived with the safe
 move and logged), a step that would run too many samples, and a SIGINT inside a sample (the step is atomic).
@@ -82,7 +82,7 @@ def controller_cases(kind: str) -> list[Case]:
     ref = len(steps) - 1
     for name, value, pattern in (
         ("y[1]", float("nan"), "expected a finite value, got nan"),
-        ("y[2]", -0.5, r"must be in \[0, 10000\] m3/h, got -0.5"),
+        ("y[2]", -2e4, r"must be in \[-10000, 10000\] m3/h, got -20000"),
         ("r[3]", float("inf"), "expected a finite value, got inf"),
         ("r[1]", 1e300, r"must be in \[0, 10000\] m3/h, got 1e\+300"),
     ):
@@ -93,7 +93,7 @@ def controller_cases(kind: str) -> list[Case]:
             Step("set", (name, 1.5)),  # a valid value clears the refusal
         ]
     steps += [Step("step", (1.0, 1.0)), Step("get", U, Expect(finite=True))]
-    cases.append(Case("bad-inputs", "fmpy", tuple(steps), row="NaN, negative flow, infinity as input"))
+    cases.append(Case("bad-inputs", "fmpy", tuple(steps), row="NaN, a flow beyond ±10000 m3/h, infinity as input"))
     # --- parameters at initialisation ------------------------------------------------------------------------
     params: list[tuple[str, str, object, str]] = [
         ("set", "u_start[2]", 1.5, r"must be in \[0, 1\], got 1.5"),
@@ -265,10 +265,10 @@ def controller_cases(kind: str) -> list[Case]:
             "libcosim",
             (
                 Step("step", (3,)),
-                Step("override", ("y[2]", -1.0)),
-                Step("step", (1,), Expect(COSIM_FAILED, ((0, r"y\[2\]: must be in \[0, 10000\] m3/h, got -1.0"),))),
+                Step("override", ("y[2]", -2e4)),
+                Step("step", (1,), Expect(COSIM_FAILED, ((0, r"y\[2\]: must be in \[-10000, 10000\] m3/h, got -20000"),))),
             ),
-            row="NaN, negative flow, infinity as input",
+            row="NaN, a flow beyond ±10000 m3/h, infinity as input",
         )
     )
     if has_mpc:
