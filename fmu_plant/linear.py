@@ -27,7 +27,6 @@ from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.linalg import expm
 
 from ._blas import single_blas_thread
 from .hydraulics import flow_sensitivity, operating_point
@@ -105,6 +104,8 @@ class LinearModel:
 
 def _channel(A: np.ndarray, B: np.ndarray, te: float, theta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact ZOH of ``x' = A x + B u(t - theta)`` (0 <= theta < te): Phi, Gamma0 (u[k]), Gamma1 (u[k-1])."""
+    from scipy.linalg import expm  # here, not at import: a run whose design model is cached never needs it
+
     n = A.shape[0]
     M = np.zeros((n + 1, n + 1))
     M[:n, :n] = A
