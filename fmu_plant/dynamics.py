@@ -386,6 +386,7 @@ class WellDynamics:
         if not math.isfinite(t_start):
             raise PlantInputError(f"t_start must be finite, got {t_start!r}")
         b0 = self._check_beta("beta_act0", p.beta_init if beta_act0 is None else beta_act0)
+        self._float_outputs: tuple[dict[str, Any], dict[str, Any]] | None = None  # output_floats' copy
         self._t_start = t_start
         self._t_now = t_start
         self._n = 0
@@ -425,6 +426,18 @@ class WellDynamics:
         """One output at the current time (``index``: 0-based layer for per-layer outputs)."""
         v = self._outputs[key]
         return float(v if index is None else v[index])
+
+    def output_floats(self) -> dict[str, Any]:
+        """Every output at the current time as Python floats: a float per scalar output, a list per per-layer
+        one (the values of :meth:`output_value`, bit for bit). Formed once per state of the outputs (a step,
+        a restored state and a parameter change replace them) and shared: the caller must not change it."""
+        outs = self._outputs
+        cached = self._float_outputs
+        if cached is not None and cached[0] is outs:  # the dict it was made from is held: the identity is safe
+            return cached[1]
+        floats = {k: (v.tolist() if isinstance(v, np.ndarray) else float(v)) for k, v in outs.items()}
+        self._float_outputs = (outs, floats)
+        return floats
 
     @property
     def commands(self) -> np.ndarray:

@@ -158,12 +158,38 @@ class LayeredInjectionWell(GuardedSlave):
     def _read_value(self, spec: VarSpec) -> float:
         return self._get_output(spec) if spec.kind == "output" else self._values[spec.name]
 
-    def _get_output(self, s: VarSpec) -> float:
+    def _output_floats(self) -> dict[str, Any] | None:
+        """The model's outputs as Python floats (:meth:`WellDynamics.output_floats`), None if there is no model."""
         try:
-            model = self._ensure_model()
+            return self._ensure_model().output_floats()
         except PlantError:
+            return None
+
+    def _value_reader(self) -> Callable[[VarSpec], float]:
+        """:meth:`_read_value` for the variables of one get call: the model's outputs are fetched once for all
+        of them (the same floats), and only if the call reads an output."""
+        values = self._values
+        fetched: list[dict[str, Any] | None] = []
+
+        def read(s: VarSpec) -> float:
+            if s.kind != "output":
+                return values[s.name]
+            if not fetched:
+                fetched.append(self._output_floats())
+            floats = fetched[0]
+            if floats is None:
+                return math.nan
+            v = floats[s.key]
+            return v if s.index is None else v[s.index]
+
+        return read
+
+    def _get_output(self, s: VarSpec) -> float:
+        floats = self._output_floats()
+        if floats is None:
             return math.nan
-        return model.output_value(s.key, s.index)
+        v = floats[s.key]
+        return v if s.index is None else v[s.index]
 
     def _set_value(self, s: VarSpec, value: Any) -> None:
         try:

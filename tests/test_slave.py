@@ -500,7 +500,7 @@ def test_an_unexpected_error_is_logged_not_raised(monkeypatch):
     monkeypatch.setattr(s, "_vector", boom)
     assert s.do_step(1.0, 1.0) is False
     assert any("doStep: internal error RuntimeError('disk on fire')" in m for m in _messages(s, Fmi2Status.error))
-    monkeypatch.setattr(s, "_get_output", boom)
+    monkeypatch.setattr(s, "_output_floats", boom)  # every read of an output goes through it
     assert all(math.isnan(v) for v in s.get_real([_vr(s, n) for n in NAMES]))
     assert any("getReal: internal error" in m for m in _messages(s, Fmi2Status.error))
     monkeypatch.undo()

@@ -425,9 +425,14 @@ class GuardedSlave(Fmi2Slave):
                 f"{call}: {s.name} (value reference {vr}) is {a(spec_type(s))} variable, not {a(kind)} variable"
             )
 
+    def _value_reader(self) -> Callable[[Any], Any]:
+        """The reader of one get call's variables (default :meth:`_read_value`; a subclass may return one that
+        fetches what every variable of the call shares once)."""
+        return self._read_value
+
     def _get(self, call: str, kind: str, vrs: list[int]) -> list:
         out = []
-        types, by_vr, read = self._vr_type, self._by_vr, self._read_value
+        types, by_vr, read = self._vr_type, self._by_vr, self._value_reader()
         convert = float if kind == "Real" else int if kind == "Integer" else (lambda v: v)
         for vr in vrs:
             if types.get(vr) != kind:
