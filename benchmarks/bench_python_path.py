@@ -1,8 +1,8 @@
 """Benchmark: the Python path (no FMU code of ours in the controller): BLAS threads, the whole run, the weight
 search, the MPC step, the start-up checks. Every figure is a ratio measured in one run, interleaved.
 
-    python benchmarks/bench_python_path.py [--repeat 3] [--only blas run weights mpc startup fmu_import]
-                                           [--before DIR] [--layers 3 12]
+    python benchmarks/bench_python_path.py [--repeat 3] [--only blas run weights mpc startup fmu_import
+                                           plant design] [--before DIR] [--layers 3 12]
 
 * ``blas``: one 4 x 4 :func:`scipy.linalg.expm` (numpy, scipy, osqp, fmpy and pandas imported) with the BLAS
   threads as they are and inside :func:`fmu_plant._blas.single_blas_thread`, and :func:`fmu_plant.linear.linearize`
@@ -23,6 +23,12 @@ search, the MPC step, the start-up checks. Every figure is a ratio measured in o
   closed-form DMC step on the same matrices (no checks, bounds or info: the machine's reference); a fresh
   process per set of loops, with ``--before DIR`` the checkout in DIR interleaved;
 * ``startup``: what ``waterflood run``'s checks import (scenario, run size, options) before any work;
+* ``plant``: the plant FMU's per-sample FMI path as the master drives it (:class:`cosim.plant.FmuPlant`: one
+  getReal of every output, one setReal of the openings, one doStep; 1,200 samples, openings changing every
+  sample), microseconds per call, the FMU built from each tree in a fresh process, interleaved;
+* ``design``: CPU of :func:`cosim.design.design_model` for paper_flow_control in a fresh process, with an empty
+  cache folder (cold) and with the one a first run left (warm), and whether the process imported
+  ``scipy.linalg``;
 * ``fmu_import``: CPU of importing the plant FMU's private package from an unpacked copy, with the bytecode the
   FMU ships and without it (its ``__pycache__`` folders removed), a fresh process each.
 
@@ -322,6 +328,87 @@ def bench_fmu_import(repeat: int) -> None:
         print(f"  {name:<18} {_span(v, '.1f')}")
 
 
+_PLANT = """
+import json, math, sys, tempfile, time
+from pathlib import Path
+from cosim.master import output_names, plant_parameters
+from cosim.plant import FmuPlant
+from cosim.scenario import load_scenario
+from fmu_plant.build import build_fmu
+sc = load_scenario("paper_flow_control")
+n = sc.n_layers
+fmu = build_fmu(Path(tempfile.mkdtemp()), n_layers=n)
+plant = FmuPlant(fmu)
+plant.start(0.0, plant_parameters(sc.well, sc.initial_openings, 0.1),
+            {**{f"beta[{i + 1}]": sc.initial_openings[i] for i in range(n)}, "beta0": sc.ground_valve})
+refs = plant.value_references(output_names(n))
+clock = time.perf_counter
+tg = ts = td = 0.0
+N = 1200
+for k in range(N):
+    beta = [0.35 + 0.1 * math.sin(0.05 * k + i) for i in range(n)]
+    a = clock(); plant.get_refs(refs); b = clock(); plant.set_inputs(beta, sc.ground_valve); c = clock()
+    plant.do_step(float(k), 1.0); d = clock()
+    tg += b - a; ts += c - b; td += d - c
+plant.close()
+print(json.dumps({"getReal, every output": tg / N * 1e6, "setReal, the openings": ts / N * 1e6,
+                  "doStep": td / N * 1e6, "the three": (tg + ts + td) / N * 1e6}))
+"""
+
+
+def bench_plant(repeat: int, before: Path | None) -> None:
+    trees = {"this tree": ROOT} | ({"before": before} if before else {})
+    figs: dict[str, dict[str, list[float]]] = {name: {} for name in trees}
+    for _ in range(repeat):
+        for name, tree in trees.items():
+            out = subprocess.run(
+                [PY, "-c", _PLANT], check=True, env=_env(tree), cwd=tree, capture_output=True, text=True
+            ).stdout
+            for k, v in json.loads(out.splitlines()[-1]).items():
+                figs[name].setdefault(k, []).append(v)
+    print("the plant FMU's per-sample FMI path (FmuPlant through fmpy, 1200 samples), us per call, median (range):")
+    for name, fig in figs.items():
+        print(f"  {name}:")
+        for k, v in fig.items():
+            print(f"    {k:<24} {_span(v, '.1f')}")
+    if before:
+        r = [a / b for a, b in zip(figs["this tree"]["the three"], figs["before"]["the three"], strict=True)]
+        print(f"  this tree / before, the three calls, per repeat: {min(r):.2f} - {max(r):.2f}")
+
+
+_DESIGN = """
+import sys, time
+from cosim.scenario import load_scenario
+sc = load_scenario("paper_flow_control")
+t0 = time.process_time()
+from cosim.design import design_model
+design_model(sc)
+print(time.process_time() - t0, "scipy.linalg" in sys.modules)
+"""
+
+
+def bench_design(repeat: int, before: Path | None) -> None:
+    trees = {"this tree": ROOT} | ({"before": before} if before else {})
+    res: dict[str, list[float]] = {}
+    linalg: dict[str, str] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(repeat):
+            for name, tree in trees.items():
+                warm = str(Path(tmp) / f"warm-{name}")
+                for state, folder in (("cold", str(Path(tmp) / f"cold-{name}-{r}")), ("warm", warm)):
+                    env = _env(tree, WATERFLOOD_CACHE_DIR=folder)
+                    if state == "warm" and r == 0:
+                        subprocess.run([PY, "-c", _DESIGN], check=True, env=env, cwd=tree, capture_output=True)
+                    out = subprocess.run(
+                        [PY, "-c", _DESIGN], check=True, env=env, cwd=tree, capture_output=True, text=True
+                    ).stdout.split()
+                    res.setdefault(f"{name}, {state}", []).append(float(out[0]) * 1e3)
+                    linalg[f"{name}, {state}"] = out[1]
+    print("design_model(paper_flow_control) in a fresh process (its imports included), CPU ms, median (range):")
+    for k, v in res.items():
+        print(f"  {k:<20} {_span(v, '.1f')}  scipy.linalg imported: {linalg[k]}")
+
+
 _STARTUP = """
 import sys, time
 t0 = time.process_time()
@@ -354,7 +441,11 @@ def bench_startup(repeat: int, before: Path | None) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--only", nargs="*", default=["blas", "run", "weights", "mpc", "startup", "fmu_import"])
+    ap.add_argument(
+        "--only",
+        nargs="*",
+        default=["blas", "run", "weights", "mpc", "startup", "fmu_import", "plant", "design"],
+    )
     ap.add_argument("--before", type=Path, default=None, help="another checkout to compare with, same run")
     ap.add_argument("--layers", type=int, nargs="*", default=[3, 12])
     ap.add_argument("--mpc-json", action="store_true", help=argparse.SUPPRESS)  # one set of MPC loops, as JSON
@@ -374,6 +465,8 @@ def main(argv=None) -> int:
             "mpc": lambda: bench_mpc(args.repeat, args.before),
             "startup": lambda: bench_startup(args.repeat, args.before),
             "fmu_import": lambda: bench_fmu_import(args.repeat),
+            "plant": lambda: bench_plant(args.repeat, args.before),
+            "design": lambda: bench_design(args.repeat, args.before),
         }[part]()
     return 0
 

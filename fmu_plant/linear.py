@@ -143,6 +143,8 @@ def linearize(params: WellParams, beta=None, beta0=None, te: float = 1.0) -> Lin
     (:func:`fmu_plant._blas.single_blas_thread`): the numbers are the same, without the thread wake-ups that
     made each one cost milliseconds.
     """
+    import scipy.linalg  # noqa: F401 - loaded before the limit is set, so that the limit covers its BLAS library too
+
     with single_blas_thread():
         return _linearize(params, beta, beta0, te)
 

@@ -216,3 +216,28 @@ def test_a_warm_process_does_not_import_scipy_linalg(scenario, folder):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.slow
+def test_scipy_linalg_is_loaded_before_the_blas_limit():
+    """linearize imports scipy.linalg (no longer imported with fmu_plant.linear) before it limits the BLAS
+    threads: a library loaded inside the limit would keep its threads (a 4 x 4 expm: milliseconds)."""
+    code = (
+        "import sys, contextlib\n"
+        "import fmu_plant.linear as L\n"
+        "from fmu_plant.params import DEFAULT_WELL_FILE, load_well\n"
+        "seen = []\n"
+        "inner = L.single_blas_thread\n"
+        "@contextlib.contextmanager\n"
+        "def spy():\n"
+        "    seen.append('scipy.linalg' in sys.modules)\n"
+        "    with inner():\n"
+        "        yield\n"
+        "L.single_blas_thread = spy\n"
+        "print('before', 'scipy.linalg' in sys.modules)\n"
+        "L.linearize(load_well(DEFAULT_WELL_FILE))\n"
+        "print('at the limit', seen)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.splitlines() == ["before False", "at the limit [True]"]
