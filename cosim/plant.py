@@ -205,6 +205,15 @@ class FmuPlant(PlantBackend):
         self._fmu.instantiate(callbacks=self._callbacks(), loggingOn=True)
         self._initialise(t0, parameters, inputs)
         self._beta_vr = [self.vr[f"beta[{i + 1}]"] for i in range(self.n_layers)] + [self.vr["beta0"]]
+        # the per-sample calls reuse their ctypes arrays: fmi2SetReal of the openings, fmi2GetReal of a list
+        # of references (the same FMI calls as FMU2Slave.setReal / getReal, without building the arrays)
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        self._real_array = fmi2Real
+        self._vr_array = fmi2ValueReference
+        self._beta_refs = (fmi2ValueReference * len(self._beta_vr))(*self._beta_vr)
+        self._beta_buf = (fmi2Real * len(self._beta_vr))()
+        self._get_bufs: dict[tuple[int, ...], tuple[Any, Any]] = {}
 
     def _initialise(self, t0, parameters, inputs) -> None:
         """Set up the experiment at ``t0``, the start values, and leave initialisation mode (an instance that
@@ -232,8 +241,14 @@ class FmuPlant(PlantBackend):
     def set_inputs(self, beta, beta0) -> None:
         from fmpy.fmi1 import FMICallException
 
+        values = [*map(float, beta), float(beta0)]
+        if len(values) != len(self._beta_vr):
+            raise MasterError(f"set_inputs: expected {self.n_layers} nozzle openings, got {len(values) - 1}")
+        buf = self._beta_buf
+        buf[:] = values
+        fmu = self._fmu
         try:
-            self._fmu.setReal(self._beta_vr, [*map(float, beta), float(beta0)])
+            fmu.fmi2SetReal(fmu.component, self._beta_refs, len(values), buf)
         except FMICallException as exc:  # the native plant refuses a bad opening at once
             raise MasterError(
                 f"fmi2SetReal of the openings returned status {exc.status}{self._last_messages()}"
@@ -253,13 +268,23 @@ class FmuPlant(PlantBackend):
             raise MasterError(f"the FMU rejected {name} = {value!r}{self._last_messages()}")
 
     def get_refs(self, refs: list[int]) -> np.ndarray:
-        return np.array(self._fmu.getReal(refs))
+        key = tuple(refs)
+        arrays = self._get_bufs.get(key)
+        if arrays is None:  # the first read of this list: its arrays, kept for the next ones
+            if len(self._get_bufs) >= 32:  # a few lists are read again and again; any others are not kept long
+                self._get_bufs.clear()
+            arrays = self._get_bufs[key] = ((self._vr_array * len(key))(*key), (self._real_array * len(key))())
+        vrs, buf = arrays
+        fmu = self._fmu
+        fmu.fmi2GetReal(fmu.component, vrs, len(key), buf)  # raises FMICallException on an error, as getReal
+        return np.frombuffer(buf, dtype=np.float64).copy()
 
     def do_step(self, t, h) -> None:
         from fmpy.fmi1 import FMICallException
 
         try:
-            self._fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+            fmu = self._fmu
+            fmu.fmi2DoStep(fmu.component, t, h, 1)  # as FMU2Slave.doStep (noSetFMUStatePriorToCurrentPoint True)
         except FMICallException as exc:
             msg = f"fmi2DoStep(t={t!r}, h={h!r}) returned status {exc.status}{self._last_messages()}"
             raise MasterError(msg) from None
