@@ -84,6 +84,7 @@ def design_model(scenario: Scenario) -> LinearModel:
 _DESIGN_FORMAT = "waterflood-cosim design model 1"
 _DESIGN_ARRAYS = ("A", "B", "C", "beta_bar", "q_bar", "gain")
 _DESIGN_MEMO: dict[str, LinearModel] = {}
+_DESIGN_MEMO_MAX = 16  # models kept in memory (a 12-layer one holds some 1.5 MB)
 _SOURCE_DIGEST: list[str] = []  # computed once per process: the sources cannot change under a running import
 
 
@@ -190,6 +191,8 @@ def cached_linearize(params: WellParams, beta: Any = None, beta0: Any = None, te
             entry: dict[str, Any] = {"format": _DESIGN_FORMAT, "te": float(model.te).hex()}
             entry.update({name: _pack(getattr(model, name)) for name in _DESIGN_ARRAYS})
             write_cache_entry(path, entry)
+    if len(_DESIGN_MEMO) >= _DESIGN_MEMO_MAX and key not in _DESIGN_MEMO:  # a sweep over wells: the oldest goes
+        del _DESIGN_MEMO[next(iter(_DESIGN_MEMO))]
     _DESIGN_MEMO[key] = model
     return _copy_model(model)
 

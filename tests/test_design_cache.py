@@ -241,3 +241,12 @@ def test_scipy_linalg_is_loaded_before_the_blas_limit():
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.splitlines() == ["before False", "at the limit [True]"]
+
+
+def test_the_memory_keeps_a_bounded_number_of_models(scenario, folder, monkeypatch):
+    monkeypatch.setenv(wmod.CACHE_ENV, "memory")
+    well, beta, beta0, te = _args(scenario)
+    for i in range(design._DESIGN_MEMO_MAX + 5):
+        design.cached_linearize(well, beta, beta0, te * (1 + i / 64))
+    assert len(design._DESIGN_MEMO) == design._DESIGN_MEMO_MAX
+    _same_bits(design.cached_linearize(well, beta, beta0, te), linearize(well, beta, beta0, te))  # recomputed
