@@ -49,7 +49,9 @@ analysis settings (step, samples, tolerances, grid) and the software version. A 
 (a temporary file renamed into place); one that cannot be read or does not hold a valid result is ignored
 and recomputed; a folder that cannot be written only means no disk cache. The environment variable
 ``WATERFLOOD_WEIGHT_CACHE`` switches it: ``0`` (or ``off``, ``no``, ``false``) no cache at all, ``memory``
-the in-memory one only; anything else (or unset) both.
+the in-memory one only; anything else (or unset) both. The closed-form weights
+(:mod:`controllers.weights_closed_form`) and the design models of :func:`cosim.design.design_model`
+(``design-<key>.json``) are cached in the same folder, through the same entry format and switch.
 """
 
 from __future__ import annotations
