@@ -330,6 +330,11 @@ def run_controller(
     return _run_loop(scenario, name, built, plant, delay, progress, meta)
 
 
+def _floats(x: Any) -> list:
+    """The values of a vector as a list (a NumPy array's as Python floats, the same numbers)."""
+    return x.tolist() if isinstance(x, np.ndarray) else list(x)
+
+
 def _run_loop(
     scenario: Scenario,
     kind: str,
@@ -377,7 +382,9 @@ def _run_loop(
         beta0 = _ground_valve(scenario, t)
         plant.set_inputs(u, beta0)
         ctrl.observe_applied(u_cmd)  # its own command: with an io delay it reaches the plant later
-        rows.append([t, *r, *y, *u, *y_meas, *dist.values.values(), *(u_cmd if delay.samples else ())])
+        # Python floats, not NumPy scalars: the same float64 columns, a third of the time here and in the table
+        rows.append([t, *_floats(r), *_floats(y), *_floats(u), *_floats(y_meas), *dist.values.values(),
+                     *(_floats(u_cmd) if delay.samples else ())])  # fmt: skip
         info = {f"ctrl.{key}": v for key, v in ctrl.info.items()}
         info.update(anom)
         info.update(_link_columns(scenario, sensors, k, y, beta0))
