@@ -460,8 +460,8 @@ class WellDynamics:
             raise PlantInputError(f"{name} must be {n} numbers in [0, 1], got {beta!r}") from None
         if b.size != n:
             raise PlantInputError(f"{name} must have {n} values (one per layer), got {b.size}")
-        if b.min() >= 0.0 and b.max() <= 1.0:  # a NaN makes min/max NaN and fails
-            return b
+        if all(0.0 <= v <= 1.0 for v in b.tolist()):  # a NaN fails every comparison (on Python floats: for
+            return b  # a few openings NumPy's min and max cost more than the comparisons)
         for i, v in enumerate(b):
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise PlantInputError(f"{name}[{i + 1}] must be a finite opening in [0, 1], got {float(v)!r}")
