@@ -136,6 +136,7 @@ def run_engine(
     progress: Callable[[str, int], None] | None = None,
     controller_fmu: str | Path | None = None,
     weights=None,
+    native: bool = False,
 ) -> list[RunResult]:
     """Export the closed loop of each controller kind (into a temporary folder) and run it in ``engine``.
 
@@ -153,6 +154,8 @@ def run_engine(
         Uses that controller FMU instead of building one (one kind only).
     weights : sequence of float, optional
         The fusion weights of a built fusion FMU (default: the scenario's).
+    native : bool
+        Export the Python-free FMUs (:func:`cosim.engines.export.export_system`).
     """
     why = engine_available(engine)
     if why:
@@ -166,7 +169,7 @@ def run_engine(
         # the exported system too lies under a plain path (the engines' system files refer to it by URI)
         with plain_tempdir(), tempfile.TemporaryDirectory(prefix=f"wf_{engine}_{kind}_") as tmp:
             w = weights if kind == "fusion" else None
-            system = export_system(scenario, kind, Path(tmp) / "system", controller_fmu, w)
+            system = export_system(scenario, kind, Path(tmp) / "system", controller_fmu, w, native)
             cb = (lambda k, kind=kind: progress(kind, k)) if progress else None
             results.append(run_exported(scenario, engine, system, cb))
     return results
