@@ -386,6 +386,7 @@ class WellDynamics:
         if not math.isfinite(t_start):
             raise PlantInputError(f"t_start must be finite, got {t_start!r}")
         b0 = self._check_beta("beta_act0", p.beta_init if beta_act0 is None else beta_act0)
+        self._float_outputs: tuple[dict[str, Any], dict[str, Any]] | None = None  # output_floats' copy
         self._t_start = t_start
         self._t_now = t_start
         self._n = 0
@@ -426,6 +427,18 @@ class WellDynamics:
         v = self._outputs[key]
         return float(v if index is None else v[index])
 
+    def output_floats(self) -> dict[str, Any]:
+        """Every output at the current time as Python floats: a float per scalar output, a list per per-layer
+        one (the values of :meth:`output_value`, bit for bit). Formed once per state of the outputs (a step,
+        a restored state and a parameter change replace them) and shared: the caller must not change it."""
+        outs = self._outputs
+        cached = self._float_outputs
+        if cached is not None and cached[0] is outs:  # the dict it was made from is held: the identity is safe
+            return cached[1]
+        floats = {k: (v.tolist() if isinstance(v, np.ndarray) else float(v)) for k, v in outs.items()}
+        self._float_outputs = (outs, floats)
+        return floats
+
     @property
     def commands(self) -> np.ndarray:
         """The nozzle opening commands currently applied, fraction."""
@@ -447,8 +460,8 @@ class WellDynamics:
             raise PlantInputError(f"{name} must be {n} numbers in [0, 1], got {beta!r}") from None
         if b.size != n:
             raise PlantInputError(f"{name} must have {n} values (one per layer), got {b.size}")
-        if b.min() >= 0.0 and b.max() <= 1.0:  # a NaN makes min/max NaN and fails
-            return b
+        if all(0.0 <= v <= 1.0 for v in b.tolist()):  # a NaN fails every comparison (on Python floats: for
+            return b  # a few openings NumPy's min and max cost more than the comparisons)
         for i, v in enumerate(b):
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise PlantInputError(f"{name}[{i + 1}] must be a finite opening in [0, 1], got {float(v)!r}")
