@@ -107,8 +107,9 @@ def build_native_controller_fmu(
     fmi: str = "2",
     scheduled: bool = False,
 ) -> Path:
-    """Build the native FMI 2.0 ``kind`` controller FMU and return its path ("pid", "mpc", or "cascade" /
-    "fusion" with the structure "paper" and the decoupler "static" or "none").
+    """Build the native FMI 2.0 ``kind`` controller FMU and return its path ("pid", "mpc", "cascade" or "fusion":
+    every structure, "paper" / "planned_output" / "literal" / "blend", with the decoupler "static", "none" or
+    "state_feedback").
 
     The arguments are those of :func:`controllers.fmu_build.build_controller_fmu`; ``platforms`` as the native
     plant's (``linux64``, ``win64``, ``darwin64``), ``sanitize`` builds linux64 with ``-fsanitize=address,undefined``;

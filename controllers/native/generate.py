@@ -52,7 +52,7 @@ __all__ = [
     "model_description_fmi3",
 ]
 
-#: the controller kinds with a native runtime (the cascade and the fusion: structure "paper", static or no decoupler)
+#: the controller kinds with a native runtime (the cascade and the fusion with every structure and decoupler)
 NATIVE_KINDS = ("pid", "mpc", "cascade", "fusion")
 _QP_INF = 1e30
 
@@ -232,35 +232,71 @@ def _mpc_design(mpc: MPC) -> tuple[list[str], list[str]]:
     return defines, arrays
 
 
-def _composite_design(kind: str, ctrl: Any) -> tuple[list[str], list[str]]:
-    """The paper cascade's and fusion's parts besides the MPC (controllers.cascade.PaperCascade): operating point,
-    set-point map S and its inverse, the static decoupler D and its inverse, the weights w, the opening limits."""
-    from ..cascade import PaperCascade
-    from ..decoupler import StaticDecoupler
-    from ..fusion import LiteralFusion
+#: the composite structures with a native runtime, by their code in the generated C (``WC_STRUCTURE``)
+STRUCTURE_CODES = {"paper": 0, "literal": 1, "planned_output": 2, "blend": 3}
+#: the decouplers, by their code in the generated C (``WC_DECOUPLER``)
+DECOUPLER_CODES = {"none": 0, "static": 1, "state_feedback": 2}
 
-    if not isinstance(ctrl, PaperCascade) or isinstance(ctrl, LiteralFusion):
-        raise ValueError(
-            f"a native {kind} FMU has the structure 'paper' only (controllers.{kind}.structure), got "
-            f"{type(ctrl).__name__}"
-        )
-    dec = ctrl.decoupler
-    if dec is not None and not isinstance(dec, StaticDecoupler):
-        raise ValueError(f"a native {kind} FMU has the decoupler 'static' or 'none', got {type(dec).__name__}")
+
+def _composite_design(kind: str, ctrl: Any) -> tuple[list[str], list[str]]:
+    """The cascade's and the fusion's parts besides the MPC, for every structure (controllers.cascade,
+    controllers.fusion): the structure's code, the operating point, the set-point map S and its inverse (the
+    paper structures), the decoupler (static: D and its inverse; state feedback, Eq. 20: also its model
+    ``x[k+1] = A x + B (u - u_bar)``, the gain K and the steady state X of ``reset``), the weights w, the literal
+    fusion's ``S^-1 diag(w)``, the planned-output cascade's inner reference index and the opening limits."""
+    from ..cascade import PaperCascade, PlannedOutputCascade
+    from ..decoupler import StateFeedbackDecoupler, StaticDecoupler
+    from ..fusion import BlendFusion, LiteralFusion
+
     n = ctrl.n_loops
-    eye = np.eye(n)
+    eye, zeros = np.eye(n), np.zeros(n)
+    if isinstance(ctrl, LiteralFusion):
+        structure = "literal"
+    elif isinstance(ctrl, PaperCascade):
+        structure = "paper"
+    elif isinstance(ctrl, BlendFusion):
+        structure = "blend"
+    elif isinstance(ctrl, PlannedOutputCascade):
+        structure = "planned_output"
+    else:  # pragma: no cover - every structure of controllers.registry is listed above
+        raise ValueError(f"a native {kind} FMU has no runtime for the controller {type(ctrl).__name__}")
+    dec = ctrl.decoupler
+    if dec is None:
+        dcode = "none"
+    elif isinstance(dec, StateFeedbackDecoupler):
+        dcode = "state_feedback"
+    elif isinstance(dec, StaticDecoupler):
+        dcode = "static"
+    else:  # pragma: no cover - controllers.decoupler.DECOUPLERS
+        raise ValueError(f"a native {kind} FMU has no runtime for the decoupler {type(dec).__name__}")
+    paper = structure in ("paper", "literal")
+    u_bar = ctrl.model.beta_bar if paper else (dec.u_bar if dec is not None else zeros)
+    w = np.asarray(getattr(ctrl, "w", np.ones(n)), dtype=float)
+    sf = dec if isinstance(dec, StateFeedbackDecoupler) else None
+    nxd = 1 if sf is None else sf.A.shape[0]
     arrays = [
-        _array("double", "wc_q_bar", ctrl.model.q_bar),
-        _array("double", "wc_beta_bar", ctrl.model.beta_bar),
-        _array("double", "wc_S", ctrl.S),
-        _array("double", "wc_S_inv", ctrl._S_inv),
+        _array("double", "wc_q_bar", ctrl.model.q_bar if paper else zeros),
+        _array("double", "wc_beta_bar", u_bar),
+        _array("double", "wc_S", ctrl.S if paper else eye),
+        _array("double", "wc_S_inv", ctrl._S_inv if paper else eye),
+        _array("double", "wc_S_inv_w", ctrl._S_inv_w if structure == "literal" else np.zeros((n, n))),
         _array("double", "wc_D", eye if dec is None else dec.D),
         _array("double", "wc_D_inv", eye if dec is None else dec._D_inv),
-        _array("double", "wc_w", ctrl.w),
+        _array("double", "wc_w", w),
         _array("double", "wc_umin", ctrl.u_min),
         _array("double", "wc_umax", ctrl.u_max),
+        _array("double", "wc_sf_A", np.zeros(1) if sf is None else sf.A),
+        _array("double", "wc_sf_B", np.zeros(1) if sf is None else sf.B),
+        _array("double", "wc_sf_K", np.zeros(1) if sf is None else sf.K),
+        _array("double", "wc_sf_X", np.zeros(1) if sf is None else sf._X),
     ]
-    return [f"#define WC_DECOUPLER {int(dec is not None)}"], arrays
+    defines = [
+        f"#define WC_STRUCTURE {STRUCTURE_CODES[structure]}",
+        f"#define WC_DECOUPLER {DECOUPLER_CODES[dcode]}",
+        f"#define WC_NXD {nxd}",
+        f"#define WC_REF_INDEX {int(getattr(ctrl, '_ref_index', 0))}",
+    ]
+    return defines, arrays
 
 
 def generate(kind: str, model: MatrixModel, start: Mapping[str, float | int], scheduled: bool = False) -> Generated:

@@ -72,6 +72,9 @@ typedef struct {
 #endif
 #if WC_COMPOSITE
     double u_m[N], r_c[N], u_c[N];
+#if WC_DECOUPLER == 2
+    double x_dec[WC_NXD]; /* the state-feedback decoupler's model state x[k] (deviations, Eq. 20) */
+#endif
 #endif
 } persist;
 
@@ -83,6 +86,7 @@ struct wc_state {
 #if WC_HAS_MPC
 /* work space of one sample (not part of the FMU state): on the heap with the instance, not on the stack */
 typedef struct {
+    double he[N]; /* h e of this sample's correction (Eq. 18), from the solve to the prediction update */
     double dev[N * WC_P], du_cf[WC_NU], du[WC_NU], l[WC_NCON], u[WC_NCON], f[WC_NX], x[WC_NX];
     double H[WC_NX * WC_NX], A[(WC_NCON > WC_NX ? WC_NCON - WC_NX : 1) * WC_NX], bl[WC_NCON], bu[WC_NCON], lam[WC_NCON];
     int sense[WC_NCON];
@@ -384,14 +388,16 @@ static void update_run(double *out, const double *a, int len, double he, const d
     }
 }
 
-static void mpc_sample(wc_ctrl *c, mpc_run *m, const double *y, const double *r, double *u_out) {
+/* Eq. 16-18 of one sample: the free response, the moves (closed form or QP), the MPC's opening u_M (u_out) and
+ * the planned outputs; the prediction moves on with the input applied in mpc_commit */
+static void mpc_solve(wc_ctrl *c, mpc_run *m, const double *y, const double *r, double *u_out) {
     enum { NP = N * WC_P };
     scratch *w = &c->w;
     double e[N], *dev = w->dev, *du_cf = w->du_cf, *du = w->du;
     /* 1-2. error feedback (Eq. 18) and shift (Eq. 19): the free response y~(k + 1 + p) + h e (the last element
      * repeated), for the first P elements; the rest is written with the prediction update below */
     const int head = (int)m->head;
-    double he[N];
+    double *he = w->he;
     for (int i = 0; i < N; i++) {
         const double *pred = m->pred + i * WC_NM;
         double *fr = m->free_ + i * WC_P;
@@ -467,13 +473,11 @@ static void mpc_sample(wc_ctrl *c, mpc_run *m, const double *y, const double *r,
             }
         }
     }
-    /* the first moves, the planned outputs, and the prediction update (Eq. 19) with the move applied */
-    double dua[N];
+    /* the first moves and the planned outputs */
     for (int i = 0; i < N; i++) {
         m->u_m[i] = clip(m->u_applied[i] + du[i * WC_M], wc_mpc_umin[i], wc_mpc_umax[i]);
         m->o_du_cf[i] = du_cf[i * WC_M];
         m->o_err[i] = e[i];
-        dua[i] = m->u_m[i] - m->u_applied[i];
         u_out[i] = m->u_m[i];
     }
     for (int q = 0; q < NP; q++) {
@@ -481,6 +485,19 @@ static void mpc_sample(wc_ctrl *c, mpc_run *m, const double *y, const double *r,
         for (int a = 0; a < WC_NU; a++) s += wc_A[q * WC_NU + a] * du[a];
         m->planned[q] = m->free_[q] + s;
     }
+    m->status = status;
+    m->iters = iters;
+    m->fallback = ok ? 0.0 : 1.0;
+    m->active = active ? 1.0 : 0.0;
+}
+
+/* The prediction update of Eq. 19 with the input applied at this sample, u_app (MPC._commit: the MPC's own u_M,
+ * or what the structure applied instead, MPC.observe_applied) */
+static void mpc_commit(wc_ctrl *c, mpc_run *m, const double *u_app) {
+    const int head = (int)m->head;
+    const double *he = c->w.he;
+    double dua[N];
+    for (int i = 0; i < N; i++) dua[i] = u_app[i] - m->u_applied[i];
     /* the shift and the update in one pass over each ring: the new element j, (y~(k + 1 + j) + h e) + a_N,j du
      * (the same operations in the same order as free, then pred = free + a_N du), goes to the slot of the old
      * element j + 1; the new last element (the old last one, repeated) to the slot of the old first one */
@@ -501,12 +518,15 @@ static void mpc_sample(wc_ctrl *c, mpc_run *m, const double *y, const double *r,
     }
     m->head = next;
     memcpy(m->u_before, m->u_applied, sizeof m->u_before);
-    memcpy(m->u_applied, m->u_m, sizeof m->u_applied);
-    m->status = status;
-    m->iters = iters;
-    m->fallback = ok ? 0.0 : 1.0;
-    m->active = active ? 1.0 : 0.0;
+    memcpy(m->u_applied, u_app, sizeof m->u_applied);
 }
+
+#if !WC_COMPOSITE || WC_STRUCTURE <= 1
+static void mpc_sample(wc_ctrl *c, mpc_run *m, const double *y, const double *r, double *u_out) {
+    mpc_solve(c, m, y, r, u_out);
+    mpc_commit(c, m, m->u_m);
+}
+#endif
 #endif
 
 /* u = u_start clipped to the opening limits (once the controller is built), every other output 0 */
@@ -532,7 +552,7 @@ static void write_outputs(persist *s, const double *u) {
     for (int i = 0; i < N; i++) {
         v[VR_U + i] = u[i];
 #if WC_COMPOSITE
-        v[VR_O_UM + i] = s->u_m[i];
+        v[VR_O_UM + i] = WC_STRUCTURE == 2 ? 0.0 : s->u_m[i]; /* the planned-output cascade reports no u_m */
         v[VR_O_RC + i] = s->r_c[i];
         v[VR_O_UC + i] = s->u_c[i];
 #endif
@@ -572,17 +592,47 @@ static void affine(double *out, const double *a, const double *M, const double *
     }
 }
 
-/* PaperCascade._start: the MPC at u_M0 = clip((1 - w) u0 + w m0) (m0 the virtual opening of y0), the PID
- * bumplessly at the applied openings (through the decoupler's inverse) */
-static void composite_reset(persist *s, const double *u0_in, const double *y0) {
-    double u0[N], m0[N], um0[N], v0[N];
-    for (int i = 0; i < N; i++) u0[i] = clip(u0_in[i], wc_umin[i], wc_umax[i]);
-    affine(m0, wc_beta_bar, wc_S_inv, y0, wc_q_bar);
-    for (int i = 0; i < N; i++) {
-        m0[i] = clip(m0[i], wc_umin[i], wc_umax[i]);
-        um0[i] = clip((1.0 - wc_w[i]) * u0[i] + wc_w[i] * m0[i], wc_umin[i], wc_umax[i]);
+/* the decoupler (Eq. 20): virtual openings v -> nozzle openings u_c = u_bar + D (v - u_bar) [- K x], not clipped */
+static void decouple(const persist *s, const double *v, double *u_c) {
+#if WC_DECOUPLER == 0
+    (void)s;
+    memcpy(u_c, v, N * sizeof *u_c);
+#else
+    affine(u_c, wc_beta_bar, wc_D, v, wc_beta_bar);
+#if WC_DECOUPLER == 2
+    for (int i = 0; i < N; i++) { /* StateFeedbackDecoupler.apply: (u_bar + M (v - u_bar)) - K x */
+        double sum = 0.0;
+        for (int j = 0; j < WC_NXD; j++) sum += wc_sf_K[i * WC_NXD + j] * s->x_dec[j];
+        u_c[i] = u_c[i] - sum;
     }
-    mpc_reset(&s->mpc, um0, y0);
+#else
+    (void)s;
+#endif
+#endif
+}
+
+/* StateFeedbackDecoupler.advance: the model state moves on with the openings applied, x = A x + B (u - u_bar) */
+static void decoupler_advance(persist *s, const double *u) {
+#if WC_DECOUPLER == 2
+    double x[WC_NXD], du[N];
+    for (int j = 0; j < N; j++) du[j] = u[j] - wc_beta_bar[j];
+    for (int i = 0; i < WC_NXD; i++) {
+        double ax = 0.0, bu = 0.0;
+        for (int j = 0; j < WC_NXD; j++) ax += wc_sf_A[i * WC_NXD + j] * s->x_dec[j];
+        for (int j = 0; j < N; j++) bu += wc_sf_B[i * N + j] * du[j];
+        x[i] = ax + bu;
+    }
+    memcpy(s->x_dec, x, sizeof x);
+#else
+    (void)s;
+    (void)u;
+#endif
+}
+
+/* the PID bumplessly at the applied openings u0 (through the decoupler's inverse), and the state-feedback
+ * decoupler's model state at the steady state of u0 (StateFeedbackDecoupler.reset: x = X (u0 - u_bar)) */
+static void inner_reset(persist *s, const double *u0, const double *y0) {
+    double v0[N];
     if (WC_DECOUPLER) {
         affine(v0, wc_beta_bar, wc_D_inv, u0, wc_beta_bar);
         for (int i = 0; i < N; i++) v0[i] = clip(v0[i], s->pid.umin[i], s->pid.umax[i]);
@@ -590,20 +640,74 @@ static void composite_reset(persist *s, const double *u0_in, const double *y0) {
         memcpy(v0, u0, sizeof v0);
     }
     pid_reset(&s->pid, v0, y0);
+#if WC_DECOUPLER == 2
+    for (int i = 0; i < WC_NXD; i++) {
+        double sum = 0.0;
+        for (int j = 0; j < N; j++) sum += wc_sf_X[i * N + j] * (u0[j] - wc_beta_bar[j]);
+        s->x_dec[i] = sum;
+    }
+#endif
 }
 
-/* PaperCascade._branches and PaperFusion.step (Eq. 22): MPC -> u_M -> r_c -> PID -> decoupler -> blend */
+/* PaperCascade._start (structures "paper" and "literal"): the MPC at u_M0 = clip((1 - w) u0 + w m0) (m0 the
+ * virtual opening of y0); PlannedOutputCascade.reset ("planned_output", "blend"): the MPC at u0 */
+static void composite_reset(persist *s, const double *u0_in, const double *y0) {
+    double u0[N], m0[N], um0[N];
+    for (int i = 0; i < N; i++) u0[i] = clip(u0_in[i], wc_umin[i], wc_umax[i]);
+    if (WC_STRUCTURE <= 1) {
+        affine(m0, wc_beta_bar, wc_S_inv, y0, wc_q_bar);
+        for (int i = 0; i < N; i++) {
+            m0[i] = clip(m0[i], wc_umin[i], wc_umax[i]);
+            um0[i] = clip((1.0 - wc_w[i]) * u0[i] + wc_w[i] * m0[i], wc_umin[i], wc_umax[i]);
+        }
+        mpc_reset(&s->mpc, um0, y0);
+    } else {
+        mpc_reset(&s->mpc, u0, y0);
+    }
+    inner_reset(s, u0, y0);
+}
+
+/* one sample of the cascade or the fusion, by structure:
+ * paper (PaperCascade._branches, PaperFusion.step, Eq. 22): MPC -> u_M -> r_c -> PID -> decoupler -> blend;
+ * literal (LiteralFusion.step, Eq. 23b as printed): the PID fed q_bar + w (y - q_bar), the direct branch
+ *   u_M - S^-1 w (y - q_bar);
+ * planned_output (PlannedOutputCascade.step): the plant MPC's planned flow y~(k + n | k) the inner set-point, the
+ *   MPC's prediction moved on with the cascade's opening;
+ * blend (BlendFusion.step): u = w u_c + (1 - w) u_M, the MPC's prediction moved on with the blend. */
 static void composite_sample(wc_ctrl *c, persist *s, const double *y, const double *r, double *u) {
     double v[N];
+#if WC_STRUCTURE <= 1
+    double yp[N], dy[N];
     mpc_sample(c, &s->mpc, y, r, s->u_m);
     affine(s->r_c, wc_q_bar, wc_S, s->u_m, wc_beta_bar);
-    pid_sample(&s->pid, y, s->r_c, v);
-    if (WC_DECOUPLER) affine(s->u_c, wc_beta_bar, wc_D, v, wc_beta_bar);
-    else memcpy(s->u_c, v, sizeof v);
     for (int i = 0; i < N; i++) {
-        s->u_c[i] = clip(s->u_c[i], wc_umin[i], wc_umax[i]);
-        u[i] = clip((1.0 - wc_w[i]) * s->u_m[i] + wc_w[i] * s->u_c[i], wc_umin[i], wc_umax[i]);
+        dy[i] = y[i] - wc_q_bar[i];
+        yp[i] = WC_STRUCTURE == 1 ? wc_q_bar[i] + wc_w[i] * dy[i] : y[i];
     }
+    pid_sample(&s->pid, yp, s->r_c, v);
+    decouple(s, v, s->u_c);
+    for (int i = 0; i < N; i++) s->u_c[i] = clip(s->u_c[i], wc_umin[i], wc_umax[i]);
+    for (int i = 0; i < N; i++) {
+        double ud = s->u_m[i];
+        if (WC_STRUCTURE == 1) {
+            double sum = 0.0;
+            for (int j = 0; j < N; j++) sum += wc_S_inv_w[i * N + j] * dy[j];
+            ud = s->u_m[i] - sum;
+        }
+        u[i] = clip((1.0 - wc_w[i]) * ud + wc_w[i] * s->u_c[i], wc_umin[i], wc_umax[i]);
+    }
+    decoupler_advance(s, u);
+#else
+    mpc_solve(c, &s->mpc, y, r, s->u_m);
+    for (int i = 0; i < N; i++) s->r_c[i] = s->mpc.planned[i * WC_P + WC_REF_INDEX];
+    pid_sample(&s->pid, y, s->r_c, v);
+    decouple(s, v, s->u_c);
+    for (int i = 0; i < N; i++) s->u_c[i] = clip(s->u_c[i], wc_umin[i], wc_umax[i]);
+    for (int i = 0; i < N; i++)
+        u[i] = WC_STRUCTURE == 3 ? clip(wc_w[i] * s->u_c[i] + (1.0 - wc_w[i]) * s->u_m[i], wc_umin[i], wc_umax[i]) : s->u_c[i];
+    mpc_commit(c, &s->mpc, u); /* MPC.observe_applied: the prediction corrected with the input applied */
+    decoupler_advance(s, u);    /* nothing: these structures take the static or no decoupler only */
+#endif
 }
 #endif
 
@@ -902,6 +1006,10 @@ static const char *invalid(const wc_state *st) {
     }
 #if WC_HAS_MPC
     if (s->mpc.head < 0 || s->mpc.head >= WC_NM) return "the state is corrupted (prediction index)";
+#endif
+#if WC_COMPOSITE && WC_DECOUPLER == 2
+    for (int k = 0; k < WC_NXD; k++)
+        if (!isfinite(s->x_dec[k])) return "the state is corrupted (the decoupler's model state is not finite)";
 #endif
     return NULL;
 }
