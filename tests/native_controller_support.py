@@ -59,3 +59,47 @@ def _build(folder: Path) -> dict[tuple[str, str], Path]:
 def native_controller_fmus(shared_build) -> dict[tuple[str, str], Path]:
     """The native controller FMUs of paper_flow_control (see the module docstring), built once per test run."""
     return shared_build("native-controller-fmus-asan" if SANITIZE else "native-controller-fmus", _build)
+
+
+#: the cascade and fusion forms besides the paper structure with the static decoupler: name -> (kind, the
+#: settings changed from paper_flow_control's), most used first (docs/REPRODUCTION.md's readings, then the
+#: earlier structures)
+FORMS = {
+    "fusion-state_feedback": ("fusion", {"cascade": {"decoupler": "state_feedback"}}),
+    "fusion-literal": ("fusion", {"fusion": {"structure": "literal"}}),
+    "cascade-planned_output": ("cascade", {"cascade": {"structure": "planned_output"}}),
+    "fusion-blend": ("fusion", {"fusion": {"structure": "blend"}}),
+}
+
+
+def form_config(config, form: str):
+    """paper_flow_control's controller settings changed to the form ``form`` (see :data:`FORMS`)."""
+    for part, changes in FORMS[form][1].items():
+        config = dataclasses.replace(config, **{part: dataclasses.replace(getattr(config, part), **changes)})
+    return config
+
+
+def _build_forms(folder: Path) -> dict[tuple[str, str], Path]:
+    from controllers.native import build_native_controller_fmu
+
+    spec = scenario_spec()
+    kw = dict(u_start=spec.u_start, y_start=spec.y_start, r_start=spec.r_start, source=f"scenario {SCENARIO}")
+    kw["sanitize"] = SANITIZE
+    out = {}
+    for form, (kind, _) in FORMS.items():
+        cfg = form_config(spec.config, form)
+        out[(form, "2")] = build_native_controller_fmu(kind, spec.model, cfg, folder, name=f"{form}.fmu", **kw)
+    # FMI 3.0 co-simulation of the form with the new state (the state-feedback decoupler's model state)
+    form = "fusion-state_feedback"
+    cfg = form_config(spec.config, form)
+    out[(form, "3")] = build_native_controller_fmu(
+        "fusion", spec.model, cfg, folder, name=f"{form}-fmi3.fmu", fmi="3", **kw
+    )
+    return out
+
+
+@pytest.fixture(scope="session")
+def native_form_fmus(shared_build) -> dict[tuple[str, str], Path]:
+    """The native FMUs of :data:`FORMS` on paper_flow_control (FMI 2.0; the state-feedback fusion also FMI 3.0),
+    built once per test run."""
+    return shared_build("native-form-fmus-asan" if SANITIZE else "native-form-fmus", _build_forms)
