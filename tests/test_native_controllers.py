@@ -10,7 +10,6 @@ instances independent; the FMU builds from its shipped sources alone.
 
 from __future__ import annotations
 
-import dataclasses
 import shutil
 import subprocess
 import zipfile
@@ -301,23 +300,6 @@ def test_builds_from_its_shipped_sources(fmus, tmp_path):
         text=True,
     )
     assert proc.returncode == 0, proc.stderr
-
-
-@pytest.mark.parametrize(
-    ("part", "field", "value", "message"),
-    [
-        ("fusion", "structure", "literal", "structure 'paper' only"),
-        ("cascade", "decoupler", "state_feedback", "decoupler 'static' or 'none'"),
-    ],
-)
-def test_structures_without_a_native_runtime_are_refused(tmp_path, part, field, value, message):
-    from controllers.native import build_native_controller_fmu
-
-    spec = _spec()
-    cfg = dataclasses.replace(spec.config, **{part: dataclasses.replace(getattr(spec.config, part), **{field: value})})
-    with pytest.raises(ValueError, match=message):
-        build_native_controller_fmu("fusion", spec.model, cfg, tmp_path)
-    assert list(tmp_path.iterdir()) == []
 
 
 def test_instances_independent_in_an_odd_unpack_path(fmus, tmp_path):

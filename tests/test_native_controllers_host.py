@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from native_controller_support import native_controller_fmus  # noqa: F401 - the fixture
+from native_controller_support import native_controller_fmus, native_form_fmus  # noqa: F401 - the fixtures
 from native_support import SANITIZE, sanitizer_env
 
 pytestmark = pytest.mark.fmu
@@ -99,9 +99,15 @@ EXPECTED = {
 }
 
 
-@pytest.mark.parametrize("kind", KINDS)
-def test_every_entry_point_abused_from_c(host, fmus, kind, tmp_path):
-    lib, guid, vr = _unpack(fmus[kind], tmp_path)
+#: the state-feedback fusion (its FMU state holds the decoupler's model state) and the blend (its MPC's prediction
+#: corrected with the blended opening): the other forms' FMUs (tests/native_controller_support.py, FORMS)
+FORMS = ("fusion-state_feedback", "fusion-blend")
+
+
+@pytest.mark.parametrize("kind", [*KINDS, *FORMS])
+def test_every_entry_point_abused_from_c(host, native_controller_fmus, native_form_fmus, kind, tmp_path):  # noqa: F811
+    built = native_form_fmus if kind in FORMS else native_controller_fmus
+    lib, guid, vr = _unpack(built[(kind, "2")], tmp_path)
     proc = subprocess.run(
         [str(host), "--abuse", "2", str(lib), guid, str(vr["y[1]"]), str(vr["u[1]"])],
         capture_output=True,
@@ -206,9 +212,9 @@ def _mutated_states(blob: bytes) -> list[bytes]:
     """The saved state with its payload changed, checksum recomputed: every byte of the fixed fields (phase,
     flags, times, sample counts: the first 64 bytes) to each of 0x00, 0xFF, 0x7F, 0x80 and its bit 0 flipped;
     every 8-byte value slot of the first 2 kB (the variables, the PID's state) and the last 1 kB (the MPC's
-    prediction index, last inputs and the cascade's branches) and 200 slots spread over the rest (the prediction)
-    to NaN, +inf, -inf, 1e308, -1 and 2^62 as integers, one class per slot in turn; every header byte flipped (unsealed); the
-    state cut short and padded."""
+    prediction index, last inputs, the cascade's branches, the state-feedback decoupler's model state) and 200
+    slots spread over the rest (the prediction) to NaN, +inf, -inf, 1e308, -1 and 2^62 as integers, one class per
+    slot in turn; every header byte flipped (unsealed); the state cut short and padded."""
     head, body = blob[:_HEADER], np.frombuffer(blob[_HEADER:], dtype=np.uint8)
     n = body.size
     rows = []
@@ -246,12 +252,17 @@ def _mutated_states(blob: bytes) -> list[bytes]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("kind", "version"), [("pid", "2"), ("mpc", "2"), ("fusion", "2"), ("fusion", "3")])
-def test_mutated_states_never_crash(host, native_controller_fmus, kind, version, tmp_path):  # noqa: F811
+@pytest.mark.parametrize(
+    ("kind", "version"),
+    [("pid", "2"), ("mpc", "2"), ("fusion", "2"), ("fusion", "3"), ("fusion-state_feedback", "2"),
+     ("fusion-state_feedback", "3")],
+)  # fmt: skip
+def test_mutated_states_never_crash(host, native_controller_fmus, native_form_fmus, kind, version, tmp_path):  # noqa: F811
     """Each mutated state through deserialise, set and step: answered with a status (OK or Error; a refused
     state changes nothing), never a crash (nor, under ``make test-native-sanitize``, a read out of bounds or an
     undefined conversion); the saved state itself restores, and the instance steps on after them all."""
-    lib, guid, vr = _unpack(native_controller_fmus[(kind, version)], tmp_path / "fmu", version)
+    built = native_form_fmus if kind in FORMS else native_controller_fmus
+    lib, guid, vr = _unpack(built[(kind, version)], tmp_path / "fmu", version)
     env = {"PATH": "/usr/bin:/bin", **({"WF_TIME_VR": str(vr["time"])} if version == "3" else {}), **sanitizer_env()}
     good = tmp_path / "good.state"
     args = [version, str(lib), guid, str(vr["y[1]"])]
