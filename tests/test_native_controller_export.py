@@ -104,16 +104,19 @@ def test_cli_export_native_and_its_errors(tmp_path, capsys, native_controller_fm
     assert not run_out.exists()
 
 
-def test_a_structure_without_a_native_runtime_is_refused_before_any_build(tmp_path):
+def test_a_form_without_a_design_is_refused_before_any_build(tmp_path):
+    """Every structure and decoupler has a native runtime; a combination the design refuses (the blend fusion
+    with the state-feedback decoupler) is refused by name before anything is compiled."""
     from cosim.exceptions import CosimError
     from cosim.scenario import shipped_scenarios
 
     text = shipped_scenarios()["paper_flow_control"].read_text(encoding="utf-8")
     text = text.replace('weights = "optimal"', 'weights = [0.5, 0.5, 0.5]\nstructure = "blend"')
+    text = text.replace("[controllers.fusion]", '[controllers.cascade]\ndecoupler = "state_feedback"\n\n[controllers.fusion]')
     path = tmp_path / "blend.toml"
     path.write_text(text, encoding="utf-8")
     out = tmp_path / "out"
-    with pytest.raises(CosimError, match="a native fusion FMU has the structure 'paper' only"):
+    with pytest.raises(CosimError, match="decoupler 'state_feedback' needs a paper structure"):
         export_system(load_scenario(path), "fusion", out, native=True)
     assert not out.exists() or not [p for p in out.iterdir() if not p.name.startswith(".")]
 

@@ -41,10 +41,9 @@ _EXT = {"linux": ".so", "windows": ".dll", "macos": ".dylib", "host": ".so"}
 _DESCRIPTION = {
     "pid": "N discrete PID loops (opening per layer flow) with anti-windup; sampled-data FMU, native C",
     "mpc": "MIMO dynamic matrix control (Eq. 16-19) with the DAQP QP solver; sampled-data FMU, native C",
-    "cascade": "MPC-PID cascade (Fig. 6, the paper structure) with decoupled inner PID loops and the DAQP QP solver; "
+    "cascade": "MPC-PID cascade (Fig. 6) with decoupled inner PID loops and the DAQP QP solver; "
     "sampled-data FMU, native C",
-    "fusion": "Output-weighted MPC-PID fusion (Eq. 21-28, the paper structure) with the DAQP QP solver; sampled-data "
-    "FMU, native C",
+    "fusion": "Output-weighted MPC-PID fusion (Eq. 21-28) with the DAQP QP solver; sampled-data FMU, native C",
 }
 
 
@@ -132,6 +131,9 @@ def build_native_controller_fmu(
     start = native_start_values(kind, mm, config, u_start, y_start, r_start, sample_tolerance)
     g = generate(kind, mm, start, scheduled)
     description = f"{_DESCRIPTION[kind]}. Design model (fixed at build time): {mm.summary()}."
+    if kind in ("cascade", "fusion"):
+        structure = getattr(config, kind).structure
+        description += f" Structure {structure!r}, decoupler {config.cascade.decoupler!r}."
     if g.kind == "mpc":
         description += (
             " The MPC's design (dynamic matrix, Hessian, gain, constraint rows) is computed at build time: the mpc.* "

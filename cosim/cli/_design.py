@@ -120,8 +120,7 @@ def cmd_build_fmu(args: argparse.Namespace, outcome: Outcome) -> int:
 
 def _build_native_controllers(args: argparse.Namespace, sc: Any, out: Path, platforms: list[str], weights: Any) -> None:
     """The native (C) controller FMUs of the scenario ``sc`` for ``--fmi`` (FMI 2.0, FMI 3.0 co-simulation and the
-    FMI 3.0 clocked variant): PID, MPC, and the cascade and the fusion where their structure is the paper's
-    (another structure has no native runtime: a note, not an error)."""
+    FMI 3.0 clocked variant): PID, MPC, the cascade and the fusion (every structure and decoupler)."""
     from controllers.native import NATIVE_KINDS, NativeBuildError, build_native_controller_fmu
 
     from ..controller_fmus import scenario_fmu_spec
@@ -130,10 +129,6 @@ def _build_native_controllers(args: argparse.Namespace, sc: Any, out: Path, plat
     tol = spec.sample_tolerance if args.sample_tolerance is None else args.sample_tolerance
     versions = ("2", "3") if args.fmi in (None, "both") else (args.fmi,)
     for kind in NATIVE_KINDS:
-        structure = getattr(spec.config, kind).structure if kind in ("cascade", "fusion") else "paper"
-        if structure != "paper" or (kind != "pid" and spec.config.cascade.decoupler == "state_feedback"):
-            print(f"no native {kind} FMU: the native runtime has the paper structure with a static decoupler only")
-            continue
         variants = [(v, False) for v in versions] + ([("3", True)] if "3" in versions else [])
         for fmi, clocked in variants:
             try:

@@ -27,8 +27,8 @@ run the system as it is.
 
 ``native=True`` (``waterflood export --native``) writes the same system with Python-free FMUs under the same
 names: the native plant (:mod:`fmu_plant.native`, FMI 2.0, with the offset inputs), the native controller
-(:mod:`controllers.native`, FMI 2.0; the cascade and the fusion with the paper structure and a static decoupler or
-none) and the native set-point source (:mod:`cosim.engines.native_source`, the signals of
+(:mod:`controllers.native`, FMI 2.0; the cascade and the fusion with every structure and decoupler) and the native
+set-point source (:mod:`cosim.engines.native_source`, the signals of
 :func:`cosim.engines.source_fmu.source_signals`), each built for linux64 with the system C compiler. The channel
 FMU has no native build yet: a scenario with sampling anomalies is refused with ``native=True``.
 
