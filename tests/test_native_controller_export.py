@@ -112,7 +112,9 @@ def test_a_form_without_a_design_is_refused_before_any_build(tmp_path):
 
     text = shipped_scenarios()["paper_flow_control"].read_text(encoding="utf-8")
     text = text.replace('weights = "optimal"', 'weights = [0.5, 0.5, 0.5]\nstructure = "blend"')
-    text = text.replace("[controllers.fusion]", '[controllers.cascade]\ndecoupler = "state_feedback"\n\n[controllers.fusion]')
+    text = text.replace(
+        "[controllers.fusion]", '[controllers.cascade]\ndecoupler = "state_feedback"\n\n[controllers.fusion]'
+    )
     path = tmp_path / "blend.toml"
     path.write_text(text, encoding="utf-8")
     out = tmp_path / "out"
