@@ -141,7 +141,8 @@ def build_native_controller_fmu(
         )
     elif g.fixed:
         description += (
-            " The design (the MPC on the closed inner loop / generalized system, its QP, the decoupler, the "
+            " The design (the MPC on its design model: the closed inner loop, the generalized system or the "
+            "plant; its QP, the decoupler, the "
             "set-point map, the weights) is computed at build time: every controller parameter is fixed at its "
             "start value (rebuild to change it)."
         )
