@@ -41,10 +41,9 @@ _EXT = {"linux": ".so", "windows": ".dll", "macos": ".dylib", "host": ".so"}
 _DESCRIPTION = {
     "pid": "N discrete PID loops (opening per layer flow) with anti-windup; sampled-data FMU, native C",
     "mpc": "MIMO dynamic matrix control (Eq. 16-19) with the DAQP QP solver; sampled-data FMU, native C",
-    "cascade": "MPC-PID cascade (Fig. 6, the paper structure) with decoupled inner PID loops and the DAQP QP solver; "
+    "cascade": "MPC-PID cascade (Fig. 6) with decoupled inner PID loops and the DAQP QP solver; "
     "sampled-data FMU, native C",
-    "fusion": "Output-weighted MPC-PID fusion (Eq. 21-28, the paper structure) with the DAQP QP solver; sampled-data "
-    "FMU, native C",
+    "fusion": "Output-weighted MPC-PID fusion (Eq. 21-28) with the DAQP QP solver; sampled-data FMU, native C",
 }
 
 
@@ -148,8 +147,9 @@ def build_native_controller_fmu(
     fmi: str = "2",
     scheduled: bool = False,
 ) -> Path:
-    """Build the native FMI 2.0 ``kind`` controller FMU and return its path ("pid", "mpc", or "cascade" /
-    "fusion" with the structure "paper" and the decoupler "static" or "none").
+    """Build the native FMI 2.0 ``kind`` controller FMU and return its path ("pid", "mpc", "cascade" or "fusion":
+    every structure, "paper" / "planned_output" / "literal" / "blend", with the decoupler "static", "none" or
+    "state_feedback").
 
     The arguments are those of :func:`controllers.fmu_build.build_controller_fmu`; ``platforms`` as the native
     plant's (``linux64``, ``win64``, ``darwin64``), ``sanitize`` builds linux64 with ``-fsanitize=address,undefined``;
@@ -215,6 +215,9 @@ def build_native_controller_fmu(
     start = native_start_values(kind, mm, config, u_start, y_start, r_start, sample_tolerance)
     g = generate(kind, mm, start, scheduled)
     description = f"{_DESCRIPTION[kind]}. Design model (fixed at build time): {mm.summary()}."
+    if kind in ("cascade", "fusion"):
+        structure = getattr(config, kind).structure
+        description += f" Structure {structure!r}, decoupler {config.cascade.decoupler!r}."
     if g.kind == "mpc":
         description += (
             " The MPC's design (dynamic matrix, Hessian, gain, constraint rows) is computed at build time: the mpc.* "
@@ -222,7 +225,8 @@ def build_native_controller_fmu(
         )
     elif g.fixed:
         description += (
-            " The design (the MPC on the closed inner loop / generalized system, its QP, the decoupler, the "
+            " The design (the MPC on its design model: the closed inner loop, the generalized system or the "
+            "plant; its QP, the decoupler, the "
             "set-point map, the weights) is computed at build time: every controller parameter is fixed at its "
             "start value (rebuild to change it)."
         )
