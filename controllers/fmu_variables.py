@@ -360,7 +360,12 @@ def variable_table(kind: str, n_loops: int) -> list[VarSpec]:
     measured = Range(-_FLOW_MAX, _FLOW_MAX)
     specs = [
         VarSpec(
-            f"y[{i + 1}]", "input", "Real", "m3/h", f"measured flow of layer {i + 1} (may read below 0)", measured,
+            f"y[{i + 1}]",
+            "input",
+            "Real",
+            "m3/h",
+            f"measured flow of layer {i + 1} (may read below 0)",
+            measured,
             index=i,
         )
         for i in range(n)

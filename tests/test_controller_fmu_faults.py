@@ -266,7 +266,9 @@ def controller_cases(kind: str) -> list[Case]:
             (
                 Step("step", (3,)),
                 Step("override", ("y[2]", -2e4)),
-                Step("step", (1,), Expect(COSIM_FAILED, ((0, r"y\[2\]: must be in \[-10000, 10000\] m3/h, got -20000"),))),
+                Step(
+                    "step", (1,), Expect(COSIM_FAILED, ((0, r"y\[2\]: must be in \[-10000, 10000\] m3/h, got -20000"),))
+                ),
             ),
             row="NaN, a flow beyond ±10000 m3/h, infinity as input",
         )
