@@ -38,6 +38,23 @@ def _shipped() -> tuple[str, ...]:
 
 
 SCENARIOS = _shipped()  # every shipped scenario (paper_flow_control, paper_model_mismatch, ... are used by name)
+#: the scenarios of the recorded-inputs test in make test (disturbances; every anomaly with jitter); the others in
+#: make test-extended
+CORE_SCENARIOS = ("paper_flow_control", "paper_poor_sampling")
+
+
+class _Lazy(dict):
+    """A dict whose missing entries are made by ``make(key)`` when first read."""
+
+    def __init__(self, make):
+        super().__init__()
+        self._make = make
+
+    def __missing__(self, key):
+        value = self[key] = self._make(key)
+        return value
+
+
 N = 3
 
 
@@ -120,8 +137,9 @@ class Ctrl:
 
 @pytest.fixture(scope="session")
 def scenario_fmus(controller_fmus_of):
-    """{scenario name: {kind: FMU path}}: the four controller FMUs of every shipped scenario."""
-    return {name: controller_fmus_of(name) for name in SCENARIOS}
+    """{scenario name: {kind: FMU path}}: the four controller FMUs of every shipped scenario, each scenario's
+    built when it is first asked for (a run that tests one scenario builds one set)."""
+    return _Lazy(controller_fmus_of)
 
 
 @pytest.fixture(scope="session")
@@ -260,25 +278,28 @@ def test_closed_loop_with_the_plant_fmu(fmus, built_fmu, fmu_run, kind):
 
 @pytest.fixture(scope="session")
 def recorded(tmp_path_factory):
-    """{(scenario, kind): master results table} of in-process closed-loop runs of every shipped scenario."""
+    """{(scenario, kind): master results table} of in-process closed-loop runs of the shipped scenarios (each
+    run when it is first asked for)."""
     from cosim.master import make_plant, run_controller
     from cosim.scenario import load_scenario
 
-    out = {}
-    for name in SCENARIOS:
-        sc = load_scenario(name)
+    def run(key):
+        name, kind = key
         spec = _spec(name)
-        for kind in FMU_KINDS:
-            plant = make_plant(sc, None)
-            try:
-                out[(name, kind)] = run_controller(sc, kind, plant, spec.model, spec.weights).table
-            finally:
-                plant.close()
-    return out
+        plant = make_plant(load_scenario(name), None)
+        try:
+            return run_controller(load_scenario(name), kind, plant, spec.model, spec.weights).table
+        finally:
+            plant.close()
+
+    return _Lazy(run)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize(
+    "scenario",
+    [name if name in CORE_SCENARIOS else pytest.param(name, marks=pytest.mark.extended) for name in SCENARIOS],
+)
 @pytest.mark.parametrize("kind", FMU_KINDS)
 def test_fmu_equals_in_process_on_recorded_inputs(scenario_fmus, recorded, scenario, kind):
     """Driven with the measurements and set-points the in-process controller got in a closed-loop run of the

@@ -24,7 +24,7 @@ from test_native_controllers import Ctrl
 from controllers.exceptions import ControllerSettingsError
 from controllers.factory import build_controller
 
-pytestmark = pytest.mark.fmu
+pytestmark = [pytest.mark.fmu, pytest.mark.extended]  # make test-extended: about 35 s of builds
 
 N = 3
 #: the disturbed scenario and how much of it runs (its first wave-code steps on layers 1 and 3 start at 400 s)
