@@ -268,6 +268,12 @@ def _ladder(case) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize(
+    "case",
+    [1, 2, pytest.param(5, marks=pytest.mark.slow), pytest.param(12, marks=[pytest.mark.slow, pytest.mark.extended])],
+    ids=lambda n: f"{n}layers",
+    indirect=True,
+)  # the 12-layer figures (about 14 s) in make test-extended
 def test_plots_are_written_and_readable(case, tmp_path):
     well = case.scenario.well
     responses = _ladder(case)
