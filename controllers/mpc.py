@@ -213,6 +213,21 @@ def dynamic_matrix(a: np.ndarray, P: int, M: int) -> np.ndarray:
 
     Block (i, j) is the P x M lower-triangular Toeplitz matrix with ``A_ij[p, m] = a_ij(p - m + 1)``
     (``a[i, j, p - m]`` 0-based) for p >= m. Rows are ordered output by output, columns input by input.
+
+    Parameters
+    ----------
+    a : numpy.ndarray
+        Step-response coefficients, shape (N_out, N_in, N_model): ``a[i, j, k]`` is output i's response to a unit
+        step of input j after k + 1 samples (m^3/h per unit opening); N_model >= P.
+    P : int
+        Prediction horizon, samples.
+    M : int
+        Control horizon, moves (M <= P).
+
+    Returns
+    -------
+    numpy.ndarray
+        The dynamic matrix A, shape (N_out P, N_in M).
     """
     n_out, n_in, n_model = a.shape
     if n_model < P:

@@ -167,7 +167,16 @@ def _model_description(path: Path, what: str, hint: str):
 
 
 class FmuPlant(PlantBackend):
-    """The plant FMU through fmpy's ``FMU2Slave`` (fmi2DoStep at every sample)."""
+    """The plant FMU through fmpy's ``FMU2Slave`` (fmi2DoStep at every sample).
+
+    Parameters
+    ----------
+    fmu_path : str or path
+        An FMI 2.0 co-simulation ``LayeredInjectionWell`` FMU (the pythonfmu plant or the FMI 2.0 native one); it
+        is unpacked under a plain path, removed again at :meth:`close` or by the next run after a kill.
+    instance_name : str
+        The FMU instance's name (in its log messages).
+    """
 
     def __init__(self, fmu_path: str | Path, instance_name: str = "well") -> None:
         path = Path(fmu_path)
@@ -302,7 +311,15 @@ class FmuPlant(PlantBackend):
 
 
 class InProcessPlant(PlantBackend):
-    """The same slave class as inside the FMU, called directly (no FMI boundary)."""
+    """The same slave class as inside the FMU, called directly (no FMI boundary).
+
+    Parameters
+    ----------
+    params : WellParams
+        The well the slave simulates (written to its resources folder as the FMU's defaults).
+    instance_name : str
+        The slave instance's name (in its log messages).
+    """
 
     def __init__(self, params: WellParams, instance_name: str = "well") -> None:
         from fmu_plant.slave import DEFAULTS_FILE, LayeredInjectionWell
