@@ -67,6 +67,7 @@ from fmu_plant.fmi import (
     StateFormatError,
     finite_number,
     guard_exit,
+    read_last_good,
 )
 
 from .base import Controller
@@ -155,17 +156,14 @@ def _check_resource(data: Any, kind: str) -> None:
 def _read_resource(resources: str | None, kind: str) -> dict[str, Any]:
     """The FMU's resource (the last good copy if it cannot be read again, e.g. at fmi2Reset: pythonfmu turns a
     failure there into fmi2Fatal; a failure of the first instance fails fmi2Instantiate, as FMI expects)."""
-    try:
+
+    def read() -> dict[str, Any]:
         with open(os.path.join(resources or "", RESOURCE_FILE), encoding="utf-8") as f:
             data = json.load(f)
         _check_resource(data, kind)
-    except (OSError, ValueError, KeyError, TypeError, ControllerError):
-        cached = _RESOURCE_CACHE.get(resources)
-        if cached is None:
-            raise
-        return cached
-    _RESOURCE_CACHE[resources] = data
-    return data
+        return data
+
+    return read_last_good(resources, read, _RESOURCE_CACHE, (OSError, ValueError, KeyError, TypeError, ControllerError))
 
 
 def _parts(ctrl: Controller) -> list[Controller]:

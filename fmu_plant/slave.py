@@ -31,7 +31,16 @@ from pythonfmu.enums import Fmi2Status
 from ._version import __version__
 from .dynamics import TUNABLE_FIELDS, WellDynamics
 from .exceptions import PlantError
-from .fmi import EXIT_GUARDED, STEPPING, GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
+from .fmi import (
+    EXIT_GUARDED,
+    STEPPING,
+    GuardedSlave,
+    StateCodec,
+    StateFormatError,
+    finite_number,
+    guard_exit,
+    read_last_good,
+)
 from .params import FIELD_BOUNDS, WellParams, ground_valve_violation
 from .variables import (
     MAX_STEP_MICRO_STEPS,
@@ -81,7 +90,8 @@ def _read_defaults(resources: str | None) -> dict[str, Any]:
     if the file cannot be read again, the values read by the first instance of this FMU are used. A failure of
     the first instance fails fmi2Instantiate (which then returns NULL), as FMI expects.
     """
-    try:
+
+    def read() -> dict[str, Any]:
         path = os.path.join(resources, DEFAULTS_FILE) if resources else None
         if path and os.path.isfile(path):
             with open(path, encoding="utf-8") as f:
@@ -94,13 +104,9 @@ def _read_defaults(resources: str | None) -> dict[str, Any]:
         msg = MICRO_STEP.violation("micro_step", float(defaults.get("micro_step", 0.1)))
         if msg:
             raise ValueError(f"{DEFAULTS_FILE}: {msg}")
-    except (OSError, ValueError, KeyError, TypeError):
-        cached = _DEFAULTS_CACHE.get(resources)
-        if cached is None:
-            raise
-        return cached
-    _DEFAULTS_CACHE[resources] = defaults
-    return defaults
+        return defaults
+
+    return read_last_good(resources, read, _DEFAULTS_CACHE, (OSError, ValueError, KeyError, TypeError))
 
 
 def _violation(spec: VarSpec, what: str, x: float) -> str:

@@ -59,6 +59,7 @@ from fmu_plant.fmi import (
     StateFormatError,
     finite_number,
     guard_exit,
+    read_last_good,
 )
 from fmu_plant.sampling import AnomalySettings, ChannelState, draw_anomalies
 
@@ -161,16 +162,12 @@ def read_table(resources: str | None) -> dict[str, Any]:
     resources : str or None
         The FMU's resources folder.
     """
-    try:
+
+    def read() -> dict[str, Any]:
         with open(os.path.join(resources or "", DATA_FILE), encoding="utf-8") as f:
-            table = check_table(json.load(f))
-    except (OSError, ValueError, TypeError):
-        cached = _CACHE.get(resources)
-        if cached is None:
-            raise
-        return cached
-    _CACHE[resources] = table
-    return table
+            return check_table(json.load(f))
+
+    return read_last_good(resources, read, _CACHE, (OSError, ValueError, TypeError))
 
 
 @dataclass(frozen=True)

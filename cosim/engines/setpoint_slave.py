@@ -34,7 +34,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from fmu_plant.fmi import TIME_TOL, GuardedSlave, StateCodec, StateFormatError, finite_number, guard_exit
+from fmu_plant.fmi import (
+    TIME_TOL,
+    GuardedSlave,
+    StateCodec,
+    StateFormatError,
+    finite_number,
+    guard_exit,
+    read_last_good,
+)
 
 __all__ = ["DATA_FILE", "DATA_FORMAT", "STATE_MAGIC", "WaterfloodSetpoints", "check_table", "read_table"]
 
@@ -118,16 +126,12 @@ def read_table(resources: str | None) -> dict[str, Any]:
     OSError, ValueError, KeyError, TypeError
         The file cannot be read or checked and no earlier copy of this folder was read.
     """
-    try:
+
+    def read() -> dict[str, Any]:
         with open(os.path.join(resources or "", DATA_FILE), encoding="utf-8") as f:
-            table = check_table(json.load(f))
-    except (OSError, ValueError, KeyError, TypeError):
-        cached = _CACHE.get(resources)
-        if cached is None:
-            raise
-        return cached
-    _CACHE[resources] = table
-    return table
+            return check_table(json.load(f))
+
+    return read_last_good(resources, read, _CACHE, (OSError, ValueError, KeyError, TypeError))
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from .exit_guard import EXIT_GUARDED, guard_exit
 from .guarded import INITIALIZATION, INSTANTIATED, PHASES, STEPPING, TERMINATED, GuardedSlave, entry
 from .model_description import VariableMarkup, complete_model_description, fmi_double, unit_definitions
 from .registration import VariableSpec, pythonfmu_variable, spec_type
+from .resources import read_last_good
 from .state import FmuState, RefusedState, StateCodec, StateFormatError, finite_number
 from .steps import TIME_TOL, step_refusal
 
@@ -53,6 +54,7 @@ __all__ = [
     "guard_exit",
     "private_package",
     "pythonfmu_variable",
+    "read_last_good",
     "spec_type",
     "step_refusal",
     "unique_names",
