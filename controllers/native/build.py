@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from fmu_plant.native.build import PLATFORMS, NativeBuildError, compile_library, fat_macho, write_fmu_archive
+from fmu_plant.native.build import PLATFORMS, NativeBuildError, compile_binaries, write_fmu_archive
 
 from ..config import ControllerConfig
 from ..exceptions import ControllerSettingsError
@@ -36,8 +36,6 @@ _HEADERS = {
     "3": ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h"),
 }
 #: FMI 3.0 has a folder per architecture: darwin64 gives two
-_EXTRA_FMI3 = {"darwin64": (("aarch64-darwin", ("aarch64-macos",)),)}
-_EXT = {"linux": ".so", "windows": ".dll", "macos": ".dylib", "host": ".so"}
 _DESCRIPTION = {
     "pid": "N discrete PID loops (opening per layer flow) with anti-windup; sampled-data FMU, native C",
     "mpc": "MIMO dynamic matrix control (Eq. 16-19) with the DAQP QP solver; sampled-data FMU, native C",
@@ -255,19 +253,7 @@ def build_native_controller_fmu(
         (stage / "ctrl_model.h").write_text(g.model_h, encoding="utf-8")
         (stage / "ctrl_model.c").write_text(g.model_c, encoding="utf-8")
         sources = ["ctrl_model.c", "ctrl_core.c", f"fmi{fmi}_wrapper.c", *daqp]
-        binaries: dict[str, Path] = {}
-        for plat in dict.fromkeys(platforms):
-            jobs = [PLATFORMS[plat][fmi], *(_EXTRA_FMI3.get(plat, ()) if fmi == "3" else ())]
-            for folder, targets in jobs:
-                ext = _EXT[targets[0].split("-")[1] if "-" in targets[0] else targets[0]]
-                parts = []
-                for k, target in enumerate(targets):
-                    lib = Path(tmp) / f"{folder}-{k}{ext}"
-                    compile_library(stage, sources, target, lib, sanitize=sanitize and target == "host")
-                    parts.append(lib)
-                if len(parts) > 1:
-                    parts = [fat_macho(parts, Path(tmp) / f"{folder}-fat{ext}")]
-                binaries[f"binaries/{folder}/{ident}{ext}"] = parts[0]
+        binaries = compile_binaries(stage, sources, platforms, fmi, ident, Path(tmp), sanitize)
         if fmi == "2":
             md = model_description_fmi2(g, sources, description, float(stop_time))
         else:

@@ -44,6 +44,7 @@ __all__ = [
     "NativeBuildError",
     "build_native_fmu",
     "build_native_fmus",
+    "compile_binaries",
     "compile_library",
     "fat_macho",
     "native_fmu_name",
@@ -182,6 +183,56 @@ def write_fmu_archive(out_path: Path, model_description: str | bytes, binaries: 
             tmp_fmu.unlink()
 
 
+def compile_binaries(
+    stage: Path,
+    sources: Sequence[str],
+    platforms: Sequence[str],
+    fmi: str,
+    ident: str,
+    tmp: Path,
+    sanitize: bool = False,
+) -> dict[str, Path]:
+    """Compile ``sources`` for every platform of ``platforms`` (each once) into the binaries of one FMU.
+
+    Parameters
+    ----------
+    stage : path
+        The folder holding the sources and headers.
+    sources : sequence of str
+        The C files to compile, names in ``stage``.
+    platforms : sequence of str
+        Keys of :data:`PLATFORMS`.
+    fmi : str
+        "2" or "3" (FMI 3.0 adds the Apple silicon folder of a darwin64 build).
+    ident : str
+        The model identifier: the binary's file name without its extension.
+    tmp : path
+        A scratch folder for the compiled libraries.
+    sanitize : bool
+        Build the host's library with AddressSanitizer and UBSan.
+
+    Returns
+    -------
+    dict
+        ``binaries/<folder>/<ident><ext>`` -> the compiled library (a universal Mach-O file for several targets),
+        as :func:`write_fmu_archive` takes them.
+    """
+    binaries: dict[str, Path] = {}
+    for plat in dict.fromkeys(platforms):
+        jobs = [PLATFORMS[plat][fmi], *(_EXTRA_FMI3.get(plat, ()) if fmi == "3" else ())]
+        for folder, targets in jobs:
+            ext = _EXT[targets[0].split("-")[1] if "-" in targets[0] else targets[0]]
+            parts = []
+            for k, target in enumerate(targets):
+                lib = Path(tmp) / f"{folder}-{k}{ext}"
+                compile_library(stage, sources, target, lib, sanitize=sanitize and target == "host")
+                parts.append(lib)
+            if len(parts) > 1:
+                parts = [fat_macho(parts, Path(tmp) / f"{folder}-fat{ext}")]
+            binaries[f"binaries/{folder}/{ident}{ext}"] = parts[0]
+    return binaries
+
+
 def fat_macho(thin: Sequence[Path], out: Path) -> Path:
     """A universal Mach-O file holding the thin binaries ``thin`` (each aligned at 2**14 bytes).
 
@@ -293,21 +344,7 @@ def build_native_fmu(
     with tempfile.TemporaryDirectory(prefix="wf_native_") as tmp:
         stage = Path(tmp) / "sources"
         sources = _stage_sources(stage, fmi, g.model_h, g.model_c)
-        binaries: dict[str, Path] = {}
-        for plat in dict.fromkeys(platforms):
-            jobs = [PLATFORMS[plat][fmi]]
-            if fmi == "3":
-                jobs += list(_EXTRA_FMI3.get(plat, ()))
-            for folder, targets in jobs:
-                ext = _EXT[targets[0].split("-")[1] if "-" in targets[0] else targets[0]]
-                parts = []
-                for k, target in enumerate(targets):
-                    lib = Path(tmp) / f"{folder}-{k}{ext}"
-                    compile_library(stage, sources, target, lib, sanitize=sanitize and target == "host")
-                    parts.append(lib)
-                if len(parts) > 1:
-                    parts = [fat_macho(parts, Path(tmp) / f"{folder}-fat{ext}")]
-                binaries[f"binaries/{folder}/{MODEL_IDENTIFIER}{ext}"] = parts[0]
+        binaries = compile_binaries(stage, sources, platforms, fmi, MODEL_IDENTIFIER, Path(tmp), sanitize)
         if fmi == "2":
             md = model_description_fmi2(g, sources)
         else:

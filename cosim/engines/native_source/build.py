@@ -17,7 +17,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from fmu_plant.native.build import PLATFORMS, compile_library, fat_macho, write_fmu_archive
+from fmu_plant.native.build import PLATFORMS, compile_binaries, write_fmu_archive
 
 from ...scenario import Scenario
 from ..source_fmu import source_signals
@@ -27,7 +27,6 @@ __all__ = ["NATIVE_SOURCE_FMU_NAME", "build_native_source_fmu", "scenario_signal
 
 NATIVE_SOURCE_FMU_NAME = f"{MODEL_IDENTIFIER}.fmu"
 _HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
-_EXT = {"linux": ".so", "windows": ".dll", "macos": ".dylib", "host": ".so"}
 
 
 def scenario_signals(scenario: Scenario) -> list[Signal]:
@@ -100,18 +99,7 @@ def build_native_source_fmu(
         (stage / "source_model.h").write_text(g.model_h, encoding="utf-8")
         (stage / "source_model.c").write_text(g.model_c, encoding="utf-8")
         sources = ["source_model.c", "source_fmu.c"]
-        binaries: dict[str, Path] = {}
-        for plat in dict.fromkeys(platforms):
-            folder, targets = PLATFORMS[plat]["2"]
-            ext = _EXT[targets[0].split("-")[1] if "-" in targets[0] else targets[0]]
-            parts = []
-            for k, target in enumerate(targets):
-                lib = Path(tmp) / f"{folder}-{k}{ext}"
-                compile_library(stage, sources, target, lib, sanitize=sanitize and target == "host")
-                parts.append(lib)
-            if len(parts) > 1:
-                parts = [fat_macho(parts, Path(tmp) / f"{folder}-fat{ext}")]
-            binaries[f"binaries/{folder}/{MODEL_IDENTIFIER}{ext}"] = parts[0]
+        binaries = compile_binaries(stage, sources, platforms, "2", MODEL_IDENTIFIER, Path(tmp), sanitize)
         md = model_description(sig, g.guid, float(te), float(stop_time), text, sources)
         write_fmu_archive(out, md, binaries, stage)
     return out
