@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.conftest import FmuRun
+
 pytestmark = pytest.mark.fmu
 
 
@@ -35,54 +37,15 @@ def _build(scenario, folder: Path, sanitize: bool = False) -> Path:
     )
 
 
-class _Source:
-    """The source FMU through fmpy's FMU2Slave (every call raises on a status other than OK)."""
+class _Source(FmuRun):
+    """The source FMU through fmpy's FMU2Slave (:class:`tests.conftest.FmuRun`); ``get()`` reads every output."""
 
     def __init__(self, path: Path, name: str = "src", start: float = 0.0) -> None:
-        from ctypes import byref
-
-        from fmpy import calloc, extract, free, read_model_description
-        from fmpy.fmi2 import (
-            FMU2Slave,
-            fmi2CallbackAllocateMemoryTYPE,
-            fmi2CallbackFreeMemoryTYPE,
-            fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
-        )
-        from fmpy.logging import addLoggerProxy
-
-        self.md = read_model_description(str(path))
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.logs: list[tuple[int, str]] = []
-
-        def _log(component, instance, status, category, message):
-            self.logs.append((int(status), message.decode("utf-8")))
-
-        # callbacks of this instance, kept alive with it (fmpy's logger proxy calls the logger registered last)
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(_log)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(cb))
-        self._cb, self._log_fn = cb, _log
-        self.fmu = FMU2Slave(
-            guid=self.md.guid,
-            unzipDirectory=extract(str(path)),
-            modelIdentifier=self.md.coSimulation.modelIdentifier,
-            instanceName=name,
-        )
-        self.fmu.instantiate(callbacks=cb)
-        self.fmu.setupExperiment(startTime=start)
-        self.fmu.enterInitializationMode()
-        self.fmu.exitInitializationMode()
+        super().__init__(path, name=name, start=start)
         self.names = [v.name for v in self.md.modelVariables]
 
-    def get(self) -> list[float]:
-        return self.fmu.getReal([self.vr[n] for n in self.names])
-
-    def close(self) -> None:
-        self.fmu.terminate()
-        self.fmu.freeInstance()
+    def get(self, *names: str) -> list[float]:
+        return super().get(*(names or self.names))
 
 
 def _expected(scenario, names: list[str], t: float, signals) -> list[float]:
